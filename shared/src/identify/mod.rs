@@ -1,0 +1,9 @@
+//! The statistical method of the seed paper (identification.md): spectrum of the bit
+//! speed, convergence of the Monte Carlo, PCA reduction, kernel density estimation
+//! and the log-likelihood of the one experimental spectrum.
+
+pub mod convergence;
+pub mod kde;
+pub mod likelihood;
+pub mod pca;
+pub mod spectrum;

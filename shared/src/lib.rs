@@ -1,0 +1,9 @@
+//! `shared`: the numerical core of drillid.
+//!
+//! Everything that decides a number lives here, so that the command-line tools, the
+//! coordinator service and its workers compute exactly the same thing:
+//!
+//! - [`identify`]: spectra, Monte Carlo convergence, PCA, kernel densities, the
+//!   likelihood L(δ) and δ_opt (identification.md §1–§3).
+
+pub mod identify;
