@@ -7,3 +7,6 @@ pub mod kde;
 pub mod likelihood;
 pub mod pca;
 pub mod spectrum;
+pub mod procedure;
+
+pub use procedure::{IdentificationResult, Task, identify};

@@ -1,1 +1,459 @@
-//! TODO
+//! The observed random spectrum W of the bit speed (identification.md §1 step 4, seed eq. 8).
+//!
+//! W_k = |∫_{t_i}^{t_f} e^{−i2πf_k t} ω_bit(t) dt|, evaluated by the rectangle rule on the n_t samples
+//! x_j = ω_bit(t_i + j/f_s):
+//!
+//! W_k = (1/f_s)·|Σ_{j<n_t} e^{−i2πf_k j/f_s} x_j|.
+//!
+//! The phase factor e^{−i2πf_k t_i} of the window start has modulus one, so the sum is taken with the
+//! local time t_j = j/f_s and the start time never enters.
+//!
+//! Why an FFT and why this length: the direct sum costs n_t·n_ω complex exponentials per realization
+//! (2.5·10⁶ for the seed grid). A length-N DFT puts its bins at m·f_s/N, so with N = f_s/Δf the bins are
+//! spaced exactly Δf apart and, when f_lo is a whole number of bins m₀, bin m₀ + k *is* f_k: no
+//! interpolation, no approximation beyond rounding. For the seed (f_s = 100 Hz, Δf = 1.5/249 Hz) N = 16 600
+//! ≥ n_t = 10 000, so the samples are zero-padded. When N < n_t the samples are folded modulo N
+//! (x_j added into slot j mod N), which is exact because e^{−i2πmj/N} has period N in j. When f_s/Δf is not
+//! an integer (to 1e-9 relative) or f_lo is not on a bin, [`SpectrumPlan`] falls back to the direct sum,
+//! which is also exported as [`direct_modulus`], the independent check used by the tests.
+
+use std::f64::consts::PI;
+use std::fmt;
+use std::sync::Arc;
+
+use rustfft::num_complex::Complex;
+use rustfft::{Fft, FftPlanner};
+
+use super::likelihood::AnalysisError;
+
+/// Relative tolerance for "f_s/Δf is an integer" and "f_lo is a whole number of bins".
+const INTEGER_TOL: f64 = 1e-9;
+
+/// Largest FFT the plan will allocate (16 M complex values = 256 MiB); beyond it the direct sum is used.
+const MAX_FFT_LEN: usize = 1 << 24;
+
+#[derive(Clone)]
+enum Method {
+    /// Bins `first_bin + k (mod len)` of a length-`len` DFT are exactly the requested frequencies.
+    Fft {
+        fft: Arc<dyn Fft<f64>>,
+        len: usize,
+        first_bin: usize,
+        scratch_len: usize,
+    },
+    /// O(n_t·n_ω) rectangle-rule sum, see [`direct_modulus`].
+    Direct,
+}
+
+/// A reusable, thread-safe plan for the spectrum of `n_t` samples on a fixed frequency grid.
+///
+/// Build it once per job; `modulus` takes `&self`, so one plan can be shared by all worker threads.
+#[derive(Clone)]
+pub struct SpectrumPlan {
+    n_t: usize,
+    sample_rate_hz: f64,
+    freqs: Vec<f64>,
+    method: Method,
+}
+
+impl fmt::Debug for SpectrumPlan {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let mut d = f.debug_struct("SpectrumPlan");
+        d.field("n_t", &self.n_t)
+            .field("sample_rate_hz", &self.sample_rate_hz)
+            .field("n_freq", &self.freqs.len());
+        match &self.method {
+            Method::Fft { len, first_bin, .. } => d
+                .field("method", &"fft")
+                .field("fft_len", len)
+                .field("first_bin", first_bin),
+            Method::Direct => d.field("method", &"direct"),
+        };
+        d.finish()
+    }
+}
+
+/// `Some(n)` when `x` is within `INTEGER_TOL` (relative, absolute below 1) of the non-negative integer n.
+fn near_integer(x: f64) -> Option<usize> {
+    if !x.is_finite() || x < -0.5 {
+        return None;
+    }
+    let r = x.round();
+    if (x - r).abs() <= INTEGER_TOL * r.max(1.0) && r <= MAX_FFT_LEN as f64 {
+        Some(r as usize)
+    } else {
+        None
+    }
+}
+
+impl SpectrumPlan {
+    /// Plan the spectrum of `n_t` samples taken at `sample_rate_hz`, on the grid
+    /// f_k = f_lo + k·Δf, Δf = (f_hi − f_lo)/(n_freq − 1), k = 0 … n_freq − 1.
+    ///
+    /// Errors: `TooFewSamples` for `n_t == 0`; `InvalidParameter` for a non-positive or non-finite rate;
+    /// `BadGrid` for `n_freq < 2`, a non-finite band, `f_lo < 0` or `f_hi ≤ f_lo`.
+    pub fn new(
+        n_t: usize,
+        sample_rate_hz: f64,
+        band_hz: (f64, f64),
+        n_freq: usize,
+    ) -> Result<Self, AnalysisError> {
+        if n_t == 0 {
+            return Err(AnalysisError::TooFewSamples { n: 0 });
+        }
+        if !(sample_rate_hz.is_finite() && sample_rate_hz > 0.0) {
+            return Err(AnalysisError::InvalidParameter(format!(
+                "sample rate must be finite and > 0, got {sample_rate_hz}"
+            )));
+        }
+        let (f_lo, f_hi) = band_hz;
+        if !(f_lo.is_finite() && f_hi.is_finite()) || f_lo < 0.0 || f_hi <= f_lo {
+            return Err(AnalysisError::BadGrid(format!(
+                "frequency band must satisfy 0 <= f_lo < f_hi (finite), got [{f_lo}, {f_hi}]"
+            )));
+        }
+        if n_freq < 2 {
+            return Err(AnalysisError::BadGrid(format!(
+                "need at least 2 frequencies to define the step, got {n_freq}"
+            )));
+        }
+        let df = (f_hi - f_lo) / (n_freq - 1) as f64;
+        let freqs: Vec<f64> = (0..n_freq).map(|k| f_lo + k as f64 * df).collect();
+
+        let method = match (near_integer(sample_rate_hz / df), near_integer(f_lo / df)) {
+            (Some(len), Some(first_bin)) if len >= 1 => {
+                let fft = FftPlanner::<f64>::new().plan_fft_forward(len);
+                let scratch_len = fft.get_inplace_scratch_len();
+                Method::Fft {
+                    fft,
+                    len,
+                    first_bin,
+                    scratch_len,
+                }
+            }
+            _ => Method::Direct,
+        };
+        Ok(Self {
+            n_t,
+            sample_rate_hz,
+            freqs,
+            method,
+        })
+    }
+
+    /// The frequency grid f_k (Hz).
+    pub fn frequencies(&self) -> &[f64] {
+        &self.freqs
+    }
+
+    /// Number of samples the plan expects.
+    pub fn n_t(&self) -> usize {
+        self.n_t
+    }
+
+    /// Sample rate f_s (Hz).
+    pub fn sample_rate_hz(&self) -> f64 {
+        self.sample_rate_hz
+    }
+
+    /// Whether the FFT path is used (false: direct sum fallback).
+    pub fn uses_fft(&self) -> bool {
+        matches!(self.method, Method::Fft { .. })
+    }
+
+    /// The FFT length N = f_s/Δf when the FFT path is used.
+    pub fn fft_len(&self) -> Option<usize> {
+        match self.method {
+            Method::Fft { len, .. } => Some(len),
+            Method::Direct => None,
+        }
+    }
+
+    /// W_k = |Σ_j e^{−i2πf_k j/f_s} x_j|/f_s for every grid frequency.
+    ///
+    /// Errors: `LengthMismatch` unless `samples.len() == n_t`; `NonFinite{what: "samples[j]"}`.
+    pub fn modulus(&self, samples: &[f64]) -> Result<Vec<f64>, AnalysisError> {
+        if samples.len() != self.n_t {
+            return Err(AnalysisError::LengthMismatch {
+                expected: self.n_t,
+                got: samples.len(),
+            });
+        }
+        if let Some(j) = samples.iter().position(|x| !x.is_finite()) {
+            return Err(AnalysisError::NonFinite {
+                what: format!("samples[{j}]"),
+            });
+        }
+        match &self.method {
+            Method::Fft {
+                fft,
+                len,
+                first_bin,
+                scratch_len,
+            } => {
+                let (len, first_bin) = (*len, *first_bin);
+                // One allocation per spectrum (buffer + FFT scratch), none per sample.
+                let mut work = vec![Complex::new(0.0, 0.0); len + *scratch_len];
+                let (buf, scratch) = work.split_at_mut(len);
+                // Zero-pad (len ≥ n_t) or fold modulo len (len < n_t): both exact, see module doc.
+                for chunk in samples.chunks(len) {
+                    for (b, &x) in buf.iter_mut().zip(chunk) {
+                        b.re += x;
+                    }
+                }
+                fft.process_with_scratch(buf, scratch);
+                let fs = self.sample_rate_hz;
+                Ok((0..self.freqs.len())
+                    .map(|k| buf[(first_bin + k) % len].norm() / fs)
+                    .collect())
+            }
+            Method::Direct => Ok(direct_modulus(samples, self.sample_rate_hz, &self.freqs)),
+        }
+    }
+}
+
+/// The O(n_t·n_ω) rectangle-rule sum W(f) = |Σ_j e^{−i2πf j/f_s} x_j|/f_s at each `freqs` value.
+///
+/// Independent of the FFT path (it is the check the tests use). The phase is reduced to one turn before
+/// the sine/cosine (2π·frac(f·j/f_s)) so it stays accurate for long windows. No validation: non-finite
+/// input gives non-finite output; use [`SpectrumPlan::modulus`] for checked input.
+pub fn direct_modulus(samples: &[f64], sample_rate_hz: f64, freqs: &[f64]) -> Vec<f64> {
+    freqs
+        .iter()
+        .map(|&f| {
+            let cycles_per_sample = f / sample_rate_hz;
+            let (mut re, mut im) = (0.0_f64, 0.0_f64);
+            for (j, &x) in samples.iter().enumerate() {
+                let turns = (cycles_per_sample * j as f64).fract();
+                let (s, c) = (2.0 * PI * turns).sin_cos();
+                re += x * c;
+                im -= x * s;
+            }
+            re.hypot(im) / sample_rate_hz
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::identify::likelihood::test_rng::SplitMix64;
+
+    const N_T: usize = 10_000;
+    const FS: f64 = 100.0;
+
+    fn seed_plan() -> SpectrumPlan {
+        SpectrumPlan::new(N_T, FS, (0.0, 1.5), 250).expect("seed grid is valid")
+    }
+
+    /// max_k |a_k − b_k| / max_k |b_k|
+    fn rel_err(a: &[f64], b: &[f64]) -> f64 {
+        assert_eq!(a.len(), b.len());
+        let scale = b.iter().fold(0.0_f64, |m, x| m.max(x.abs()));
+        a.iter()
+            .zip(b)
+            .fold(0.0_f64, |m, (x, y)| m.max((x - y).abs()))
+            / scale
+    }
+
+    /// Closed-form Dirichlet sum D(ν) = Σ_{j<n} e^{−i2πνj/f_s}
+    /// = e^{−iπν(n−1)/f_s}·sin(πνn/f_s)/sin(πν/f_s), = n when ν/f_s is an integer.
+    fn dirichlet(nu: f64, n: usize, fs: f64) -> Complex<f64> {
+        let x = nu / fs;
+        if (x - x.round()).abs() < 1e-15 {
+            return Complex::new(n as f64, 0.0);
+        }
+        let amp = (PI * x * n as f64).sin() / (PI * x).sin();
+        Complex::from_polar(amp, -PI * x * (n as f64 - 1.0))
+    }
+
+    /// Exact finite-sum transform of A·cos(2πf₀t + φ) sampled at t_j = j/f_s:
+    /// (A/(2f_s))·|e^{iφ}D(f − f₀) + e^{−iφ}D(f + f₀)|.
+    fn cosine_closed_form(a: f64, f0: f64, phi: f64, freqs: &[f64]) -> Vec<f64> {
+        freqs
+            .iter()
+            .map(|&f| {
+                let z = Complex::from_polar(1.0, phi) * dirichlet(f - f0, N_T, FS)
+                    + Complex::from_polar(1.0, -phi) * dirichlet(f + f0, N_T, FS);
+                a / (2.0 * FS) * z.norm()
+            })
+            .collect()
+    }
+
+    fn cosine(a: f64, f0: f64, phi: f64) -> Vec<f64> {
+        (0..N_T)
+            .map(|j| a * (2.0 * PI * f0 * j as f64 / FS + phi).cos())
+            .collect()
+    }
+
+    #[test]
+    fn seed_grid_uses_fft_of_length_16600() {
+        let plan = seed_plan();
+        assert!(plan.uses_fft());
+        assert_eq!(plan.fft_len(), Some(16_600));
+        let f = plan.frequencies();
+        assert_eq!(f.len(), 250);
+        assert_eq!(f[0], 0.0);
+        assert!((f[249] - 1.5).abs() < 1e-14);
+        assert!((f[83] - 0.5).abs() < 1e-14);
+    }
+
+    #[test]
+    fn fft_matches_direct_sum_on_random_data() {
+        let plan = seed_plan();
+        let mut rng = SplitMix64::new(0x5eed);
+        let x: Vec<f64> = (0..N_T)
+            .map(|j| {
+                let t = j as f64 / FS;
+                5.0 + (2.0 * PI * 0.31 * t).sin()
+                    + 0.3 * (0.011 * (j as f64).powi(2)).cos()
+                    + 0.5 * rng.normal()
+            })
+            .collect();
+        let fft = plan.modulus(&x).unwrap();
+        let direct = direct_modulus(&x, FS, plan.frequencies());
+        let e = rel_err(&fft, &direct);
+        assert!(e < 1e-9, "relative error {e}");
+    }
+
+    #[test]
+    fn sinusoid_on_bin_gives_half_amplitude_times_duration() {
+        // f₀ = 83·Δf = 0.5 Hz: f₀T = 50 and 2f₀T = 100 are integers, so the finite sum is exactly A·T/2
+        // at f₀ and exactly 0 at f = 0 (both Dirichlet side terms vanish).
+        let plan = seed_plan();
+        let (a, f0) = (2.5, plan.frequencies()[83]);
+        let w = plan.modulus(&cosine(a, f0, 0.0)).unwrap();
+        let t = N_T as f64 / FS;
+        assert!(((w[83] - a * t / 2.0) / (a * t / 2.0)).abs() < 1e-9, "{}", w[83]);
+        assert!(w[0] < 1e-9 * a * t, "W(0) = {}", w[0]);
+        let exact = cosine_closed_form(a, f0, 0.0, plan.frequencies());
+        let e = rel_err(&w, &exact);
+        assert!(e < 1e-9, "relative error {e}");
+    }
+
+    #[test]
+    fn off_bin_sinusoid_matches_dirichlet_closed_form() {
+        let plan = seed_plan();
+        let (a, f0, phi) = (1.7, 0.3217, 0.9);
+        let w = plan.modulus(&cosine(a, f0, phi)).unwrap();
+        let exact = cosine_closed_form(a, f0, phi, plan.frequencies());
+        let e = rel_err(&w, &exact);
+        assert!(e < 1e-9, "relative error {e}");
+    }
+
+    #[test]
+    fn constant_gives_c_times_duration_at_zero() {
+        let plan = seed_plan();
+        let c = 5.24;
+        let w = plan.modulus(&vec![c; N_T]).unwrap();
+        let t = N_T as f64 / FS;
+        assert!(((w[0] - c * t) / (c * t)).abs() < 1e-12, "{}", w[0]);
+    }
+
+    #[test]
+    fn nonzero_f_lo_on_a_bin_uses_fft() {
+        // Δf = 0.05 Hz, N = 50/0.05 = 1000, f_lo = 10 bins.
+        let plan = SpectrumPlan::new(1500, 50.0, (0.5, 2.0), 31).unwrap();
+        assert_eq!(plan.fft_len(), Some(1000));
+        let mut rng = SplitMix64::new(7);
+        let x: Vec<f64> = (0..1500).map(|_| rng.normal() + 1.0).collect();
+        let e = rel_err(
+            &plan.modulus(&x).unwrap(),
+            &direct_modulus(&x, 50.0, plan.frequencies()),
+        );
+        assert!(e < 1e-9, "relative error {e}");
+    }
+
+    #[test]
+    fn short_fft_folds_samples_exactly() {
+        // Δf = 1 Hz ⇒ N = 100 < n_t = 1000: folding modulo N.
+        let plan = SpectrumPlan::new(1000, 100.0, (0.0, 10.0), 11).unwrap();
+        assert_eq!(plan.fft_len(), Some(100));
+        let mut rng = SplitMix64::new(11);
+        let x: Vec<f64> = (0..1000).map(|_| rng.normal()).collect();
+        let e = rel_err(
+            &plan.modulus(&x).unwrap(),
+            &direct_modulus(&x, 100.0, plan.frequencies()),
+        );
+        assert!(e < 1e-9, "relative error {e}");
+    }
+
+    #[test]
+    fn non_integer_length_or_off_bin_start_falls_back_to_direct_sum() {
+        let mut rng = SplitMix64::new(3);
+        let x: Vec<f64> = (0..2000).map(|_| rng.normal()).collect();
+        // f_s/Δf = 100·249/1.4 is not an integer.
+        let p1 = SpectrumPlan::new(2000, 100.0, (0.0, 1.4), 250).unwrap();
+        // N = 100/0.01 = 10 000 is an integer, but f_lo = 0.5 bin.
+        let p2 = SpectrumPlan::new(2000, 100.0, (0.005, 0.995), 100).unwrap();
+        for p in [p1, p2] {
+            assert!(!p.uses_fft(), "{p:?}");
+            assert_eq!(
+                p.modulus(&x).unwrap(),
+                direct_modulus(&x, 100.0, p.frequencies())
+            );
+        }
+    }
+
+    #[test]
+    fn bad_input_is_an_error_not_a_panic() {
+        let plan = seed_plan();
+        assert_eq!(
+            plan.modulus(&vec![0.0; N_T - 1]),
+            Err(AnalysisError::LengthMismatch {
+                expected: N_T,
+                got: N_T - 1
+            })
+        );
+        let mut x = vec![0.0; N_T];
+        x[17] = f64::NAN;
+        assert_eq!(
+            plan.modulus(&x),
+            Err(AnalysisError::NonFinite {
+                what: "samples[17]".into()
+            })
+        );
+        assert_eq!(
+            SpectrumPlan::new(0, FS, (0.0, 1.5), 250).unwrap_err(),
+            AnalysisError::TooFewSamples { n: 0 }
+        );
+        assert!(matches!(
+            SpectrumPlan::new(N_T, 0.0, (0.0, 1.5), 250),
+            Err(AnalysisError::InvalidParameter(_))
+        ));
+        assert!(matches!(
+            SpectrumPlan::new(N_T, f64::NAN, (0.0, 1.5), 250),
+            Err(AnalysisError::InvalidParameter(_))
+        ));
+        for (band, n) in [
+            ((0.0, 1.5), 1),
+            ((1.5, 0.0), 250),
+            ((-0.1, 1.5), 250),
+            ((0.0, f64::INFINITY), 250),
+        ] {
+            assert!(
+                matches!(
+                    SpectrumPlan::new(N_T, FS, band, n),
+                    Err(AnalysisError::BadGrid(_))
+                ),
+                "{band:?} {n}"
+            );
+        }
+    }
+
+    #[test]
+    fn plan_is_send_and_sync() {
+        fn assert_send_sync<T: Send + Sync>(_: &T) {}
+        let plan = seed_plan();
+        assert_send_sync(&plan);
+        // And it really is usable from several threads at once.
+        let x: Vec<f64> = (0..N_T).map(|j| (j as f64 * 0.01).sin()).collect();
+        let reference = plan.modulus(&x).unwrap();
+        std::thread::scope(|s| {
+            let handles: Vec<_> = (0..4).map(|_| s.spawn(|| plan.modulus(&x).unwrap())).collect();
+            for h in handles {
+                assert_eq!(h.join().unwrap(), reference);
+            }
+        });
+    }
+}

@@ -1,0 +1,388 @@
+//! Implicit Newmark time integration of the reduced model (drillstring-model.md §3.6,
+//! decision D13).
+//!
+//! The reduced equations are q̈ + C_r q̇ + K_r q = p + Bᵀ f(v), v = v₀ + B q̇, with
+//! mass-normalized modes (M_r = I) and Rayleigh damping, so C_r and K_r are diagonal
+//! and the Newmark matrix S = I + γΔt C_r + βΔt² K_r is diagonal too: "factoring S
+//! once" is storing 1/S. The only nonlinear force of the axial–torsional model is the
+//! bit–rock law f(v) at the two bit DOFs v = (u̇_bit, ω_bit). Substituting the
+//! Newmark corrector gives a 2×2 equation for the bit speeds,
+//!   v = v_free + H f(v),  H = γΔt B S⁻¹ Bᵀ,
+//! which is solved by Newton's method with the analytic Jacobian of the law — the
+//! "Newton on the bit DOFs only" variant that §3.6 allows, chosen because the plain
+//! fixed point on q̈ contracts only if γΔt·∂f/∂u̇·φ_bit² < 1, which fails for the
+//! unreduced model (∂f/∂u̇ ≈ 2e7 N s/m). The step is then exactly the implicit
+//! Newmark step. When Newton fails (the bit lifting off or landing inside the step),
+//! the step is halved, up to `max_halvings` times (D13).
+//!
+//! Nothing is allocated in the step loop: every buffer lives in [`Newmark`].
+
+use super::bit_rock::BitLoad;
+
+/// The reduced linear system the integrator advances.
+#[derive(Clone, Debug)]
+pub struct ReducedSystem {
+    /// K_r = diag(ω_j²).
+    pub stiffness: Vec<f64>,
+    /// C_r = diag(α + β ω_j²).
+    pub damping: Vec<f64>,
+    /// Constant modal load p.
+    pub load: Vec<f64>,
+    /// Rows of B: the bit's axial and rotational speed per unit modal velocity.
+    pub bit: [Vec<f64>; 2],
+    /// Speeds of the bit not carried by the modes (the imposed rotation Ω).
+    pub bit_offset: [f64; 2],
+}
+
+impl ReducedSystem {
+    pub fn n(&self) -> usize {
+        self.stiffness.len()
+    }
+}
+
+/// A nonlinear law acting at the two bit DOFs.
+pub trait PointLaw {
+    fn load(&self, v: [f64; 2]) -> BitLoad;
+}
+
+/// The state of the integrator at one instant.
+#[derive(Clone, Debug)]
+pub struct State {
+    pub t: f64,
+    pub q: Vec<f64>,
+    pub qd: Vec<f64>,
+    pub qdd: Vec<f64>,
+    /// Bit speeds (u̇, ω) and the law's load there.
+    pub v_bit: [f64; 2],
+    pub bit: BitLoad,
+}
+
+/// Counts of what the solver had to do, recorded with each realization.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SolverStats {
+    /// Full steps of size Δt.
+    pub n_steps: u64,
+    /// Sub-steps taken because a step was halved.
+    pub n_halvings: u64,
+    /// Newton iterations of the bit solve, summed over all (sub)steps.
+    pub newton_iterations: u64,
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum StepError {
+    #[error(
+        "the implicit bit solve did not converge at t = {t:.6} s even after halving the step {halvings} times"
+    )]
+    NoConvergence { t: f64, halvings: u32 },
+    #[error("the state became non-finite at t = {t:.6} s")]
+    NonFinite { t: f64 },
+}
+
+/// Precomputed operators for one step size h = Δt/2^level.
+#[derive(Clone, Debug)]
+struct Level {
+    h: f64,
+    s_inv: Vec<f64>,
+    /// H = γh B S⁻¹ Bᵀ.
+    h_bit: [[f64; 2]; 2],
+}
+
+/// The Newmark integrator with its work buffers.
+pub struct Newmark<'a> {
+    sys: &'a ReducedSystem,
+    beta: f64,
+    gamma: f64,
+    levels: Vec<Level>,
+    qp: Vec<f64>,
+    qdp: Vec<f64>,
+    a_free: Vec<f64>,
+    stats: SolverStats,
+}
+
+const NEWTON_MAX_ITER: u32 = 40;
+const NEWTON_REL_TOL: f64 = 1e-12;
+
+impl<'a> Newmark<'a> {
+    pub fn new(sys: &'a ReducedSystem, dt: f64, beta: f64, gamma: f64, max_halvings: u32) -> Self {
+        let levels = (0..=max_halvings)
+            .map(|l| {
+                let h = dt / f64::from(1u32 << l);
+                let s_inv: Vec<f64> = sys
+                    .stiffness
+                    .iter()
+                    .zip(&sys.damping)
+                    .map(|(k, c)| 1.0 / (1.0 + gamma * h * c + beta * h * h * k))
+                    .collect();
+                let mut h_bit = [[0.0; 2]; 2];
+                for (a, row) in h_bit.iter_mut().enumerate() {
+                    for (b, entry) in row.iter_mut().enumerate() {
+                        *entry = gamma
+                            * h
+                            * (0..sys.n())
+                                .map(|j| sys.bit[a][j] * s_inv[j] * sys.bit[b][j])
+                                .sum::<f64>();
+                    }
+                }
+                Level { h, s_inv, h_bit }
+            })
+            .collect();
+        let n = sys.n();
+        Newmark {
+            sys,
+            beta,
+            gamma,
+            levels,
+            qp: vec![0.0; n],
+            qdp: vec![0.0; n],
+            a_free: vec![0.0; n],
+            stats: SolverStats::default(),
+        }
+    }
+
+    pub fn stats(&self) -> SolverStats {
+        self.stats
+    }
+
+    /// The consistent initial state: q̈(0) from the equations of motion at (q₀, q̇₀).
+    pub fn initial_state(&self, q: Vec<f64>, qd: Vec<f64>, law: &impl PointLaw) -> State {
+        let sys = self.sys;
+        let v_bit = bit_speeds(sys, &qd);
+        let bit = law.load(v_bit);
+        let qdd = (0..sys.n())
+            .map(|j| {
+                sys.load[j] - sys.damping[j] * qd[j] - sys.stiffness[j] * q[j]
+                    + sys.bit[0][j] * bit.f_x
+                    + sys.bit[1][j] * bit.t_x
+            })
+            .collect();
+        State {
+            t: 0.0,
+            q,
+            qd,
+            qdd,
+            v_bit,
+            bit,
+        }
+    }
+
+    /// Advance `state` by one step Δt (halving it if needed).
+    pub fn step(&mut self, state: &mut State, law: &impl PointLaw) -> Result<(), StepError> {
+        let t0 = state.t;
+        self.advance(state, law, 0)?;
+        self.stats.n_steps += 1;
+        state.t = t0 + self.levels[0].h;
+        Ok(())
+    }
+
+    fn advance(&mut self, state: &mut State, law: &impl PointLaw, level: usize) -> Result<(), StepError> {
+        if self.try_step(state, law, level) {
+            return Ok(());
+        }
+        if level + 1 >= self.levels.len() {
+            return Err(StepError::NoConvergence {
+                t: state.t,
+                halvings: level as u32,
+            });
+        }
+        let h = self.levels[level + 1].h;
+        for _ in 0..2 {
+            self.advance(state, law, level + 1)?;
+            state.t += h;
+            self.stats.n_halvings += 1;
+        }
+        state.t -= 2.0 * h;
+        Ok(())
+    }
+
+    /// One Newmark step of size h = levels[level].h; false (state untouched) when the
+    /// bit solve does not converge.
+    fn try_step(&mut self, state: &mut State, law: &impl PointLaw, level: usize) -> bool {
+        let sys = self.sys;
+        let lv = &self.levels[level];
+        let (h, beta, gamma) = (lv.h, self.beta, self.gamma);
+        let c1 = h * h * (0.5 - beta);
+        let c2 = h * (1.0 - gamma);
+        let mut v_free = sys.bit_offset;
+        for j in 0..sys.n() {
+            let qp = state.q[j] + h * state.qd[j] + c1 * state.qdd[j];
+            let qdp = state.qd[j] + c2 * state.qdd[j];
+            let r = sys.load[j] - sys.damping[j] * qdp - sys.stiffness[j] * qp;
+            let a = r * lv.s_inv[j];
+            let vel = qdp + gamma * h * a;
+            v_free[0] += sys.bit[0][j] * vel;
+            v_free[1] += sys.bit[1][j] * vel;
+            self.qp[j] = qp;
+            self.qdp[j] = qdp;
+            self.a_free[j] = a;
+        }
+        let Some((v, bit, iters)) = solve_bit(law, v_free, lv.h_bit, state.v_bit) else {
+            return false;
+        };
+        if !(v[0].is_finite() && v[1].is_finite()) {
+            return false;
+        }
+        self.stats.newton_iterations += u64::from(iters);
+        let bh2 = beta * h * h;
+        let gh = gamma * h;
+        for j in 0..sys.n() {
+            let a = self.a_free[j] + lv.s_inv[j] * (sys.bit[0][j] * bit.f_x + sys.bit[1][j] * bit.t_x);
+            state.qdd[j] = a;
+            state.q[j] = self.qp[j] + bh2 * a;
+            state.qd[j] = self.qdp[j] + gh * a;
+        }
+        state.v_bit = v;
+        state.bit = bit;
+        true
+    }
+}
+
+/// The bit speeds v = v₀ + B q̇.
+pub fn bit_speeds(sys: &ReducedSystem, qd: &[f64]) -> [f64; 2] {
+    let mut v = sys.bit_offset;
+    for (j, qdj) in qd.iter().enumerate() {
+        v[0] += sys.bit[0][j] * qdj;
+        v[1] += sys.bit[1][j] * qdj;
+    }
+    v
+}
+
+/// Solve v = v_free + H f(v) by Newton from `start`; if Newton fails, accept the
+/// off-bottom solution v = v_free when the law is indeed off bottom there.
+fn solve_bit(
+    law: &impl PointLaw,
+    v_free: [f64; 2],
+    hm: [[f64; 2]; 2],
+    start: [f64; 2],
+) -> Option<([f64; 2], BitLoad, u32)> {
+    let mut v = if start[0].is_finite() && start[1].is_finite() { start } else { v_free };
+    for it in 1..=NEWTON_MAX_ITER {
+        let b = law.load(v);
+        let f = [b.f_x, b.t_x];
+        let g = [
+            v[0] - v_free[0] - (hm[0][0] * f[0] + hm[0][1] * f[1]),
+            v[1] - v_free[1] - (hm[1][0] * f[0] + hm[1][1] * f[1]),
+        ];
+        // J = I − H ∂f/∂v.
+        let jf = b.jacobian;
+        let j00 = 1.0 - (hm[0][0] * jf[0][0] + hm[0][1] * jf[1][0]);
+        let j01 = -(hm[0][0] * jf[0][1] + hm[0][1] * jf[1][1]);
+        let j10 = -(hm[1][0] * jf[0][0] + hm[1][1] * jf[1][0]);
+        let j11 = 1.0 - (hm[1][0] * jf[0][1] + hm[1][1] * jf[1][1]);
+        let det = j00 * j11 - j01 * j10;
+        if det == 0.0 || !det.is_finite() {
+            break;
+        }
+        let dv = [(j11 * g[0] - j01 * g[1]) / det, (-j10 * g[0] + j00 * g[1]) / det];
+        v = [v[0] - dv[0], v[1] - dv[1]];
+        let small = |k: usize| dv[k].abs() <= NEWTON_REL_TOL * (v[k].abs() + v_free[k].abs()) + 1e-300;
+        if small(0) && small(1) {
+            let b = law.load(v);
+            // A converged point on the wrong side of the contact switch is no solution.
+            let f = [b.f_x, b.t_x];
+            let res = [
+                v[0] - v_free[0] - (hm[0][0] * f[0] + hm[0][1] * f[1]),
+                v[1] - v_free[1] - (hm[1][0] * f[0] + hm[1][1] * f[1]),
+            ];
+            let ok = |k: usize| res[k].abs() <= 1e-9 * (v[k].abs() + v_free[k].abs()) + 1e-15;
+            if ok(0) && ok(1) {
+                return Some((v, b, it));
+            }
+            break;
+        }
+    }
+    let b = law.load(v_free);
+    if !b.on_bottom {
+        return Some((v_free, b, NEWTON_MAX_ITER));
+    }
+    None
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A law that is linear viscous: f = −c v (a dashpot at the bit).
+    struct Dashpot(f64);
+    impl PointLaw for Dashpot {
+        fn load(&self, v: [f64; 2]) -> BitLoad {
+            BitLoad {
+                f_x: -self.0 * v[0],
+                t_x: 0.0,
+                jacobian: [[-self.0, 0.0], [0.0, 0.0]],
+                on_bottom: true,
+            }
+        }
+    }
+
+    fn oscillator(omega: f64, zeta: f64, bit: f64) -> ReducedSystem {
+        ReducedSystem {
+            stiffness: vec![omega * omega],
+            damping: vec![2.0 * zeta * omega],
+            load: vec![0.0],
+            bit: [vec![bit], vec![0.0]],
+            bit_offset: [0.0, 0.0],
+        }
+    }
+
+    /// An undamped oscillator: Newmark's average acceleration keeps the energy exactly
+    /// and its phase error is the known (ωΔt)²/12 per radian.
+    #[test]
+    fn undamped_oscillator_conserves_energy_and_has_known_phase_error() {
+        let w = 2.0 * std::f64::consts::PI;
+        let sys = oscillator(w, 0.0, 0.0);
+        let dt = 1e-3;
+        let mut nm = Newmark::new(&sys, dt, 0.25, 0.5, 0);
+        let law = Dashpot(0.0);
+        let mut s = nm.initial_state(vec![1.0], vec![0.0], &law);
+        let n = 10_000; // 10 periods
+        for _ in 0..n {
+            nm.step(&mut s, &law).unwrap();
+        }
+        let e = 0.5 * s.qd[0] * s.qd[0] + 0.5 * w * w * s.q[0] * s.q[0];
+        assert!((e - 0.5 * w * w).abs() < 1e-9 * w * w, "energy {e}");
+        // Numerical frequency: tan(ω̃Δt/2) = ωΔt/2.
+        let wt = 2.0 * (w * dt / 2.0).atan() / dt;
+        let exact = (wt * s.t).cos();
+        assert!((s.q[0] - exact).abs() < 1e-6, "{} vs {exact}", s.q[0]);
+    }
+
+    /// A dashpot at the bit, solved implicitly, matches the same oscillator with the
+    /// dashpot's damping put into C_r: the implicit bit solve is exact.
+    #[test]
+    fn implicit_bit_force_equals_linear_damping() {
+        let w = 3.0;
+        let c = 0.8;
+        let with_bit = oscillator(w, 0.0, 1.0);
+        let linear = oscillator(w, c / (2.0 * w), 0.0);
+        let mut a = Newmark::new(&with_bit, 1e-2, 0.25, 0.5, 0);
+        let mut b = Newmark::new(&linear, 1e-2, 0.25, 0.5, 0);
+        let (la, lb) = (Dashpot(c), Dashpot(0.0));
+        let mut sa = a.initial_state(vec![1.0], vec![0.5], &la);
+        let mut sb = b.initial_state(vec![1.0], vec![0.5], &lb);
+        for _ in 0..1000 {
+            a.step(&mut sa, &la).unwrap();
+            b.step(&mut sb, &lb).unwrap();
+        }
+        assert!((sa.q[0] - sb.q[0]).abs() < 1e-12, "{} vs {}", sa.q[0], sb.q[0]);
+        // And it is damped like the exact solution e^{−ζωt} to the discretization error.
+        let zeta = c / (2.0 * w);
+        let env = (1.0f64 + (0.5 / w).powi(2)).sqrt() * (-zeta * w * sa.t).exp();
+        assert!(sa.q[0].abs() <= env * 1.01);
+    }
+
+    /// A law that never converges forces halving, which is counted, then an error.
+    #[test]
+    fn halving_is_counted_and_bounded() {
+        struct Nan;
+        impl PointLaw for Nan {
+            fn load(&self, _v: [f64; 2]) -> BitLoad {
+                BitLoad { f_x: f64::NAN, t_x: 0.0, jacobian: [[0.0; 2]; 2], on_bottom: true }
+            }
+        }
+        let sys = oscillator(1.0, 0.0, 1.0);
+        let mut nm = Newmark::new(&sys, 1e-2, 0.25, 0.5, 2);
+        let mut s = nm.initial_state(vec![0.0], vec![0.0], &Dashpot(0.0));
+        let e = nm.step(&mut s, &Nan).unwrap_err();
+        assert!(matches!(e, StepError::NoConvergence { halvings: 2, .. }), "{e}");
+    }
+}

@@ -1,0 +1,336 @@
+//! Named model parameters: every number of the drill-string model has a name, a unit,
+//! a default and a one-line meaning, so that a job can override any of them by name
+//! (`--param f_c=90000`, `"params": {"f_c": 90000}`) and a realization can record the
+//! values it actually used (drillstring-model.md §1 and decisions D1–D15).
+//!
+//! The table is written once, in the `parameters!` invocation below; the struct, the
+//! lookup by name and the documentation table are generated from it so they cannot
+//! drift apart.
+
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// What the user may give for one parameter: a number, or the word `all` for a
+/// count of modes (meaning: keep every mode of that family, i.e. no reduction).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum ParamValue {
+    Number(f64),
+    Word(String),
+}
+
+/// Errors of parameter handling; each names the parameter at fault.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ParamError {
+    #[error("unknown model parameter '{0}' (see `worker params` or ARCHITECTURE.md for the list)")]
+    Unknown(String),
+    #[error("model parameter '{name}': {reason}")]
+    Invalid { name: String, reason: String },
+    #[error("unknown preset '{0}' (known: axial-torsional, seed)")]
+    UnknownPreset(String),
+    #[error("preset '{0}' is not available yet: the full 3-D model is issue 4")]
+    PresetNotYetAvailable(String),
+}
+
+/// One row of the parameter table.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct ParamInfo {
+    pub name: &'static str,
+    pub unit: &'static str,
+    pub default: f64,
+    pub meaning: &'static str,
+}
+
+/// Value meaning "every mode of the family" for the mode-count parameters.
+pub const ALL_MODES: f64 = -1.0;
+
+macro_rules! parameters {
+    ($( $name:ident [$unit:literal] = $default:expr ; $meaning:literal )*) => {
+        /// The resolved parameters of one model. Serialized as a flat name → value map.
+        #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+        #[serde(deny_unknown_fields)]
+        pub struct ModelParams { $( #[doc = $meaning] #[doc = concat!("Unit: ", $unit)] pub $name: f64, )* }
+
+        impl Default for ModelParams {
+            fn default() -> Self { Self { $( $name: $default, )* } }
+        }
+
+        impl ModelParams {
+            /// The table of every parameter: name, unit, default, meaning.
+            pub const TABLE: &'static [ParamInfo] = &[
+                $( ParamInfo { name: stringify!($name), unit: $unit, default: $default, meaning: $meaning }, )*
+            ];
+
+            /// The value of a parameter by name.
+            pub fn get(&self, name: &str) -> Option<f64> {
+                match name { $( stringify!($name) => Some(self.$name), )* _ => None }
+            }
+
+            fn slot(&mut self, name: &str) -> Option<&mut f64> {
+                match name { $( stringify!($name) => Some(&mut self.$name), )* _ => None }
+            }
+        }
+    };
+}
+
+parameters! {
+    l_dp [ "m" ] = 1400.0; "length of the drill pipe"
+    l_dc [ "m" ] = 200.0; "length of the drill collar (bottom-hole assembly)"
+    d_o_dp [ "m" ] = 0.127; "outside diameter of the drill pipe"
+    d_i_dp [ "m" ] = 0.095; "inside diameter of the drill pipe"
+    d_o_dc [ "m" ] = 0.2286; "outside diameter of the drill collar"
+    d_i_dc [ "m" ] = 0.0762; "inside diameter of the drill collar"
+    d_ch [ "m" ] = 0.3; "diameter of the borehole"
+    element_length [ "m" ] = 10.0; "finite-element length (D5)"
+    young [ "Pa" ] = 210e9; "elasticity modulus E"
+    rho [ "kg/m^3" ] = 7850.0; "density of steel"
+    poisson [ "1" ] = 0.29; "Poisson coefficient (G = E/(2(1+nu)))"
+    k_s [ "1" ] = 6.0 / 7.0; "shear correction factor (not applied to torsion, D3)"
+    gravity [ "m/s^2" ] = 9.81; "gravity acceleration"
+    f_c [ "N" ] = 100e3; "initial (static) reaction of the rock on the bit, the mean weight on bit (D1)"
+    omega [ "rad/s" ] = 5.24; "imposed rotational speed at the top"
+    v0_axial [ "m/s" ] = 4.2e-3; "initial axial velocity of every node"
+    a1 [ "m/s" ] = 3.429e-3; "bit-rock constant a1"
+    a2 [ "m/(N s)" ] = 5.672e-8; "bit-rock constant a2"
+    a3 [ "m/rad" ] = 1.374e-4; "bit-rock constant a3"
+    a4 [ "N rad" ] = 9.537e6; "bit-rock constant a4"
+    a5 [ "N m" ] = 1.475e3; "bit-rock constant a5"
+    e_reg [ "rad/s" ] = 2.0; "regularization speed e of Z(w) = w/sqrt(w^2 + e^2)"
+    alpha_damping [ "1/s" ] = 0.01; "Rayleigh mass coefficient alpha of C = alpha M + beta K"
+    beta_damping [ "s" ] = 3e-4; "Rayleigh stiffness coefficient beta of C = alpha M + beta K"
+    n_axial_modes [ "1" ] = 3.0; "flexible free-free axial modes kept besides the rigid one (-1 or \"all\": no reduction)"
+    n_torsional_modes [ "1" ] = 4.0; "fixed-free torsional modes kept (-1 or \"all\": no reduction)"
+    dt [ "s" ] = 5e-5; "Newmark time step"
+    t_end [ "s" ] = 250.0; "simulated time (from 0)"
+    newmark_beta [ "1" ] = 0.25; "Newmark beta (average acceleration, D13)"
+    newmark_gamma [ "1" ] = 0.5; "Newmark gamma (D13)"
+    max_halvings [ "1" ] = 10.0; "how many times a step may be halved when its implicit solve fails (D13)"
+    x_observe [ "m" ] = 700.0; "depth at which the axial speed is observed (seed figure 1b)"
+}
+
+/// The model families a preset switches on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Preset {
+    /// The axial–torsional bar model of drillstring-model.md §11.
+    AxialTorsional,
+    /// The full model of the seed (issue 4).
+    Seed,
+}
+
+impl Preset {
+    pub fn parse(name: &str) -> Result<Self, ParamError> {
+        match name {
+            "axial-torsional" => Ok(Preset::AxialTorsional),
+            "seed" => Ok(Preset::Seed),
+            other => Err(ParamError::UnknownPreset(other.to_string())),
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Preset::AxialTorsional => "axial-torsional",
+            Preset::Seed => "seed",
+        }
+    }
+}
+
+impl ModelParams {
+    /// The parameters of a preset with the user's overrides applied, checked.
+    pub fn for_preset(
+        preset: Preset,
+        overrides: &BTreeMap<String, ParamValue>,
+    ) -> Result<Self, ParamError> {
+        if preset == Preset::Seed {
+            return Err(ParamError::PresetNotYetAvailable("seed".into()));
+        }
+        let mut p = ModelParams::default();
+        for (name, value) in overrides {
+            p.set(name, value)?;
+        }
+        p.validate()?;
+        Ok(p)
+    }
+
+    /// Set one parameter from a user value.
+    pub fn set(&mut self, name: &str, value: &ParamValue) -> Result<(), ParamError> {
+        let is_count = name.starts_with("n_") && name.ends_with("_modes");
+        let v = match value {
+            ParamValue::Number(v) => *v,
+            ParamValue::Word(w) if is_count && w == "all" => ALL_MODES,
+            ParamValue::Word(w) => {
+                return Err(ParamError::Invalid {
+                    name: name.into(),
+                    reason: format!("expected a number, got '{w}'"),
+                });
+            }
+        };
+        let slot = self
+            .slot(name)
+            .ok_or_else(|| ParamError::Unknown(name.into()))?;
+        *slot = v;
+        Ok(())
+    }
+
+    /// Parse `KEY=VALUE` as given on the command line.
+    pub fn parse_assignment(text: &str) -> Result<(String, ParamValue), ParamError> {
+        let (k, v) = text.split_once('=').ok_or_else(|| ParamError::Invalid {
+            name: text.into(),
+            reason: "expected KEY=VALUE".into(),
+        })?;
+        let k = k.trim().to_string();
+        let v = v.trim();
+        let value = match v.parse::<f64>() {
+            Ok(x) => ParamValue::Number(x),
+            Err(_) => ParamValue::Word(v.to_string()),
+        };
+        Ok((k, value))
+    }
+
+    /// Physical and numerical admissibility of every parameter.
+    pub fn validate(&self) -> Result<(), ParamError> {
+        let bad = |name: &str, reason: &str| {
+            Err(ParamError::Invalid {
+                name: name.into(),
+                reason: reason.into(),
+            })
+        };
+        for info in Self::TABLE {
+            let v = self.get(info.name).unwrap_or(f64::NAN);
+            if !v.is_finite() {
+                return bad(info.name, "must be a finite number");
+            }
+        }
+        let positive = [
+            "l_dp",
+            "l_dc",
+            "d_o_dp",
+            "d_o_dc",
+            "d_ch",
+            "element_length",
+            "young",
+            "rho",
+            "k_s",
+            "omega",
+            "a1",
+            "a2",
+            "a3",
+            "a4",
+            "a5",
+            "e_reg",
+            "dt",
+            "t_end",
+            "newmark_gamma",
+            "newmark_beta",
+        ];
+        for name in positive {
+            if self.get(name).unwrap_or(0.0) <= 0.0 {
+                return bad(name, "must be > 0");
+            }
+        }
+        for name in ["f_c", "gravity", "alpha_damping", "beta_damping", "d_i_dp", "d_i_dc"] {
+            if self.get(name).unwrap_or(-1.0) < 0.0 {
+                return bad(name, "must be >= 0");
+            }
+        }
+        if self.d_i_dp >= self.d_o_dp {
+            return bad("d_i_dp", "must be smaller than d_o_dp");
+        }
+        if self.d_i_dc >= self.d_o_dc {
+            return bad("d_i_dc", "must be smaller than d_o_dc");
+        }
+        if self.d_o_dc >= self.d_ch || self.d_o_dp >= self.d_ch {
+            return bad("d_ch", "the borehole must be wider than the string");
+        }
+        if !(-1.0 < self.poisson && self.poisson < 0.5) {
+            return bad("poisson", "must lie in (-1, 0.5)");
+        }
+        for (name, len) in [("l_dp", self.l_dp), ("l_dc", self.l_dc)] {
+            let n = len / self.element_length;
+            if (n - n.round()).abs() > 1e-9 * n.max(1.0) || n.round() < 1.0 {
+                return bad(name, "must be a whole number (>= 1) of element_length");
+            }
+        }
+        for name in ["n_axial_modes", "n_torsional_modes"] {
+            let v = self.get(name).unwrap_or(0.0);
+            if v != ALL_MODES && (v < 1.0 || v.fract() != 0.0) {
+                return bad(name, "must be a whole number >= 1, or \"all\"");
+            }
+        }
+        if self.max_halvings < 0.0 || self.max_halvings > 30.0 || self.max_halvings.fract() != 0.0 {
+            return bad("max_halvings", "must be a whole number in 0..=30");
+        }
+        if self.newmark_gamma < 0.5 || self.newmark_beta < 0.25 * (0.5 + self.newmark_gamma).powi(2) - 1e-12 {
+            return bad(
+                "newmark_beta",
+                "Newmark is unconditionally stable only for gamma >= 1/2 and beta >= (gamma + 1/2)^2/4",
+            );
+        }
+        if self.dt > 0.1 || self.dt * 1e9 < self.t_end {
+            return bad("dt", "must lie in (t_end/1e9, 0.1] s");
+        }
+        if !(0.0..=self.l_dp + self.l_dc).contains(&self.x_observe) {
+            return bad("x_observe", "must lie on the string, in [0, l_dp + l_dc]");
+        }
+        Ok(())
+    }
+
+    /// Rigidity modulus G = E / (2(1 + ν)).
+    pub fn shear_modulus(&self) -> f64 {
+        self.young / (2.0 * (1.0 + self.poisson))
+    }
+
+    /// Total length of the string.
+    pub fn length(&self) -> f64 {
+        self.l_dp + self.l_dc
+    }
+
+    /// The parameters as a name → value map (what a result records).
+    pub fn to_map(&self) -> BTreeMap<String, f64> {
+        Self::TABLE
+            .iter()
+            .map(|i| (i.name.to_string(), self.get(i.name).unwrap_or(f64::NAN)))
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_valid_and_overrides_apply() {
+        let mut o = BTreeMap::new();
+        o.insert("f_c".to_string(), ParamValue::Number(90e3));
+        o.insert("n_torsional_modes".to_string(), ParamValue::Word("all".into()));
+        let p = ModelParams::for_preset(Preset::AxialTorsional, &o).unwrap();
+        assert_eq!(p.f_c, 90e3);
+        assert_eq!(p.n_torsional_modes, ALL_MODES);
+    }
+
+    #[test]
+    fn unknown_and_bad_parameters_are_named() {
+        let mut o = BTreeMap::new();
+        o.insert("f_cc".to_string(), ParamValue::Number(1.0));
+        let e = ModelParams::for_preset(Preset::AxialTorsional, &o).unwrap_err();
+        assert!(e.to_string().contains("f_cc"), "{e}");
+        let mut o = BTreeMap::new();
+        o.insert("dt".to_string(), ParamValue::Number(-1.0));
+        let e = ModelParams::for_preset(Preset::AxialTorsional, &o).unwrap_err();
+        assert!(e.to_string().contains("dt"), "{e}");
+        let mut o = BTreeMap::new();
+        o.insert("f_c".to_string(), ParamValue::Word("all".into()));
+        let e = ModelParams::for_preset(Preset::AxialTorsional, &o).unwrap_err();
+        assert!(e.to_string().contains("f_c"), "{e}");
+        assert!(Preset::parse("nope").unwrap_err().to_string().contains("nope"));
+    }
+
+    #[test]
+    fn every_parameter_has_a_unit_and_meaning() {
+        for i in ModelParams::TABLE {
+            assert!(!i.unit.is_empty() && !i.meaning.is_empty(), "{}", i.name);
+        }
+        let p = ModelParams::default();
+        assert_eq!(p.to_map().len(), ModelParams::TABLE.len());
+    }
+}

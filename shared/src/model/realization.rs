@@ -1,0 +1,187 @@
+//! One realization: draw G_b for (δ, i), integrate the model over 0 … t_f with that
+//! G_b fixed, and observe the window (identification.md §1, steps 1–3 and 5).
+//!
+//! Samples are taken exactly at step ends (the sample interval and the window start
+//! must be whole numbers of Δt), so no interpolation enters the observation and a
+//! halved step cannot move a sample.
+
+use serde::{Deserialize, Serialize};
+
+use super::Model;
+use super::bit_rock::{GMatrix, TuckerWang};
+use super::newmark::{Newmark, PointLaw, SolverStats, StepError};
+use crate::random::sg_plus::{Dispersion, Germs};
+use crate::random::streams::{Domain, stream};
+
+/// The observation window [t_start, t_end) sampled at n_t instants t_k = t_start + kΔs.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Window {
+    pub t_start: f64,
+    pub t_end: f64,
+    pub n_t: usize,
+}
+
+impl Default for Window {
+    /// The seed's window (D14): [150, 250] s, 10 000 samples (100 Hz).
+    fn default() -> Self {
+        Window {
+            t_start: 150.0,
+            t_end: 250.0,
+            n_t: 10_000,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SimulationError {
+    #[error("window: {0}")]
+    Window(String),
+    #[error(transparent)]
+    Step(#[from] StepError),
+}
+
+impl Window {
+    pub fn sample_interval(&self) -> f64 {
+        (self.t_end - self.t_start) / self.n_t as f64
+    }
+
+    pub fn sample_rate(&self) -> f64 {
+        1.0 / self.sample_interval()
+    }
+
+    /// Check the window against the model's simulated time and step; returns the step
+    /// index of the first sample and the stride in steps.
+    pub fn steps(&self, t_sim: f64, dt: f64) -> Result<(u64, u64), SimulationError> {
+        let bad = |m: String| Err(SimulationError::Window(m));
+        if !(self.t_start.is_finite() && self.t_end.is_finite()) || self.t_start < 0.0 {
+            return bad(format!("t_window [{}, {}] must be finite and start at t >= 0", self.t_start, self.t_end));
+        }
+        if self.t_end <= self.t_start {
+            return bad(format!("t_window [{}, {}] must end after it starts", self.t_start, self.t_end));
+        }
+        if self.t_end > t_sim * (1.0 + 1e-12) {
+            return bad(format!(
+                "t_window ends at {} s, past the simulated time t_end = {} s",
+                self.t_end, t_sim
+            ));
+        }
+        if self.n_t < 16 {
+            return bad(format!("n_t = {} is too few samples (need >= 16)", self.n_t));
+        }
+        let whole = |x: f64| (x - x.round()).abs() <= 1e-6 * x.abs().max(1.0);
+        let first = self.t_start / dt;
+        let stride = self.sample_interval() / dt;
+        if !whole(first) || !whole(stride) || stride.round() < 1.0 {
+            return bad(format!(
+                "the window start ({} s) and the sample interval ({} s) must be whole multiples of dt = {} s",
+                self.t_start,
+                self.sample_interval(),
+                dt
+            ));
+        }
+        Ok((first.round() as u64, stride.round() as u64))
+    }
+}
+
+/// The time series of the window (what the seed's figures 1, 2 and 4 need).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Record {
+    pub time: Vec<f64>,
+    /// ω_bit(t), rad/s — the observation of the identification.
+    pub omega_bit: Vec<f64>,
+    /// Total rotation of the bit θ_bit = Ωt + twist, rad.
+    pub theta_bit: Vec<f64>,
+    /// Axial displacement of the bit from the prestressed position, m.
+    pub bit_displacement: Vec<f64>,
+    /// Axial speed of the bit, m/s.
+    pub bit_speed: Vec<f64>,
+    /// Axial speed at x_observe (700 m by default), m/s.
+    pub speed_at_observe: Vec<f64>,
+    /// Weight on bit, N (−f_x).
+    pub wob: Vec<f64>,
+    /// Torque on bit, N m (−t_x).
+    pub tob: Vec<f64>,
+    /// Rate of penetration, m/s: the bit's axial speed while it is on bottom, else 0.
+    pub rop: Vec<f64>,
+}
+
+/// The outcome of one simulated history.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Simulation {
+    pub g: GMatrix,
+    pub record: Record,
+    /// conv_i = ∫ ‖U‖² dt over the window (rectangle rule on the samples), with U the
+    /// response around the prestressed state: u_d and the twist θ − Ωt.
+    pub conv: f64,
+    pub stats: SolverStats,
+}
+
+/// The deterministic or random bit law of one realization.
+struct RealizationLaw {
+    law: TuckerWang,
+    g: GMatrix,
+}
+
+impl PointLaw for RealizationLaw {
+    fn load(&self, v: [f64; 2]) -> super::bit_rock::BitLoad {
+        self.law.load(&self.g, v[0], v[1])
+    }
+}
+
+/// G_b of realization `index`: the identity for the deterministic model, else the SG+
+/// draw from the stream (domain, seed, index).
+pub fn realization_matrix(delta: Option<Dispersion>, domain: Domain, seed: u64, index: u64) -> GMatrix {
+    match delta {
+        None => GMatrix::IDENTITY,
+        Some(d) => Germs::draw(&mut stream(domain, seed, index)).matrix(d),
+    }
+}
+
+impl Model {
+    /// Integrate 0 … window.t_end with the bit law of matrix `g`, observing the window.
+    pub fn simulate(&self, g: GMatrix, window: &Window) -> Result<Simulation, SimulationError> {
+        let p = &self.params;
+        let (first, stride) = window.steps(p.t_end, p.dt)?;
+        let last = first + stride * (window.n_t as u64 - 1);
+        let law = RealizationLaw { law: self.law, g };
+        let mut nm = Newmark::new(&self.system, p.dt, p.newmark_beta, p.newmark_gamma, p.max_halvings as u32);
+        let n = self.n_modes();
+        let mut state = nm.initial_state(vec![0.0; n], self.initial_velocity.clone(), &law);
+        let mut rec = Record::default();
+        let mut norm2 = Vec::with_capacity(window.n_t);
+        let mut next = first;
+        let sys = &self.system;
+        let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
+        for step in 0..=last {
+            if step > 0 {
+                nm.step(&mut state, &law)?;
+            }
+            if step == next {
+                let t = step as f64 * p.dt;
+                let b = state.bit;
+                rec.time.push(t);
+                rec.omega_bit.push(state.v_bit[1]);
+                rec.theta_bit.push(p.omega * t + dot(&sys.bit[1], &state.q));
+                rec.bit_displacement.push(dot(&sys.bit[0], &state.q));
+                rec.bit_speed.push(state.v_bit[0]);
+                rec.speed_at_observe.push(dot(&self.observe_row, &state.qd));
+                rec.wob.push(-b.f_x);
+                rec.tob.push(-b.t_x);
+                rec.rop.push(if b.on_bottom { state.v_bit[0] } else { 0.0 });
+                let q = nalgebra::DVectorView::from_slice(&state.q, n);
+                norm2.push(q.dot(&(&self.gram * q)));
+                next += stride;
+            }
+        }
+        if rec.omega_bit.iter().any(|w| !w.is_finite()) {
+            return Err(StepError::NonFinite { t: window.t_end }.into());
+        }
+        let conv = norm2.iter().sum::<f64>() * window.sample_interval();
+        Ok(Simulation {
+            g,
+            record: rec,
+            conv,
+            stats: nm.stats(),
+        })
+    }
+}

@@ -1,0 +1,167 @@
+//! `worker simulate` and `worker modes` (api.md "Processes"): the model on this
+//! machine, no coordinator. Both go through the same `shared` code as a job.
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Parser, Subcommand};
+use std::collections::BTreeMap;
+use std::time::Instant;
+
+use shared::identify::spectrum::SpectrumPlan;
+use shared::model::Model;
+use shared::model::params::{ModelParams, Preset};
+use shared::model::realization::{Window, realization_matrix};
+use shared::random::sg_plus::Dispersion;
+use shared::random::streams::Domain;
+
+use crate::runner::RunArgs;
+
+#[derive(Parser, Debug)]
+#[command(name = "worker", version, about = "drillid worker: simulate drill-string realizations", args_conflicts_with_subcommands = true)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Option<Command>,
+    #[command(flatten)]
+    pub run: RunArgs,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Simulate one realization and print a one-line JSON summary of the window.
+    Simulate(SimulateArgs),
+    /// Print the natural frequencies (Hz) of the reduced basis by family, as JSON.
+    Modes(ModesArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct ModelArgs {
+    /// Model preset: axial-torsional or seed.
+    #[arg(long)]
+    pub preset: String,
+    /// Override one model parameter, e.g. --param f_c=90000 (repeatable).
+    #[arg(long = "param", value_name = "KEY=VALUE")]
+    pub params: Vec<String>,
+}
+
+#[derive(Args, Debug)]
+pub struct SimulateArgs {
+    #[command(flatten)]
+    pub model: ModelArgs,
+    /// Dispersion δ of the random bit–rock law; 0 is the deterministic model.
+    #[arg(long, allow_negative_numbers = true)]
+    pub delta: f64,
+    /// Seed of the realization streams (a job's sampling.seed).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Realization index i.
+    #[arg(long, default_value_t = 0)]
+    pub realization: u64,
+    /// Observation window T_I,T_F in seconds (sampled at 100 Hz).
+    #[arg(long, value_name = "T_I,T_F", default_value = "150,250")]
+    pub window: String,
+    /// Write the time series and the spectrum as JSON to this file.
+    #[arg(long)]
+    pub out: Option<std::path::PathBuf>,
+}
+
+#[derive(Args, Debug)]
+pub struct ModesArgs {
+    #[command(flatten)]
+    pub model: ModelArgs,
+}
+
+/// The sample rate of `worker simulate`'s window (the seed's 100 Hz).
+const SAMPLE_RATE_HZ: f64 = 100.0;
+
+fn build_model(args: &ModelArgs) -> Result<Model> {
+    let preset = Preset::parse(&args.preset)?;
+    let mut overrides = BTreeMap::new();
+    for text in &args.params {
+        let (k, v) = ModelParams::parse_assignment(text)?;
+        overrides.insert(k, v);
+    }
+    let params = ModelParams::for_preset(preset, &overrides)?;
+    Ok(Model::new(preset, params)?)
+}
+
+fn parse_window(text: &str) -> Result<(f64, f64)> {
+    let parts: Vec<&str> = text.split(',').collect();
+    if parts.len() != 2 {
+        bail!("--window: expected T_I,T_F, got '{text}'");
+    }
+    let ti: f64 = parts[0].trim().parse().with_context(|| format!("--window: bad T_I '{}'", parts[0]))?;
+    let tf: f64 = parts[1].trim().parse().with_context(|| format!("--window: bad T_F '{}'", parts[1]))?;
+    Ok((ti, tf))
+}
+
+pub fn simulate(args: &SimulateArgs) -> Result<()> {
+    let (ti, tf) = parse_window(&args.window)?;
+    let model = build_model(&args.model)?;
+    let n_t = ((tf - ti) * SAMPLE_RATE_HZ).round();
+    if !(n_t >= 1.0 && n_t.is_finite()) {
+        bail!("--window: T_F must be after T_I, got {ti},{tf}");
+    }
+    let window = Window {
+        t_start: ti,
+        t_end: tf,
+        n_t: n_t as usize,
+    };
+    window.steps(model.params.t_end, model.params.dt).context("--window")?;
+    let delta = if args.delta == 0.0 {
+        None
+    } else {
+        Some(Dispersion::new(args.delta).context("--delta")?)
+    };
+    let g = realization_matrix(delta, Domain::Simulation, args.seed, args.realization);
+    let started = Instant::now();
+    let sim = model.simulate(g, &window)?;
+    let wall_s = started.elapsed().as_secs_f64();
+    let plan = SpectrumPlan::new(window.n_t, window.sample_rate(), (0.0, 1.5), 250)?;
+    let spectrum = plan.modulus(&sim.record.omega_bit)?;
+    let freqs = plan.frequencies();
+    let r = &sim.record;
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let peak_hz = freqs
+        .iter()
+        .zip(&spectrum)
+        .filter(|(f, _)| **f > 0.05)
+        .max_by(|a, b| a.1.total_cmp(b.1))
+        .map(|(f, _)| *f);
+    let summary = serde_json::json!({
+        "preset": model.preset.name(),
+        "delta": args.delta,
+        "seed": args.seed,
+        "realization": args.realization,
+        "window": [ti, tf],
+        "mean_omega_bit": mean(&r.omega_bit),
+        "min_omega_bit": r.omega_bit.iter().copied().fold(f64::INFINITY, f64::min),
+        "max_omega_bit": r.omega_bit.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        "mean_wob": mean(&r.wob),
+        "mean_rop": mean(&r.rop),
+        "peak_hz": peak_hz,
+        "conv": sim.conv,
+        "g": sim.g,
+        "n_modes": model.n_modes(),
+        "n_steps": sim.stats.n_steps,
+        "n_halvings": sim.stats.n_halvings,
+        "newton_iterations": sim.stats.newton_iterations,
+        "wall_s": wall_s,
+    });
+    println!("{summary}");
+    if let Some(path) = &args.out {
+        let full = serde_json::json!({
+            "summary": summary,
+            "params": model.params.to_map(),
+            "record": r,
+            "frequencies_hz": freqs,
+            "spectrum": spectrum,
+        });
+        std::fs::write(path, serde_json::to_vec(&full)?).with_context(|| format!("--out {}", path.display()))?;
+    }
+    Ok(())
+}
+
+pub fn modes(args: &ModesArgs) -> Result<()> {
+    let model = build_model(&args.model)?;
+    println!("{}", serde_json::to_string_pretty(&model.mode_report())?);
+    Ok(())
+}

@@ -1,0 +1,5 @@
+//! The worker: the command-line tools that run the model on this machine ([`cli`]) and
+//! the loop that pulls batches from a coordinator ([`runner`]).
+
+pub mod cli;
+pub mod runner;
