@@ -243,7 +243,10 @@ mod tests {
 
     #[test]
     fn conv_history_is_the_running_mean() {
-        assert_eq!(conv_history(&[1.0, 2.0, 3.0, 4.0]), vec![1.0, 1.5, 2.0, 2.5]);
+        assert_eq!(
+            conv_history(&[1.0, 2.0, 3.0, 4.0]),
+            vec![1.0, 1.5, 2.0, 2.5]
+        );
         assert!(conv_history(&[]).is_empty());
     }
 
@@ -314,9 +317,18 @@ mod tests {
         let r = ConvergenceRule::default();
         assert_eq!(verdict(&[], &r), Verdict::NeedMore { up_to: 50 });
         assert_eq!(verdict(&[1.0; 37], &r), Verdict::NeedMore { up_to: 50 });
-        assert_eq!(verdict(&drifting(150), &r), Verdict::NeedMore { up_to: 160 });
-        assert_eq!(verdict(&drifting(155), &r), Verdict::NeedMore { up_to: 160 });
-        assert_eq!(verdict(&drifting(189), &r), Verdict::NeedMore { up_to: 190 });
+        assert_eq!(
+            verdict(&drifting(150), &r),
+            Verdict::NeedMore { up_to: 160 }
+        );
+        assert_eq!(
+            verdict(&drifting(155), &r),
+            Verdict::NeedMore { up_to: 160 }
+        );
+        assert_eq!(
+            verdict(&drifting(189), &r),
+            Verdict::NeedMore { up_to: 190 }
+        );
     }
 
     #[test]
@@ -352,7 +364,10 @@ mod tests {
             Err(AnalysisError::InvalidRule(_))
         ));
         assert_eq!(verdict(&[1.0; 10], &bad), Verdict::NeedMore { up_to: 1000 });
-        assert_eq!(verdict(&[1.0; 1000], &bad), Verdict::Converged { n_s: 1000 });
+        assert_eq!(
+            verdict(&[1.0; 1000], &bad),
+            Verdict::Converged { n_s: 1000 }
+        );
 
         let mut c = vec![1.0; 100];
         c[3] = f64::INFINITY;

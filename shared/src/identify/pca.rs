@@ -165,7 +165,8 @@ impl Pca {
         // Centring leaves O(ε·scale) residues even for data that are equal up to rounding; a total
         // variance at that level is no variance at all.
         let floor = n_w as f64 * (64.0 * f64::EPSILON * scale).powi(2);
-        if !(trace > floor) {
+        // Finite samples ⇒ finite trace: a plain comparison suffices.
+        if trace <= floor {
             return Err(AnalysisError::ZeroVariance {
                 what: format!("total variance {trace:e} is at rounding level"),
             });
@@ -362,12 +363,16 @@ mod tests {
             let cos: f64 = (0..6).map(|i| pca.eigenvectors[(i, k)] * q[(i, k)]).sum();
             assert!(cos.abs() > 0.99, "k = {k}, cos = {cos}");
         }
-        for k in 0..6 {
-            assert!((pca.mean[k] - mean[k]).abs() < 0.1);
+        for (got, want) in pca.mean.iter().zip(mean) {
+            assert!((got - want).abs() < 0.1, "{got} vs {want}");
         }
         // Residuals: after 3 components (0.0101/14.0101) = 7.2e-4 ≤ 1e-3 < 0.072 after 2.
         assert_eq!(pca.n_red, 3);
-        assert!(pca.residual > 5e-4 && pca.residual < 1e-3, "{}", pca.residual);
+        assert!(
+            pca.residual > 5e-4 && pca.residual < 1e-3,
+            "{}",
+            pca.residual
+        );
         let pca = Pca::fit(&s, 1e-5).unwrap();
         assert_eq!(pca.n_red, 4); // 1e-4/14.01 = 7.1e-6
         // eps = 0 cannot be reached by rounding: all positive ones, residual says how close.
@@ -439,7 +444,11 @@ mod tests {
         let s = gaussian_samples(&mut rng, &q, &var, &vec![1.0; n_w], 60);
         let p = Pca::fit_with(&s, 1e-4, PcaMethod::Primal).unwrap();
         let d = Pca::fit_with(&s, 1e-4, PcaMethod::Dual).unwrap();
-        assert_eq!(Pca::fit(&s, 1e-4).unwrap(), d, "Auto must pick the dual here");
+        assert_eq!(
+            Pca::fit(&s, 1e-4).unwrap(),
+            d,
+            "Auto must pick the dual here"
+        );
         assert_eq!(p.n_positive, 59);
         assert_eq!(d.n_positive, 59);
         assert_eq!(p.n_red, d.n_red);
@@ -461,10 +470,7 @@ mod tests {
                 .filter(|&j| j != k)
                 .map(|j| (p.eigenvalues[j] - p.eigenvalues[k]).abs())
                 .fold(f64::INFINITY, f64::min);
-            assert!(
-                diff < 1e-12 * lmax / gap,
-                "X_{k}: diff {diff}, gap {gap}"
-            );
+            assert!(diff < 1e-12 * lmax / gap, "X_{k}: diff {diff}, gap {gap}");
         }
         let w = &s[7];
         let (yp, yd) = (p.scores(w).unwrap(), d.scores(w).unwrap());

@@ -324,7 +324,11 @@ mod tests {
         let (a, f0) = (2.5, plan.frequencies()[83]);
         let w = plan.modulus(&cosine(a, f0, 0.0)).unwrap();
         let t = N_T as f64 / FS;
-        assert!(((w[83] - a * t / 2.0) / (a * t / 2.0)).abs() < 1e-9, "{}", w[83]);
+        assert!(
+            ((w[83] - a * t / 2.0) / (a * t / 2.0)).abs() < 1e-9,
+            "{}",
+            w[83]
+        );
         assert!(w[0] < 1e-9 * a * t, "W(0) = {}", w[0]);
         let exact = cosine_closed_form(a, f0, 0.0, plan.frequencies());
         let e = rel_err(&w, &exact);
@@ -450,7 +454,9 @@ mod tests {
         let x: Vec<f64> = (0..N_T).map(|j| (j as f64 * 0.01).sin()).collect();
         let reference = plan.modulus(&x).unwrap();
         std::thread::scope(|s| {
-            let handles: Vec<_> = (0..4).map(|_| s.spawn(|| plan.modulus(&x).unwrap())).collect();
+            let handles: Vec<_> = (0..4)
+                .map(|_| s.spawn(|| plan.modulus(&x).unwrap()))
+                .collect();
             for h in handles {
                 assert_eq!(h.join().unwrap(), reference);
             }

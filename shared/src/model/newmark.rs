@@ -246,8 +246,10 @@ pub fn bit_speeds(sys: &ReducedSystem, qd: &[f64]) -> [f64; 2] {
     v
 }
 
-/// Solve v = v_free + H f(v) by Newton from `start`; if Newton fails, accept the
-/// off-bottom solution v = v_free when the law is indeed off bottom there.
+/// Solve v = v_free + H f(v) by Newton from `start` (the previous step's speeds).
+/// Converged when the residual is at round-off level; the load returned is the one
+/// evaluated at the solution, so the contact state is always consistent with it
+/// (an off-bottom solution is v = v_free with f = 0).
 fn solve_bit(
     law: &impl PointLaw,
     v_free: [f64; 2],
@@ -257,11 +259,15 @@ fn solve_bit(
     let mut v = if start[0].is_finite() && start[1].is_finite() { start } else { v_free };
     for it in 1..=NEWTON_MAX_ITER {
         let b = law.load(v);
-        let f = [b.f_x, b.t_x];
+        let (fx, tx) = (b.f_x, b.t_x);
         let g = [
-            v[0] - v_free[0] - (hm[0][0] * f[0] + hm[0][1] * f[1]),
-            v[1] - v_free[1] - (hm[1][0] * f[0] + hm[1][1] * f[1]),
+            v[0] - v_free[0] - (hm[0][0] * fx + hm[0][1] * tx),
+            v[1] - v_free[1] - (hm[1][0] * fx + hm[1][1] * tx),
         ];
+        let tol = |k: usize| NEWTON_REL_TOL * (v[k].abs() + v_free[k].abs()) + 1e-300;
+        if g[0].abs() <= tol(0) && g[1].abs() <= tol(1) {
+            return Some((v, b, it));
+        }
         // J = I − H ∂f/∂v.
         let jf = b.jacobian;
         let j00 = 1.0 - (hm[0][0] * jf[0][0] + hm[0][1] * jf[1][0]);
@@ -270,29 +276,12 @@ fn solve_bit(
         let j11 = 1.0 - (hm[1][0] * jf[0][1] + hm[1][1] * jf[1][1]);
         let det = j00 * j11 - j01 * j10;
         if det == 0.0 || !det.is_finite() {
-            break;
+            return None;
         }
-        let dv = [(j11 * g[0] - j01 * g[1]) / det, (-j10 * g[0] + j00 * g[1]) / det];
-        v = [v[0] - dv[0], v[1] - dv[1]];
-        let small = |k: usize| dv[k].abs() <= NEWTON_REL_TOL * (v[k].abs() + v_free[k].abs()) + 1e-300;
-        if small(0) && small(1) {
-            let b = law.load(v);
-            // A converged point on the wrong side of the contact switch is no solution.
-            let f = [b.f_x, b.t_x];
-            let res = [
-                v[0] - v_free[0] - (hm[0][0] * f[0] + hm[0][1] * f[1]),
-                v[1] - v_free[1] - (hm[1][0] * f[0] + hm[1][1] * f[1]),
-            ];
-            let ok = |k: usize| res[k].abs() <= 1e-9 * (v[k].abs() + v_free[k].abs()) + 1e-15;
-            if ok(0) && ok(1) {
-                return Some((v, b, it));
-            }
-            break;
-        }
-    }
-    let b = law.load(v_free);
-    if !b.on_bottom {
-        return Some((v_free, b, NEWTON_MAX_ITER));
+        v = [
+            v[0] - (j11 * g[0] - j01 * g[1]) / det,
+            v[1] - (-j10 * g[0] + j00 * g[1]) / det,
+        ];
     }
     None
 }

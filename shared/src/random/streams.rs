@@ -62,7 +62,7 @@ mod tests {
         assert_eq!(first, PINNED_FIRST_WORD, "ChaCha8 stream changed: {first:#x}");
     }
 
-    const PINNED_FIRST_WORD: u64 = 0;
+    const PINNED_FIRST_WORD: u64 = 0xf30f_fc03_7737_962c;
 
     #[test]
     fn open_uniform_is_in_open_interval() {

@@ -1,0 +1,140 @@
+//! Outputs to rows and back. Vectors of f64 are stored as little-endian blobs (a
+//! spectrum of 250 values is 2 000 bytes), which keeps every bit: the analysis that
+//! reads them back computes exactly what the in-process `identify` computes.
+
+use shared::identify::procedure::{RealizationOutput, Task};
+use shared::model::bit_rock::GMatrix;
+use shared::model::newmark::SolverStats;
+use shared::model::realization::Record;
+
+use super::{Result, StoreError};
+
+/// A task's output ready for an INSERT: the row key and the encoded columns.
+#[derive(Clone, Debug)]
+pub struct EncodedOutput {
+    pub kind: &'static str,
+    pub delta_index: i64,
+    pub idx: i64,
+    pub conv: f64,
+    pub g: GMatrix,
+    pub stats: SolverStats,
+    pub spectrum: Vec<u8>,
+    pub omega_decimated: Vec<u8>,
+    pub record: Option<String>,
+}
+
+/// The row key of a task: (kind, delta_index, idx), delta_index −1 for the fixed tasks.
+pub fn task_key(task: Task) -> (&'static str, i64, i64) {
+    match task {
+        Task::Deterministic => ("deterministic", -1, 0),
+        Task::Experiment => ("experiment", -1, 0),
+        Task::Sample { delta_index, index } => ("sample", delta_index as i64, index as i64),
+    }
+}
+
+/// The tasks of a batch row.
+pub fn batch_tasks(kind: &str, delta_index: i64, first: i64, count: i64) -> Result<Vec<Task>> {
+    match kind {
+        "deterministic" => Ok(vec![Task::Deterministic]),
+        "experiment" => Ok(vec![Task::Experiment]),
+        "sample" if delta_index >= 0 && first >= 0 => Ok((first..first + count)
+            .map(|i| Task::Sample {
+                delta_index: delta_index as usize,
+                index: i as u64,
+            })
+            .collect()),
+        _ => Err(StoreError::Corrupt(format!("batch kind '{kind}' delta_index {delta_index}"))),
+    }
+}
+
+pub fn f64s_to_blob(values: &[f64]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(values.len() * 8);
+    for v in values {
+        out.extend_from_slice(&v.to_le_bytes());
+    }
+    out
+}
+
+pub fn blob_to_f64s(blob: &[u8]) -> Result<Vec<f64>> {
+    if !blob.len().is_multiple_of(8) {
+        return Err(StoreError::Corrupt(format!("an f64 blob of {} bytes", blob.len())));
+    }
+    Ok(blob
+        .chunks_exact(8)
+        .map(|c| f64::from_le_bytes(c.try_into().expect("chunks of 8")))
+        .collect())
+}
+
+/// Encode one output (done outside the write transaction: it is CPU work).
+pub fn encode(task: Task, output: &RealizationOutput, record: Option<&Record>) -> Result<EncodedOutput> {
+    let (kind, delta_index, idx) = task_key(task);
+    let record = match record {
+        Some(r) => Some(serde_json::to_string(r).map_err(|e| StoreError::Corrupt(format!("record: {e}")))?),
+        None => None,
+    };
+    Ok(EncodedOutput {
+        kind,
+        delta_index,
+        idx,
+        conv: output.conv,
+        g: output.g,
+        stats: output.stats,
+        spectrum: f64s_to_blob(&output.spectrum),
+        omega_decimated: f64s_to_blob(&output.omega_decimated),
+        record,
+    })
+}
+
+/// The columns of a realization row, decoded.
+pub struct OutputColumns {
+    pub conv: f64,
+    pub g: GMatrix,
+    pub stats: SolverStats,
+    pub spectrum: Vec<u8>,
+    pub omega_decimated: Vec<u8>,
+}
+
+pub fn decode(c: OutputColumns) -> Result<RealizationOutput> {
+    Ok(RealizationOutput {
+        spectrum: blob_to_f64s(&c.spectrum)?,
+        conv: c.conv,
+        omega_decimated: blob_to_f64s(&c.omega_decimated)?,
+        g: c.g,
+        stats: c.stats,
+    })
+}
+
+pub fn decode_record(text: &str) -> Result<Record> {
+    serde_json::from_str(text).map_err(|e| StoreError::Corrupt(format!("record: {e}")))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn blobs_keep_every_bit() {
+        let v = vec![0.1, -0.0, f64::MIN_POSITIVE, 1e300, -7.25, f64::EPSILON];
+        let back = blob_to_f64s(&f64s_to_blob(&v)).unwrap();
+        assert_eq!(v.len(), back.len());
+        for (a, b) in v.iter().zip(&back) {
+            assert_eq!(a.to_bits(), b.to_bits());
+        }
+        assert!(blob_to_f64s(&[0u8; 7]).is_err());
+    }
+
+    #[test]
+    fn batch_tasks_expand_in_index_order() {
+        let t = batch_tasks("sample", 2, 10, 3).unwrap();
+        assert_eq!(
+            t,
+            vec![
+                Task::Sample { delta_index: 2, index: 10 },
+                Task::Sample { delta_index: 2, index: 11 },
+                Task::Sample { delta_index: 2, index: 12 },
+            ]
+        );
+        assert_eq!(batch_tasks("deterministic", -1, 0, 1).unwrap(), vec![Task::Deterministic]);
+        assert!(batch_tasks("sample", -1, 0, 1).is_err());
+    }
+}

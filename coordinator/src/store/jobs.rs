@@ -1,0 +1,463 @@
+//! Jobs: submit, list, status, cancel, the analysis' inputs and the result.
+
+use sqlx::Row;
+
+use shared::identify::procedure::RealizationOutput;
+use shared::model::bit_rock::GMatrix;
+use shared::model::newmark::SolverStats;
+use shared::model::realization::Record;
+
+use super::codec::{OutputColumns, decode, decode_record};
+use super::{JobState, Result, Store, StoreError, now_ms};
+
+/// A job to insert, with its first batches.
+#[derive(Clone, Debug)]
+pub struct NewJob {
+    pub uid: String,
+    pub name: String,
+    pub spec_json: String,
+    pub deltas: Vec<f64>,
+    /// Per δ: realizations 0 … planned−1 get batches now.
+    pub planned: Vec<usize>,
+    pub batches: Vec<NewBatch>,
+}
+
+/// A batch to insert: `count` tasks from `first` (kind 'sample'), or one fixed task.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct NewBatch {
+    pub kind: &'static str,
+    pub delta_index: i64,
+    pub first: i64,
+    pub count: i64,
+}
+
+#[derive(Clone, Debug)]
+pub struct JobRow {
+    pub id: i64,
+    pub uid: String,
+    pub name: String,
+    pub state: JobState,
+    pub error: Option<String>,
+    pub created_at: String,
+    pub updated_at: String,
+}
+
+#[derive(Clone, Debug)]
+pub struct DeltaRow {
+    pub delta_index: i64,
+    pub delta: f64,
+    pub planned: i64,
+    pub stored: i64,
+    pub prefix: i64,
+    pub conv: Option<f64>,
+    pub n_s: Option<i64>,
+    pub n_red: Option<i64>,
+    pub log_likelihood: Option<f64>,
+}
+
+/// What `GET /v1/jobs/{id}` shows.
+#[derive(Clone, Debug)]
+pub struct JobView {
+    pub job: JobRow,
+    pub deltas: Vec<DeltaRow>,
+    pub realizations_done: i64,
+    pub realizations_planned: i64,
+    /// The result summary (JSON) once done.
+    pub summary: Option<String>,
+}
+
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum CancelOutcome {
+    Cancelled { id: i64 },
+    NotActive(JobState),
+    NotFound,
+}
+
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum ResultLookup {
+    NotFound,
+    NotReady(JobState),
+    Ready(String),
+}
+
+/// What [`analyze`](shared::identify::procedure::analyze) needs, read back from the rows.
+pub struct AnalysisInputs {
+    /// Per δ: realizations 0 … n_s−1 in index order.
+    pub samples: Vec<Vec<RealizationOutput>>,
+    pub deterministic: (RealizationOutput, Record),
+    pub experiment: Option<RealizationOutput>,
+}
+
+fn job_row(row: &sqlx::sqlite::SqliteRow) -> Result<JobRow> {
+    Ok(JobRow {
+        id: row.try_get("id")?,
+        uid: row.try_get("uid")?,
+        name: row.try_get("name")?,
+        state: row.try_get::<String, _>("state")?.parse()?,
+        error: row.try_get("error")?,
+        created_at: row.try_get("created_at")?,
+        updated_at: row.try_get("updated_at")?,
+    })
+}
+
+fn output_columns(row: &sqlx::sqlite::SqliteRow) -> Result<OutputColumns> {
+    Ok(OutputColumns {
+        conv: row.try_get("conv")?,
+        g: GMatrix {
+            g11: row.try_get("g11")?,
+            g12: row.try_get("g12")?,
+            g22: row.try_get("g22")?,
+        },
+        stats: SolverStats {
+            n_steps: row.try_get::<i64, _>("n_steps")? as u64,
+            n_halvings: row.try_get::<i64, _>("n_halvings")? as u64,
+            newton_iterations: row.try_get::<i64, _>("newton_iterations")? as u64,
+        },
+        spectrum: row.try_get("spectrum")?,
+        omega_decimated: row.try_get("omega_decimated")?,
+    })
+}
+
+impl Store {
+    /// Insert a job, its candidates and its first batches, in one transaction.
+    pub async fn create_job(&self, job: &NewJob) -> Result<JobRow> {
+        let now = now_ms();
+        let mut tx = self.write.begin_with("BEGIN IMMEDIATE").await?;
+        let row = sqlx::query(
+            "INSERT INTO jobs (uid, name, spec, state) VALUES (?, ?, ?, 'queued')
+             RETURNING id, uid, name, state, error, created_at, updated_at",
+        )
+        .bind(&job.uid)
+        .bind(&job.name)
+        .bind(&job.spec_json)
+        .fetch_one(&mut *tx)
+        .await?;
+        let created = job_row(&row)?;
+        for (d, (&delta, &planned)) in job.deltas.iter().zip(&job.planned).enumerate() {
+            sqlx::query("INSERT INTO job_deltas (job_id, delta_index, delta, planned) VALUES (?, ?, ?, ?)")
+                .bind(created.id)
+                .bind(d as i64)
+                .bind(delta)
+                .bind(planned as i64)
+                .execute(&mut *tx)
+                .await?;
+        }
+        for b in &job.batches {
+            insert_batch(&mut tx, created.id, b, now).await?;
+        }
+        tx.commit().await?;
+        Ok(created)
+    }
+
+    /// Every job, oldest first.
+    pub async fn list_jobs(&self) -> Result<Vec<JobRow>> {
+        let rows = sqlx::query("SELECT id, uid, name, state, error, created_at, updated_at FROM jobs ORDER BY id")
+            .fetch_all(&self.read)
+            .await?;
+        rows.iter().map(job_row).collect()
+    }
+
+    pub async fn job_by_uid(&self, uid: &str) -> Result<Option<JobRow>> {
+        let row = sqlx::query("SELECT id, uid, name, state, error, created_at, updated_at FROM jobs WHERE uid = ?")
+            .bind(uid)
+            .fetch_optional(&self.read)
+            .await?;
+        row.as_ref().map(job_row).transpose()
+    }
+
+    /// The status of a job, with its candidates and progress.
+    pub async fn job_view(&self, uid: &str) -> Result<Option<JobView>> {
+        let Some(job) = self.job_by_uid(uid).await? else {
+            return Ok(None);
+        };
+        let rows = sqlx::query(
+            "SELECT delta_index, delta, planned, stored, prefix, conv, n_s, n_red, log_likelihood
+             FROM job_deltas WHERE job_id = ? ORDER BY delta_index",
+        )
+        .bind(job.id)
+        .fetch_all(&self.read)
+        .await?;
+        let mut deltas = Vec::with_capacity(rows.len());
+        for r in &rows {
+            deltas.push(DeltaRow {
+                delta_index: r.try_get("delta_index")?,
+                delta: r.try_get("delta")?,
+                planned: r.try_get("planned")?,
+                stored: r.try_get("stored")?,
+                prefix: r.try_get("prefix")?,
+                conv: r.try_get("conv")?,
+                n_s: r.try_get("n_s")?,
+                n_red: r.try_get("n_red")?,
+                log_likelihood: r.try_get("log_likelihood")?,
+            });
+        }
+        let realizations_planned: i64 = sqlx::query_scalar(
+            "SELECT COALESCE(SUM(count), 0) FROM batches WHERE job_id = ? AND state != 'cancelled'",
+        )
+        .bind(job.id)
+        .fetch_one(&self.read)
+        .await?;
+        let realizations_done: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM realizations WHERE job_id = ?")
+            .bind(job.id)
+            .fetch_one(&self.read)
+            .await?;
+        let summary: Option<String> = sqlx::query_scalar("SELECT summary FROM results WHERE job_id = ?")
+            .bind(job.id)
+            .fetch_optional(&self.read)
+            .await?;
+        Ok(Some(JobView {
+            job,
+            deltas,
+            realizations_done,
+            realizations_planned: realizations_planned.max(realizations_done),
+            summary,
+        }))
+    }
+
+    /// The stored spec of a job (JSON) and its public id.
+    pub async fn job_spec(&self, job_id: i64) -> Result<Option<(String, String)>> {
+        let row = sqlx::query("SELECT uid, spec FROM jobs WHERE id = ?")
+            .bind(job_id)
+            .fetch_optional(&self.read)
+            .await?;
+        row.map(|r| Ok((r.try_get("uid")?, r.try_get("spec")?))).transpose()
+    }
+
+    pub async fn jobs_in_state(&self, state: JobState) -> Result<Vec<i64>> {
+        Ok(sqlx::query_scalar("SELECT id FROM jobs WHERE state = ? ORDER BY id")
+            .bind(state.as_str())
+            .fetch_all(&self.read)
+            .await?)
+    }
+
+    /// Jobs that are queued, running or analyzing.
+    pub async fn active_jobs(&self) -> Result<i64> {
+        Ok(
+            sqlx::query_scalar("SELECT COUNT(*) FROM jobs WHERE state IN ('queued', 'running', 'analyzing')")
+                .fetch_one(&self.read)
+                .await?,
+        )
+    }
+
+    /// Cancel a job that is still active; its open batches are cancelled with it, so
+    /// their holders are told to stop at their next heartbeat.
+    pub async fn cancel_job(&self, uid: &str) -> Result<CancelOutcome> {
+        let mut tx = self.write.begin_with("BEGIN IMMEDIATE").await?;
+        let Some(row) = sqlx::query("SELECT id, state FROM jobs WHERE uid = ?")
+            .bind(uid)
+            .fetch_optional(&mut *tx)
+            .await?
+        else {
+            return Ok(CancelOutcome::NotFound);
+        };
+        let id: i64 = row.try_get("id")?;
+        let state: JobState = row.try_get::<String, _>("state")?.parse()?;
+        if !state.is_active() {
+            return Ok(CancelOutcome::NotActive(state));
+        }
+        sqlx::query(
+            "UPDATE jobs SET state = 'cancelled', updated_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now') WHERE id = ?",
+        )
+        .bind(id)
+        .execute(&mut *tx)
+        .await?;
+        close_open_batches(&mut tx, id).await?;
+        tx.commit().await?;
+        Ok(CancelOutcome::Cancelled { id })
+    }
+
+    /// A job fails (a poison batch, an analysis error): its open batches are cancelled.
+    pub async fn fail_job(&self, job_id: i64, error: &str) -> Result<bool> {
+        let mut tx = self.write.begin_with("BEGIN IMMEDIATE").await?;
+        let changed = fail_job_in(&mut tx, job_id, error).await?;
+        tx.commit().await?;
+        Ok(changed)
+    }
+
+    /// Store the result of an analysed job and mark it done — unless it was cancelled
+    /// meanwhile (then nothing changes and this returns false).
+    pub async fn finish_job(
+        &self,
+        job_id: i64,
+        summary: &str,
+        result: &str,
+        per_delta: &[(i64, f64)],
+    ) -> Result<bool> {
+        let mut tx = self.write.begin_with("BEGIN IMMEDIATE").await?;
+        let changed = sqlx::query(
+            "UPDATE jobs SET state = 'done', error = NULL, updated_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now')
+             WHERE id = ? AND state = 'analyzing'",
+        )
+        .bind(job_id)
+        .execute(&mut *tx)
+        .await?
+        .rows_affected();
+        if changed == 0 {
+            return Ok(false);
+        }
+        sqlx::query("INSERT OR REPLACE INTO results (job_id, summary, result) VALUES (?, ?, ?)")
+            .bind(job_id)
+            .bind(summary)
+            .bind(result)
+            .execute(&mut *tx)
+            .await?;
+        for (d, (n_red, log_likelihood)) in per_delta.iter().enumerate() {
+            sqlx::query("UPDATE job_deltas SET n_red = ?, log_likelihood = ? WHERE job_id = ? AND delta_index = ?")
+                .bind(n_red)
+                .bind(log_likelihood)
+                .bind(job_id)
+                .bind(d as i64)
+                .execute(&mut *tx)
+                .await?;
+        }
+        tx.commit().await?;
+        Ok(true)
+    }
+
+    /// The whole result of a job (JSON), or why there is none.
+    pub async fn result(&self, uid: &str) -> Result<ResultLookup> {
+        let row = sqlx::query("SELECT j.state, r.result FROM jobs j LEFT JOIN results r ON r.job_id = j.id WHERE j.uid = ?")
+            .bind(uid)
+            .fetch_optional(&self.read)
+            .await?;
+        let Some(row) = row else {
+            return Ok(ResultLookup::NotFound);
+        };
+        let state: JobState = row.try_get::<String, _>("state")?.parse()?;
+        match (state, row.try_get::<Option<String>, _>("result")?) {
+            (JobState::Done, Some(result)) => Ok(ResultLookup::Ready(result)),
+            (state, _) => Ok(ResultLookup::NotReady(state)),
+        }
+    }
+
+    /// Read back what the analysis of a job needs: realizations 0 … n_s−1 of every δ
+    /// (in index order), the deterministic run with its record, and the experiment.
+    pub async fn analysis_inputs(&self, job_id: i64) -> Result<AnalysisInputs> {
+        let n_s: Vec<(i64, Option<i64>)> =
+            sqlx::query_as("SELECT delta_index, n_s FROM job_deltas WHERE job_id = ? ORDER BY delta_index")
+                .bind(job_id)
+                .fetch_all(&self.read)
+                .await?;
+        let mut samples = Vec::with_capacity(n_s.len());
+        for (d, n) in n_s {
+            let n = n.ok_or_else(|| StoreError::Corrupt(format!("job {job_id}: δ #{d} has not converged")))?;
+            let rows = sqlx::query(
+                "SELECT idx, conv, g11, g12, g22, n_steps, n_halvings, newton_iterations, spectrum, omega_decimated
+                 FROM realizations WHERE job_id = ? AND kind = 'sample' AND delta_index = ? AND idx < ?
+                 ORDER BY idx",
+            )
+            .bind(job_id)
+            .bind(d)
+            .bind(n)
+            .fetch_all(&self.read)
+            .await?;
+            if rows.len() as i64 != n {
+                return Err(StoreError::Corrupt(format!(
+                    "job {job_id}: δ #{d} has {} of its {n} realizations",
+                    rows.len()
+                )));
+            }
+            let mut outputs = Vec::with_capacity(rows.len());
+            for (i, r) in rows.iter().enumerate() {
+                if r.try_get::<i64, _>("idx")? != i as i64 {
+                    return Err(StoreError::Corrupt(format!("job {job_id}: δ #{d} misses realization {i}")));
+                }
+                outputs.push(decode(output_columns(r)?)?);
+            }
+            samples.push(outputs);
+        }
+        let fixed = sqlx::query(
+            "SELECT kind, conv, g11, g12, g22, n_steps, n_halvings, newton_iterations, spectrum, omega_decimated, record
+             FROM realizations WHERE job_id = ? AND kind IN ('deterministic', 'experiment')",
+        )
+        .bind(job_id)
+        .fetch_all(&self.read)
+        .await?;
+        let mut deterministic = None;
+        let mut experiment = None;
+        for r in &fixed {
+            let output = decode(output_columns(r)?)?;
+            match r.try_get::<String, _>("kind")?.as_str() {
+                "deterministic" => {
+                    let record: Option<String> = r.try_get("record")?;
+                    let record = record
+                        .ok_or_else(|| StoreError::Corrupt(format!("job {job_id}: deterministic run without record")))?;
+                    deterministic = Some((output, decode_record(&record)?));
+                }
+                _ => experiment = Some(output),
+            }
+        }
+        let deterministic =
+            deterministic.ok_or_else(|| StoreError::Corrupt(format!("job {job_id}: no deterministic run stored")))?;
+        Ok(AnalysisInputs {
+            samples,
+            deterministic,
+            experiment,
+        })
+    }
+
+    /// Counts for `/metrics`: jobs by state, batches by state, realizations stored.
+    pub async fn counts(&self) -> Result<(Vec<(String, i64)>, Vec<(String, i64)>, i64)> {
+        let jobs = sqlx::query_as("SELECT state, COUNT(*) FROM jobs GROUP BY state")
+            .fetch_all(&self.read)
+            .await?;
+        let batches = sqlx::query_as("SELECT state, COUNT(*) FROM batches GROUP BY state")
+            .fetch_all(&self.read)
+            .await?;
+        let realizations = sqlx::query_scalar("SELECT COUNT(*) FROM realizations")
+            .fetch_one(&self.read)
+            .await?;
+        Ok((jobs, batches, realizations))
+    }
+}
+
+pub(super) async fn insert_batch(
+    tx: &mut sqlx::SqliteConnection,
+    job_id: i64,
+    b: &NewBatch,
+    now: i64,
+) -> Result<()> {
+    sqlx::query(
+        "INSERT INTO batches (job_id, kind, delta_index, first_index, count, state, created_at, updated_at)
+         VALUES (?, ?, ?, ?, ?, 'pending', ?, ?)",
+    )
+    .bind(job_id)
+    .bind(b.kind)
+    .bind(b.delta_index)
+    .bind(b.first)
+    .bind(b.count)
+    .bind(now)
+    .bind(now)
+    .execute(&mut *tx)
+    .await?;
+    Ok(())
+}
+
+/// Cancel every pending or leased batch of a job.
+pub(super) async fn close_open_batches(tx: &mut sqlx::SqliteConnection, job_id: i64) -> Result<()> {
+    sqlx::query(
+        "UPDATE batches SET state = 'cancelled', lease_owner = NULL, lease_expires_at = NULL, updated_at = ?
+         WHERE job_id = ? AND state IN ('pending', 'leased')",
+    )
+    .bind(now_ms())
+    .bind(job_id)
+    .execute(&mut *tx)
+    .await?;
+    Ok(())
+}
+
+pub(super) async fn fail_job_in(tx: &mut sqlx::SqliteConnection, job_id: i64, error: &str) -> Result<bool> {
+    let changed = sqlx::query(
+        "UPDATE jobs SET state = 'failed', error = ?, updated_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now')
+         WHERE id = ? AND state IN ('queued', 'running', 'analyzing')",
+    )
+    .bind(error)
+    .bind(job_id)
+    .execute(&mut *tx)
+    .await?
+    .rows_affected();
+    if changed > 0 {
+        close_open_batches(tx, job_id).await?;
+    }
+    Ok(changed > 0)
+}

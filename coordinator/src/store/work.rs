@@ -1,0 +1,593 @@
+//! The batch queue: claims with a lease, heartbeats, uploads, hand-backs, failures.
+//!
+//! Every write after a claim is fenced by `(batch id, attempt)`: the claim increments
+//! `attempt`, so a holder whose lease expired and whose batch was claimed again writes
+//! nothing. An upload also does the bookkeeping of its δ in the same transaction:
+//! it advances the contiguous prefix of stored realizations, asks the caller's
+//! convergence rule for a verdict on that prefix, and either records n_s or enqueues
+//! the batches the rule needs next.
+
+use sqlx::Row;
+
+use shared::identify::convergence::Verdict;
+
+use super::codec::EncodedOutput;
+use super::jobs::{NewBatch, fail_job_in, insert_batch};
+use super::{JobState, Result, Store, now_ms};
+
+/// Who claims.
+#[derive(Clone, Debug)]
+pub struct WorkerInfo {
+    pub id: String,
+    pub host: String,
+    pub build: String,
+    pub threads: i64,
+}
+
+#[derive(Clone, Debug)]
+pub struct BatchRow {
+    pub id: i64,
+    pub job_id: i64,
+    pub kind: String,
+    pub delta_index: i64,
+    pub first: i64,
+    pub count: i64,
+    pub state: String,
+    pub attempt: i64,
+}
+
+/// A claimed batch.
+#[derive(Clone, Debug)]
+pub struct Claimed {
+    pub batch: BatchRow,
+    pub job_uid: String,
+    /// The job spec, unless the worker said it knows the job.
+    pub spec: Option<String>,
+    pub lease_expires_at: i64,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum HeartbeatOutcome {
+    Continue { lease_expires_at: i64 },
+    Stop,
+    Stale,
+    NotFound,
+}
+
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum UploadOutcome {
+    Stored {
+        job_id: i64,
+        stored: usize,
+        duplicates: usize,
+        /// Duplicates whose bytes differ from the stored copy (kept: the first copy).
+        mismatches: usize,
+        /// The job has every realization it needs and is now `analyzing`.
+        analysis_ready: bool,
+    },
+    /// This attempt's upload was accepted before (a retried request).
+    AlreadyAccepted,
+    /// Another attempt holds the batch.
+    Stale,
+    /// The batch or its job was cancelled (or the job failed).
+    Gone,
+    NotFound,
+}
+
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum FailOutcome {
+    Requeued,
+    JobFailed { job_id: i64 },
+    Stale,
+}
+
+/// The convergence rule, as the store's caller applies it: `decide(delta_index, conv
+/// prefix)` on conv_i of realizations 0 … k−1, all present.
+pub type Decide<'a> = &'a (dyn Fn(usize, &[f64]) -> Verdict + Send + Sync);
+
+fn batch_row(r: &sqlx::sqlite::SqliteRow) -> Result<BatchRow> {
+    Ok(BatchRow {
+        id: r.try_get("id")?,
+        job_id: r.try_get("job_id")?,
+        kind: r.try_get("kind")?,
+        delta_index: r.try_get("delta_index")?,
+        first: r.try_get("first_index")?,
+        count: r.try_get("count")?,
+        state: r.try_get("state")?,
+        attempt: r.try_get("attempt")?,
+    })
+}
+
+/// Batches of `batch_size` realizations covering `from … to−1` of δ `delta_index`.
+pub fn sample_batches(delta_index: usize, from: usize, to: usize, batch_size: usize) -> Vec<NewBatch> {
+    (from..to)
+        .step_by(batch_size.max(1))
+        .map(|first| NewBatch {
+            kind: "sample",
+            delta_index: delta_index as i64,
+            first: first as i64,
+            count: (to - first).min(batch_size) as i64,
+        })
+        .collect()
+}
+
+impl Store {
+    /// Put expired leases back in the queue; returns how many expired.
+    pub async fn expire_leases(&self, now: i64) -> Result<u64> {
+        Ok(sqlx::query(
+            "UPDATE batches SET state = 'pending', lease_owner = NULL, lease_expires_at = NULL, updated_at = ?
+             WHERE state = 'leased' AND lease_expires_at < ?",
+        )
+        .bind(now)
+        .bind(now)
+        .execute(&self.write)
+        .await?
+        .rows_affected())
+    }
+
+    /// Lease the next batch to `worker` for `lease_ms`: expired leases are first put back
+    /// in the queue (their count is returned), then one `UPDATE … RETURNING` takes the
+    /// first pending batch in claim order and increments its attempt.
+    pub async fn claim(
+        &self,
+        worker: &WorkerInfo,
+        known_jobs: &[String],
+        lease_ms: i64,
+    ) -> Result<(Option<Claimed>, u64)> {
+        let now = now_ms();
+        let expires = now + lease_ms;
+        let mut tx = self.write.begin_with("BEGIN IMMEDIATE").await?;
+        let expired = sqlx::query(
+            "UPDATE batches SET state = 'pending', lease_owner = NULL, lease_expires_at = NULL, updated_at = ?
+             WHERE state = 'leased' AND lease_expires_at < ?",
+        )
+        .bind(now)
+        .bind(now)
+        .execute(&mut *tx)
+        .await?
+        .rows_affected();
+        sqlx::query(
+            "INSERT INTO workers (id, host, build, threads, first_seen, last_seen) VALUES (?, ?, ?, ?, ?, ?)
+             ON CONFLICT (id) DO UPDATE SET host = excluded.host, build = excluded.build,
+                 threads = excluded.threads, last_seen = excluded.last_seen",
+        )
+        .bind(&worker.id)
+        .bind(&worker.host)
+        .bind(&worker.build)
+        .bind(worker.threads)
+        .bind(now)
+        .bind(now)
+        .execute(&mut *tx)
+        .await?;
+        let row = sqlx::query(
+            "UPDATE batches SET state = 'leased', attempt = attempt + 1, lease_owner = ?, lease_expires_at = ?,
+                 updated_at = ?
+             WHERE id = (SELECT id FROM batches WHERE state = 'pending'
+                         ORDER BY job_id, first_index, delta_index, id LIMIT 1)
+             RETURNING id, job_id, kind, delta_index, first_index, count, state, attempt",
+        )
+        .bind(&worker.id)
+        .bind(expires)
+        .bind(now)
+        .fetch_optional(&mut *tx)
+        .await?;
+        let Some(row) = row else {
+            tx.commit().await?;
+            return Ok((None, expired));
+        };
+        let batch = batch_row(&row)?;
+        sqlx::query(
+            "UPDATE jobs SET state = 'running', updated_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now')
+             WHERE id = ? AND state = 'queued'",
+        )
+        .bind(batch.job_id)
+        .execute(&mut *tx)
+        .await?;
+        let job_uid: String = sqlx::query_scalar("SELECT uid FROM jobs WHERE id = ?")
+            .bind(batch.job_id)
+            .fetch_one(&mut *tx)
+            .await?;
+        let spec = if known_jobs.contains(&job_uid) {
+            None
+        } else {
+            Some(
+                sqlx::query_scalar("SELECT spec FROM jobs WHERE id = ?")
+                    .bind(batch.job_id)
+                    .fetch_one(&mut *tx)
+                    .await?,
+            )
+        };
+        tx.commit().await?;
+        Ok((
+            Some(Claimed {
+                batch,
+                job_uid,
+                spec,
+                lease_expires_at: expires,
+            }),
+            expired,
+        ))
+    }
+
+    pub async fn batch(&self, batch_id: i64) -> Result<Option<BatchRow>> {
+        let row = sqlx::query(
+            "SELECT id, job_id, kind, delta_index, first_index, count, state, attempt FROM batches WHERE id = ?",
+        )
+        .bind(batch_id)
+        .fetch_optional(&self.read)
+        .await?;
+        row.as_ref().map(batch_row).transpose()
+    }
+
+    /// Extend the lease of `(batch, attempt)`, or tell its holder to stop.
+    pub async fn heartbeat(
+        &self,
+        batch_id: i64,
+        attempt: i64,
+        worker_id: &str,
+        lease_ms: i64,
+    ) -> Result<HeartbeatOutcome> {
+        let now = now_ms();
+        let mut tx = self.write.begin_with("BEGIN IMMEDIATE").await?;
+        let row = sqlx::query(
+            "SELECT b.state, b.attempt, j.state AS job_state FROM batches b JOIN jobs j ON j.id = b.job_id
+             WHERE b.id = ?",
+        )
+        .bind(batch_id)
+        .fetch_optional(&mut *tx)
+        .await?;
+        let Some(row) = row else {
+            return Ok(HeartbeatOutcome::NotFound);
+        };
+        let state: String = row.try_get("state")?;
+        let job_state: JobState = row.try_get::<String, _>("job_state")?.parse()?;
+        if row.try_get::<i64, _>("attempt")? != attempt {
+            return Ok(HeartbeatOutcome::Stale);
+        }
+        sqlx::query("UPDATE workers SET last_seen = ? WHERE id = ?")
+            .bind(now)
+            .bind(worker_id)
+            .execute(&mut *tx)
+            .await?;
+        let outcome = if !matches!(job_state, JobState::Queued | JobState::Running)
+            || !matches!(state.as_str(), "leased" | "pending")
+        {
+            HeartbeatOutcome::Stop
+        } else {
+            // Same attempt: nobody else was given the batch, even if the lease ran out
+            // and it went back to the queue — the holder takes it again.
+            let expires = now + lease_ms;
+            sqlx::query(
+                "UPDATE batches SET state = 'leased', lease_owner = ?, lease_expires_at = ?, updated_at = ?
+                 WHERE id = ? AND attempt = ?",
+            )
+            .bind(worker_id)
+            .bind(expires)
+            .bind(now)
+            .bind(batch_id)
+            .bind(attempt)
+            .execute(&mut *tx)
+            .await?;
+            HeartbeatOutcome::Continue {
+                lease_expires_at: expires,
+            }
+        };
+        tx.commit().await?;
+        Ok(outcome)
+    }
+
+    /// Store the outputs of `(batch, attempt)` and advance its δ (see the module doc).
+    pub async fn upload(
+        &self,
+        batch_id: i64,
+        attempt: i64,
+        worker_id: &str,
+        outputs: &[EncodedOutput],
+        decide: Decide<'_>,
+        batch_size: usize,
+    ) -> Result<UploadOutcome> {
+        let now = now_ms();
+        let mut tx = self.write.begin_with("BEGIN IMMEDIATE").await?;
+        let row = sqlx::query(
+            "SELECT b.id, b.job_id, b.kind, b.delta_index, b.first_index, b.count, b.state, b.attempt,
+                    j.state AS job_state
+             FROM batches b JOIN jobs j ON j.id = b.job_id WHERE b.id = ?",
+        )
+        .bind(batch_id)
+        .fetch_optional(&mut *tx)
+        .await?;
+        let Some(row) = row else {
+            return Ok(UploadOutcome::NotFound);
+        };
+        let batch = batch_row(&row)?;
+        let job_state: JobState = row.try_get::<String, _>("job_state")?.parse()?;
+        if batch.attempt != attempt {
+            return Ok(UploadOutcome::Stale);
+        }
+        if batch.state == "done" {
+            return Ok(UploadOutcome::AlreadyAccepted);
+        }
+        if batch.state == "cancelled" || !matches!(job_state, JobState::Queued | JobState::Running) {
+            return Ok(UploadOutcome::Gone);
+        }
+
+        let (mut stored, mut duplicates, mut mismatches) = (0usize, 0usize, 0usize);
+        for o in outputs {
+            let inserted = sqlx::query(
+                "INSERT INTO realizations (job_id, kind, delta_index, idx, conv, g11, g12, g22, n_steps, n_halvings,
+                     newton_iterations, batch_id, attempt, worker_id, stored_at, spectrum, omega_decimated, record)
+                 VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)
+                 ON CONFLICT (job_id, kind, delta_index, idx) DO NOTHING",
+            )
+            .bind(batch.job_id)
+            .bind(o.kind)
+            .bind(o.delta_index)
+            .bind(o.idx)
+            .bind(o.conv)
+            .bind(o.g.g11)
+            .bind(o.g.g12)
+            .bind(o.g.g22)
+            .bind(o.stats.n_steps as i64)
+            .bind(o.stats.n_halvings as i64)
+            .bind(o.stats.newton_iterations as i64)
+            .bind(batch_id)
+            .bind(attempt)
+            .bind(worker_id)
+            .bind(now)
+            .bind(&o.spectrum)
+            .bind(&o.omega_decimated)
+            .bind(&o.record)
+            .execute(&mut *tx)
+            .await?
+            .rows_affected();
+            if inserted == 1 {
+                stored += 1;
+                continue;
+            }
+            // A duplicate: a realization is a pure function of (spec, task), so the
+            // copy must be bit-identical to the stored one. Verify it.
+            duplicates += 1;
+            let existing = sqlx::query(
+                "SELECT conv, spectrum, omega_decimated FROM realizations
+                 WHERE job_id = ? AND kind = ? AND delta_index = ? AND idx = ?",
+            )
+            .bind(batch.job_id)
+            .bind(o.kind)
+            .bind(o.delta_index)
+            .bind(o.idx)
+            .fetch_one(&mut *tx)
+            .await?;
+            let same = existing.try_get::<f64, _>("conv")?.to_bits() == o.conv.to_bits()
+                && existing.try_get::<Vec<u8>, _>("spectrum")? == o.spectrum
+                && existing.try_get::<Vec<u8>, _>("omega_decimated")? == o.omega_decimated;
+            if !same {
+                mismatches += 1;
+            }
+        }
+        sqlx::query(
+            "UPDATE batches SET state = 'done', lease_owner = NULL, lease_expires_at = NULL, updated_at = ?
+             WHERE id = ? AND attempt = ?",
+        )
+        .bind(now)
+        .bind(batch_id)
+        .bind(attempt)
+        .execute(&mut *tx)
+        .await?;
+
+        if batch.kind == "sample" {
+            advance_delta(&mut tx, batch.job_id, batch.delta_index, stored as i64, decide, batch_size).await?;
+        }
+
+        // Every δ converged and the fixed tasks stored: the job is ready for analysis.
+        let open_deltas: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM job_deltas WHERE job_id = ? AND n_s IS NULL")
+            .bind(batch.job_id)
+            .fetch_one(&mut *tx)
+            .await?;
+        let open_fixed: i64 =
+            sqlx::query_scalar("SELECT COUNT(*) FROM batches WHERE job_id = ? AND kind != 'sample' AND state != 'done'")
+                .bind(batch.job_id)
+                .fetch_one(&mut *tx)
+                .await?;
+        let mut analysis_ready = false;
+        if open_deltas == 0 && open_fixed == 0 {
+            analysis_ready = sqlx::query(
+                "UPDATE jobs SET state = 'analyzing', updated_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now')
+                 WHERE id = ? AND state IN ('queued', 'running')",
+            )
+            .bind(batch.job_id)
+            .execute(&mut *tx)
+            .await?
+            .rows_affected()
+                > 0;
+            // Nothing else of this job is needed (e.g. speculative batches).
+            super::jobs::close_open_batches(&mut tx, batch.job_id).await?;
+        }
+        tx.commit().await?;
+        Ok(UploadOutcome::Stored {
+            job_id: batch.job_id,
+            stored,
+            duplicates,
+            mismatches,
+            analysis_ready,
+        })
+    }
+
+    /// Hand back an unstarted (or abandoned) batch: it goes back to the queue at once.
+    pub async fn release(&self, batch_id: i64, attempt: i64) -> Result<bool> {
+        Ok(sqlx::query(
+            "UPDATE batches SET state = 'pending', lease_owner = NULL, lease_expires_at = NULL, updated_at = ?
+             WHERE id = ? AND attempt = ? AND state = 'leased'",
+        )
+        .bind(now_ms())
+        .bind(batch_id)
+        .bind(attempt)
+        .execute(&self.write)
+        .await?
+        .rows_affected()
+            > 0)
+    }
+
+    /// A task of the batch could not be simulated: offer the batch again, or fail the job
+    /// after `max_failures` failures.
+    pub async fn fail_batch(&self, batch_id: i64, attempt: i64, error: &str, max_failures: i64) -> Result<FailOutcome> {
+        let mut tx = self.write.begin_with("BEGIN IMMEDIATE").await?;
+        let row = sqlx::query("SELECT job_id, attempt, state, failures FROM batches WHERE id = ?")
+            .bind(batch_id)
+            .fetch_optional(&mut *tx)
+            .await?;
+        let Some(row) = row else {
+            return Ok(FailOutcome::Stale);
+        };
+        let job_id: i64 = row.try_get("job_id")?;
+        let state: String = row.try_get("state")?;
+        if row.try_get::<i64, _>("attempt")? != attempt || !matches!(state.as_str(), "leased" | "pending") {
+            return Ok(FailOutcome::Stale);
+        }
+        let failures = row.try_get::<i64, _>("failures")? + 1;
+        sqlx::query(
+            "UPDATE batches SET state = 'pending', failures = ?, last_error = ?, lease_owner = NULL,
+                 lease_expires_at = NULL, updated_at = ?
+             WHERE id = ?",
+        )
+        .bind(failures)
+        .bind(error)
+        .bind(now_ms())
+        .bind(batch_id)
+        .execute(&mut *tx)
+        .await?;
+        let outcome = if failures >= max_failures {
+            fail_job_in(&mut tx, job_id, &format!("batch {batch_id} failed {failures} times: {error}")).await?;
+            FailOutcome::JobFailed { job_id }
+        } else {
+            FailOutcome::Requeued
+        };
+        tx.commit().await?;
+        Ok(outcome)
+    }
+
+    /// The workers seen, most recent first: (id, host, build, threads, first_seen, last_seen).
+    pub async fn workers(&self) -> Result<Vec<(String, String, String, i64, i64, i64)>> {
+        Ok(sqlx::query_as(
+            "SELECT id, host, build, threads, first_seen, last_seen FROM workers ORDER BY last_seen DESC",
+        )
+        .fetch_all(&self.read)
+        .await?)
+    }
+}
+
+/// After an upload to δ `delta_index`: advance its contiguous prefix, and if it moved,
+/// apply the convergence rule to it — record n_s, or enqueue the batches it needs.
+async fn advance_delta(
+    tx: &mut sqlx::SqliteConnection,
+    job_id: i64,
+    delta_index: i64,
+    newly_stored: i64,
+    decide: Decide<'_>,
+    batch_size: usize,
+) -> Result<()> {
+    let row = sqlx::query("SELECT planned, prefix, n_s FROM job_deltas WHERE job_id = ? AND delta_index = ?")
+        .bind(job_id)
+        .bind(delta_index)
+        .fetch_one(&mut *tx)
+        .await?;
+    let planned: i64 = row.try_get("planned")?;
+    let old_prefix: i64 = row.try_get("prefix")?;
+    let n_s: Option<i64> = row.try_get("n_s")?;
+    sqlx::query("UPDATE job_deltas SET stored = stored + ? WHERE job_id = ? AND delta_index = ?")
+        .bind(newly_stored)
+        .bind(job_id)
+        .bind(delta_index)
+        .execute(&mut *tx)
+        .await?;
+    if n_s.is_some() {
+        return Ok(());
+    }
+    let beyond: Vec<i64> = sqlx::query_scalar(
+        "SELECT idx FROM realizations WHERE job_id = ? AND kind = 'sample' AND delta_index = ? AND idx >= ?
+         ORDER BY idx",
+    )
+    .bind(job_id)
+    .bind(delta_index)
+    .bind(old_prefix)
+    .fetch_all(&mut *tx)
+    .await?;
+    let mut prefix = old_prefix;
+    for idx in beyond {
+        if idx != prefix {
+            break;
+        }
+        prefix += 1;
+    }
+    if prefix == old_prefix {
+        return Ok(());
+    }
+    let conv: Vec<f64> = sqlx::query_scalar(
+        "SELECT conv FROM realizations WHERE job_id = ? AND kind = 'sample' AND delta_index = ? AND idx < ?
+         ORDER BY idx",
+    )
+    .bind(job_id)
+    .bind(delta_index)
+    .bind(prefix)
+    .fetch_all(&mut *tx)
+    .await?;
+    let conv_mean = conv.iter().sum::<f64>() / conv.len() as f64;
+    match decide(delta_index as usize, &conv) {
+        Verdict::Converged { n_s } => {
+            sqlx::query(
+                "UPDATE job_deltas SET prefix = ?, conv = ?, n_s = ? WHERE job_id = ? AND delta_index = ?",
+            )
+            .bind(prefix)
+            .bind(conv_mean)
+            .bind(n_s as i64)
+            .bind(job_id)
+            .bind(delta_index)
+            .execute(&mut *tx)
+            .await?;
+            // Realizations from n_s on are never read: stop whoever computes them.
+            sqlx::query(
+                "UPDATE batches SET state = 'cancelled', lease_owner = NULL, lease_expires_at = NULL, updated_at = ?
+                 WHERE job_id = ? AND kind = 'sample' AND delta_index = ? AND first_index >= ?
+                   AND state IN ('pending', 'leased')",
+            )
+            .bind(now_ms())
+            .bind(job_id)
+            .bind(delta_index)
+            .bind(n_s as i64)
+            .execute(&mut *tx)
+            .await?;
+        }
+        Verdict::NeedMore { up_to } => {
+            let up_to = up_to as i64;
+            let now = now_ms();
+            if up_to > planned {
+                for b in sample_batches(delta_index as usize, planned as usize, up_to as usize, batch_size) {
+                    insert_batch(tx, job_id, &b, now).await?;
+                }
+            }
+            sqlx::query(
+                "UPDATE job_deltas SET prefix = ?, conv = ?, planned = MAX(planned, ?) WHERE job_id = ? AND delta_index = ?",
+            )
+            .bind(prefix)
+            .bind(conv_mean)
+            .bind(up_to)
+            .bind(job_id)
+            .bind(delta_index)
+            .execute(&mut *tx)
+            .await?;
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sample_batches_cover_the_range_and_clip_the_last() {
+        let b = sample_batches(1, 20, 45, 10);
+        let spans: Vec<(i64, i64)> = b.iter().map(|b| (b.first, b.count)).collect();
+        assert_eq!(spans, vec![(20, 10), (30, 10), (40, 5)]);
+        assert!(sample_batches(0, 10, 10, 10).is_empty());
+    }
+}

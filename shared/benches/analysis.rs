@@ -1,0 +1,103 @@
+//! Benchmarks of the identification analysis (identification.md §1 step 4 and §3):
+//!
+//! - `spectrum_10000`: one `SpectrumPlan::modulus` on the seed grid (n_t = 10 000 samples at 100 Hz,
+//!   band [0, 1.5] Hz, n_ω = 250, FFT length 16 600) — paid once per realization.
+//! - `analysis_10x200`: `analyze_delta` for 10 candidate δ, each with 200 spectra of 250 values, then
+//!   `optimum` — the whole post-processing of a seed-sized job, which must stay well under 1 s.
+//!
+//! The synthetic spectra have a full-rank covariance with eigenvalues decaying like e^{−j/5}, so that
+//! ε = 1e-4 keeps about as many components (≈ 45) as the seed's N_red = 40.
+
+use std::f64::consts::PI;
+use std::hint::black_box;
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use shared::identify::kde::Bandwidth;
+use shared::identify::likelihood::{analyze_delta, optimum};
+use shared::identify::spectrum::SpectrumPlan;
+
+/// splitmix64 + Box–Muller: deterministic inputs without extra dependencies.
+struct Rng(u64);
+
+impl Rng {
+    fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+
+    fn uniform(&mut self) -> f64 {
+        ((self.next_u64() >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+    }
+
+    fn normal(&mut self) -> f64 {
+        (-2.0 * self.uniform().ln()).sqrt() * (2.0 * PI * self.uniform()).cos()
+    }
+}
+
+const N_W: usize = 250;
+
+/// W = m + δ·(v + Σ_j √λ_j z_j q_j), q_j an orthonormal cosine basis, λ_j = e^{−j/5}.
+fn spectrum(delta: f64, rng: &mut Rng) -> Vec<f64> {
+    let n = N_W as f64;
+    let z: Vec<f64> = (0..N_W)
+        .map(|j| (-(j as f64) / 10.0).exp() * rng.normal())
+        .collect();
+    (0..N_W)
+        .map(|k| {
+            let mean = 50.0 * (-((k as f64 - 83.0) / 10.0).powi(2)).exp() + 1.0;
+            let fluct: f64 = z
+                .iter()
+                .enumerate()
+                .map(|(j, zj)| {
+                    let norm = if j == 0 {
+                        (1.0 / n).sqrt()
+                    } else {
+                        (2.0 / n).sqrt()
+                    };
+                    zj * norm * (PI * j as f64 * (k as f64 + 0.5) / n).cos()
+                })
+                .sum();
+            mean + delta * (3.0 * mean / 50.0 + 20.0 * fluct)
+        })
+        .collect()
+}
+
+fn bench_spectrum(c: &mut Criterion) {
+    let plan = SpectrumPlan::new(10_000, 100.0, (0.0, 1.5), 250).expect("seed grid");
+    let mut rng = Rng(1);
+    let x: Vec<f64> = (0..10_000)
+        .map(|j| 5.24 + (2.0 * PI * 0.5 * j as f64 / 100.0).sin() + 0.1 * rng.normal())
+        .collect();
+    c.bench_function("spectrum_10000", |b| {
+        b.iter(|| plan.modulus(black_box(&x)).expect("valid samples"))
+    });
+}
+
+fn bench_analysis(c: &mut Criterion) {
+    let grid: Vec<f64> = (1..=10).map(|i| 0.01 * i as f64).collect();
+    let sets: Vec<Vec<Vec<f64>>> = grid
+        .iter()
+        .map(|&d| (0..200).map(|i| spectrum(d, &mut Rng(1000 + i))).collect())
+        .collect();
+    let experiment = spectrum(0.06, &mut Rng(u64::MAX / 3));
+    c.bench_function("analysis_10x200", |b| {
+        b.iter(|| {
+            let curve: Vec<_> = grid
+                .iter()
+                .zip(&sets)
+                .map(|(&d, s)| {
+                    analyze_delta(d, black_box(s), &experiment, 1e-4, Bandwidth::Silverman)
+                        .expect("valid spectra")
+                })
+                .collect();
+            eprintln!("NRED {:?} L {:?}", curve.iter().map(|a| a.n_red).collect::<Vec<_>>(), curve.iter().map(|a| a.log_likelihood).collect::<Vec<_>>());
+            optimum(&curve).expect("valid grid")
+        })
+    });
+}
+
+criterion_group!(benches, bench_spectrum, bench_analysis);
+criterion_main!(benches);
