@@ -93,11 +93,18 @@ fn bench_analysis(c: &mut Criterion) {
                         .expect("valid spectra")
                 })
                 .collect();
-            eprintln!("NRED {:?} L {:?}", curve.iter().map(|a| a.n_red).collect::<Vec<_>>(), curve.iter().map(|a| a.log_likelihood).collect::<Vec<_>>());
             optimum(&curve).expect("valid grid")
         })
     });
 }
 
-criterion_group!(benches, bench_spectrum, bench_analysis);
-criterion_main!(benches);
+criterion_group!(spectrum_benches, bench_spectrum);
+criterion_group! {
+    name = analysis_benches;
+    // One iteration is ~0.2 s: 30 samples in 10 s keep the run short and within criterion's budget.
+    config = Criterion::default()
+        .sample_size(30)
+        .measurement_time(std::time::Duration::from_secs(10));
+    targets = bench_analysis
+}
+criterion_main!(spectrum_benches, analysis_benches);

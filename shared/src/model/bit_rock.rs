@@ -23,6 +23,8 @@ pub struct TuckerWang {
     pub a4: f64,
     pub a5: f64,
     pub e: f64,
+    /// Axial speed over which the contact engages (D8 regularized, see [`Self::load`]).
+    pub u_contact: f64,
 }
 
 /// Force and torque of the rock on the bit, with their Jacobian d(f_x, t_x)/d(u̇, ω).
@@ -56,6 +58,7 @@ impl TuckerWang {
             a4: p.a4,
             a5: p.a5,
             e: p.e_reg,
+            u_contact: p.u_contact,
         }
     }
 
@@ -85,7 +88,36 @@ impl TuckerWang {
 
     /// The random law f = −L_bᵀ G L_b ẋ at ẋ = (u̇, ω), for the 2×2 matrix
     /// G = [[g11, g12], [g12, g22]] (G = I is the deterministic law).
+    ///
+    /// Contact (D8): no force for u̇ ≤ 0 or when the law would pull (WOB ≤ 0). The
+    /// law does not vanish as u̇ → 0⁺ (WOB → (a1 − a3√(ω²+e²))/a2 ≈ 47 kN), so with a
+    /// hard switch a bit landing on the rock has no solution in an implicit step: the
+    /// force would have to be both 47 kN and 0. The switch is therefore made
+    /// continuous over 0 < u̇ < u_contact (1e-5 m/s, 0.4 % of the ROP) by the smooth
+    /// step s(x) = x²(3 − 2x), x = u̇/u_contact: a bit resting on the rock settles at
+    /// a tiny u̇ where the rock carries exactly the load, as a unilateral contact must.
     pub fn load(&self, g: &GMatrix, u_dot: f64, omega: f64) -> BitLoad {
+        let full = self.law(g, u_dot, omega);
+        if !full.on_bottom || u_dot >= self.u_contact {
+            return full;
+        }
+        let x = u_dot / self.u_contact;
+        let s = x * x * (3.0 - 2.0 * x);
+        let ds = 6.0 * x * (1.0 - x) / self.u_contact;
+        let j = full.jacobian;
+        BitLoad {
+            f_x: s * full.f_x,
+            t_x: s * full.t_x,
+            jacobian: [
+                [s * j[0][0] + ds * full.f_x, s * j[0][1]],
+                [s * j[1][0] + ds * full.t_x, s * j[1][1]],
+            ],
+            on_bottom: true,
+        }
+    }
+
+    /// The law itself, with the hard D8 switch.
+    fn law(&self, g: &GMatrix, u_dot: f64, omega: f64) -> BitLoad {
         if u_dot <= 0.0 || omega == 0.0 || !u_dot.is_finite() || !omega.is_finite() {
             return BitLoad::OFF_BOTTOM;
         }
@@ -271,6 +303,23 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// The contact ramp is continuous at u̇ = 0 and at u̇ = u_contact, and its
+    /// Jacobian matches finite differences inside the ramp.
+    #[test]
+    fn contact_ramp_is_continuous() {
+        let l = law();
+        let g = GMatrix::IDENTITY;
+        let below = l.load(&g, l.u_contact * (1.0 - 1e-9), 5.24);
+        let above = l.load(&g, l.u_contact * (1.0 + 1e-9), 5.24);
+        assert!((below.f_x - above.f_x).abs() < 1e-3 * above.f_x.abs());
+        assert!(l.load(&g, 1e-15, 5.24).f_x.abs() < 1e-3);
+        let u = 0.4 * l.u_contact;
+        let h = 1e-6 * l.u_contact;
+        let num = (l.load(&g, u + h, 5.24).f_x - l.load(&g, u - h, 5.24).f_x) / (2.0 * h);
+        let ana = l.load(&g, u, 5.24).jacobian[0][0];
+        assert!((num - ana).abs() < 1e-5 * ana.abs(), "{num} vs {ana}");
     }
 
     /// D8: no pull, no force when lifting off.

@@ -64,7 +64,7 @@ pub struct SolverStats {
     pub n_steps: u64,
     /// Sub-steps taken because a step was halved.
     pub n_halvings: u64,
-    /// Newton iterations of the bit solve, summed over all (sub)steps.
+    /// Evaluations of the bit law by the implicit solve, summed over all (sub)steps.
     pub newton_iterations: u64,
 }
 
@@ -99,7 +99,7 @@ pub struct Newmark<'a> {
     stats: SolverStats,
 }
 
-const NEWTON_MAX_ITER: u32 = 40;
+const NEWTON_MAX_ITER: u32 = 60;
 const NEWTON_REL_TOL: f64 = 1e-12;
 
 impl<'a> Newmark<'a> {
@@ -246,27 +246,38 @@ pub fn bit_speeds(sys: &ReducedSystem, qd: &[f64]) -> [f64; 2] {
     v
 }
 
-/// Solve v = v_free + H f(v) by Newton from `start` (the previous step's speeds).
-/// Converged when the residual is at round-off level; the load returned is the one
-/// evaluated at the solution, so the contact state is always consistent with it
-/// (an off-bottom solution is v = v_free with f = 0).
+/// Solve v = v_free + H f(v) by Newton from `start` (the previous step's speeds),
+/// with a backtracking line search on the scaled residual so that a full step that
+/// overshoots the contact switch is shortened instead of diverging. Converged when
+/// the residual is at round-off level; the load returned is the one evaluated at the
+/// solution, so the contact state is always consistent with it (an off-bottom
+/// solution is v = v_free with f = 0).
 fn solve_bit(
     law: &impl PointLaw,
     v_free: [f64; 2],
     hm: [[f64; 2]; 2],
     start: [f64; 2],
 ) -> Option<([f64; 2], BitLoad, u32)> {
+    let residual = |v: [f64; 2], b: &BitLoad| {
+        [
+            v[0] - v_free[0] - (hm[0][0] * b.f_x + hm[0][1] * b.t_x),
+            v[1] - v_free[1] - (hm[1][0] * b.f_x + hm[1][1] * b.t_x),
+        ]
+    };
+    // Residuals are compared in units of the speeds involved.
+    let scale = [
+        v_free[0].abs().max(start[0].abs()).max(1e-12),
+        v_free[1].abs().max(start[1].abs()).max(1e-12),
+    ];
+    let merit = |g: [f64; 2]| (g[0] / scale[0]).powi(2) + (g[1] / scale[1]).powi(2);
     let mut v = if start[0].is_finite() && start[1].is_finite() { start } else { v_free };
-    for it in 1..=NEWTON_MAX_ITER {
-        let b = law.load(v);
-        let (fx, tx) = (b.f_x, b.t_x);
-        let g = [
-            v[0] - v_free[0] - (hm[0][0] * fx + hm[0][1] * tx),
-            v[1] - v_free[1] - (hm[1][0] * fx + hm[1][1] * tx),
-        ];
+    let mut b = law.load(v);
+    let mut g = residual(v, &b);
+    let mut evaluations = 1;
+    for _ in 0..NEWTON_MAX_ITER {
         let tol = |k: usize| NEWTON_REL_TOL * (v[k].abs() + v_free[k].abs()) + 1e-300;
         if g[0].abs() <= tol(0) && g[1].abs() <= tol(1) {
-            return Some((v, b, it));
+            return Some((v, b, evaluations));
         }
         // J = I − H ∂f/∂v.
         let jf = b.jacobian;
@@ -278,10 +289,22 @@ fn solve_bit(
         if det == 0.0 || !det.is_finite() {
             return None;
         }
-        v = [
-            v[0] - (j11 * g[0] - j01 * g[1]) / det,
-            v[1] - (-j10 * g[0] + j00 * g[1]) / det,
-        ];
+        let dv = [(j11 * g[0] - j01 * g[1]) / det, (-j10 * g[0] + j00 * g[1]) / det];
+        let m0 = merit(g);
+        let mut lambda = 1.0;
+        loop {
+            let trial = [v[0] - lambda * dv[0], v[1] - lambda * dv[1]];
+            let tb = law.load(trial);
+            let tg = residual(trial, &tb);
+            evaluations += 1;
+            if merit(tg) < m0 || lambda < 1e-6 {
+                v = trial;
+                b = tb;
+                g = tg;
+                break;
+            }
+            lambda *= 0.5;
+        }
     }
     None
 }

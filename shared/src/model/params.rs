@@ -96,6 +96,7 @@ parameters! {
     a4 [ "N rad" ] = 9.537e6; "bit-rock constant a4"
     a5 [ "N m" ] = 1.475e3; "bit-rock constant a5"
     e_reg [ "rad/s" ] = 2.0; "regularization speed e of Z(w) = w/sqrt(w^2 + e^2)"
+    u_contact [ "m/s" ] = 1e-5; "axial bit speed over which the bit-rock contact engages (D8 made continuous)"
     alpha_damping [ "1/s" ] = 0.01; "Rayleigh mass coefficient alpha of C = alpha M + beta K"
     beta_damping [ "s" ] = 3e-4; "Rayleigh stiffness coefficient beta of C = alpha M + beta K"
     n_axial_modes [ "1" ] = 3.0; "flexible free-free axial modes kept besides the rigid one (-1 or \"all\": no reduction)"
@@ -218,6 +219,7 @@ impl ModelParams {
             "a4",
             "a5",
             "e_reg",
+            "u_contact",
             "dt",
             "t_end",
             "newmark_gamma",

@@ -1,0 +1,108 @@
+//! The command line of `coordinator` and the logging set-up.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use clap::{Args, Parser, Subcommand, ValueEnum};
+
+#[derive(Parser, Debug)]
+#[command(name = "coordinator", version, about = "drillid coordinator: the Monte Carlo identification service")]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Run the HTTP service over an SQLite file.
+    Serve(ServeArgs),
+    /// Run one job on this machine: a coordinator on a loopback port, local worker
+    /// processes, progress on stderr, the curve and δ_opt at the end.
+    Local(LocalArgs),
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum LogFormat {
+    Text,
+    Json,
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct ServeArgs {
+    /// SQLite database file, created and migrated on start.
+    #[arg(long, default_value = "drillid.sqlite")]
+    pub db: PathBuf,
+    /// Address to listen on; port 0 picks a free port (the log says which).
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    pub listen: SocketAddr,
+    /// Bearer token of the client API (/v1/jobs…).
+    #[arg(long, env = "DRILLID_CLIENT_TOKEN", hide_env_values = true)]
+    pub client_token: Option<String>,
+    /// Bearer token of the worker protocol (/v1/work…).
+    #[arg(long, env = "DRILLID_WORKER_TOKEN", hide_env_values = true)]
+    pub worker_token: Option<String>,
+    /// Seconds a claimed batch stays leased without a heartbeat.
+    #[arg(long, default_value_t = 60.0)]
+    pub lease_seconds: f64,
+    /// Batches per δ enqueued beyond what the convergence rule needs now (keeps many
+    /// workers busy on a small grid, at the cost of some realizations never used).
+    #[arg(long, default_value_t = 0)]
+    pub lookahead_batches: usize,
+    /// Largest request body, MiB (a job with a long measured series is large).
+    #[arg(long, default_value_t = 256)]
+    pub max_body_mib: usize,
+    #[arg(long, value_enum, default_value_t = LogFormat::Text)]
+    pub log_format: LogFormat,
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct LocalArgs {
+    /// The job spec (JSON, as for POST /v1/jobs).
+    pub job: PathBuf,
+    /// Worker processes to start.
+    #[arg(long, default_value_t = 2)]
+    pub workers: usize,
+    /// Realizations each worker runs at once (default: the cores divided among the workers).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// SQLite file (default: a temporary file, removed at the end).
+    #[arg(long)]
+    pub db: Option<PathBuf>,
+    /// Directory for result.json, the figures and the logs.
+    #[arg(long, default_value = "out")]
+    pub out: PathBuf,
+    /// The worker binary (default: `worker` next to this executable).
+    #[arg(long, env = "DRILLID_WORKER_BIN")]
+    pub worker_bin: Option<PathBuf>,
+    /// Seconds a claimed batch stays leased without a heartbeat.
+    #[arg(long, default_value_t = 30.0)]
+    pub lease_seconds: f64,
+}
+
+/// A token given as an empty string counts as none.
+pub fn token(t: &Option<String>) -> Option<String> {
+    t.as_ref().map(|s| s.trim().to_string()).filter(|s| !s.is_empty())
+}
+
+pub fn seconds(s: f64, what: &str) -> anyhow::Result<Duration> {
+    if !(s.is_finite() && s > 0.0) {
+        anyhow::bail!("{what} must be a number of seconds > 0, got {s}");
+    }
+    Ok(Duration::from_secs_f64(s))
+}
+
+/// Structured logs on stderr (or into `file`), `RUST_LOG` filtering (default info).
+pub fn init_logging(format: LogFormat, file: Option<std::fs::File>) {
+    use tracing_subscriber::EnvFilter;
+    let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info"));
+    let builder = tracing_subscriber::fmt().with_env_filter(filter);
+    let result = match (format, file) {
+        (LogFormat::Json, Some(f)) => builder.json().with_writer(std::sync::Mutex::new(f)).try_init(),
+        (LogFormat::Text, Some(f)) => builder.with_ansi(false).with_writer(std::sync::Mutex::new(f)).try_init(),
+        (LogFormat::Json, None) => builder.json().with_writer(std::io::stderr).try_init(),
+        (LogFormat::Text, None) => builder.with_writer(std::io::stderr).try_init(),
+    };
+    // Already initialised (a test, or `local` inside another program): keep that one.
+    let _ = result;
+}

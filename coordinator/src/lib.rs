@@ -1,0 +1,116 @@
+//! The drillid coordinator (issue 3): an HTTP service over SQLite that turns a job
+//! spec into realization batches, leases them to pull workers, stores their outputs,
+//! follows the prefix convergence rule per δ, and runs the analysis of `shared` once
+//! every δ has converged.
+//!
+//! The data of a job travels one way: spec ([`http::jobs`]) → batches
+//! ([`scheduler`], [`store::work`]) → realizations (uploads, [`http::work`]) → analysis
+//! ([`analysis`]) → result ([`store::jobs`]).
+//!
+//! - [`app`] builds the router from an [`AppState`], with no socket (testable);
+//! - [`serve`] is `coordinator serve`, [`local`] is `coordinator local`;
+//! - [`protocol`] is the worker protocol's JSON, shared with the worker.
+
+pub mod analysis;
+pub mod config;
+pub mod http;
+pub mod local;
+pub mod metrics;
+pub mod protocol;
+pub mod scheduler;
+pub mod serve;
+pub mod store;
+
+use std::sync::Arc;
+use std::time::Duration;
+
+pub use http::app;
+
+use metrics::Metrics;
+use scheduler::Scheduler;
+use store::{JobState, Store};
+
+/// What the service is run with.
+#[derive(Clone, Debug)]
+pub struct Settings {
+    /// How long a claimed batch stays leased without a heartbeat.
+    pub lease: Duration,
+    /// Batches enqueued per δ beyond what the convergence rule needs now.
+    pub lookahead_batches: usize,
+    pub client_token: Option<String>,
+    pub worker_token: Option<String>,
+    /// Largest accepted request body.
+    pub max_body_bytes: usize,
+}
+
+impl Default for Settings {
+    fn default() -> Self {
+        Settings {
+            lease: Duration::from_secs(60),
+            lookahead_batches: 0,
+            client_token: None,
+            worker_token: None,
+            max_body_bytes: 256 << 20,
+        }
+    }
+}
+
+/// The shared state of the service's handlers and background tasks.
+#[derive(Clone)]
+pub struct AppState(Arc<Inner>);
+
+pub struct Inner {
+    pub scheduler: Scheduler,
+    pub metrics: Metrics,
+    pub settings: Settings,
+}
+
+impl std::ops::Deref for AppState {
+    type Target = Inner;
+    fn deref(&self) -> &Inner {
+        &self.0
+    }
+}
+
+impl AppState {
+    /// Build the state over an open store and start the background tasks: the analysis
+    /// queue (jobs left `analyzing` by a previous run are analysed again) and the lease
+    /// upkeep. Needs a tokio runtime.
+    pub async fn start(store: Store, settings: Settings) -> Result<AppState, store::StoreError> {
+        let (tx, rx) = tokio::sync::mpsc::unbounded_channel();
+        let state = AppState(Arc::new(Inner {
+            scheduler: Scheduler::new(store.clone(), tx, settings.lease, settings.lookahead_batches),
+            metrics: Metrics::default(),
+            settings,
+        }));
+        tokio::spawn(analysis::run_queue(state.clone(), rx));
+        for job_id in store.jobs_in_state(JobState::Analyzing).await? {
+            tracing::info!(job = job_id, "resuming the analysis of a job left analyzing");
+            state.scheduler.start_analysis(job_id);
+        }
+        tokio::spawn(upkeep(state.clone()));
+        Ok(state)
+    }
+
+    pub fn store(&self) -> &Store {
+        self.scheduler.store()
+    }
+}
+
+/// Put expired leases back in the queue every few seconds (claims do it too), so that
+/// `/metrics` and the status pages do not show dead leases as held.
+async fn upkeep(state: AppState) {
+    let period = (state.settings.lease / 4).clamp(Duration::from_millis(250), Duration::from_secs(10));
+    let mut tick = tokio::time::interval(period);
+    loop {
+        tick.tick().await;
+        match state.store().expire_leases(store::now_ms()).await {
+            Ok(0) => {}
+            Ok(n) => {
+                tracing::info!(expired = n, "leases expired; their batches are offered again");
+                Metrics::add(&state.metrics.lease_expiries, n);
+            }
+            Err(e) => tracing::warn!(error = %e, "lease upkeep failed"),
+        }
+    }
+}

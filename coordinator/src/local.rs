@@ -1,0 +1,293 @@
+//! `coordinator local JOB.json`: the embedded default (api.md). The service runs in this
+//! process on a loopback port over an SQLite file, N real `worker` processes talk to it
+//! over real HTTP, the job is submitted like any client would, progress is shown on
+//! stderr, and the curve and δ_opt are printed at the end. The result is written to
+//! `OUT/result.json`; the logs of the coordinator and the workers go to `OUT/*.log`.
+
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, anyhow, bail};
+use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
+use serde_json::Value;
+
+use shared::identify::procedure::IdentificationResult;
+use shared::job::JobSpec;
+
+use crate::config::{LocalArgs, LogFormat, init_logging, seconds};
+use crate::store::Store;
+use crate::{AppState, Settings, app};
+
+/// The worker processes of a local run; killed when dropped.
+struct Workers {
+    children: Vec<Child>,
+}
+
+impl Workers {
+    fn spawn(bin: &Path, url: &str, n: usize, threads: usize, out: &Path) -> Result<Workers> {
+        let mut children = Vec::with_capacity(n);
+        for k in 0..n {
+            let log = std::fs::File::create(out.join(format!("worker-{k}.log")))?;
+            let child = Command::new(bin)
+                .args(["--coordinator", url, "--threads", &threads.to_string(), "--death-timeout", "30"])
+                .stdin(Stdio::null())
+                .stdout(Stdio::null())
+                .stderr(log)
+                .spawn()
+                .with_context(|| format!("starting the worker {}", bin.display()))?;
+            children.push(child);
+        }
+        Ok(Workers { children })
+    }
+
+    /// Whether every worker has exited.
+    fn all_exited(&mut self) -> bool {
+        self.children.iter_mut().all(|c| matches!(c.try_wait(), Ok(Some(_))))
+    }
+
+    fn kill(&mut self) {
+        for c in &mut self.children {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+        self.children.clear();
+    }
+}
+
+impl Drop for Workers {
+    fn drop(&mut self) {
+        self.kill();
+    }
+}
+
+/// The worker binary: `--worker-bin`, or `worker` next to this executable.
+fn worker_binary(explicit: Option<&Path>) -> Result<PathBuf> {
+    let path = match explicit {
+        Some(p) => p.to_path_buf(),
+        None => std::env::current_exe()?
+            .parent()
+            .ok_or_else(|| anyhow!("the coordinator executable has no directory"))?
+            .join(format!("worker{}", std::env::consts::EXE_SUFFIX)),
+    };
+    if !path.is_file() {
+        bail!(
+            "the worker binary {} does not exist: build it (`cargo build --release -p worker`) or pass --worker-bin",
+            path.display()
+        );
+    }
+    Ok(path)
+}
+
+pub fn run(args: LocalArgs) -> Result<()> {
+    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+    runtime.block_on(run_async(args))
+}
+
+async fn run_async(args: LocalArgs) -> Result<()> {
+    let text = std::fs::read_to_string(&args.job).with_context(|| format!("reading {}", args.job.display()))?;
+    // Refuse an invalid job before starting anything (the service would refuse it too).
+    let spec = JobSpec::from_json(&text).map_err(|e| anyhow!("{}: {e}", args.job.display()))?;
+    spec.prepare().map_err(|e| anyhow!("{}: {e}", args.job.display()))?;
+    if args.workers == 0 {
+        bail!("--workers must be at least 1");
+    }
+    let worker_bin = worker_binary(args.worker_bin.as_deref())?;
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    init_logging(LogFormat::Text, Some(std::fs::File::create(args.out.join("coordinator.log"))?));
+
+    let (db, temporary) = match &args.db {
+        Some(p) => (p.clone(), false),
+        None => (
+            std::env::temp_dir().join(format!("drillid-local-{}-{}.sqlite", std::process::id(), crate::store::now_ms())),
+            true,
+        ),
+    };
+    let store = Store::open(&db).await.with_context(|| format!("opening {}", db.display()))?;
+    let settings = Settings {
+        lease: seconds(args.lease_seconds, "--lease-seconds")?,
+        ..Settings::default()
+    };
+    let state = AppState::start(store.clone(), settings).await?;
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+    let url = format!("http://{}", listener.local_addr()?);
+    tracing::info!("listening on {url}");
+    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+    let server = tokio::spawn(async move {
+        axum::serve(listener, app(state))
+            .with_graceful_shutdown(async {
+                let _ = stop_rx.await;
+            })
+            .await
+    });
+
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let threads = args.threads.unwrap_or((cores / args.workers).max(1));
+    eprintln!(
+        "coordinator on {url} ({}), {} worker(s) × {threads} thread(s); logs in {}",
+        db.display(),
+        args.workers,
+        args.out.display()
+    );
+    let mut workers = Workers::spawn(&worker_bin, &url, args.workers, threads, &args.out)?;
+
+    let outcome = tokio::select! {
+        r = drive(&url, &text, &args.out, &mut workers) => r,
+        _ = tokio::signal::ctrl_c() => Err(anyhow!("interrupted")),
+    };
+    workers.kill();
+    let _ = stop_tx.send(());
+    let _ = server.await;
+    store.close().await;
+    if temporary {
+        for suffix in ["", "-wal", "-shm"] {
+            let _ = std::fs::remove_file(format!("{}{suffix}", db.display()));
+        }
+    }
+    outcome
+}
+
+/// Submit the job, follow it to the end, write and print the result.
+async fn drive(url: &str, text: &str, out: &Path, workers: &mut Workers) -> Result<()> {
+    let http = reqwest::Client::new();
+    let response = http.post(format!("{url}/v1/jobs")).body(text.to_string()).send().await?;
+    let status = response.status();
+    let body: Value = response.json().await?;
+    if status.as_u16() != 201 {
+        bail!("the job was refused ({status}): {body}");
+    }
+    let id = body["id"].as_str().ok_or_else(|| anyhow!("no id in {body}"))?.to_string();
+    let mut progress = Progress::new();
+    loop {
+        let job: Value = http.get(format!("{url}/v1/jobs/{id}")).send().await?.json().await?;
+        progress.update(&job);
+        match job["state"].as_str() {
+            Some("done") => break,
+            Some("failed") => bail!("the job failed: {}", job["error"]),
+            Some("cancelled") => bail!("the job was cancelled"),
+            _ => {}
+        }
+        if workers.all_exited() {
+            bail!("every worker exited before the job was done (see {}/worker-*.log)", out.display());
+        }
+        tokio::time::sleep(Duration::from_millis(250)).await;
+    }
+    progress.finish();
+    let bytes = http
+        .get(format!("{url}/v1/jobs/{id}/result"))
+        .send()
+        .await?
+        .error_for_status()?
+        .bytes()
+        .await?;
+    let path = out.join("result.json");
+    std::fs::write(&path, &bytes).with_context(|| format!("writing {}", path.display()))?;
+    let result: IdentificationResult = serde_json::from_slice(&bytes)?;
+    print_curve(&result);
+    println!("result: {}", path.display());
+    Ok(())
+}
+
+/// The curve L(δ) as a table, and δ_opt.
+fn print_curve(result: &IdentificationResult) {
+    println!("{:>2} {:>10} {:>6} {:>6} {:>16}", "", "delta", "n_s", "n_red", "log_likelihood");
+    for p in &result.curve {
+        let mark = if p.delta == result.delta_opt { "->" } else { "" };
+        println!("{mark:>2} {:>10.4} {:>6} {:>6} {:>16.6}", p.delta, p.n_s, p.n_red, p.log_likelihood);
+    }
+    println!(
+        "delta_opt = {}{}",
+        result.delta_opt,
+        if result.on_grid_edge { " (on the edge of the grid: widen it)" } else { "" }
+    );
+}
+
+/// Progress on stderr: a bar per δ and the realizations per second on a terminal, a
+/// plain line every few seconds otherwise.
+struct Progress {
+    started: Instant,
+    terminal: bool,
+    multi: MultiProgress,
+    total: Option<ProgressBar>,
+    bars: Vec<ProgressBar>,
+    last_line: Instant,
+}
+
+impl Progress {
+    fn new() -> Progress {
+        Progress {
+            started: Instant::now(),
+            terminal: std::io::stderr().is_terminal(),
+            multi: MultiProgress::new(),
+            total: None,
+            bars: Vec::new(),
+            last_line: Instant::now(),
+        }
+    }
+
+    fn update(&mut self, job: &Value) {
+        let done = job["progress"]["realizations_done"].as_u64().unwrap_or(0);
+        let planned = job["progress"]["realizations_planned"].as_u64().unwrap_or(0);
+        let rate = done as f64 / self.started.elapsed().as_secs_f64().max(1e-3);
+        let state = job["state"].as_str().unwrap_or("?");
+        let deltas = job["deltas"].as_array().cloned().unwrap_or_default();
+        if !self.terminal {
+            if self.last_line.elapsed() >= Duration::from_secs(5) {
+                self.last_line = Instant::now();
+                let converged = deltas.iter().filter(|d| d["converged"] == true).count();
+                eprintln!(
+                    "{state}: {done}/{planned} realizations, {rate:.1}/s, {converged}/{} deltas converged",
+                    deltas.len()
+                );
+            }
+            return;
+        }
+        if self.total.is_none() {
+            let style = ProgressStyle::with_template("{prefix:>12} [{bar:30}] {pos}/{len} {msg}")
+                .unwrap_or_else(|_| ProgressStyle::default_bar())
+                .progress_chars("=> ");
+            let total = self.multi.add(ProgressBar::new(planned.max(1)));
+            total.set_style(style.clone());
+            total.set_prefix("all");
+            for d in &deltas {
+                let bar = self.multi.add(ProgressBar::new(1));
+                bar.set_style(style.clone());
+                bar.set_prefix(format!("δ={:.4}", d["delta"].as_f64().unwrap_or(f64::NAN)));
+                self.bars.push(bar);
+            }
+            self.total = Some(total);
+        }
+        if let Some(total) = &self.total {
+            total.set_length(planned.max(1));
+            total.set_position(done);
+            total.set_message(format!("{state}, {rate:.1} realizations/s"));
+        }
+        for (bar, d) in self.bars.iter().zip(&deltas) {
+            let n = d["realizations"].as_u64().unwrap_or(0);
+            let len = match d["n_s"].as_u64() {
+                Some(n_s) => n_s.max(n),
+                None => n.max(1) + 1,
+            };
+            bar.set_length(len);
+            bar.set_position(n);
+            let conv = d["conv"].as_f64().map_or(String::new(), |c| format!("conv {c:.4e}"));
+            let msg = if d["converged"] == true {
+                format!("{conv} converged, n_s = {}", d["n_s"])
+            } else {
+                conv
+            };
+            bar.set_message(msg);
+        }
+    }
+
+    fn finish(&self) {
+        if let Some(t) = &self.total {
+            t.finish();
+        }
+        for b in &self.bars {
+            b.finish();
+        }
+        eprintln!("done in {:.1} s", self.started.elapsed().as_secs_f64());
+    }
+}

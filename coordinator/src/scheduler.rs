@@ -1,0 +1,332 @@
+//! Scheduling: a job spec becomes batches, uploads advance the Monte Carlo of each δ
+//! under the prefix convergence rule (identification.md §2), and a job whose every δ
+//! has converged goes to the analysis.
+//!
+//! The policy lives here; the SQL lives in [`crate::store`]. Which realizations a δ
+//! needs is decided by `shared::identify::procedure::needed` on the contiguous prefix
+//! of stored realizations only, so n_s — and with it the result — does not depend on
+//! how many workers ran, how fast, or in which order their batches arrived.
+
+use std::collections::{HashMap, HashSet};
+use std::hash::{BuildHasher, Hasher};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use shared::identify::convergence::Verdict;
+use shared::identify::procedure::{FIGURE_DECIMATION, Task, needed};
+use shared::job::{JobError, JobSpec, PreparedJob};
+
+use crate::protocol::TaskOutput;
+use crate::store::work::sample_batches;
+use crate::store::{self, BatchRow, EncodedOutput, JobRow, NewBatch, NewJob, Store, StoreError, UploadOutcome};
+
+/// Why a submitted job was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum SubmitError {
+    /// The body is not a job spec (syntax, unknown field, wrong type): 400.
+    #[error("{0}")]
+    Parse(JobError),
+    /// The spec is well-formed but not valid: 422.
+    #[error("{0}")]
+    Invalid(JobError),
+    #[error(transparent)]
+    Store(#[from] StoreError),
+}
+
+/// Why an upload was refused before it reached the store.
+#[derive(Debug, thiserror::Error)]
+pub enum UploadError {
+    #[error("no batch {0}")]
+    NotFound(i64),
+    #[error("batch {batch}: attempt {attempt} is not the current attempt")]
+    Stale { batch: i64, attempt: i64 },
+    #[error("batch {0} is no longer needed (its job was cancelled or failed, or it converged)")]
+    Gone(i64),
+    #[error("batch {batch}: {message}")]
+    Invalid { batch: i64, message: String },
+    #[error("the job of batch {batch} cannot be prepared: {message}")]
+    Job { batch: i64, message: String },
+    #[error(transparent)]
+    Store(#[from] StoreError),
+}
+
+/// The result of a stored upload.
+#[derive(Clone, Debug)]
+pub struct UploadReport {
+    pub stored: usize,
+    pub duplicates: usize,
+    pub mismatches: usize,
+    pub already_accepted: bool,
+}
+
+pub struct Scheduler {
+    store: Store,
+    /// Prepared jobs by row id (building the model takes a moment; every upload needs it).
+    prepared: Mutex<HashMap<i64, Arc<PreparedJob>>>,
+    /// Job ids ready for analysis.
+    analysis: tokio::sync::mpsc::UnboundedSender<i64>,
+    /// Extra batches enqueued beyond what the rule needs now (0: none).
+    lookahead_batches: usize,
+    pub lease: Duration,
+}
+
+/// A fresh public job id: milliseconds since the epoch and 32 random bits, in hex.
+fn new_uid() -> String {
+    let random = std::collections::hash_map::RandomState::new().build_hasher().finish();
+    format!("{:011x}{:08x}", store::now_ms(), random as u32)
+}
+
+impl Scheduler {
+    pub fn new(
+        store: Store,
+        analysis: tokio::sync::mpsc::UnboundedSender<i64>,
+        lease: Duration,
+        lookahead_batches: usize,
+    ) -> Scheduler {
+        Scheduler {
+            store,
+            prepared: Mutex::new(HashMap::new()),
+            analysis,
+            lookahead_batches,
+            lease,
+        }
+    }
+
+    pub fn store(&self) -> &Store {
+        &self.store
+    }
+
+    /// Validate and store a job with its first batches: the fixed tasks, then for every δ
+    /// the realizations the convergence rule needs before it can decide anything.
+    pub async fn submit(&self, body: &str) -> Result<JobRow, SubmitError> {
+        let spec = JobSpec::from_json(body).map_err(SubmitError::Parse)?;
+        let job = spec.prepare().map_err(SubmitError::Invalid)?;
+        let spec_json = serde_json::to_string(&job.spec).map_err(|e| {
+            SubmitError::Invalid(JobError {
+                field: "body".into(),
+                message: e.to_string(),
+            })
+        })?;
+        let mut batches: Vec<NewBatch> = job
+            .fixed_tasks()
+            .into_iter()
+            .map(|t| {
+                let (kind, delta_index, first) = store::codec::task_key(t);
+                NewBatch {
+                    kind,
+                    delta_index,
+                    first,
+                    count: 1,
+                }
+            })
+            .collect();
+        let mut planned = Vec::with_capacity(job.deltas.len());
+        for d in 0..job.deltas.len() {
+            let up_to = self.plan_up_to(&job, &[]).unwrap_or(0);
+            batches.extend(sample_batches(d, 0, up_to, job.rule.batch_size));
+            planned.push(up_to);
+        }
+        let row = self
+            .store
+            .create_job(&NewJob {
+                uid: new_uid(),
+                name: job.spec.name.clone(),
+                spec_json,
+                deltas: job.deltas.iter().map(|d| d.value()).collect(),
+                planned,
+                batches,
+            })
+            .await?;
+        self.prepared.lock().expect("cache lock").insert(row.id, Arc::new(job));
+        Ok(row)
+    }
+
+    /// How far realizations should be enqueued for a δ with this prefix (None: converged).
+    fn plan_up_to(&self, job: &PreparedJob, conv_prefix: &[f64]) -> Option<usize> {
+        match needed(job, conv_prefix) {
+            Verdict::Converged { .. } => None,
+            Verdict::NeedMore { up_to } => Some(
+                (up_to + self.lookahead_batches * job.rule.batch_size).min(job.rule.max_realizations),
+            ),
+        }
+    }
+
+    /// The prepared job of a row id, from the cache or from the stored spec.
+    pub async fn prepared(&self, job_id: i64) -> Result<Arc<PreparedJob>, UploadError> {
+        if let Some(job) = self.prepared.lock().expect("cache lock").get(&job_id) {
+            return Ok(job.clone());
+        }
+        let Some((_, spec)) = self.store.job_spec(job_id).await? else {
+            return Err(StoreError::Corrupt(format!("job {job_id} vanished")).into());
+        };
+        let job = tokio::task::spawn_blocking(move || JobSpec::from_json(&spec).and_then(|s| s.prepare()))
+            .await
+            .map_err(|e| StoreError::Corrupt(format!("preparing job {job_id}: {e}")))?
+            .map_err(|e| UploadError::Job {
+                batch: -1,
+                message: e.to_string(),
+            })?;
+        let job = Arc::new(job);
+        self.prepared.lock().expect("cache lock").insert(job_id, job.clone());
+        Ok(job)
+    }
+
+    /// Drop a finished job from the cache.
+    pub fn forget(&self, job_id: i64) {
+        self.prepared.lock().expect("cache lock").remove(&job_id);
+    }
+
+    /// Check, store and account for the outputs of `(batch, attempt)`.
+    pub async fn upload(
+        &self,
+        batch_id: i64,
+        attempt: i64,
+        worker_id: &str,
+        outputs: &[TaskOutput],
+    ) -> Result<UploadReport, UploadError> {
+        // Cheap checks first, outside the writer: a stale or gone batch costs no decoding.
+        let batch = self.store.batch(batch_id).await?.ok_or(UploadError::NotFound(batch_id))?;
+        if batch.attempt != attempt {
+            return Err(UploadError::Stale {
+                batch: batch_id,
+                attempt,
+            });
+        }
+        if batch.state == "done" {
+            return Ok(UploadReport {
+                stored: 0,
+                duplicates: 0,
+                mismatches: 0,
+                already_accepted: true,
+            });
+        }
+        if batch.state == "cancelled" {
+            return Err(UploadError::Gone(batch_id));
+        }
+        let job = self.prepared(batch.job_id).await.map_err(|e| match e {
+            UploadError::Job { message, .. } => UploadError::Job {
+                batch: batch_id,
+                message,
+            },
+            e => e,
+        })?;
+        validate_outputs(&job, &batch, outputs).map_err(|message| UploadError::Invalid {
+            batch: batch_id,
+            message,
+        })?;
+        let encoded: Vec<EncodedOutput> = outputs
+            .iter()
+            .map(|o| store::codec::encode(o.task, &o.output, o.record.as_ref()))
+            .collect::<Result<_, _>>()?;
+        let decide_job = job.clone();
+        let decide = move |_d: usize, conv: &[f64]| match needed(&decide_job, conv) {
+            Verdict::NeedMore { up_to } => Verdict::NeedMore {
+                up_to: (up_to + self.lookahead_batches * decide_job.rule.batch_size)
+                    .min(decide_job.rule.max_realizations),
+            },
+            converged => converged,
+        };
+        let outcome = self
+            .store
+            .upload(batch_id, attempt, worker_id, &encoded, &decide, job.rule.batch_size)
+            .await?;
+        match outcome {
+            UploadOutcome::Stored {
+                job_id,
+                stored,
+                duplicates,
+                mismatches,
+                analysis_ready,
+            } => {
+                if mismatches > 0 {
+                    tracing::error!(
+                        batch = batch_id,
+                        worker = worker_id,
+                        mismatches,
+                        "an upload differs from the stored copy of the same realizations (kept the stored copy): \
+                         workers of different builds?"
+                    );
+                }
+                if analysis_ready {
+                    tracing::info!(job = job_id, "every δ has converged; analysing");
+                    self.start_analysis(job_id);
+                }
+                Ok(UploadReport {
+                    stored,
+                    duplicates,
+                    mismatches,
+                    already_accepted: false,
+                })
+            }
+            UploadOutcome::AlreadyAccepted => Ok(UploadReport {
+                stored: 0,
+                duplicates: 0,
+                mismatches: 0,
+                already_accepted: true,
+            }),
+            UploadOutcome::Stale => Err(UploadError::Stale {
+                batch: batch_id,
+                attempt,
+            }),
+            UploadOutcome::Gone => Err(UploadError::Gone(batch_id)),
+            UploadOutcome::NotFound => Err(UploadError::NotFound(batch_id)),
+        }
+    }
+
+    /// Queue a job for analysis.
+    pub fn start_analysis(&self, job_id: i64) {
+        // The receiver lives as long as the service; a send error means it is shutting down
+        // and the job, still `analyzing`, is analysed again at the next start.
+        let _ = self.analysis.send(job_id);
+    }
+}
+
+/// The outputs must be exactly the batch's tasks, each with the sizes of the job.
+fn validate_outputs(job: &PreparedJob, batch: &BatchRow, outputs: &[TaskOutput]) -> Result<(), String> {
+    let expected = store::codec::batch_tasks(&batch.kind, batch.delta_index, batch.first, batch.count)
+        .map_err(|e| e.to_string())?;
+    if outputs.len() != expected.len() {
+        return Err(format!("{} outputs for a batch of {} tasks", outputs.len(), expected.len()));
+    }
+    let expected: HashSet<Task> = expected.into_iter().collect();
+    let mut seen = HashSet::new();
+    let n_freq = job.plan.frequencies().len();
+    let n_omega = job.window.n_t.div_ceil(FIGURE_DECIMATION);
+    for o in outputs {
+        if !expected.contains(&o.task) {
+            return Err(format!("task {:?} is not in this batch", o.task));
+        }
+        if !seen.insert(o.task) {
+            return Err(format!("task {:?} is listed twice", o.task));
+        }
+        let out = &o.output;
+        if out.spectrum.len() != n_freq {
+            return Err(format!("{:?}: {} spectrum values, the job has n_freq = {n_freq}", o.task, out.spectrum.len()));
+        }
+        if out.omega_decimated.len() != n_omega {
+            return Err(format!(
+                "{:?}: {} decimated ω_bit values, the job's window gives {n_omega}",
+                o.task,
+                out.omega_decimated.len()
+            ));
+        }
+        let finite = out.conv.is_finite()
+            && out.spectrum.iter().all(|v| v.is_finite())
+            && out.omega_decimated.iter().all(|v| v.is_finite());
+        if !finite {
+            return Err(format!("{:?}: non-finite values", o.task));
+        }
+        match (o.task, &o.record) {
+            (Task::Deterministic, None) => return Err("the deterministic task needs its record".into()),
+            (Task::Deterministic, Some(r)) if r.omega_bit.len() != job.window.n_t => {
+                return Err(format!(
+                    "the deterministic record has {} samples, the window has {}",
+                    r.omega_bit.len(),
+                    job.window.n_t
+                ));
+            }
+            _ => {}
+        }
+    }
+    Ok(())
+}

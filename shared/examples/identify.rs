@@ -1,0 +1,34 @@
+//! Run a whole identification in this process, without the service:
+//! `cargo run --release -p shared --example identify -- JOB.json [THREADS] [RESULT.json]`.
+//! Prints the curve L(δ) and δ_opt; the same numbers as `coordinator local`.
+
+use std::time::Instant;
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let args: Vec<String> = std::env::args().collect();
+    let path = args.get(1).ok_or("usage: identify JOB.json [THREADS] [RESULT.json]")?;
+    let threads = args.get(2).map(|t| t.parse()).transpose()?.unwrap_or(2);
+    let spec = shared::job::JobSpec::from_json(&std::fs::read_to_string(path)?)?;
+    let started = Instant::now();
+    let result = shared::identify::identify(&spec, threads, &mut |p| {
+        eprintln!(
+            "{:>6} realizations, {:.1} s: {}",
+            p.realizations_done,
+            started.elapsed().as_secs_f64(),
+            p.per_delta
+                .iter()
+                .map(|(d, n, c)| format!("{d}:{n}{}", if *c { "✓" } else { "" }))
+                .collect::<Vec<_>>()
+                .join(" ")
+        )
+    })?;
+    println!("{:>8} {:>14} {:>6} {:>6}", "delta", "log10 L", "N_red", "n_s");
+    for p in &result.curve {
+        println!("{:>8.4} {:>14.4} {:>6} {:>6}", p.delta, p.log_likelihood, p.n_red, p.n_s);
+    }
+    println!("delta_opt = {} (on grid edge: {})", result.delta_opt, result.on_grid_edge);
+    if let Some(out) = args.get(3) {
+        std::fs::write(out, serde_json::to_vec(&result)?)?;
+    }
+    Ok(())
+}
