@@ -81,6 +81,8 @@ CREATE TABLE realizations (
     record             TEXT,                    -- the deterministic run's full Record (JSON), for the figures
     UNIQUE (job_id, kind, delta_index, idx)
 );
+-- Covers the convergence rule's read of conv_i over a prefix (no row lookups).
+CREATE INDEX realizations_conv ON realizations (job_id, kind, delta_index, idx, conv);
 
 CREATE TABLE results (
     job_id      INTEGER PRIMARY KEY REFERENCES jobs (id) ON DELETE CASCADE,

@@ -1,1 +1,205 @@
-fn main() {}
+//! Load generator for the coordinator alone (issue 3, item 6): the real service on a
+//! loopback port over an SQLite file, and 32 concurrent fake workers that claim batches
+//! and upload precomputed valid outputs as fast as they can (no simulation).
+//!
+//! Reports realizations stored per second and the claim latency (p50/p99/max) seen by
+//! the workers. Targets on a 2-core machine: ≥ 2000 realizations/s, claim p99 ≤ 20 ms.
+//! It measures; it does not assert.
+//!
+//! `cargo bench -p coordinator --bench load` (env: BENCH_WORKERS, BENCH_DELTAS,
+//! BENCH_REALIZATIONS per δ, BENCH_BATCH).
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use coordinator::protocol::{ClaimRequest, ClaimResponse, PROTOCOL_VERSION, WireOutput};
+use coordinator::store::Store;
+use coordinator::{AppState, Settings, app};
+use shared::identify::procedure::Task;
+use shared::job::JobSpec;
+
+fn env_usize(name: &str, default: usize) -> usize {
+    std::env::var(name)
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
+}
+
+/// The pre-serialized JSON of each kind of output.
+struct Outputs {
+    sample: String,
+    deterministic: String,
+    deterministic_record: String,
+    experiment: String,
+}
+
+/// The upload body of a batch, assembled from the pre-serialized outputs.
+fn upload_body(outputs: &Outputs, worker: &str, attempt: i64, tasks: &[Task]) -> String {
+    let mut body = format!(r#"{{"worker_id":"{worker}","attempt":{attempt},"outputs":["#);
+    for (k, task) in tasks.iter().enumerate() {
+        if k > 0 {
+            body.push(',');
+        }
+        let task_json = serde_json::to_string(task).expect("task");
+        match task {
+            Task::Deterministic => body.push_str(&format!(
+                r#"{{"task":{task_json},"output":{},"record":{}}}"#,
+                outputs.deterministic, outputs.deterministic_record
+            )),
+            Task::Experiment => body.push_str(&format!(
+                r#"{{"task":{task_json},"output":{}}}"#,
+                outputs.experiment
+            )),
+            Task::Sample { .. } => body.push_str(&format!(
+                r#"{{"task":{task_json},"output":{}}}"#,
+                outputs.sample
+            )),
+        }
+    }
+    body.push_str("]}");
+    body
+}
+
+fn quantile(sorted: &[Duration], p: f64) -> Duration {
+    if sorted.is_empty() {
+        return Duration::ZERO;
+    }
+    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
+}
+
+fn main() -> anyhow::Result<()> {
+    let n_workers = env_usize("BENCH_WORKERS", 32);
+    let n_deltas = env_usize("BENCH_DELTAS", 20);
+    let per_delta = env_usize("BENCH_REALIZATIONS", 1000);
+    let batch = env_usize("BENCH_BATCH", 10);
+    let deltas: Vec<String> = (1..=n_deltas)
+        .map(|k| format!("{}", k as f64 * 0.1 / n_deltas as f64))
+        .collect();
+    // The seed's analysis settings (250 frequencies, 10 000 samples), a cheap model step:
+    // only one realization of each kind is ever simulated, to have valid outputs.
+    let spec_text = format!(
+        r#"{{"name": "load", "model": {{"preset": "axial-torsional", "params": {{"dt": 0.001}}}},
+            "deltas": [{}], "experiment": {{"synthetic": {{"delta": 0.06, "seed": 2024}}}},
+            "sampling": {{"batch_size": {batch}, "min_realizations": {per_delta}, "max_realizations": {per_delta}}}}}"#,
+        deltas.join(", ")
+    );
+    let spec = JobSpec::from_json(&spec_text).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let job = spec.prepare().map_err(|e| anyhow::anyhow!("{e}"))?;
+    eprintln!("precomputing one output of each kind …");
+    let (det, det_record) = job.run(Task::Deterministic)?;
+    let (exp, _) = job.run(Task::Experiment)?;
+    let (sample, _) = job.run(Task::Sample {
+        delta_index: 0,
+        index: 0,
+    })?;
+    let outputs = Arc::new(Outputs {
+        sample: serde_json::to_string(&WireOutput::from_output(&sample))?,
+        deterministic: serde_json::to_string(&WireOutput::from_output(&det))?,
+        deterministic_record: serde_json::to_string(&det_record)?,
+        experiment: serde_json::to_string(&WireOutput::from_output(&exp))?,
+    });
+    let target = (n_deltas * per_delta + 2) as u64;
+
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?;
+    runtime.block_on(async move {
+        let dir = std::env::temp_dir().join(format!("drillid-load-{}", std::process::id()));
+        std::fs::create_dir_all(&dir)?;
+        let store = Store::open(&dir.join("load.sqlite")).await?;
+        let state = AppState::start(store.clone(), Settings::default()).await?;
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+        let url = format!("http://{}", listener.local_addr()?);
+        let server = tokio::spawn(async move { axum::serve(listener, app(state)).await });
+
+        let http = reqwest::Client::new();
+        let submitted = http.post(format!("{url}/v1/jobs")).body(spec_text.clone()).send().await?;
+        anyhow::ensure!(submitted.status().as_u16() == 201, "submit: {}", submitted.text().await?);
+        eprintln!(
+            "{n_workers} fake workers, {n_deltas} deltas × {per_delta} realizations in batches of {batch} \
+             ({target} realizations)"
+        );
+
+        let stored = Arc::new(AtomicU64::new(0));
+        let deadline = Instant::now() + Duration::from_secs(300);
+        let started = Instant::now();
+        let mut handles = Vec::new();
+        for w in 0..n_workers {
+            let (url, outputs, stored) = (url.clone(), outputs.clone(), stored.clone());
+            handles.push(tokio::spawn(async move {
+                let http = reqwest::Client::new();
+                let worker_id = format!("load-{w}");
+                let mut claims = Vec::new();
+                let mut uploads = Vec::new();
+                while stored.load(Ordering::Relaxed) < target && Instant::now() < deadline {
+                    let request = ClaimRequest {
+                        worker_id: worker_id.clone(),
+                        host: "bench".into(),
+                        build: "bench".into(),
+                        threads: 1,
+                        protocol: PROTOCOL_VERSION,
+                        known_jobs: Vec::new(),
+                    };
+                    let t0 = Instant::now();
+                    let response: ClaimResponse = http
+                        .post(format!("{url}/v1/work/claim"))
+                        .body(serde_json::to_vec(&request)?)
+                        .send()
+                        .await?
+                        .json()
+                        .await?;
+                    claims.push(t0.elapsed());
+                    let Some(b) = response.batch else {
+                        tokio::time::sleep(Duration::from_millis(2)).await;
+                        continue;
+                    };
+                    let body = upload_body(&outputs, &worker_id, b.attempt, &b.tasks);
+                    let t1 = Instant::now();
+                    let r = http
+                        .post(format!("{url}/v1/work/batches/{}/result", b.batch_id))
+                        .body(body)
+                        .send()
+                        .await?;
+                    let status = r.status();
+                    let text = r.text().await?;
+                    uploads.push(t1.elapsed());
+                    anyhow::ensure!(status.is_success(), "upload {status}: {text}");
+                    stored.fetch_add(b.tasks.len() as u64, Ordering::Relaxed);
+                }
+                anyhow::Ok((claims, uploads))
+            }));
+        }
+        let mut claims = Vec::new();
+        let mut uploads = Vec::new();
+        for h in handles {
+            let (c, u) = h.await??;
+            claims.extend(c);
+            uploads.extend(u);
+        }
+        let elapsed = started.elapsed();
+        claims.sort();
+        uploads.sort();
+        let n = stored.load(Ordering::Relaxed);
+        let ms = |d: Duration| d.as_secs_f64() * 1e3;
+        println!("realizations stored: {n} in {:.2} s = {:.0} realizations/s", elapsed.as_secs_f64(), n as f64 / elapsed.as_secs_f64());
+        println!(
+            "claims: {} — p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms",
+            claims.len(),
+            ms(quantile(&claims, 0.5)),
+            ms(quantile(&claims, 0.99)),
+            ms(quantile(&claims, 1.0))
+        );
+        println!(
+            "uploads: {} — p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms",
+            uploads.len(),
+            ms(quantile(&uploads, 0.5)),
+            ms(quantile(&uploads, 0.99)),
+            ms(quantile(&uploads, 1.0))
+        );
+        server.abort();
+        store.close().await;
+        let _ = std::fs::remove_dir_all(&dir);
+        anyhow::Ok(())
+    })
+}

@@ -24,13 +24,27 @@ pub fn summary(result: &IdentificationResult) -> serde_json::Value {
 /// Analyse the jobs sent on `rx`, one after the other.
 pub async fn run_queue(state: AppState, mut rx: tokio::sync::mpsc::UnboundedReceiver<i64>) {
     while let Some(job_id) = rx.recv().await {
+        if !state.settings.analysis_delay.is_zero() {
+            tokio::time::sleep(state.settings.analysis_delay).await;
+        }
         let started = Instant::now();
         match analyze_job(&state, job_id).await {
-            Ok(true) => tracing::info!(job = job_id, seconds = started.elapsed().as_secs_f64(), "job done"),
-            Ok(false) => tracing::info!(job = job_id, "analysis finished after the job was cancelled; dropped"),
+            Ok(true) => tracing::info!(
+                job = job_id,
+                seconds = started.elapsed().as_secs_f64(),
+                "job done"
+            ),
+            Ok(false) => tracing::info!(
+                job = job_id,
+                "analysis finished after the job was cancelled; dropped"
+            ),
             Err(e) => {
                 tracing::error!(job = job_id, error = %e, "analysis failed");
-                if let Err(e2) = state.store().fail_job(job_id, &format!("analysis: {e}")).await {
+                if let Err(e2) = state
+                    .store()
+                    .fail_job(job_id, &format!("analysis: {e}"))
+                    .await
+                {
                     tracing::error!(job = job_id, error = %e2, "could not mark the job failed");
                 }
             }
@@ -41,19 +55,47 @@ pub async fn run_queue(state: AppState, mut rx: tokio::sync::mpsc::UnboundedRece
     }
 }
 
+/// A result as stored: the whole result and its summary (JSON), (N_red, L) per δ.
+struct Computed {
+    result: String,
+    summary: String,
+    per_delta: Vec<(i64, f64)>,
+}
+
 /// Ok(true): stored and done; Ok(false): the job was no longer analyzing.
 async fn analyze_job(state: &AppState, job_id: i64) -> anyhow::Result<bool> {
     let job = state.scheduler.prepared(job_id).await?;
     let inputs = state.store().analysis_inputs(job_id).await?;
-    let computed = tokio::task::spawn_blocking(move || -> anyhow::Result<(String, String, Vec<(i64, f64)>)> {
+    let computed = tokio::task::spawn_blocking(move || -> anyhow::Result<Computed> {
         let experiment_spectrum = job.experiment_spectrum(inputs.experiment.as_ref())?;
         let experiment_g = inputs.experiment.as_ref().map(|o| o.g);
         let (det_out, det_rec) = &inputs.deterministic;
-        let result = analyze(&job, &inputs.samples, (det_out, det_rec), experiment_spectrum, experiment_g)?;
-        let per_delta = result.curve.iter().map(|p| (p.n_red as i64, p.log_likelihood)).collect();
-        Ok((serde_json::to_string(&result)?, summary(&result).to_string(), per_delta))
+        let result = analyze(
+            &job,
+            &inputs.samples,
+            (det_out, det_rec),
+            experiment_spectrum,
+            experiment_g,
+        )?;
+        let per_delta = result
+            .curve
+            .iter()
+            .map(|p| (p.n_red as i64, p.log_likelihood))
+            .collect();
+        Ok(Computed {
+            result: serde_json::to_string(&result)?,
+            summary: summary(&result).to_string(),
+            per_delta,
+        })
     })
     .await??;
-    let (result, summary, per_delta) = computed;
-    Ok(state.store().finish_job(job_id, &summary, &result, &per_delta).await?)
+    Ok(state
+        .store()
+        .finish_job(
+            job_id,
+            &computed.summary,
+            &computed.result,
+            &computed.per_delta,
+        )
+        .await?)
 }

@@ -7,7 +7,11 @@ use std::time::Duration;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 
 #[derive(Parser, Debug)]
-#[command(name = "coordinator", version, about = "drillid coordinator: the Monte Carlo identification service")]
+#[command(
+    name = "coordinator",
+    version,
+    about = "drillid coordinator: the Monte Carlo identification service"
+)]
 pub struct Cli {
     #[command(subcommand)]
     pub command: Command,
@@ -54,6 +58,10 @@ pub struct ServeArgs {
     pub max_body_mib: usize,
     #[arg(long, value_enum, default_value_t = LogFormat::Text)]
     pub log_format: LogFormat,
+    /// Test hook: wait this long before each analysis, so that a test can watch a job
+    /// in the `analyzing` state.
+    #[arg(long, default_value_t = 0, hide = true)]
+    pub analysis_delay_ms: u64,
 }
 
 #[derive(Args, Debug, Clone)]
@@ -82,7 +90,9 @@ pub struct LocalArgs {
 
 /// A token given as an empty string counts as none.
 pub fn token(t: &Option<String>) -> Option<String> {
-    t.as_ref().map(|s| s.trim().to_string()).filter(|s| !s.is_empty())
+    t.as_ref()
+        .map(|s| s.trim().to_string())
+        .filter(|s| !s.is_empty())
 }
 
 pub fn seconds(s: f64, what: &str) -> anyhow::Result<Duration> {
@@ -97,11 +107,21 @@ pub fn init_logging(format: LogFormat, file: Option<std::fs::File>) {
     use tracing_subscriber::EnvFilter;
     let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info"));
     let builder = tracing_subscriber::fmt().with_env_filter(filter);
+    let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
     let result = match (format, file) {
-        (LogFormat::Json, Some(f)) => builder.json().with_writer(std::sync::Mutex::new(f)).try_init(),
-        (LogFormat::Text, Some(f)) => builder.with_ansi(false).with_writer(std::sync::Mutex::new(f)).try_init(),
+        (LogFormat::Json, Some(f)) => builder
+            .json()
+            .with_writer(std::sync::Mutex::new(f))
+            .try_init(),
+        (LogFormat::Text, Some(f)) => builder
+            .with_ansi(false)
+            .with_writer(std::sync::Mutex::new(f))
+            .try_init(),
         (LogFormat::Json, None) => builder.json().with_writer(std::io::stderr).try_init(),
-        (LogFormat::Text, None) => builder.with_writer(std::io::stderr).try_init(),
+        (LogFormat::Text, None) => builder
+            .with_ansi(ansi)
+            .with_writer(std::io::stderr)
+            .try_init(),
     };
     // Already initialised (a test, or `local` inside another program): keep that one.
     let _ = result;

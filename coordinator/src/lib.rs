@@ -41,6 +41,8 @@ pub struct Settings {
     pub worker_token: Option<String>,
     /// Largest accepted request body.
     pub max_body_bytes: usize,
+    /// Pause before each analysis (a test hook; zero in production).
+    pub analysis_delay: Duration,
 }
 
 impl Default for Settings {
@@ -51,6 +53,7 @@ impl Default for Settings {
             client_token: None,
             worker_token: None,
             max_body_bytes: 256 << 20,
+            analysis_delay: Duration::ZERO,
         }
     }
 }
@@ -79,13 +82,21 @@ impl AppState {
     pub async fn start(store: Store, settings: Settings) -> Result<AppState, store::StoreError> {
         let (tx, rx) = tokio::sync::mpsc::unbounded_channel();
         let state = AppState(Arc::new(Inner {
-            scheduler: Scheduler::new(store.clone(), tx, settings.lease, settings.lookahead_batches),
+            scheduler: Scheduler::new(
+                store.clone(),
+                tx,
+                settings.lease,
+                settings.lookahead_batches,
+            ),
             metrics: Metrics::default(),
             settings,
         }));
         tokio::spawn(analysis::run_queue(state.clone(), rx));
         for job_id in store.jobs_in_state(JobState::Analyzing).await? {
-            tracing::info!(job = job_id, "resuming the analysis of a job left analyzing");
+            tracing::info!(
+                job = job_id,
+                "resuming the analysis of a job left analyzing"
+            );
             state.scheduler.start_analysis(job_id);
         }
         tokio::spawn(upkeep(state.clone()));
@@ -100,14 +111,18 @@ impl AppState {
 /// Put expired leases back in the queue every few seconds (claims do it too), so that
 /// `/metrics` and the status pages do not show dead leases as held.
 async fn upkeep(state: AppState) {
-    let period = (state.settings.lease / 4).clamp(Duration::from_millis(250), Duration::from_secs(10));
+    let period =
+        (state.settings.lease / 4).clamp(Duration::from_millis(250), Duration::from_secs(10));
     let mut tick = tokio::time::interval(period);
     loop {
         tick.tick().await;
         match state.store().expire_leases(store::now_ms()).await {
             Ok(0) => {}
             Ok(n) => {
-                tracing::info!(expired = n, "leases expired; their batches are offered again");
+                tracing::info!(
+                    expired = n,
+                    "leases expired; their batches are offered again"
+                );
                 Metrics::add(&state.metrics.lease_expiries, n);
             }
             Err(e) => tracing::warn!(error = %e, "lease upkeep failed"),

@@ -31,7 +31,14 @@ impl Workers {
         for k in 0..n {
             let log = std::fs::File::create(out.join(format!("worker-{k}.log")))?;
             let child = Command::new(bin)
-                .args(["--coordinator", url, "--threads", &threads.to_string(), "--death-timeout", "30"])
+                .args([
+                    "--coordinator",
+                    url,
+                    "--threads",
+                    &threads.to_string(),
+                    "--death-timeout",
+                    "30",
+                ])
                 .stdin(Stdio::null())
                 .stdout(Stdio::null())
                 .stderr(log)
@@ -44,7 +51,9 @@ impl Workers {
 
     /// Whether every worker has exited.
     fn all_exited(&mut self) -> bool {
-        self.children.iter_mut().all(|c| matches!(c.try_wait(), Ok(Some(_))))
+        self.children
+            .iter_mut()
+            .all(|c| matches!(c.try_wait(), Ok(Some(_))))
     }
 
     fn kill(&mut self) {
@@ -81,30 +90,44 @@ fn worker_binary(explicit: Option<&Path>) -> Result<PathBuf> {
 }
 
 pub fn run(args: LocalArgs) -> Result<()> {
-    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?;
     runtime.block_on(run_async(args))
 }
 
 async fn run_async(args: LocalArgs) -> Result<()> {
-    let text = std::fs::read_to_string(&args.job).with_context(|| format!("reading {}", args.job.display()))?;
+    let text = std::fs::read_to_string(&args.job)
+        .with_context(|| format!("reading {}", args.job.display()))?;
     // Refuse an invalid job before starting anything (the service would refuse it too).
     let spec = JobSpec::from_json(&text).map_err(|e| anyhow!("{}: {e}", args.job.display()))?;
-    spec.prepare().map_err(|e| anyhow!("{}: {e}", args.job.display()))?;
+    spec.prepare()
+        .map_err(|e| anyhow!("{}: {e}", args.job.display()))?;
     if args.workers == 0 {
         bail!("--workers must be at least 1");
     }
     let worker_bin = worker_binary(args.worker_bin.as_deref())?;
-    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
-    init_logging(LogFormat::Text, Some(std::fs::File::create(args.out.join("coordinator.log"))?));
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    init_logging(
+        LogFormat::Text,
+        Some(std::fs::File::create(args.out.join("coordinator.log"))?),
+    );
 
     let (db, temporary) = match &args.db {
         Some(p) => (p.clone(), false),
         None => (
-            std::env::temp_dir().join(format!("drillid-local-{}-{}.sqlite", std::process::id(), crate::store::now_ms())),
+            std::env::temp_dir().join(format!(
+                "drillid-local-{}-{}.sqlite",
+                std::process::id(),
+                crate::store::now_ms()
+            )),
             true,
         ),
     };
-    let store = Store::open(&db).await.with_context(|| format!("opening {}", db.display()))?;
+    let store = Store::open(&db)
+        .await
+        .with_context(|| format!("opening {}", db.display()))?;
     let settings = Settings {
         lease: seconds(args.lease_seconds, "--lease-seconds")?,
         ..Settings::default()
@@ -151,16 +174,28 @@ async fn run_async(args: LocalArgs) -> Result<()> {
 /// Submit the job, follow it to the end, write and print the result.
 async fn drive(url: &str, text: &str, out: &Path, workers: &mut Workers) -> Result<()> {
     let http = reqwest::Client::new();
-    let response = http.post(format!("{url}/v1/jobs")).body(text.to_string()).send().await?;
+    let response = http
+        .post(format!("{url}/v1/jobs"))
+        .body(text.to_string())
+        .send()
+        .await?;
     let status = response.status();
     let body: Value = response.json().await?;
     if status.as_u16() != 201 {
         bail!("the job was refused ({status}): {body}");
     }
-    let id = body["id"].as_str().ok_or_else(|| anyhow!("no id in {body}"))?.to_string();
+    let id = body["id"]
+        .as_str()
+        .ok_or_else(|| anyhow!("no id in {body}"))?
+        .to_string();
     let mut progress = Progress::new();
     loop {
-        let job: Value = http.get(format!("{url}/v1/jobs/{id}")).send().await?.json().await?;
+        let job: Value = http
+            .get(format!("{url}/v1/jobs/{id}"))
+            .send()
+            .await?
+            .json()
+            .await?;
         progress.update(&job);
         match job["state"].as_str() {
             Some("done") => break,
@@ -169,7 +204,10 @@ async fn drive(url: &str, text: &str, out: &Path, workers: &mut Workers) -> Resu
             _ => {}
         }
         if workers.all_exited() {
-            bail!("every worker exited before the job was done (see {}/worker-*.log)", out.display());
+            bail!(
+                "every worker exited before the job was done (see {}/worker-*.log)",
+                out.display()
+            );
         }
         tokio::time::sleep(Duration::from_millis(250)).await;
     }
@@ -191,15 +229,29 @@ async fn drive(url: &str, text: &str, out: &Path, workers: &mut Workers) -> Resu
 
 /// The curve L(δ) as a table, and δ_opt.
 fn print_curve(result: &IdentificationResult) {
-    println!("{:>2} {:>10} {:>6} {:>6} {:>16}", "", "delta", "n_s", "n_red", "log_likelihood");
+    println!(
+        "{:>2} {:>10} {:>6} {:>6} {:>16}",
+        "", "delta", "n_s", "n_red", "log_likelihood"
+    );
     for p in &result.curve {
-        let mark = if p.delta == result.delta_opt { "->" } else { "" };
-        println!("{mark:>2} {:>10.4} {:>6} {:>6} {:>16.6}", p.delta, p.n_s, p.n_red, p.log_likelihood);
+        let mark = if p.delta == result.delta_opt {
+            "->"
+        } else {
+            ""
+        };
+        println!(
+            "{mark:>2} {:>10.4} {:>6} {:>6} {:>16.6}",
+            p.delta, p.n_s, p.n_red, p.log_likelihood
+        );
     }
     println!(
         "delta_opt = {}{}",
         result.delta_opt,
-        if result.on_grid_edge { " (on the edge of the grid: widen it)" } else { "" }
+        if result.on_grid_edge {
+            " (on the edge of the grid: widen it)"
+        } else {
+            ""
+        }
     );
 }
 
@@ -228,7 +280,9 @@ impl Progress {
 
     fn update(&mut self, job: &Value) {
         let done = job["progress"]["realizations_done"].as_u64().unwrap_or(0);
-        let planned = job["progress"]["realizations_planned"].as_u64().unwrap_or(0);
+        let planned = job["progress"]["realizations_planned"]
+            .as_u64()
+            .unwrap_or(0);
         let rate = done as f64 / self.started.elapsed().as_secs_f64().max(1e-3);
         let state = job["state"].as_str().unwrap_or("?");
         let deltas = job["deltas"].as_array().cloned().unwrap_or_default();
@@ -271,7 +325,9 @@ impl Progress {
             };
             bar.set_length(len);
             bar.set_position(n);
-            let conv = d["conv"].as_f64().map_or(String::new(), |c| format!("conv {c:.4e}"));
+            let conv = d["conv"]
+                .as_f64()
+                .map_or(String::new(), |c| format!("conv {c:.4e}"));
             let msg = if d["converged"] == true {
                 format!("{conv} converged, n_s = {}", d["n_s"])
             } else {

@@ -35,7 +35,8 @@ impl Histogram {
             self.buckets[k].fetch_add(1, Ordering::Relaxed);
         }
         self.count.fetch_add(1, Ordering::Relaxed);
-        self.sum_ns.fetch_add(d.as_nanos() as u64, Ordering::Relaxed);
+        self.sum_ns
+            .fetch_add(d.as_nanos() as u64, Ordering::Relaxed);
     }
 
     fn render(&self, name: &str, help: &str, out: &mut String) {
@@ -47,7 +48,11 @@ impl Histogram {
         }
         let count = self.count.load(Ordering::Relaxed);
         let _ = writeln!(out, "{name}_bucket{{le=\"+Inf\"}} {count}");
-        let _ = writeln!(out, "{name}_sum {}", self.sum_ns.load(Ordering::Relaxed) as f64 * 1e-9);
+        let _ = writeln!(
+            out,
+            "{name}_sum {}",
+            self.sum_ns.load(Ordering::Relaxed) as f64 * 1e-9
+        );
         let _ = writeln!(out, "{name}_count {count}");
     }
 }
@@ -69,7 +74,10 @@ pub struct Metrics {
 }
 
 fn counter(out: &mut String, name: &str, help: &str, value: u64) {
-    let _ = writeln!(out, "# HELP {name} {help}\n# TYPE {name} counter\n{name} {value}");
+    let _ = writeln!(
+        out,
+        "# HELP {name} {help}\n# TYPE {name} counter\n{name} {value}"
+    );
 }
 
 impl Metrics {
@@ -78,16 +86,33 @@ impl Metrics {
     }
 
     /// The Prometheus text: the store's counts, then this process' counters.
-    pub fn render(&self, jobs: &[(String, i64)], batches: &[(String, i64)], realizations: i64) -> String {
+    pub fn render(
+        &self,
+        jobs: &[(String, i64)],
+        batches: &[(String, i64)],
+        realizations: i64,
+    ) -> String {
         let mut out = String::new();
-        let _ = writeln!(out, "# HELP drillid_jobs Jobs by state.\n# TYPE drillid_jobs gauge");
+        let _ = writeln!(
+            out,
+            "# HELP drillid_jobs Jobs by state.\n# TYPE drillid_jobs gauge"
+        );
         for state in crate::store::JobState::ALL {
-            let n = jobs.iter().find(|(s, _)| s == state.as_str()).map_or(0, |(_, n)| *n);
+            let n = jobs
+                .iter()
+                .find(|(s, _)| s == state.as_str())
+                .map_or(0, |(_, n)| *n);
             let _ = writeln!(out, "drillid_jobs{{state=\"{}\"}} {n}", state.as_str());
         }
-        let _ = writeln!(out, "# HELP drillid_batches Batches by state.\n# TYPE drillid_batches gauge");
+        let _ = writeln!(
+            out,
+            "# HELP drillid_batches Batches by state.\n# TYPE drillid_batches gauge"
+        );
         for state in crate::store::BATCH_STATES {
-            let n = batches.iter().find(|(s, _)| s == state).map_or(0, |(_, n)| *n);
+            let n = batches
+                .iter()
+                .find(|(s, _)| s == state)
+                .map_or(0, |(_, n)| *n);
             let _ = writeln!(out, "drillid_batches{{state=\"{state}\"}} {n}");
         }
         let _ = writeln!(
@@ -120,19 +145,45 @@ impl Metrics {
             "Leases that expired and whose batch went back to the queue.",
             load(&self.lease_expiries),
         );
-        counter(&mut out, "drillid_claims_total", "Claims answered with a batch.", load(&self.claims_with_batch));
-        counter(&mut out, "drillid_claims_empty_total", "Claims answered with no batch.", load(&self.claims_empty));
+        counter(
+            &mut out,
+            "drillid_claims_total",
+            "Claims answered with a batch.",
+            load(&self.claims_with_batch),
+        );
+        counter(
+            &mut out,
+            "drillid_claims_empty_total",
+            "Claims answered with no batch.",
+            load(&self.claims_empty),
+        );
         counter(
             &mut out,
             "drillid_uploads_rejected_total",
             "Uploads refused (stale attempt, cancelled batch, invalid outputs).",
             load(&self.uploads_rejected),
         );
-        counter(&mut out, "drillid_batch_failures_total", "Batches reported failed by workers.", load(&self.batch_failures));
-        counter(&mut out, "drillid_analyses_total", "Analyses finished.", load(&self.analyses));
-        self.claim_seconds.render("drillid_claim_seconds", "Latency of claims.", &mut out);
-        self.upload_seconds.render("drillid_upload_seconds", "Latency of uploads.", &mut out);
-        self.analysis_seconds.render("drillid_analysis_seconds", "Duration of analyses.", &mut out);
+        counter(
+            &mut out,
+            "drillid_batch_failures_total",
+            "Batches reported failed by workers.",
+            load(&self.batch_failures),
+        );
+        counter(
+            &mut out,
+            "drillid_analyses_total",
+            "Analyses finished.",
+            load(&self.analyses),
+        );
+        self.claim_seconds
+            .render("drillid_claim_seconds", "Latency of claims.", &mut out);
+        self.upload_seconds
+            .render("drillid_upload_seconds", "Latency of uploads.", &mut out);
+        self.analysis_seconds.render(
+            "drillid_analysis_seconds",
+            "Duration of analyses.",
+            &mut out,
+        );
         out
     }
 }

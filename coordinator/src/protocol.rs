@@ -19,6 +19,8 @@ use serde::{Deserialize, Serialize};
 use serde_json::value::RawValue;
 
 use shared::identify::procedure::{RealizationOutput, Task};
+use shared::model::bit_rock::GMatrix;
+use shared::model::newmark::SolverStats;
 use shared::model::realization::Record;
 
 /// Bumped when a message changes incompatibly; sent with every claim.
@@ -100,7 +102,7 @@ pub struct UploadRequest {
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct TaskOutput {
     pub task: Task,
-    pub output: RealizationOutput,
+    pub output: WireOutput,
     /// The full record of the deterministic task (the figures need it); None otherwise.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub record: Option<Record>,
@@ -114,6 +116,181 @@ pub struct UploadResponse {
     pub duplicates: usize,
     /// This exact upload had already been accepted (a retried request).
     pub already_accepted: bool,
+}
+
+/// A [`RealizationOutput`] on the wire. The long vectors travel as base64 of their
+/// little-endian f64 bytes — the very bytes the coordinator stores — which is exact by
+/// construction and costs the coordinator no float parsing; the scalars are JSON numbers
+/// (exact with serde_json's `float_roundtrip`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct WireOutput {
+    pub conv: f64,
+    pub g: GMatrix,
+    pub stats: SolverStats,
+    pub spectrum: F64s,
+    pub omega_decimated: F64s,
+}
+
+impl WireOutput {
+    pub fn from_output(o: &RealizationOutput) -> WireOutput {
+        WireOutput {
+            conv: o.conv,
+            g: o.g,
+            stats: o.stats,
+            spectrum: F64s::from_values(&o.spectrum),
+            omega_decimated: F64s::from_values(&o.omega_decimated),
+        }
+    }
+
+    pub fn to_output(&self) -> RealizationOutput {
+        RealizationOutput {
+            spectrum: self.spectrum.values(),
+            conv: self.conv,
+            omega_decimated: self.omega_decimated.values(),
+            g: self.g,
+            stats: self.stats,
+        }
+    }
+}
+
+/// f64 values as their little-endian bytes; serialized as a base64 string.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct F64s(Vec<u8>);
+
+impl F64s {
+    pub fn from_values(values: &[f64]) -> F64s {
+        let mut bytes = Vec::with_capacity(values.len() * 8);
+        for v in values {
+            bytes.extend_from_slice(&v.to_le_bytes());
+        }
+        F64s(bytes)
+    }
+
+    pub fn len(&self) -> usize {
+        self.0.len() / 8
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.0.is_empty()
+    }
+
+    pub fn bytes(&self) -> &[u8] {
+        &self.0
+    }
+
+    pub fn into_bytes(self) -> Vec<u8> {
+        self.0
+    }
+
+    pub fn values(&self) -> Vec<f64> {
+        self.0
+            .chunks_exact(8)
+            .map(|c| f64::from_le_bytes(c.try_into().expect("chunks of 8")))
+            .collect()
+    }
+
+    pub fn all_finite(&self) -> bool {
+        self.0
+            .chunks_exact(8)
+            .all(|c| f64::from_le_bytes(c.try_into().expect("chunks of 8")).is_finite())
+    }
+}
+
+impl Serialize for F64s {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(&base64_encode(&self.0))
+    }
+}
+
+impl<'de> Deserialize<'de> for F64s {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<F64s, D::Error> {
+        let text = <std::borrow::Cow<'de, str>>::deserialize(d)?;
+        let bytes = base64_decode(&text).map_err(serde::de::Error::custom)?;
+        if bytes.len() % 8 != 0 {
+            return Err(serde::de::Error::custom(format!(
+                "{} bytes is not a whole number of f64",
+                bytes.len()
+            )));
+        }
+        Ok(F64s(bytes))
+    }
+}
+
+const BASE64: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+
+/// Standard base64 with padding (RFC 4648 §4).
+pub fn base64_encode(bytes: &[u8]) -> String {
+    let mut out = String::with_capacity(bytes.len().div_ceil(3) * 4);
+    for chunk in bytes.chunks(3) {
+        let b = [
+            chunk[0],
+            *chunk.get(1).unwrap_or(&0),
+            *chunk.get(2).unwrap_or(&0),
+        ];
+        let n = (u32::from(b[0]) << 16) | (u32::from(b[1]) << 8) | u32::from(b[2]);
+        out.push(BASE64[(n >> 18) as usize & 63] as char);
+        out.push(BASE64[(n >> 12) as usize & 63] as char);
+        out.push(if chunk.len() > 1 {
+            BASE64[(n >> 6) as usize & 63] as char
+        } else {
+            '='
+        });
+        out.push(if chunk.len() > 2 {
+            BASE64[n as usize & 63] as char
+        } else {
+            '='
+        });
+    }
+    out
+}
+
+pub fn base64_decode(text: &str) -> Result<Vec<u8>, String> {
+    fn sextet(c: u8) -> Option<u32> {
+        Some(match c {
+            b'A'..=b'Z' => c - b'A',
+            b'a'..=b'z' => c - b'a' + 26,
+            b'0'..=b'9' => c - b'0' + 52,
+            b'+' => 62,
+            b'/' => 63,
+            _ => return None,
+        } as u32)
+    }
+    let t = text.as_bytes();
+    if t.len() % 4 != 0 {
+        return Err(format!(
+            "base64 of length {} (not a multiple of 4)",
+            t.len()
+        ));
+    }
+    let mut out = Vec::with_capacity(t.len() / 4 * 3);
+    for (k, q) in t.chunks_exact(4).enumerate() {
+        let last = k + 1 == t.len() / 4;
+        let pad = if last {
+            q.iter().rev().take_while(|&&c| c == b'=').count()
+        } else {
+            0
+        };
+        if pad > 2 {
+            return Err("bad base64 padding".into());
+        }
+        let mut n = 0u32;
+        for (j, &c) in q.iter().enumerate() {
+            let v = if j >= 4 - pad {
+                0
+            } else {
+                sextet(c).ok_or_else(|| format!("bad base64 character {:?}", c as char))?
+            };
+            n = (n << 6) | v;
+        }
+        out.push((n >> 16) as u8);
+        if pad < 2 {
+            out.push((n >> 8) as u8);
+        }
+        if pad < 1 {
+            out.push(n as u8);
+        }
+    }
+    Ok(out)
 }
 
 /// A task that could not be simulated: the batch is offered again, and after
@@ -134,3 +311,52 @@ pub struct ReleaseResponse {
 
 /// Failures of one batch after which its job fails (poison work).
 pub const MAX_FAILURES: i64 = 3;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn base64_round_trips_every_length() {
+        for n in 0..20usize {
+            let bytes: Vec<u8> = (0..n).map(|i| (i * 37 + 11) as u8).collect();
+            let text = base64_encode(&bytes);
+            assert_eq!(text.len() % 4, 0);
+            assert_eq!(base64_decode(&text).unwrap(), bytes, "length {n}");
+        }
+        assert_eq!(base64_encode(b"foobar"), "Zm9vYmFy");
+        assert_eq!(base64_encode(b"fo"), "Zm8=");
+        assert!(base64_decode("Zm8").is_err());
+        assert!(base64_decode("Z!8=").is_err());
+    }
+
+    #[test]
+    fn wire_outputs_keep_every_bit() {
+        let o = RealizationOutput {
+            spectrum: vec![0.1, -0.0, 1e-300, f64::MAX],
+            conv: 12345.678901234567,
+            omega_decimated: vec![2.5, 0.30000000000000004],
+            g: GMatrix {
+                g11: 1.0000000000000002,
+                g12: -3.3e-17,
+                g22: 0.9,
+            },
+            stats: SolverStats {
+                n_steps: 7,
+                n_halvings: 1,
+                newton_iterations: 30,
+            },
+        };
+        let text = serde_json::to_string(&WireOutput::from_output(&o)).unwrap();
+        let back: WireOutput = serde_json::from_str(&text).unwrap();
+        let back = back.to_output();
+        assert_eq!(
+            serde_json::to_string(&back).unwrap(),
+            serde_json::to_string(&o).unwrap()
+        );
+        for (a, b) in o.spectrum.iter().zip(&back.spectrum) {
+            assert_eq!(a.to_bits(), b.to_bits());
+        }
+        assert_eq!(o.g.g12.to_bits(), back.g.g12.to_bits());
+    }
+}

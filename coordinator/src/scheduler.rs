@@ -18,7 +18,9 @@ use shared::job::{JobError, JobSpec, PreparedJob};
 
 use crate::protocol::TaskOutput;
 use crate::store::work::sample_batches;
-use crate::store::{self, BatchRow, EncodedOutput, JobRow, NewBatch, NewJob, Store, StoreError, UploadOutcome};
+use crate::store::{
+    self, BatchRow, EncodedOutput, JobRow, NewBatch, NewJob, Store, StoreError, UploadOutcome,
+};
 
 /// Why a submitted job was refused.
 #[derive(Debug, thiserror::Error)]
@@ -72,7 +74,9 @@ pub struct Scheduler {
 
 /// A fresh public job id: milliseconds since the epoch and 32 random bits, in hex.
 fn new_uid() -> String {
-    let random = std::collections::hash_map::RandomState::new().build_hasher().finish();
+    let random = std::collections::hash_map::RandomState::new()
+        .build_hasher()
+        .finish();
     format!("{:011x}{:08x}", store::now_ms(), random as u32)
 }
 
@@ -99,8 +103,14 @@ impl Scheduler {
     /// Validate and store a job with its first batches: the fixed tasks, then for every δ
     /// the realizations the convergence rule needs before it can decide anything.
     pub async fn submit(&self, body: &str) -> Result<JobRow, SubmitError> {
-        let spec = JobSpec::from_json(body).map_err(SubmitError::Parse)?;
-        let job = spec.prepare().map_err(SubmitError::Invalid)?;
+        let body = body.to_string();
+        // Parsing a long series and building the model are CPU work: off the async threads.
+        let job = tokio::task::spawn_blocking(move || {
+            let spec = JobSpec::from_json(&body).map_err(SubmitError::Parse)?;
+            spec.prepare().map_err(SubmitError::Invalid)
+        })
+        .await
+        .map_err(|e| StoreError::Corrupt(format!("preparing a job: {e}")))??;
         let spec_json = serde_json::to_string(&job.spec).map_err(|e| {
             SubmitError::Invalid(JobError {
                 field: "body".into(),
@@ -137,7 +147,10 @@ impl Scheduler {
                 batches,
             })
             .await?;
-        self.prepared.lock().expect("cache lock").insert(row.id, Arc::new(job));
+        self.prepared
+            .lock()
+            .expect("cache lock")
+            .insert(row.id, Arc::new(job));
         Ok(row)
     }
 
@@ -146,7 +159,8 @@ impl Scheduler {
         match needed(job, conv_prefix) {
             Verdict::Converged { .. } => None,
             Verdict::NeedMore { up_to } => Some(
-                (up_to + self.lookahead_batches * job.rule.batch_size).min(job.rule.max_realizations),
+                (up_to + self.lookahead_batches * job.rule.batch_size)
+                    .min(job.rule.max_realizations),
             ),
         }
     }
@@ -159,15 +173,20 @@ impl Scheduler {
         let Some((_, spec)) = self.store.job_spec(job_id).await? else {
             return Err(StoreError::Corrupt(format!("job {job_id} vanished")).into());
         };
-        let job = tokio::task::spawn_blocking(move || JobSpec::from_json(&spec).and_then(|s| s.prepare()))
-            .await
-            .map_err(|e| StoreError::Corrupt(format!("preparing job {job_id}: {e}")))?
-            .map_err(|e| UploadError::Job {
-                batch: -1,
-                message: e.to_string(),
-            })?;
+        let job = tokio::task::spawn_blocking(move || {
+            JobSpec::from_json(&spec).and_then(|s| s.prepare())
+        })
+        .await
+        .map_err(|e| StoreError::Corrupt(format!("preparing job {job_id}: {e}")))?
+        .map_err(|e| UploadError::Job {
+            batch: -1,
+            message: e.to_string(),
+        })?;
         let job = Arc::new(job);
-        self.prepared.lock().expect("cache lock").insert(job_id, job.clone());
+        self.prepared
+            .lock()
+            .expect("cache lock")
+            .insert(job_id, job.clone());
         Ok(job)
     }
 
@@ -185,7 +204,11 @@ impl Scheduler {
         outputs: &[TaskOutput],
     ) -> Result<UploadReport, UploadError> {
         // Cheap checks first, outside the writer: a stale or gone batch costs no decoding.
-        let batch = self.store.batch(batch_id).await?.ok_or(UploadError::NotFound(batch_id))?;
+        let batch = self
+            .store
+            .batch(batch_id)
+            .await?
+            .ok_or(UploadError::NotFound(batch_id))?;
         if batch.attempt != attempt {
             return Err(UploadError::Stale {
                 batch: batch_id,
@@ -228,7 +251,14 @@ impl Scheduler {
         };
         let outcome = self
             .store
-            .upload(batch_id, attempt, worker_id, &encoded, &decide, job.rule.batch_size)
+            .upload(
+                batch_id,
+                attempt,
+                worker_id,
+                &encoded,
+                &decide,
+                job.rule.batch_size,
+            )
             .await?;
         match outcome {
             UploadOutcome::Stored {
@@ -282,11 +312,20 @@ impl Scheduler {
 }
 
 /// The outputs must be exactly the batch's tasks, each with the sizes of the job.
-fn validate_outputs(job: &PreparedJob, batch: &BatchRow, outputs: &[TaskOutput]) -> Result<(), String> {
-    let expected = store::codec::batch_tasks(&batch.kind, batch.delta_index, batch.first, batch.count)
-        .map_err(|e| e.to_string())?;
+fn validate_outputs(
+    job: &PreparedJob,
+    batch: &BatchRow,
+    outputs: &[TaskOutput],
+) -> Result<(), String> {
+    let expected =
+        store::codec::batch_tasks(&batch.kind, batch.delta_index, batch.first, batch.count)
+            .map_err(|e| e.to_string())?;
     if outputs.len() != expected.len() {
-        return Err(format!("{} outputs for a batch of {} tasks", outputs.len(), expected.len()));
+        return Err(format!(
+            "{} outputs for a batch of {} tasks",
+            outputs.len(),
+            expected.len()
+        ));
     }
     let expected: HashSet<Task> = expected.into_iter().collect();
     let mut seen = HashSet::new();
@@ -301,7 +340,11 @@ fn validate_outputs(job: &PreparedJob, batch: &BatchRow, outputs: &[TaskOutput])
         }
         let out = &o.output;
         if out.spectrum.len() != n_freq {
-            return Err(format!("{:?}: {} spectrum values, the job has n_freq = {n_freq}", o.task, out.spectrum.len()));
+            return Err(format!(
+                "{:?}: {} spectrum values, the job has n_freq = {n_freq}",
+                o.task,
+                out.spectrum.len()
+            ));
         }
         if out.omega_decimated.len() != n_omega {
             return Err(format!(
@@ -310,14 +353,15 @@ fn validate_outputs(job: &PreparedJob, batch: &BatchRow, outputs: &[TaskOutput])
                 out.omega_decimated.len()
             ));
         }
-        let finite = out.conv.is_finite()
-            && out.spectrum.iter().all(|v| v.is_finite())
-            && out.omega_decimated.iter().all(|v| v.is_finite());
+        let finite =
+            out.conv.is_finite() && out.spectrum.all_finite() && out.omega_decimated.all_finite();
         if !finite {
             return Err(format!("{:?}: non-finite values", o.task));
         }
         match (o.task, &o.record) {
-            (Task::Deterministic, None) => return Err("the deterministic task needs its record".into()),
+            (Task::Deterministic, None) => {
+                return Err("the deterministic task needs its record".into());
+            }
             (Task::Deterministic, Some(r)) if r.omega_bit.len() != job.window.n_t => {
                 return Err(format!(
                     "the deterministic record has {} samples, the window has {}",

@@ -28,6 +28,7 @@ pub fn settings(args: &ServeArgs) -> anyhow::Result<Settings> {
         client_token: token(&args.client_token),
         worker_token: token(&args.worker_token),
         max_body_bytes: args.max_body_mib.max(1) << 20,
+        analysis_delay: std::time::Duration::from_millis(args.analysis_delay_ms),
     })
 }
 
@@ -56,7 +57,11 @@ pub async fn shutdown_signal() {
 pub async fn run(args: ServeArgs) -> anyhow::Result<()> {
     init_logging(args.log_format, None);
     let settings = settings(&args)?;
-    let addr = effective_addr(args.listen, settings.client_token.is_some(), settings.worker_token.is_some());
+    let addr = effective_addr(
+        args.listen,
+        settings.client_token.is_some(),
+        settings.worker_token.is_some(),
+    );
     if addr != args.listen {
         tracing::warn!(
             requested = %args.listen,
@@ -64,7 +69,9 @@ pub async fn run(args: ServeArgs) -> anyhow::Result<()> {
              binding to loopback only ({addr})"
         );
     } else if settings.client_token.is_none() || settings.worker_token.is_none() {
-        tracing::info!("not every token is set: the unprotected endpoints are open to local users of this machine");
+        tracing::info!(
+            "not every token is set: the unprotected endpoints are open to local users of this machine"
+        );
     }
     let store = Store::open(&args.db)
         .await
@@ -75,7 +82,9 @@ pub async fn run(args: ServeArgs) -> anyhow::Result<()> {
         .with_context(|| format!("binding {addr}"))?;
     let bound = listener.local_addr()?;
     tracing::info!(db = %args.db.display(), lease_seconds = args.lease_seconds, "listening on http://{bound}");
-    axum::serve(listener, app(state)).with_graceful_shutdown(shutdown_signal()).await?;
+    axum::serve(listener, app(state))
+        .with_graceful_shutdown(shutdown_signal())
+        .await?;
     tracing::info!("shutting down");
     store.close().await;
     Ok(())

@@ -6,7 +6,9 @@ use std::time::Instant;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().collect();
-    let path = args.get(1).ok_or("usage: identify JOB.json [THREADS] [RESULT.json]")?;
+    let path = args
+        .get(1)
+        .ok_or("usage: identify JOB.json [THREADS] [RESULT.json]")?;
     let threads = args.get(2).map(|t| t.parse()).transpose()?.unwrap_or(2);
     let spec = shared::job::JobSpec::from_json(&std::fs::read_to_string(path)?)?;
     let started = Instant::now();
@@ -22,11 +24,20 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 .join(" ")
         )
     })?;
-    println!("{:>8} {:>14} {:>6} {:>6}", "delta", "log10 L", "N_red", "n_s");
+    println!(
+        "{:>8} {:>14} {:>6} {:>6}",
+        "delta", "log10 L", "N_red", "n_s"
+    );
     for p in &result.curve {
-        println!("{:>8.4} {:>14.4} {:>6} {:>6}", p.delta, p.log_likelihood, p.n_red, p.n_s);
+        println!(
+            "{:>8.4} {:>14.4} {:>6} {:>6}",
+            p.delta, p.log_likelihood, p.n_red, p.n_s
+        );
     }
-    println!("delta_opt = {} (on grid edge: {})", result.delta_opt, result.on_grid_edge);
+    println!(
+        "delta_opt = {} (on grid edge: {})",
+        result.delta_opt, result.on_grid_edge
+    );
     if let Some(out) = args.get(3) {
         std::fs::write(out, serde_json::to_vec(&result)?)?;
     }

@@ -141,10 +141,17 @@ fn err<T>(field: impl Into<String>, message: impl Into<String>) -> Result<T, Job
 /// The experiment once checked.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Experiment {
-    Synthetic { delta: Option<Dispersion>, seed: u64 },
+    Synthetic {
+        delta: Option<Dispersion>,
+        seed: u64,
+    },
     /// ω_bit already resampled onto the window grid.
-    Series { omega_bit: Vec<f64> },
-    Spectrum { values: Vec<f64> },
+    Series {
+        omega_bit: Vec<f64>,
+    },
+    Spectrum {
+        values: Vec<f64>,
+    },
 }
 
 /// A validated job: defaults resolved, model built, every size checked.
@@ -171,7 +178,10 @@ impl JobSpec {
     /// Validate every field and build the model.
     pub fn prepare(&self) -> Result<PreparedJob, JobError> {
         if self.name.len() > limits::MAX_NAME {
-            return err("name", format!("longer than {} characters", limits::MAX_NAME));
+            return err(
+                "name",
+                format!("longer than {} characters", limits::MAX_NAME),
+            );
         }
         let preset = Preset::parse(&self.model.preset).map_err(|e| JobError {
             field: "model.preset".into(),
@@ -187,7 +197,10 @@ impl JobSpec {
             return err("deltas", "the grid of candidate deltas is empty");
         }
         if self.deltas.len() > limits::MAX_DELTAS {
-            return err("deltas", format!("more than {} candidates", limits::MAX_DELTAS));
+            return err(
+                "deltas",
+                format!("more than {} candidates", limits::MAX_DELTAS),
+            );
         }
         let mut deltas = Vec::with_capacity(self.deltas.len());
         for (k, &d) in self.deltas.iter().enumerate() {
@@ -197,7 +210,10 @@ impl JobSpec {
                 message: e.to_string(),
             })?);
             if k > 0 && d <= self.deltas[k - 1] {
-                return err(field, "the grid must be strictly increasing (sorted, no duplicates)");
+                return err(
+                    field,
+                    "the grid must be strictly increasing (sorted, no duplicates)",
+                );
             }
         }
 
@@ -213,13 +229,19 @@ impl JobSpec {
             return err("sampling.batch_size", "must be >= 1");
         }
         if s.min_realizations < 2 {
-            return err("sampling.min_realizations", "must be >= 2 (a covariance needs two samples)");
+            return err(
+                "sampling.min_realizations",
+                "must be >= 2 (a covariance needs two samples)",
+            );
         }
         if s.max_realizations < s.min_realizations {
             return err("sampling.max_realizations", "must be >= min_realizations");
         }
         if s.max_realizations > limits::MAX_REALIZATIONS {
-            return err("sampling.max_realizations", format!("must be <= {}", limits::MAX_REALIZATIONS));
+            return err(
+                "sampling.max_realizations",
+                format!("must be <= {}", limits::MAX_REALIZATIONS),
+            );
         }
         if s.window == 0 {
             return err("sampling.window", "must be >= 1 batch");
@@ -237,7 +259,10 @@ impl JobSpec {
             return err("analysis.n_t", format!("must be <= {}", limits::MAX_N_T));
         }
         if a.n_freq < 2 || a.n_freq > limits::MAX_N_FREQ {
-            return err("analysis.n_freq", format!("must lie in 2..={}", limits::MAX_N_FREQ));
+            return err(
+                "analysis.n_freq",
+                format!("must lie in 2..={}", limits::MAX_N_FREQ),
+            );
         }
         if !(a.pca_eps.is_finite() && a.pca_eps > 0.0 && a.pca_eps < 1.0) {
             return err("analysis.pca_eps", "must lie in (0, 1)");
@@ -247,24 +272,34 @@ impl JobSpec {
             t_end: a.t_window[1],
             n_t: a.n_t,
         };
-        window.steps(params.t_end, params.dt).map_err(|e| JobError {
-            field: "analysis.t_window".into(),
-            message: e.to_string(),
-        })?;
+        window
+            .steps(params.t_end, params.dt)
+            .map_err(|e| JobError {
+                field: "analysis.t_window".into(),
+                message: e.to_string(),
+            })?;
         let [f_lo, f_hi] = a.band_hz;
         if !(f_lo.is_finite() && f_hi.is_finite() && f_lo >= 0.0 && f_hi > f_lo) {
-            return err("analysis.band_hz", "must be [f_lo, f_hi] with 0 <= f_lo < f_hi");
+            return err(
+                "analysis.band_hz",
+                "must be [f_lo, f_hi] with 0 <= f_lo < f_hi",
+            );
         }
         if f_hi > 0.5 * window.sample_rate() {
             return err(
                 "analysis.band_hz",
-                format!("f_hi = {f_hi} Hz is above the Nyquist frequency {} Hz of the window", 0.5 * window.sample_rate()),
+                format!(
+                    "f_hi = {f_hi} Hz is above the Nyquist frequency {} Hz of the window",
+                    0.5 * window.sample_rate()
+                ),
             );
         }
-        let plan = SpectrumPlan::new(a.n_t, window.sample_rate(), (f_lo, f_hi), a.n_freq).map_err(|e| JobError {
-            field: "analysis".into(),
-            message: e.to_string(),
-        })?;
+        let plan = SpectrumPlan::new(a.n_t, window.sample_rate(), (f_lo, f_hi), a.n_freq).map_err(
+            |e| JobError {
+                field: "analysis".into(),
+                message: e.to_string(),
+            },
+        )?;
 
         let experiment = match &self.experiment {
             ExperimentSpec::Synthetic { delta, seed } => {
@@ -289,13 +324,22 @@ impl JobSpec {
                 if values.len() != a.n_freq {
                     return err(
                         "experiment.spectrum.values",
-                        format!("has {} values, the frequency grid has n_freq = {}", values.len(), a.n_freq),
+                        format!(
+                            "has {} values, the frequency grid has n_freq = {}",
+                            values.len(),
+                            a.n_freq
+                        ),
                     );
                 }
                 if let Some(k) = values.iter().position(|v| !v.is_finite() || *v < 0.0) {
-                    return err(format!("experiment.spectrum.values[{k}]"), "must be a finite modulus >= 0");
+                    return err(
+                        format!("experiment.spectrum.values[{k}]"),
+                        "must be a finite modulus >= 0",
+                    );
                 }
-                Experiment::Spectrum { values: values.clone() }
+                Experiment::Spectrum {
+                    values: values.clone(),
+                }
             }
         };
         let model = Model::new(preset, params).map_err(|e| JobError {
@@ -316,16 +360,27 @@ impl JobSpec {
 
 /// Resample a measured series onto the window's sample instants by linear
 /// interpolation; the series must cover every instant.
-fn resample_series(rate: f64, t0: f64, values: &[f64], window: &Window) -> Result<Vec<f64>, JobError> {
+fn resample_series(
+    rate: f64,
+    t0: f64,
+    values: &[f64],
+    window: &Window,
+) -> Result<Vec<f64>, JobError> {
     let field = "experiment.series";
     if !(rate.is_finite() && rate > 0.0) {
-        return err(format!("{field}.sample_rate_hz"), "must be a finite number > 0");
+        return err(
+            format!("{field}.sample_rate_hz"),
+            "must be a finite number > 0",
+        );
     }
     if !t0.is_finite() {
         return err(format!("{field}.t0_s"), "must be finite");
     }
     if values.len() > limits::MAX_SERIES {
-        return err(format!("{field}.omega_bit"), format!("more than {} samples", limits::MAX_SERIES));
+        return err(
+            format!("{field}.omega_bit"),
+            format!("more than {} samples", limits::MAX_SERIES),
+        );
     }
     if values.len() < 2 {
         return err(format!("{field}.omega_bit"), "needs at least 2 samples");

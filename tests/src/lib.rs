@@ -1,1 +1,383 @@
+//! Helpers of the integration tests: the real `coordinator` and `worker` binaries as
+//! processes on loopback, a tiny HTTP client, temporary directories, polling.
+//!
+//! Every process started here is killed when its handle is dropped, so a failing test
+//! leaves nothing running.
 
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::{SocketAddr, TcpStream};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+/// Paths of the binaries under test (the tests pass `env!("CARGO_BIN_EXE_…")`).
+#[derive(Clone, Debug)]
+pub struct Binaries {
+    pub coordinator: PathBuf,
+    pub worker: PathBuf,
+}
+
+/// A directory removed on drop.
+pub struct TempDir(PathBuf);
+
+impl TempDir {
+    pub fn new(tag: &str) -> TempDir {
+        let nanos = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos());
+        let p =
+            std::env::temp_dir().join(format!("drillid-test-{tag}-{}-{nanos}", std::process::id()));
+        std::fs::create_dir_all(&p).expect("create temp dir");
+        TempDir(p)
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// Send SIGTERM (via kill(1), to keep this crate free of libc).
+pub fn sigterm(child: &Child) {
+    let _ = Command::new("kill")
+        .arg("-TERM")
+        .arg(child.id().to_string())
+        .status();
+}
+
+/// Wait for a child to exit, at most `timeout`.
+pub fn wait_exit(child: &mut Child, timeout: Duration) -> Option<ExitStatus> {
+    let deadline = Instant::now() + timeout;
+    while Instant::now() < deadline {
+        if let Ok(Some(status)) = child.try_wait() {
+            return Some(status);
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    None
+}
+
+/// A running `coordinator serve`; killed on drop. Its stderr is collected in `log`.
+pub struct Coordinator {
+    child: Child,
+    pub addr: SocketAddr,
+    pub url: String,
+    pub log: Arc<Mutex<String>>,
+}
+
+impl Coordinator {
+    /// `coordinator serve --db DB --listen LISTEN EXTRA…`, waiting for its
+    /// "listening on http://ADDR" line.
+    pub fn start(bin: &Path, db: &Path, listen: &str, extra: &[&str]) -> Coordinator {
+        let mut child = Command::new(bin)
+            .arg("serve")
+            .arg("--db")
+            .arg(db)
+            .args(["--listen", listen])
+            .args(extra)
+            .env("RUST_LOG", "info")
+            .env_remove("DRILLID_CLIENT_TOKEN")
+            .env_remove("DRILLID_WORKER_TOKEN")
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("start the coordinator");
+        let stderr = child.stderr.take().expect("piped stderr");
+        let log = Arc::new(Mutex::new(String::new()));
+        let (tx, rx) = std::sync::mpsc::channel();
+        let sink = log.clone();
+        std::thread::spawn(move || {
+            let mut tx = Some(tx);
+            for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+                if let Some(addr) = parse_listening(&line)
+                    && let Some(tx) = tx.take()
+                {
+                    let _ = tx.send(addr);
+                }
+                let mut l = sink.lock().unwrap_or_else(|p| p.into_inner());
+                l.push_str(&line);
+                l.push('\n');
+            }
+        });
+        let addr = match rx.recv_timeout(Duration::from_secs(30)) {
+            Ok(a) => a,
+            Err(_) => {
+                let _ = child.kill();
+                panic!(
+                    "the coordinator did not announce its address; log:\n{}",
+                    log.lock().unwrap()
+                );
+            }
+        };
+        Coordinator {
+            child,
+            addr,
+            url: format!("http://{addr}"),
+            log,
+        }
+    }
+
+    pub fn log(&self) -> String {
+        self.log.lock().unwrap_or_else(|p| p.into_inner()).clone()
+    }
+
+    /// SIGKILL: a crash, nothing flushed but what SQLite committed.
+    pub fn kill(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+
+    /// SIGTERM and wait (graceful shutdown).
+    pub fn terminate(&mut self) -> Option<ExitStatus> {
+        sigterm(&self.child);
+        wait_exit(&mut self.child, Duration::from_secs(20))
+    }
+
+    pub fn client(&self) -> Http {
+        Http { addr: self.addr }
+    }
+}
+
+impl Drop for Coordinator {
+    fn drop(&mut self) {
+        self.kill();
+    }
+}
+
+/// The address in a log line "… listening on http://127.0.0.1:PORT …".
+pub fn parse_listening(line: &str) -> Option<SocketAddr> {
+    let rest = &line[line.find("listening on http://")? + "listening on http://".len()..];
+    let end = rest
+        .find(|c: char| !(c.is_ascii_alphanumeric() || matches!(c, '.' | ':' | '[' | ']')))
+        .unwrap_or(rest.len());
+    rest[..end].parse().ok()
+}
+
+/// A running `worker --coordinator URL`; killed on drop. Its stderr goes to a file.
+pub struct Worker {
+    pub child: Child,
+    pub log_path: PathBuf,
+}
+
+impl Worker {
+    pub fn start(
+        bin: &Path,
+        url: &str,
+        threads: usize,
+        log_dir: &Path,
+        name: &str,
+        extra: &[&str],
+    ) -> Worker {
+        let log_path = log_dir.join(format!("{name}.log"));
+        let log = std::fs::File::create(&log_path).expect("worker log");
+        let child = Command::new(bin)
+            .args([
+                "--coordinator",
+                url,
+                "--threads",
+                &threads.to_string(),
+                "--worker-id",
+                name,
+            ])
+            .args(extra)
+            .env("RUST_LOG", "info")
+            .env_remove("DRILLID_WORKER_TOKEN")
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(log)
+            .spawn()
+            .expect("start a worker");
+        Worker { child, log_path }
+    }
+
+    pub fn log(&self) -> String {
+        std::fs::read_to_string(&self.log_path).unwrap_or_default()
+    }
+
+    pub fn terminate(&mut self, timeout: Duration) -> Option<ExitStatus> {
+        sigterm(&self.child);
+        wait_exit(&mut self.child, timeout)
+    }
+
+    pub fn kill(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+impl Drop for Worker {
+    fn drop(&mut self) {
+        self.kill();
+    }
+}
+
+/// A minimal HTTP/1.1 client (one connection per request): enough for tests that
+/// must not depend on the code under test.
+#[derive(Clone, Copy, Debug)]
+pub struct Http {
+    pub addr: SocketAddr,
+}
+
+/// A response: status and body.
+#[derive(Clone, Debug)]
+pub struct Response {
+    pub status: u16,
+    pub body: Vec<u8>,
+}
+
+impl Response {
+    pub fn json(&self) -> Value {
+        serde_json::from_slice(&self.body)
+            .unwrap_or_else(|e| panic!("not JSON ({e}): {}", String::from_utf8_lossy(&self.body)))
+    }
+
+    pub fn text(&self) -> String {
+        String::from_utf8_lossy(&self.body).into_owned()
+    }
+}
+
+impl Http {
+    pub fn request(
+        &self,
+        method: &str,
+        path: &str,
+        body: Option<&[u8]>,
+    ) -> std::io::Result<Response> {
+        let mut stream = TcpStream::connect_timeout(&self.addr, Duration::from_secs(5))?;
+        stream.set_read_timeout(Some(Duration::from_secs(60)))?;
+        let body = body.unwrap_or(&[]);
+        let head = format!(
+            "{method} {path} HTTP/1.1\r\nHost: {}\r\nConnection: close\r\nContent-Type: application/json\r\n\
+             Content-Length: {}\r\n\r\n",
+            self.addr,
+            body.len()
+        );
+        stream.write_all(head.as_bytes())?;
+        stream.write_all(body)?;
+        let mut raw = Vec::new();
+        stream.read_to_end(&mut raw)?;
+        parse_response(&raw).ok_or_else(|| std::io::Error::other("malformed HTTP response"))
+    }
+
+    pub fn get(&self, path: &str) -> Response {
+        self.request("GET", path, None)
+            .unwrap_or_else(|e| panic!("GET {path}: {e}"))
+    }
+
+    pub fn post(&self, path: &str, body: &[u8]) -> Response {
+        self.request("POST", path, Some(body))
+            .unwrap_or_else(|e| panic!("POST {path}: {e}"))
+    }
+
+    pub fn delete(&self, path: &str) -> Response {
+        self.request("DELETE", path, None)
+            .unwrap_or_else(|e| panic!("DELETE {path}: {e}"))
+    }
+
+    /// POST a job; panics unless 201; returns its id.
+    pub fn submit(&self, spec: &str) -> String {
+        let r = self.post("/v1/jobs", spec.as_bytes());
+        assert_eq!(r.status, 201, "POST /v1/jobs: {}", r.text());
+        r.json()["id"].as_str().expect("id").to_string()
+    }
+
+    pub fn job(&self, id: &str) -> Value {
+        let r = self.get(&format!("/v1/jobs/{id}"));
+        assert_eq!(r.status, 200, "GET job: {}", r.text());
+        r.json()
+    }
+
+    /// The value of an un-labelled or labelled sample of `/metrics`, e.g.
+    /// `drillid_batches{state="leased"}`.
+    pub fn metric(&self, name: &str) -> Option<f64> {
+        let text = self.get("/metrics").text();
+        text.lines()
+            .find_map(|l| l.strip_prefix(name).and_then(|rest| rest.strip_prefix(' ')))
+            .and_then(|v| v.trim().parse().ok())
+    }
+}
+
+fn parse_response(raw: &[u8]) -> Option<Response> {
+    let split = raw.windows(4).position(|w| w == b"\r\n\r\n")?;
+    let head = std::str::from_utf8(&raw[..split]).ok()?;
+    let status: u16 = head.split_whitespace().nth(1)?.parse().ok()?;
+    let mut body = raw[split + 4..].to_vec();
+    let chunked = head.lines().any(|l| {
+        l.to_ascii_lowercase().starts_with("transfer-encoding:")
+            && l.to_ascii_lowercase().contains("chunked")
+    });
+    if chunked {
+        body = dechunk(&body)?;
+    }
+    Some(Response { status, body })
+}
+
+fn dechunk(mut data: &[u8]) -> Option<Vec<u8>> {
+    let mut out = Vec::new();
+    loop {
+        let line_end = data.windows(2).position(|w| w == b"\r\n")?;
+        let size =
+            usize::from_str_radix(std::str::from_utf8(&data[..line_end]).ok()?.trim(), 16).ok()?;
+        data = &data[line_end + 2..];
+        if size == 0 {
+            return Some(out);
+        }
+        out.extend_from_slice(data.get(..size)?);
+        data = data.get(size + 2..)?;
+    }
+}
+
+/// Poll `f` every `every` until it returns Some, at most `timeout`.
+pub fn wait_for<T>(
+    timeout: Duration,
+    every: Duration,
+    mut f: impl FnMut() -> Option<T>,
+) -> Option<T> {
+    let deadline = Instant::now() + timeout;
+    loop {
+        if let Some(v) = f() {
+            return Some(v);
+        }
+        if Instant::now() >= deadline {
+            return None;
+        }
+        std::thread::sleep(every);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn finds_the_announced_address() {
+        let line = "2026-01-01T00:00:00Z  INFO coordinator::serve: listening on http://127.0.0.1:43123 db=x";
+        assert_eq!(
+            parse_listening(line),
+            Some("127.0.0.1:43123".parse().unwrap())
+        );
+        let json = r#"{"fields":{"message":"listening on http://127.0.0.1:8080","db":"x"}}"#;
+        assert_eq!(
+            parse_listening(json),
+            Some("127.0.0.1:8080".parse().unwrap())
+        );
+        assert_eq!(parse_listening("nothing here"), None);
+    }
+
+    #[test]
+    fn parses_chunked_responses() {
+        let raw = b"HTTP/1.1 200 OK\r\ntransfer-encoding: chunked\r\n\r\n3\r\nabc\r\n2\r\nde\r\n0\r\n\r\n";
+        let r = parse_response(raw).unwrap();
+        assert_eq!(r.status, 200);
+        assert_eq!(r.body, b"abcde");
+    }
+}

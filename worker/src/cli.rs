@@ -16,7 +16,12 @@ use shared::random::streams::Domain;
 use crate::runner::RunArgs;
 
 #[derive(Parser, Debug)]
-#[command(name = "worker", version, about = "drillid worker: simulate drill-string realizations", args_conflicts_with_subcommands = true)]
+#[command(
+    name = "worker",
+    version,
+    about = "drillid worker: simulate drill-string realizations",
+    args_conflicts_with_subcommands = true
+)]
 pub struct Cli {
     #[command(subcommand)]
     pub command: Option<Command>,
@@ -88,8 +93,14 @@ fn parse_window(text: &str) -> Result<(f64, f64)> {
     if parts.len() != 2 {
         bail!("--window: expected T_I,T_F, got '{text}'");
     }
-    let ti: f64 = parts[0].trim().parse().with_context(|| format!("--window: bad T_I '{}'", parts[0]))?;
-    let tf: f64 = parts[1].trim().parse().with_context(|| format!("--window: bad T_F '{}'", parts[1]))?;
+    let ti: f64 = parts[0]
+        .trim()
+        .parse()
+        .with_context(|| format!("--window: bad T_I '{}'", parts[0]))?;
+    let tf: f64 = parts[1]
+        .trim()
+        .parse()
+        .with_context(|| format!("--window: bad T_F '{}'", parts[1]))?;
     Ok((ti, tf))
 }
 
@@ -105,7 +116,9 @@ pub fn simulate(args: &SimulateArgs) -> Result<()> {
         t_end: tf,
         n_t: n_t as usize,
     };
-    window.steps(model.params.t_end, model.params.dt).context("--window")?;
+    window
+        .steps(model.params.t_end, model.params.dt)
+        .context("--window")?;
     let delta = if args.delta == 0.0 {
         None
     } else {
@@ -155,7 +168,8 @@ pub fn simulate(args: &SimulateArgs) -> Result<()> {
             "frequencies_hz": freqs,
             "spectrum": spectrum,
         });
-        std::fs::write(path, serde_json::to_vec(&full)?).with_context(|| format!("--out {}", path.display()))?;
+        std::fs::write(path, serde_json::to_vec(&full)?)
+            .with_context(|| format!("--out {}", path.display()))?;
     }
     Ok(())
 }

@@ -2,4 +2,5 @@
 //! the loop that pulls batches from a coordinator ([`runner`]).
 
 pub mod cli;
+pub mod client;
 pub mod runner;

@@ -1,4 +1,37 @@
-//! The pull loop of a worker (issue 3).
+//! The pull loop of a worker (issue 3): claim batches from the coordinator, run
+//! `--threads` realizations at once, heartbeat while running, upload the outputs.
+//!
+//! - Tasks, not batches, fill the threads: a batch's tasks run in parallel, and a new
+//!   batch is claimed as soon as a thread would otherwise fall idle.
+//! - The coordinator unreachable: every call retries with exponential backoff and
+//!   jitter; after `--death-timeout` seconds without contact the worker exits (error).
+//! - A heartbeat answered "stop" (job cancelled, batch no longer needed) or 409 (the
+//!   lease was lost to another attempt) abandons the batch.
+//! - SIGTERM or ctrl-c drains: stop claiming, hand back the batches not started,
+//!   finish (and upload) the ones started, exit 0. A second signal hands back
+//!   everything at once and exits 0.
+//! - `--exit-when-idle`: exit 0 once the coordinator has no active job left (the
+//!   work-queue pattern of a Kubernetes Job, or a test).
+
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, anyhow};
+use tokio::sync::{Notify, Semaphore, watch};
+use tokio::task::JoinSet;
+
+use shared::identify::procedure::{RealizationOutput, Task};
+use shared::job::{JobSpec, PreparedJob};
+use shared::model::realization::{Record, SimulationError};
+
+use crate::client::protocol::WireOutput;
+use crate::client::protocol::{
+    Action, Batch, ClaimRequest, FailRequest, LeaseRequest, PROTOCOL_VERSION, TaskOutput,
+    UploadRequest,
+};
+use crate::client::{CallError, Client};
 
 /// Options of `worker --coordinator URL`.
 #[derive(clap::Args, Debug, Clone)]
@@ -6,11 +39,533 @@ pub struct RunArgs {
     /// Base URL of the coordinator, e.g. http://10.0.0.5:8080.
     #[arg(long)]
     pub coordinator: Option<String>,
+    /// Realizations run at once (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Bearer token of the worker protocol.
+    #[arg(long, env = "DRILLID_WORKER_TOKEN", hide_env_values = true)]
+    pub token: Option<String>,
+    /// Exit (with an error) after this many seconds without contact with the coordinator.
+    #[arg(long, default_value_t = 60.0)]
+    pub death_timeout: f64,
+    /// Exit 0 as soon as the coordinator has no active job left.
+    #[arg(long)]
+    pub exit_when_idle: bool,
+    /// This worker's id (default: HOST-PID-RANDOM).
+    #[arg(long)]
+    pub worker_id: Option<String>,
+    /// Logs on stderr as JSON lines.
+    #[arg(long)]
+    pub log_json: bool,
 }
 
-pub fn run(args: RunArgs) -> anyhow::Result<()> {
-    anyhow::bail!(
-        "the pull loop is not built yet (coordinator: {:?}); use `worker simulate` or `worker modes`",
-        args.coordinator
+/// Prepared jobs kept (a worker rarely sees more than one or two at a time).
+const JOB_CACHE: usize = 16;
+
+pub fn run(args: RunArgs) -> Result<()> {
+    let url = args.coordinator.clone().ok_or_else(|| {
+        anyhow!("--coordinator URL is required (or use `worker simulate` / `worker modes`)")
+    })?;
+    init_logging(args.log_json);
+    if !(args.death_timeout.is_finite() && args.death_timeout > 0.0) {
+        anyhow::bail!("--death-timeout must be a number of seconds > 0");
+    }
+    let threads = args
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+        .max(1);
+    let client = Client::new(
+        &url,
+        args.token.clone(),
+        Duration::from_secs_f64(args.death_timeout),
+    )?;
+    let host = hostname();
+    let worker_id = args.worker_id.clone().unwrap_or_else(|| {
+        format!(
+            "{host}-{}-{:04x}",
+            std::process::id(),
+            (client.random() * 65536.0) as u32
+        )
+    });
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .max_blocking_threads(threads + 4)
+        .enable_all()
+        .build()?;
+    let shared = Arc::new(Shared {
+        client,
+        worker_id,
+        host,
+        threads,
+        permits: Arc::new(Semaphore::new(threads)),
+        queued: AtomicUsize::new(0),
+        wake: Notify::new(),
+        drain: watch::channel(false).0,
+        jobs: Mutex::new(HashMap::new()),
+        held: Mutex::new(HashMap::new()),
+    });
+    let outcome = runtime.block_on(main_loop(shared, args.exit_when_idle));
+    // Simulations still running after a hard stop cannot be interrupted: do not wait.
+    runtime.shutdown_timeout(Duration::from_millis(200));
+    outcome
+}
+
+fn init_logging(json: bool) {
+    use std::io::IsTerminal;
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::stderr().is_terminal());
+    let _ = if json {
+        builder.json().try_init()
+    } else {
+        builder.try_init()
+    };
+}
+
+fn hostname() -> String {
+    std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .ok()
+        .or_else(|| std::env::var("HOSTNAME").ok())
+        .map(|h| h.trim().to_string())
+        .filter(|h| !h.is_empty())
+        .unwrap_or_else(|| "unknown-host".into())
+}
+
+fn build() -> String {
+    let versions: Vec<String> = shared::identify::procedure::versions()
+        .into_iter()
+        .map(|(k, v)| format!("{k}={v}"))
+        .collect();
+    format!(
+        "worker={} {}",
+        env!("CARGO_PKG_VERSION"),
+        versions.join(" ")
     )
+}
+
+struct Shared {
+    client: Client,
+    worker_id: String,
+    host: String,
+    threads: usize,
+    /// One permit per thread: a task runs while it holds one.
+    permits: Arc<Semaphore>,
+    /// Tasks of held batches that have not started yet.
+    queued: AtomicUsize,
+    /// The main loop's doorbell: a task started or ended, a batch ended.
+    wake: Notify,
+    /// true once draining.
+    drain: watch::Sender<bool>,
+    jobs: Mutex<HashMap<String, Arc<PreparedJob>>>,
+    /// Held batches and their attempt, for a hard stop.
+    held: Mutex<HashMap<i64, i64>>,
+}
+
+impl Shared {
+    fn lease(&self, attempt: i64) -> LeaseRequest {
+        LeaseRequest {
+            worker_id: self.worker_id.clone(),
+            attempt,
+        }
+    }
+
+    fn draining(&self) -> bool {
+        *self.drain.borrow()
+    }
+}
+
+/// A fatal condition: the worker exits.
+type Fatal = anyhow::Error;
+
+async fn main_loop(shared: Arc<Shared>, exit_when_idle: bool) -> Result<()> {
+    let mut signals = Signals::new()?;
+    let mut batches: JoinSet<Result<(), Fatal>> = JoinSet::new();
+    let mut idle_until: Option<tokio::time::Instant> = None;
+    tracing::info!(
+        coordinator = shared.client.base(),
+        worker = %shared.worker_id,
+        threads = shared.threads,
+        "worker started"
+    );
+    loop {
+        if shared.draining() {
+            if batches.is_empty() {
+                tracing::info!("drained; exiting");
+                return Ok(());
+            }
+        } else {
+            let idle_threads = shared
+                .permits
+                .available_permits()
+                .saturating_sub(shared.queued.load(Ordering::SeqCst));
+            let may_claim =
+                idle_threads > 0 && idle_until.is_none_or(|t| t <= tokio::time::Instant::now());
+            if may_claim {
+                let request = ClaimRequest {
+                    worker_id: shared.worker_id.clone(),
+                    host: shared.host.clone(),
+                    build: build(),
+                    threads: shared.threads,
+                    protocol: PROTOCOL_VERSION,
+                    known_jobs: shared
+                        .jobs
+                        .lock()
+                        .expect("jobs lock")
+                        .keys()
+                        .cloned()
+                        .collect(),
+                };
+                let claimed = tokio::select! {
+                    r = shared.client.claim(&request) => r,
+                    s = signals.next() => { on_signal(&shared, s).await?; continue; }
+                };
+                match claimed {
+                    Ok(response) => match response.batch {
+                        Some(batch) => {
+                            idle_until = None;
+                            tracing::info!(
+                                batch = batch.batch_id,
+                                attempt = batch.attempt,
+                                job = %batch.job_id,
+                                tasks = batch.tasks.len(),
+                                "claimed"
+                            );
+                            shared.queued.fetch_add(batch.tasks.len(), Ordering::SeqCst);
+                            shared
+                                .held
+                                .lock()
+                                .expect("held lock")
+                                .insert(batch.batch_id, batch.attempt);
+                            batches.spawn(run_batch(shared.clone(), batch));
+                            continue;
+                        }
+                        None => {
+                            if exit_when_idle && response.active_jobs == 0 && batches.is_empty() {
+                                tracing::info!("no work left; exiting (--exit-when-idle)");
+                                return Ok(());
+                            }
+                            let wait = shared
+                                .client
+                                .jitter(Duration::from_millis(response.retry_after_ms.max(100)));
+                            idle_until = Some(tokio::time::Instant::now() + wait);
+                        }
+                    },
+                    Err(e @ CallError::Unreachable(_)) => return Err(e.into()),
+                    Err(e) => return Err(anyhow!(e).context("the coordinator refused the claim")),
+                }
+            }
+        }
+        let idle_wait = async {
+            match idle_until {
+                Some(t) => tokio::time::sleep_until(t).await,
+                None => std::future::pending().await,
+            }
+        };
+        tokio::select! {
+            _ = shared.wake.notified() => {}
+            _ = idle_wait => {}
+            Some(done) = batches.join_next(), if !batches.is_empty() => {
+                match done {
+                    Ok(Ok(())) => {}
+                    Ok(Err(fatal)) => return Err(fatal),
+                    Err(e) if e.is_panic() => return Err(anyhow!("a batch panicked: {e}")),
+                    Err(_) => {}
+                }
+            }
+            s = signals.next() => on_signal(&shared, s).await?,
+        }
+    }
+}
+
+/// First signal: drain. Second: hand back everything and exit.
+async fn on_signal(shared: &Arc<Shared>, count: usize) -> Result<()> {
+    if count == 1 {
+        tracing::info!(
+            "signal: draining (no new claims; unstarted batches handed back, started ones finished)"
+        );
+        shared.drain.send_replace(true);
+        shared.wake.notify_one();
+        return Ok(());
+    }
+    tracing::warn!("second signal: handing back every batch and exiting");
+    let held: Vec<(i64, i64)> = shared.held.lock().expect("held lock").drain().collect();
+    for (batch_id, attempt) in held {
+        let lease = shared.lease(attempt);
+        let _ = tokio::time::timeout(
+            Duration::from_secs(2),
+            shared.client.release(batch_id, &lease),
+        )
+        .await;
+    }
+    std::process::exit(0);
+}
+
+/// The job of a batch, prepared once per job id.
+async fn prepared(shared: &Shared, batch: &Batch) -> Result<Arc<PreparedJob>, String> {
+    if let Some(job) = shared.jobs.lock().expect("jobs lock").get(&batch.job_id) {
+        return Ok(job.clone());
+    }
+    let spec = batch
+        .spec
+        .as_ref()
+        .ok_or_else(|| format!("the coordinator sent no spec for job {}", batch.job_id))?
+        .get()
+        .to_string();
+    let job =
+        tokio::task::spawn_blocking(move || JobSpec::from_json(&spec).and_then(|s| s.prepare()))
+            .await
+            .map_err(|e| e.to_string())?
+            .map_err(|e| format!("preparing the job: {e}"))?;
+    let job = Arc::new(job);
+    let mut jobs = shared.jobs.lock().expect("jobs lock");
+    if jobs.len() >= JOB_CACHE {
+        jobs.clear();
+    }
+    jobs.insert(batch.job_id.clone(), job.clone());
+    Ok(job)
+}
+
+type TaskResult = Result<(RealizationOutput, Record), SimulationError>;
+
+enum TaskEnd {
+    Ran(Task, Box<TaskResult>),
+    /// Not started: the batch was stopped, or the worker drains and the batch had not begun.
+    Skipped,
+}
+
+/// Run one batch to its end: upload, hand back, report a failure, or abandon.
+async fn run_batch(shared: Arc<Shared>, batch: Batch) -> Result<(), Fatal> {
+    let outcome = run_batch_inner(&shared, &batch).await;
+    shared
+        .held
+        .lock()
+        .expect("held lock")
+        .remove(&batch.batch_id);
+    shared.wake.notify_one();
+    outcome
+}
+
+async fn run_batch_inner(shared: &Arc<Shared>, batch: &Batch) -> Result<(), Fatal> {
+    let n = batch.tasks.len();
+    let job = match prepared(shared, batch).await {
+        Ok(job) => job,
+        Err(error) => {
+            shared.queued.fetch_sub(n, Ordering::SeqCst);
+            tracing::error!(batch = batch.batch_id, error = %error, "cannot run the batch");
+            let req = FailRequest {
+                worker_id: shared.worker_id.clone(),
+                attempt: batch.attempt,
+                task: None,
+                error,
+            };
+            return report(
+                shared.client.fail(batch.batch_id, &req).await,
+                batch.batch_id,
+                "fail",
+            );
+        }
+    };
+    let (stop_tx, stop_rx) = watch::channel(false);
+    let heartbeat = tokio::spawn(heartbeat_loop(
+        shared.clone(),
+        batch.batch_id,
+        batch.attempt,
+        batch.heartbeat_ms,
+        stop_tx,
+    ));
+    let started_any = Arc::new(AtomicBool::new(false));
+    let started_at = Instant::now();
+    let mut tasks = JoinSet::new();
+    for (k, &task) in batch.tasks.iter().enumerate() {
+        let shared = shared.clone();
+        let job = job.clone();
+        let started_any = started_any.clone();
+        let mut stop = stop_rx.clone();
+        let mut drain = shared.drain.subscribe();
+        tasks.spawn(async move {
+            let give_up =
+                |stop: bool, drain: bool| stop || (drain && !started_any.load(Ordering::SeqCst));
+            let permit = loop {
+                if give_up(*stop.borrow(), *drain.borrow()) {
+                    break None;
+                }
+                tokio::select! {
+                    p = shared.permits.clone().acquire_owned() => break p.ok(),
+                    _ = stop.changed() => {}
+                    _ = drain.changed() => {}
+                }
+            };
+            shared.queued.fetch_sub(1, Ordering::SeqCst);
+            let end = match permit {
+                Some(permit) if !give_up(*stop.borrow(), *drain.borrow()) => {
+                    started_any.store(true, Ordering::SeqCst);
+                    let result = tokio::task::spawn_blocking(move || job.run(task)).await;
+                    drop(permit);
+                    let result = result.unwrap_or_else(|e| {
+                        Err(SimulationError::Window(format!(
+                            "the simulation thread died: {e}"
+                        )))
+                    });
+                    TaskEnd::Ran(task, Box::new(result))
+                }
+                _ => TaskEnd::Skipped,
+            };
+            shared.wake.notify_one();
+            (k, end)
+        });
+    }
+    let mut ends: Vec<Option<TaskEnd>> = (0..n).map(|_| None).collect();
+    while let Some(joined) = tasks.join_next().await {
+        let (k, end) = joined.map_err(|e| anyhow!("a task panicked: {e}"))?;
+        ends[k] = Some(end);
+    }
+    heartbeat.abort();
+    let heartbeat_fatal = match heartbeat.await {
+        Ok(Err(fatal)) => Some(fatal),
+        _ => None,
+    };
+    if let Some(fatal) = heartbeat_fatal {
+        return Err(fatal);
+    }
+    if *stop_rx.borrow() {
+        tracing::info!(batch = batch.batch_id, "batch abandoned (told to stop)");
+        return Ok(());
+    }
+    let mut outputs = Vec::with_capacity(n);
+    let mut skipped = false;
+    for end in ends.into_iter().flatten() {
+        match end {
+            TaskEnd::Skipped => skipped = true,
+            TaskEnd::Ran(task, result) => match *result {
+                Err(error) => {
+                    tracing::error!(batch = batch.batch_id, ?task, error = %error, "simulation failed");
+                    let req = FailRequest {
+                        worker_id: shared.worker_id.clone(),
+                        attempt: batch.attempt,
+                        task: Some(task),
+                        error: error.to_string(),
+                    };
+                    return report(
+                        shared.client.fail(batch.batch_id, &req).await,
+                        batch.batch_id,
+                        "fail",
+                    );
+                }
+                Ok((output, record)) => outputs.push(TaskOutput {
+                    task,
+                    output: WireOutput::from_output(&output),
+                    record: (task == Task::Deterministic).then_some(record),
+                }),
+            },
+        }
+    }
+    if skipped {
+        tracing::info!(batch = batch.batch_id, "handing the batch back (draining)");
+        let released = shared
+            .client
+            .release(batch.batch_id, &shared.lease(batch.attempt))
+            .await;
+        return report(released, batch.batch_id, "release");
+    }
+    let seconds = started_at.elapsed().as_secs_f64();
+    let req = UploadRequest {
+        worker_id: shared.worker_id.clone(),
+        attempt: batch.attempt,
+        outputs,
+    };
+    match shared.client.upload(batch.batch_id, &req).await {
+        Ok(r) => {
+            tracing::info!(
+                batch = batch.batch_id,
+                stored = r.stored,
+                duplicates = r.duplicates,
+                seconds,
+                "uploaded"
+            );
+            Ok(())
+        }
+        other => report(other.map(|_| ()), batch.batch_id, "upload"),
+    }
+}
+
+/// Log the end of a call whose failure only costs this batch; unreachable is fatal.
+fn report<T>(result: Result<T, CallError>, batch_id: i64, what: &str) -> Result<(), Fatal> {
+    match result {
+        Ok(_) => Ok(()),
+        Err(e @ CallError::Unreachable(_)) => Err(e.into()),
+        Err(e) => {
+            tracing::warn!(batch = batch_id, error = %e, "{what} not accepted; the batch is dropped");
+            Ok(())
+        }
+    }
+}
+
+/// Extend the lease every `period_ms`; flip `stop` when told to stop or when the lease
+/// is lost. Unreachable coordinator: fatal.
+async fn heartbeat_loop(
+    shared: Arc<Shared>,
+    batch_id: i64,
+    attempt: i64,
+    period_ms: u64,
+    stop: watch::Sender<bool>,
+) -> Result<(), Fatal> {
+    let period = Duration::from_millis(period_ms.max(100));
+    loop {
+        tokio::time::sleep(period).await;
+        match shared
+            .client
+            .heartbeat(batch_id, &shared.lease(attempt))
+            .await
+        {
+            Ok(r) if r.action == Action::Continue => {}
+            Ok(_) => {
+                tracing::info!(batch = batch_id, "the coordinator says stop");
+                stop.send_replace(true);
+                return Ok(());
+            }
+            Err(CallError::Unreachable(m)) => {
+                stop.send_replace(true);
+                return Err(anyhow!("heartbeat: the coordinator is unreachable: {m}"));
+            }
+            Err(e) => {
+                tracing::warn!(batch = batch_id, error = %e, "lease lost");
+                stop.send_replace(true);
+                return Ok(());
+            }
+        }
+    }
+}
+
+/// SIGTERM and ctrl-c, counted.
+struct Signals {
+    count: usize,
+    #[cfg(unix)]
+    term: tokio::signal::unix::Signal,
+}
+
+impl Signals {
+    fn new() -> Result<Signals> {
+        Ok(Signals {
+            count: 0,
+            #[cfg(unix)]
+            term: tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+                .context("installing the SIGTERM handler")?,
+        })
+    }
+
+    /// Waits for the next signal; returns how many have arrived.
+    async fn next(&mut self) -> usize {
+        #[cfg(unix)]
+        tokio::select! {
+            _ = self.term.recv() => {}
+            _ = tokio::signal::ctrl_c() => {}
+        }
+        #[cfg(not(unix))]
+        let _ = tokio::signal::ctrl_c().await;
+        self.count += 1;
+        self.count
+    }
 }

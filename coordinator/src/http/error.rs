@@ -35,13 +35,20 @@ impl ApiError {
 
     pub fn internal(e: impl std::fmt::Display) -> ApiError {
         tracing::error!(error = %e, "internal error");
-        ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, format!("internal error: {e}"))
+        ApiError::new(
+            StatusCode::INTERNAL_SERVER_ERROR,
+            format!("internal error: {e}"),
+        )
     }
 }
 
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
-        (self.status, axum::Json(json!({"error": self.error, "detail": self.detail}))).into_response()
+        (
+            self.status,
+            axum::Json(json!({"error": self.error, "detail": self.detail})),
+        )
+            .into_response()
     }
 }
 
@@ -53,5 +60,6 @@ impl From<crate::store::StoreError> for ApiError {
 
 /// Parse a JSON body (any content type: `curl -d` sends form-urlencoded by default).
 pub fn parse_json<T: serde::de::DeserializeOwned>(body: &[u8]) -> Result<T, ApiError> {
-    serde_json::from_slice(body).map_err(|e| ApiError::bad_request(format!("invalid request body: {e}")))
+    serde_json::from_slice(body)
+        .map_err(|e| ApiError::bad_request(format!("invalid request body: {e}")))
 }

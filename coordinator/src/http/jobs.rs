@@ -16,7 +16,8 @@ use crate::store::{CancelOutcome, ResultLookup};
 /// with the field at fault, and nothing is stored.
 pub async fn submit(State(state): State<AppState>, body: Bytes) -> Result<Response, ApiError> {
     let text = std::str::from_utf8(&body).map_err(|e| {
-        ApiError::bad_request(format!("the body is not UTF-8: {e}")).with_detail(json!({"field": "body"}))
+        ApiError::bad_request(format!("the body is not UTF-8: {e}"))
+            .with_detail(json!({"field": "body"}))
     })?;
     match state.scheduler.submit(text).await {
         Ok(job) => {
@@ -29,11 +30,11 @@ pub async fn submit(State(state): State<AppState>, body: Bytes) -> Result<Respon
             )
                 .into_response())
         }
-        Err(SubmitError::Parse(e)) => {
-            Err(ApiError::new(StatusCode::BAD_REQUEST, e.message).with_detail(json!({"field": e.field})))
-        }
+        Err(SubmitError::Parse(e)) => Err(ApiError::new(StatusCode::BAD_REQUEST, e.message)
+            .with_detail(json!({"field": e.field}))),
         Err(SubmitError::Invalid(e)) => {
-            Err(ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, e.message).with_detail(json!({"field": e.field})))
+            Err(ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, e.message)
+                .with_detail(json!({"field": e.field})))
         }
         Err(SubmitError::Store(e)) => Err(e.into()),
     }
@@ -50,7 +51,10 @@ pub async fn list(State(state): State<AppState>) -> Result<Json<Value>, ApiError
 }
 
 /// `GET /v1/jobs/{id}`.
-pub async fn status(State(state): State<AppState>, Path(id): Path<String>) -> Result<Json<Value>, ApiError> {
+pub async fn status(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Json<Value>, ApiError> {
     let view = state
         .store()
         .job_view(&id)
@@ -95,12 +99,20 @@ pub async fn status(State(state): State<AppState>, Path(id): Path<String>) -> Re
 
 /// `GET /v1/jobs/{id}/result`: the whole result (identification.md §5), 409 until done.
 /// The body is the stored JSON, byte for byte.
-pub async fn result(State(state): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
+pub async fn result(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Response, ApiError> {
     match state.store().result(&id).await? {
-        ResultLookup::Ready(text) => Ok(([(header::CONTENT_TYPE, "application/json")], text).into_response()),
+        ResultLookup::Ready(text) => {
+            Ok(([(header::CONTENT_TYPE, "application/json")], text).into_response())
+        }
         ResultLookup::NotReady(s) => Err(ApiError::new(
             StatusCode::CONFLICT,
-            format!("job {id} is {}: its result exists once it is done", s.as_str()),
+            format!(
+                "job {id} is {}: its result exists once it is done",
+                s.as_str()
+            ),
         )
         .with_detail(json!({"state": s.as_str()}))),
         ResultLookup::NotFound => Err(ApiError::not_found(format!("no job {id}"))),
@@ -108,7 +120,10 @@ pub async fn result(State(state): State<AppState>, Path(id): Path<String>) -> Re
 }
 
 /// `DELETE /v1/jobs/{id}`: cancel; the holders of its batches are told to stop.
-pub async fn cancel(State(state): State<AppState>, Path(id): Path<String>) -> Result<Json<Value>, ApiError> {
+pub async fn cancel(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Json<Value>, ApiError> {
     match state.store().cancel_job(&id).await? {
         CancelOutcome::Cancelled { id: job_id } => {
             tracing::info!(job = job_id, id = %id, "job cancelled");

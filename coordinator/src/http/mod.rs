@@ -44,7 +44,10 @@ pub fn app(state: AppState) -> Router {
         .fallback(|| async { ApiError::not_found("no such endpoint") })
         .layer(DefaultBodyLimit::disable())
         .layer(RequestBodyLimitLayer::new(max_body))
-        .layer(TimeoutLayer::with_status_code(StatusCode::REQUEST_TIMEOUT, Duration::from_secs(120)))
+        .layer(TimeoutLayer::with_status_code(
+            StatusCode::REQUEST_TIMEOUT,
+            Duration::from_secs(120),
+        ))
         .layer(TraceLayer::new_for_http())
         .with_state(state)
 }
@@ -52,7 +55,14 @@ pub fn app(state: AppState) -> Router {
 async fn metrics(State(state): State<AppState>) -> Result<Response, ApiError> {
     let (jobs, batches, realizations) = state.store().counts().await?;
     let text = state.metrics.render(&jobs, &batches, realizations);
-    Ok(([(header::CONTENT_TYPE, "text/plain; version=0.0.4; charset=utf-8")], text).into_response())
+    Ok((
+        [(
+            header::CONTENT_TYPE,
+            "text/plain; version=0.0.4; charset=utf-8",
+        )],
+        text,
+    )
+        .into_response())
 }
 
 /// Constant-time comparison of a presented token with the configured one.
@@ -60,7 +70,11 @@ fn token_matches(presented: &[u8], expected: &[u8]) -> bool {
     if presented.len() != expected.len() {
         return false;
     }
-    presented.iter().zip(expected).fold(0u8, |acc, (a, b)| acc | (a ^ b)) == 0
+    presented
+        .iter()
+        .zip(expected)
+        .fold(0u8, |acc, (a, b)| acc | (a ^ b))
+        == 0
 }
 
 fn check_bearer(req: &Request, expected: Option<&str>) -> Result<(), ApiError> {
@@ -75,7 +89,10 @@ fn check_bearer(req: &Request, expected: Option<&str>) -> Result<(), ApiError> {
         .map(str::trim);
     match presented {
         Some(t) if token_matches(t.as_bytes(), expected.as_bytes()) => Ok(()),
-        _ => Err(ApiError::new(StatusCode::UNAUTHORIZED, "missing or wrong bearer token")),
+        _ => Err(ApiError::new(
+            StatusCode::UNAUTHORIZED,
+            "missing or wrong bearer token",
+        )),
     }
 }
 

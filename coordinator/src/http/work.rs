@@ -13,8 +13,8 @@ use super::error::{ApiError, parse_json};
 use crate::AppState;
 use crate::metrics::Metrics;
 use crate::protocol::{
-    Action, Batch, ClaimRequest, ClaimResponse, FailRequest, HeartbeatResponse, LeaseRequest, MAX_FAILURES,
-    PROTOCOL_VERSION, ReleaseResponse, UploadRequest, UploadResponse,
+    Action, Batch, ClaimRequest, ClaimResponse, FailRequest, HeartbeatResponse, LeaseRequest,
+    MAX_FAILURES, PROTOCOL_VERSION, ReleaseResponse, UploadRequest, UploadResponse,
 };
 use crate::scheduler::UploadError;
 use crate::store::{FailOutcome, HeartbeatOutcome, WorkerInfo, codec};
@@ -31,13 +31,19 @@ fn stale(batch: i64, attempt: i64) -> ApiError {
 }
 
 /// `POST /v1/work/claim`.
-pub async fn claim(State(state): State<AppState>, body: Bytes) -> Result<Json<ClaimResponse>, ApiError> {
+pub async fn claim(
+    State(state): State<AppState>,
+    body: Bytes,
+) -> Result<Json<ClaimResponse>, ApiError> {
     let started = Instant::now();
     let req: ClaimRequest = parse_json(&body)?;
     if req.protocol != PROTOCOL_VERSION {
         return Err(ApiError::new(
             StatusCode::CONFLICT,
-            format!("worker protocol {} but this coordinator speaks {PROTOCOL_VERSION}", req.protocol),
+            format!(
+                "worker protocol {} but this coordinator speaks {PROTOCOL_VERSION}",
+                req.protocol
+            ),
         )
         .with_detail(json!({"reason": "protocol"})));
     }
@@ -48,7 +54,10 @@ pub async fn claim(State(state): State<AppState>, body: Bytes) -> Result<Json<Cl
         threads: req.threads as i64,
     };
     let lease_ms = state.settings.lease.as_millis() as i64;
-    let (claimed, expired) = state.store().claim(&worker, &req.known_jobs, lease_ms).await?;
+    let (claimed, expired) = state
+        .store()
+        .claim(&worker, &req.known_jobs, lease_ms)
+        .await?;
     if expired > 0 {
         tracing::info!(expired, "leases expired; their batches are offered again");
         Metrics::add(&state.metrics.lease_expiries, expired);
@@ -57,7 +66,11 @@ pub async fn claim(State(state): State<AppState>, body: Bytes) -> Result<Json<Cl
         Some(c) => {
             let b = &c.batch;
             let tasks = codec::batch_tasks(&b.kind, b.delta_index, b.first, b.count)?;
-            let spec = c.spec.map(RawValue::from_string).transpose().map_err(ApiError::internal)?;
+            let spec = c
+                .spec
+                .map(RawValue::from_string)
+                .transpose()
+                .map_err(ApiError::internal)?;
             tracing::debug!(batch = b.id, attempt = b.attempt, worker = %req.worker_id, "batch leased");
             Metrics::add(&state.metrics.claims_with_batch, 1);
             ClaimResponse {
@@ -95,7 +108,11 @@ pub async fn heartbeat(
 ) -> Result<Json<HeartbeatResponse>, ApiError> {
     let req: LeaseRequest = parse_json(&body)?;
     let lease_ms = state.settings.lease.as_millis() as i64;
-    match state.store().heartbeat(batch_id, req.attempt, &req.worker_id, lease_ms).await? {
+    match state
+        .store()
+        .heartbeat(batch_id, req.attempt, &req.worker_id, lease_ms)
+        .await?
+    {
         HeartbeatOutcome::Continue { lease_expires_at } => Ok(Json(HeartbeatResponse {
             action: Action::Continue,
             lease_expires_at_ms: lease_expires_at,
@@ -116,7 +133,11 @@ pub async fn upload(
     body: Bytes,
 ) -> Result<Json<UploadResponse>, ApiError> {
     let started = Instant::now();
-    let req: UploadRequest = parse_json(&body)?;
+    // A batch's outputs are a large body: decode them off the async threads, so that
+    // claims and heartbeats are answered meanwhile.
+    let req: UploadRequest = tokio::task::spawn_blocking(move || parse_json(&body))
+        .await
+        .map_err(ApiError::internal)??;
     let outcome = state
         .scheduler
         .upload(batch_id, req.attempt, &req.worker_id, &req.outputs)
@@ -126,7 +147,10 @@ pub async fn upload(
         Ok(report) => {
             Metrics::add(&state.metrics.realizations_stored, report.stored as u64);
             Metrics::add(&state.metrics.duplicates, report.duplicates as u64);
-            Metrics::add(&state.metrics.duplicate_mismatches, report.mismatches as u64);
+            Metrics::add(
+                &state.metrics.duplicate_mismatches,
+                report.mismatches as u64,
+            );
             Ok(Json(UploadResponse {
                 stored: report.stored,
                 duplicates: report.duplicates,
@@ -138,10 +162,11 @@ pub async fn upload(
             Err(match e {
                 UploadError::NotFound(_) => ApiError::not_found(e.to_string()),
                 UploadError::Stale { batch, attempt } => stale(batch, attempt),
-                UploadError::Gone(_) => {
-                    ApiError::new(StatusCode::CONFLICT, e.to_string()).with_detail(json!({"reason": "gone"}))
+                UploadError::Gone(_) => ApiError::new(StatusCode::CONFLICT, e.to_string())
+                    .with_detail(json!({"reason": "gone"})),
+                UploadError::Invalid { .. } => {
+                    ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, e.to_string())
                 }
-                UploadError::Invalid { .. } => ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, e.to_string()),
                 UploadError::Job { .. } | UploadError::Store(_) => ApiError::internal(e),
             })
         }
@@ -175,7 +200,11 @@ pub async fn fail(
         None => req.error.clone(),
     };
     tracing::warn!(batch = batch_id, worker = %req.worker_id, error = %error, "a worker could not run a batch");
-    match state.store().fail_batch(batch_id, req.attempt, &error, MAX_FAILURES).await? {
+    match state
+        .store()
+        .fail_batch(batch_id, req.attempt, &error, MAX_FAILURES)
+        .await?
+    {
         FailOutcome::Requeued => Ok(Json(ReleaseResponse { released: true })),
         FailOutcome::JobFailed { job_id } => {
             tracing::error!(job = job_id, error = %error, "job failed: a batch failed {MAX_FAILURES} times");

@@ -8,6 +8,7 @@ use shared::model::newmark::SolverStats;
 use shared::model::realization::Record;
 
 use super::{Result, StoreError};
+use crate::protocol::WireOutput;
 
 /// A task's output ready for an INSERT: the row key and the encoded columns.
 #[derive(Clone, Debug)]
@@ -43,7 +44,9 @@ pub fn batch_tasks(kind: &str, delta_index: i64, first: i64, count: i64) -> Resu
                 index: i as u64,
             })
             .collect()),
-        _ => Err(StoreError::Corrupt(format!("batch kind '{kind}' delta_index {delta_index}"))),
+        _ => Err(StoreError::Corrupt(format!(
+            "batch kind '{kind}' delta_index {delta_index}"
+        ))),
     }
 }
 
@@ -57,7 +60,10 @@ pub fn f64s_to_blob(values: &[f64]) -> Vec<u8> {
 
 pub fn blob_to_f64s(blob: &[u8]) -> Result<Vec<f64>> {
     if !blob.len().is_multiple_of(8) {
-        return Err(StoreError::Corrupt(format!("an f64 blob of {} bytes", blob.len())));
+        return Err(StoreError::Corrupt(format!(
+            "an f64 blob of {} bytes",
+            blob.len()
+        )));
     }
     Ok(blob
         .chunks_exact(8)
@@ -65,11 +71,14 @@ pub fn blob_to_f64s(blob: &[u8]) -> Result<Vec<f64>> {
         .collect())
 }
 
-/// Encode one output (done outside the write transaction: it is CPU work).
-pub fn encode(task: Task, output: &RealizationOutput, record: Option<&Record>) -> Result<EncodedOutput> {
+/// Encode one output (done outside the write transaction: it is CPU work). The wire
+/// form already carries the blobs' bytes.
+pub fn encode(task: Task, output: &WireOutput, record: Option<&Record>) -> Result<EncodedOutput> {
     let (kind, delta_index, idx) = task_key(task);
     let record = match record {
-        Some(r) => Some(serde_json::to_string(r).map_err(|e| StoreError::Corrupt(format!("record: {e}")))?),
+        Some(r) => Some(
+            serde_json::to_string(r).map_err(|e| StoreError::Corrupt(format!("record: {e}")))?,
+        ),
         None => None,
     };
     Ok(EncodedOutput {
@@ -79,8 +88,8 @@ pub fn encode(task: Task, output: &RealizationOutput, record: Option<&Record>) -
         conv: output.conv,
         g: output.g,
         stats: output.stats,
-        spectrum: f64s_to_blob(&output.spectrum),
-        omega_decimated: f64s_to_blob(&output.omega_decimated),
+        spectrum: output.spectrum.bytes().to_vec(),
+        omega_decimated: output.omega_decimated.bytes().to_vec(),
         record,
     })
 }
@@ -129,12 +138,24 @@ mod tests {
         assert_eq!(
             t,
             vec![
-                Task::Sample { delta_index: 2, index: 10 },
-                Task::Sample { delta_index: 2, index: 11 },
-                Task::Sample { delta_index: 2, index: 12 },
+                Task::Sample {
+                    delta_index: 2,
+                    index: 10
+                },
+                Task::Sample {
+                    delta_index: 2,
+                    index: 11
+                },
+                Task::Sample {
+                    delta_index: 2,
+                    index: 12
+                },
             ]
         );
-        assert_eq!(batch_tasks("deterministic", -1, 0, 1).unwrap(), vec![Task::Deterministic]);
+        assert_eq!(
+            batch_tasks("deterministic", -1, 0, 1).unwrap(),
+            vec![Task::Deterministic]
+        );
         assert!(batch_tasks("sample", -1, 0, 1).is_err());
     }
 }

@@ -134,13 +134,15 @@ impl Store {
         .await?;
         let created = job_row(&row)?;
         for (d, (&delta, &planned)) in job.deltas.iter().zip(&job.planned).enumerate() {
-            sqlx::query("INSERT INTO job_deltas (job_id, delta_index, delta, planned) VALUES (?, ?, ?, ?)")
-                .bind(created.id)
-                .bind(d as i64)
-                .bind(delta)
-                .bind(planned as i64)
-                .execute(&mut *tx)
-                .await?;
+            sqlx::query(
+                "INSERT INTO job_deltas (job_id, delta_index, delta, planned) VALUES (?, ?, ?, ?)",
+            )
+            .bind(created.id)
+            .bind(d as i64)
+            .bind(delta)
+            .bind(planned as i64)
+            .execute(&mut *tx)
+            .await?;
         }
         for b in &job.batches {
             insert_batch(&mut tx, created.id, b, now).await?;
@@ -151,17 +153,21 @@ impl Store {
 
     /// Every job, oldest first.
     pub async fn list_jobs(&self) -> Result<Vec<JobRow>> {
-        let rows = sqlx::query("SELECT id, uid, name, state, error, created_at, updated_at FROM jobs ORDER BY id")
-            .fetch_all(&self.read)
-            .await?;
+        let rows = sqlx::query(
+            "SELECT id, uid, name, state, error, created_at, updated_at FROM jobs ORDER BY id",
+        )
+        .fetch_all(&self.read)
+        .await?;
         rows.iter().map(job_row).collect()
     }
 
     pub async fn job_by_uid(&self, uid: &str) -> Result<Option<JobRow>> {
-        let row = sqlx::query("SELECT id, uid, name, state, error, created_at, updated_at FROM jobs WHERE uid = ?")
-            .bind(uid)
-            .fetch_optional(&self.read)
-            .await?;
+        let row = sqlx::query(
+            "SELECT id, uid, name, state, error, created_at, updated_at FROM jobs WHERE uid = ?",
+        )
+        .bind(uid)
+        .fetch_optional(&self.read)
+        .await?;
         row.as_ref().map(job_row).transpose()
     }
 
@@ -197,14 +203,16 @@ impl Store {
         .bind(job.id)
         .fetch_one(&self.read)
         .await?;
-        let realizations_done: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM realizations WHERE job_id = ?")
-            .bind(job.id)
-            .fetch_one(&self.read)
-            .await?;
-        let summary: Option<String> = sqlx::query_scalar("SELECT summary FROM results WHERE job_id = ?")
-            .bind(job.id)
-            .fetch_optional(&self.read)
-            .await?;
+        let realizations_done: i64 =
+            sqlx::query_scalar("SELECT COUNT(*) FROM realizations WHERE job_id = ?")
+                .bind(job.id)
+                .fetch_one(&self.read)
+                .await?;
+        let summary: Option<String> =
+            sqlx::query_scalar("SELECT summary FROM results WHERE job_id = ?")
+                .bind(job.id)
+                .fetch_optional(&self.read)
+                .await?;
         Ok(Some(JobView {
             job,
             deltas,
@@ -220,23 +228,26 @@ impl Store {
             .bind(job_id)
             .fetch_optional(&self.read)
             .await?;
-        row.map(|r| Ok((r.try_get("uid")?, r.try_get("spec")?))).transpose()
+        row.map(|r| Ok((r.try_get("uid")?, r.try_get("spec")?)))
+            .transpose()
     }
 
     pub async fn jobs_in_state(&self, state: JobState) -> Result<Vec<i64>> {
-        Ok(sqlx::query_scalar("SELECT id FROM jobs WHERE state = ? ORDER BY id")
-            .bind(state.as_str())
-            .fetch_all(&self.read)
-            .await?)
+        Ok(
+            sqlx::query_scalar("SELECT id FROM jobs WHERE state = ? ORDER BY id")
+                .bind(state.as_str())
+                .fetch_all(&self.read)
+                .await?,
+        )
     }
 
     /// Jobs that are queued, running or analyzing.
     pub async fn active_jobs(&self) -> Result<i64> {
-        Ok(
-            sqlx::query_scalar("SELECT COUNT(*) FROM jobs WHERE state IN ('queued', 'running', 'analyzing')")
-                .fetch_one(&self.read)
-                .await?,
+        Ok(sqlx::query_scalar(
+            "SELECT COUNT(*) FROM jobs WHERE state IN ('queued', 'running', 'analyzing')",
         )
+        .fetch_one(&self.read)
+        .await?)
     }
 
     /// Cancel a job that is still active; its open batches are cancelled with it, so
@@ -333,14 +344,17 @@ impl Store {
     /// Read back what the analysis of a job needs: realizations 0 … n_s−1 of every δ
     /// (in index order), the deterministic run with its record, and the experiment.
     pub async fn analysis_inputs(&self, job_id: i64) -> Result<AnalysisInputs> {
-        let n_s: Vec<(i64, Option<i64>)> =
-            sqlx::query_as("SELECT delta_index, n_s FROM job_deltas WHERE job_id = ? ORDER BY delta_index")
-                .bind(job_id)
-                .fetch_all(&self.read)
-                .await?;
+        let n_s: Vec<(i64, Option<i64>)> = sqlx::query_as(
+            "SELECT delta_index, n_s FROM job_deltas WHERE job_id = ? ORDER BY delta_index",
+        )
+        .bind(job_id)
+        .fetch_all(&self.read)
+        .await?;
         let mut samples = Vec::with_capacity(n_s.len());
         for (d, n) in n_s {
-            let n = n.ok_or_else(|| StoreError::Corrupt(format!("job {job_id}: δ #{d} has not converged")))?;
+            let n = n.ok_or_else(|| {
+                StoreError::Corrupt(format!("job {job_id}: δ #{d} has not converged"))
+            })?;
             let rows = sqlx::query(
                 "SELECT idx, conv, g11, g12, g22, n_steps, n_halvings, newton_iterations, spectrum, omega_decimated
                  FROM realizations WHERE job_id = ? AND kind = 'sample' AND delta_index = ? AND idx < ?
@@ -360,7 +374,9 @@ impl Store {
             let mut outputs = Vec::with_capacity(rows.len());
             for (i, r) in rows.iter().enumerate() {
                 if r.try_get::<i64, _>("idx")? != i as i64 {
-                    return Err(StoreError::Corrupt(format!("job {job_id}: δ #{d} misses realization {i}")));
+                    return Err(StoreError::Corrupt(format!(
+                        "job {job_id}: δ #{d} misses realization {i}"
+                    )));
                 }
                 outputs.push(decode(output_columns(r)?)?);
             }
@@ -380,15 +396,19 @@ impl Store {
             match r.try_get::<String, _>("kind")?.as_str() {
                 "deterministic" => {
                     let record: Option<String> = r.try_get("record")?;
-                    let record = record
-                        .ok_or_else(|| StoreError::Corrupt(format!("job {job_id}: deterministic run without record")))?;
+                    let record = record.ok_or_else(|| {
+                        StoreError::Corrupt(format!(
+                            "job {job_id}: deterministic run without record"
+                        ))
+                    })?;
                     deterministic = Some((output, decode_record(&record)?));
                 }
                 _ => experiment = Some(output),
             }
         }
-        let deterministic =
-            deterministic.ok_or_else(|| StoreError::Corrupt(format!("job {job_id}: no deterministic run stored")))?;
+        let deterministic = deterministic.ok_or_else(|| {
+            StoreError::Corrupt(format!("job {job_id}: no deterministic run stored"))
+        })?;
         Ok(AnalysisInputs {
             samples,
             deterministic,
@@ -446,7 +466,11 @@ pub(super) async fn close_open_batches(tx: &mut sqlx::SqliteConnection, job_id: 
     Ok(())
 }
 
-pub(super) async fn fail_job_in(tx: &mut sqlx::SqliteConnection, job_id: i64, error: &str) -> Result<bool> {
+pub(super) async fn fail_job_in(
+    tx: &mut sqlx::SqliteConnection,
+    job_id: i64,
+    error: &str,
+) -> Result<bool> {
     let changed = sqlx::query(
         "UPDATE jobs SET state = 'failed', error = ?, updated_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now')
          WHERE id = ? AND state IN ('queued', 'running', 'analyzing')",

@@ -20,7 +20,9 @@ use std::path::Path;
 use std::str::FromStr;
 use std::time::Duration;
 
-use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions, SqliteSynchronous};
+use sqlx::sqlite::{
+    SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions, SqliteSynchronous,
+};
 
 pub use codec::EncodedOutput;
 pub use jobs::{CancelOutcome, DeltaRow, JobRow, JobView, NewBatch, NewJob, ResultLookup};
@@ -75,7 +77,10 @@ impl JobState {
 
     /// Whether the job can still change (not done, failed or cancelled).
     pub fn is_active(self) -> bool {
-        matches!(self, JobState::Queued | JobState::Running | JobState::Analyzing)
+        matches!(
+            self,
+            JobState::Queued | JobState::Running | JobState::Analyzing
+        )
     }
 }
 

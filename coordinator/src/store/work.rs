@@ -99,7 +99,12 @@ fn batch_row(r: &sqlx::sqlite::SqliteRow) -> Result<BatchRow> {
 }
 
 /// Batches of `batch_size` realizations covering `from … to−1` of δ `delta_index`.
-pub fn sample_batches(delta_index: usize, from: usize, to: usize, batch_size: usize) -> Vec<NewBatch> {
+pub fn sample_batches(
+    delta_index: usize,
+    from: usize,
+    to: usize,
+    batch_size: usize,
+) -> Vec<NewBatch> {
     (from..to)
         .step_by(batch_size.max(1))
         .map(|first| NewBatch {
@@ -307,7 +312,8 @@ impl Store {
         if batch.state == "done" {
             return Ok(UploadOutcome::AlreadyAccepted);
         }
-        if batch.state == "cancelled" || !matches!(job_state, JobState::Queued | JobState::Running) {
+        if batch.state == "cancelled" || !matches!(job_state, JobState::Queued | JobState::Running)
+        {
             return Ok(UploadOutcome::Gone);
         }
 
@@ -375,19 +381,33 @@ impl Store {
         .await?;
 
         if batch.kind == "sample" {
-            advance_delta(&mut tx, batch.job_id, batch.delta_index, stored as i64, decide, batch_size).await?;
+            advance_delta(
+                &mut tx,
+                batch.job_id,
+                batch.delta_index,
+                stored as i64,
+                decide,
+                batch_size,
+            )
+            .await?;
         }
 
         // Every δ converged and the fixed tasks stored: the job is ready for analysis.
-        let open_deltas: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM job_deltas WHERE job_id = ? AND n_s IS NULL")
-            .bind(batch.job_id)
-            .fetch_one(&mut *tx)
-            .await?;
-        let open_fixed: i64 =
-            sqlx::query_scalar("SELECT COUNT(*) FROM batches WHERE job_id = ? AND kind != 'sample' AND state != 'done'")
+        let open_deltas: i64 =
+            sqlx::query_scalar("SELECT COUNT(*) FROM job_deltas WHERE job_id = ? AND n_s IS NULL")
                 .bind(batch.job_id)
                 .fetch_one(&mut *tx)
                 .await?;
+        let open_fixed: i64 = if open_deltas > 0 {
+            1 // not ready anyway: spare the query
+        } else {
+            sqlx::query_scalar(
+                "SELECT COUNT(*) FROM batches WHERE job_id = ? AND delta_index = -1 AND state != 'done'",
+            )
+            .bind(batch.job_id)
+            .fetch_one(&mut *tx)
+            .await?
+        };
         let mut analysis_ready = false;
         if open_deltas == 0 && open_fixed == 0 {
             analysis_ready = sqlx::query(
@@ -429,7 +449,13 @@ impl Store {
 
     /// A task of the batch could not be simulated: offer the batch again, or fail the job
     /// after `max_failures` failures.
-    pub async fn fail_batch(&self, batch_id: i64, attempt: i64, error: &str, max_failures: i64) -> Result<FailOutcome> {
+    pub async fn fail_batch(
+        &self,
+        batch_id: i64,
+        attempt: i64,
+        error: &str,
+        max_failures: i64,
+    ) -> Result<FailOutcome> {
         let mut tx = self.write.begin_with("BEGIN IMMEDIATE").await?;
         let row = sqlx::query("SELECT job_id, attempt, state, failures FROM batches WHERE id = ?")
             .bind(batch_id)
@@ -440,7 +466,9 @@ impl Store {
         };
         let job_id: i64 = row.try_get("job_id")?;
         let state: String = row.try_get("state")?;
-        if row.try_get::<i64, _>("attempt")? != attempt || !matches!(state.as_str(), "leased" | "pending") {
+        if row.try_get::<i64, _>("attempt")? != attempt
+            || !matches!(state.as_str(), "leased" | "pending")
+        {
             return Ok(FailOutcome::Stale);
         }
         let failures = row.try_get::<i64, _>("failures")? + 1;
@@ -456,7 +484,12 @@ impl Store {
         .execute(&mut *tx)
         .await?;
         let outcome = if failures >= max_failures {
-            fail_job_in(&mut tx, job_id, &format!("batch {batch_id} failed {failures} times: {error}")).await?;
+            fail_job_in(
+                &mut tx,
+                job_id,
+                &format!("batch {batch_id} failed {failures} times: {error}"),
+            )
+            .await?;
             FailOutcome::JobFailed { job_id }
         } else {
             FailOutcome::Requeued
@@ -485,11 +518,13 @@ async fn advance_delta(
     decide: Decide<'_>,
     batch_size: usize,
 ) -> Result<()> {
-    let row = sqlx::query("SELECT planned, prefix, n_s FROM job_deltas WHERE job_id = ? AND delta_index = ?")
-        .bind(job_id)
-        .bind(delta_index)
-        .fetch_one(&mut *tx)
-        .await?;
+    let row = sqlx::query(
+        "SELECT planned, prefix, n_s FROM job_deltas WHERE job_id = ? AND delta_index = ?",
+    )
+    .bind(job_id)
+    .bind(delta_index)
+    .fetch_one(&mut *tx)
+    .await?;
     let planned: i64 = row.try_get("planned")?;
     let old_prefix: i64 = row.try_get("prefix")?;
     let n_s: Option<i64> = row.try_get("n_s")?;
@@ -560,7 +595,12 @@ async fn advance_delta(
             let up_to = up_to as i64;
             let now = now_ms();
             if up_to > planned {
-                for b in sample_batches(delta_index as usize, planned as usize, up_to as usize, batch_size) {
+                for b in sample_batches(
+                    delta_index as usize,
+                    planned as usize,
+                    up_to as usize,
+                    batch_size,
+                ) {
                     insert_batch(tx, job_id, &b, now).await?;
                 }
             }

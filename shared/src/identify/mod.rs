@@ -6,7 +6,7 @@ pub mod convergence;
 pub mod kde;
 pub mod likelihood;
 pub mod pca;
-pub mod spectrum;
 pub mod procedure;
+pub mod spectrum;
 
 pub use procedure::{IdentificationResult, Task, identify};

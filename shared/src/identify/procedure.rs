@@ -49,11 +49,13 @@ pub struct RealizationOutput {
 
 impl PreparedJob {
     /// Simulate one task. A pure function of (job spec, task).
-    pub fn run(&self, task: Task) -> Result<(RealizationOutput, Record), SimulationError> {
+    pub fn run(&self, task: Task) -> TaskOutcome {
         let g = match task {
             Task::Deterministic => GMatrix::IDENTITY,
             Task::Experiment => match self.experiment {
-                Experiment::Synthetic { delta, seed } => realization_matrix(delta, Domain::Experiment, seed, 0),
+                Experiment::Synthetic { delta, seed } => {
+                    realization_matrix(delta, Domain::Experiment, seed, 0)
+                }
                 _ => GMatrix::IDENTITY,
             },
             Task::Sample { delta_index, index } => realization_matrix(
@@ -68,7 +70,13 @@ impl PreparedJob {
             .plan
             .modulus(&sim.record.omega_bit)
             .map_err(|e| SimulationError::Window(e.to_string()))?;
-        let omega_decimated = sim.record.omega_bit.iter().step_by(FIGURE_DECIMATION).copied().collect();
+        let omega_decimated = sim
+            .record
+            .omega_bit
+            .iter()
+            .step_by(FIGURE_DECIMATION)
+            .copied()
+            .collect();
         Ok((
             RealizationOutput {
                 spectrum,
@@ -90,11 +98,18 @@ impl PreparedJob {
     }
 
     /// The experimental spectrum: simulated (synthetic), computed from the series, or given.
-    pub fn experiment_spectrum(&self, synthetic: Option<&RealizationOutput>) -> Result<Vec<f64>, AnalysisError> {
+    pub fn experiment_spectrum(
+        &self,
+        synthetic: Option<&RealizationOutput>,
+    ) -> Result<Vec<f64>, AnalysisError> {
         match &self.experiment {
-            Experiment::Synthetic { .. } => synthetic
-                .map(|o| o.spectrum.clone())
-                .ok_or(AnalysisError::BadGrid("the synthetic experiment has not been simulated".into())),
+            Experiment::Synthetic { .. } => {
+                synthetic
+                    .map(|o| o.spectrum.clone())
+                    .ok_or(AnalysisError::BadGrid(
+                        "the synthetic experiment has not been simulated".into(),
+                    ))
+            }
             Experiment::Series { omega_bit } => self.plan.modulus(omega_bit),
             Experiment::Spectrum { values } => Ok(values.clone()),
         }
@@ -166,7 +181,10 @@ pub struct IdentificationResult {
 pub fn versions() -> BTreeMap<String, String> {
     let mut v = BTreeMap::new();
     v.insert("shared".to_string(), env!("CARGO_PKG_VERSION").to_string());
-    for item in env!("DRILLID_DEP_VERSIONS").split(',').filter(|s| !s.is_empty()) {
+    for item in env!("DRILLID_DEP_VERSIONS")
+        .split(',')
+        .filter(|s| !s.is_empty())
+    {
         if let Some((name, ver)) = item.split_once('=') {
             v.insert(name.to_string(), ver.to_string());
         }
@@ -195,7 +213,13 @@ pub fn analyze(
         let delta = job.deltas[d].value();
         let spectra: Vec<Vec<f64>> = outputs.iter().map(|o| o.spectrum.clone()).collect();
         let conv: Vec<f64> = outputs.iter().map(|o| o.conv).collect();
-        let analysis = analyze_delta(delta, &spectra, &experiment_spectrum, a.pca_eps, a.bandwidth)?;
+        let analysis = analyze_delta(
+            delta,
+            &spectra,
+            &experiment_spectrum,
+            a.pca_eps,
+            a.bandwidth,
+        )?;
         let converged_by_tol = matches!(verdict(&conv, &job.rule), Verdict::Converged { n_s } if n_s < job.rule.max_realizations);
         let mut solver = SolverStats::default();
         for o in outputs {
@@ -239,9 +263,18 @@ pub fn analyze(
     })
 }
 
-fn figures(job: &PreparedJob, at_opt: &[RealizationOutput], det: (&RealizationOutput, &Record)) -> Figures {
+fn figures(
+    job: &PreparedJob,
+    at_opt: &[RealizationOutput],
+    det: (&RealizationOutput, &Record),
+) -> Figures {
     let (det_out, det_rec) = det;
-    let dec = |v: &Vec<f64>| v.iter().step_by(FIGURE_DECIMATION).copied().collect::<Vec<f64>>();
+    let dec = |v: &Vec<f64>| {
+        v.iter()
+            .step_by(FIGURE_DECIMATION)
+            .copied()
+            .collect::<Vec<f64>>()
+    };
     let r = det_rec;
     let deterministic = Record {
         time: dec(&r.time),
@@ -259,7 +292,11 @@ fn figures(job: &PreparedJob, at_opt: &[RealizationOutput], det: (&RealizationOu
     let coefficient_of_variation = (0..n_time)
         .map(|k| {
             let mean = at_opt.iter().map(|o| o.omega_decimated[k]).sum::<f64>() / n;
-            let var = at_opt.iter().map(|o| (o.omega_decimated[k] - mean).powi(2)).sum::<f64>() / (n - 1.0);
+            let var = at_opt
+                .iter()
+                .map(|o| (o.omega_decimated[k] - mean).powi(2))
+                .sum::<f64>()
+                / (n - 1.0);
             var.sqrt() / mean
         })
         .collect();
@@ -280,9 +317,15 @@ fn figures(job: &PreparedJob, at_opt: &[RealizationOutput], det: (&RealizationOu
         deterministic,
         deterministic_spectrum: det_out.spectrum.clone(),
         time_decimated: (0..n_time)
-            .map(|k| job.window.t_start + (k * FIGURE_DECIMATION) as f64 * job.window.sample_interval())
+            .map(|k| {
+                job.window.t_start + (k * FIGURE_DECIMATION) as f64 * job.window.sample_interval()
+            })
             .collect(),
-        sample_omega: at_opt.iter().take(5).map(|o| o.omega_decimated.clone()).collect(),
+        sample_omega: at_opt
+            .iter()
+            .take(5)
+            .map(|o| o.omega_decimated.clone())
+            .collect(),
         coefficient_of_variation,
         spectrum_q05: q05,
         spectrum_q95: q95,
@@ -320,15 +363,13 @@ pub struct Progress {
     pub per_delta: Vec<(f64, usize, bool)>,
 }
 
+/// What simulating one task gives: its output and the full window record.
+pub type TaskOutcome = Result<(RealizationOutput, Record), SimulationError>;
+
 /// Run the tasks on `threads` threads; outputs come back in the order of `tasks`.
-pub fn run_tasks(
-    job: &PreparedJob,
-    tasks: &[Task],
-    threads: usize,
-) -> Vec<Result<(RealizationOutput, Record), SimulationError>> {
+pub fn run_tasks(job: &PreparedJob, tasks: &[Task], threads: usize) -> Vec<TaskOutcome> {
     let next = AtomicUsize::new(0);
-    let slots: Vec<Mutex<Option<Result<(RealizationOutput, Record), SimulationError>>>> =
-        tasks.iter().map(|_| Mutex::new(None)).collect();
+    let slots: Vec<Mutex<Option<TaskOutcome>>> = tasks.iter().map(|_| Mutex::new(None)).collect();
     std::thread::scope(|scope| {
         for _ in 0..threads.clamp(1, tasks.len().max(1)) {
             scope.spawn(|| {
@@ -367,7 +408,10 @@ pub fn identify(
     for (task, out) in fixed.iter().zip(run_tasks(&job, &fixed, threads)) {
         fixed_out.push(out.map_err(|error| IdentifyError::Simulation { task: *task, error })?);
     }
-    let experiment_out = fixed.iter().position(|t| *t == Task::Experiment).map(|k| &fixed_out[k].0);
+    let experiment_out = fixed
+        .iter()
+        .position(|t| *t == Task::Experiment)
+        .map(|k| &fixed_out[k].0);
     let experiment_spectrum = job.experiment_spectrum(experiment_out)?;
     let experiment_g = experiment_out.map(|o| o.g);
 
@@ -413,5 +457,11 @@ pub fn identify(
         s.truncate(done[d].unwrap_or(s.len()));
     }
     let det = &fixed_out[0];
-    Ok(analyze(&job, &samples, (&det.0, &det.1), experiment_spectrum, experiment_g)?)
+    Ok(analyze(
+        &job,
+        &samples,
+        (&det.0, &det.1),
+        experiment_spectrum,
+        experiment_g,
+    )?)
 }

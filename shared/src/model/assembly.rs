@@ -69,7 +69,10 @@ pub fn axial(mesh: &Mesh, p: &ModelParams) -> FamilyMatrices {
         |e| {
             let s = mesh.sections[e];
             let l = mesh.element_length(e);
-            (bar_mass(p.rho * s.area, l), bar_stiffness(p.young * s.area, l))
+            (
+                bar_mass(p.rho * s.area, l),
+                bar_stiffness(p.young * s.area, l),
+            )
         },
         &[],
     );
@@ -127,7 +130,10 @@ mod tests {
         let a = axial(&mesh, &p);
         let total = a.mass.sum();
         // Masses of §1: pipe 61 318 kg + collars 57 278 kg.
-        assert!((total - (61_318.0 + 57_278.0)).abs() / total < 1e-4, "{total}");
+        assert!(
+            (total - (61_318.0 + 57_278.0)).abs() / total < 1e-4,
+            "{total}"
+        );
         // A rigid translation costs no strain energy.
         let ones = DVector::from_element(a.nodes.len(), 1.0);
         assert!((&a.stiffness * ones).amax() < 1e-3);

@@ -12,7 +12,6 @@
 //! torsional coefficient A₂₂ = a4 u̇/r + a5/ρ is smooth through ω = 0.
 
 use super::params::ModelParams;
-use crate::random::sg_plus::Dispersion;
 
 /// The constants a1…a5 and e of the law.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -189,13 +188,6 @@ impl GMatrix {
     }
 }
 
-/// Which law a realization uses: the deterministic one, or an SG+ draw of dispersion δ.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum LawKind {
-    Deterministic,
-    Random(Dispersion),
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -217,8 +209,16 @@ mod tests {
         let rop = l.rop(100e3, w);
         assert!(rel(rop, 2.630e-3) < 5e-4, "ROP {rop}");
         assert!(rel(l.tob(rop, w), 5.557e3) < 5e-4, "TOB {}", l.tob(rop, w));
-        assert!(rel(l.wob(4.2e-3, w), 131.7e3) < 5e-4, "WOB {}", l.wob(4.2e-3, w));
-        assert!(rel(l.tob(4.2e-3, w), 8.050e3) < 5e-4, "TOB {}", l.tob(4.2e-3, w));
+        assert!(
+            rel(l.wob(4.2e-3, w), 131.7e3) < 5e-4,
+            "WOB {}",
+            l.wob(4.2e-3, w)
+        );
+        assert!(
+            rel(l.tob(4.2e-3, w), 8.050e3) < 5e-4,
+            "TOB {}",
+            l.tob(4.2e-3, w)
+        );
         // Unregularized Tucker–Wang (Z = 1): WOB = (a1 + u̇ − a3 ω)/a2 = 121.8 kN.
         let unreg = (l.a1 + 4.2e-3 - l.a3 * w) / l.a2;
         assert!(rel(unreg, 121.8e3) < 5e-4);
@@ -295,11 +295,16 @@ mod tests {
                     (dw(1.0).t_x - dw(-1.0).t_x) / (2.0 * hw),
                 ],
             ];
-            for i in 0..2 {
-                for j in 0..2 {
+            for (i, num_row) in num.iter().enumerate() {
+                for (j, &numeric) in num_row.iter().enumerate() {
                     let a = b.jacobian[i][j];
-                    let scale = num[i][j].abs().max(1e-3 * b.jacobian[i][0].abs().max(b.jacobian[i][1].abs()));
-                    assert!((a - num[i][j]).abs() <= 1e-5 * scale, "({u},{w}) J[{i}][{j}] {a} vs {}", num[i][j]);
+                    let scale = numeric
+                        .abs()
+                        .max(1e-3 * b.jacobian[i][0].abs().max(b.jacobian[i][1].abs()));
+                    assert!(
+                        (a - numeric).abs() <= 1e-5 * scale,
+                        "({u},{w}) J[{i}][{j}] {a} vs {numeric}"
+                    );
                 }
             }
         }

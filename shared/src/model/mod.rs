@@ -19,7 +19,7 @@ pub mod realization;
 use nalgebra::{DMatrix, DVector};
 use serde::Serialize;
 
-use assembly::{Family, FamilyMatrices};
+use assembly::Family;
 use bit_rock::TuckerWang;
 use geometry::Mesh;
 use modes::FamilyBasis;
@@ -73,7 +73,11 @@ pub struct ModeReport {
 }
 
 fn mode_count(v: f64) -> Option<usize> {
-    if v == ALL_MODES { None } else { Some(v as usize) }
+    if v == ALL_MODES {
+        None
+    } else {
+        Some(v as usize)
+    }
 }
 
 impl Model {
@@ -83,8 +87,14 @@ impl Model {
         let axial_fam = assembly::axial(&mesh, &params);
         let torsion_fam = assembly::torsional(&mesh, &params);
         let gravity = assembly::gravity_loads(&mesh, &params);
-        let ea: Vec<f64> = mesh.sections.iter().map(|s| params.young * s.area).collect();
-        let lengths: Vec<f64> = (0..mesh.n_elements()).map(|e| mesh.element_length(e)).collect();
+        let ea: Vec<f64> = mesh
+            .sections
+            .iter()
+            .map(|s| params.young * s.area)
+            .collect();
+        let lengths: Vec<f64> = (0..mesh.n_elements())
+            .map(|e| mesh.element_length(e))
+            .collect();
         let prestress = prestress::solve(&axial_fam, &gravity, params.f_c, &ea, &lengths)?;
         let axial = modes::family_basis(&axial_fam, 1, mode_count(params.n_axial_modes))?;
         let torsional = modes::family_basis(&torsion_fam, 0, mode_count(params.n_torsional_modes))?;
@@ -109,7 +119,8 @@ impl Model {
         // (damping acts on the total velocity, as with Option A of §3.5).
         let bit_axial = row(&axial, bit_node);
         let axial_load: Vec<f64> = bit_axial.iter().map(|phi| phi * params.f_c).collect();
-        let spin_drag = torsional.shapes.transpose() * &torsion_fam.mass_row_sums * (-alpha * params.omega);
+        let spin_drag =
+            torsional.shapes.transpose() * &torsion_fam.mass_row_sums * (-alpha * params.omega);
         let load = concat(axial_load, spin_drag.iter().copied().collect());
         let bit_torsion = row(&torsional, bit_node);
         let system = ReducedSystem {
@@ -136,14 +147,6 @@ impl Model {
             initial_velocity,
             gram,
         })
-    }
-
-    /// The mass matrices of the families (for checks; not kept in the model).
-    pub fn family_matrices(&self) -> (FamilyMatrices, FamilyMatrices) {
-        (
-            assembly::axial(&self.mesh, &self.params),
-            assembly::torsional(&self.mesh, &self.params),
-        )
     }
 
     pub fn n_modes(&self) -> usize {

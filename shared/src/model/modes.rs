@@ -154,7 +154,11 @@ mod tests {
         close(&ax.flexible_hz(), &[1.2006, 2.8768, 4.6608, 6.4669], 5e-3);
         assert_eq!(ax.omega2[0], 0.0);
         let to = family_basis(&assembly::torsional(&mesh, &p), 0, Some(5)).unwrap();
-        close(&to.flexible_hz(), &[0.2313, 1.1978, 2.3193, 3.4562, 4.5962], 5e-3);
+        close(
+            &to.flexible_hz(),
+            &[0.2313, 1.1978, 2.3193, 3.4562, 4.5962],
+            5e-3,
+        );
     }
 
     /// Pendulum check of §10.2: k_t = GJ_p/1400, I = ρJ_c L_c + ρJ_p L_p/3 → 0.232 Hz,
@@ -169,7 +173,11 @@ mod tests {
         let kt = p.shear_modulus() * pipe.polar / p.l_dp;
         let inertia = p.rho * collar.polar * p.l_dc + p.rho * pipe.polar * p.l_dp / 3.0;
         let f = (kt / inertia).sqrt() / (2.0 * std::f64::consts::PI);
-        assert!((to.flexible_hz()[0] - f).abs() / f < 0.01, "{} vs {f}", to.flexible_hz()[0]);
+        assert!(
+            (to.flexible_hz()[0] - f).abs() / f < 0.01,
+            "{} vs {f}",
+            to.flexible_hz()[0]
+        );
     }
 
     #[test]

@@ -55,6 +55,8 @@ pub struct State {
     /// Bit speeds (u̇, ω) and the law's load there.
     pub v_bit: [f64; 2],
     pub bit: BitLoad,
+    /// Bit speeds one step earlier, for the Newton predictor.
+    pub v_bit_prev: [f64; 2],
 }
 
 /// Counts of what the solver had to do, recorded with each realization.
@@ -101,6 +103,7 @@ pub struct Newmark<'a> {
 
 const NEWTON_MAX_ITER: u32 = 60;
 const NEWTON_REL_TOL: f64 = 1e-12;
+const NEWTON_STEP_TOL: f64 = 1e-9;
 
 impl<'a> Newmark<'a> {
     pub fn new(sys: &'a ReducedSystem, dt: f64, beta: f64, gamma: f64, max_halvings: u32) -> Self {
@@ -162,6 +165,7 @@ impl<'a> Newmark<'a> {
             qdd,
             v_bit,
             bit,
+            v_bit_prev: v_bit,
         }
     }
 
@@ -174,7 +178,12 @@ impl<'a> Newmark<'a> {
         Ok(())
     }
 
-    fn advance(&mut self, state: &mut State, law: &impl PointLaw, level: usize) -> Result<(), StepError> {
+    fn advance(
+        &mut self,
+        state: &mut State,
+        law: &impl PointLaw,
+        level: usize,
+    ) -> Result<(), StepError> {
         if self.try_step(state, law, level) {
             return Ok(());
         }
@@ -215,7 +224,14 @@ impl<'a> Newmark<'a> {
             self.qdp[j] = qdp;
             self.a_free[j] = a;
         }
-        let Some((v, bit, iters)) = solve_bit(law, v_free, lv.h_bit, state.v_bit) else {
+        // Newton starts from the linear extrapolation of the last two steps (exact to
+        // O(h²); at a halved level the extrapolation uses the last sub-step's slope
+        // scaled, which is still a good guess).
+        let start = [
+            2.0 * state.v_bit[0] - state.v_bit_prev[0],
+            2.0 * state.v_bit[1] - state.v_bit_prev[1],
+        ];
+        let Some((v, bit, iters)) = solve_bit(law, v_free, lv.h_bit, start) else {
             return false;
         };
         if !(v[0].is_finite() && v[1].is_finite()) {
@@ -225,11 +241,13 @@ impl<'a> Newmark<'a> {
         let bh2 = beta * h * h;
         let gh = gamma * h;
         for j in 0..sys.n() {
-            let a = self.a_free[j] + lv.s_inv[j] * (sys.bit[0][j] * bit.f_x + sys.bit[1][j] * bit.t_x);
+            let a =
+                self.a_free[j] + lv.s_inv[j] * (sys.bit[0][j] * bit.f_x + sys.bit[1][j] * bit.t_x);
             state.qdd[j] = a;
             state.q[j] = self.qp[j] + bh2 * a;
             state.qd[j] = self.qdp[j] + gh * a;
         }
+        state.v_bit_prev = state.v_bit;
         state.v_bit = v;
         state.bit = bit;
         true
@@ -270,7 +288,11 @@ fn solve_bit(
         v_free[1].abs().max(start[1].abs()).max(1e-12),
     ];
     let merit = |g: [f64; 2]| (g[0] / scale[0]).powi(2) + (g[1] / scale[1]).powi(2);
-    let mut v = if start[0].is_finite() && start[1].is_finite() { start } else { v_free };
+    let mut v = if start[0].is_finite() && start[1].is_finite() {
+        start
+    } else {
+        v_free
+    };
     let mut b = law.load(v);
     let mut g = residual(v, &b);
     let mut evaluations = 1;
@@ -289,7 +311,21 @@ fn solve_bit(
         if det == 0.0 || !det.is_finite() {
             return None;
         }
-        let dv = [(j11 * g[0] - j01 * g[1]) / det, (-j10 * g[0] + j00 * g[1]) / det];
+        let dv = [
+            (j11 * g[0] - j01 * g[1]) / det,
+            (-j10 * g[0] + j00 * g[1]) / det,
+        ];
+        // A full step this small lands at round-off distance from the root: take it
+        // and update the load by its linearization (exact to O(|dv|²) ≈ 1e-20) rather
+        // than evaluating the law once more.
+        let tiny = |k: usize| dv[k].abs() <= NEWTON_STEP_TOL * (v[k].abs() + v_free[k].abs());
+        if tiny(0) && tiny(1) {
+            let v_new = [v[0] - dv[0], v[1] - dv[1]];
+            let mut lin = b;
+            lin.f_x -= jf[0][0] * dv[0] + jf[0][1] * dv[1];
+            lin.t_x -= jf[1][0] * dv[0] + jf[1][1] * dv[1];
+            return Some((v_new, lin, evaluations));
+        }
         let m0 = merit(g);
         let mut lambda = 1.0;
         loop {
@@ -375,7 +411,12 @@ mod tests {
             a.step(&mut sa, &la).unwrap();
             b.step(&mut sb, &lb).unwrap();
         }
-        assert!((sa.q[0] - sb.q[0]).abs() < 1e-12, "{} vs {}", sa.q[0], sb.q[0]);
+        assert!(
+            (sa.q[0] - sb.q[0]).abs() < 1e-12,
+            "{} vs {}",
+            sa.q[0],
+            sb.q[0]
+        );
         // And it is damped like the exact solution e^{−ζωt} to the discretization error.
         let zeta = c / (2.0 * w);
         let env = (1.0f64 + (0.5 / w).powi(2)).sqrt() * (-zeta * w * sa.t).exp();
@@ -388,13 +429,21 @@ mod tests {
         struct Nan;
         impl PointLaw for Nan {
             fn load(&self, _v: [f64; 2]) -> BitLoad {
-                BitLoad { f_x: f64::NAN, t_x: 0.0, jacobian: [[0.0; 2]; 2], on_bottom: true }
+                BitLoad {
+                    f_x: f64::NAN,
+                    t_x: 0.0,
+                    jacobian: [[0.0; 2]; 2],
+                    on_bottom: true,
+                }
             }
         }
         let sys = oscillator(1.0, 0.0, 1.0);
         let mut nm = Newmark::new(&sys, 1e-2, 0.25, 0.5, 2);
         let mut s = nm.initial_state(vec![0.0], vec![0.0], &Dashpot(0.0));
         let e = nm.step(&mut s, &Nan).unwrap_err();
-        assert!(matches!(e, StepError::NoConvergence { halvings: 2, .. }), "{e}");
+        assert!(
+            matches!(e, StepError::NoConvergence { halvings: 2, .. }),
+            "{e}"
+        );
     }
 }

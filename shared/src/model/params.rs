@@ -230,7 +230,14 @@ impl ModelParams {
                 return bad(name, "must be > 0");
             }
         }
-        for name in ["f_c", "gravity", "alpha_damping", "beta_damping", "d_i_dp", "d_i_dc"] {
+        for name in [
+            "f_c",
+            "gravity",
+            "alpha_damping",
+            "beta_damping",
+            "d_i_dp",
+            "d_i_dc",
+        ] {
             if self.get(name).unwrap_or(-1.0) < 0.0 {
                 return bad(name, "must be >= 0");
             }
@@ -262,7 +269,9 @@ impl ModelParams {
         if self.max_halvings < 0.0 || self.max_halvings > 30.0 || self.max_halvings.fract() != 0.0 {
             return bad("max_halvings", "must be a whole number in 0..=30");
         }
-        if self.newmark_gamma < 0.5 || self.newmark_beta < 0.25 * (0.5 + self.newmark_gamma).powi(2) - 1e-12 {
+        if self.newmark_gamma < 0.5
+            || self.newmark_beta < 0.25 * (0.5 + self.newmark_gamma).powi(2) - 1e-12
+        {
             return bad(
                 "newmark_beta",
                 "Newmark is unconditionally stable only for gamma >= 1/2 and beta >= (gamma + 1/2)^2/4",
@@ -304,7 +313,10 @@ mod tests {
     fn defaults_are_valid_and_overrides_apply() {
         let mut o = BTreeMap::new();
         o.insert("f_c".to_string(), ParamValue::Number(90e3));
-        o.insert("n_torsional_modes".to_string(), ParamValue::Word("all".into()));
+        o.insert(
+            "n_torsional_modes".to_string(),
+            ParamValue::Word("all".into()),
+        );
         let p = ModelParams::for_preset(Preset::AxialTorsional, &o).unwrap();
         assert_eq!(p.f_c, 90e3);
         assert_eq!(p.n_torsional_modes, ALL_MODES);
@@ -324,7 +336,12 @@ mod tests {
         o.insert("f_c".to_string(), ParamValue::Word("all".into()));
         let e = ModelParams::for_preset(Preset::AxialTorsional, &o).unwrap_err();
         assert!(e.to_string().contains("f_c"), "{e}");
-        assert!(Preset::parse("nope").unwrap_err().to_string().contains("nope"));
+        assert!(
+            Preset::parse("nope")
+                .unwrap_err()
+                .to_string()
+                .contains("nope")
+        );
     }
 
     #[test]

@@ -67,7 +67,9 @@ mod tests {
         let a = assembly::axial(&mesh, p);
         let g = assembly::gravity_loads(&mesh, p);
         let ea: Vec<f64> = mesh.sections.iter().map(|s| p.young * s.area).collect();
-        let l: Vec<f64> = (0..mesh.n_elements()).map(|e| mesh.element_length(e)).collect();
+        let l: Vec<f64> = (0..mesh.n_elements())
+            .map(|e| mesh.element_length(e))
+            .collect();
         let s = solve(&a, &g, p.f_c, &ea, &l).unwrap();
         (mesh, s)
     }
@@ -78,7 +80,12 @@ mod tests {
         let p = ModelParams::default();
         let (mesh, s) = state(&p);
         let w = mesh.weight(&p);
-        assert!((s.hook_load - (w - p.f_c)).abs() < 1e-6 * w, "{} vs {}", s.hook_load, w - p.f_c);
+        assert!(
+            (s.hook_load - (w - p.f_c)).abs() < 1e-6 * w,
+            "{} vs {}",
+            s.hook_load,
+            w - p.f_c
+        );
     }
 
     /// With consistent loads, a linear element's force is the exact N(x) = (weight
@@ -96,7 +103,11 @@ mod tests {
                 })
                 .sum();
             let exact = below - p.f_c;
-            assert!((s.element_force[e] - exact).abs() < 1e-6 * p.f_c, "element {e}: {} vs {exact}", s.element_force[e]);
+            assert!(
+                (s.element_force[e] - exact).abs() < 1e-6 * p.f_c,
+                "element {e}: {} vs {exact}",
+                s.element_force[e]
+            );
         }
         assert!(s.element_force[mesh.n_elements() - 1] < 0.0);
     }

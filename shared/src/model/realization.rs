@@ -54,10 +54,16 @@ impl Window {
     pub fn steps(&self, t_sim: f64, dt: f64) -> Result<(u64, u64), SimulationError> {
         let bad = |m: String| Err(SimulationError::Window(m));
         if !(self.t_start.is_finite() && self.t_end.is_finite()) || self.t_start < 0.0 {
-            return bad(format!("t_window [{}, {}] must be finite and start at t >= 0", self.t_start, self.t_end));
+            return bad(format!(
+                "t_window [{}, {}] must be finite and start at t >= 0",
+                self.t_start, self.t_end
+            ));
         }
         if self.t_end <= self.t_start {
-            return bad(format!("t_window [{}, {}] must end after it starts", self.t_start, self.t_end));
+            return bad(format!(
+                "t_window [{}, {}] must end after it starts",
+                self.t_start, self.t_end
+            ));
         }
         if self.t_end > t_sim * (1.0 + 1e-12) {
             return bad(format!(
@@ -66,7 +72,10 @@ impl Window {
             ));
         }
         if self.n_t < 16 {
-            return bad(format!("n_t = {} is too few samples (need >= 16)", self.n_t));
+            return bad(format!(
+                "n_t = {} is too few samples (need >= 16)",
+                self.n_t
+            ));
         }
         let whole = |x: f64| (x - x.round()).abs() <= 1e-6 * x.abs().max(1.0);
         let first = self.t_start / dt;
@@ -130,7 +139,12 @@ impl PointLaw for RealizationLaw {
 
 /// G_b of realization `index`: the identity for the deterministic model, else the SG+
 /// draw from the stream (domain, seed, index).
-pub fn realization_matrix(delta: Option<Dispersion>, domain: Domain, seed: u64, index: u64) -> GMatrix {
+pub fn realization_matrix(
+    delta: Option<Dispersion>,
+    domain: Domain,
+    seed: u64,
+    index: u64,
+) -> GMatrix {
     match delta {
         None => GMatrix::IDENTITY,
         Some(d) => Germs::draw(&mut stream(domain, seed, index)).matrix(d),
@@ -144,7 +158,13 @@ impl Model {
         let (first, stride) = window.steps(p.t_end, p.dt)?;
         let last = first + stride * (window.n_t as u64 - 1);
         let law = RealizationLaw { law: self.law, g };
-        let mut nm = Newmark::new(&self.system, p.dt, p.newmark_beta, p.newmark_gamma, p.max_halvings as u32);
+        let mut nm = Newmark::new(
+            &self.system,
+            p.dt,
+            p.newmark_beta,
+            p.newmark_gamma,
+            p.max_halvings as u32,
+        );
         let n = self.n_modes();
         let mut state = nm.initial_state(vec![0.0; n], self.initial_velocity.clone(), &law);
         let mut rec = Record::default();
@@ -183,5 +203,163 @@ impl Model {
             conv,
             stats: nm.stats(),
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::identify::spectrum::SpectrumPlan;
+    use crate::model::params::{ModelParams, ParamValue, Preset};
+    use std::collections::BTreeMap;
+
+    fn model(overrides: &[(&str, ParamValue)]) -> Model {
+        let o: BTreeMap<String, ParamValue> = overrides
+            .iter()
+            .map(|(k, v)| (k.to_string(), v.clone()))
+            .collect();
+        let p = ModelParams::for_preset(Preset::AxialTorsional, &o).unwrap();
+        Model::new(Preset::AxialTorsional, p).unwrap()
+    }
+
+    fn num(v: f64) -> ParamValue {
+        ParamValue::Number(v)
+    }
+
+    fn spectrum(sim: &Simulation, w: &Window) -> Vec<f64> {
+        SpectrumPlan::new(w.n_t, w.sample_rate(), (0.0, 1.5), 250)
+            .unwrap()
+            .modulus(&sim.record.omega_bit)
+            .unwrap()
+    }
+
+    fn rel_l2(a: &[f64], b: &[f64]) -> f64 {
+        let d: f64 = a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum();
+        (d / b.iter().map(|y| y * y).sum::<f64>()).sqrt()
+    }
+
+    fn mean(v: &[f64]) -> f64 {
+        v.iter().sum::<f64>() / v.len() as f64
+    }
+
+    /// drillstring-model.md §10.1 on the seed's set-up (Δt = 5e-5, window 150–250 s):
+    /// the top rotation is imposed, so the bit turns at Ω on average; the hook load
+    /// is constant, so the rock carries f_c on average.
+    #[test]
+    fn deterministic_run_keeps_the_exact_invariants() {
+        let m = model(&[]);
+        let w = Window::default();
+        let sim = m.simulate(GMatrix::IDENTITY, &w).unwrap();
+        let r = &sim.record;
+        let omega = mean(&r.omega_bit);
+        let wob = mean(&r.wob);
+        assert!(
+            (omega - m.params.omega).abs() < 0.01 * m.params.omega,
+            "mean omega_bit {omega}"
+        );
+        assert!(
+            (wob - m.params.f_c).abs() < 0.01 * m.params.f_c,
+            "mean WOB {wob}"
+        );
+        // The string drills: the bit moves down on average and never stops turning
+        // (the stable, no-stick regime the seed considers).
+        assert!(mean(&r.rop) > 0.0);
+        assert!(r.omega_bit.iter().all(|w| *w > 0.0));
+        assert_eq!(
+            sim.stats.n_steps,
+            (w.t_end / m.params.dt).round() as u64 - 200
+        );
+        // Mean ROP is the same at every depth: the bit and x = 700 m move together.
+        let drift_700 = mean(&r.speed_at_observe);
+        assert!(
+            (drift_700 - mean(&r.bit_speed)).abs() < 0.02 * mean(&r.bit_speed),
+            "{drift_700}"
+        );
+    }
+
+    /// δ → 0 reproduces the deterministic model bit for bit (G = I exactly).
+    #[test]
+    fn delta_zero_is_the_deterministic_model() {
+        assert_eq!(
+            realization_matrix(None, Domain::Simulation, 1, 5),
+            GMatrix::IDENTITY
+        );
+    }
+
+    /// Spectra at Δt and Δt/2 agree (time convergence). Measured on a random
+    /// realization (δ = 0.1, seed 1, i = 3): relative L2 difference 5.3e-4 between
+    /// Δt = 1e-3 and 2.5e-5, 1.1e-6 between 5e-5 and 2.5e-5; asserted with margin.
+    #[test]
+    fn spectra_converge_in_the_time_step() {
+        let w = Window {
+            t_start: 150.0,
+            t_end: 250.0,
+            n_t: 10_000,
+        };
+        let g = realization_matrix(
+            Some(Dispersion::new(0.1).unwrap()),
+            Domain::Simulation,
+            1,
+            3,
+        );
+        let run = |dt: f64| spectrum(&model(&[("dt", num(dt))]).simulate(g, &w).unwrap(), &w);
+        let coarse = run(1e-3);
+        let half = run(5e-4);
+        let d = rel_l2(&coarse, &half);
+        assert!(d < 2e-3, "dt 1e-3 vs 5e-4: {d}");
+        let fine = run(5e-5);
+        let finer = run(2.5e-5);
+        let d = rel_l2(&fine, &finer);
+        assert!(d < 1e-5, "dt 5e-5 vs 2.5e-5: {d}");
+    }
+
+    /// The seed's reduced basis (1 rigid + 3 axial, 4 torsional, the spin imposed)
+    /// against the unreduced model (every mode: the full FE model). Measured: relative
+    /// L2 difference of the spectra 1.0e-3 at Δt = 5e-5 (7.3e-3 at Δt = 1e-3, where
+    /// the unreduced model's high modes are under-resolved); asserted with margin.
+    #[test]
+    fn reduced_and_unreduced_models_agree() {
+        let w = Window::default();
+        let g = realization_matrix(
+            Some(Dispersion::new(0.1).unwrap()),
+            Domain::Simulation,
+            1,
+            3,
+        );
+        let all = ParamValue::Word("all".into());
+        let reduced = spectrum(&model(&[]).simulate(g, &w).unwrap(), &w);
+        let full_model = model(&[("n_axial_modes", all.clone()), ("n_torsional_modes", all)]);
+        assert_eq!(full_model.n_modes(), 161 + 160);
+        let full = spectrum(&full_model.simulate(g, &w).unwrap(), &w);
+        let d = rel_l2(&reduced, &full);
+        assert!(d < 5e-3, "reduced vs unreduced: {d}");
+    }
+
+    /// A window past the simulated time, or off the time grid, is refused by name.
+    #[test]
+    fn bad_windows_are_refused() {
+        let m = model(&[("t_end", num(100.0))]);
+        let e = m
+            .simulate(
+                GMatrix::IDENTITY,
+                &Window {
+                    t_start: 50.0,
+                    t_end: 150.0,
+                    n_t: 1000,
+                },
+            )
+            .unwrap_err();
+        assert!(e.to_string().contains("past the simulated time"), "{e}");
+        let e = m
+            .simulate(
+                GMatrix::IDENTITY,
+                &Window {
+                    t_start: 50.0,
+                    t_end: 100.0,
+                    n_t: 3333,
+                },
+            )
+            .unwrap_err();
+        assert!(e.to_string().contains("multiples of dt"), "{e}");
     }
 }

@@ -24,7 +24,9 @@ pub struct Dispersion(f64);
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum DispersionError {
-    #[error("delta = {0} is outside the admissible interval (0, sqrt(3/7) = 0.6547) of the SG+ ensemble")]
+    #[error(
+        "delta = {0} is outside the admissible interval (0, sqrt(3/7) = 0.6547) of the SG+ ensemble"
+    )]
     OutOfRange(f64),
 }
 
@@ -94,7 +96,10 @@ mod tests {
         let mut frob = 0.0;
         for i in 0..n {
             let g = Germs::draw(&mut stream(Domain::Simulation, 11, i as u64)).matrix(d);
-            assert!(g.is_positive_definite(), "draw {i} not positive definite: {g:?}");
+            assert!(
+                g.is_positive_definite(),
+                "draw {i} not positive definite: {g:?}"
+            );
             let v = [g.g11, g.g12, g.g22];
             for k in 0..3 {
                 sum[k] += v[k];
@@ -121,15 +126,42 @@ mod tests {
             let s11 = (2.0f64 / 3.0).sqrt() * delta;
             let s12 = delta / 3.0f64.sqrt();
             let se = |s: f64| 3.0 * s / (n as f64).sqrt();
-            assert!((mean[0] - 1.0).abs() < se(s11), "delta {delta}: E[G11] = {}", mean[0]);
-            assert!(mean[1].abs() < se(s12), "delta {delta}: E[G12] = {}", mean[1]);
-            assert!((mean[2] - 1.0).abs() < se(s11), "delta {delta}: E[G22] = {}", mean[2]);
+            assert!(
+                (mean[0] - 1.0).abs() < se(s11),
+                "delta {delta}: E[G11] = {}",
+                mean[0]
+            );
+            assert!(
+                mean[1].abs() < se(s12),
+                "delta {delta}: E[G12] = {}",
+                mean[1]
+            );
+            assert!(
+                (mean[2] - 1.0).abs() < se(s11),
+                "delta {delta}: E[G22] = {}",
+                mean[2]
+            );
             // Standard error of a sample std ≈ s/√(2n) (normal approximation).
             let se_std = |s: f64| 3.0 * s / (2.0 * n as f64).sqrt();
-            assert!((std[0] - s11).abs() < se_std(s11), "delta {delta}: std G11 {} vs {s11}", std[0]);
-            assert!((std[1] - s12).abs() < se_std(s12), "delta {delta}: std G12 {} vs {s12}", std[1]);
-            assert!((std[2] - s11).abs() < se_std(s11), "delta {delta}: std G22 {} vs {s11}", std[2]);
-            assert!((est - delta).abs() < 0.02 * delta, "delta {delta}: estimated {est}");
+            assert!(
+                (std[0] - s11).abs() < se_std(s11),
+                "delta {delta}: std G11 {} vs {s11}",
+                std[0]
+            );
+            assert!(
+                (std[1] - s12).abs() < se_std(s12),
+                "delta {delta}: std G12 {} vs {s12}",
+                std[1]
+            );
+            assert!(
+                (std[2] - s11).abs() < se_std(s11),
+                "delta {delta}: std G22 {} vs {s11}",
+                std[2]
+            );
+            assert!(
+                (est - delta).abs() < 0.02 * delta,
+                "delta {delta}: estimated {est}"
+            );
         }
     }
 
@@ -166,13 +198,17 @@ mod tests {
         while d < 0.5 {
             let next_d = d + 1e-4;
             let next = germs.matrix(Dispersion::new(next_d).unwrap());
-            let jump = (next.g11 - prev.g11).abs() + (next.g12 - prev.g12).abs() + (next.g22 - prev.g22).abs();
+            let jump = (next.g11 - prev.g11).abs()
+                + (next.g12 - prev.g12).abs()
+                + (next.g22 - prev.g22).abs();
             assert!(jump < 1e-2, "jump {jump} at delta {d}");
             prev = next;
             d = next_d;
         }
         let tiny = germs.matrix(Dispersion::new(1e-6).unwrap());
-        assert!((tiny.g11 - 1.0).abs() < 1e-4 && tiny.g12.abs() < 1e-4 && (tiny.g22 - 1.0).abs() < 1e-4);
+        assert!(
+            (tiny.g11 - 1.0).abs() < 1e-4 && tiny.g12.abs() < 1e-4 && (tiny.g22 - 1.0).abs() < 1e-4
+        );
     }
 
     #[test]

@@ -6,9 +6,9 @@
 //! the ChaCha stream number (`set_stream(i)`), so realization i is reachable directly,
 //! without drawing realizations 0…i−1, and it does not depend on δ.
 
+use rand::Rng;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use rand::Rng;
 
 /// Which family of streams a generator belongs to.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -43,7 +43,9 @@ mod tests {
 
     #[test]
     fn streams_are_reproducible_and_distinct() {
-        let a: Vec<u64> = (0..4).map(|_| stream(Domain::Simulation, 7, 3).next_u64()).collect();
+        let a: Vec<u64> = (0..4)
+            .map(|_| stream(Domain::Simulation, 7, 3).next_u64())
+            .collect();
         assert!(a.windows(2).all(|w| w[0] == w[1]));
         let x = stream(Domain::Simulation, 7, 3).next_u64();
         assert_ne!(x, stream(Domain::Simulation, 7, 4).next_u64());
@@ -59,7 +61,10 @@ mod tests {
         let first = r.next_u64();
         let again = stream(Domain::Simulation, 1, 0).next_u64();
         assert_eq!(first, again);
-        assert_eq!(first, PINNED_FIRST_WORD, "ChaCha8 stream changed: {first:#x}");
+        assert_eq!(
+            first, PINNED_FIRST_WORD,
+            "ChaCha8 stream changed: {first:#x}"
+        );
     }
 
     const PINNED_FIRST_WORD: u64 = 0xf30f_fc03_7737_962c;

@@ -1,0 +1,6 @@
+//! The one integration-test binary of drillid. Science tests drive the library's
+//! `identify`; service tests start the real `coordinator` and `worker` binaries as
+//! processes on loopback.
+
+mod identification;
+mod service;

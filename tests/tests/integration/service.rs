@@ -1,0 +1,470 @@
+//! The service with its real binaries on loopback (issue 3, item 5): `coordinator
+//! serve` over an SQLite file in a temporary directory, `worker` processes pulling from
+//! it, and this test as the HTTP client. Results are compared byte for byte with the
+//! library's in-process `shared::identify::identify` of the same spec.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::sync::Mutex;
+use std::time::Duration;
+
+use drillid_tests::{Binaries, Coordinator, Http, TempDir, Worker, wait_for};
+use serde_json::Value;
+
+fn bins() -> Binaries {
+    Binaries {
+        coordinator: PathBuf::from(env!("CARGO_BIN_EXE_drillid-test-coordinator")),
+        worker: PathBuf::from(env!("CARGO_BIN_EXE_drillid-test-worker")),
+    }
+}
+
+/// A reduced grid that converges by the tolerance at different n_s per δ; ~0.05 s per
+/// realization.
+const SMALL: &str = r#"{
+  "name": "small",
+  "model": {"preset": "axial-torsional", "params": {"dt": 0.001, "t_end": 60}},
+  "deltas": [0.03, 0.06, 0.09],
+  "experiment": {"synthetic": {"delta": 0.06, "seed": 2024}},
+  "sampling": {"seed": 7, "batch_size": 5, "min_realizations": 10, "max_realizations": 40, "window": 2, "tol": 0.02},
+  "analysis": {"t_window": [30.0, 60.0], "n_t": 3000}
+}"#;
+
+/// The same shape, five times slower per realization (for restarts and lost workers).
+const MEDIUM: &str = r#"{
+  "name": "medium",
+  "model": {"preset": "axial-torsional", "params": {"dt": 0.0002, "t_end": 60}},
+  "deltas": [0.04, 0.08],
+  "experiment": {"synthetic": {"delta": 0.06, "seed": 2024}},
+  "sampling": {"seed": 3, "batch_size": 5, "min_realizations": 10, "max_realizations": 20, "window": 2, "tol": 0.02},
+  "analysis": {"t_window": [30.0, 60.0], "n_t": 3000}
+}"#;
+
+/// Plenty of slow work (~0.3 s per realization): for cancellation and draining.
+const SLOW: &str = r#"{
+  "name": "slow",
+  "model": {"preset": "axial-torsional", "params": {"dt": 0.0001, "t_end": 60}},
+  "deltas": [0.02, 0.04, 0.06, 0.08, 0.10, 0.12],
+  "experiment": {"synthetic": {"delta": 0.06, "seed": 2024}},
+  "sampling": {"batch_size": 5, "min_realizations": 20, "max_realizations": 40},
+  "analysis": {"t_window": [30.0, 60.0], "n_t": 3000}
+}"#;
+
+/// `serde_json::to_vec` of the library's `identify` of `spec` (computed once per spec).
+fn reference(spec: &'static str) -> Vec<u8> {
+    static CACHE: Mutex<BTreeMap<&'static str, Vec<u8>>> = Mutex::new(BTreeMap::new());
+    let mut cache = CACHE.lock().unwrap_or_else(|p| p.into_inner());
+    cache
+        .entry(spec)
+        .or_insert_with(|| {
+            let spec = shared::job::JobSpec::from_json(spec).expect("test spec parses");
+            let result = shared::identify::identify(&spec, 2, &mut |_| {}).expect("identify");
+            serde_json::to_vec(&result).expect("serialize")
+        })
+        .clone()
+}
+
+const LONG: Duration = Duration::from_secs(240);
+const POLL: Duration = Duration::from_millis(25);
+
+/// Poll the job until it is done (panics on failed/cancelled or timeout); returns the
+/// distinct states seen, in order.
+fn follow(http: &Http, id: &str) -> Vec<String> {
+    let mut states: Vec<String> = Vec::new();
+    let mut result_checked_while_running = false;
+    let finished = wait_for(LONG, POLL, || {
+        let job = http.job(id);
+        let state = job["state"].as_str().expect("state").to_string();
+        if states.last() != Some(&state) {
+            states.push(state.clone());
+        }
+        if state == "running" && !result_checked_while_running {
+            let r = http.get(&format!("/v1/jobs/{id}/result"));
+            assert_eq!(r.status, 409, "result while running: {}", r.text());
+            result_checked_while_running = true;
+        }
+        match state.as_str() {
+            "done" => Some(job),
+            "failed" | "cancelled" => panic!("job ended {state}: {job}"),
+            _ => None,
+        }
+    });
+    let job =
+        finished.unwrap_or_else(|| panic!("job {id} not done in {LONG:?}; states {states:?}"));
+    assert_eq!(job["error"], Value::Null);
+    assert_eq!(
+        job["progress"]["realizations_done"], job["progress"]["realizations_planned"],
+        "a done job has every planned realization: {job}"
+    );
+    states
+}
+
+/// The result over HTTP, and a check that it equals the library's, byte for byte.
+fn assert_result_is_reference(http: &Http, id: &str, spec: &'static str) {
+    let r = http.get(&format!("/v1/jobs/{id}/result"));
+    assert_eq!(r.status, 200, "{}", r.text());
+    let expected = reference(spec);
+    if r.body != expected {
+        let got: Value = r.json();
+        let want: Value = serde_json::from_slice(&expected).unwrap();
+        for key in want.as_object().unwrap().keys() {
+            if got[key] != want[key] {
+                panic!(
+                    "the service's result differs from identify() at '{key}':\n service: {}\n library: {}",
+                    got[key], want[key]
+                );
+            }
+        }
+        panic!("the service's result differs from identify() in its bytes only");
+    }
+    // The summary of GET /v1/jobs/{id} is the result's curve and δ_opt.
+    let job = http.job(id);
+    let want: Value = serde_json::from_slice(&expected).unwrap();
+    assert_eq!(job["result"]["delta_opt"], want["delta_opt"]);
+    assert_eq!(job["result"]["curve"], want["curve"]);
+    assert_eq!(job["result"]["on_grid_edge"], want["on_grid_edge"]);
+    for (d, point) in job["deltas"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip(want["curve"].as_array().unwrap())
+    {
+        assert_eq!(d["n_s"], point["n_s"]);
+        assert_eq!(d["converged"], true);
+        assert_eq!(d["log_likelihood"], point["log_likelihood"]);
+    }
+}
+
+#[test]
+fn one_worker_gives_the_librarys_result_and_the_states_advance_in_order() {
+    let b = bins();
+    let dir = TempDir::new("one-worker");
+    // The analysis waits 700 ms so that the poll sees `analyzing`.
+    let c = Coordinator::start(
+        &b.coordinator,
+        &dir.path().join("db.sqlite"),
+        "127.0.0.1:0",
+        &["--analysis-delay-ms", "700"],
+    );
+    let http = c.client();
+    assert_eq!(http.get("/healthz").text(), "ok");
+    let id = http.submit(SMALL);
+    let job = http.job(&id);
+    assert_eq!(job["state"], "queued");
+    assert_eq!(job["name"], "small");
+    let r = http.get(&format!("/v1/jobs/{id}/result"));
+    assert_eq!(r.status, 409, "result before done");
+    assert_eq!(r.json()["detail"]["state"], "queued");
+
+    let _w = Worker::start(&b.worker, &c.url, 1, dir.path(), "w1", &[]);
+    let states = follow(&http, &id);
+    assert_eq!(
+        states,
+        ["queued", "running", "analyzing", "done"],
+        "states seen"
+    );
+    assert_result_is_reference(&http, &id, SMALL);
+
+    let listed = http.get("/v1/jobs").json();
+    assert_eq!(listed["jobs"][0]["id"], id.as_str());
+    assert_eq!(listed["jobs"][0]["state"], "done");
+    let metrics = http.get("/metrics").text();
+    assert!(
+        metrics.contains("drillid_jobs{state=\"done\"} 1"),
+        "{metrics}"
+    );
+    assert!(
+        metrics.contains("drillid_claim_seconds_bucket"),
+        "{metrics}"
+    );
+    assert!(
+        metrics.contains("drillid_upload_seconds_count"),
+        "{metrics}"
+    );
+}
+
+#[test]
+fn three_workers_with_speculative_batches_give_the_same_bytes() {
+    let b = bins();
+    let dir = TempDir::new("three-workers");
+    // Lookahead: batches beyond what the rule needs are run and then never read; a
+    // δ's convergence cancels them. The result must not notice.
+    let c = Coordinator::start(
+        &b.coordinator,
+        &dir.path().join("db.sqlite"),
+        "127.0.0.1:0",
+        &["--lookahead-batches", "2"],
+    );
+    let http = c.client();
+    let id = http.submit(SMALL);
+    let _workers: Vec<Worker> = (0..3)
+        .map(|k| Worker::start(&b.worker, &c.url, 1, dir.path(), &format!("w{k}"), &[]))
+        .collect();
+    let states = follow(&http, &id);
+    assert_eq!(states.last().map(String::as_str), Some("done"));
+    assert_result_is_reference(&http, &id, SMALL);
+    let workers = http.get("/v1/workers").json();
+    assert_eq!(workers["workers"].as_array().unwrap().len(), 3, "{workers}");
+}
+
+#[test]
+fn cancelling_a_job_stops_the_batches_of_its_workers() {
+    let b = bins();
+    let dir = TempDir::new("cancel");
+    let c = Coordinator::start(
+        &b.coordinator,
+        &dir.path().join("db.sqlite"),
+        "127.0.0.1:0",
+        &["--lease-seconds", "1.5"],
+    );
+    let http = c.client();
+    let id = http.submit(SLOW);
+    let mut workers: Vec<Worker> = (0..2)
+        .map(|k| Worker::start(&b.worker, &c.url, 1, dir.path(), &format!("w{k}"), &[]))
+        .collect();
+    wait_for(LONG, POLL, || {
+        let job = http.job(&id);
+        (job["progress"]["realizations_done"].as_u64() >= Some(3)).then_some(())
+    })
+    .expect("some realizations stored");
+
+    let r = http.delete(&format!("/v1/jobs/{id}"));
+    assert_eq!(r.status, 200, "{}", r.text());
+    assert_eq!(r.json()["state"], "cancelled");
+    let stored_at_cancel = http.job(&id)["progress"]["realizations_done"]
+        .as_u64()
+        .unwrap();
+    assert_eq!(http.job(&id)["state"], "cancelled");
+    assert_eq!(http.get(&format!("/v1/jobs/{id}/result")).status, 409);
+    assert_eq!(
+        http.delete(&format!("/v1/jobs/{id}")).status,
+        409,
+        "cancelling twice"
+    );
+    assert_eq!(http.metric("drillid_batches{state=\"leased\"}"), Some(0.0));
+    assert_eq!(http.metric("drillid_batches{state=\"pending\"}"), Some(0.0));
+
+    // Every worker held a batch of the job: each is told to stop at its next heartbeat
+    // (or has its upload refused), and nothing more is stored.
+    for w in &workers {
+        wait_for(Duration::from_secs(30), POLL, || {
+            let log = w.log();
+            (log.contains("the coordinator says stop") || log.contains("not accepted"))
+                .then_some(())
+        })
+        .unwrap_or_else(|| panic!("worker did not stop its batch; log:\n{}", w.log()));
+    }
+    std::thread::sleep(Duration::from_secs(2));
+    assert_eq!(
+        http.job(&id)["progress"]["realizations_done"]
+            .as_u64()
+            .unwrap(),
+        stored_at_cancel,
+        "realizations stored after the cancellation"
+    );
+    // The workers are idle, not dead, and drain at once on SIGTERM.
+    for w in &mut workers {
+        assert!(
+            w.child.try_wait().unwrap().is_none(),
+            "a worker exited; log:\n{}",
+            w.log()
+        );
+        let status = w
+            .terminate(Duration::from_secs(20))
+            .expect("worker exits on SIGTERM");
+        assert!(status.success(), "worker exit status {status}");
+    }
+}
+
+#[test]
+fn a_restarted_coordinator_continues_the_job_on_the_same_file() {
+    let b = bins();
+    let dir = TempDir::new("restart");
+    let db = dir.path().join("db.sqlite");
+    let mut first = Coordinator::start(
+        &b.coordinator,
+        &db,
+        "127.0.0.1:0",
+        &["--lease-seconds", "3"],
+    );
+    let addr = first.addr;
+    let http = first.client();
+    let id = http.submit(MEDIUM);
+    let worker = Worker::start(
+        &b.worker,
+        &first.url,
+        1,
+        dir.path(),
+        "w1",
+        &["--death-timeout", "120"],
+    );
+    wait_for(LONG, POLL, || {
+        let job = http.job(&id);
+        (job["progress"]["realizations_done"].as_u64() >= Some(8)).then_some(())
+    })
+    .expect("some realizations stored");
+    first.kill(); // a crash: no graceful shutdown
+    std::thread::sleep(Duration::from_secs(2)); // the worker's calls fail meanwhile
+
+    // Same file, same port: the worker, which has been retrying, carries on.
+    let second = Coordinator::start(
+        &b.coordinator,
+        &db,
+        &addr.to_string(),
+        &["--lease-seconds", "3"],
+    );
+    let http = second.client();
+    let job = http.job(&id);
+    assert!(
+        matches!(
+            job["state"].as_str(),
+            Some("running" | "analyzing" | "done")
+        ),
+        "state after restart: {job}"
+    );
+    follow(&http, &id);
+    assert_result_is_reference(&http, &id, MEDIUM);
+    assert!(
+        worker.log().contains("retrying"),
+        "the worker did not notice the outage:\n{}",
+        worker.log()
+    );
+}
+
+#[test]
+fn a_lost_workers_lease_expires_and_another_worker_finishes() {
+    let b = bins();
+    let dir = TempDir::new("lost-worker");
+    let c = Coordinator::start(
+        &b.coordinator,
+        &dir.path().join("db.sqlite"),
+        "127.0.0.1:0",
+        &["--lease-seconds", "1.5"],
+    );
+    let http = c.client();
+    let id = http.submit(MEDIUM);
+    let mut first = Worker::start(&b.worker, &c.url, 1, dir.path(), "w1", &[]);
+    wait_for(LONG, POLL, || {
+        let job = http.job(&id);
+        let leased = http
+            .metric("drillid_batches{state=\"leased\"}")
+            .unwrap_or(0.0);
+        (job["progress"]["realizations_done"].as_u64() >= Some(3) && leased >= 1.0).then_some(())
+    })
+    .expect("the first worker holds a batch");
+    first.kill(); // SIGKILL: its lease is never released, it must expire
+    let _second = Worker::start(&b.worker, &c.url, 1, dir.path(), "w2", &[]);
+    follow(&http, &id);
+    assert_result_is_reference(&http, &id, MEDIUM);
+    assert!(
+        http.metric("drillid_lease_expiries_total").unwrap_or(0.0) >= 1.0,
+        "no lease expired"
+    );
+}
+
+#[test]
+fn sigterm_drains_a_worker_finishing_its_batch_and_handing_back_the_rest() {
+    let b = bins();
+    let dir = TempDir::new("drain");
+    // A long lease: a batch that comes back before the job ends was handed back, not expired.
+    let c = Coordinator::start(
+        &b.coordinator,
+        &dir.path().join("db.sqlite"),
+        "127.0.0.1:0",
+        &["--lease-seconds", "300"],
+    );
+    let http = c.client();
+    let id = http.submit(SLOW);
+    let mut w = Worker::start(&b.worker, &c.url, 2, dir.path(), "w1", &[]);
+    wait_for(LONG, POLL, || w.log().contains("claimed").then_some(())).expect("the worker claimed");
+    std::thread::sleep(Duration::from_millis(300));
+    let status = w
+        .terminate(Duration::from_secs(60))
+        .expect("the worker exits after draining");
+    assert!(status.success(), "exit status {status}; log:\n{}", w.log());
+    assert!(w.log().contains("draining"), "{}", w.log());
+    assert_eq!(
+        http.metric("drillid_batches{state=\"leased\"}"),
+        Some(0.0),
+        "a batch is still leased"
+    );
+    assert_eq!(http.metric("drillid_lease_expiries_total"), Some(0.0));
+    let job = http.job(&id);
+    assert_eq!(job["state"], "running");
+    assert!(
+        job["progress"]["realizations_done"].as_u64() >= Some(1),
+        "the started batch was finished: {job}"
+    );
+}
+
+#[test]
+fn an_invalid_body_is_refused_naming_the_field_and_nothing_is_stored() {
+    let b = bins();
+    let dir = TempDir::new("invalid");
+    let c = Coordinator::start(
+        &b.coordinator,
+        &dir.path().join("db.sqlite"),
+        "127.0.0.1:0",
+        &[],
+    );
+    let http = c.client();
+    let exp = r#""experiment": {"synthetic": {"delta": 0.06, "seed": 1}}"#;
+    let cases: Vec<(String, u16, &str, &str)> = vec![
+        (format!(r#"{{"model": {{"preset": "axial-torsional"}}, {exp}, "bogus": 1}}"#), 400, "body", "bogus"),
+        ("this is not json".into(), 400, "body", ""),
+        (format!(r#"{{"model": {{"preset": "axial-torsional"}}, "deltas": [0.9], {exp}}}"#), 422, "deltas[0]", ""),
+        (format!(r#"{{"model": {{"preset": "axial-torsional"}}, "deltas": [], {exp}}}"#), 422, "deltas", ""),
+        (format!(r#"{{"model": {{"preset": "no-such-preset"}}, {exp}}}"#), 422, "model.preset", ""),
+        (
+            format!(r#"{{"model": {{"preset": "axial-torsional"}}, {exp}, "analysis": {{"t_window": [150.0, 300.0]}}}}"#),
+            422,
+            "analysis.t_window",
+            "",
+        ),
+        (
+            format!(
+                r#"{{"model": {{"preset": "axial-torsional"}}, {exp}, "sampling": {{"min_realizations": 50, "max_realizations": 10}}}}"#
+            ),
+            422,
+            "sampling.max_realizations",
+            "",
+        ),
+        (
+            r#"{"model": {"preset": "axial-torsional"}, "experiment": {"spectrum": {"values": [1.0, 2.0]}}}"#.into(),
+            422,
+            "experiment.spectrum.values",
+            "",
+        ),
+        (
+            format!(r#"{{"model": {{"preset": "axial-torsional", "params": {{"no_such_param": 1}}}}, {exp}}}"#),
+            422,
+            "model.params",
+            "no_such_param",
+        ),
+    ];
+    for (body, status, field, mentions) in &cases {
+        let r = http.post("/v1/jobs", body.as_bytes());
+        assert_eq!(r.status, *status, "body {body}: {}", r.text());
+        let e = r.json();
+        assert_eq!(e["detail"]["field"], *field, "body {body}: {e}");
+        assert!(
+            e["error"].as_str().is_some_and(|m| m.contains(mentions)),
+            "body {body}: {e}"
+        );
+        assert_eq!(
+            http.get("/v1/jobs").json()["jobs"],
+            serde_json::json!([]),
+            "a job was stored for {body}"
+        );
+    }
+    assert_eq!(http.metric("drillid_jobs{state=\"queued\"}"), Some(0.0));
+    assert_eq!(http.metric("drillid_batches{state=\"pending\"}"), Some(0.0));
+    // And a valid one is accepted.
+    http.submit(SMALL);
+    assert_eq!(
+        http.get("/v1/jobs").json()["jobs"]
+            .as_array()
+            .unwrap()
+            .len(),
+        1
+    );
+}
