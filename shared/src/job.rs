@@ -411,3 +411,76 @@ fn resample_series(
         })
         .collect())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MINIMAL: &str = r#"{"model": {"preset": "axial-torsional"},
+                              "experiment": {"synthetic": {"delta": 0.06, "seed": 2024}}}"#;
+
+    fn with(patch: &str) -> Result<PreparedJob, JobError> {
+        let mut v: serde_json::Value = serde_json::from_str(MINIMAL).unwrap();
+        let p: serde_json::Value = serde_json::from_str(patch).unwrap();
+        for (k, val) in p.as_object().unwrap() {
+            v[k] = val.clone();
+        }
+        JobSpec::from_json(&v.to_string())?.prepare()
+    }
+
+    #[test]
+    fn minimal_job_gets_the_documented_defaults() {
+        let job = JobSpec::from_json(MINIMAL).unwrap().prepare().unwrap();
+        assert_eq!(job.spec.deltas, seed_grid());
+        assert_eq!(job.spec.sampling, SamplingSpec::default());
+        assert_eq!(job.spec.analysis, AnalysisSpec::default());
+        assert_eq!(job.window, Window::default());
+        assert_eq!(job.plan.frequencies().len(), 250);
+        assert_eq!(job.model.params, ModelParams::default());
+        assert_eq!(job.rule.min_realizations, 50);
+    }
+
+    /// Each invalid field is refused with its name.
+    #[test]
+    fn invalid_fields_are_named() {
+        let cases = [
+            (r#"{"deltas": []}"#, "deltas"),
+            (r#"{"deltas": [0.05, 0.05]}"#, "deltas[1]"),
+            (r#"{"deltas": [0.06, 0.05]}"#, "deltas[1]"),
+            (r#"{"deltas": [0.0]}"#, "deltas[0]"),
+            (r#"{"deltas": [0.7]}"#, "deltas[0]"),
+            (r#"{"model": {"preset": "cubic"}}"#, "model.preset"),
+            (r#"{"model": {"preset": "axial-torsional", "params": {"f_cc": 1}}}"#, "f_cc"),
+            (r#"{"model": {"preset": "axial-torsional", "params": {"t_end": 100}}}"#, "analysis.t_window"),
+            (r#"{"analysis": {"t_window": [150.0, 260.0]}}"#, "past the simulated time"),
+            (r#"{"analysis": {"band_hz": [0.0, 80.0]}}"#, "analysis.band_hz"),
+            (r#"{"analysis": {"pca_eps": 0}}"#, "analysis.pca_eps"),
+            (r#"{"sampling": {"batch_size": 0}}"#, "sampling.batch_size"),
+            (r#"{"sampling": {"min_realizations": 60, "max_realizations": 50}}"#, "sampling.max_realizations"),
+            (r#"{"sampling": {"tol": -1}}"#, "sampling.tol"),
+            (r#"{"experiment": {"synthetic": {"delta": 0.9, "seed": 1}}}"#, "experiment.synthetic.delta"),
+            (r#"{"experiment": {"spectrum": {"values": [1.0, 2.0]}}}"#, "experiment.spectrum.values"),
+            (r#"{"experiment": {"series": {"sample_rate_hz": 100, "t0_s": 0, "omega_bit": [1, 2, 3]}}}"#, "too short"),
+            (r#"{"unknown": 1}"#, "unknown"),
+            (r#"{"sampling": {"seeds": 1}}"#, "seeds"),
+        ];
+        for (patch, needle) in cases {
+            let e = with(patch).map(|_| ()).unwrap_err();
+            assert!(e.to_string().contains(needle), "{patch}: {e}");
+        }
+    }
+
+    /// A measured series is resampled onto the window grid by linear interpolation.
+    #[test]
+    fn series_is_resampled_onto_the_window() {
+        let w = Window { t_start: 10.0, t_end: 11.0, n_t: 100 };
+        // 1 kHz ramp from t0 = 9 s: ω(t) = 2t, linear, so interpolation is exact.
+        let values: Vec<f64> = (0..3001).map(|k| 2.0 * (9.0 + k as f64 * 1e-3)).collect();
+        let r = resample_series(1000.0, 9.0, &values, &w).unwrap();
+        for (k, v) in r.iter().enumerate() {
+            let t = 10.0 + k as f64 * 0.01;
+            assert!((v - 2.0 * t).abs() < 1e-9, "{k}: {v}");
+        }
+        assert!(resample_series(1000.0, 10.5, &values, &w).is_err());
+    }
+}
