@@ -187,6 +187,13 @@ impl JobSpec {
             field: "model.preset".into(),
             message: e.to_string(),
         })?;
+        if preset == Preset::Seed {
+            return err(
+                "model.preset",
+                "the 'seed' preset has its modes but not yet its lateral dynamics (issue 4): only \
+                 'axial-torsional' can run a job today",
+            );
+        }
         let params = ModelParams::for_preset(preset, &self.model.params).map_err(|e| JobError {
             field: "model.params".into(),
             message: e.to_string(),
@@ -450,6 +457,7 @@ mod tests {
             (r#"{"deltas": [0.0]}"#, "deltas[0]"),
             (r#"{"deltas": [0.7]}"#, "deltas[0]"),
             (r#"{"model": {"preset": "cubic"}}"#, "model.preset"),
+            (r#"{"model": {"preset": "seed"}}"#, "issue 4"),
             (r#"{"model": {"preset": "axial-torsional", "params": {"f_cc": 1}}}"#, "f_cc"),
             (r#"{"model": {"preset": "axial-torsional", "params": {"t_end": 100}}}"#, "analysis.t_window"),
             (r#"{"analysis": {"t_window": [150.0, 260.0]}}"#, "past the simulated time"),

@@ -1,14 +1,15 @@
 //! The drill-string model: from named parameters to the reduced equations of motion
 //! and one simulated realization.
 //!
-//! The path through this module: [`params`] → [`geometry`] (mesh) → [`element`] and
-//! [`assembly`] (family matrices) → [`prestress`] (u_S, hook load) → [`modes`]
+//! The path through this module: [`params`] → [`geometry`] (mesh) → [`element`],
+//! [`fluid`] and [`assembly`] (family matrices) → [`prestress`] (u_S, hook load) → [`modes`]
 //! (reduced basis) → [`Model`] (reduced operators) → [`newmark`] (time integration,
 //! with the bit law of [`bit_rock`]) → [`realization`] (observation of one (δ, i)).
 
 pub mod assembly;
 pub mod bit_rock;
 pub mod element;
+pub mod fluid;
 pub mod geometry;
 pub mod modes;
 pub mod newmark;
@@ -19,7 +20,7 @@ pub mod realization;
 use nalgebra::{DMatrix, DVector};
 use serde::Serialize;
 
-use assembly::Family;
+use assembly::{Family, LateralTerms};
 use bit_rock::TuckerWang;
 use geometry::Mesh;
 use modes::FamilyBasis;
@@ -46,7 +47,11 @@ pub struct Model {
     pub mesh: Mesh,
     pub prestress: Prestress,
     pub axial: FamilyBasis,
+    /// Fixed–free torsional modes; in the `seed` preset with `strain_axial_torsion` on,
+    /// of the prestressed shaft (with the torsional geometric stiffness N J/A).
     pub torsional: FamilyBasis,
+    /// The two bending planes of the `seed` preset (None for `axial-torsional`).
+    pub lateral: Option<LateralBases>,
     pub law: TuckerWang,
     /// The reduced equations: axial modes first, then torsional ones.
     pub system: ReducedSystem,
@@ -59,12 +64,24 @@ pub struct Model {
     pub gram: DMatrix<f64>,
 }
 
+/// The modal bases of the two bending planes (§3.5), top clamped, bit pinned, with
+/// the stabilizer spring, K_g of the prestress and (if on) the fluid added mass. The
+/// planes are mirror images (T = diag(1, −1, 1, −1)), so they have the same frequencies.
+#[derive(Clone, Debug)]
+pub struct LateralBases {
+    /// (u_y, θ_z).
+    pub y: FamilyBasis,
+    /// (u_z, θ_y).
+    pub z: FamilyBasis,
+}
+
 /// Natural frequencies of the reduced basis by family, in Hz (`worker modes`).
 #[derive(Clone, Debug, Serialize)]
 pub struct ModeReport {
     pub preset: &'static str,
     pub axial: Vec<f64>,
     pub torsional: Vec<f64>,
+    /// The kept flexible modes of one bending plane (both planes are identical).
     pub lateral: Vec<f64>,
     /// The rigid-body modes: the axial translation (in the basis) and the spin (the
     /// imposed rotation Ωt, Option B of §3.5).
@@ -84,9 +101,13 @@ impl Model {
     pub fn new(preset: Preset, params: ModelParams) -> Result<Model, ModelError> {
         params.validate()?;
         let mesh = Mesh::new(&params);
+        let lateral_on = preset == Preset::Seed;
+        let fluid_on = lateral_on && params.fluid == 1.0;
         let axial_fam = assembly::axial(&mesh, &params);
-        let torsion_fam = assembly::torsional(&mesh, &params);
-        let gravity = assembly::gravity_loads(&mesh, &params);
+        let mut gravity = assembly::gravity_loads(&mesh, &params);
+        if fluid_on {
+            gravity += assembly::fluid_axial_loads(&mesh, &params);
+        }
         let ea: Vec<f64> = mesh
             .sections
             .iter()
@@ -96,6 +117,29 @@ impl Model {
             .map(|e| mesh.element_length(e))
             .collect();
         let prestress = prestress::solve(&axial_fam, &gravity, params.f_c, &ea, &lengths)?;
+        let torsion_fam = if lateral_on && params.strain_axial_torsion == 1.0 {
+            assembly::torsional_prestressed(&mesh, &params, &prestress.element_force)
+        } else {
+            assembly::torsional(&mesh, &params)
+        };
+        let lateral = if lateral_on {
+            let terms = LateralTerms {
+                fluid_mass: fluid_on,
+                fluid_stiffness: fluid_on,
+            };
+            let n_lat = mode_count(params.n_lateral_modes);
+            let plane = |family| {
+                let fam =
+                    assembly::lateral(&mesh, &params, family, &prestress.element_force, terms);
+                modes::family_basis(&fam, 0, n_lat)
+            };
+            Some(LateralBases {
+                y: plane(Family::LateralY)?,
+                z: plane(Family::LateralZ)?,
+            })
+        } else {
+            None
+        };
         let axial = modes::family_basis(&axial_fam, 1, mode_count(params.n_axial_modes))?;
         let torsional = modes::family_basis(&torsion_fam, 0, mode_count(params.n_torsional_modes))?;
 
@@ -143,6 +187,7 @@ impl Model {
             prestress,
             axial,
             torsional,
+            lateral,
             system,
             initial_velocity,
             gram,
@@ -154,16 +199,27 @@ impl Model {
     }
 
     pub fn mode_report(&self) -> ModeReport {
+        let mut bc = serde_json::json!({
+            "axial": "free-free (constant hook load at the top)",
+            "torsional": "fixed-free (rotation Ωt imposed at the top)",
+        });
+        if self.lateral.is_some() {
+            bc["lateral"] = serde_json::json!(
+                "per plane: top clamped (u = θ = 0), bit pinned (u = 0), stabilizer spring at x_stab; \
+                 K + K_g of the prestress; if fluid = 1 the fluid added mass, the centrifugal K_f and the axial flow load in the prestress"
+            );
+        }
         ModeReport {
             preset: self.preset.name(),
             axial: self.axial.flexible_hz(),
             torsional: self.torsional.flexible_hz(),
-            lateral: vec![],
+            lateral: self
+                .lateral
+                .as_ref()
+                .map(|b| b.y.flexible_hz())
+                .unwrap_or_default(),
             rigid: vec![0.0, 0.0],
-            boundary_conditions: serde_json::json!({
-                "axial": "free-free (constant hook load at the top)",
-                "torsional": "fixed-free (rotation Ωt imposed at the top)",
-            }),
+            boundary_conditions: bc,
         }
     }
 }
@@ -184,6 +240,255 @@ impl Family {
         match self {
             Family::Axial => "axial",
             Family::Torsional => "torsional",
+            Family::LateralY => "lateral_y",
+            Family::LateralZ => "lateral_z",
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::bit_rock::GMatrix;
+    use crate::model::realization::{SimulationError, Window};
+    use params::ParamValue;
+    use std::collections::BTreeMap;
+
+    fn params(preset: Preset, overrides: &[(&str, f64)]) -> ModelParams {
+        let o: BTreeMap<String, ParamValue> = overrides
+            .iter()
+            .map(|(k, v)| (k.to_string(), ParamValue::Number(*v)))
+            .collect();
+        ModelParams::for_preset(preset, &o).unwrap()
+    }
+
+    fn seed(overrides: &[(&str, f64)]) -> Result<Model, ModelError> {
+        Model::new(Preset::Seed, params(Preset::Seed, overrides))
+    }
+
+    fn close(what: &str, got: &[f64], want: &[f64], tol: f64) {
+        assert!(got.len() >= want.len(), "{what}: {got:?}");
+        for (g, w) in got.iter().zip(want) {
+            assert!(
+                ((g - w) / w).abs() < tol,
+                "{what}: got {:?}, want {want:?} within {tol}",
+                &got[..want.len()]
+            );
+        }
+    }
+
+    /// The flexible lateral frequencies (one plane) of the prestressed string, built
+    /// from the parts: `fluid_mass` adds M_f; `fluid_flow` adds the centrifugal K_f and
+    /// the axial flow load in the prestress (both on in the `seed` preset with fluid = 1).
+    fn lateral_hz(
+        p: &ModelParams,
+        fluid_mass: bool,
+        fluid_flow: bool,
+    ) -> Result<Vec<f64>, modes::ModesError> {
+        let mesh = Mesh::new(p);
+        let axial = assembly::axial(&mesh, p);
+        let mut load = assembly::gravity_loads(&mesh, p);
+        if fluid_flow {
+            load += assembly::fluid_axial_loads(&mesh, p);
+        }
+        let ea: Vec<f64> = mesh.sections.iter().map(|s| p.young * s.area).collect();
+        let l: Vec<f64> = (0..mesh.n_elements())
+            .map(|e| mesh.element_length(e))
+            .collect();
+        let s = prestress::solve(&axial, &load, p.f_c, &ea, &l).unwrap();
+        let terms = LateralTerms {
+            fluid_mass,
+            fluid_stiffness: fluid_flow,
+        };
+        let fam = assembly::lateral(&mesh, p, Family::LateralY, &s.element_force, terms);
+        Ok(modes::family_basis(&fam, 0, None)?.flexible_hz())
+    }
+
+    /// `worker modes --preset seed` against drillstring-model.md §10.2 (issue 4):
+    /// torsional fixed–free and axial free–free within 0.5 % (measured: torsional
+    /// 0.23150, 1.19881, 2.32120, 3.45908 Hz, +0.09 % at most — the torsional geometric
+    /// stiffness N J/A of the prestress; axial 1.20061, 2.87680, 4.66076 Hz); lateral
+    /// first frequency with fluid 0.0223 Hz within 3 % (measured 0.021928 Hz, −1.7 %:
+    /// the spec's value has added mass only, see `lateral_table_of_the_spec`) and the
+    /// 79th per plane near 2.34 Hz (measured 2.3414 Hz; asserted within 1 %).
+    #[test]
+    fn seed_modes_of_the_spec() {
+        let m = seed(&[]).unwrap();
+        let r = m.mode_report();
+        assert_eq!(r.preset, "seed");
+        close(
+            "torsional",
+            &r.torsional,
+            &[0.2313, 1.1978, 2.3193, 3.4562],
+            5e-3,
+        );
+        close("axial", &r.axial, &[1.2006, 2.8768, 4.6608], 5e-3);
+        assert_eq!(r.torsional.len(), 4);
+        assert_eq!(r.axial.len(), 3);
+        assert_eq!(r.lateral.len(), 79);
+        close("lateral 1st", &r.lateral, &[0.0223], 0.03);
+        close("lateral 79th", &r.lateral[78..], &[2.34], 0.01);
+        // The two planes are mirror images: same frequencies, shapes T-conjugate.
+        let lat = m.lateral.as_ref().unwrap();
+        assert_eq!(lat.y.n_available, 2 * 161 - 3);
+        for (a, b) in lat.y.omega2.iter().zip(&lat.z.omega2) {
+            assert!((a - b).abs() <= 1e-9 * a, "{a} vs {b}");
+        }
+        for j in [0, 5, 40] {
+            let (y, z) = (lat.y.shapes.column(j), lat.z.shapes.column(j));
+            let sign = |r: usize| if lat.y.components[r] == 1 { -1.0 } else { 1.0 };
+            let err_same: f64 = (0..y.len())
+                .map(|r| (y[r] - sign(r) * z[r]).abs())
+                .fold(0.0, f64::max);
+            let err_flip: f64 = (0..y.len())
+                .map(|r| (y[r] + sign(r) * z[r]).abs())
+                .fold(0.0, f64::max);
+            assert!(err_same.min(err_flip) < 1e-6 * y.amax(), "mode {j}");
+        }
+    }
+
+    /// The lateral rows of §10.2 (f_c = 100 kN, no buoyancy) are those of the structure
+    /// with the fluid added mass only — no centrifugal K_f and no axial flow load in the
+    /// prestress (with them, the default, the first mode is 1.7 % lower). Measured with
+    /// fluid mass: 0.022313, 0.035495, 0.071101, 0.084521, 0.106697, 0.142262 Hz, 79th
+    /// 2.34404; without fluid: 0.028811, 0.046182, 0.092508, 0.109138, 0.138822,
+    /// 0.185092 Hz, 79th 3.04960. Asserted within 0.5 % (the spec rounds to 3 digits).
+    #[test]
+    fn lateral_table_of_the_spec() {
+        let p = ModelParams::default();
+        let with = lateral_hz(&p, true, false).unwrap();
+        close(
+            "with fluid mass",
+            &with,
+            &[0.0223, 0.0355, 0.0711, 0.0845, 0.1067, 0.1422],
+            5e-3,
+        );
+        close("79th with fluid mass", &with[78..], &[2.34], 5e-3);
+        let without = lateral_hz(&p, false, false).unwrap();
+        close(
+            "without fluid",
+            &without,
+            &[0.0288, 0.0462, 0.0925, 0.1091, 0.1388, 0.1851],
+            5e-3,
+        );
+        close("79th without fluid", &without[78..], &[3.05], 5e-3);
+        // The `seed` preset with fluid = 0 is the no-fluid structure.
+        let r = seed(&[("fluid", 0.0)]).unwrap().mode_report();
+        for (a, b) in r.lateral.iter().zip(&without) {
+            assert!((a - b).abs() <= 1e-9 * b, "{a} vs {b}");
+        }
+    }
+
+    /// Raising f_c drives the first lateral frequency to 0 (bottom-assembly buckling):
+    /// bisection on f_c for the loss of positive definiteness of K + K_g (10 N
+    /// resolution). Measured: 114.80 kN for the `seed` default (fluid terms on, no
+    /// buoyancy), 115.35 kN for the structure alone (§10.2: ≈ 115 kN without buoyancy),
+    /// 104.07 kN with buoyancy (§10.2: ≈ 104 kN). Near the limit f₁ ∝ √(f_crit − f_c):
+    /// 0.0182 Hz at 10 kN, 0.0059 Hz at 1 kN below it.
+    #[test]
+    fn bottom_assembly_buckling_load() {
+        let critical = |buoyancy: f64, flow: bool| {
+            let mut p = ModelParams {
+                buoyancy,
+                ..ModelParams::default()
+            };
+            let (mut lo, mut hi) = (100e3, 130e3);
+            p.f_c = lo;
+            assert!(lateral_hz(&p, true, flow).is_ok());
+            p.f_c = hi;
+            assert!(lateral_hz(&p, true, flow).is_err());
+            while hi - lo > 10.0 {
+                let mid = 0.5 * (lo + hi);
+                p.f_c = mid;
+                match lateral_hz(&p, true, flow) {
+                    Ok(hz) => {
+                        assert!(hz[0] > 0.0 && hz[0].is_finite());
+                        lo = mid
+                    }
+                    Err(modes::ModesError::NotPositiveDefinite { family, omega2 }) => {
+                        assert_eq!(family, Family::LateralY);
+                        assert!(omega2 <= 0.0);
+                        hi = mid
+                    }
+                    Err(e) => panic!("{e}"),
+                }
+            }
+            p.f_c = lo - 1e3;
+            let near = lateral_hz(&p, true, flow).unwrap()[0];
+            (lo, near)
+        };
+        let (seed_default, near) = critical(0.0, true);
+        assert!((100e3..130e3).contains(&seed_default), "{seed_default}");
+        assert!((seed_default - 114.80e3).abs() < 100.0, "{seed_default}");
+        assert!(near < 0.01, "1 kN below buckling: {near} Hz");
+        let (structure, _) = critical(0.0, false);
+        assert!((structure - 115e3).abs() < 0.01 * 115e3, "{structure}");
+        let (buoyed, _) = critical(1.0, false);
+        assert!((buoyed - 104e3).abs() < 0.01 * 104e3, "{buoyed}");
+    }
+
+    /// Past the buckling load the model refuses to build, naming the family and the
+    /// cause, instead of producing NaN frequencies.
+    #[test]
+    fn buckled_string_is_a_clear_error() {
+        let e = seed(&[("f_c", 120e3)]).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                ModelError::Modes(modes::ModesError::NotPositiveDefinite {
+                    family: Family::LateralY,
+                    ..
+                })
+            ),
+            "{e}"
+        );
+        let text = e.to_string();
+        assert!(
+            text.contains("buckles") && text.contains("LateralY"),
+            "{text}"
+        );
+        // The axial–torsional model has no lateral families and still builds.
+        let p = params(Preset::AxialTorsional, &[("f_c", 120e3)]);
+        assert!(Model::new(Preset::AxialTorsional, p).is_ok());
+    }
+
+    /// Until the nonlinear forces exist, the seed preset refuses to run (never a silent
+    /// axial–torsional run).
+    #[test]
+    fn seed_preset_refuses_to_simulate() {
+        let m = seed(&[("t_end", 10.0)]).unwrap();
+        let w = Window {
+            t_start: 0.0,
+            t_end: 10.0,
+            n_t: 1000,
+        };
+        let e = m.simulate(GMatrix::IDENTITY, &w).unwrap_err();
+        assert!(matches!(e, SimulationError::NotYetImplemented(_)), "{e}");
+        assert!(e.to_string().contains("seed preset"), "{e}");
+    }
+
+    /// With its fluid and its axial–torsion finite-strain group off, the seed preset's
+    /// axial and torsional bases and prestress are bit for bit those of `axial-torsional`
+    /// (same assembly, same modal reduction); the axial–torsional model has no lateral
+    /// family.
+    #[test]
+    fn seed_without_extras_has_the_axial_torsional_bases() {
+        let s = seed(&[("fluid", 0.0), ("strain_axial_torsion", 0.0)]).unwrap();
+        let a = Model::new(Preset::AxialTorsional, ModelParams::default()).unwrap();
+        assert!(a.lateral.is_none() && a.mode_report().lateral.is_empty());
+        assert_eq!(s.axial.omega2, a.axial.omega2);
+        assert_eq!(s.torsional.omega2, a.torsional.omega2);
+        assert_eq!(s.torsional.shapes, a.torsional.shapes);
+        assert_eq!(s.prestress.element_force, a.prestress.element_force);
+        assert_eq!(s.system.stiffness, a.system.stiffness);
+        // With the default switches the torsional modes see N J/A (tension stiffens):
+        // +0.09 % on the first mode.
+        let d = seed(&[]).unwrap();
+        let (f0, f1) = (a.torsional.flexible_hz()[0], d.torsional.flexible_hz()[0]);
+        assert!(f1 > f0 && (f1 - f0) / f0 < 2e-3, "{f0} -> {f1}");
+        // The fluid's axial flow load (upward drag, ≈ −1.87 kN) lowers the hook load.
+        let w = d.mesh.weight(&d.params);
+        let drag = w - d.params.f_c - d.prestress.hook_load;
+        assert!((drag - 1870.4).abs() < 1.0, "{drag}");
     }
 }

@@ -14,6 +14,9 @@ pub struct FamilyBasis {
     pub family: Family,
     /// The node of each row of `shapes`.
     pub nodes: Vec<usize>,
+    /// The component at its node of each row of `shapes` (0: u or the bar DOF, 1: θ of a
+    /// bending plane), as in [`FamilyMatrices::components`].
+    pub components: Vec<usize>,
     /// ω_j² of each kept mode, lowest first (0 for a rigid mode).
     pub omega2: Vec<f64>,
     /// Mass-normalized mode shapes, one column per kept mode.
@@ -37,9 +40,18 @@ impl FamilyBasis {
         self.omega2.len()
     }
 
-    /// The row of a node in `shapes`, if the node is free in this family.
+    /// The row of a node's first component (a bar's DOF, a bending plane's u) in
+    /// `shapes`, if it is free in this family.
     pub fn row_of(&self, node: usize) -> Option<usize> {
-        self.nodes.iter().position(|&n| n == node)
+        self.row_of_component(node, 0)
+    }
+
+    /// The row of component `component` of a node in `shapes`, if it is free.
+    pub fn row_of_component(&self, node: usize, component: usize) -> Option<usize> {
+        self.nodes
+            .iter()
+            .zip(&self.components)
+            .position(|(&n, &c)| n == node && c == component)
     }
 }
 
@@ -47,6 +59,13 @@ impl FamilyBasis {
 pub enum ModesError {
     #[error("the {0:?} mass matrix is not positive definite")]
     MassNotPositive(Family),
+    #[error(
+        "the {family:?} stiffness K + K_g of the prestressed string is not positive definite \
+         (lowest omega^2 = {omega2:.4e} s^-2): the string buckles under this prestress; lower f_c"
+    )]
+    NotPositiveDefinite { family: Family, omega2: f64 },
+    #[error("the {0:?} eigenproblem gave non-finite eigenvalues (non-finite matrices?)")]
+    NonFinite(Family),
     #[error("{family:?}: {wanted} flexible modes requested but only {available} exist")]
     TooManyModes {
         family: Family,
@@ -97,6 +116,11 @@ pub fn generalized_eigen(
 /// The kept basis of a family: `n_rigid` rigid modes (replaced by the exact
 /// normalized rigid translation, since the eigensolver only gives it to round-off)
 /// followed by `n_flexible` flexible modes (`None`: all of them).
+///
+/// Every flexible eigenvalue must be > 0: a lowest flexible ω² ≤ 0 means K (+ K_g) is
+/// not positive definite on the family's free DOFs — the prestressed string has
+/// buckled — and is reported as [`ModesError::NotPositiveDefinite`] rather than as a
+/// NaN frequency.
 pub fn family_basis(
     fam: &FamilyMatrices,
     n_rigid: usize,
@@ -104,6 +128,17 @@ pub fn family_basis(
 ) -> Result<FamilyBasis, ModesError> {
     let (values, phi) = generalized_eigen(&fam.stiffness, &fam.mass, fam.family)?;
     let n_available = values.len();
+    if values.iter().any(|v: &f64| !v.is_finite()) {
+        return Err(ModesError::NonFinite(fam.family));
+    }
+    if let Some(&lowest) = values.get(n_rigid)
+        && lowest <= 0.0
+    {
+        return Err(ModesError::NotPositiveDefinite {
+            family: fam.family,
+            omega2: lowest,
+        });
+    }
     let available_flexible = n_available - n_rigid;
     let n_flex = n_flexible.unwrap_or(available_flexible);
     if n_flex > available_flexible {
@@ -125,6 +160,7 @@ pub fn family_basis(
     Ok(FamilyBasis {
         family: fam.family,
         nodes: fam.nodes.clone(),
+        components: fam.components.clone(),
         omega2,
         shapes,
         n_rigid,

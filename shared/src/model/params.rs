@@ -107,6 +107,18 @@ parameters! {
     newmark_gamma [ "1" ] = 0.5; "Newmark gamma (D13)"
     max_halvings [ "1" ] = 10.0; "how many times a step may be halved when its implicit solve fails (D13)"
     x_observe [ "m" ] = 700.0; "depth at which the axial speed is observed (seed figure 1b)"
+    n_lateral_modes [ "1" ] = 79.0; "lateral modes kept per bending plane, seed preset (-1 or \"all\": no reduction)"
+    k_stab [ "N/m" ] = 17.5e6; "lateral stiffness of the stabilizer, on u_y and u_z, always active (part of K)"
+    x_stab [ "m" ] = 1400.0; "depth of the stabilizer (must be a node)"
+    fluid [ "1" ] = 1.0; "fluid-structure terms of section 4 in the seed preset (added mass, flow stiffness, axial flow load): 1 on, 0 off"
+    rho_f [ "kg/m^3" ] = 1200.0; "density of the drilling fluid"
+    u_i [ "m/s" ] = 4.0; "inlet fluid velocity down the drill pipe (the volume flow is conserved: 6.22 m/s in the collars, D7)"
+    c_f [ "1" ] = 0.0125; "fluid friction coefficient C_f of the annular flow"
+    k_fluid [ "N s/m^2" ] = 0.0; "extra linear viscous lateral damping k in c_v = rho_f D_o U_o C_f / 2 + k"
+    buoyancy [ "1" ] = 0.0; "count buoyancy (rho - rho_f) A g in the prestress (D6): 1 on, 0 off"
+    strain_axial_torsion [ "1" ] = 1.0; "finite-strain axial-torsion group E J u_x' theta_x'^2 of section 3.3, seed preset (D2); linearized it is the torsional geometric stiffness (N J/A)/l: 1 on, 0 off"
+    k_ip [ "N/m" ] = 1e8; "stiffness of the borehole wall in an impact"
+    mu_ip [ "1" ] = 5e-4; "rubbing friction coefficient against the borehole wall"
 }
 
 /// The model families a preset switches on.
@@ -142,9 +154,7 @@ impl ModelParams {
         preset: Preset,
         overrides: &BTreeMap<String, ParamValue>,
     ) -> Result<Self, ParamError> {
-        if preset == Preset::Seed {
-            return Err(ParamError::PresetNotYetAvailable("seed".into()));
-        }
+        let _ = preset; // Both presets share the table; the preset picks the families.
         let mut p = ModelParams::default();
         for (name, value) in overrides {
             p.set(name, value)?;
@@ -237,6 +247,13 @@ impl ModelParams {
             "beta_damping",
             "d_i_dp",
             "d_i_dc",
+            "k_stab",
+            "rho_f",
+            "u_i",
+            "c_f",
+            "k_fluid",
+            "k_ip",
+            "mu_ip",
         ] {
             if self.get(name).unwrap_or(-1.0) < 0.0 {
                 return bad(name, "must be >= 0");
@@ -260,7 +277,22 @@ impl ModelParams {
                 return bad(name, "must be a whole number (>= 1) of element_length");
             }
         }
-        for name in ["n_axial_modes", "n_torsional_modes"] {
+        for name in ["fluid", "buoyancy", "strain_axial_torsion"] {
+            let v = self.get(name).unwrap_or(-1.0);
+            if v != 0.0 && v != 1.0 {
+                return bad(name, "is a switch: 0 (off) or 1 (on)");
+            }
+        }
+        let stab_elements = self.x_stab / self.element_length;
+        if !(self.x_stab > 0.0 && self.x_stab < self.length())
+            || (stab_elements - stab_elements.round()).abs() > 1e-9 * stab_elements.max(1.0)
+        {
+            return bad(
+                "x_stab",
+                "must be an interior node of the mesh (a whole number of element_length in (0, L))",
+            );
+        }
+        for name in ["n_axial_modes", "n_torsional_modes", "n_lateral_modes"] {
             let v = self.get(name).unwrap_or(0.0);
             if v != ALL_MODES && (v < 1.0 || v.fract() != 0.0) {
                 return bad(name, "must be a whole number >= 1, or \"all\"");
@@ -342,6 +374,38 @@ mod tests {
                 .to_string()
                 .contains("nope")
         );
+    }
+
+    /// The seed preset resolves (its modes exist); switches are 0 or 1 and the
+    /// stabilizer sits on an interior node.
+    #[test]
+    fn seed_preset_and_new_parameters() {
+        let p = ModelParams::for_preset(Preset::Seed, &BTreeMap::new()).unwrap();
+        assert_eq!(p.n_lateral_modes, 79.0);
+        assert_eq!(
+            (p.k_stab, p.x_stab, p.rho_f, p.u_i),
+            (17.5e6, 1400.0, 1200.0, 4.0)
+        );
+        for (name, v) in [
+            ("fluid", 0.5),
+            ("buoyancy", 2.0),
+            ("x_stab", 1405.0),
+            ("x_stab", 1600.0),
+            ("k_stab", -1.0),
+            ("n_lateral_modes", 0.0),
+        ] {
+            let mut o = BTreeMap::new();
+            o.insert(name.to_string(), ParamValue::Number(v));
+            let e = ModelParams::for_preset(Preset::Seed, &o).unwrap_err();
+            assert!(e.to_string().contains(name), "{e}");
+        }
+        let mut o = BTreeMap::new();
+        o.insert(
+            "n_lateral_modes".to_string(),
+            ParamValue::Word("all".into()),
+        );
+        let p = ModelParams::for_preset(Preset::Seed, &o).unwrap();
+        assert_eq!(p.n_lateral_modes, ALL_MODES);
     }
 
     #[test]

@@ -38,6 +38,8 @@ pub enum SimulationError {
     Window(String),
     #[error(transparent)]
     Step(#[from] StepError),
+    #[error("not implemented yet: {0}")]
+    NotYetImplemented(String),
 }
 
 impl Window {
@@ -153,7 +155,15 @@ pub fn realization_matrix(
 
 impl Model {
     /// Integrate 0 … window.t_end with the bit law of matrix `g`, observing the window.
+    ///
+    /// The `seed` preset has its modes but not yet its nonlinear forces (issue 4), so it
+    /// refuses to run rather than silently integrating only its axial–torsional part.
     pub fn simulate(&self, g: GMatrix, window: &Window) -> Result<Simulation, SimulationError> {
+        if self.lateral.is_some() {
+            return Err(SimulationError::NotYetImplemented(
+                "lateral dynamics of the seed preset (issue 4)".into(),
+            ));
+        }
         let p = &self.params;
         let (first, stride) = window.steps(p.t_end, p.dt)?;
         let last = first + stride * (window.n_t as u64 - 1);
