@@ -66,12 +66,8 @@ CREATE TABLE realizations (
     delta_index        INTEGER NOT NULL,        -- −1 for the fixed tasks
     idx                INTEGER NOT NULL,        -- realization index i (0 for the fixed tasks)
     conv               REAL NOT NULL,           -- conv_i = ∫‖U‖² dt
-    g11                REAL NOT NULL,
-    g12                REAL NOT NULL,
-    g22                REAL NOT NULL,
-    n_steps            INTEGER NOT NULL,
-    n_halvings         INTEGER NOT NULL,
-    newton_iterations  INTEGER NOT NULL,
+    g                  TEXT NOT NULL,           -- G_b of the realization (JSON of GMatrix)
+    stats              TEXT NOT NULL,           -- solver counts (JSON of SolverStats)
     batch_id           INTEGER NOT NULL,
     attempt            INTEGER NOT NULL,
     worker_id          TEXT NOT NULL,

@@ -68,6 +68,34 @@ fn quantile(sorted: &[Duration], p: f64) -> Duration {
     sorted[((sorted.len() - 1) as f64 * p).round() as usize]
 }
 
+/// From a Prometheus histogram in `text`: the bucket bounds holding p50 and p99, and the mean.
+fn server_quantiles(text: &str, name: &str) -> (String, String, f64) {
+    let mut buckets = Vec::new();
+    let (mut sum, mut count) = (0.0, 0.0);
+    for line in text.lines() {
+        if let Some(rest) = line.strip_prefix(&format!("{name}_bucket{{le=\"")) {
+            if let Some((le, n)) = rest.split_once("\"} ") {
+                buckets.push((le.to_string(), n.trim().parse::<f64>().unwrap_or(0.0)));
+            }
+        } else if let Some(v) = line.strip_prefix(&format!("{name}_sum ")) {
+            sum = v.trim().parse().unwrap_or(0.0);
+        } else if let Some(v) = line.strip_prefix(&format!("{name}_count ")) {
+            count = v.trim().parse().unwrap_or(0.0);
+        }
+    }
+    let at = |p: f64| {
+        buckets
+            .iter()
+            .find(|(_, n)| *n >= p * count)
+            .map_or("?".to_string(), |(le, _)| le.clone())
+    };
+    (
+        at(0.5),
+        at(0.99),
+        if count > 0.0 { sum / count } else { 0.0 },
+    )
+}
+
 fn main() -> anyhow::Result<()> {
     let n_workers = env_usize("BENCH_WORKERS", 32);
     let n_deltas = env_usize("BENCH_DELTAS", 20);
@@ -197,6 +225,11 @@ fn main() -> anyhow::Result<()> {
             ms(quantile(&uploads, 0.99)),
             ms(quantile(&uploads, 1.0))
         );
+        let metrics = http.get(format!("{url}/metrics")).send().await?.text().await?;
+        for name in ["drillid_claim_seconds", "drillid_upload_seconds", "drillid_upload_write_seconds"] {
+            let (p50, p99, mean) = server_quantiles(&metrics, name);
+            println!("server {name}: mean {:.2} ms, p50 ≤ {p50} s, p99 ≤ {p99} s (bucket bounds)", mean * 1e3);
+        }
         server.abort();
         store.close().await;
         let _ = std::fs::remove_dir_all(&dir);

@@ -24,6 +24,10 @@ pub enum Command {
     /// Run one job on this machine: a coordinator on a loopback port, local worker
     /// processes, progress on stderr, the curve and δ_opt at the end.
     Local(LocalArgs),
+    /// Run the worker's pull loop (`worker --coordinator URL …`) from this binary: what
+    /// `coordinator local` starts when no `worker` binary sits next to it.
+    #[command(hide = true)]
+    Worker(worker::runner::RunArgs),
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]

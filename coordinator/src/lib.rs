@@ -13,10 +13,11 @@
 
 pub mod analysis;
 pub mod config;
+pub mod figures;
 pub mod http;
 pub mod local;
 pub mod metrics;
-pub mod protocol;
+pub use shared::protocol;
 pub mod scheduler;
 pub mod serve;
 pub mod store;
@@ -108,14 +109,17 @@ impl AppState {
     }
 }
 
-/// Put expired leases back in the queue every few seconds (claims do it too), so that
-/// `/metrics` and the status pages do not show dead leases as held.
+/// Every second: checkpoint the WAL (off the writer, which never checkpoints), and put
+/// expired leases back in the queue (claims do it too) so that `/metrics` and the status
+/// pages do not show dead leases as held.
 async fn upkeep(state: AppState) {
-    let period =
-        (state.settings.lease / 4).clamp(Duration::from_millis(250), Duration::from_secs(10));
-    let mut tick = tokio::time::interval(period);
+    let mut tick = tokio::time::interval(Duration::from_secs(1));
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     loop {
         tick.tick().await;
+        if let Err(e) = state.store().checkpoint().await {
+            tracing::warn!(error = %e, "WAL checkpoint failed");
+        }
         match state.store().expire_leases(store::now_ms()).await {
             Ok(0) => {}
             Ok(n) => {

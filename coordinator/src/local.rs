@@ -2,7 +2,8 @@
 //! process on a loopback port over an SQLite file, N real `worker` processes talk to it
 //! over real HTTP, the job is submitted like any client would, progress is shown on
 //! stderr, and the curve and δ_opt are printed at the end. The result is written to
-//! `OUT/result.json`; the logs of the coordinator and the workers go to `OUT/*.log`.
+//! `OUT/result.json` and the seed's figures 1–5 to `OUT/fig*.svg`; the logs of the
+//! coordinator and the workers go to `OUT/*.log`.
 
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
@@ -20,17 +21,30 @@ use crate::config::{LocalArgs, LogFormat, init_logging, seconds};
 use crate::store::Store;
 use crate::{AppState, Settings, app};
 
+/// How a worker process is started: a program, and the arguments before the worker's own.
+struct WorkerCommand {
+    program: PathBuf,
+    prefix: Vec<&'static str>,
+}
+
 /// The worker processes of a local run; killed when dropped.
 struct Workers {
     children: Vec<Child>,
 }
 
 impl Workers {
-    fn spawn(bin: &Path, url: &str, n: usize, threads: usize, out: &Path) -> Result<Workers> {
+    fn spawn(
+        cmd: &WorkerCommand,
+        url: &str,
+        n: usize,
+        threads: usize,
+        out: &Path,
+    ) -> Result<Workers> {
         let mut children = Vec::with_capacity(n);
         for k in 0..n {
             let log = std::fs::File::create(out.join(format!("worker-{k}.log")))?;
-            let child = Command::new(bin)
+            let child = Command::new(&cmd.program)
+                .args(&cmd.prefix)
                 .args([
                     "--coordinator",
                     url,
@@ -43,7 +57,7 @@ impl Workers {
                 .stdout(Stdio::null())
                 .stderr(log)
                 .spawn()
-                .with_context(|| format!("starting the worker {}", bin.display()))?;
+                .with_context(|| format!("starting the worker {}", cmd.program.display()))?;
             children.push(child);
         }
         Ok(Workers { children })
@@ -71,22 +85,35 @@ impl Drop for Workers {
     }
 }
 
-/// The worker binary: `--worker-bin`, or `worker` next to this executable.
-fn worker_binary(explicit: Option<&Path>) -> Result<PathBuf> {
-    let path = match explicit {
-        Some(p) => p.to_path_buf(),
-        None => std::env::current_exe()?
-            .parent()
-            .ok_or_else(|| anyhow!("the coordinator executable has no directory"))?
-            .join(format!("worker{}", std::env::consts::EXE_SUFFIX)),
-    };
-    if !path.is_file() {
-        bail!(
-            "the worker binary {} does not exist: build it (`cargo build --release -p worker`) or pass --worker-bin",
-            path.display()
-        );
+/// The worker: `--worker-bin`, else the `worker` binary next to this executable, else
+/// this executable itself as `coordinator worker …` — the same pull loop
+/// (`worker::runner`), for a checkout where only the coordinator was built
+/// (`cargo run -p coordinator -- local …`).
+fn worker_command(explicit: Option<&Path>) -> Result<WorkerCommand> {
+    if let Some(p) = explicit {
+        if !p.is_file() {
+            bail!("--worker-bin {}: no such file", p.display());
+        }
+        return Ok(WorkerCommand {
+            program: p.to_path_buf(),
+            prefix: Vec::new(),
+        });
     }
-    Ok(path)
+    let exe = std::env::current_exe()?;
+    let sibling = exe
+        .parent()
+        .ok_or_else(|| anyhow!("the coordinator executable has no directory"))?
+        .join(format!("worker{}", std::env::consts::EXE_SUFFIX));
+    if sibling.is_file() {
+        return Ok(WorkerCommand {
+            program: sibling,
+            prefix: Vec::new(),
+        });
+    }
+    Ok(WorkerCommand {
+        program: exe,
+        prefix: vec!["worker"],
+    })
 }
 
 pub fn run(args: LocalArgs) -> Result<()> {
@@ -106,7 +133,7 @@ async fn run_async(args: LocalArgs) -> Result<()> {
     if args.workers == 0 {
         bail!("--workers must be at least 1");
     }
-    let worker_bin = worker_binary(args.worker_bin.as_deref())?;
+    let worker = worker_command(args.worker_bin.as_deref())?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     init_logging(
@@ -153,7 +180,7 @@ async fn run_async(args: LocalArgs) -> Result<()> {
         args.workers,
         args.out.display()
     );
-    let mut workers = Workers::spawn(&worker_bin, &url, args.workers, threads, &args.out)?;
+    let mut workers = Workers::spawn(&worker, &url, args.workers, threads, &args.out)?;
 
     let outcome = tokio::select! {
         r = drive(&url, &text, &args.out, &mut workers) => r,
@@ -224,6 +251,9 @@ async fn drive(url: &str, text: &str, out: &Path, workers: &mut Workers) -> Resu
     let result: IdentificationResult = serde_json::from_slice(&bytes)?;
     print_curve(&result);
     println!("result: {}", path.display());
+    let figures = crate::figures::write_all(&result, out)
+        .with_context(|| format!("writing the figures under {}", out.display()))?;
+    println!("figures: {} SVG files in {}", figures.len(), out.display());
     Ok(())
 }
 
@@ -319,10 +349,8 @@ impl Progress {
         }
         for (bar, d) in self.bars.iter().zip(&deltas) {
             let n = d["realizations"].as_u64().unwrap_or(0);
-            let len = match d["n_s"].as_u64() {
-                Some(n_s) => n_s.max(n),
-                None => n.max(1) + 1,
-            };
+            let planned = d["planned"].as_u64().unwrap_or(0);
+            let len = d["n_s"].as_u64().unwrap_or(planned).max(n).max(1);
             bar.set_length(len);
             bar.set_position(n);
             let conv = d["conv"]

@@ -13,6 +13,7 @@ fn main() -> std::process::ExitCode {
             .map_err(anyhow::Error::from)
             .and_then(|rt| rt.block_on(coordinator::serve::run(args))),
         Command::Local(args) => coordinator::local::run(args),
+        Command::Worker(args) => worker::runner::run(args),
     };
     match outcome {
         Ok(()) => std::process::ExitCode::SUCCESS,

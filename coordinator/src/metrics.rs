@@ -61,6 +61,7 @@ impl Histogram {
 pub struct Metrics {
     pub claim_seconds: Histogram,
     pub upload_seconds: Histogram,
+    pub upload_write_seconds: Histogram,
     pub claims_with_batch: AtomicU64,
     pub claims_empty: AtomicU64,
     pub lease_expiries: AtomicU64,
@@ -179,6 +180,11 @@ impl Metrics {
             .render("drillid_claim_seconds", "Latency of claims.", &mut out);
         self.upload_seconds
             .render("drillid_upload_seconds", "Latency of uploads.", &mut out);
+        self.upload_write_seconds.render(
+            "drillid_upload_write_seconds",
+            "Time of an upload's write transaction (SQLite's single writer).",
+            &mut out,
+        );
         self.analysis_seconds.render(
             "drillid_analysis_seconds",
             "Duration of analyses.",

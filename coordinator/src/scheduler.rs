@@ -59,6 +59,8 @@ pub struct UploadReport {
     pub duplicates: usize,
     pub mismatches: usize,
     pub already_accepted: bool,
+    /// Time spent in the store's write transaction.
+    pub write_time: Duration,
 }
 
 pub struct Scheduler {
@@ -221,6 +223,7 @@ impl Scheduler {
                 duplicates: 0,
                 mismatches: 0,
                 already_accepted: true,
+                write_time: Duration::ZERO,
             });
         }
         if batch.state == "cancelled" {
@@ -249,6 +252,7 @@ impl Scheduler {
             },
             converged => converged,
         };
+        let write_started = std::time::Instant::now();
         let outcome = self
             .store
             .upload(
@@ -286,6 +290,7 @@ impl Scheduler {
                     duplicates,
                     mismatches,
                     already_accepted: false,
+                    write_time: write_started.elapsed(),
                 })
             }
             UploadOutcome::AlreadyAccepted => Ok(UploadReport {
@@ -293,6 +298,7 @@ impl Scheduler {
                 duplicates: 0,
                 mismatches: 0,
                 already_accepted: true,
+                write_time: Duration::ZERO,
             }),
             UploadOutcome::Stale => Err(UploadError::Stale {
                 batch: batch_id,

@@ -458,17 +458,41 @@ mod tests {
             (r#"{"deltas": [0.7]}"#, "deltas[0]"),
             (r#"{"model": {"preset": "cubic"}}"#, "model.preset"),
             (r#"{"model": {"preset": "seed"}}"#, "issue 4"),
-            (r#"{"model": {"preset": "axial-torsional", "params": {"f_cc": 1}}}"#, "f_cc"),
-            (r#"{"model": {"preset": "axial-torsional", "params": {"t_end": 100}}}"#, "analysis.t_window"),
-            (r#"{"analysis": {"t_window": [150.0, 260.0]}}"#, "past the simulated time"),
-            (r#"{"analysis": {"band_hz": [0.0, 80.0]}}"#, "analysis.band_hz"),
+            (
+                r#"{"model": {"preset": "axial-torsional", "params": {"f_cc": 1}}}"#,
+                "f_cc",
+            ),
+            (
+                r#"{"model": {"preset": "axial-torsional", "params": {"t_end": 100}}}"#,
+                "analysis.t_window",
+            ),
+            (
+                r#"{"analysis": {"t_window": [150.0, 260.0]}}"#,
+                "past the simulated time",
+            ),
+            (
+                r#"{"analysis": {"band_hz": [0.0, 80.0]}}"#,
+                "analysis.band_hz",
+            ),
             (r#"{"analysis": {"pca_eps": 0}}"#, "analysis.pca_eps"),
             (r#"{"sampling": {"batch_size": 0}}"#, "sampling.batch_size"),
-            (r#"{"sampling": {"min_realizations": 60, "max_realizations": 50}}"#, "sampling.max_realizations"),
+            (
+                r#"{"sampling": {"min_realizations": 60, "max_realizations": 50}}"#,
+                "sampling.max_realizations",
+            ),
             (r#"{"sampling": {"tol": -1}}"#, "sampling.tol"),
-            (r#"{"experiment": {"synthetic": {"delta": 0.9, "seed": 1}}}"#, "experiment.synthetic.delta"),
-            (r#"{"experiment": {"spectrum": {"values": [1.0, 2.0]}}}"#, "experiment.spectrum.values"),
-            (r#"{"experiment": {"series": {"sample_rate_hz": 100, "t0_s": 0, "omega_bit": [1, 2, 3]}}}"#, "too short"),
+            (
+                r#"{"experiment": {"synthetic": {"delta": 0.9, "seed": 1}}}"#,
+                "experiment.synthetic.delta",
+            ),
+            (
+                r#"{"experiment": {"spectrum": {"values": [1.0, 2.0]}}}"#,
+                "experiment.spectrum.values",
+            ),
+            (
+                r#"{"experiment": {"series": {"sample_rate_hz": 100, "t0_s": 0, "omega_bit": [1, 2, 3]}}}"#,
+                "too short",
+            ),
             (r#"{"unknown": 1}"#, "unknown"),
             (r#"{"sampling": {"seeds": 1}}"#, "seeds"),
         ];
@@ -481,7 +505,11 @@ mod tests {
     /// A measured series is resampled onto the window grid by linear interpolation.
     #[test]
     fn series_is_resampled_onto_the_window() {
-        let w = Window { t_start: 10.0, t_end: 11.0, n_t: 100 };
+        let w = Window {
+            t_start: 10.0,
+            t_end: 11.0,
+            n_t: 100,
+        };
         // 1 kHz ramp from t0 = 9 s: ω(t) = 2t, linear, so interpolation is exact.
         let values: Vec<f64> = (0..3001).map(|k| 2.0 * (9.0 + k as f64 * 1e-3)).collect();
         let r = resample_series(1000.0, 9.0, &values, &w).unwrap();

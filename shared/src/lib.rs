@@ -8,9 +8,12 @@
 //! - [`random`]: per-realization random streams and the SG+ generator of the random
 //!   bit–rock law;
 //! - [`identify`]: spectra, Monte Carlo convergence, PCA, kernel densities, the
-//!   likelihood L(δ) and δ_opt (identification.md §1–§3).
+//!   likelihood L(δ) and δ_opt (identification.md §1–§3);
+//! - [`job`]: the job spec, its defaults and validation;
+//! - [`protocol`]: the wire messages of the coordinator and its workers.
 
 pub mod identify;
 pub mod job;
 pub mod model;
+pub mod protocol;
 pub mod random;

@@ -2,8 +2,7 @@
 //! coordinator is unreachable (exponential backoff with jitter) and gives up after the
 //! death timeout without any contact.
 //!
-//! The messages are those of the coordinator: the same source file is compiled here
-//! ([`protocol`]), so the two sides cannot drift.
+//! The messages are `shared::protocol`, the one definition both sides use.
 
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
@@ -11,8 +10,7 @@ use std::time::{Duration, Instant};
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 
-#[path = "../../coordinator/src/protocol.rs"]
-pub mod protocol;
+pub use shared::protocol;
 
 use protocol::{
     ClaimRequest, ClaimResponse, FailRequest, HeartbeatResponse, LeaseRequest, ReleaseResponse,

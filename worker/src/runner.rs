@@ -304,21 +304,21 @@ async fn on_signal(shared: &Arc<Shared>, count: usize) -> Result<()> {
 }
 
 /// The job of a batch, prepared once per job id.
-async fn prepared(shared: &Shared, batch: &Batch) -> Result<Arc<PreparedJob>, String> {
+async fn prepared(shared: &Shared, batch: &Batch) -> Result<Arc<PreparedJob>, Unprepared> {
     if let Some(job) = shared.jobs.lock().expect("jobs lock").get(&batch.job_id) {
         return Ok(job.clone());
     }
     let spec = batch
         .spec
         .as_ref()
-        .ok_or_else(|| format!("the coordinator sent no spec for job {}", batch.job_id))?
+        .ok_or(Unprepared::NoSpec)?
         .get()
         .to_string();
     let job =
         tokio::task::spawn_blocking(move || JobSpec::from_json(&spec).and_then(|s| s.prepare()))
             .await
-            .map_err(|e| e.to_string())?
-            .map_err(|e| format!("preparing the job: {e}"))?;
+            .map_err(|e| Unprepared::Invalid(e.to_string()))?
+            .map_err(|e| Unprepared::Invalid(format!("preparing the job: {e}")))?;
     let job = Arc::new(job);
     let mut jobs = shared.jobs.lock().expect("jobs lock");
     if jobs.len() >= JOB_CACHE {
@@ -326,6 +326,15 @@ async fn prepared(shared: &Shared, batch: &Batch) -> Result<Arc<PreparedJob>, St
     }
     jobs.insert(batch.job_id.clone(), job.clone());
     Ok(job)
+}
+
+/// Why a batch's job is not at hand.
+enum Unprepared {
+    /// The claim said the job was known, and it has since left the cache: hand the batch
+    /// back; the next claim, not listing the job, gets its spec.
+    NoSpec,
+    /// The spec does not prepare on this worker (a different build?).
+    Invalid(String),
 }
 
 type TaskResult = Result<(RealizationOutput, Record), SimulationError>;
@@ -352,7 +361,15 @@ async fn run_batch_inner(shared: &Arc<Shared>, batch: &Batch) -> Result<(), Fata
     let n = batch.tasks.len();
     let job = match prepared(shared, batch).await {
         Ok(job) => job,
-        Err(error) => {
+        Err(Unprepared::NoSpec) => {
+            shared.queued.fetch_sub(n, Ordering::SeqCst);
+            let released = shared
+                .client
+                .release(batch.batch_id, &shared.lease(batch.attempt))
+                .await;
+            return report(released, batch.batch_id, "release");
+        }
+        Err(Unprepared::Invalid(error)) => {
             shared.queued.fetch_sub(n, Ordering::SeqCst);
             tracing::error!(batch = batch.batch_id, error = %error, "cannot run the batch");
             let req = FailRequest {

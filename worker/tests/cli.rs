@@ -167,18 +167,23 @@ fn bad_arguments_are_named() {
 
 /// The seed preset's linear structure (issue 4, first half): the lateral family of
 /// drillstring-model.md §10.2 — 0.0223 Hz first (with fluid added mass), the 79th
-/// near 2.34 Hz — and the torsional and axial families of the bar model.
+/// near 2.34 Hz — and the torsional family of the bar model.
 #[test]
 fn modes_of_the_seed_preset() {
     let m = json(&worker(&["modes", "--preset", "seed"]));
-    let lateral: Vec<f64> = m["lateral"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+    let lateral: Vec<f64> = m["lateral"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
     assert_eq!(lateral.len(), 79);
-    assert!((lateral[0] - 0.0223).abs() < 0.03 * 0.0223, "{}", lateral[0]);
+    assert!(
+        (lateral[0] - 0.0223).abs() < 0.03 * 0.0223,
+        "{}",
+        lateral[0]
+    );
     assert!((lateral[78] - 2.34).abs() < 0.01 * 2.34, "{}", lateral[78]);
     let torsional = m["torsional"][0].as_f64().unwrap();
     assert!((torsional - 0.2313).abs() < 5e-3 * 0.2313, "{torsional}");
-    // Its dynamics are not built yet: simulating it is refused by name.
-    let out = worker(&["simulate", "--preset", "seed", "--delta", "0"]);
-    assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("issue 4"));
 }

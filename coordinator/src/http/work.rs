@@ -19,6 +19,9 @@ use crate::protocol::{
 use crate::scheduler::UploadError;
 use crate::store::{FailOutcome, HeartbeatOutcome, WorkerInfo, codec};
 
+/// Upload bodies decoded at once.
+static DECODING: tokio::sync::Semaphore = tokio::sync::Semaphore::const_new(2);
+
 /// How long a worker with nothing to do waits before asking again.
 const IDLE_RETRY_MS: u64 = 1000;
 
@@ -133,11 +136,15 @@ pub async fn upload(
     body: Bytes,
 ) -> Result<Json<UploadResponse>, ApiError> {
     let started = Instant::now();
-    // A batch's outputs are a large body: decode them off the async threads, so that
-    // claims and heartbeats are answered meanwhile.
-    let req: UploadRequest = tokio::task::spawn_blocking(move || parse_json(&body))
-        .await
-        .map_err(ApiError::internal)??;
+    // A batch's outputs are a large body: decode them off the async threads, and a few
+    // at a time (uploads pass the single writer one by one anyway), so that claims and
+    // heartbeats keep their CPU.
+    let req: UploadRequest = {
+        let _permit = DECODING.acquire().await.map_err(ApiError::internal)?;
+        tokio::task::spawn_blocking(move || parse_json(&body))
+            .await
+            .map_err(ApiError::internal)??
+    };
     let outcome = state
         .scheduler
         .upload(batch_id, req.attempt, &req.worker_id, &req.outputs)
@@ -145,6 +152,10 @@ pub async fn upload(
     state.metrics.upload_seconds.observe(started.elapsed());
     match outcome {
         Ok(report) => {
+            state
+                .metrics
+                .upload_write_seconds
+                .observe(report.write_time);
             Metrics::add(&state.metrics.realizations_stored, report.stored as u64);
             Metrics::add(&state.metrics.duplicates, report.duplicates as u64);
             Metrics::add(

@@ -17,8 +17,10 @@ pub struct EncodedOutput {
     pub delta_index: i64,
     pub idx: i64,
     pub conv: f64,
-    pub g: GMatrix,
-    pub stats: SolverStats,
+    /// JSON of the GMatrix and of the SolverStats: they follow `shared`'s types as
+    /// they grow, exactly (serde_json's float_roundtrip).
+    pub g: String,
+    pub stats: String,
     pub spectrum: Vec<u8>,
     pub omega_decimated: Vec<u8>,
     pub record: Option<String>,
@@ -86,30 +88,38 @@ pub fn encode(task: Task, output: &WireOutput, record: Option<&Record>) -> Resul
         delta_index,
         idx,
         conv: output.conv,
-        g: output.g,
-        stats: output.stats,
+        g: json(&output.g, "g")?,
+        stats: json(&output.stats, "stats")?,
         spectrum: output.spectrum.bytes().to_vec(),
         omega_decimated: output.omega_decimated.bytes().to_vec(),
         record,
     })
 }
 
-/// The columns of a realization row, decoded.
+fn json<T: serde::Serialize>(value: &T, what: &str) -> Result<String> {
+    serde_json::to_string(value).map_err(|e| StoreError::Corrupt(format!("{what}: {e}")))
+}
+
+/// The columns of a realization row.
 pub struct OutputColumns {
     pub conv: f64,
-    pub g: GMatrix,
-    pub stats: SolverStats,
+    pub g: String,
+    pub stats: String,
     pub spectrum: Vec<u8>,
     pub omega_decimated: Vec<u8>,
 }
 
 pub fn decode(c: OutputColumns) -> Result<RealizationOutput> {
+    let g: GMatrix =
+        serde_json::from_str(&c.g).map_err(|e| StoreError::Corrupt(format!("g: {e}")))?;
+    let stats: SolverStats =
+        serde_json::from_str(&c.stats).map_err(|e| StoreError::Corrupt(format!("stats: {e}")))?;
     Ok(RealizationOutput {
         spectrum: blob_to_f64s(&c.spectrum)?,
         conv: c.conv,
         omega_decimated: blob_to_f64s(&c.omega_decimated)?,
-        g: c.g,
-        stats: c.stats,
+        g,
+        stats,
     })
 }
 

@@ -3,8 +3,6 @@
 use sqlx::Row;
 
 use shared::identify::procedure::RealizationOutput;
-use shared::model::bit_rock::GMatrix;
-use shared::model::newmark::SolverStats;
 use shared::model::realization::Record;
 
 use super::codec::{OutputColumns, decode, decode_record};
@@ -103,16 +101,8 @@ fn job_row(row: &sqlx::sqlite::SqliteRow) -> Result<JobRow> {
 fn output_columns(row: &sqlx::sqlite::SqliteRow) -> Result<OutputColumns> {
     Ok(OutputColumns {
         conv: row.try_get("conv")?,
-        g: GMatrix {
-            g11: row.try_get("g11")?,
-            g12: row.try_get("g12")?,
-            g22: row.try_get("g22")?,
-        },
-        stats: SolverStats {
-            n_steps: row.try_get::<i64, _>("n_steps")? as u64,
-            n_halvings: row.try_get::<i64, _>("n_halvings")? as u64,
-            newton_iterations: row.try_get::<i64, _>("newton_iterations")? as u64,
-        },
+        g: row.try_get("g")?,
+        stats: row.try_get("stats")?,
         spectrum: row.try_get("spectrum")?,
         omega_decimated: row.try_get("omega_decimated")?,
     })
@@ -356,7 +346,7 @@ impl Store {
                 StoreError::Corrupt(format!("job {job_id}: δ #{d} has not converged"))
             })?;
             let rows = sqlx::query(
-                "SELECT idx, conv, g11, g12, g22, n_steps, n_halvings, newton_iterations, spectrum, omega_decimated
+                "SELECT idx, conv, g, stats, spectrum, omega_decimated
                  FROM realizations WHERE job_id = ? AND kind = 'sample' AND delta_index = ? AND idx < ?
                  ORDER BY idx",
             )
@@ -383,7 +373,7 @@ impl Store {
             samples.push(outputs);
         }
         let fixed = sqlx::query(
-            "SELECT kind, conv, g11, g12, g22, n_steps, n_halvings, newton_iterations, spectrum, omega_decimated, record
+            "SELECT kind, conv, g, stats, spectrum, omega_decimated, record
              FROM realizations WHERE job_id = ? AND kind IN ('deterministic', 'experiment')",
         )
         .bind(job_id)

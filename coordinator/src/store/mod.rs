@@ -102,6 +102,17 @@ pub const BATCH_STATES: [&str; 4] = ["pending", "leased", "done", "cancelled"];
 pub struct Store {
     write: SqlitePool,
     read: SqlitePool,
+    /// Bulk writes (uploads) pass one at a time, so that at most one waits for the
+    /// writer: short writes (claims, heartbeats) queue behind one upload, not behind all.
+    bulk: std::sync::Arc<tokio::sync::Semaphore>,
+    housekeeping: std::sync::Arc<std::sync::Mutex<Housekeeping>>,
+}
+
+/// When claims last swept expired leases, and when each worker was last recorded.
+#[derive(Debug, Default)]
+struct Housekeeping {
+    last_sweep_ms: i64,
+    workers_seen: std::collections::HashMap<String, i64>,
 }
 
 impl Store {
@@ -113,12 +124,15 @@ impl Store {
             .journal_mode(SqliteJournalMode::Wal)
             .synchronous(SqliteSynchronous::Normal)
             .busy_timeout(Duration::from_secs(10))
-            .foreign_keys(true);
+            .foreign_keys(true)
+            .pragma("journal_size_limit", (64 << 20).to_string());
+        // The writer never checkpoints (a checkpoint fsyncs): `checkpoint` does it from
+        // a read connection, beside the writer, on the upkeep loop.
         let write = SqlitePoolOptions::new()
             .max_connections(1)
             .min_connections(1)
             .acquire_timeout(Duration::from_secs(30))
-            .connect_with(options.clone())
+            .connect_with(options.clone().pragma("wal_autocheckpoint", "0"))
             .await?;
         MIGRATOR.run(&write).await?;
         let read = SqlitePoolOptions::new()
@@ -126,7 +140,21 @@ impl Store {
             .acquire_timeout(Duration::from_secs(30))
             .connect_with(options)
             .await?;
-        Ok(Store { write, read })
+        Ok(Store {
+            write,
+            read,
+            bulk: std::sync::Arc::new(tokio::sync::Semaphore::new(1)),
+            housekeeping: Default::default(),
+        })
+    }
+
+    /// Copy the WAL into the database file as far as readers allow (PASSIVE: it waits
+    /// for nobody). The WAL is reused from its start once fully checkpointed.
+    pub async fn checkpoint(&self) -> Result<()> {
+        sqlx::query("PRAGMA wal_checkpoint(PASSIVE)")
+            .execute(&self.read)
+            .await?;
+        Ok(())
     }
 
     /// Close both pools (checkpoints the WAL on the last connection).

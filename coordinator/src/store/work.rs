@@ -15,6 +15,9 @@ use super::codec::EncodedOutput;
 use super::jobs::{NewBatch, fail_job_in, insert_batch};
 use super::{JobState, Result, Store, now_ms};
 
+/// Rows per INSERT statement (SQLite allows 32 766 bound values).
+const INSERT_ROWS: usize = 500;
+
 /// Who claims.
 #[derive(Clone, Debug)]
 pub struct WorkerInfo {
@@ -141,29 +144,36 @@ impl Store {
     ) -> Result<(Option<Claimed>, u64)> {
         let now = now_ms();
         let expires = now + lease_ms;
+        let (sweep, upsert_worker) = self.housekeeping(now, &worker.id);
         let mut tx = self.write.begin_with("BEGIN IMMEDIATE").await?;
-        let expired = sqlx::query(
-            "UPDATE batches SET state = 'pending', lease_owner = NULL, lease_expires_at = NULL, updated_at = ?
-             WHERE state = 'leased' AND lease_expires_at < ?",
-        )
-        .bind(now)
-        .bind(now)
-        .execute(&mut *tx)
-        .await?
-        .rows_affected();
-        sqlx::query(
-            "INSERT INTO workers (id, host, build, threads, first_seen, last_seen) VALUES (?, ?, ?, ?, ?, ?)
-             ON CONFLICT (id) DO UPDATE SET host = excluded.host, build = excluded.build,
-                 threads = excluded.threads, last_seen = excluded.last_seen",
-        )
-        .bind(&worker.id)
-        .bind(&worker.host)
-        .bind(&worker.build)
-        .bind(worker.threads)
-        .bind(now)
-        .bind(now)
-        .execute(&mut *tx)
-        .await?;
+        let expired = if sweep {
+            sqlx::query(
+                "UPDATE batches SET state = 'pending', lease_owner = NULL, lease_expires_at = NULL, updated_at = ?
+                 WHERE state = 'leased' AND lease_expires_at < ?",
+            )
+            .bind(now)
+            .bind(now)
+            .execute(&mut *tx)
+            .await?
+            .rows_affected()
+        } else {
+            0
+        };
+        if upsert_worker {
+            sqlx::query(
+                "INSERT INTO workers (id, host, build, threads, first_seen, last_seen) VALUES (?, ?, ?, ?, ?, ?)
+                 ON CONFLICT (id) DO UPDATE SET host = excluded.host, build = excluded.build,
+                     threads = excluded.threads, last_seen = excluded.last_seen",
+            )
+            .bind(&worker.id)
+            .bind(&worker.host)
+            .bind(&worker.build)
+            .bind(worker.threads)
+            .bind(now)
+            .bind(now)
+            .execute(&mut *tx)
+            .await?;
+        }
         let row = sqlx::query(
             "UPDATE batches SET state = 'leased', attempt = attempt + 1, lease_owner = ?, lease_expires_at = ?,
                  updated_at = ?
@@ -188,20 +198,18 @@ impl Store {
         .bind(batch.job_id)
         .execute(&mut *tx)
         .await?;
-        let job_uid: String = sqlx::query_scalar("SELECT uid FROM jobs WHERE id = ?")
-            .bind(batch.job_id)
-            .fetch_one(&mut *tx)
-            .await?;
-        let spec = if known_jobs.contains(&job_uid) {
-            None
-        } else {
-            Some(
-                sqlx::query_scalar("SELECT spec FROM jobs WHERE id = ?")
-                    .bind(batch.job_id)
-                    .fetch_one(&mut *tx)
-                    .await?,
-            )
-        };
+        // The spec only if the worker does not hold it already.
+        let known = serde_json::to_string(known_jobs).unwrap_or_else(|_| "[]".into());
+        let row = sqlx::query(
+            "SELECT uid, CASE WHEN uid IN (SELECT value FROM json_each(?)) THEN NULL ELSE spec END AS spec
+             FROM jobs WHERE id = ?",
+        )
+        .bind(known)
+        .bind(batch.job_id)
+        .fetch_one(&mut *tx)
+        .await?;
+        let job_uid: String = row.try_get("uid")?;
+        let spec: Option<String> = row.try_get("spec")?;
         tx.commit().await?;
         Ok((
             Some(Claimed {
@@ -212,6 +220,28 @@ impl Store {
             }),
             expired,
         ))
+    }
+
+    /// Whether this claim should sweep expired leases (at most every 250 ms; the upkeep
+    /// loop sweeps every second too) and record the worker (at most every 5 s per worker):
+    /// both are writes that most claims can skip.
+    fn housekeeping(&self, now: i64, worker_id: &str) -> (bool, bool) {
+        let mut h = self.housekeeping.lock().unwrap_or_else(|p| p.into_inner());
+        let sweep = now - h.last_sweep_ms >= 250;
+        if sweep {
+            h.last_sweep_ms = now;
+        }
+        if h.workers_seen.len() > 100_000 {
+            h.workers_seen.clear();
+        }
+        let upsert = h
+            .workers_seen
+            .get(worker_id)
+            .is_none_or(|t| now - t >= 5_000);
+        if upsert {
+            h.workers_seen.insert(worker_id.to_string(), now);
+        }
+        (sweep, upsert)
     }
 
     pub async fn batch(&self, batch_id: i64) -> Result<Option<BatchRow>> {
@@ -291,6 +321,11 @@ impl Store {
         decide: Decide<'_>,
         batch_size: usize,
     ) -> Result<UploadOutcome> {
+        let _bulk = self
+            .bulk
+            .acquire()
+            .await
+            .expect("the bulk semaphore is never closed");
         let now = now_ms();
         let mut tx = self.write.begin_with("BEGIN IMMEDIATE").await?;
         let row = sqlx::query(
@@ -317,57 +352,60 @@ impl Store {
             return Ok(UploadOutcome::Gone);
         }
 
-        let (mut stored, mut duplicates, mut mismatches) = (0usize, 0usize, 0usize);
-        for o in outputs {
-            let inserted = sqlx::query(
-                "INSERT INTO realizations (job_id, kind, delta_index, idx, conv, g11, g12, g22, n_steps, n_halvings,
-                     newton_iterations, batch_id, attempt, worker_id, stored_at, spectrum, omega_decimated, record)
-                 VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)
-                 ON CONFLICT (job_id, kind, delta_index, idx) DO NOTHING",
-            )
-            .bind(batch.job_id)
-            .bind(o.kind)
-            .bind(o.delta_index)
-            .bind(o.idx)
-            .bind(o.conv)
-            .bind(o.g.g11)
-            .bind(o.g.g12)
-            .bind(o.g.g22)
-            .bind(o.stats.n_steps as i64)
-            .bind(o.stats.n_halvings as i64)
-            .bind(o.stats.newton_iterations as i64)
-            .bind(batch_id)
-            .bind(attempt)
-            .bind(worker_id)
-            .bind(now)
-            .bind(&o.spectrum)
-            .bind(&o.omega_decimated)
-            .bind(&o.record)
-            .execute(&mut *tx)
-            .await?
-            .rows_affected();
-            if inserted == 1 {
-                stored += 1;
-                continue;
+        let mut stored = 0usize;
+        for chunk in outputs.chunks(INSERT_ROWS) {
+            let values = vec!["(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)"; chunk.len()].join(", ");
+            let sql = format!(
+                "INSERT INTO realizations (job_id, kind, delta_index, idx, conv, g, stats, batch_id, attempt,
+                     worker_id, stored_at, spectrum, omega_decimated, record)
+                 VALUES {values}
+                 ON CONFLICT (job_id, kind, delta_index, idx) DO NOTHING"
+            );
+            // Only placeholders are spliced in: every value is bound.
+            let mut insert = sqlx::query(sqlx::AssertSqlSafe(sql));
+            for o in chunk {
+                insert = insert
+                    .bind(batch.job_id)
+                    .bind(o.kind)
+                    .bind(o.delta_index)
+                    .bind(o.idx)
+                    .bind(o.conv)
+                    .bind(o.g.clone())
+                    .bind(o.stats.clone())
+                    .bind(batch_id)
+                    .bind(attempt)
+                    .bind(worker_id.to_string())
+                    .bind(now)
+                    .bind(o.spectrum.clone())
+                    .bind(o.omega_decimated.clone())
+                    .bind(o.record.clone());
             }
-            // A duplicate: a realization is a pure function of (spec, task), so the
-            // copy must be bit-identical to the stored one. Verify it.
-            duplicates += 1;
-            let existing = sqlx::query(
-                "SELECT conv, spectrum, omega_decimated FROM realizations
-                 WHERE job_id = ? AND kind = ? AND delta_index = ? AND idx = ?",
-            )
-            .bind(batch.job_id)
-            .bind(o.kind)
-            .bind(o.delta_index)
-            .bind(o.idx)
-            .fetch_one(&mut *tx)
-            .await?;
-            let same = existing.try_get::<f64, _>("conv")?.to_bits() == o.conv.to_bits()
-                && existing.try_get::<Vec<u8>, _>("spectrum")? == o.spectrum
-                && existing.try_get::<Vec<u8>, _>("omega_decimated")? == o.omega_decimated;
-            if !same {
-                mismatches += 1;
+            stored += insert.execute(&mut *tx).await?.rows_affected() as usize;
+        }
+        let duplicates = outputs.len() - stored;
+        let mut mismatches = 0usize;
+        if duplicates > 0 {
+            // A realization is a pure function of (spec, task): a copy stored before must be
+            // bit-identical to this one. Verify every output this upload did not store.
+            for o in outputs {
+                let existing = sqlx::query(
+                    "SELECT conv, spectrum, omega_decimated, batch_id, attempt FROM realizations
+                     WHERE job_id = ? AND kind = ? AND delta_index = ? AND idx = ?",
+                )
+                .bind(batch.job_id)
+                .bind(o.kind)
+                .bind(o.delta_index)
+                .bind(o.idx)
+                .fetch_one(&mut *tx)
+                .await?;
+                let ours = existing.try_get::<i64, _>("batch_id")? == batch_id
+                    && existing.try_get::<i64, _>("attempt")? == attempt;
+                let same = existing.try_get::<f64, _>("conv")?.to_bits() == o.conv.to_bits()
+                    && existing.try_get::<Vec<u8>, _>("spectrum")? == o.spectrum
+                    && existing.try_get::<Vec<u8>, _>("omega_decimated")? == o.omega_decimated;
+                if !ours && !same {
+                    mismatches += 1;
+                }
             }
         }
         sqlx::query(
@@ -519,8 +557,10 @@ async fn advance_delta(
     batch_size: usize,
 ) -> Result<()> {
     let row = sqlx::query(
-        "SELECT planned, prefix, n_s FROM job_deltas WHERE job_id = ? AND delta_index = ?",
+        "UPDATE job_deltas SET stored = stored + ? WHERE job_id = ? AND delta_index = ?
+         RETURNING planned, prefix, n_s",
     )
+    .bind(newly_stored)
     .bind(job_id)
     .bind(delta_index)
     .fetch_one(&mut *tx)
@@ -528,12 +568,6 @@ async fn advance_delta(
     let planned: i64 = row.try_get("planned")?;
     let old_prefix: i64 = row.try_get("prefix")?;
     let n_s: Option<i64> = row.try_get("n_s")?;
-    sqlx::query("UPDATE job_deltas SET stored = stored + ? WHERE job_id = ? AND delta_index = ?")
-        .bind(newly_stored)
-        .bind(job_id)
-        .bind(delta_index)
-        .execute(&mut *tx)
-        .await?;
     if n_s.is_some() {
         return Ok(());
     }

@@ -219,6 +219,36 @@ pub fn lateral(
     restrict(family, m, k, &[0, 1, 2 * bit])
 }
 
+/// The fluid operators of a bending plane that the modes do not contain (§4, D12): the
+/// damping C_f (Coriolis, skew, plus the viscous drag c_v) and the friction follower
+/// stiffness K_f,fol (non-symmetric), on the same free DOFs as [`lateral`]; both
+/// enter the equations on the left-hand side, (… + C_f u̇ + K_f,fol u = …).
+pub fn lateral_fluid_operators(
+    mesh: &Mesh,
+    p: &ModelParams,
+    family: Family,
+) -> (DMatrix<f64>, DMatrix<f64>) {
+    assert!(
+        matches!(family, Family::LateralY | Family::LateralZ),
+        "lateral_fluid_operators() is for a bending plane, not {family:?}"
+    );
+    let g = p.shear_modulus();
+    let (c, k) = assemble(mesh, |e| {
+        let s = mesh.sections[e];
+        let l = mesh.element_length(e);
+        let phi = shear_parameter(p.young * s.inertia, p.k_s * g * s.area, l);
+        let f = FluidSection::new(p, &s);
+        let (ce, ke) = (f.damping(phi, l), f.follower_stiffness(phi, l));
+        match family {
+            Family::LateralZ => (z_plane(ce), z_plane(ke)),
+            _ => (ce, ke),
+        }
+    });
+    let bit = mesh.n_nodes() - 1;
+    let m = restrict(family, c, k, &[0, 1, 2 * bit]);
+    (m.mass, m.stiffness)
+}
+
 /// Consistent gravity loads on every axial DOF (+x is down): the weight in air, or the
 /// buoyed weight (ρ − ρ_f) A g per length when `buoyancy` is on (D6, off by default).
 pub fn gravity_loads(mesh: &Mesh, p: &ModelParams) -> DVector<f64> {

@@ -10,6 +10,7 @@ pub mod assembly;
 pub mod bit_rock;
 pub mod element;
 pub mod fluid;
+pub mod forces;
 pub mod geometry;
 pub mod modes;
 pub mod newmark;
@@ -20,8 +21,10 @@ pub mod realization;
 use nalgebra::{DMatrix, DVector};
 use serde::Serialize;
 
-use assembly::{Family, LateralTerms};
+use assembly::{Family, FamilyMatrices, LateralTerms};
 use bit_rock::TuckerWang;
+use forces::finite_strain::{StrainElement, StrainGroups, StrainSection};
+use forces::{ForceSwitches, PlaneExpansion, SeedForceModel, contact::Wall, gyroscopic::GyroPoint};
 use geometry::Mesh;
 use modes::FamilyBasis;
 use newmark::ReducedSystem;
@@ -53,9 +56,13 @@ pub struct Model {
     /// The two bending planes of the `seed` preset (None for `axial-torsional`).
     pub lateral: Option<LateralBases>,
     pub law: TuckerWang,
-    /// The reduced equations: axial modes first, then torsional ones.
+    /// The reduced equations: axial modes first, then torsional ones, then (seed
+    /// preset) the y-plane and the z-plane modes.
     pub system: ReducedSystem,
-    /// Initial modal velocities (the uniform axial speed v0; θ̇ = Ω is the offset).
+    /// The explicit nonlinear forces of the seed preset (None for `axial-torsional`).
+    pub forces: Option<SeedForceModel>,
+    /// Initial modal velocities (the uniform axial speed v0; θ̇ = Ω is the offset; in
+    /// the seed preset the D9 lateral velocity on the bottom assembly, projected).
     pub initial_velocity: Vec<f64>,
     /// The axial speed at `x_observe` per unit modal velocity (the bit's own rows are
     /// `system.bit`, valid for displacements and velocities alike).
@@ -122,21 +129,22 @@ impl Model {
         } else {
             assembly::torsional(&mesh, &params)
         };
+        let mut lateral_fams: Option<(FamilyMatrices, FamilyMatrices)> = None;
         let lateral = if lateral_on {
             let terms = LateralTerms {
                 fluid_mass: fluid_on,
                 fluid_stiffness: fluid_on,
             };
             let n_lat = mode_count(params.n_lateral_modes);
-            let plane = |family| {
-                let fam =
-                    assembly::lateral(&mesh, &params, family, &prestress.element_force, terms);
-                modes::family_basis(&fam, 0, n_lat)
+            let fam =
+                |family| assembly::lateral(&mesh, &params, family, &prestress.element_force, terms);
+            let (fy, fz) = (fam(Family::LateralY), fam(Family::LateralZ));
+            let bases = LateralBases {
+                y: modes::family_basis(&fy, 0, n_lat)?,
+                z: modes::family_basis(&fz, 0, n_lat)?,
             };
-            Some(LateralBases {
-                y: plane(Family::LateralY)?,
-                z: plane(Family::LateralZ)?,
-            })
+            lateral_fams = Some((fy, fz));
+            Some(bases)
         } else {
             None
         };
@@ -155,33 +163,83 @@ impl Model {
         let zeros = |n: usize| vec![0.0; n];
         let concat = |a: Vec<f64>, b: Vec<f64>| -> Vec<f64> { a.into_iter().chain(b).collect() };
 
-        let omega2 = concat(axial.omega2.clone(), torsional.omega2.clone());
+        let (ny, nz) = lateral
+            .as_ref()
+            .map_or((0, 0), |b| (b.y.n_modes(), b.z.n_modes()));
+        let lateral_omega2: Vec<f64> = lateral
+            .as_ref()
+            .map(|b| b.y.omega2.iter().chain(&b.z.omega2).copied().collect())
+            .unwrap_or_default();
+        let omega2 = concat(
+            concat(axial.omega2.clone(), torsional.omega2.clone()),
+            lateral_omega2,
+        );
         let (alpha, beta) = (params.alpha_damping, params.beta_damping);
         let damping = omega2.iter().map(|w2| alpha + beta * w2).collect();
         // Constant loads: +f_c on the bit (it balances the static reaction, §3.4) and
         // the Rayleigh mass damping of the imposed spin, −αΩ M 1, on the torsional DOFs
-        // (damping acts on the total velocity, as with Option A of §3.5).
+        // (damping acts on the total velocity, as with Option A of §3.5). Gravity, the
+        // hook load and the fluid's axial load are balanced by the prestress; the
+        // lateral planes carry no constant load.
         let bit_axial = row(&axial, bit_node);
         let axial_load: Vec<f64> = bit_axial.iter().map(|phi| phi * params.f_c).collect();
         let spin_drag =
             torsional.shapes.transpose() * &torsion_fam.mass_row_sums * (-alpha * params.omega);
-        let load = concat(axial_load, spin_drag.iter().copied().collect());
+        let nl = ny + nz;
+        let load = concat(
+            concat(axial_load, spin_drag.iter().copied().collect()),
+            zeros(nl),
+        );
         let bit_torsion = row(&torsional, bit_node);
         let system = ReducedSystem {
             stiffness: omega2,
             damping,
             load,
-            bit: [concat(bit_axial, zeros(nt)), concat(zeros(na), bit_torsion)],
+            bit: [
+                concat(concat(bit_axial, zeros(nt)), zeros(nl)),
+                concat(concat(zeros(na), bit_torsion), zeros(nl)),
+            ],
             bit_offset: [0.0, params.omega],
         };
         let v0 = DVector::from_element(axial_fam.nodes.len(), params.v0_axial);
         let qd_axial = axial.shapes.transpose() * &axial_fam.mass * v0;
-        let initial_velocity = concat(qd_axial.iter().copied().collect(), zeros(nt));
-        let gram = block_gram(&axial, &torsional);
+        let mut initial_velocity = concat(qd_axial.iter().copied().collect(), zeros(nt));
+        let mut forces = None;
+        if let (Some(lat), Some((fy, fz))) = (&lateral, &lateral_fams) {
+            // D9: u̇_y = v0_lateral on the bottom-assembly nodes (x ≥ l_dp), projected on
+            // the mass-normalized modes (q̇ = Φᵀ M u̇).
+            let v = DVector::from_iterator(
+                fy.nodes.len(),
+                fy.nodes.iter().zip(&fy.components).map(|(&n, &c)| {
+                    if c == 0 && mesh.x[n] >= params.l_dp - 1e-9 {
+                        params.v0_lateral
+                    } else {
+                        0.0
+                    }
+                }),
+            );
+            let qd_y = lat.y.shapes.transpose() * &fy.mass * v;
+            initial_velocity.extend(qd_y.iter());
+            initial_velocity.extend(zeros(nz));
+            forces = Some(seed_forces(
+                &mesh,
+                &params,
+                (&axial, &torsional),
+                lat,
+                (fy, fz),
+                fluid_on,
+            ));
+        }
+        let gram = block_gram(&[
+            Some(&axial),
+            Some(&torsional),
+            lateral.as_ref().map(|b| &b.y),
+            lateral.as_ref().map(|b| &b.z),
+        ]);
         Ok(Model {
             preset,
             law: TuckerWang::from_params(&params),
-            observe_row: concat(row(&axial, obs_node), zeros(nt)),
+            observe_row: concat(concat(row(&axial, obs_node), zeros(nt)), zeros(nl)),
             params,
             mesh,
             prestress,
@@ -189,6 +247,7 @@ impl Model {
             torsional,
             lateral,
             system,
+            forces,
             initial_velocity,
             gram,
         })
@@ -224,15 +283,117 @@ impl Model {
     }
 }
 
-/// ΦᵀΦ of the block-diagonal basis [axial, torsional].
-fn block_gram(axial: &FamilyBasis, torsional: &FamilyBasis) -> DMatrix<f64> {
-    let (na, nt) = (axial.n_modes(), torsional.n_modes());
-    let mut g = DMatrix::zeros(na + nt, na + nt);
-    g.view_mut((0, 0), (na, na))
-        .copy_from(&(axial.shapes.transpose() * &axial.shapes));
-    g.view_mut((na, na), (nt, nt))
-        .copy_from(&(torsional.shapes.transpose() * &torsional.shapes));
+/// ΦᵀΦ of the block-diagonal basis [axial, torsional, lateral y, lateral z] (absent
+/// families skipped).
+fn block_gram(blocks: &[Option<&FamilyBasis>]) -> DMatrix<f64> {
+    let n: usize = blocks.iter().flatten().map(|b| b.n_modes()).sum();
+    let mut g = DMatrix::zeros(n, n);
+    let mut at = 0;
+    for b in blocks.iter().flatten() {
+        let k = b.n_modes();
+        g.view_mut((at, at), (k, k))
+            .copy_from(&(b.shapes.transpose() * &b.shapes));
+        at += k;
+    }
     g
+}
+
+/// The expansion of a family's basis to every node: rows node·d + component, zero
+/// rows for the constrained DOFs.
+fn full_rows(b: &FamilyBasis, n_nodes: usize) -> DMatrix<f64> {
+    let d = b.family.dofs_per_node();
+    let mut out = DMatrix::zeros(n_nodes * d, b.n_modes());
+    for (r, (&node, &c)) in b.nodes.iter().zip(&b.components).enumerate() {
+        out.row_mut(node * d + c).copy_from(&b.shapes.row(r));
+    }
+    out
+}
+
+/// The data of the explicit forces of the seed preset (see [`forces`]).
+#[allow(clippy::too_many_arguments)]
+fn seed_forces(
+    mesh: &Mesh,
+    p: &ModelParams,
+    (axial, torsional): (&FamilyBasis, &FamilyBasis),
+    lat: &LateralBases,
+    (fy, fz): (&FamilyMatrices, &FamilyMatrices),
+    fluid_on: bool,
+) -> SeedForceModel {
+    let (na, nt) = (axial.n_modes(), torsional.n_modes());
+    let nn = mesh.n_nodes();
+    let ne = mesh.n_elements();
+    let (ny, nz) = (lat.y.n_modes(), lat.z.n_modes());
+    let y0 = na + nt;
+    let plane = |b: &FamilyBasis, fam: &FamilyMatrices, modes: std::ops::Range<usize>| {
+        let (c, k) = if fluid_on {
+            let (c, k) = assembly::lateral_fluid_operators(mesh, p, fam.family);
+            let project = |a: &DMatrix<f64>| b.shapes.transpose() * a * &b.shapes;
+            (Some(project(&c)), Some(project(&k)))
+        } else {
+            (None, None)
+        };
+        PlaneExpansion {
+            modes,
+            shapes: full_rows(b, nn),
+            fluid_damping: c,
+            fluid_follower: k,
+        }
+    };
+    let section_of_node = |i: usize| mesh.sections[i.min(ne - 1)];
+    let g = p.shear_modulus();
+    SeedForceModel {
+        n_nodes: nn,
+        y: plane(&lat.y, fy, y0..y0 + ny),
+        z: plane(&lat.z, fz, y0 + ny..y0 + ny + nz),
+        axial_modes: 0..na,
+        axial_shapes: full_rows(axial, nn),
+        torsion_modes: na..na + nt,
+        torsion_shapes: full_rows(torsional, nn),
+        omega: p.omega,
+        wall: Wall {
+            k_ip: p.k_ip,
+            mu_ip: p.mu_ip,
+            eps: p.rub_eps,
+        },
+        gap: (0..nn)
+            .map(|i| 0.5 * (p.d_ch - section_of_node(i).d_o))
+            .collect(),
+        d_o: (0..nn).map(|i| section_of_node(i).d_o).collect(),
+        gyro: (0..ne)
+            .map(|e| {
+                let s = mesh.sections[e];
+                let l = mesh.element_length(e);
+                let phi = element::shear_parameter(p.young * s.inertia, p.k_s * g * s.area, l);
+                GyroPoint::element(p.rho * s.polar, l, phi)
+            })
+            .collect(),
+        strain: (0..ne)
+            .map(|e| {
+                let s = mesh.sections[e];
+                let l = mesh.element_length(e);
+                let phi = element::shear_parameter(p.young * s.inertia, p.k_s * g * s.area, l);
+                let (ro, ri) = (0.5 * s.d_o, 0.5 * s.d_i);
+                let j6 = std::f64::consts::PI / 3.0 * (ro.powi(6) - ri.powi(6));
+                let section = StrainSection {
+                    ea: p.young * s.area,
+                    ei: p.young * s.inertia,
+                    ej: p.young * s.polar,
+                    ej6: p.young * j6,
+                };
+                StrainElement::new(section, l, phi)
+            })
+            .collect(),
+        switches: ForceSwitches {
+            impacts: p.impacts == 1.0,
+            gyroscopic: p.gyroscopic == 1.0,
+            fluid: fluid_on,
+            strain: StrainGroups {
+                axial_lateral: p.strain_axial_lateral == 1.0,
+                axial_torsion: p.strain_axial_torsion == 1.0,
+                torsion_bending: p.strain_torsion_bending == 1.0,
+            },
+        },
+    }
 }
 
 impl Family {
@@ -250,7 +411,7 @@ impl Family {
 mod tests {
     use super::*;
     use crate::model::bit_rock::GMatrix;
-    use crate::model::realization::{SimulationError, Window};
+    use crate::model::realization::Window;
     use params::ParamValue;
     use std::collections::BTreeMap;
 
@@ -452,19 +613,22 @@ mod tests {
         assert!(Model::new(Preset::AxialTorsional, p).is_ok());
     }
 
-    /// Until the nonlinear forces exist, the seed preset refuses to run (never a silent
-    /// axial–torsional run).
+    /// The seed preset simulates with its explicit forces through the fixed point
+    /// (0.5 s at Δt = 1e-4; the counters say so), deterministically.
     #[test]
-    fn seed_preset_refuses_to_simulate() {
-        let m = seed(&[("t_end", 10.0)]).unwrap();
+    fn seed_preset_simulates_deterministically() {
+        let m = seed(&[("t_end", 0.5), ("dt", 1e-4)]).unwrap();
         let w = Window {
             t_start: 0.0,
-            t_end: 10.0,
-            n_t: 1000,
+            t_end: 0.5,
+            n_t: 50,
         };
-        let e = m.simulate(GMatrix::IDENTITY, &w).unwrap_err();
-        assert!(matches!(e, SimulationError::NotYetImplemented(_)), "{e}");
-        assert!(e.to_string().contains("seed preset"), "{e}");
+        let a = m.simulate(GMatrix::IDENTITY, &w).unwrap();
+        let b = m.simulate(GMatrix::IDENTITY, &w).unwrap();
+        assert_eq!(a, b);
+        assert!(a.stats.fixed_point_iterations >= 2 * a.stats.n_steps);
+        assert_eq!(a.stats.fixed_point_failures, 0);
+        assert!(a.record.omega_bit.iter().all(|v| v.is_finite()));
     }
 
     /// With its fluid and its axial–torsion finite-strain group off, the seed preset's
@@ -480,7 +644,9 @@ mod tests {
         assert_eq!(s.torsional.omega2, a.torsional.omega2);
         assert_eq!(s.torsional.shapes, a.torsional.shapes);
         assert_eq!(s.prestress.element_force, a.prestress.element_force);
-        assert_eq!(s.system.stiffness, a.system.stiffness);
+        // The reduced system starts with the same axial and torsional blocks; the
+        // lateral modes follow.
+        assert_eq!(s.system.stiffness[..a.n_modes()], a.system.stiffness[..]);
         // With the default switches the torsional modes see N J/A (tension stiffens):
         // +0.09 % on the first mode.
         let d = seed(&[]).unwrap();

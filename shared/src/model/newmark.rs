@@ -15,6 +15,15 @@
 //! Newmark step. When Newton fails (the bit lifting off or landing inside the step),
 //! the step is halved, up to `max_halvings` times (D13).
 //!
+//! Explicit nonlinear forces (the seed preset's impacts, rubbing, f_KE, f_SE and the
+//! non-diagonal fluid damping) enter through [`ExplicitForce`]: the predictor + fixed
+//! point of §3.6 / D13 on q̈. Each fixed-point iteration evaluates the explicit force
+//! at (q^(k), q̇^(k), q̈^(k)) and then solves the step implicitly in the bit law exactly
+//! as above (same diagonal S, same Newton); it stops when ‖q̈^(k+1) − q̈^(k)‖ ≤
+//! tol‖q̈^(k+1)‖ and, after `max_iter` iterations without that, halves the step. With no
+//! explicit force ([`NoExplicitForce`]) the step is the single implicit solve, bit for
+//! bit.
+//!
 //! Nothing is allocated in the step loop: every buffer lives in [`Newmark`].
 
 use super::bit_rock::BitLoad;
@@ -45,6 +54,48 @@ pub trait PointLaw {
     fn load(&self, v: [f64; 2]) -> BitLoad;
 }
 
+/// Modal forces evaluated explicitly from a trial state inside the Newmark fixed point
+/// (drillstring-model.md §3.6): Φᵀ f(u, u̇, ü) with u = u_S + Φq etc.
+pub trait ExplicitForce {
+    /// False when there is no explicit force: the step is then the single implicit
+    /// solve of the bit law (no fixed point).
+    fn is_active(&self) -> bool;
+    /// Write the modal force at time `t` and state (q, q̇, q̈) into `out` (length n,
+    /// overwritten). Must not allocate.
+    fn modal_force(&mut self, t: f64, q: &[f64], qd: &[f64], qdd: &[f64], out: &mut [f64]);
+}
+
+/// No explicit force (the axial–torsional model).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct NoExplicitForce;
+
+impl ExplicitForce for NoExplicitForce {
+    fn is_active(&self) -> bool {
+        false
+    }
+    fn modal_force(&mut self, _t: f64, _q: &[f64], _qd: &[f64], _qdd: &[f64], out: &mut [f64]) {
+        out.fill(0.0);
+    }
+}
+
+/// The fixed point of §3.6 / D13: relative tolerance on q̈ and the iterations allowed
+/// before the step is halved.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FixedPoint {
+    pub tol: f64,
+    pub max_iter: u32,
+}
+
+impl Default for FixedPoint {
+    /// D13: 1e-6 relative, at most 50 iterations.
+    fn default() -> Self {
+        FixedPoint {
+            tol: 1e-6,
+            max_iter: 50,
+        }
+    }
+}
+
 /// The state of the integrator at one instant.
 #[derive(Clone, Debug)]
 pub struct State {
@@ -68,6 +119,14 @@ pub struct SolverStats {
     pub n_halvings: u64,
     /// Evaluations of the bit law by the implicit solve, summed over all (sub)steps.
     pub newton_iterations: u64,
+    /// Fixed-point iterations on q̈ (evaluations of the explicit forces), summed over
+    /// all (sub)steps, converged or not; 0 when the model has no explicit force.
+    #[serde(default)]
+    pub fixed_point_iterations: u64,
+    /// (Sub)steps whose fixed point did not converge within `max_iter` iterations
+    /// (each such step is then halved).
+    #[serde(default)]
+    pub fixed_point_failures: u64,
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -98,6 +157,15 @@ pub struct Newmark<'a> {
     qp: Vec<f64>,
     qdp: Vec<f64>,
     a_free: Vec<f64>,
+    /// Fixed-point work buffers: linear right-hand side, trial state, explicit force,
+    /// next iterate.
+    r_lin: Vec<f64>,
+    q_k: Vec<f64>,
+    qd_k: Vec<f64>,
+    qdd_k: Vec<f64>,
+    qdd_next: Vec<f64>,
+    f_ex: Vec<f64>,
+    fixed_point: FixedPoint,
     stats: SolverStats,
 }
 
@@ -138,12 +206,57 @@ impl<'a> Newmark<'a> {
             qp: vec![0.0; n],
             qdp: vec![0.0; n],
             a_free: vec![0.0; n],
+            r_lin: vec![0.0; n],
+            q_k: vec![0.0; n],
+            qd_k: vec![0.0; n],
+            qdd_k: vec![0.0; n],
+            qdd_next: vec![0.0; n],
+            f_ex: vec![0.0; n],
+            fixed_point: FixedPoint::default(),
             stats: SolverStats::default(),
         }
     }
 
+    /// Set the fixed-point tolerance and iteration limit (D13 by default).
+    pub fn with_fixed_point(mut self, fixed_point: FixedPoint) -> Self {
+        self.fixed_point = fixed_point;
+        self
+    }
+
     pub fn stats(&self) -> SolverStats {
         self.stats
+    }
+
+    /// The consistent initial state with explicit forces: q̈(0) from the equations of
+    /// motion at (q₀, q̇₀), the explicit force's dependence on q̈ resolved by the same
+    /// fixed point as a step (at most `max_iter` evaluations; the last iterate is kept).
+    pub fn initial_state_with(
+        &mut self,
+        q: Vec<f64>,
+        qd: Vec<f64>,
+        law: &impl PointLaw,
+        forces: &mut impl ExplicitForce,
+    ) -> State {
+        let mut state = self.initial_state(q, qd, law);
+        if !forces.is_active() {
+            return state;
+        }
+        let base = state.qdd.clone();
+        for _ in 0..self.fixed_point.max_iter {
+            forces.modal_force(0.0, &state.q, &state.qd, &state.qdd, &mut self.f_ex);
+            let mut diff: f64 = 0.0;
+            let mut norm: f64 = 0.0;
+            for ((qdd, b), f) in state.qdd.iter_mut().zip(&base).zip(&self.f_ex) {
+                let a = b + f;
+                diff += (a - *qdd).powi(2);
+                norm += a * a;
+                *qdd = a;
+            }
+            if diff <= (self.fixed_point.tol * self.fixed_point.tol) * norm {
+                break;
+            }
+        }
+        state
     }
 
     /// The consistent initial state: q̈(0) from the equations of motion at (q₀, q̇₀).
@@ -171,8 +284,19 @@ impl<'a> Newmark<'a> {
 
     /// Advance `state` by one step Δt (halving it if needed).
     pub fn step(&mut self, state: &mut State, law: &impl PointLaw) -> Result<(), StepError> {
+        self.step_with(state, law, &mut NoExplicitForce)
+    }
+
+    /// Advance `state` by one step Δt with explicit forces (predictor + fixed point of
+    /// §3.6), halving the step when the fixed point or the bit solve fails.
+    pub fn step_with(
+        &mut self,
+        state: &mut State,
+        law: &impl PointLaw,
+        forces: &mut impl ExplicitForce,
+    ) -> Result<(), StepError> {
         let t0 = state.t;
-        self.advance(state, law, 0)?;
+        self.advance(state, law, forces, 0)?;
         self.stats.n_steps += 1;
         state.t = t0 + self.levels[0].h;
         Ok(())
@@ -182,9 +306,15 @@ impl<'a> Newmark<'a> {
         &mut self,
         state: &mut State,
         law: &impl PointLaw,
+        forces: &mut impl ExplicitForce,
         level: usize,
     ) -> Result<(), StepError> {
-        if self.try_step(state, law, level) {
+        let ok = if forces.is_active() {
+            self.try_step_fixed_point(state, law, forces, level)
+        } else {
+            self.try_step(state, law, level)
+        };
+        if ok {
             return Ok(());
         }
         if level + 1 >= self.levels.len() {
@@ -195,7 +325,7 @@ impl<'a> Newmark<'a> {
         }
         let h = self.levels[level + 1].h;
         for _ in 0..2 {
-            self.advance(state, law, level + 1)?;
+            self.advance(state, law, forces, level + 1)?;
             state.t += h;
             self.stats.n_halvings += 1;
         }
@@ -251,6 +381,90 @@ impl<'a> Newmark<'a> {
         state.v_bit = v;
         state.bit = bit;
         true
+    }
+}
+
+impl Newmark<'_> {
+    /// One step of size h = levels[level].h by the fixed point of §3.6 on q̈, each
+    /// iteration solving the bit law implicitly; false (state untouched) when the bit
+    /// solve fails or the fixed point does not converge in `max_iter` iterations.
+    fn try_step_fixed_point(
+        &mut self,
+        state: &mut State,
+        law: &impl PointLaw,
+        forces: &mut impl ExplicitForce,
+        level: usize,
+    ) -> bool {
+        let sys = self.sys;
+        let n = sys.n();
+        let lv = &self.levels[level];
+        let (h, beta, gamma) = (lv.h, self.beta, self.gamma);
+        let (c1, c2) = (h * h * (0.5 - beta), h * (1.0 - gamma));
+        let (bh2, gh) = (beta * h * h, gamma * h);
+        let t_new = state.t + h;
+        for j in 0..n {
+            let qp = state.q[j] + h * state.qd[j] + c1 * state.qdd[j];
+            let qdp = state.qd[j] + c2 * state.qdd[j];
+            self.qp[j] = qp;
+            self.qdp[j] = qdp;
+            self.r_lin[j] = sys.load[j] - sys.damping[j] * qdp - sys.stiffness[j] * qp;
+        }
+        self.qdd_k.copy_from_slice(&state.qdd);
+        let mut start = [
+            2.0 * state.v_bit[0] - state.v_bit_prev[0],
+            2.0 * state.v_bit[1] - state.v_bit_prev[1],
+        ];
+        let tol2 = self.fixed_point.tol * self.fixed_point.tol;
+        for _ in 0..self.fixed_point.max_iter {
+            self.stats.fixed_point_iterations += 1;
+            for j in 0..n {
+                self.q_k[j] = self.qp[j] + bh2 * self.qdd_k[j];
+                self.qd_k[j] = self.qdp[j] + gh * self.qdd_k[j];
+            }
+            forces.modal_force(t_new, &self.q_k, &self.qd_k, &self.qdd_k, &mut self.f_ex);
+            let mut v_free = sys.bit_offset;
+            for j in 0..n {
+                let a = (self.r_lin[j] + self.f_ex[j]) * lv.s_inv[j];
+                let vel = self.qdp[j] + gh * a;
+                v_free[0] += sys.bit[0][j] * vel;
+                v_free[1] += sys.bit[1][j] * vel;
+                self.a_free[j] = a;
+            }
+            let Some((v, bit, iters)) = solve_bit(law, v_free, lv.h_bit, start) else {
+                return false;
+            };
+            if !(v[0].is_finite() && v[1].is_finite()) {
+                return false;
+            }
+            self.stats.newton_iterations += u64::from(iters);
+            let (mut diff, mut norm) = (0.0f64, 0.0f64);
+            for j in 0..n {
+                let a = self.a_free[j]
+                    + lv.s_inv[j] * (sys.bit[0][j] * bit.f_x + sys.bit[1][j] * bit.t_x);
+                diff += (a - self.qdd_k[j]).powi(2);
+                norm += a * a;
+                self.qdd_next[j] = a;
+            }
+            std::mem::swap(&mut self.qdd_k, &mut self.qdd_next);
+            if !(diff.is_finite() && norm.is_finite()) {
+                return false;
+            }
+            if diff <= tol2 * norm {
+                for j in 0..n {
+                    let a = self.qdd_k[j];
+                    state.qdd[j] = a;
+                    state.q[j] = self.qp[j] + bh2 * a;
+                    state.qd[j] = self.qdp[j] + gh * a;
+                }
+                state.v_bit_prev = state.v_bit;
+                state.v_bit = v;
+                state.bit = bit;
+                return true;
+            }
+            start = v;
+        }
+        self.stats.fixed_point_failures += 1;
+        false
     }
 }
 
@@ -421,6 +635,99 @@ mod tests {
         let zeta = c / (2.0 * w);
         let env = (1.0f64 + (0.5 / w).powi(2)).sqrt() * (-zeta * w * sa.t).exp();
         assert!(sa.q[0].abs() <= env * 1.01);
+    }
+
+    /// A linear explicit force −c_ex q̇ − k_ex q through the fixed point.
+    struct Linear {
+        c: f64,
+        k: f64,
+        active: bool,
+    }
+    impl ExplicitForce for Linear {
+        fn is_active(&self) -> bool {
+            self.active
+        }
+        fn modal_force(&mut self, _t: f64, q: &[f64], qd: &[f64], _qdd: &[f64], out: &mut [f64]) {
+            out[0] = -self.c * qd[0] - self.k * q[0];
+        }
+    }
+
+    /// An active explicit force that is identically zero converges in two iterations
+    /// and gives the single implicit solve bit for bit (the fixed point adds nothing).
+    #[test]
+    fn zero_explicit_force_is_the_implicit_step_bit_for_bit() {
+        let sys = oscillator(3.0, 0.05, 1.0);
+        let law = Dashpot(0.7);
+        let mut a = Newmark::new(&sys, 1e-2, 0.25, 0.5, 0);
+        let mut b = Newmark::new(&sys, 1e-2, 0.25, 0.5, 0);
+        let mut sa = a.initial_state(vec![1.0], vec![0.5], &law);
+        let mut zero = Linear {
+            c: 0.0,
+            k: 0.0,
+            active: true,
+        };
+        let mut sb = b.initial_state_with(vec![1.0], vec![0.5], &law, &mut zero);
+        for _ in 0..500 {
+            a.step(&mut sa, &law).unwrap();
+            b.step_with(&mut sb, &law, &mut zero).unwrap();
+        }
+        assert_eq!(sa.q, sb.q);
+        assert_eq!(sa.qd, sb.qd);
+        assert_eq!(a.stats().fixed_point_iterations, 0);
+        assert_eq!(b.stats().fixed_point_iterations, 2 * 500);
+    }
+
+    /// A linear force put on the right-hand side and iterated to convergence is the
+    /// implicit step of the oscillator with that force in C_r, K_r, to the fixed-point
+    /// tolerance (measured: max |Δq| 2.2e-9 over 10 s with tol = 1e-6, 2–4 iterations a
+    /// step; asserted < 1e-7).
+    #[test]
+    fn explicit_linear_force_converges_to_the_implicit_solution() {
+        let (w, c_ex, k_ex) = (3.0, 0.4, 2.0);
+        let explicit = oscillator(w, 0.0, 0.0);
+        let w2 = (w * w + k_ex).sqrt();
+        let implicit = oscillator(w2, c_ex / (2.0 * w2), 0.0);
+        let law = Dashpot(0.0);
+        let mut a = Newmark::new(&explicit, 1e-2, 0.25, 0.5, 0);
+        let mut b = Newmark::new(&implicit, 1e-2, 0.25, 0.5, 0);
+        let mut f = Linear {
+            c: c_ex,
+            k: k_ex,
+            active: true,
+        };
+        let mut sa = a.initial_state_with(vec![1.0], vec![0.0], &law, &mut f);
+        let mut sb = b.initial_state(vec![1.0], vec![0.0], &law);
+        let mut err: f64 = 0.0;
+        for _ in 0..1000 {
+            a.step_with(&mut sa, &law, &mut f).unwrap();
+            b.step(&mut sb, &law).unwrap();
+            err = err.max((sa.q[0] - sb.q[0]).abs());
+        }
+        assert!(err < 1e-7, "max |dq| {err}");
+        let per_step = a.stats().fixed_point_iterations as f64 / 1000.0;
+        assert!((2.0..=5.0).contains(&per_step), "{per_step}");
+        assert_eq!(a.stats().fixed_point_failures, 0);
+    }
+
+    /// A fixed point that cannot contract (explicit stiffness far beyond 1/(βh²)) is
+    /// counted as failed and halved until it contracts.
+    #[test]
+    fn stalled_fixed_point_halves_the_step() {
+        let sys = oscillator(1.0, 0.0, 0.0);
+        let law = Dashpot(0.0);
+        // The iteration factor is βh²k: 2.5 at h = 0.1 (diverges), 0.625 at h = 0.05.
+        let mut nm = Newmark::new(&sys, 0.1, 0.25, 0.5, 4);
+        let mut f = Linear {
+            c: 0.0,
+            k: 1e3,
+            active: true,
+        };
+        let mut s = nm.initial_state_with(vec![1.0], vec![0.0], &law, &mut f);
+        nm.step_with(&mut s, &law, &mut f).unwrap();
+        let st = nm.stats();
+        assert_eq!(st.fixed_point_failures, 1, "{st:?}");
+        assert_eq!(st.n_halvings, 2, "{st:?}");
+        assert!((s.t - 0.1).abs() < 1e-15);
     }
 
     /// A law that never converges forces halving, which is counted, then an error.

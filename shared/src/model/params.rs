@@ -107,7 +107,7 @@ parameters! {
     newmark_gamma [ "1" ] = 0.5; "Newmark gamma (D13)"
     max_halvings [ "1" ] = 10.0; "how many times a step may be halved when its implicit solve fails (D13)"
     x_observe [ "m" ] = 700.0; "depth at which the axial speed is observed (seed figure 1b)"
-    n_lateral_modes [ "1" ] = 79.0; "lateral modes kept per bending plane, seed preset (-1 or \"all\": no reduction)"
+    n_lateral_modes [ "1" ] = 79.0; "lateral modes kept per bending plane, seed preset (0: bending planes off; -1 or \"all\": no reduction)"
     k_stab [ "N/m" ] = 17.5e6; "lateral stiffness of the stabilizer, on u_y and u_z, always active (part of K)"
     x_stab [ "m" ] = 1400.0; "depth of the stabilizer (must be a node)"
     fluid [ "1" ] = 1.0; "fluid-structure terms of section 4 in the seed preset (added mass, flow stiffness, axial flow load): 1 on, 0 off"
@@ -117,8 +117,16 @@ parameters! {
     k_fluid [ "N s/m^2" ] = 0.0; "extra linear viscous lateral damping k in c_v = rho_f D_o U_o C_f / 2 + k"
     buoyancy [ "1" ] = 0.0; "count buoyancy (rho - rho_f) A g in the prestress (D6): 1 on, 0 off"
     strain_axial_torsion [ "1" ] = 1.0; "finite-strain axial-torsion group E J u_x' theta_x'^2 of section 3.3, seed preset (D2); linearized it is the torsional geometric stiffness (N J/A)/l: 1 on, 0 off"
+    strain_axial_lateral [ "1" ] = 1.0; "finite-strain axial-lateral group E A u_x' b^2 + E A b^4/4 of section 3.3 beyond K_g, seed preset (D2): 1 on, 0 off"
+    strain_torsion_bending [ "1" ] = 1.0; "finite-strain torsion-bending group -2 E I theta_x'(theta_y' u_y' + theta_z' u_z') + E I theta_x'^2 b^2 of section 3.3, seed preset (D2): 1 on, 0 off"
     k_ip [ "N/m" ] = 1e8; "stiffness of the borehole wall in an impact"
     mu_ip [ "1" ] = 5e-4; "rubbing friction coefficient against the borehole wall"
+    rub_eps [ "rad/s" ] = 1e-3; "regularization speed of the rubbing torque sign, tanh(theta_x_dot / rub_eps) (D11)"
+    v0_lateral [ "m/s" ] = 1e-3; "initial lateral velocity in y of the bottom-assembly nodes x >= l_dp, seed preset (D9)"
+    impacts [ "1" ] = 1.0; "borehole impacts and rubbing torque of section 5, seed preset: 1 on, 0 off"
+    gyroscopic [ "1" ] = 1.0; "gyroscopic/inertial coupling f_KE of section 3.2, seed preset: 1 on, 0 off"
+    fixed_point_tol [ "1" ] = 1e-6; "relative tolerance of the Newmark fixed point on the modal accelerations (D13)"
+    fixed_point_max_iter [ "1" ] = 50.0; "fixed-point iterations per step before the step is halved (D13)"
 }
 
 /// The model families a preset switches on.
@@ -277,7 +285,15 @@ impl ModelParams {
                 return bad(name, "must be a whole number (>= 1) of element_length");
             }
         }
-        for name in ["fluid", "buoyancy", "strain_axial_torsion"] {
+        for name in [
+            "fluid",
+            "buoyancy",
+            "strain_axial_torsion",
+            "strain_axial_lateral",
+            "strain_torsion_bending",
+            "impacts",
+            "gyroscopic",
+        ] {
             let v = self.get(name).unwrap_or(-1.0);
             if v != 0.0 && v != 1.0 {
                 return bad(name, "is a switch: 0 (off) or 1 (on)");
@@ -294,9 +310,25 @@ impl ModelParams {
         }
         for name in ["n_axial_modes", "n_torsional_modes", "n_lateral_modes"] {
             let v = self.get(name).unwrap_or(0.0);
-            if v != ALL_MODES && (v < 1.0 || v.fract() != 0.0) {
-                return bad(name, "must be a whole number >= 1, or \"all\"");
+            // n_lateral_modes = 0 switches the bending planes off in the seed preset.
+            let least = if name == "n_lateral_modes" { 0.0 } else { 1.0 };
+            if v != ALL_MODES && (v < least || v.fract() != 0.0) {
+                let msg = if least == 0.0 {
+                    "must be a whole number >= 0, or \"all\""
+                } else {
+                    "must be a whole number >= 1, or \"all\""
+                };
+                return bad(name, msg);
             }
+        }
+        if !(self.fixed_point_tol > 0.0 && self.fixed_point_tol < 1.0) {
+            return bad("fixed_point_tol", "must lie in (0, 1)");
+        }
+        if self.fixed_point_max_iter < 1.0 || self.fixed_point_max_iter.fract() != 0.0 {
+            return bad("fixed_point_max_iter", "must be a whole number >= 1");
+        }
+        if self.rub_eps.is_nan() || self.rub_eps <= 0.0 {
+            return bad("rub_eps", "must be > 0");
         }
         if self.max_halvings < 0.0 || self.max_halvings > 30.0 || self.max_halvings.fract() != 0.0 {
             return bad("max_halvings", "must be a whole number in 0..=30");
@@ -392,7 +424,10 @@ mod tests {
             ("x_stab", 1405.0),
             ("x_stab", 1600.0),
             ("k_stab", -1.0),
-            ("n_lateral_modes", 0.0),
+            ("n_lateral_modes", 0.5),
+            ("impacts", 0.5),
+            ("rub_eps", 0.0),
+            ("fixed_point_max_iter", 0.0),
         ] {
             let mut o = BTreeMap::new();
             o.insert(name.to_string(), ParamValue::Number(v));

@@ -9,7 +9,9 @@ use serde::{Deserialize, Serialize};
 
 use super::Model;
 use super::bit_rock::{GMatrix, TuckerWang};
-use super::newmark::{Newmark, PointLaw, SolverStats, StepError};
+use super::newmark::{
+    ExplicitForce, FixedPoint, Newmark, NoExplicitForce, PointLaw, SolverStats, StepError,
+};
 use crate::random::sg_plus::{Dispersion, Germs};
 use crate::random::streams::{Domain, stream};
 
@@ -156,14 +158,32 @@ pub fn realization_matrix(
 impl Model {
     /// Integrate 0 … window.t_end with the bit law of matrix `g`, observing the window.
     ///
-    /// The `seed` preset has its modes but not yet its nonlinear forces (issue 4), so it
-    /// refuses to run rather than silently integrating only its axial–torsional part.
+    /// The `seed` preset integrates its explicit forces (impacts, rubbing, f_KE, f_SE,
+    /// the non-diagonal fluid terms) by the fixed point of §3.6; `axial-torsional` has
+    /// none and takes the single implicit solve per step.
     pub fn simulate(&self, g: GMatrix, window: &Window) -> Result<Simulation, SimulationError> {
-        if self.lateral.is_some() {
-            return Err(SimulationError::NotYetImplemented(
-                "lateral dynamics of the seed preset (issue 4)".into(),
-            ));
+        self.integrate(g, window)
+    }
+
+    /// The integration itself, with the explicit forces of the model if it has any
+    /// (the guard of [`Model::simulate`] aside).
+    pub(crate) fn integrate(
+        &self,
+        g: GMatrix,
+        window: &Window,
+    ) -> Result<Simulation, SimulationError> {
+        match &self.forces {
+            Some(f) => self.integrate_with(g, window, &mut f.work()),
+            None => self.integrate_with(g, window, &mut NoExplicitForce),
         }
+    }
+
+    fn integrate_with(
+        &self,
+        g: GMatrix,
+        window: &Window,
+        forces: &mut impl ExplicitForce,
+    ) -> Result<Simulation, SimulationError> {
         let p = &self.params;
         let (first, stride) = window.steps(p.t_end, p.dt)?;
         let last = first + stride * (window.n_t as u64 - 1);
@@ -174,9 +194,14 @@ impl Model {
             p.newmark_beta,
             p.newmark_gamma,
             p.max_halvings as u32,
-        );
+        )
+        .with_fixed_point(FixedPoint {
+            tol: p.fixed_point_tol,
+            max_iter: p.fixed_point_max_iter as u32,
+        });
         let n = self.n_modes();
-        let mut state = nm.initial_state(vec![0.0; n], self.initial_velocity.clone(), &law);
+        let mut state =
+            nm.initial_state_with(vec![0.0; n], self.initial_velocity.clone(), &law, forces);
         let mut rec = Record::default();
         let mut norm2 = Vec::with_capacity(window.n_t);
         let mut next = first;
@@ -184,7 +209,7 @@ impl Model {
         let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
         for step in 0..=last {
             if step > 0 {
-                nm.step(&mut state, &law)?;
+                nm.step_with(&mut state, &law, forces)?;
             }
             if step == next {
                 let t = step as f64 * p.dt;

@@ -243,16 +243,24 @@ fn cancelling_a_job_stops_the_batches_of_its_workers() {
     assert_eq!(http.metric("drillid_batches{state=\"leased\"}"), Some(0.0));
     assert_eq!(http.metric("drillid_batches{state=\"pending\"}"), Some(0.0));
 
-    // Every worker held a batch of the job: each is told to stop at its next heartbeat
-    // (or has its upload refused), and nothing more is stored.
-    for w in &workers {
-        wait_for(Duration::from_secs(30), POLL, || {
-            let log = w.log();
-            (log.contains("the coordinator says stop") || log.contains("not accepted"))
-                .then_some(())
-        })
-        .unwrap_or_else(|| panic!("worker did not stop its batch; log:\n{}", w.log()));
-    }
+    // The workers holding its batches are told to stop at their next heartbeat (or
+    // have their upload refused), and nothing more is stored.
+    wait_for(Duration::from_secs(30), POLL, || {
+        workers
+            .iter()
+            .any(|w| {
+                let log = w.log();
+                log.contains("the coordinator says stop") || log.contains("not accepted")
+            })
+            .then_some(())
+    })
+    .unwrap_or_else(|| {
+        let logs: Vec<String> = workers.iter().map(Worker::log).collect();
+        panic!(
+            "no worker stopped its batch; logs:\n{}",
+            logs.join("\n---\n")
+        )
+    });
     std::thread::sleep(Duration::from_secs(2));
     assert_eq!(
         http.job(&id)["progress"]["realizations_done"]

@@ -1,7 +1,6 @@
 //! The worker protocol: the JSON that the coordinator and its workers exchange under
-//! `/v1/work/…`. This file is the one definition of those messages; the worker
-//! compiles the same file (`worker/src/client.rs` includes it by path), so the two
-//! sides cannot drift. It depends on serde and `shared` only.
+//! `/v1/work/…`. This file is the one definition of those messages, used by both
+//! sides, so they cannot drift.
 //!
 //! ```text
 //! POST /v1/work/claim                  ClaimRequest     → 200 ClaimResponse (batch or none)
@@ -18,10 +17,10 @@
 use serde::{Deserialize, Serialize};
 use serde_json::value::RawValue;
 
-use shared::identify::procedure::{RealizationOutput, Task};
-use shared::model::bit_rock::GMatrix;
-use shared::model::newmark::SolverStats;
-use shared::model::realization::Record;
+use crate::identify::procedure::{RealizationOutput, Task};
+use crate::model::bit_rock::GMatrix;
+use crate::model::newmark::SolverStats;
+use crate::model::realization::Record;
 
 /// Bumped when a message changes incompatibly; sent with every claim.
 pub const PROTOCOL_VERSION: u32 = 1;
@@ -206,7 +205,7 @@ impl<'de> Deserialize<'de> for F64s {
     fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<F64s, D::Error> {
         let text = <std::borrow::Cow<'de, str>>::deserialize(d)?;
         let bytes = base64_decode(&text).map_err(serde::de::Error::custom)?;
-        if bytes.len() % 8 != 0 {
+        if !bytes.len().is_multiple_of(8) {
             return Err(serde::de::Error::custom(format!(
                 "{} bytes is not a whole number of f64",
                 bytes.len()
@@ -256,7 +255,7 @@ pub fn base64_decode(text: &str) -> Result<Vec<u8>, String> {
         } as u32)
     }
     let t = text.as_bytes();
-    if t.len() % 4 != 0 {
+    if !t.len().is_multiple_of(4) {
         return Err(format!(
             "base64 of length {} (not a multiple of 4)",
             t.len()
@@ -345,6 +344,7 @@ mod tests {
                 n_steps: 7,
                 n_halvings: 1,
                 newton_iterations: 30,
+                ..SolverStats::default()
             },
         };
         let text = serde_json::to_string(&WireOutput::from_output(&o)).unwrap();

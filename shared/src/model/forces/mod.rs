@@ -1,0 +1,577 @@
+//! The explicit nonlinear forces of the `seed` preset (drillstring-model.md §3.2, §3.4,
+//! §4, §5), evaluated in physical coordinates from the modal state and projected with
+//! Φᵀ, for the Newmark fixed point ([`ExplicitForce`]):
+//!
+//! - [`contact`]: borehole impacts and the rubbing torque, node by node (§5, D11);
+//! - [`gyroscopic`]: f_KE, at three Gauss points per element (§3.2, D4);
+//! - the non-diagonal part of the reduced fluid operators, −Φᵀ(C_f q̇ + K_f,fol q) per
+//!   bending plane (§4): C_f (Coriolis, skew, plus the viscous drag c_v) and the
+//!   friction follower stiffness are not Rayleigh-diagonal in the modal basis. They are
+//!   put on the right-hand side as an explicit linear force so that the Newmark matrix
+//!   S stays diagonal and the bit solve stays a 2×2 Newton; the fixed point converges
+//!   for them at a rate γΔt‖Φᵀ C_f Φ‖ ≈ 1e-5 per iteration (their modal entries are
+//!   ≲ 0.1 s⁻¹), far cheaper than factoring a dense S.
+//!
+//! - [`finite_strain`]: f_SE, the nonlinear rest of the finite-strain energy beyond
+//!   K + K_g (§3.3, §3.4, D2), at three Gauss points per element.
+//!
+//! [`SeedForceModel`] holds what is built once per model (expansion matrices, Gauss
+//! data, gaps, projected fluid matrices); [`SeedForces`] borrows it with the work
+//! buffers of one integration, so nothing is allocated in the step loop.
+
+pub mod contact;
+pub mod finite_strain;
+pub mod gyroscopic;
+
+use std::ops::Range;
+
+use nalgebra::{DMatrix, DVector, DVectorView, DVectorViewMut};
+
+use super::newmark::ExplicitForce;
+use contact::Wall;
+use finite_strain::{StrainDofs, StrainElement, StrainGroups};
+use gyroscopic::{GyroPoint, PlaneState, SpinState};
+
+/// One bending plane in the reduced model: its modal coordinates and the expansion of
+/// all nodes' (u, θ) (rows node·2 + component; zero rows for constrained DOFs).
+#[derive(Clone, Debug)]
+pub struct PlaneExpansion {
+    pub modes: Range<usize>,
+    pub shapes: DMatrix<f64>,
+    /// Φᵀ C_f Φ and Φᵀ K_f,fol Φ (None: fluid off).
+    pub fluid_damping: Option<DMatrix<f64>>,
+    pub fluid_follower: Option<DMatrix<f64>>,
+}
+
+/// Which explicit forces are on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ForceSwitches {
+    pub impacts: bool,
+    pub gyroscopic: bool,
+    pub fluid: bool,
+    pub strain: StrainGroups,
+}
+
+/// The model data of the explicit forces, built once.
+#[derive(Clone, Debug)]
+pub struct SeedForceModel {
+    pub n_nodes: usize,
+    pub y: PlaneExpansion,
+    pub z: PlaneExpansion,
+    /// Torsional modal coordinates and θ̃_x of every node (rows = nodes).
+    pub torsion_modes: Range<usize>,
+    pub torsion_shapes: DMatrix<f64>,
+    /// Axial modal coordinates and the dynamic u_x of every node (rows = nodes).
+    pub axial_modes: Range<usize>,
+    pub axial_shapes: DMatrix<f64>,
+    /// The imposed spin Ω (θ̇_x = Ω + θ̃̇_x).
+    pub omega: f64,
+    pub wall: Wall,
+    /// Gap r_g and outer diameter per node.
+    pub gap: Vec<f64>,
+    pub d_o: Vec<f64>,
+    /// Gauss points of f_KE per element.
+    pub gyro: Vec<[GyroPoint; 3]>,
+    /// Gauss points and rigidities of f_SE per element.
+    pub strain: Vec<StrainElement>,
+    pub switches: ForceSwitches,
+}
+
+impl SeedForceModel {
+    /// True when some explicit force can be non-zero: lateral modes exist and a
+    /// switch is on, or the axial–torsion strain group is on (it acts without lateral
+    /// motion too).
+    pub fn is_active(&self) -> bool {
+        let s = self.switches;
+        let lateral = !self.y.modes.is_empty() || !self.z.modes.is_empty();
+        (lateral && (s.impacts || s.gyroscopic || s.fluid || s.strain.any()))
+            || s.strain.axial_torsion
+    }
+
+    pub fn work(&self) -> SeedForces<'_> {
+        let nn = self.n_nodes;
+        let plane = |p: &PlaneExpansion| PlaneWork {
+            state: DMatrix::zeros(p.modes.len(), 3),
+            fields: DMatrix::zeros(2 * nn, 3),
+            force: DVector::zeros(2 * nn),
+        };
+        SeedForces {
+            model: self,
+            y: plane(&self.y),
+            z: plane(&self.z),
+            t_state: DMatrix::zeros(self.torsion_modes.len(), 3),
+            t_fields: DMatrix::zeros(nn, 3),
+            t_force: DVector::zeros(nn),
+            a_state: DVector::zeros(self.axial_modes.len()),
+            a_fields: DVector::zeros(nn),
+            a_force: DVector::zeros(nn),
+            contacts: 0,
+        }
+    }
+}
+
+struct PlaneWork {
+    /// [q, q̇, q̈] of the plane's modes.
+    state: DMatrix<f64>,
+    /// [u, u̇, ü] of every physical DOF of the plane.
+    fields: DMatrix<f64>,
+    /// The physical force on every DOF of the plane.
+    force: DVector<f64>,
+}
+
+/// The explicit forces of one integration (the model data and work buffers).
+pub struct SeedForces<'a> {
+    model: &'a SeedForceModel,
+    y: PlaneWork,
+    z: PlaneWork,
+    /// [q, q̇, q̈] of the torsional modes and [θ̃_x, θ̃̇_x, θ̈_x] of every node.
+    t_state: DMatrix<f64>,
+    t_fields: DMatrix<f64>,
+    t_force: DVector<f64>,
+    /// Axial modal coordinates, dynamic u_x of every node, and its force.
+    a_state: DVector<f64>,
+    a_fields: DVector<f64>,
+    a_force: DVector<f64>,
+    /// Nodes in contact at the last evaluation.
+    contacts: usize,
+}
+
+impl SeedForces<'_> {
+    /// How many nodes touched the wall at the last evaluation.
+    pub fn contacts(&self) -> usize {
+        self.contacts
+    }
+
+    /// The nonlinear strain energy U_nl = Σ_e ∫W_nl of the modal displacement q (the
+    /// potential of f_SE, for energy checks). Uses the work buffers.
+    pub fn strain_energy(&mut self, q: &[f64]) -> f64 {
+        let m = self.model;
+        let g = m.switches.strain;
+        if !g.any() {
+            return 0.0;
+        }
+        for (p, w) in [(&m.y, &mut self.y), (&m.z, &mut self.z)] {
+            load_state(&mut w.state, &p.modes, &[q]);
+            expand(&mut w.fields, &p.shapes, &w.state);
+        }
+        load_state(&mut self.t_state, &m.torsion_modes, &[q]);
+        expand(&mut self.t_fields, &m.torsion_shapes, &self.t_state);
+        load_state_vec(&mut self.a_state, &m.axial_modes, q);
+        self.a_fields.gemv(1.0, &m.axial_shapes, &self.a_state, 0.0);
+        (0..m.strain.len())
+            .map(|e| finite_strain::element_energy(&m.strain[e], g, &self.strain_dofs(e)))
+            .sum()
+    }
+
+    fn strain_dofs(&self, e: usize) -> StrainDofs {
+        let g4 = |f: &DMatrix<f64>| {
+            [
+                f[(2 * e, 0)],
+                f[(2 * e + 1, 0)],
+                f[(2 * e + 2, 0)],
+                f[(2 * e + 3, 0)],
+            ]
+        };
+        StrainDofs {
+            ux: [self.a_fields[e], self.a_fields[e + 1]],
+            y: g4(&self.y.fields),
+            z: g4(&self.z.fields),
+            tx: [self.t_fields[(e, 0)], self.t_fields[(e + 1, 0)]],
+        }
+    }
+}
+
+/// dst = shapes · state (column-major slices; the three columns of `state` in one
+/// pass over `shapes`, contiguous and vectorizable — faster here than a general gemm).
+fn expand(dst: &mut DMatrix<f64>, shapes: &DMatrix<f64>, state: &DMatrix<f64>) {
+    let rows = shapes.nrows();
+    let k = state.ncols();
+    let out = dst.as_mut_slice();
+    out.fill(0.0);
+    let sh = shapes.as_slice();
+    let st = state.as_slice();
+    let n = shapes.ncols();
+    for j in 0..n {
+        let col = &sh[j * rows..(j + 1) * rows];
+        for c in 0..k {
+            let a = st[c * n + j];
+            if a != 0.0 {
+                let o = &mut out[c * rows..(c + 1) * rows];
+                for (o, s) in o.iter_mut().zip(col) {
+                    *o += s * a;
+                }
+            }
+        }
+    }
+}
+
+/// out = shapesᵀ · force (dot products of contiguous columns).
+fn project(out: &mut [f64], shapes: &DMatrix<f64>, force: &DVector<f64>) {
+    let rows = shapes.nrows();
+    let sh = shapes.as_slice();
+    let f = force.as_slice();
+    for (j, o) in out.iter_mut().enumerate() {
+        let col = &sh[j * rows..(j + 1) * rows];
+        *o += col.iter().zip(f).map(|(a, b)| a * b).sum::<f64>();
+    }
+}
+
+fn load_state(dst: &mut DMatrix<f64>, range: &Range<usize>, cols: &[&[f64]]) {
+    for (c, src) in cols.iter().enumerate() {
+        for (r, j) in range.clone().enumerate() {
+            dst[(r, c)] = src[j];
+        }
+    }
+}
+
+fn load_state_vec(dst: &mut DVector<f64>, range: &Range<usize>, src: &[f64]) {
+    for (r, j) in range.clone().enumerate() {
+        dst[r] = src[j];
+    }
+}
+
+fn plane_state(f: &DMatrix<f64>, a: usize) -> PlaneState {
+    let g = |c: usize| {
+        [
+            f[(2 * a, c)],
+            f[(2 * a + 1, c)],
+            f[(2 * a + 2, c)],
+            f[(2 * a + 3, c)],
+        ]
+    };
+    PlaneState {
+        d: g(0),
+        v: g(1),
+        a: g(2),
+    }
+}
+
+impl ExplicitForce for SeedForces<'_> {
+    fn is_active(&self) -> bool {
+        self.model.is_active()
+    }
+
+    fn modal_force(&mut self, _t: f64, q: &[f64], qd: &[f64], qdd: &[f64], out: &mut [f64]) {
+        let m = self.model;
+        let sw = m.switches;
+        out.fill(0.0);
+        if !m.is_active() {
+            return;
+        }
+        // Physical fields of the bending planes and the spin.
+        // f_KE needs θ̈_z but not θ̈_y: the z plane's acceleration column stays zero
+        // and is skipped by `expand`.
+        load_state(&mut self.y.state, &m.y.modes, &[q, qd, qdd]);
+        load_state(&mut self.z.state, &m.z.modes, &[q, qd]);
+        for (p, w) in [(&m.y, &mut self.y), (&m.z, &mut self.z)] {
+            expand(&mut w.fields, &p.shapes, &w.state);
+            w.force.fill(0.0);
+        }
+        load_state(&mut self.t_state, &m.torsion_modes, &[q, qd, qdd]);
+        expand(&mut self.t_fields, &m.torsion_shapes, &self.t_state);
+        self.t_force.fill(0.0);
+        // Impacts and rubbing, node by node.
+        self.contacts = 0;
+        if sw.impacts {
+            for node in 0..m.n_nodes {
+                let (uy, uz) = (self.y.fields[(2 * node, 0)], self.z.fields[(2 * node, 0)]);
+                let spin = m.omega + self.t_fields[(node, 1)];
+                if let Some(c) = m.wall.node(m.gap[node], m.d_o[node], uy, uz, spin) {
+                    self.contacts += 1;
+                    self.y.force[2 * node] += c.f_y;
+                    self.z.force[2 * node] += c.f_z;
+                    self.t_force[node] += c.t_x;
+                }
+            }
+        }
+        // f_KE at the Gauss points.
+        if sw.gyroscopic {
+            for (e, pts) in m.gyro.iter().enumerate() {
+                let ys = plane_state(&self.y.fields, e);
+                let zs = plane_state(&self.z.fields, e);
+                let spin = SpinState {
+                    v: [
+                        m.omega + self.t_fields[(e, 1)],
+                        m.omega + self.t_fields[(e + 1, 1)],
+                    ],
+                    a: [self.t_fields[(e, 2)], self.t_fields[(e + 1, 2)]],
+                };
+                let f = gyroscopic::element_force(pts, &ys, &zs, &spin);
+                for i in 0..4 {
+                    self.y.force[2 * e + i] += f.y[i];
+                    self.z.force[2 * e + i] += f.z[i];
+                }
+                self.t_force[e] += f.x[0];
+                self.t_force[e + 1] += f.x[1];
+            }
+        }
+        // f_SE at the Gauss points.
+        if sw.strain.any() {
+            load_state_vec(&mut self.a_state, &m.axial_modes, q);
+            self.a_fields.gemv(1.0, &m.axial_shapes, &self.a_state, 0.0);
+            self.a_force.fill(0.0);
+            for (e, el) in m.strain.iter().enumerate() {
+                let d = self.strain_dofs(e);
+                let f = finite_strain::element_force(el, sw.strain, &d);
+                for i in 0..4 {
+                    self.y.force[2 * e + i] += f.y[i];
+                    self.z.force[2 * e + i] += f.z[i];
+                }
+                self.a_force[e] += f.ux[0];
+                self.a_force[e + 1] += f.ux[1];
+                self.t_force[e] += f.tx[0];
+                self.t_force[e + 1] += f.tx[1];
+            }
+            project(
+                &mut out[m.axial_modes.clone()],
+                &m.axial_shapes,
+                &self.a_force,
+            );
+        }
+        // Projection Φᵀ f, and the non-diagonal fluid terms in modal coordinates.
+        for (p, w) in [(&m.y, &self.y), (&m.z, &self.z)] {
+            let n = p.modes.len();
+            project(&mut out[p.modes.clone()], &p.shapes, &w.force);
+            let mut o = DVectorViewMut::from_slice(&mut out[p.modes.clone()], n);
+            if sw.fluid {
+                let qv = DVectorView::from_slice(&q[p.modes.clone()], n);
+                let qdv = DVectorView::from_slice(&qd[p.modes.clone()], n);
+                if let Some(c) = &p.fluid_damping {
+                    o.gemv(-1.0, c, &qdv, 1.0);
+                }
+                if let Some(k) = &p.fluid_follower {
+                    o.gemv(-1.0, k, &qv, 1.0);
+                }
+            }
+        }
+        project(
+            &mut out[m.torsion_modes.clone()],
+            &m.torsion_shapes,
+            &self.t_force,
+        );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::PlaneExpansion;
+    use crate::model::Model;
+    use crate::model::bit_rock::{BitLoad, GMatrix};
+    use crate::model::newmark::{FixedPoint, Newmark, PointLaw};
+    use crate::model::params::{ModelParams, ParamValue, Preset};
+    use crate::model::realization::Window;
+    use std::collections::BTreeMap;
+
+    fn seed(overrides: &[(&str, f64)]) -> Model {
+        let o: BTreeMap<String, ParamValue> = overrides
+            .iter()
+            .map(|(k, v)| (k.to_string(), ParamValue::Number(*v)))
+            .collect();
+        Model::new(
+            Preset::Seed,
+            ModelParams::for_preset(Preset::Seed, &o).unwrap(),
+        )
+        .unwrap()
+    }
+
+    /// No bit.
+    struct Free;
+    impl PointLaw for Free {
+        fn load(&self, _v: [f64; 2]) -> BitLoad {
+            BitLoad {
+                f_x: 0.0,
+                t_x: 0.0,
+                jacobian: [[0.0; 2]; 2],
+                on_bottom: false,
+            }
+        }
+    }
+
+    /// The reduced seed system: 1 + 3 axial, 4 torsional, 79 + 79 lateral modes; a
+    /// y-plane mode touches only (u_y, θ_z), and the D9 perturbation starts only y-plane
+    /// modes (and, through the axial v0, the axial ones).
+    #[test]
+    fn reduced_seed_system_has_the_lateral_families() {
+        let m = seed(&[]);
+        assert_eq!(m.n_modes(), 4 + 4 + 79 + 79);
+        let f = m.forces.as_ref().unwrap();
+        assert_eq!((f.y.modes.clone(), f.z.modes.clone()), (8..87, 87..166));
+        assert_eq!(f.y.shapes.nrows(), 2 * 161);
+        // The bit and the top are held laterally; the expansion has zero rows there.
+        assert!(f.y.shapes.row(0).iter().all(|v| *v == 0.0));
+        assert!(f.y.shapes.row(2 * 160).iter().all(|v| *v == 0.0));
+        // Gaps: pipe, collar from the junction node on.
+        assert!((f.gap[139] - 0.0865).abs() < 1e-12 && (f.gap[140] - 0.0357).abs() < 1e-12);
+        let qd = &m.initial_velocity;
+        assert!(qd[8..87].iter().any(|v| v.abs() > 1e-6));
+        assert!(qd[87..166].iter().all(|v| *v == 0.0));
+        assert!(qd[4..8].iter().all(|v| *v == 0.0));
+        // The projection reproduces the D9 field on the bottom assembly: u̇_y(1500 m).
+        let row = f.y.shapes.row(2 * 150);
+        let v: f64 = row.iter().zip(&qd[8..87]).map(|(a, b)| a * b).sum();
+        assert!((v - 1e-3).abs() < 5e-5, "u_y' at 1500 m: {v}");
+        // Lateral modes carry no bit coupling and no constant load.
+        assert!(m.system.bit[0][8..].iter().all(|v| *v == 0.0));
+        assert!(m.system.load[8..].iter().all(|v| *v == 0.0));
+        // The fluid's modal damping is not diagonal (hence explicit), and small: the
+        // fixed point contracts it by γΔt·max|C_r| per iteration.
+        let c = f.y.fluid_damping.as_ref().unwrap();
+        assert!(c[(0, 1)].abs() > 1e-6 * c[(0, 0)].abs());
+        let k = f.y.fluid_follower.as_ref().unwrap();
+        eprintln!(
+            "max |Phi^T C_f Phi| {:e} 1/s, max |Phi^T K_fol Phi| {:e} 1/s^2",
+            c.amax(),
+            k.amax()
+        );
+        assert!(c.amax() < 0.1, "{}", c.amax());
+    }
+
+    /// With the bending planes off (n_lateral_modes = 0) and the fluid and the
+    /// axial–torsion strain group off, the seed preset integrates exactly the
+    /// axial–torsional model: the same record, bit for bit.
+    #[test]
+    fn seed_without_lateral_families_is_the_axial_torsional_model() {
+        let over = [
+            ("n_lateral_modes", 0.0),
+            ("fluid", 0.0),
+            ("strain_axial_torsion", 0.0),
+            ("t_end", 20.0),
+            ("dt", 1e-4),
+        ];
+        let s = seed(&over);
+        assert!(!s.forces.as_ref().unwrap().is_active());
+        let o: BTreeMap<String, ParamValue> = over[3..]
+            .iter()
+            .map(|(k, v)| (k.to_string(), ParamValue::Number(*v)))
+            .collect();
+        let a = Model::new(
+            Preset::AxialTorsional,
+            ModelParams::for_preset(Preset::AxialTorsional, &o).unwrap(),
+        )
+        .unwrap();
+        let w = Window {
+            t_start: 10.0,
+            t_end: 20.0,
+            n_t: 1000,
+        };
+        let g = GMatrix::IDENTITY;
+        let (rs, ra) = (s.integrate(g, &w).unwrap(), a.simulate(g, &w).unwrap());
+        assert_eq!(rs.record, ra.record);
+        assert_eq!(rs.conv, ra.conv);
+        assert_eq!(rs.stats, ra.stats);
+    }
+
+    fn energy(m: &Model, q: &[f64], qd: &[f64]) -> f64 {
+        let s = &m.system;
+        (0..s.n())
+            .map(|j| 0.5 * qd[j] * qd[j] + 0.5 * s.stiffness[j] * q[j] * q[j] - s.load[j] * q[j])
+            .sum()
+    }
+
+    /// Undamped (α = β = 0), no bit, no impacts, no fluid: 2 s of free vibration from
+    /// the initial state (axial v0, spin Ω, the D9 lateral velocity) at Δt = 5e-5 with
+    /// f_KE on. Measured: relative energy drift 3e-9 (the gyroscopic force is skew at
+    /// constant spin and the spin barely varies); asserted < 1e-6.
+    #[test]
+    fn undamped_free_vibration_keeps_its_energy() {
+        let m = seed(&[
+            ("alpha_damping", 0.0),
+            ("beta_damping", 0.0),
+            ("impacts", 0.0),
+            ("fluid", 0.0),
+        ]);
+        let fm = m.forces.as_ref().unwrap();
+        let mut work = fm.work();
+        let mut nm =
+            Newmark::new(&m.system, 5e-5, 0.25, 0.5, 4).with_fixed_point(FixedPoint::default());
+        let mut s = nm.initial_state_with(
+            vec![0.0; m.n_modes()],
+            m.initial_velocity.clone(),
+            &Free,
+            &mut work,
+        );
+        let e0 = energy(&m, &s.q, &s.qd) + work.strain_energy(&s.q);
+        let mut drift: f64 = 0.0;
+        let mut u_nl: f64 = 0.0;
+        for _ in 0..40_000 {
+            nm.step_with(&mut s, &Free, &mut work).unwrap();
+            let u = work.strain_energy(&s.q);
+            u_nl = u_nl.max(u.abs());
+            drift = drift.max((energy(&m, &s.q, &s.qd) + u - e0).abs() / e0);
+        }
+        eprintln!("E0 {e0:e} J, max |U_nl| {u_nl:e} J");
+        eprintln!("energy drift {drift:e}, stats {:?}", nm.stats());
+        assert!(drift < 1e-6, "relative energy drift {drift}");
+        // The gyroscopic coupling moves the z plane, which started at rest.
+        assert!(s.qd[87..].iter().any(|v| v.abs() > 0.0));
+    }
+
+    /// The deterministic bit law (G = I).
+    struct Bit<'a>(&'a Model);
+    impl PointLaw for Bit<'_> {
+        fn load(&self, v: [f64; 2]) -> BitLoad {
+            self.0.law.load(&GMatrix::IDENTITY, v[0], v[1])
+        }
+    }
+
+    /// A deterministic seed run (all forces on, Δt = 5e-5, 0–2 s): finite, the fixed
+    /// point converges in two iterations a step (the second confirms the first to
+    /// 1e-6), lateral motion appears from the D9 perturbation in y and, through f_KE
+    /// and the fluid terms, in z (measured over 0–2 s: max |u_y| 2.26e-3 m, max |u_z|
+    /// 5.5e-7 m, no wall contact).
+    #[test]
+    fn deterministic_seed_run_moves_laterally() {
+        let m = seed(&[("t_end", 2.0)]);
+        let w = Window {
+            t_start: 1.0,
+            t_end: 2.0,
+            n_t: 100,
+        };
+        let t0 = std::time::Instant::now();
+        let sim = m.simulate(GMatrix::IDENTITY, &w).unwrap();
+        let wall = t0.elapsed().as_secs_f64();
+        let st = sim.stats;
+        eprintln!(
+            "seed 2 s: {} steps, {:.1} us/step, stats {st:?}",
+            st.n_steps,
+            1e6 * wall / st.n_steps as f64
+        );
+        assert!(sim.record.omega_bit.iter().all(|v| v.is_finite()));
+        assert!(st.fixed_point_iterations >= 2 * st.n_steps);
+        assert!(st.fixed_point_iterations <= 10 * st.n_steps);
+        assert!(sim.conv.is_finite() && sim.conv > 0.0);
+
+        // The same run stepped by hand, to look at the lateral planes.
+        let fm = m.forces.as_ref().unwrap();
+        let mut work = fm.work();
+        let law = Bit(&m);
+        let mut nm = Newmark::new(&m.system, 5e-5, 0.25, 0.5, 10);
+        let mut s = nm.initial_state_with(
+            vec![0.0; m.n_modes()],
+            m.initial_velocity.clone(),
+            &law,
+            &mut work,
+        );
+        let (mut uy, mut uz, mut contacts) = (0.0f64, 0.0f64, 0usize);
+        for k in 0..40_000 {
+            nm.step_with(&mut s, &law, &mut work).unwrap();
+            contacts = contacts.max(work.contacts());
+            if k % 100 == 99 {
+                for node in 0..fm.n_nodes {
+                    let at = |p: &PlaneExpansion| -> f64 {
+                        let r = p.shapes.row(2 * node);
+                        r.iter()
+                            .zip(&s.q[p.modes.clone()])
+                            .map(|(a, b)| a * b)
+                            .sum()
+                    };
+                    uy = uy.max(at(&fm.y).abs());
+                    uz = uz.max(at(&fm.z).abs());
+                }
+            }
+        }
+        eprintln!("max |u_y| {uy:e} m, max |u_z| {uz:e} m, contacts {contacts}");
+        assert!(uy > 1e-4, "no lateral motion in y: {uy}");
+        assert!(uz > 0.0 && uz < uy, "z plane: {uz}");
+    }
+}
