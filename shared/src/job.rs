@@ -190,8 +190,8 @@ impl JobSpec {
         if preset == Preset::Seed {
             return err(
                 "model.preset",
-                "the 'seed' preset has its modes but not yet its lateral dynamics (issue 4): only \
-                 'axial-torsional' can run a job today",
+                "the 'seed' preset is not validated for jobs yet (issue 4: its 250 s runs, time-step study and \
+                 cost are open); run it by hand with `worker simulate --preset seed`, or use 'axial-torsional'",
             );
         }
         let params = ModelParams::for_preset(preset, &self.model.params).map_err(|e| JobError {
