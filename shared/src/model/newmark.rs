@@ -373,13 +373,9 @@ impl<'a> Newmark<'a> {
         for j in 0..sys.n() {
             let a =
                 self.a_free[j] + lv.s_inv[j] * (sys.bit[0][j] * bit.f_x + sys.bit[1][j] * bit.t_x);
-            state.qdd[j] = a;
-            state.q[j] = self.qp[j] + bh2 * a;
-            state.qd[j] = self.qdp[j] + gh * a;
+            correct(state, &self.qp, &self.qdp, j, a, bh2, gh);
         }
-        state.v_bit_prev = state.v_bit;
-        state.v_bit = v;
-        state.bit = bit;
+        accept_bit(state, v, bit);
         true
     }
 }
@@ -451,14 +447,9 @@ impl Newmark<'_> {
             }
             if diff <= tol2 * norm {
                 for j in 0..n {
-                    let a = self.qdd_k[j];
-                    state.qdd[j] = a;
-                    state.q[j] = self.qp[j] + bh2 * a;
-                    state.qd[j] = self.qdp[j] + gh * a;
+                    correct(state, &self.qp, &self.qdp, j, self.qdd_k[j], bh2, gh);
                 }
-                state.v_bit_prev = state.v_bit;
-                state.v_bit = v;
-                state.bit = bit;
+                accept_bit(state, v, bit);
                 return true;
             }
             start = v;
@@ -466,6 +457,23 @@ impl Newmark<'_> {
         self.stats.fixed_point_failures += 1;
         false
     }
+}
+
+/// The Newmark corrector of mode j: q̈ = a, q = q^p + βh² a, q̇ = q̇^p + γh a.
+#[inline]
+fn correct(state: &mut State, qp: &[f64], qdp: &[f64], j: usize, a: f64, bh2: f64, gh: f64) {
+    state.qdd[j] = a;
+    state.q[j] = qp[j] + bh2 * a;
+    state.qd[j] = qdp[j] + gh * a;
+}
+
+/// Record the bit speeds and load of the accepted step (keeping the previous speeds
+/// for the next Newton predictor).
+#[inline]
+fn accept_bit(state: &mut State, v: [f64; 2], bit: BitLoad) {
+    state.v_bit_prev = state.v_bit;
+    state.v_bit = v;
+    state.bit = bit;
 }
 
 /// The bit speeds v = v₀ + B q̇.
