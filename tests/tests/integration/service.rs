@@ -20,6 +20,18 @@ fn bins() -> Binaries {
 
 /// A reduced grid that converges by the tolerance at different n_s per δ; ~0.05 s per
 /// realization.
+/// SMALL with a 10× finer step: the same job, ≈ 10× longer in `running` (several
+/// seconds with one worker thread), so that a poll every 25 ms sees `running` even
+/// when the machine is loaded by the other tests.
+const SLOWER: &str = r#"{
+  "name": "small",
+  "model": {"preset": "axial-torsional", "params": {"dt": 0.0001, "t_end": 60}},
+  "deltas": [0.03, 0.06, 0.09],
+  "experiment": {"synthetic": {"delta": 0.06, "seed": 2024}},
+  "sampling": {"seed": 7, "batch_size": 5, "min_realizations": 10, "max_realizations": 40, "window": 2, "tol": 0.02},
+  "analysis": {"t_window": [30.0, 60.0], "n_t": 3000}
+}"#;
+
 const SMALL: &str = r#"{
   "name": "small",
   "model": {"preset": "axial-torsional", "params": {"dt": 0.001, "t_end": 60}},
@@ -147,7 +159,7 @@ fn one_worker_gives_the_librarys_result_and_the_states_advance_in_order() {
     );
     let http = c.client();
     assert_eq!(http.get("/healthz").text(), "ok");
-    let id = http.submit(SMALL);
+    let id = http.submit(SLOWER);
     let job = http.job(&id);
     assert_eq!(job["state"], "queued");
     assert_eq!(job["name"], "small");
@@ -155,14 +167,21 @@ fn one_worker_gives_the_librarys_result_and_the_states_advance_in_order() {
     assert_eq!(r.status, 409, "result before done");
     assert_eq!(r.json()["detail"]["state"], "queued");
 
+    // `queued` was seen above, before any worker existed; the worker may claim before
+    // the first poll of `follow`, so the sequence starts from that observation.
     let _w = Worker::start(&b.worker, &c.url, 1, dir.path(), "w1", &[]);
-    let states = follow(&http, &id);
+    let mut states = vec!["queued".to_string()];
+    for s in follow(&http, &id) {
+        if states.last() != Some(&s) {
+            states.push(s);
+        }
+    }
     assert_eq!(
         states,
         ["queued", "running", "analyzing", "done"],
         "states seen"
     );
-    assert_result_is_reference(&http, &id, SMALL);
+    assert_result_is_reference(&http, &id, SLOWER);
 
     let listed = http.get("/v1/jobs").json();
     assert_eq!(listed["jobs"][0]["id"], id.as_str());
