@@ -28,8 +28,6 @@ pub enum ParamError {
     Invalid { name: String, reason: String },
     #[error("unknown preset '{0}' (known: axial-torsional, seed)")]
     UnknownPreset(String),
-    #[error("preset '{0}' is not available yet: the full 3-D model is issue 4")]
-    PresetNotYetAvailable(String),
 }
 
 /// One row of the parameter table.

@@ -40,8 +40,6 @@ pub enum SimulationError {
     Window(String),
     #[error(transparent)]
     Step(#[from] StepError),
-    #[error("not implemented yet: {0}")]
-    NotYetImplemented(String),
 }
 
 impl Window {
