@@ -157,7 +157,10 @@ pub fn simulate(args: &SimulateArgs) -> Result<()> {
         "n_steps": sim.stats.n_steps,
         "n_halvings": sim.stats.n_halvings,
         "newton_iterations": sim.stats.newton_iterations,
+        "fixed_point_iterations": sim.stats.fixed_point_iterations,
+        "fixed_point_failures": sim.stats.fixed_point_failures,
         "wall_s": wall_s,
+        "us_per_step": 1e6 * wall_s / sim.stats.n_steps.max(1) as f64,
     });
     println!("{summary}");
     if let Some(path) = &args.out {

@@ -626,7 +626,9 @@ mod tests {
         let a = m.simulate(GMatrix::IDENTITY, &w).unwrap();
         let b = m.simulate(GMatrix::IDENTITY, &w).unwrap();
         assert_eq!(a, b);
-        assert!(a.stats.fixed_point_iterations >= 2 * a.stats.n_steps);
+        // At least one evaluation of the explicit forces per step, and some steps
+        // iterate (the extrapolated first iterate is not always within 1e-6).
+        assert!(a.stats.fixed_point_iterations > a.stats.n_steps);
         assert_eq!(a.stats.fixed_point_failures, 0);
         assert!(a.record.omega_bit.iter().all(|v| v.is_finite()));
     }

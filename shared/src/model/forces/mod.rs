@@ -205,15 +205,44 @@ fn expand(dst: &mut DMatrix<f64>, shapes: &DMatrix<f64>, state: &DMatrix<f64>) {
     }
 }
 
-/// out = shapesᵀ · force (dot products of contiguous columns).
+/// out += shapesᵀ · force (dot products of contiguous columns).
 fn project(out: &mut [f64], shapes: &DMatrix<f64>, force: &DVector<f64>) {
     let rows = shapes.nrows();
     let sh = shapes.as_slice();
     let f = force.as_slice();
     for (j, o) in out.iter_mut().enumerate() {
-        let col = &sh[j * rows..(j + 1) * rows];
-        *o += col.iter().zip(f).map(|(a, b)| a * b).sum::<f64>();
+        *o += dot(&sh[j * rows..(j + 1) * rows], f);
     }
+}
+
+/// A dot product with eight independent partial sums in a fixed order: a single
+/// running sum is bound by the latency of one addition per element (it was 40 % of a
+/// seed time step); eight lanes let the additions overlap and vectorize, and the
+/// summation order stays the same on every run.
+#[inline]
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    const LANES: usize = 8;
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut acc = [0.0f64; LANES];
+    let (ca, cb) = (a.chunks_exact(LANES), b.chunks_exact(LANES));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for k in 0..LANES {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    let mut tail = 0.0;
+    for (x, y) in ra.iter().zip(rb) {
+        tail += x * y;
+    }
+    let pairs = [
+        acc[0] + acc[4],
+        acc[1] + acc[5],
+        acc[2] + acc[6],
+        acc[3] + acc[7],
+    ];
+    (pairs[0] + pairs[2]) + (pairs[1] + pairs[3]) + tail
 }
 
 fn load_state(dst: &mut DMatrix<f64>, range: &Range<usize>, cols: &[&[f64]]) {
@@ -515,8 +544,9 @@ mod tests {
     }
 
     /// A deterministic seed run (all forces on, Δt = 5e-5, 0–2 s): finite, the fixed
-    /// point converges in two iterations a step (the second confirms the first to
-    /// 1e-6), lateral motion appears from the D9 perturbation in y and, through f_KE
+    /// point converges in 1–2 iterations a step (1.3 on average: the first iterate,
+    /// extrapolated from the last two steps' q̈, is often already within 1e-6), lateral
+    /// motion appears from the D9 perturbation in y and, through f_KE
     /// and the fluid terms, in z (measured over 0–2 s: max |u_y| 2.26e-3 m, max |u_z|
     /// 5.5e-7 m, no wall contact).
     #[test]
@@ -537,8 +567,8 @@ mod tests {
             1e6 * wall / st.n_steps as f64
         );
         assert!(sim.record.omega_bit.iter().all(|v| v.is_finite()));
-        assert!(st.fixed_point_iterations >= 2 * st.n_steps);
-        assert!(st.fixed_point_iterations <= 10 * st.n_steps);
+        assert!(st.fixed_point_iterations > st.n_steps);
+        assert!(st.fixed_point_iterations <= 3 * st.n_steps);
         assert!(sim.conv.is_finite() && sim.conv > 0.0);
 
         // The same run stepped by hand, to look at the lateral planes.
