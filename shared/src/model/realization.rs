@@ -310,6 +310,54 @@ mod tests {
         );
     }
 
+    /// §10.1 on the `seed` preset (all lateral families and explicit forces on), over a
+    /// window short enough for a test: deterministic run at Δt = 5e-4 (the Δt study of
+    /// ARCHITECTURE.md puts its spectrum within 1e-3 of Δt = 5e-5), window 20–60 s (about
+    /// nine periods of the 0.23 Hz torsional oscillation). Measured: mean ω_bit 5.23876
+    /// rad/s (−0.02 % of Ω; ω_bit swings over [2.07, 8.52] rad/s), mean WOB 99 999.0 N
+    /// (−0.001 % of f_c). Asserted: 1 % and 0.1 %. The mean of ω_bit over a window is
+    /// Ω + Δθ̃/T exactly, so a drift of the twist (a wrong torque balance) fails it.
+    #[test]
+    fn seed_deterministic_run_keeps_the_exact_invariants() {
+        let o: BTreeMap<String, ParamValue> = [("t_end", 60.0), ("dt", 5e-4)]
+            .iter()
+            .map(|(k, v)| (k.to_string(), ParamValue::Number(*v)))
+            .collect();
+        let m = Model::new(
+            Preset::Seed,
+            ModelParams::for_preset(Preset::Seed, &o).unwrap(),
+        )
+        .unwrap();
+        let w = Window {
+            t_start: 20.0,
+            t_end: 60.0,
+            n_t: 4_000,
+        };
+        let sim = m.simulate(GMatrix::IDENTITY, &w).unwrap();
+        let r = &sim.record;
+        let (omega, wob) = (mean(&r.omega_bit), mean(&r.wob));
+        eprintln!(
+            "seed: mean omega_bit {omega}, mean WOB {wob}, {:?}",
+            sim.stats
+        );
+        assert!(
+            (omega - m.params.omega).abs() < 0.01 * m.params.omega,
+            "mean omega_bit {omega}"
+        );
+        assert!(
+            (wob - m.params.f_c).abs() < 1e-3 * m.params.f_c,
+            "mean WOB {wob}"
+        );
+        // It oscillates (the self-excited torsional mode), drills and never sticks.
+        let (lo, hi) = r
+            .omega_bit
+            .iter()
+            .fold((f64::INFINITY, 0.0f64), |(a, b), v| (a.min(*v), b.max(*v)));
+        assert!(lo > 0.0 && hi - lo > 1.0, "omega_bit in [{lo}, {hi}]");
+        assert!(mean(&r.rop) > 0.0);
+        assert_eq!(sim.stats.fixed_point_failures, 0);
+    }
+
     /// δ → 0 reproduces the deterministic model bit for bit (G = I exactly).
     #[test]
     fn delta_zero_is_the_deterministic_model() {

@@ -2,5 +2,6 @@
 //! `identify`; service tests start the real `coordinator` and `worker` binaries as
 //! processes on loopback.
 
+mod allocation;
 mod identification;
 mod service;
