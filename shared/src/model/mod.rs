@@ -379,6 +379,7 @@ fn seed_forces(
                     ei: p.young * s.inertia,
                     ej: p.young * s.polar,
                     ej6: p.young * j6,
+                    ksga: p.k_s * g * s.area,
                 };
                 StrainElement::new(section, l, phi)
             })
@@ -391,6 +392,7 @@ fn seed_forces(
                 axial_lateral: p.strain_axial_lateral == 1.0,
                 axial_torsion: p.strain_axial_torsion == 1.0,
                 torsion_bending: p.strain_torsion_bending == 1.0,
+                rotated: p.strain_form == 1.0,
             },
         },
     }

@@ -117,6 +117,7 @@ parameters! {
     strain_axial_torsion [ "1" ] = 1.0; "finite-strain axial-torsion group E J u_x' theta_x'^2 of section 3.3, seed preset (D2); linearized it is the torsional geometric stiffness (N J/A)/l: 1 on, 0 off"
     strain_axial_lateral [ "1" ] = 1.0; "finite-strain axial-lateral group E A u_x' b^2 + E A b^4/4 of section 3.3 beyond K_g, seed preset (D2): 1 on, 0 off"
     strain_torsion_bending [ "1" ] = 1.0; "finite-strain torsion-bending group -2 E I theta_x'(theta_y' u_y' + theta_z' u_z') + E I theta_x'^2 b^2 of section 3.3, seed preset (D2): 1 on, 0 off"
+    strain_form [ "1" ] = 0.0; "form of the finite strains (D2): 0 spin-invariant (v' = u_y', w' = u_z'; a rigid spin adds no strain energy), 1 the cos/sin form of section 3.3 with the whole angle theta_x (as S4; the torsion-bending group and the shear change)"
     k_ip [ "N/m" ] = 1e8; "stiffness of the borehole wall in an impact"
     mu_ip [ "1" ] = 5e-4; "rubbing friction coefficient against the borehole wall"
     rub_eps [ "rad/s" ] = 1e-3; "regularization speed of the rubbing torque sign, tanh(theta_x_dot / rub_eps) (D11)"
@@ -289,6 +290,7 @@ impl ModelParams {
             "strain_axial_torsion",
             "strain_axial_lateral",
             "strain_torsion_bending",
+            "strain_form",
             "impacts",
             "gyroscopic",
         ] {

@@ -13,6 +13,18 @@
 //! each group s_i behind its switch. The shear and the linear terms are exactly in K.
 //! Evaluated at three Gauss points per element; the fields are u_x, θ_x linear,
 //! u_y′ = N_v′·d_y, θ_z′ = N_θ′·d_y, u_z′ = (T N_v′)·d_z, θ_y′ = −(T N_θ′)·d_z (§2.1).
+//!
+//! The other form of D2 (`strain_form` = 1, [`StrainGroups::rotated`]) is "exactly what
+//! the field gives": ṽ′ = u_y′cos θ_x + u_z′sin θ_x, w̃′ = −u_y′sin θ_x + u_z′cos θ_x
+//! with θ_x the whole angle Ωt + θ̃_x. Only the torsion–bending group and the shear
+//! change (b² = ṽ′² + w̃′² is invariant): 2W_nl gains, in that group,
+//!   −2EI t(θ_y′ṽ′ + θ_z′w̃′) in place of −2EI t(θ_y′u_y′ + θ_z′u_z′), and
+//!   2k_sGA[θ_y(w̃′ − u_z′) − θ_z(ṽ′ − u_y′)],
+//! the difference between the rotated shear k_sGA[(ṽ′ − θ_z)² + (w̃′ + θ_y)²] and the
+//! one in K. With θ_y, θ_z read in the fixed frame, a rigidly spinning bent string then
+//! gains strain energy at the spin frequency (a test shows it): the reason D2 makes the
+//! spin-invariant form the default. It is kept for comparison with S4, which keeps the
+//! cos/sin.
 
 use super::gyroscopic::GAUSS_3;
 use crate::model::element::BeamShapes;
@@ -23,6 +35,9 @@ pub struct StrainGroups {
     pub axial_lateral: bool,
     pub axial_torsion: bool,
     pub torsion_bending: bool,
+    /// The cos/sin form of the torsion–bending group and the shear (D2 alternative);
+    /// false: the spin-invariant form (default).
+    pub rotated: bool,
 }
 
 impl StrainGroups {
@@ -40,13 +55,18 @@ pub struct StrainSection {
     pub ej: f64,
     /// E J6, J6 = ∫r⁴ dA = (π/3)(R_o⁶ − R_i⁶).
     pub ej6: f64,
+    /// k_s G A (the rotated form's shear remainder).
+    pub ksga: f64,
 }
 
-/// One Gauss point: x-derivatives of the shape functions and the weight w·l.
+/// One Gauss point: the shape functions the strains need and the weight w·l.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct StrainPoint {
     pub dnv: [f64; 4],
     pub dnth: [f64; 4],
+    /// N_θ (θ_z = N_θ·d_y) and the linear shape of θ_x (rotated form only).
+    pub nth: [f64; 4],
+    pub nlin: [f64; 2],
     pub weight: f64,
 }
 
@@ -67,6 +87,8 @@ impl StrainElement {
                 StrainPoint {
                     dnv: s.dnv,
                     dnth: s.dnth,
+                    nth: s.nth,
+                    nlin: [1.0 - xi, xi],
                     weight: w * l,
                 }
             }),
@@ -91,12 +113,34 @@ fn dot4(a: &[f64; 4], b: &[f64; 4]) -> f64 {
     a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]
 }
 
-/// Strains at a point: (u_d,x′, u_y′, u_z′, θ_y′, θ_z′, t) and the z-plane shape
-/// derivatives T N_v′ and −T N_θ′.
+/// The point values W_nl depends on: s = (u_d,x′, u_y′, u_z′, θ_y′, θ_z′, t) and, for
+/// the rotated form only, r = (θ_y, θ_z, θ_x) (θ_x the whole angle).
+#[derive(Clone, Copy, Debug)]
+struct PointStrains {
+    s: [f64; 6],
+    r: [f64; 3],
+}
+
+/// The z-plane shape functions: T N_v′, −T N_θ′ and −T N_θ.
 #[inline]
-fn strains(p: &StrainPoint, inv_l: f64, d: &StrainDofs) -> ([f64; 6], [f64; 4], [f64; 4]) {
-    let tdnv = [p.dnv[0], -p.dnv[1], p.dnv[2], -p.dnv[3]];
-    let ndnth = [-p.dnth[0], p.dnth[1], -p.dnth[2], p.dnth[3]];
+fn z_shapes(p: &StrainPoint) -> ([f64; 4], [f64; 4], [f64; 4]) {
+    (
+        [p.dnv[0], -p.dnv[1], p.dnv[2], -p.dnv[3]],
+        [-p.dnth[0], p.dnth[1], -p.dnth[2], p.dnth[3]],
+        [-p.nth[0], p.nth[1], -p.nth[2], p.nth[3]],
+    )
+}
+
+/// Strains at a point; `spin` is the rigid angle Ωt added to the twist DOFs.
+#[inline]
+fn strains(
+    p: &StrainPoint,
+    inv_l: f64,
+    g: StrainGroups,
+    d: &StrainDofs,
+    spin: f64,
+) -> PointStrains {
+    let (tdnv, ndnth, nnth) = z_shapes(p);
     let s = [
         (d.ux[1] - d.ux[0]) * inv_l,
         dot4(&p.dnv, &d.y),
@@ -105,13 +149,22 @@ fn strains(p: &StrainPoint, inv_l: f64, d: &StrainDofs) -> ([f64; 6], [f64; 4], 
         dot4(&p.dnth, &d.y),
         (d.tx[1] - d.tx[0]) * inv_l,
     ];
-    (s, tdnv, ndnth)
+    let r = if g.rotated && g.torsion_bending {
+        [
+            dot4(&nnth, &d.z),
+            dot4(&p.nth, &d.y),
+            spin + p.nlin[0] * d.tx[0] + p.nlin[1] * d.tx[1],
+        ]
+    } else {
+        [0.0; 3]
+    };
+    PointStrains { s, r }
 }
 
-/// W_nl per unit length at strains s = (u_d,x′, u_y′, u_z′, θ_y′, θ_z′, t).
+/// W_nl per unit length.
 #[inline]
-fn density(c: &StrainSection, g: StrainGroups, s: &[f64; 6]) -> f64 {
-    let [ax, uy, uz, thy, thz, t] = *s;
+fn density(c: &StrainSection, g: StrainGroups, ps: &PointStrains) -> f64 {
+    let [ax, uy, uz, thy, thz, t] = ps.s;
     let b2 = uy * uy + uz * uz;
     let mut w2 = 0.0;
     if g.axial_lateral {
@@ -120,18 +173,26 @@ fn density(c: &StrainSection, g: StrainGroups, s: &[f64; 6]) -> f64 {
     if g.axial_torsion {
         w2 += c.ej * ax * t * t + 0.5 * c.ej * b2 * t * t + 0.25 * c.ej6 * t.powi(4);
     }
-    if g.torsion_bending {
+    if g.torsion_bending && g.rotated {
+        let [ry, rz, angle] = ps.r;
+        let (sn, cs) = angle.sin_cos();
+        let (v, w) = (cs * uy + sn * uz, -sn * uy + cs * uz);
+        w2 += -2.0 * c.ei * t * (thy * v + thz * w)
+            + c.ei * t * t * b2
+            + 2.0 * c.ksga * (ry * (w - uz) - rz * (v - uy));
+    } else if g.torsion_bending {
         w2 += -2.0 * c.ei * t * (thy * uy + thz * uz) + c.ei * t * t * b2;
     }
     0.5 * w2
 }
 
-/// ∂W_nl/∂s.
+/// ∂W_nl/∂s, and ∂W_nl/∂r for the rotated form.
 #[inline]
-fn gradient(c: &StrainSection, g: StrainGroups, s: &[f64; 6]) -> [f64; 6] {
-    let [ax, uy, uz, thy, thz, t] = *s;
+fn gradient(c: &StrainSection, g: StrainGroups, ps: &PointStrains) -> ([f64; 6], [f64; 3]) {
+    let [ax, uy, uz, thy, thz, t] = ps.s;
     let b2 = uy * uy + uz * uz;
     let mut d = [0.0; 6];
+    let mut dr = [0.0; 3];
     if g.axial_lateral {
         d[0] += 0.5 * c.ea * b2;
         let k = c.ea * (ax + 0.5 * b2);
@@ -144,41 +205,59 @@ fn gradient(c: &StrainSection, g: StrainGroups, s: &[f64; 6]) -> [f64; 6] {
         d[2] += 0.5 * c.ej * t * t * uz;
         d[5] += c.ej * ax * t + 0.5 * c.ej * b2 * t + 0.5 * c.ej6 * t.powi(3);
     }
-    if g.torsion_bending {
+    if g.torsion_bending && g.rotated {
+        // ṽ′ = c u_y′ + s u_z′, w̃′ = −s u_y′ + c u_z′; ∂ṽ′/∂θ_x = w̃′, ∂w̃′/∂θ_x = −ṽ′.
+        let [ry, rz, angle] = ps.r;
+        let (sn, cs) = angle.sin_cos();
+        let (v, w) = (cs * uy + sn * uz, -sn * uy + cs * uz);
+        let k = c.ksga;
+        d[1] += -c.ei * t * (thy * cs - thz * sn)
+            + c.ei * t * t * uy
+            + k * (-ry * sn - rz * (cs - 1.0));
+        d[2] +=
+            -c.ei * t * (thy * sn + thz * cs) + c.ei * t * t * uz + k * (ry * (cs - 1.0) - rz * sn);
+        d[3] -= c.ei * t * v;
+        d[4] -= c.ei * t * w;
+        d[5] += c.ei * (t * b2 - thy * v - thz * w);
+        dr[0] += k * (w - uz);
+        dr[1] -= k * (v - uy);
+        dr[2] += -c.ei * t * (thy * w - thz * v) - k * (ry * v + rz * w);
+    } else if g.torsion_bending {
         d[1] += c.ei * t * (t * uy - thy);
         d[2] += c.ei * t * (t * uz - thz);
         d[3] -= c.ei * t * uy;
         d[4] -= c.ei * t * uz;
         d[5] += c.ei * (t * b2 - thy * uy - thz * uz);
     }
-    d
+    (d, dr)
 }
 
-/// ∫W_nl over the element.
-pub fn element_energy(el: &StrainElement, g: StrainGroups, d: &StrainDofs) -> f64 {
+/// ∫W_nl over the element; `spin` is the rigid angle Ωt (used by the rotated form).
+pub fn element_energy(el: &StrainElement, g: StrainGroups, d: &StrainDofs, spin: f64) -> f64 {
     el.points
         .iter()
-        .map(|p| p.weight * density(&el.section, g, &strains(p, el.inv_l, d).0))
+        .map(|p| p.weight * density(&el.section, g, &strains(p, el.inv_l, g, d, spin)))
         .sum()
 }
 
 /// f_SE of the element, −∂(∫W_nl)/∂DOFs, in the layout of [`StrainDofs`].
 #[inline]
-pub fn element_force(el: &StrainElement, g: StrainGroups, d: &StrainDofs) -> StrainDofs {
+pub fn element_force(el: &StrainElement, g: StrainGroups, d: &StrainDofs, spin: f64) -> StrainDofs {
     let mut f = StrainDofs::default();
     for p in &el.points {
-        let (s, tdnv, ndnth) = strains(p, el.inv_l, d);
-        let gr = gradient(&el.section, g, &s);
+        let ps = strains(p, el.inv_l, g, d, spin);
+        let (gr, gr_r) = gradient(&el.section, g, &ps);
+        let (tdnv, ndnth, nnth) = z_shapes(p);
         let w = p.weight;
         let fa = w * gr[0] * el.inv_l;
         f.ux[0] += fa;
         f.ux[1] -= fa;
         let ft = w * gr[5] * el.inv_l;
-        f.tx[0] += ft;
-        f.tx[1] -= ft;
+        f.tx[0] += ft - w * gr_r[2] * p.nlin[0];
+        f.tx[1] -= ft + w * gr_r[2] * p.nlin[1];
         for i in 0..4 {
-            f.y[i] -= w * (gr[1] * p.dnv[i] + gr[4] * p.dnth[i]);
-            f.z[i] -= w * (gr[2] * tdnv[i] + gr[3] * ndnth[i]);
+            f.y[i] -= w * (gr[1] * p.dnv[i] + gr[4] * p.dnth[i] + gr_r[1] * p.nth[i]);
+            f.z[i] -= w * (gr[2] * tdnv[i] + gr[3] * ndnth[i] + gr_r[0] * nnth[i]);
         }
     }
     f
@@ -193,6 +272,11 @@ mod tests {
         axial_lateral: true,
         axial_torsion: true,
         torsion_bending: true,
+        rotated: false,
+    };
+    const ROTATED: StrainGroups = StrainGroups {
+        rotated: true,
+        ..ALL
     };
 
     /// The collar section (§1) and a 10 m element.
@@ -209,6 +293,7 @@ mod tests {
             ei: e * i,
             ej: 2.0 * e * i,
             ej6: e * pi / 3.0 * (ro.powi(6) - ri.powi(6)),
+            ksga: 0.9 * 80e9 * a,
         };
         StrainElement::new(sec, 10.0, 5.7e-4)
     }
@@ -241,8 +326,9 @@ mod tests {
     }
 
     /// f_SE = −∂U_nl/∂q: central finite differences of the element energy agree with
-    /// the analytic force on every DOF, each group alone and all together (measured
-    /// relative error ≤ 1e-7; asserted 1e-6 of the largest component).
+    /// the analytic force on every DOF, each group alone and all together, in both forms
+    /// of D2 (the rotated one at a spin angle of 2.1 rad; measured relative error
+    /// ≤ 1e-7; asserted 1e-6 of the largest component).
     #[test]
     fn force_is_minus_the_energy_gradient() {
         let el = collar();
@@ -252,21 +338,31 @@ mod tests {
                 axial_lateral: true,
                 axial_torsion: false,
                 torsion_bending: false,
+                rotated: false,
             },
             StrainGroups {
                 axial_lateral: false,
                 axial_torsion: true,
                 torsion_bending: false,
+                rotated: false,
             },
             StrainGroups {
                 axial_lateral: false,
                 axial_torsion: false,
                 torsion_bending: true,
+                rotated: false,
+            },
+            ROTATED,
+            StrainGroups {
+                axial_lateral: false,
+                axial_torsion: false,
+                ..ROTATED
             },
         ];
         for g in groups {
             let d = bent();
-            let f = flat(&element_force(&el, g, &d));
+            let spin = 2.1;
+            let f = flat(&element_force(&el, g, &d, spin));
             let fmax = f.iter().fold(0.0f64, |m, v| m.max(v.abs()));
             assert!(fmax > 0.0);
             let x = flat(&d);
@@ -275,8 +371,8 @@ mod tests {
                 let (mut xp, mut xm) = (x, x);
                 xp[k] += h;
                 xm[k] -= h;
-                let fd = -(element_energy(&el, g, &unflat(&xp))
-                    - element_energy(&el, g, &unflat(&xm)))
+                let fd = -(element_energy(&el, g, &unflat(&xp), spin)
+                    - element_energy(&el, g, &unflat(&xm), spin))
                     / (2.0 * h);
                 assert!(
                     (fd - f[k]).abs() <= 1e-6 * fmax,
@@ -297,18 +393,47 @@ mod tests {
             tx: [0.0, 0.0],
             ..bent()
         };
-        let e0 = element_energy(&el, ALL, &d);
-        let f0 = element_force(&el, ALL, &d);
+        let e0 = element_energy(&el, ALL, &d, 0.0);
+        let f0 = element_force(&el, ALL, &d, 0.0);
         for angle in [0.7, 5.24 * 100.0] {
             let spun = StrainDofs {
                 tx: [angle, angle],
                 ..d
             };
-            assert_eq!(element_energy(&el, ALL, &spun), e0);
-            assert_eq!(element_force(&el, ALL, &spun), f0);
+            assert_eq!(element_energy(&el, ALL, &spun, 0.0), e0);
+            assert_eq!(element_force(&el, ALL, &spun, 0.0), f0);
+            // The rigid angle Ωt is not even read by the default form.
+            assert_eq!(element_energy(&el, ALL, &d, angle), e0);
         }
         // With no dynamic strain at all there is no force.
-        let zero = element_force(&el, ALL, &StrainDofs::default());
+        let zero = element_force(&el, ALL, &StrainDofs::default(), 0.0);
         assert_eq!(zero, StrainDofs::default());
+    }
+
+    /// The reason for D2's default: in the cos/sin form, the same bent string (no
+    /// twist) gains strain energy as it spins rigidly — it oscillates with the angle
+    /// (period 2π) around the spin-invariant value, which it equals at angle 0.
+    #[test]
+    fn rotated_form_gains_energy_under_rigid_spin() {
+        let el = collar();
+        let d = StrainDofs {
+            tx: [0.0, 0.0],
+            ..bent()
+        };
+        let invariant = element_energy(&el, ALL, &d, 0.0);
+        assert!(
+            (element_energy(&el, ROTATED, &d, 0.0) - invariant).abs()
+                <= 1e-9 * invariant.abs().max(1.0)
+        );
+        let spun: Vec<f64> = (0..8)
+            .map(|k| element_energy(&el, ROTATED, &d, 0.25 * std::f64::consts::PI * k as f64))
+            .collect();
+        let swing = spun
+            .iter()
+            .fold(0.0f64, |m, e| m.max((e - invariant).abs()));
+        eprintln!("rotated form: energy {spun:?} J vs invariant {invariant} J");
+        assert!(swing > 1.0, "spurious spin energy {swing} J");
+        let full_turn = element_energy(&el, ROTATED, &d, 2.0 * std::f64::consts::PI);
+        assert!((full_turn - spun[0]).abs() <= 1e-9 * swing);
     }
 }

@@ -142,9 +142,9 @@ impl SeedForces<'_> {
         self.contacts
     }
 
-    /// The nonlinear strain energy U_nl = Σ_e ∫W_nl of the modal displacement q (the
-    /// potential of f_SE, for energy checks). Uses the work buffers.
-    pub fn strain_energy(&mut self, q: &[f64]) -> f64 {
+    /// The nonlinear strain energy U_nl = Σ_e ∫W_nl of the modal displacement q at
+    /// time t (the potential of f_SE, for energy checks). Uses the work buffers.
+    pub fn strain_energy(&mut self, t: f64, q: &[f64]) -> f64 {
         let m = self.model;
         let g = m.switches.strain;
         if !g.any() {
@@ -159,7 +159,9 @@ impl SeedForces<'_> {
         load_state_vec(&mut self.a_state, &m.axial_modes, q);
         self.a_fields.gemv(1.0, &m.axial_shapes, &self.a_state, 0.0);
         (0..m.strain.len())
-            .map(|e| finite_strain::element_energy(&m.strain[e], g, &self.strain_dofs(e)))
+            .map(|e| {
+                finite_strain::element_energy(&m.strain[e], g, &self.strain_dofs(e), m.omega * t)
+            })
             .sum()
     }
 
@@ -280,7 +282,7 @@ impl ExplicitForce for SeedForces<'_> {
         self.model.is_active()
     }
 
-    fn modal_force(&mut self, _t: f64, q: &[f64], qd: &[f64], qdd: &[f64], out: &mut [f64]) {
+    fn modal_force(&mut self, t: f64, q: &[f64], qd: &[f64], qdd: &[f64], out: &mut [f64]) {
         let m = self.model;
         let sw = m.switches;
         out.fill(0.0);
@@ -341,7 +343,7 @@ impl ExplicitForce for SeedForces<'_> {
             self.a_force.fill(0.0);
             for (e, el) in m.strain.iter().enumerate() {
                 let d = self.strain_dofs(e);
-                let f = finite_strain::element_force(el, sw.strain, &d);
+                let f = finite_strain::element_force(el, sw.strain, &d, m.omega * t);
                 for i in 0..4 {
                     self.y.force[2 * e + i] += f.y[i];
                     self.z.force[2 * e + i] += f.z[i];
@@ -519,12 +521,12 @@ mod tests {
             &Free,
             &mut work,
         );
-        let e0 = energy(&m, &s.q, &s.qd) + work.strain_energy(&s.q);
+        let e0 = energy(&m, &s.q, &s.qd) + work.strain_energy(s.t, &s.q);
         let mut drift: f64 = 0.0;
         let mut u_nl: f64 = 0.0;
         for _ in 0..40_000 {
             nm.step_with(&mut s, &Free, &mut work).unwrap();
-            let u = work.strain_energy(&s.q);
+            let u = work.strain_energy(s.t, &s.q);
             u_nl = u_nl.max(u.abs());
             drift = drift.max((energy(&m, &s.q, &s.qd) + u - e0).abs() / e0);
         }
