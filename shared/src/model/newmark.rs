@@ -68,6 +68,34 @@ pub trait ExplicitForce {
     /// Write the modal force at time `t` and state (q, q̇, q̈) into `out` (length n,
     /// overwritten). Must not allocate.
     fn modal_force(&mut self, t: f64, q: &[f64], qd: &[f64], qdd: &[f64], out: &mut [f64]);
+    /// The same force at a trial state of the fixed point, told how the trial was
+    /// built from the accepted state (see [`Trial`]) so that a force may update what it
+    /// derived from the last state instead of recomputing it. Default: `modal_force`.
+    fn trial_force(&mut self, trial: &Trial<'_>, out: &mut [f64]) {
+        self.modal_force(trial.t, trial.q, trial.qd, trial.qdd, out);
+    }
+    /// The (sub)step whose last trial was `trial`'s step ended in the accepted state
+    /// `state` (its q̈ is the fixed point's output, not the last trial's). Default:
+    /// nothing.
+    fn accepted(&mut self, _state: &State) {}
+}
+
+/// A trial state of the fixed point in a (sub)step of size h from the accepted state
+/// `from`: q = q^p + βh² q̈, q̇ = q̇^p + γh q̈ with the predictor q^p = q + h q̇ + c₁ q̈,
+/// q̇^p = q̇ + c₂ q̈ of `from`; `first`: q̈ is the extrapolation 2q̈ − q̈_prev of `from`.
+pub struct Trial<'a> {
+    pub t: f64,
+    pub q: &'a [f64],
+    pub qd: &'a [f64],
+    pub qdd: &'a [f64],
+    pub from: &'a State,
+    pub first: bool,
+    pub h: f64,
+    /// h²(½ − β), h(1 − γ), βh², γh.
+    pub c1: f64,
+    pub c2: f64,
+    pub bh2: f64,
+    pub gh: f64,
 }
 
 /// No explicit force (the axial–torsional model).
@@ -115,6 +143,10 @@ pub struct State {
     pub v_bit_prev: [f64; 2],
     /// q̈ one step earlier, for the fixed point's first iterate.
     pub qdd_prev: Vec<f64>,
+    /// Accepted (sub)steps since the initial state: names the state, so that an
+    /// explicit force can tell whether what it derived from "the last accepted state"
+    /// is about this one.
+    pub serial: u64,
 }
 
 /// Counts of what the solver had to do, recorded with each realization.
@@ -286,6 +318,7 @@ impl<'a> Newmark<'a> {
             qd,
             qdd_prev: qdd.clone(),
             qdd,
+            serial: 0,
             v_bit,
             bit,
             v_bit_prev: v_bit,
@@ -386,6 +419,7 @@ impl<'a> Newmark<'a> {
             correct(state, &self.qp, &self.qdp, j, a, bh2, gh);
         }
         accept_bit(state, v, bit);
+        state.serial += 1;
         true
     }
 }
@@ -424,13 +458,26 @@ impl Newmark<'_> {
             2.0 * state.v_bit[1] - state.v_bit_prev[1],
         ];
         let tol2 = self.fixed_point.tol * self.fixed_point.tol;
-        for _ in 0..self.fixed_point.max_iter {
+        for k in 0..self.fixed_point.max_iter {
             self.stats.fixed_point_iterations += 1;
             for j in 0..n {
                 self.q_k[j] = self.qp[j] + bh2 * self.qdd_k[j];
                 self.qd_k[j] = self.qdp[j] + gh * self.qdd_k[j];
             }
-            forces.modal_force(t_new, &self.q_k, &self.qd_k, &self.qdd_k, &mut self.f_ex);
+            let trial = Trial {
+                t: t_new,
+                q: &self.q_k,
+                qd: &self.qd_k,
+                qdd: &self.qdd_k,
+                from: state,
+                first: k == 0,
+                h,
+                c1,
+                c2,
+                bh2,
+                gh,
+            };
+            forces.trial_force(&trial, &mut self.f_ex);
             let mut v_free = sys.bit_offset;
             for j in 0..n {
                 let a = (self.r_lin[j] + self.f_ex[j]) * lv.s_inv[j];
@@ -464,6 +511,8 @@ impl Newmark<'_> {
                     correct(state, &self.qp, &self.qdp, j, self.qdd_k[j], bh2, gh);
                 }
                 accept_bit(state, v, bit);
+                state.serial += 1;
+                forces.accepted(state);
                 return true;
             }
             start = v;

@@ -18,6 +18,18 @@
 //! [`SeedForceModel`] holds what is built once per model (expansion matrices, Gauss
 //! data, gaps, projected fluid matrices); [`SeedForces`] borrows it with the work
 //! buffers of one integration, so nothing is allocated in the step loop.
+//!
+//! The expansion Φq of the two bending planes (2 × 322 rows × 79 modes, three
+//! columns u, u̇, ü) was the largest cost of a step. Inside the fixed point it is not
+//! recomputed: the trial state is linear in its q̈ (q = q^p + βh²q̈, q̇ = q̇^p + γhq̈),
+//! so the planes keep the physical fields (u, u̇, ü) of the last accepted state, form
+//! the predictor's fields from them with vector operations, and expand only each new
+//! q̈ — none for the first trial, whose q̈ is the extrapolation 2q̈ₙ − q̈ₙ₋₁ of two
+//! expanded accelerations, and one column per plane when a step is accepted. The
+//! fields equal Φq to rounding; they are recomputed from the modal state every
+//! [`RESYNC_STEPS`] accepted steps, and whenever the state stepped from is not the one
+//! last accepted here (a new integration, a failed step), so rounding cannot
+//! accumulate and the result stays a function of the modal state alone.
 
 pub mod contact;
 pub mod finite_strain;
@@ -27,7 +39,7 @@ use std::ops::Range;
 
 use nalgebra::{DMatrix, DVector, DVectorView, DVectorViewMut};
 
-use super::newmark::ExplicitForce;
+use super::newmark::{ExplicitForce, State, Trial};
 use contact::Wall;
 use finite_strain::{StrainDofs, StrainElement, StrainGroups};
 use gyroscopic::{GyroPoint, PlaneState, SpinState};
@@ -94,6 +106,9 @@ impl SeedForceModel {
             state: DMatrix::zeros(p.modes.len(), 3),
             fields: DMatrix::zeros(2 * nn, 3),
             force: DVector::zeros(2 * nn),
+            accepted: DMatrix::zeros(2 * nn, 4),
+            predicted: DMatrix::zeros(2 * nn, 2),
+            trial_acc: DVector::zeros(2 * nn),
         };
         SeedForces {
             model: self,
@@ -106,9 +121,15 @@ impl SeedForceModel {
             a_fields: DVector::zeros(nn),
             a_force: DVector::zeros(nn),
             contacts: 0,
+            accepted_serial: None,
+            step: (0.0, 0.0),
         }
     }
 }
+
+/// Accepted steps between two recomputations of the planes' fields from the modal
+/// state (see the module doc).
+pub const RESYNC_STEPS: u64 = 1024;
 
 struct PlaneWork {
     /// [q, q̇, q̈] of the plane's modes.
@@ -117,6 +138,70 @@ struct PlaneWork {
     fields: DMatrix<f64>,
     /// The physical force on every DOF of the plane.
     force: DVector<f64>,
+    /// [u, u̇, ü, ü_prev] of the last accepted state (ü_prev: the state before it).
+    accepted: DMatrix<f64>,
+    /// [u^p, u̇^p] of the current step's predictor.
+    predicted: DMatrix<f64>,
+    /// ü of the current trial.
+    trial_acc: DVector<f64>,
+}
+
+impl PlaneWork {
+    /// `accepted` from the modal state of `s`.
+    fn resync(&mut self, p: &PlaneExpansion, s: &State) {
+        for (c, src) in [&s.q, &s.qd, &s.qdd, &s.qdd_prev].into_iter().enumerate() {
+            expand_column(
+                self.accepted.column_mut(c).as_mut_slice(),
+                &p.shapes,
+                &src[p.modes.clone()],
+            );
+        }
+    }
+
+    /// The predictor's fields, and the first trial's ü = 2ü − ü_prev, from `accepted`.
+    fn predict(&mut self, tr: &Trial<'_>) {
+        let rows = self.accepted.nrows();
+        for r in 0..rows {
+            let (u, v, a, a_prev) = (
+                self.accepted[(r, 0)],
+                self.accepted[(r, 1)],
+                self.accepted[(r, 2)],
+                self.accepted[(r, 3)],
+            );
+            self.predicted[(r, 0)] = u + tr.h * v + tr.c1 * a;
+            self.predicted[(r, 1)] = v + tr.c2 * a;
+            self.trial_acc[r] = 2.0 * a - a_prev;
+        }
+    }
+
+    /// `fields` of the trial from the predictor and `trial_acc` (the acceleration
+    /// column only when `with_acc`: the z plane's stays zero, as in `modal_force`).
+    fn trial_fields(&mut self, tr: &Trial<'_>, with_acc: bool) {
+        for r in 0..self.fields.nrows() {
+            let a = self.trial_acc[r];
+            self.fields[(r, 0)] = self.predicted[(r, 0)] + tr.bh2 * a;
+            self.fields[(r, 1)] = self.predicted[(r, 1)] + tr.gh * a;
+            if with_acc {
+                self.fields[(r, 2)] = a;
+            }
+        }
+    }
+
+    /// `accepted` after the step ended with modal q̈ `qdd` (βh², γh of the step).
+    fn accept(&mut self, p: &PlaneExpansion, qdd: &[f64], (bh2, gh): (f64, f64)) {
+        expand_column(
+            self.trial_acc.as_mut_slice(),
+            &p.shapes,
+            &qdd[p.modes.clone()],
+        );
+        for r in 0..self.accepted.nrows() {
+            let a = self.trial_acc[r];
+            self.accepted[(r, 3)] = self.accepted[(r, 2)];
+            self.accepted[(r, 0)] = self.predicted[(r, 0)] + bh2 * a;
+            self.accepted[(r, 1)] = self.predicted[(r, 1)] + gh * a;
+            self.accepted[(r, 2)] = a;
+        }
+    }
 }
 
 /// The explicit forces of one integration (the model data and work buffers).
@@ -134,6 +219,10 @@ pub struct SeedForces<'a> {
     a_force: DVector<f64>,
     /// Nodes in contact at the last evaluation.
     contacts: usize,
+    /// The serial of the state the planes' `accepted` fields belong to.
+    accepted_serial: Option<u64>,
+    /// (βh², γh) of the current step.
+    step: (f64, f64),
 }
 
 impl SeedForces<'_> {
@@ -202,6 +291,21 @@ fn expand(dst: &mut DMatrix<f64>, shapes: &DMatrix<f64>, state: &DMatrix<f64>) {
                 for (o, s) in o.iter_mut().zip(col) {
                     *o += s * a;
                 }
+            }
+        }
+    }
+}
+
+/// dst = shapes · coeffs, one column (the same order of operations as [`expand`]).
+fn expand_column(dst: &mut [f64], shapes: &DMatrix<f64>, coeffs: &[f64]) {
+    let rows = shapes.nrows();
+    dst.fill(0.0);
+    let sh = shapes.as_slice();
+    for (j, a) in coeffs.iter().enumerate() {
+        if *a != 0.0 {
+            let col = &sh[j * rows..(j + 1) * rows];
+            for (o, s) in dst.iter_mut().zip(col) {
+                *o += s * a;
             }
         }
     }
@@ -284,20 +388,74 @@ impl ExplicitForce for SeedForces<'_> {
 
     fn modal_force(&mut self, t: f64, q: &[f64], qd: &[f64], qdd: &[f64], out: &mut [f64]) {
         let m = self.model;
-        let sw = m.switches;
         out.fill(0.0);
         if !m.is_active() {
             return;
         }
-        // Physical fields of the bending planes and the spin.
+        // Physical fields of the bending planes.
         // f_KE needs θ̈_z but not θ̈_y: the z plane's acceleration column stays zero
         // and is skipped by `expand`.
         load_state(&mut self.y.state, &m.y.modes, &[q, qd, qdd]);
         load_state(&mut self.z.state, &m.z.modes, &[q, qd]);
         for (p, w) in [(&m.y, &mut self.y), (&m.z, &mut self.z)] {
             expand(&mut w.fields, &p.shapes, &w.state);
-            w.force.fill(0.0);
         }
+        self.evaluate(t, q, qd, qdd, out);
+    }
+
+    fn trial_force(&mut self, tr: &Trial<'_>, out: &mut [f64]) {
+        let m = self.model;
+        out.fill(0.0);
+        if !m.is_active() {
+            return;
+        }
+        if tr.first {
+            let s = tr.from;
+            if self.accepted_serial != Some(s.serial) || s.serial.is_multiple_of(RESYNC_STEPS) {
+                self.y.resync(&m.y, s);
+                self.z.resync(&m.z, s);
+                self.accepted_serial = Some(s.serial);
+            }
+            self.y.predict(tr);
+            self.z.predict(tr);
+            self.step = (tr.bh2, tr.gh);
+        } else {
+            expand_column(
+                self.y.trial_acc.as_mut_slice(),
+                &m.y.shapes,
+                &tr.qdd[m.y.modes.clone()],
+            );
+            expand_column(
+                self.z.trial_acc.as_mut_slice(),
+                &m.z.shapes,
+                &tr.qdd[m.z.modes.clone()],
+            );
+        }
+        self.y.trial_fields(tr, true);
+        self.z.trial_fields(tr, false);
+        self.evaluate(tr.t, tr.q, tr.qd, tr.qdd, out);
+    }
+
+    fn accepted(&mut self, state: &State) {
+        let m = self.model;
+        if !m.is_active() || self.accepted_serial.is_none() {
+            return;
+        }
+        self.y.accept(&m.y, &state.qdd, self.step);
+        self.z.accept(&m.z, &state.qdd, self.step);
+        self.accepted_serial = Some(state.serial);
+    }
+}
+
+impl SeedForces<'_> {
+    /// The modal force from the planes' `fields` (already set) and the modal state
+    /// of the other families, added into `out`.
+    fn evaluate(&mut self, t: f64, q: &[f64], qd: &[f64], qdd: &[f64], out: &mut [f64]) {
+        let m = self.model;
+        let sw = m.switches;
+        self.y.force.fill(0.0);
+        self.z.force.fill(0.0);
+        // The spin.
         load_state(&mut self.t_state, &m.torsion_modes, &[q, qd, qdd]);
         expand(&mut self.t_fields, &m.torsion_shapes, &self.t_state);
         self.t_force.fill(0.0);
@@ -535,6 +693,68 @@ mod tests {
         assert!(drift < 1e-6, "relative energy drift {drift}");
         // The gyroscopic coupling moves the z plane, which started at rest.
         assert!(s.qd[87..].iter().any(|v| v.abs() > 0.0));
+    }
+
+    /// The planes' fields carried across steps (module doc) equal the expansion of the
+    /// modal state: after 3 000 steps (two resyncs) a trial built from the accepted
+    /// state gives the force `modal_force` gives at the same (q, q̇, q̈), to rounding
+    /// (measured 3e-16 relative; asserted 1e-9), for the first trial and a later one.
+    #[test]
+    fn carried_fields_give_the_force_of_the_modal_state() {
+        use crate::model::newmark::{ExplicitForce, Trial};
+        let m = seed(&[]);
+        let fm = m.forces.as_ref().unwrap();
+        let mut work = fm.work();
+        let law = Bit(&m);
+        let h = m.params.dt;
+        let mut nm = Newmark::new(&m.system, h, 0.25, 0.5, 10);
+        let mut s = nm.initial_state_with(
+            vec![0.0; m.n_modes()],
+            m.initial_velocity.clone(),
+            &law,
+            &mut work,
+        );
+        for _ in 0..3_000 {
+            nm.step_with(&mut s, &law, &mut work).unwrap();
+        }
+        let n = m.n_modes();
+        let (c1, c2, bh2, gh) = (0.25 * h * h, 0.5 * h, 0.25 * h * h, 0.5 * h);
+        let mut qdd: Vec<f64> = (0..n).map(|j| 2.0 * s.qdd[j] - s.qdd_prev[j]).collect();
+        for first in [true, false] {
+            let q: Vec<f64> = (0..n)
+                .map(|j| s.q[j] + h * s.qd[j] + c1 * s.qdd[j] + bh2 * qdd[j])
+                .collect();
+            let qd: Vec<f64> = (0..n)
+                .map(|j| s.qd[j] + c2 * s.qdd[j] + gh * qdd[j])
+                .collect();
+            let trial = Trial {
+                t: s.t + h,
+                q: &q,
+                qd: &qd,
+                qdd: &qdd,
+                from: &s,
+                first,
+                h,
+                c1,
+                c2,
+                bh2,
+                gh,
+            };
+            let (mut a, mut b) = (vec![0.0; n], vec![0.0; n]);
+            work.trial_force(&trial, &mut a);
+            work.modal_force(s.t + h, &q, &qd, &qdd, &mut b);
+            let scale = b.iter().fold(0.0f64, |x, v| x.max(v.abs()));
+            let err = a
+                .iter()
+                .zip(&b)
+                .fold(0.0f64, |x, (p, r)| x.max((p - r).abs()));
+            eprintln!("first {first}: max |trial - modal| {err:e} of {scale:e}");
+            assert!(scale > 0.0 && err <= 1e-9 * scale, "{err} vs {scale}");
+            // A later trial: another q̈, expanded afresh.
+            for v in qdd.iter_mut() {
+                *v *= 1.001;
+            }
+        }
     }
 
     /// The deterministic bit law (G = I).
