@@ -226,6 +226,8 @@ pub fn analyze(
             solver.n_steps += o.stats.n_steps;
             solver.n_halvings += o.stats.n_halvings;
             solver.newton_iterations += o.stats.newton_iterations;
+            solver.fixed_point_iterations += o.stats.fixed_point_iterations;
+            solver.fixed_point_failures += o.stats.fixed_point_failures;
         }
         deltas.push(DeltaResult {
             analysis,
