@@ -1,9 +1,12 @@
-//! Load generator for the coordinator alone (issue 3, item 6): the real service on a
-//! loopback port over an SQLite file, and 32 concurrent fake workers that claim batches
-//! and upload precomputed valid outputs as fast as they can (no simulation).
+//! Load generator for the coordinator alone (issue 3, item 6; issue 5, item 7): the real
+//! service on a loopback port over an SQLite file, and 64 concurrent fake workers that
+//! claim batches and upload precomputed valid outputs as fast as they can (no
+//! simulation). The test `load::sixty_four_workers_for_a_minute_lose_and_double_nothing`
+//! (tests/tests/integration/load.rs) runs the same load for 60 s against the real
+//! coordinator binary and checks the database afterwards.
 //!
-//! Reports realizations stored per second and the claim latency (p50/p99/max) seen by
-//! the workers. Targets on a 2-core machine: ≥ 2000 realizations/s, claim p99 ≤ 20 ms.
+//! Reports realizations stored per second and the claim and upload latencies
+//! (p50/p99/max) seen by the workers. Targets on a 2-core machine: ≥ 2000 realizations/s, claim p99 ≤ 20 ms.
 //! It measures; it does not assert.
 //!
 //! `cargo bench -p coordinator --bench load` (env: BENCH_WORKERS, BENCH_DELTAS,
@@ -97,7 +100,7 @@ fn server_quantiles(text: &str, name: &str) -> (String, String, f64) {
 }
 
 fn main() -> anyhow::Result<()> {
-    let n_workers = env_usize("BENCH_WORKERS", 32);
+    let n_workers = env_usize("BENCH_WORKERS", 64);
     let n_deltas = env_usize("BENCH_DELTAS", 20);
     let per_delta = env_usize("BENCH_REALIZATIONS", 1000);
     let batch = env_usize("BENCH_BATCH", 10);

@@ -44,12 +44,14 @@ pub struct ServeArgs {
     /// Address to listen on; port 0 picks a free port (the log says which).
     #[arg(long, default_value = "127.0.0.1:8080")]
     pub listen: SocketAddr,
-    /// Bearer token of the client API (/v1/jobs…).
+    /// Bearer token of the client API (/v1/jobs…, /v1/workers). Prefer the environment
+    /// variable: a command line is visible to every user of the machine.
     #[arg(long, env = "DRILLID_CLIENT_TOKEN", hide_env_values = true)]
-    pub client_token: Option<String>,
-    /// Bearer token of the worker protocol (/v1/work…).
+    pub client_token: Option<Secret>,
+    /// Bearer token of the worker protocol (/v1/work…). Without both tokens the
+    /// coordinator refuses to listen on an address other than loopback.
     #[arg(long, env = "DRILLID_WORKER_TOKEN", hide_env_values = true)]
-    pub worker_token: Option<String>,
+    pub worker_token: Option<Secret>,
     /// Seconds a claimed batch stays leased without a heartbeat.
     #[arg(long, default_value_t = 60.0)]
     pub lease_seconds: f64,
@@ -60,6 +62,9 @@ pub struct ServeArgs {
     /// Largest request body, MiB (a job with a long measured series is large).
     #[arg(long, default_value_t = 256)]
     pub max_body_mib: usize,
+    /// Longest time to answer one request, the upload of its body included (408 after).
+    #[arg(long, default_value_t = 120.0)]
+    pub request_timeout_seconds: f64,
     #[arg(long, value_enum, default_value_t = LogFormat::Text)]
     pub log_format: LogFormat,
     /// Test hook: wait this long before each analysis, so that a test can watch a job
@@ -92,10 +97,28 @@ pub struct LocalArgs {
     pub lease_seconds: f64,
 }
 
+/// A token from the command line or the environment. Its `Debug` form hides it, so
+/// that no log of the arguments shows it.
+#[derive(Clone, PartialEq, Eq)]
+pub struct Secret(pub String);
+
+impl std::fmt::Debug for Secret {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Secret(<hidden>)")
+    }
+}
+
+impl std::str::FromStr for Secret {
+    type Err = std::convert::Infallible;
+    fn from_str(s: &str) -> Result<Secret, Self::Err> {
+        Ok(Secret(s.to_string()))
+    }
+}
+
 /// A token given as an empty string counts as none.
-pub fn token(t: &Option<String>) -> Option<String> {
+pub fn token(t: &Option<Secret>) -> Option<String> {
     t.as_ref()
-        .map(|s| s.trim().to_string())
+        .map(|s| s.0.trim().to_string())
         .filter(|s| !s.is_empty())
 }
 
@@ -129,4 +152,30 @@ pub fn init_logging(format: LogFormat, file: Option<std::fs::File>) {
     };
     // Already initialised (a test, or `local` inside another program): keep that one.
     let _ = result;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tokens_are_hidden_from_debug_and_help() {
+        let cli = Cli::try_parse_from([
+            "coordinator",
+            "serve",
+            "--client-token",
+            "c-7f3a-secret",
+            "--worker-token",
+            "w-91bd-secret",
+        ])
+        .unwrap();
+        let shown = format!("{cli:?}");
+        assert!(shown.contains("Secret(<hidden>)"), "{shown}");
+        assert!(!shown.contains("c-7f3a-secret") && !shown.contains("w-91bd-secret"));
+        let Command::Serve(args) = cli.command else {
+            panic!("not serve")
+        };
+        assert_eq!(token(&args.client_token).as_deref(), Some("c-7f3a-secret"));
+        assert_eq!(token(&Some(Secret("  ".into()))), None);
+    }
 }

@@ -31,19 +31,38 @@ use metrics::Metrics;
 use scheduler::Scheduler;
 use store::{JobState, Store};
 
-/// What the service is run with.
-#[derive(Clone, Debug)]
+/// What the service is run with. Its `Debug` form hides the tokens.
+#[derive(Clone)]
 pub struct Settings {
     /// How long a claimed batch stays leased without a heartbeat.
     pub lease: Duration,
     /// Batches enqueued per δ beyond what the convergence rule needs now.
     pub lookahead_batches: usize,
+    /// Bearer token of the client API (`/v1/jobs…`, `/v1/workers`); None: open.
     pub client_token: Option<String>,
+    /// Bearer token of the worker protocol (`/v1/work…`); None: open.
     pub worker_token: Option<String>,
-    /// Largest accepted request body.
+    /// Largest accepted request body (413 above).
     pub max_body_bytes: usize,
+    /// Longest time to answer one request, body upload included (408 after).
+    pub request_timeout: Duration,
     /// Pause before each analysis (a test hook; zero in production).
     pub analysis_delay: Duration,
+}
+
+impl std::fmt::Debug for Settings {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let hidden = |t: &Option<String>| t.as_ref().map(|_| "<hidden>");
+        f.debug_struct("Settings")
+            .field("lease", &self.lease)
+            .field("lookahead_batches", &self.lookahead_batches)
+            .field("client_token", &hidden(&self.client_token))
+            .field("worker_token", &hidden(&self.worker_token))
+            .field("max_body_bytes", &self.max_body_bytes)
+            .field("request_timeout", &self.request_timeout)
+            .field("analysis_delay", &self.analysis_delay)
+            .finish()
+    }
 }
 
 impl Default for Settings {
@@ -54,6 +73,7 @@ impl Default for Settings {
             client_token: None,
             worker_token: None,
             max_body_bytes: 256 << 20,
+            request_timeout: Duration::from_secs(120),
             analysis_delay: Duration::ZERO,
         }
     }

@@ -69,6 +69,10 @@ pub struct Metrics {
     pub duplicates: AtomicU64,
     pub duplicate_mismatches: AtomicU64,
     pub uploads_rejected: AtomicU64,
+    /// Uploads refused as invalid (sizes, non-finite values, unreadable outputs).
+    pub uploads_invalid: AtomicU64,
+    /// Duplicate mismatches by the worker that uploaded the differing copy.
+    pub mismatches_by_worker: std::sync::Mutex<std::collections::BTreeMap<String, u64>>,
     pub batch_failures: AtomicU64,
     pub analyses: AtomicU64,
     pub analysis_seconds: Histogram,
@@ -81,9 +85,35 @@ fn counter(out: &mut String, name: &str, help: &str, value: u64) {
     );
 }
 
+/// Workers given their own label in `drillid_duplicate_mismatches_by_worker_total`;
+/// beyond, they are counted under `worker="other"` (ids come from workers: bounded).
+const MAX_WORKER_LABELS: usize = 1000;
+
+/// A Prometheus label value: `\`, `"` and newlines escaped.
+fn label_value(s: &str) -> String {
+    s.replace('\\', "\\\\")
+        .replace('"', "\\\"")
+        .replace('\n', "\\n")
+}
+
 impl Metrics {
     pub fn add(counter: &AtomicU64, n: u64) {
         counter.fetch_add(n, Ordering::Relaxed);
+    }
+
+    /// `n` uploaded realizations of `worker` differed from the stored copies.
+    pub fn record_mismatches(&self, worker: &str, n: u64) {
+        Metrics::add(&self.duplicate_mismatches, n);
+        let mut by_worker = self
+            .mismatches_by_worker
+            .lock()
+            .unwrap_or_else(|p| p.into_inner());
+        let key = if by_worker.contains_key(worker) || by_worker.len() < MAX_WORKER_LABELS {
+            worker
+        } else {
+            "other"
+        };
+        *by_worker.entry(key.to_string()).or_insert(0) += n;
     }
 
     /// The Prometheus text: the store's counts, then this process' counters.
@@ -140,6 +170,23 @@ impl Metrics {
             "Duplicates whose bytes differed from the stored copy.",
             load(&self.duplicate_mismatches),
         );
+        let _ = writeln!(
+            out,
+            "# HELP drillid_duplicate_mismatches_by_worker_total Duplicate mismatches by the worker that \
+             uploaded the differing copy.\n# TYPE drillid_duplicate_mismatches_by_worker_total counter"
+        );
+        for (worker, n) in self
+            .mismatches_by_worker
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .iter()
+        {
+            let _ = writeln!(
+                out,
+                "drillid_duplicate_mismatches_by_worker_total{{worker=\"{}\"}} {n}",
+                label_value(worker)
+            );
+        }
         counter(
             &mut out,
             "drillid_lease_expiries_total",
@@ -163,6 +210,13 @@ impl Metrics {
             "drillid_uploads_rejected_total",
             "Uploads refused (stale attempt, cancelled batch, invalid outputs).",
             load(&self.uploads_rejected),
+        );
+        counter(
+            &mut out,
+            "drillid_uploads_invalid_total",
+            "Uploads refused as invalid (wrong sizes, non-finite values, unreadable outputs); \
+             each counts as a failed attempt of its batch.",
+            load(&self.uploads_invalid),
         );
         counter(
             &mut out,
@@ -211,5 +265,23 @@ mod tests {
         assert!(out.contains("x_bucket{le=\"10\"} 2\n"));
         assert!(out.contains("x_bucket{le=\"+Inf\"} 3\n"));
         assert!(out.contains("x_count 3\n"));
+    }
+
+    #[test]
+    fn mismatches_are_labelled_by_worker_and_escaped() {
+        let m = Metrics::default();
+        m.record_mismatches("w\"1", 2);
+        m.record_mismatches("w\"1", 1);
+        m.record_mismatches("b", 4);
+        let out = m.render(&[], &[], 0);
+        assert!(
+            out.contains("drillid_duplicate_mismatches_total 7\n"),
+            "{out}"
+        );
+        assert!(
+            out.contains("drillid_duplicate_mismatches_by_worker_total{worker=\"w\\\"1\"} 3\n"),
+            "{out}"
+        );
+        assert!(out.contains("drillid_duplicate_mismatches_by_worker_total{worker=\"b\"} 4\n"));
     }
 }

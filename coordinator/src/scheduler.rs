@@ -16,10 +16,11 @@ use shared::identify::convergence::Verdict;
 use shared::identify::procedure::{FIGURE_DECIMATION, Task, needed};
 use shared::job::{JobError, JobSpec, PreparedJob};
 
-use crate::protocol::TaskOutput;
+use crate::protocol::{MAX_FAILURES, TaskOutput};
 use crate::store::work::sample_batches;
 use crate::store::{
-    self, BatchRow, EncodedOutput, JobRow, NewBatch, NewJob, Store, StoreError, UploadOutcome,
+    self, BatchRow, EncodedOutput, FailOutcome, JobRow, NewBatch, NewJob, Store, StoreError,
+    UploadOutcome,
 };
 
 /// Why a submitted job was refused.
@@ -35,17 +36,57 @@ pub enum SubmitError {
     Store(#[from] StoreError),
 }
 
+/// What became of a batch whose upload was refused as invalid.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Refused {
+    /// Back in the queue at once (this attempt counted as one failure of the batch).
+    OfferedAgain { failures: i64 },
+    /// That was the batch's last allowed failure: its job is `failed`.
+    JobFailed,
+    /// The uploading attempt does not hold the batch (done, cancelled or re-leased):
+    /// nothing changed.
+    NotHeld,
+}
+
+impl Refused {
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            Refused::OfferedAgain { .. } => "offered_again",
+            Refused::JobFailed => "job_failed",
+            Refused::NotHeld => "not_held",
+        }
+    }
+}
+
 /// Why an upload was refused before it reached the store.
 #[derive(Debug, thiserror::Error)]
 pub enum UploadError {
     #[error("no batch {0}")]
     NotFound(i64),
+    /// `mismatches`: the batch is done, and this late upload was compared with the stored
+    /// copies (a non-zero count is recorded as a mismatch of its worker).
     #[error("batch {batch}: attempt {attempt} is not the current attempt")]
-    Stale { batch: i64, attempt: i64 },
+    Stale {
+        batch: i64,
+        attempt: i64,
+        mismatches: usize,
+    },
     #[error("batch {0} is no longer needed (its job was cancelled or failed, or it converged)")]
     Gone(i64),
+    /// The outputs do not fit the batch (`field` names the part of the body at fault).
     #[error("batch {batch}: {message}")]
-    Invalid { batch: i64, message: String },
+    Invalid {
+        batch: i64,
+        field: String,
+        message: String,
+        then: Refused,
+    },
+    /// A repeat of an accepted upload whose bytes differ from the stored copies (kept).
+    #[error(
+        "batch {batch}: {mismatches} of the re-uploaded realizations differ from the stored copies \
+         (the stored copies are kept)"
+    )]
+    Mismatch { batch: i64, mismatches: usize },
     #[error("the job of batch {batch} cannot be prepared: {message}")]
     Job { batch: i64, message: String },
     #[error(transparent)]
@@ -198,6 +239,13 @@ impl Scheduler {
     }
 
     /// Check, store and account for the outputs of `(batch, attempt)`.
+    ///
+    /// - a stale attempt changes nothing (409); if the batch is done its outputs are
+    ///   still compared with the stored copies, so a late duplicate is verified;
+    /// - outputs that do not fit the batch are refused and count as a failed attempt: the
+    ///   batch is offered again at once (or the job fails, see [`Scheduler::fail`]);
+    /// - a repeat of an accepted upload is compared with what it stored: identical, it is
+    ///   acknowledged again; different, it is a mismatch (the stored copy is kept).
     pub async fn upload(
         &self,
         batch_id: i64,
@@ -205,29 +253,22 @@ impl Scheduler {
         worker_id: &str,
         outputs: &[TaskOutput],
     ) -> Result<UploadReport, UploadError> {
-        // Cheap checks first, outside the writer: a stale or gone batch costs no decoding.
+        // Cheap checks first, outside the writer: a cancelled batch costs no decoding.
         let batch = self
             .store
             .batch(batch_id)
             .await?
             .ok_or(UploadError::NotFound(batch_id))?;
-        if batch.attempt != attempt {
+        let held = batch.attempt == attempt;
+        if held && batch.state == "cancelled" {
+            return Err(UploadError::Gone(batch_id));
+        }
+        if !held && batch.state != "done" {
             return Err(UploadError::Stale {
                 batch: batch_id,
                 attempt,
-            });
-        }
-        if batch.state == "done" {
-            return Ok(UploadReport {
-                stored: 0,
-                duplicates: 0,
                 mismatches: 0,
-                already_accepted: true,
-                write_time: Duration::ZERO,
             });
-        }
-        if batch.state == "cancelled" {
-            return Err(UploadError::Gone(batch_id));
         }
         let job = self.prepared(batch.job_id).await.map_err(|e| match e {
             UploadError::Job { message, .. } => UploadError::Job {
@@ -236,14 +277,30 @@ impl Scheduler {
             },
             e => e,
         })?;
-        validate_outputs(&job, &batch, outputs).map_err(|message| UploadError::Invalid {
-            batch: batch_id,
-            message,
-        })?;
+        if let Err((field, message)) = validate_outputs(&job, &batch, outputs) {
+            let then = if held {
+                self.refuse(&batch, attempt, worker_id, &message).await?
+            } else {
+                Refused::NotHeld
+            };
+            return Err(UploadError::Invalid {
+                batch: batch_id,
+                field,
+                message,
+                then,
+            });
+        }
         let encoded: Vec<EncodedOutput> = outputs
             .iter()
             .map(|o| store::codec::encode(o.task, &o.output, o.record.as_ref()))
             .collect::<Result<_, _>>()?;
+        if batch.state == "done" {
+            // A late duplicate (stale) or a repeat (held) of a done batch: verify it
+            // against the stored copies, store nothing.
+            return self
+                .verify_repeat(&batch, attempt, worker_id, &encoded)
+                .await;
+        }
         let decide_job = job.clone();
         let decide = move |_d: usize, conv: &[f64]| match needed(&decide_job, conv) {
             Verdict::NeedMore { up_to } => Verdict::NeedMore {
@@ -272,15 +329,7 @@ impl Scheduler {
                 mismatches,
                 analysis_ready,
             } => {
-                if mismatches > 0 {
-                    tracing::error!(
-                        batch = batch_id,
-                        worker = worker_id,
-                        mismatches,
-                        "an upload differs from the stored copy of the same realizations (kept the stored copy): \
-                         workers of different builds?"
-                    );
-                }
+                self.log_mismatches(batch_id, attempt, worker_id, mismatches);
                 if analysis_ready {
                     tracing::info!(job = job_id, "every δ has converged; analysing");
                     self.start_analysis(job_id);
@@ -293,19 +342,135 @@ impl Scheduler {
                     write_time: write_started.elapsed(),
                 })
             }
-            UploadOutcome::AlreadyAccepted => Ok(UploadReport {
-                stored: 0,
-                duplicates: 0,
-                mismatches: 0,
-                already_accepted: true,
-                write_time: Duration::ZERO,
-            }),
+            UploadOutcome::AlreadyAccepted => {
+                self.verify_repeat(&batch, attempt, worker_id, &encoded)
+                    .await
+            }
             UploadOutcome::Stale => Err(UploadError::Stale {
                 batch: batch_id,
                 attempt,
+                mismatches: 0,
             }),
             UploadOutcome::Gone => Err(UploadError::Gone(batch_id)),
             UploadOutcome::NotFound => Err(UploadError::NotFound(batch_id)),
+        }
+    }
+
+    /// The batch is done: compare an upload of it with the stored copies.
+    async fn verify_repeat(
+        &self,
+        batch: &BatchRow,
+        attempt: i64,
+        worker_id: &str,
+        encoded: &[EncodedOutput],
+    ) -> Result<UploadReport, UploadError> {
+        let mismatches = self.store.compare_stored(batch.job_id, encoded).await?;
+        self.log_mismatches(batch.id, attempt, worker_id, mismatches);
+        if batch.attempt != attempt {
+            Err(UploadError::Stale {
+                batch: batch.id,
+                attempt,
+                mismatches,
+            })
+        } else if mismatches > 0 {
+            Err(UploadError::Mismatch {
+                batch: batch.id,
+                mismatches,
+            })
+        } else {
+            Ok(UploadReport {
+                stored: 0,
+                duplicates: encoded.len(),
+                mismatches: 0,
+                already_accepted: true,
+                write_time: Duration::ZERO,
+            })
+        }
+    }
+
+    fn log_mismatches(&self, batch_id: i64, attempt: i64, worker_id: &str, mismatches: usize) {
+        if mismatches > 0 {
+            tracing::error!(
+                batch = batch_id,
+                attempt,
+                worker = worker_id,
+                mismatches,
+                "an upload differs from the stored copy of the same realizations (kept the stored copy): \
+                 workers of different builds, or a faulty worker?"
+            );
+        }
+    }
+
+    /// An attempt of a batch failed (`fail` from its worker, or its upload refused):
+    /// offer the batch again, or fail the job after [`MAX_FAILURES`] failures.
+    pub async fn fail(
+        &self,
+        batch_id: i64,
+        attempt: i64,
+        worker_id: &str,
+        error: &str,
+    ) -> Result<FailOutcome, StoreError> {
+        let outcome = self
+            .store
+            .fail_batch(batch_id, attempt, worker_id, error, MAX_FAILURES)
+            .await?;
+        match &outcome {
+            FailOutcome::Requeued { failures } => tracing::warn!(
+                batch = batch_id,
+                attempt,
+                worker = worker_id,
+                failures,
+                error,
+                "a batch attempt failed; the batch is offered again"
+            ),
+            FailOutcome::JobFailed { job_id, error } => {
+                tracing::error!(job = job_id, batch = batch_id, error = %error, "job failed");
+                self.forget(*job_id);
+            }
+            FailOutcome::Stale | FailOutcome::NotFound => {}
+        }
+        Ok(outcome)
+    }
+
+    /// A refused upload of the attempt holding `batch` is a failure of that attempt.
+    async fn refuse(
+        &self,
+        batch: &BatchRow,
+        attempt: i64,
+        worker_id: &str,
+        message: &str,
+    ) -> Result<Refused, StoreError> {
+        Ok(
+            match self
+                .fail(
+                    batch.id,
+                    attempt,
+                    worker_id,
+                    &format!("upload refused: {message}"),
+                )
+                .await?
+            {
+                FailOutcome::Requeued { failures } => Refused::OfferedAgain { failures },
+                FailOutcome::JobFailed { .. } => Refused::JobFailed,
+                FailOutcome::Stale | FailOutcome::NotFound => Refused::NotHeld,
+            },
+        )
+    }
+
+    /// An upload body that does not parse but names its attempt: refused like invalid
+    /// outputs (the batch is offered again at once).
+    pub async fn refuse_unreadable(
+        &self,
+        batch_id: i64,
+        attempt: i64,
+        worker_id: &str,
+        message: &str,
+    ) -> Result<Refused, StoreError> {
+        match self.store.batch(batch_id).await? {
+            Some(batch) if batch.attempt == attempt => {
+                self.refuse(&batch, attempt, worker_id, message).await
+            }
+            _ => Ok(Refused::NotHeld),
         }
     }
 
@@ -317,62 +482,94 @@ impl Scheduler {
     }
 }
 
-/// The outputs must be exactly the batch's tasks, each with the sizes of the job.
+/// The outputs must be exactly the batch's tasks, each with the sizes of the job and
+/// finite values. Err: (the field at fault, e.g. `outputs[2].output.spectrum`, message).
 fn validate_outputs(
     job: &PreparedJob,
     batch: &BatchRow,
     outputs: &[TaskOutput],
-) -> Result<(), String> {
+) -> Result<(), (String, String)> {
     let expected =
         store::codec::batch_tasks(&batch.kind, batch.delta_index, batch.first, batch.count)
-            .map_err(|e| e.to_string())?;
+            .map_err(|e| ("outputs".to_string(), e.to_string()))?;
     if outputs.len() != expected.len() {
-        return Err(format!(
-            "{} outputs for a batch of {} tasks",
-            outputs.len(),
-            expected.len()
+        return Err((
+            "outputs".into(),
+            format!(
+                "{} outputs for a batch of {} tasks",
+                outputs.len(),
+                expected.len()
+            ),
         ));
     }
     let expected: HashSet<Task> = expected.into_iter().collect();
     let mut seen = HashSet::new();
     let n_freq = job.plan.frequencies().len();
     let n_omega = job.window.n_t.div_ceil(FIGURE_DECIMATION);
-    for o in outputs {
+    for (k, o) in outputs.iter().enumerate() {
+        let at = |field: &str| format!("outputs[{k}]{field}");
         if !expected.contains(&o.task) {
-            return Err(format!("task {:?} is not in this batch", o.task));
+            return Err((
+                at(".task"),
+                format!("task {:?} is not in this batch", o.task),
+            ));
         }
         if !seen.insert(o.task) {
-            return Err(format!("task {:?} is listed twice", o.task));
+            return Err((at(".task"), format!("task {:?} is listed twice", o.task)));
         }
         let out = &o.output;
         if out.spectrum.len() != n_freq {
-            return Err(format!(
-                "{:?}: {} spectrum values, the job has n_freq = {n_freq}",
-                o.task,
-                out.spectrum.len()
+            return Err((
+                at(".output.spectrum"),
+                format!(
+                    "{:?}: {} spectrum values, the job has n_freq = {n_freq}",
+                    o.task,
+                    out.spectrum.len()
+                ),
             ));
         }
         if out.omega_decimated.len() != n_omega {
-            return Err(format!(
-                "{:?}: {} decimated ω_bit values, the job's window gives {n_omega}",
-                o.task,
-                out.omega_decimated.len()
+            return Err((
+                at(".output.omega_decimated"),
+                format!(
+                    "{:?}: {} decimated ω_bit values, the job's window gives {n_omega}",
+                    o.task,
+                    out.omega_decimated.len()
+                ),
             ));
         }
-        let finite =
-            out.conv.is_finite() && out.spectrum.all_finite() && out.omega_decimated.all_finite();
-        if !finite {
-            return Err(format!("{:?}: non-finite values", o.task));
+        let non_finite = [
+            ("conv", out.conv.is_finite()),
+            (
+                "g",
+                out.g.g11.is_finite() && out.g.g12.is_finite() && out.g.g22.is_finite(),
+            ),
+            ("spectrum", out.spectrum.all_finite()),
+            ("omega_decimated", out.omega_decimated.all_finite()),
+        ]
+        .into_iter()
+        .find(|(_, finite)| !finite);
+        if let Some((field, _)) = non_finite {
+            return Err((
+                at(&format!(".output.{field}")),
+                format!("{:?}: non-finite values in {field}", o.task),
+            ));
         }
         match (o.task, &o.record) {
             (Task::Deterministic, None) => {
-                return Err("the deterministic task needs its record".into());
+                return Err((
+                    at(".record"),
+                    "the deterministic task needs its record".into(),
+                ));
             }
             (Task::Deterministic, Some(r)) if r.omega_bit.len() != job.window.n_t => {
-                return Err(format!(
-                    "the deterministic record has {} samples, the window has {}",
-                    r.omega_bit.len(),
-                    job.window.n_t
+                return Err((
+                    at(".record.omega_bit"),
+                    format!(
+                        "the deterministic record has {} samples, the window has {}",
+                        r.omega_bit.len(),
+                        job.window.n_t
+                    ),
                 ));
             }
             _ => {}

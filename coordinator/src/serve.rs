@@ -1,7 +1,7 @@
 //! `coordinator serve`: open the database, start the service, serve until SIGTERM or
 //! ctrl-c, then finish the requests in flight and close the database.
 
-use std::net::{IpAddr, Ipv4Addr, Ipv6Addr, SocketAddr};
+use std::net::SocketAddr;
 
 use anyhow::Context;
 
@@ -9,25 +9,51 @@ use crate::config::{ServeArgs, init_logging, seconds, token};
 use crate::store::Store;
 use crate::{AppState, Settings, app};
 
-/// With a token missing, the service listens on loopback only (api.md).
-pub fn effective_addr(listen: SocketAddr, client_token: bool, worker_token: bool) -> SocketAddr {
-    if listen.ip().is_loopback() || (client_token && worker_token) {
-        return listen;
+/// Without both tokens the service is open to anyone who reaches it, so it listens on
+/// loopback only: a non-loopback address is refused, with the missing tokens named.
+pub fn check_listen(listen: SocketAddr, settings: &Settings) -> anyhow::Result<()> {
+    if listen.ip().is_loopback() {
+        return Ok(());
     }
-    let loopback = match listen.ip() {
-        IpAddr::V4(_) => IpAddr::V4(Ipv4Addr::LOCALHOST),
-        IpAddr::V6(_) => IpAddr::V6(Ipv6Addr::LOCALHOST),
-    };
-    SocketAddr::new(loopback, listen.port())
+    let missing: Vec<&str> = [
+        (
+            settings.client_token.is_none(),
+            "--client-token (DRILLID_CLIENT_TOKEN)",
+        ),
+        (
+            settings.worker_token.is_none(),
+            "--worker-token (DRILLID_WORKER_TOKEN)",
+        ),
+    ]
+    .into_iter()
+    .filter_map(|(m, name)| m.then_some(name))
+    .collect();
+    if !missing.is_empty() {
+        anyhow::bail!(
+            "refusing to listen on {listen}, which is not a loopback address, without {}: set both \
+             tokens, or listen on 127.0.0.1 / [::1]",
+            missing.join(" and ")
+        );
+    }
+    Ok(())
 }
 
 pub fn settings(args: &ServeArgs) -> anyhow::Result<Settings> {
+    let client_token = token(&args.client_token);
+    let worker_token = token(&args.worker_token);
+    if client_token.is_some() && client_token == worker_token {
+        anyhow::bail!(
+            "--client-token and --worker-token are the same: give workers and clients different \
+             tokens (a worker's machine must not be able to submit or cancel jobs)"
+        );
+    }
     Ok(Settings {
         lease: seconds(args.lease_seconds, "--lease-seconds")?,
         lookahead_batches: args.lookahead_batches,
-        client_token: token(&args.client_token),
-        worker_token: token(&args.worker_token),
+        client_token,
+        worker_token,
         max_body_bytes: args.max_body_mib.max(1) << 20,
+        request_timeout: seconds(args.request_timeout_seconds, "--request-timeout-seconds")?,
         analysis_delay: std::time::Duration::from_millis(args.analysis_delay_ms),
     })
 }
@@ -57,21 +83,21 @@ pub async fn shutdown_signal() {
 pub async fn run(args: ServeArgs) -> anyhow::Result<()> {
     init_logging(args.log_format, None);
     let settings = settings(&args)?;
-    let addr = effective_addr(
-        args.listen,
+    check_listen(args.listen, &settings)?;
+    let addr = args.listen;
+    match (
         settings.client_token.is_some(),
         settings.worker_token.is_some(),
-    );
-    if addr != args.listen {
-        tracing::warn!(
-            requested = %args.listen,
+    ) {
+        (true, true) => {}
+        (false, false) => tracing::warn!(
             "no --client-token and --worker-token (DRILLID_CLIENT_TOKEN, DRILLID_WORKER_TOKEN) set: \
-             binding to loopback only ({addr})"
-        );
-    } else if settings.client_token.is_none() || settings.worker_token.is_none() {
-        tracing::info!(
-            "not every token is set: the unprotected endpoints are open to local users of this machine"
-        );
+             listening on loopback only, every endpoint open to the users of this machine"
+        ),
+        _ => tracing::warn!(
+            "only one of --client-token and --worker-token is set: listening on loopback only, the \
+             other kind of endpoint open to the users of this machine"
+        ),
     }
     let store = Store::open(&args.db)
         .await

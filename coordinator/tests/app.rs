@@ -1,77 +1,21 @@
-//! The router without a socket (`tower::ServiceExt::oneshot`): authentication, refusal
-//! of invalid jobs, and the lease protocol's fencing (stale attempts get 409 and change
+//! The router without a socket (`tower::ServiceExt::oneshot`): authentication (401
+//! without a valid token, 403 with the other kind's), refusal of invalid jobs, pages of
+//! the job list, and the lease protocol's fencing (stale attempts get 409 and change
 //! nothing, an expired lease is offered again with a new attempt, a retried upload is
 //! idempotent).
 
+mod common;
+
 use std::time::Duration;
 
-use axum::body::Body;
-use axum::http::{Request, StatusCode};
 use serde_json::{Value, json};
-use tower::ServiceExt;
 
+use axum::http::StatusCode;
+use common::{TINY, call, fixture};
+use coordinator::Settings;
 use coordinator::protocol::{TaskOutput, UploadRequest, WireOutput};
-use coordinator::store::Store;
-use coordinator::{AppState, Settings, app};
 use shared::identify::procedure::Task;
 use shared::job::JobSpec;
-
-const TINY: &str = r#"{"name": "tiny",
-  "model": {"preset": "axial-torsional", "params": {"dt": 0.001, "t_end": 40}},
-  "deltas": [0.05],
-  "experiment": {"spectrum": {"values": [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]}},
-  "sampling": {"batch_size": 2, "min_realizations": 2, "max_realizations": 4, "window": 1, "tol": 0.5},
-  "analysis": {"t_window": [20.0, 40.0], "n_t": 2000, "n_freq": 8}}"#;
-
-struct Fixture {
-    state: AppState,
-    _dir: TempDir,
-}
-
-struct TempDir(std::path::PathBuf);
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
-async fn fixture(settings: Settings) -> Fixture {
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .unwrap()
-        .as_nanos();
-    let dir = std::env::temp_dir().join(format!("drillid-app-{}-{nanos}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let store = Store::open(&dir.join("db.sqlite")).await.unwrap();
-    let state = AppState::start(store, settings).await.unwrap();
-    Fixture {
-        state,
-        _dir: TempDir(dir),
-    }
-}
-
-async fn call(
-    state: &AppState,
-    method: &str,
-    path: &str,
-    token: Option<&str>,
-    body: Option<String>,
-) -> (StatusCode, Value) {
-    let mut req = Request::builder().method(method).uri(path);
-    if let Some(t) = token {
-        req = req.header("authorization", format!("Bearer {t}"));
-    }
-    let req = req.body(body.map_or(Body::empty(), Body::from)).unwrap();
-    let response = app(state.clone()).oneshot(req).await.unwrap();
-    let status = response.status();
-    let bytes = axum::body::to_bytes(response.into_body(), usize::MAX)
-        .await
-        .unwrap();
-    let value = serde_json::from_slice(&bytes)
-        .unwrap_or_else(|_| Value::String(String::from_utf8_lossy(&bytes).into_owned()));
-    (status, value)
-}
 
 fn claim_body(worker: &str) -> String {
     json!({"worker_id": worker, "host": "test", "build": "test", "threads": 1,
@@ -120,11 +64,19 @@ async fn tokens_guard_their_own_endpoints() {
     let (status, body) = call(s, "GET", "/v1/jobs", None, None).await;
     assert_eq!(status, StatusCode::UNAUTHORIZED);
     assert!(body["error"].is_string());
+    assert_eq!(body["detail"]["field"], "authorization");
     assert_eq!(
-        call(s, "GET", "/v1/jobs", Some("worker-secret"), None)
+        call(s, "GET", "/v1/jobs", Some("not-a-token"), None)
             .await
             .0,
         StatusCode::UNAUTHORIZED
+    );
+    // The other kind's token: known, but not for this endpoint.
+    let (status, body) = call(s, "GET", "/v1/jobs", Some("worker-secret"), None).await;
+    assert_eq!(status, StatusCode::FORBIDDEN, "{body}");
+    assert!(
+        !body.to_string().contains("worker-secret"),
+        "the token is not echoed"
     );
     assert_eq!(
         call(s, "GET", "/v1/jobs", Some("client-secret"), None)
@@ -143,6 +95,12 @@ async fn tokens_guard_their_own_endpoints() {
         )
         .await
         .0,
+        StatusCode::FORBIDDEN
+    );
+    assert_eq!(
+        call(s, "POST", "/v1/work/claim", None, claim.clone())
+            .await
+            .0,
         StatusCode::UNAUTHORIZED
     );
     assert_eq!(
@@ -167,10 +125,78 @@ async fn an_invalid_job_names_its_field_and_stores_nothing() {
     assert_eq!(body["detail"]["field"], "deltas[1]");
     let (status, body) = call(s, "POST", "/v1/jobs", None, Some("{\"model\": 3}".into())).await;
     assert_eq!(status, StatusCode::BAD_REQUEST);
+    assert_eq!(body["detail"]["field"], "model");
+    assert!(
+        body["error"].as_str().unwrap().starts_with("model: "),
+        "{body}"
+    );
+    let (status, body) = call(s, "POST", "/v1/jobs", None, Some("{\"model\": ".into())).await;
+    assert_eq!(status, StatusCode::BAD_REQUEST);
     assert_eq!(body["detail"]["field"], "body");
     assert!(s.store().list_jobs().await.unwrap().is_empty());
     let (jobs, batches, realizations) = s.store().counts().await.unwrap();
     assert!(jobs.is_empty() && batches.is_empty() && realizations == 0);
+}
+
+/// `GET /v1/jobs` in pages: `limit`, `after`, `next_after`; the fields of api.md kept.
+#[tokio::test]
+async fn job_lists_come_in_pages() {
+    let f = fixture(Settings::default()).await;
+    let s = &f.state;
+    let mut ids = Vec::new();
+    for _ in 0..5 {
+        let (status, created) = call(s, "POST", "/v1/jobs", None, Some(TINY.into())).await;
+        assert_eq!(status, StatusCode::CREATED, "{created}");
+        ids.push(created["id"].as_str().unwrap().to_string());
+    }
+    // Without parameters: every job (fewer than a default page), oldest first.
+    let (status, all) = call(s, "GET", "/v1/jobs", None, None).await;
+    assert_eq!(status, StatusCode::OK);
+    let listed: Vec<&str> = all["jobs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|j| j["id"].as_str().unwrap())
+        .collect();
+    assert_eq!(listed, ids);
+    for key in ["id", "name", "state", "created_at"] {
+        assert!(all["jobs"][0][key].is_string(), "{key}: {all}");
+    }
+    assert_eq!(all["next_after"], Value::Null);
+
+    // Pages of 2, following next_after.
+    let mut seen = Vec::new();
+    let mut path = "/v1/jobs?limit=2".to_string();
+    let mut pages = 0;
+    loop {
+        let (status, page) = call(s, "GET", &path, None, None).await;
+        assert_eq!(status, StatusCode::OK, "{page}");
+        let jobs = page["jobs"].as_array().unwrap();
+        assert!(jobs.len() <= 2);
+        seen.extend(jobs.iter().map(|j| j["id"].as_str().unwrap().to_string()));
+        pages += 1;
+        match page["next_after"].as_str() {
+            Some(next) => path = format!("/v1/jobs?limit=2&after={next}"),
+            None => break,
+        }
+    }
+    assert_eq!(seen, ids);
+    assert_eq!(pages, 3);
+
+    // Bad parameters name themselves.
+    for (query, field) in [
+        ("limit=0", "limit"),
+        ("limit=1001", "limit"),
+        ("limit=ten", "limit"),
+        ("after=..%2F..%2Fetc", "after"),
+        ("after=ffffffffffffffffff", "after"),
+        ("limit=1&limit=2", "limit"),
+        ("offset=3", "query"),
+    ] {
+        let (status, body) = call(s, "GET", &format!("/v1/jobs?{query}"), None, None).await;
+        assert_eq!(status, StatusCode::BAD_REQUEST, "{query}: {body}");
+        assert_eq!(body["detail"]["field"], field, "{query}: {body}");
+    }
 }
 
 #[tokio::test]

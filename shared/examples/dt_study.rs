@@ -18,6 +18,9 @@ use shared::model::realization::{Window, realization_matrix};
 use shared::random::sg_plus::Dispersion;
 use shared::random::streams::Domain;
 
+/// One run: its spectrum, µs per step, halvings and fixed-point iterations.
+type Run = (Vec<f64>, f64, u64, u64);
+
 fn env_or<T: std::str::FromStr>(name: &str, default: T) -> T {
     std::env::var(name)
         .ok()
@@ -64,7 +67,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "{} preset, delta {delta}, seed {seed}, realization {realization}, window [{t_i}, {t_f}] s",
         preset.name()
     );
-    let runs: Vec<Result<(Vec<f64>, f64, u64, u64), String>> = std::thread::scope(|s| {
+    let runs: Vec<Result<Run, String>> = std::thread::scope(|s| {
         let handles: Vec<_> = steps
             .iter()
             .map(|&dt| {

@@ -12,7 +12,7 @@ use crate::identify::convergence::ConvergenceRule;
 use crate::identify::kde::Bandwidth;
 use crate::identify::spectrum::SpectrumPlan;
 use crate::model::Model;
-use crate::model::params::{ModelParams, ParamValue, Preset};
+use crate::model::params::{ModelParams, ParamError, ParamValue, Preset};
 use crate::model::realization::Window;
 use crate::random::sg_plus::Dispersion;
 
@@ -21,14 +21,29 @@ pub fn seed_grid() -> Vec<f64> {
     (1..=10).map(|k| k as f64 / 100.0).collect()
 }
 
-/// Upper bounds that keep one job within what a coordinator can hold.
+/// Upper bounds that keep one job within what a coordinator can hold and its workers
+/// can run. Each refusal names the field at fault.
 pub mod limits {
+    /// Candidates δ in one grid (`deltas`).
     pub const MAX_DELTAS: usize = 200;
+    /// Realizations per δ (`sampling.max_realizations`).
     pub const MAX_REALIZATIONS: usize = 100_000;
+    /// Realizations of the whole job: the δ count × `sampling.max_realizations`
+    /// (each stored realization holds a spectrum and a decimated ω_bit).
+    pub const MAX_JOB_REALIZATIONS: usize = 1_000_000;
+    /// Window samples (`analysis.n_t`).
     pub const MAX_N_T: usize = 1_000_000;
+    /// Frequencies of the spectrum grid (`analysis.n_freq`).
     pub const MAX_N_FREQ: usize = 4_096;
+    /// Samples of a measured series (`experiment.series.omega_bit`).
     pub const MAX_SERIES: usize = 10_000_000;
+    /// Bytes of `name`.
     pub const MAX_NAME: usize = 200;
+    /// Finite elements of the mesh, (l_dp + l_dc) / element_length (the default is 160):
+    /// the modal basis is a dense eigenproblem of this size per family.
+    pub const MAX_ELEMENTS: usize = 2_000;
+    /// Time steps of one realization, t_end / dt (the default is 5 000 000).
+    pub const MAX_STEPS: f64 = 1e8;
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -123,6 +138,32 @@ impl Default for AnalysisSpec {
     }
 }
 
+/// Parse JSON text into `T`; an error names the field it stopped at, as a path
+/// (`sampling.batch_size`, `deltas[3]`, `experiment.series.omega_bit[7]`), or `body`
+/// when the text is not JSON at all (empty, cut short, trailing characters). Used for job
+/// specs and for the service's other request bodies.
+pub fn parse_json<T: serde::de::DeserializeOwned>(text: &str) -> Result<T, JobError> {
+    let mut de = serde_json::Deserializer::from_str(text);
+    let value = serde_path_to_error::deserialize(&mut de).map_err(|e| {
+        let path = e.path().to_string();
+        let inner = e.into_inner();
+        JobError {
+            // A truncated body is the body's fault, not the field's it ended in.
+            field: if path == "." || inner.is_eof() {
+                "body".into()
+            } else {
+                path
+            },
+            message: inner.to_string(),
+        }
+    })?;
+    de.end().map_err(|e| JobError {
+        field: "body".into(),
+        message: e.to_string(),
+    })?;
+    Ok(value)
+}
+
 /// A field of the job that is not valid, and why.
 #[derive(Debug, Clone, PartialEq, thiserror::Error, Serialize)]
 #[error("{field}: {message}")]
@@ -169,10 +210,15 @@ pub struct PreparedJob {
 impl JobSpec {
     /// Parse a job from JSON text; a serde error names the field it stopped at.
     pub fn from_json(text: &str) -> Result<JobSpec, JobError> {
-        serde_json::from_str(text).map_err(|e| JobError {
-            field: "body".into(),
-            message: e.to_string(),
-        })
+        // serde would also read a struct from an array, by position: not a job.
+        let first = text.trim_start().chars().next();
+        if first.is_some() && first != Some('{') {
+            return err(
+                "body",
+                "a job is a JSON object ({\"model\": …, \"experiment\": …})",
+            );
+        }
+        parse_json(text)
     }
 
     /// Validate every field and build the model.
@@ -187,17 +233,40 @@ impl JobSpec {
             field: "model.preset".into(),
             message: e.to_string(),
         })?;
-        if preset == Preset::Seed {
+        let params = ModelParams::for_preset(preset, &self.model.params).map_err(|e| {
+            let field = match &e {
+                ParamError::Unknown(name) | ParamError::Invalid { name, .. } => {
+                    format!("model.params.{name}")
+                }
+                ParamError::UnknownPreset(_) => "model.preset".into(),
+            };
+            JobError {
+                field,
+                message: e.to_string(),
+            }
+        })?;
+        // The size of the model and of one realization: a dense eigenproblem per family
+        // of the mesh's size, and t_end / dt time steps.
+        let elements = params.length() / params.element_length;
+        if elements.is_nan() || elements > limits::MAX_ELEMENTS as f64 {
             return err(
-                "model.preset",
-                "the 'seed' preset is not validated for jobs yet (issue 4: its 250 s runs, time-step study and \
-                 cost are open); run it by hand with `worker simulate --preset seed`, or use 'axial-torsional'",
+                "model.params.element_length",
+                format!(
+                    "the mesh (l_dp + l_dc) / element_length has {elements:.0} elements, more than {}",
+                    limits::MAX_ELEMENTS
+                ),
             );
         }
-        let params = ModelParams::for_preset(preset, &self.model.params).map_err(|e| JobError {
-            field: "model.params".into(),
-            message: e.to_string(),
-        })?;
+        let steps = params.t_end / params.dt;
+        if steps.is_nan() || steps > limits::MAX_STEPS {
+            return err(
+                "model.params.dt",
+                format!(
+                    "t_end / dt = {steps:.3e} time steps per realization, more than {:.0e}",
+                    limits::MAX_STEPS
+                ),
+            );
+        }
 
         // δ grid: non-empty, strictly increasing, each in (0, √(3/7)).
         if self.deltas.is_empty() {
@@ -250,8 +319,29 @@ impl JobSpec {
                 format!("must be <= {}", limits::MAX_REALIZATIONS),
             );
         }
+        let job_realizations = self.deltas.len().saturating_mul(s.max_realizations);
+        if job_realizations > limits::MAX_JOB_REALIZATIONS {
+            return err(
+                "sampling.max_realizations",
+                format!(
+                    "{} deltas × max_realizations {} = {job_realizations} realizations, more than {} per job",
+                    self.deltas.len(),
+                    s.max_realizations,
+                    limits::MAX_JOB_REALIZATIONS
+                ),
+            );
+        }
+        if s.batch_size > s.max_realizations {
+            return err("sampling.batch_size", "must be <= max_realizations");
+        }
         if s.window == 0 {
             return err("sampling.window", "must be >= 1 batch");
+        }
+        if s.window > s.max_realizations {
+            return err(
+                "sampling.window",
+                "must be <= max_realizations (it counts batches)",
+            );
         }
         if !(s.tol.is_finite() && s.tol > 0.0) {
             return err("sampling.tol", "must be a finite number > 0");
@@ -262,8 +352,11 @@ impl JobSpec {
         })?;
 
         let a = &self.analysis;
-        if a.n_t > limits::MAX_N_T {
-            return err("analysis.n_t", format!("must be <= {}", limits::MAX_N_T));
+        if a.n_t < 16 || a.n_t > limits::MAX_N_T {
+            return err(
+                "analysis.n_t",
+                format!("must lie in 16..={}", limits::MAX_N_T),
+            );
         }
         if a.n_freq < 2 || a.n_freq > limits::MAX_N_FREQ {
             return err(
@@ -422,6 +515,7 @@ fn resample_series(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use serde_json::json;
 
     const MINIMAL: &str = r#"{"model": {"preset": "axial-torsional"},
                               "experiment": {"synthetic": {"delta": 0.06, "seed": 2024}}}"#;
@@ -447,6 +541,35 @@ mod tests {
         assert_eq!(job.rule.min_realizations, 50);
     }
 
+    /// A job on the seed preset prepares the full model with its own defaults (the
+    /// 79 + 79 lateral modes, fluid, impacts, …), the parameter overrides applied.
+    #[test]
+    fn seed_jobs_get_the_full_model() {
+        let job = with(r#"{"model": {"preset": "seed", "params": {"dt": 2e-4}}}"#).unwrap();
+        assert_eq!(job.model.preset, Preset::Seed);
+        assert_eq!(job.model.n_modes(), 4 + 4 + 79 + 79);
+        assert_eq!(job.model.params.dt, 2e-4);
+        assert_eq!(job.model.params.n_lateral_modes, 79.0);
+        assert_eq!(job.model.params.strain_form, 0.0);
+    }
+
+    /// The example jobs of the repository (README) are valid specs.
+    #[test]
+    fn the_example_jobs_are_valid() {
+        for (name, text) in [
+            (
+                "seed-axial-torsional",
+                include_str!("../../examples/seed-axial-torsional.json"),
+            ),
+            ("seed-full", include_str!("../../examples/seed-full.json")),
+        ] {
+            let job = JobSpec::from_json(text)
+                .and_then(|j| j.prepare())
+                .unwrap_or_else(|e| panic!("{name}: {e}"));
+            assert_eq!(job.spec.name, name);
+        }
+    }
+
     /// Each invalid field is refused with its name.
     #[test]
     fn invalid_fields_are_named() {
@@ -457,7 +580,10 @@ mod tests {
             (r#"{"deltas": [0.0]}"#, "deltas[0]"),
             (r#"{"deltas": [0.7]}"#, "deltas[0]"),
             (r#"{"model": {"preset": "cubic"}}"#, "model.preset"),
-            (r#"{"model": {"preset": "seed"}}"#, "issue 4"),
+            (
+                r#"{"model": {"preset": "seed", "params": {"strain_form": 2}}}"#,
+                "strain_form",
+            ),
             (
                 r#"{"model": {"preset": "axial-torsional", "params": {"f_cc": 1}}}"#,
                 "f_cc",
@@ -499,6 +625,84 @@ mod tests {
         for (patch, needle) in cases {
             let e = with(patch).map(|_| ()).unwrap_err();
             assert!(e.to_string().contains(needle), "{patch}: {e}");
+        }
+    }
+
+    /// The limits, and errors of parsing, name the field exactly.
+    #[test]
+    fn limits_and_parse_errors_name_the_field() {
+        let many: Vec<f64> = (1..=201).map(|k| k as f64 * 1e-3).collect();
+        let twenty: Vec<f64> = (1..=20).map(|k| k as f64 * 1e-2).collect();
+        let cases = [
+            (json!({"deltas": many}), "deltas"),
+            (
+                json!({"deltas": twenty, "sampling": {"max_realizations": 100000}}),
+                "sampling.max_realizations",
+            ),
+            (
+                json!({"sampling": {"max_realizations": 200000}}),
+                "sampling.max_realizations",
+            ),
+            (
+                json!({"sampling": {"batch_size": 2000}}),
+                "sampling.batch_size",
+            ),
+            (json!({"sampling": {"window": 5000}}), "sampling.window"),
+            (
+                json!({"model": {"preset": "axial-torsional", "params": {"element_length": 0.5}}}),
+                "model.params.element_length",
+            ),
+            (
+                json!({"model": {"preset": "axial-torsional", "params": {"dt": 1e-7}}}),
+                "model.params.dt",
+            ),
+            (
+                json!({"model": {"preset": "axial-torsional", "params": {"f_c": -1}}}),
+                "model.params.f_c",
+            ),
+            (
+                json!({"model": {"preset": "axial-torsional", "params": {"f_cc": 1}}}),
+                "model.params.f_cc",
+            ),
+            (
+                json!({"model": {"preset": "axial-torsional", "params": {"f_c": "NaN"}}}),
+                "model.params.f_c",
+            ),
+            (json!({"analysis": {"n_t": 8}}), "analysis.n_t"),
+        ];
+        for (patch, field) in cases {
+            let e = with(&patch.to_string()).map(|_| ()).unwrap_err();
+            assert_eq!(e.field, field, "{patch}: {e}");
+        }
+        let minimal = MINIMAL.replace(char::is_whitespace, "");
+        let texts = [
+            (
+                minimal.replace("0.06", "1e999"),
+                "experiment.synthetic.delta",
+            ),
+            (
+                minimal.replace("\"seed\":2024", "\"seed\":-1"),
+                "experiment.synthetic.seed",
+            ),
+            (
+                minimal.replace("}}}", "}},\"deltas\":[0.01,\"NaN\"]}"),
+                "deltas[1]",
+            ),
+            (
+                minimal.replace("}}}", "}},\"sampling\":{\"batch_size\":\"10\"}}"),
+                "sampling.batch_size",
+            ),
+            (
+                minimal.replace("}}}", "}},\"analysis\":{\"t_window\":[1.0]}}"),
+                "analysis.t_window",
+            ),
+            (format!("{minimal} x"), "body"),
+            (String::new(), "body"),
+            ("[1, 2]".into(), "body"),
+        ];
+        for (text, field) in texts {
+            let e = JobSpec::from_json(&text).unwrap_err();
+            assert_eq!(e.field, field, "{text}: {e}");
         }
     }
 

@@ -1,5 +1,7 @@
 //! Helpers of the integration tests: the real `coordinator` and `worker` binaries as
-//! processes on loopback, a tiny HTTP client, temporary directories, polling.
+//! processes on loopback, a tiny HTTP client, a scripted worker speaking the work
+//! protocol by hand ([`FakeWorker`]), direct reads of the coordinator's SQLite file
+//! ([`query`]), temporary directories, polling.
 //!
 //! Every process started here is killed when its handle is dropped, so a failing test
 //! leaves nothing running.
@@ -77,6 +79,39 @@ impl Coordinator {
     /// `coordinator serve --db DB --listen LISTEN EXTRA…`, waiting for its
     /// "listening on http://ADDR" line.
     pub fn start(bin: &Path, db: &Path, listen: &str, extra: &[&str]) -> Coordinator {
+        Coordinator::try_start(bin, db, listen, extra).unwrap_or_else(|log| {
+            panic!("the coordinator did not announce its address; log:\n{log}")
+        })
+    }
+
+    /// [`Coordinator::start`] on a fixed address, retried for up to `timeout` while it
+    /// fails (e.g. the port of a killed predecessor is not free yet).
+    pub fn start_retrying(
+        bin: &Path,
+        db: &Path,
+        listen: &str,
+        extra: &[&str],
+        timeout: Duration,
+    ) -> Coordinator {
+        let deadline = Instant::now() + timeout;
+        loop {
+            match Coordinator::try_start(bin, db, listen, extra) {
+                Ok(c) => return c,
+                Err(log) if Instant::now() >= deadline => {
+                    panic!("the coordinator did not start on {listen}; last log:\n{log}")
+                }
+                Err(_) => std::thread::sleep(Duration::from_millis(200)),
+            }
+        }
+    }
+
+    /// Err: the log, if the process exited or stayed silent for 30 s.
+    pub fn try_start(
+        bin: &Path,
+        db: &Path,
+        listen: &str,
+        extra: &[&str],
+    ) -> Result<Coordinator, String> {
         let mut child = Command::new(bin)
             .arg("serve")
             .arg("--db")
@@ -112,18 +147,21 @@ impl Coordinator {
             Ok(a) => a,
             Err(_) => {
                 let _ = child.kill();
-                panic!(
-                    "the coordinator did not announce its address; log:\n{}",
-                    log.lock().unwrap()
-                );
+                let _ = child.wait();
+                let text = log.lock().unwrap_or_else(|p| p.into_inner()).clone();
+                return Err(text);
             }
         };
-        Coordinator {
+        Ok(Coordinator {
             child,
             addr,
             url: format!("http://{addr}"),
             log,
-        }
+        })
+    }
+
+    pub fn child(&mut self) -> &mut Child {
+        &mut self.child
     }
 
     pub fn log(&self) -> String {
@@ -333,6 +371,296 @@ fn dechunk(mut data: &[u8]) -> Option<Vec<u8>> {
         }
         out.extend_from_slice(data.get(..size)?);
         data = data.get(size + 2..)?;
+    }
+}
+
+/// A worker played by the test: the work protocol's requests, one by one, with the
+/// bodies the test chooses (valid or not).
+#[derive(Clone, Debug)]
+pub struct FakeWorker {
+    pub http: Http,
+    pub id: String,
+}
+
+impl FakeWorker {
+    pub fn new(http: Http, id: &str) -> FakeWorker {
+        FakeWorker {
+            http,
+            id: id.to_string(),
+        }
+    }
+
+    pub fn claim(&self) -> Response {
+        let body = serde_json::json!({
+            "worker_id": self.id, "host": "test", "build": "test", "threads": 1,
+            "protocol": shared::protocol::PROTOCOL_VERSION,
+        });
+        self.http
+            .post("/v1/work/claim", body.to_string().as_bytes())
+    }
+
+    /// The batch of a claim (panics unless 200), None when there is nothing to do.
+    pub fn claim_batch(&self) -> Option<Value> {
+        let r = self.claim();
+        assert_eq!(r.status, 200, "claim: {}", r.text());
+        let batch = r.json()["batch"].clone();
+        (!batch.is_null()).then_some(batch)
+    }
+
+    /// Claim until a batch comes (at most `timeout`).
+    pub fn claim_within(&self, timeout: Duration) -> Option<Value> {
+        wait_for(timeout, Duration::from_millis(50), || self.claim_batch())
+    }
+
+    fn lease(&self, attempt: i64) -> Vec<u8> {
+        serde_json::json!({"worker_id": self.id, "attempt": attempt})
+            .to_string()
+            .into_bytes()
+    }
+
+    pub fn heartbeat(&self, batch: i64, attempt: i64) -> Response {
+        self.http.post(
+            &format!("/v1/work/batches/{batch}/heartbeat"),
+            &self.lease(attempt),
+        )
+    }
+
+    pub fn release(&self, batch: i64, attempt: i64) -> Response {
+        self.http.post(
+            &format!("/v1/work/batches/{batch}/release"),
+            &self.lease(attempt),
+        )
+    }
+
+    pub fn fail(&self, batch: i64, attempt: i64, error: &str) -> Response {
+        let body = serde_json::json!({"worker_id": self.id, "attempt": attempt, "task": null, "error": error});
+        self.http.post(
+            &format!("/v1/work/batches/{batch}/fail"),
+            body.to_string().as_bytes(),
+        )
+    }
+
+    /// POST a raw upload body.
+    pub fn upload_raw(&self, batch: i64, body: &[u8]) -> Response {
+        self.http
+            .post(&format!("/v1/work/batches/{batch}/result"), body)
+    }
+
+    /// Upload `outputs` as attempt `attempt` of `batch`.
+    pub fn upload(
+        &self,
+        batch: i64,
+        attempt: i64,
+        outputs: &[shared::protocol::TaskOutput],
+    ) -> Response {
+        self.upload_raw(batch, &upload_body(&self.id, attempt, outputs))
+    }
+}
+
+/// The JSON of an upload.
+pub fn upload_body(
+    worker: &str,
+    attempt: i64,
+    outputs: &[shared::protocol::TaskOutput],
+) -> Vec<u8> {
+    serde_json::to_vec(&shared::protocol::UploadRequest {
+        worker_id: worker.to_string(),
+        attempt,
+        outputs: outputs.to_vec(),
+    })
+    .expect("serialize an upload")
+}
+
+/// The batch id, attempt and tasks of a claimed batch (the JSON of `Batch`).
+pub fn batch_parts(batch: &Value) -> (i64, i64, Vec<shared::identify::procedure::Task>) {
+    let id = batch["batch_id"].as_i64().expect("batch_id");
+    let attempt = batch["attempt"].as_i64().expect("attempt");
+    let tasks = serde_json::from_value(batch["tasks"].clone()).expect("tasks");
+    (id, attempt, tasks)
+}
+
+/// Simulate `tasks` of `job` in this process: the outputs a correct worker uploads.
+pub fn simulate(
+    job: &shared::job::PreparedJob,
+    tasks: &[shared::identify::procedure::Task],
+) -> Vec<shared::protocol::TaskOutput> {
+    use shared::identify::procedure::Task;
+    tasks
+        .iter()
+        .map(|&task| {
+            let (output, record) = job.run(task).expect("simulate a task");
+            shared::protocol::TaskOutput {
+                task,
+                output: shared::protocol::WireOutput::from_output(&output),
+                record: (task == Task::Deterministic).then_some(record),
+            }
+        })
+        .collect()
+}
+
+/// One value of an SQLite result row.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Cell {
+    Null,
+    Int(i64),
+    Real(f64),
+    Text(String),
+    Blob(Vec<u8>),
+}
+
+impl Cell {
+    pub fn int(&self) -> i64 {
+        match self {
+            Cell::Int(v) => *v,
+            other => panic!("not an integer: {other:?}"),
+        }
+    }
+
+    pub fn text(&self) -> &str {
+        match self {
+            Cell::Text(v) => v,
+            other => panic!("not text: {other:?}"),
+        }
+    }
+
+    pub fn blob(&self) -> &[u8] {
+        match self {
+            Cell::Blob(v) => v,
+            other => panic!("not a blob: {other:?}"),
+        }
+    }
+}
+
+/// Run one statement (a SELECT or a PRAGMA) on the SQLite file `db` with a connection
+/// of this test's own — not through the code under test — and return its rows.
+pub fn query(db: &Path, sql: &str) -> Vec<Vec<Cell>> {
+    use sqlx::{ConnectOptions, Connection, Row, TypeInfo, ValueRef};
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .expect("a runtime");
+    runtime.block_on(async {
+        let mut conn = sqlx::sqlite::SqliteConnectOptions::new()
+            .filename(db)
+            .create_if_missing(false)
+            .busy_timeout(Duration::from_secs(30))
+            .connect()
+            .await
+            .unwrap_or_else(|e| panic!("open {}: {e}", db.display()));
+        let rows = sqlx::query(sqlx::AssertSqlSafe(sql.to_string()))
+            .fetch_all(&mut conn)
+            .await
+            .unwrap_or_else(|e| panic!("{sql}: {e}"));
+        let mut out = Vec::with_capacity(rows.len());
+        for row in &rows {
+            let mut cells = Vec::with_capacity(row.len());
+            for k in 0..row.len() {
+                let raw = row.try_get_raw(k).expect("a column");
+                let cell = if raw.is_null() {
+                    Cell::Null
+                } else {
+                    match raw.type_info().name() {
+                        "INTEGER" | "BOOLEAN" => Cell::Int(row.get(k)),
+                        "REAL" | "NUMERIC" => Cell::Real(row.get(k)),
+                        "BLOB" => Cell::Blob(row.get(k)),
+                        _ => Cell::Text(row.get(k)),
+                    }
+                };
+                cells.push(cell);
+            }
+            out.push(cells);
+        }
+        let _ = conn.close().await;
+        out
+    })
+}
+
+/// Every realization row's key (job_id, kind, delta_index, idx), in key order.
+pub fn realization_keys(db: &Path) -> Vec<(i64, String, i64, i64)> {
+    query(
+        db,
+        "SELECT job_id, kind, delta_index, idx FROM realizations ORDER BY job_id, kind, delta_index, idx",
+    )
+    .into_iter()
+    .map(|r| (r[0].int(), r[1].text().to_string(), r[2].int(), r[3].int()))
+    .collect()
+}
+
+/// Check the stored realizations of a finished job against the analysis' needs: for
+/// every δ with n_s set, the sample rows 0 … n_s−1 are there exactly once (no gap, no
+/// duplicate), and the fixed tasks once each. Returns the n_s per δ.
+pub fn assert_prefixes_stored_once(db: &Path, job_uid: &str) -> Vec<i64> {
+    let job = query(
+        db,
+        &format!(
+            "SELECT id FROM jobs WHERE uid = '{}'",
+            job_uid.replace('\'', "")
+        ),
+    );
+    assert_eq!(job.len(), 1, "job {job_uid} in the database");
+    let job_id = job[0][0].int();
+    let n_s: Vec<i64> = query(
+        db,
+        &format!("SELECT n_s FROM job_deltas WHERE job_id = {job_id} ORDER BY delta_index"),
+    )
+    .into_iter()
+    .map(|r| r[0].int())
+    .collect();
+    for (d, n) in n_s.iter().enumerate() {
+        let idx: Vec<i64> = query(
+            db,
+            &format!(
+                "SELECT idx FROM realizations WHERE job_id = {job_id} AND kind = 'sample' \
+                 AND delta_index = {d} AND idx < {n} ORDER BY idx"
+            ),
+        )
+        .into_iter()
+        .map(|r| r[0].int())
+        .collect();
+        assert_eq!(
+            idx,
+            (0..*n).collect::<Vec<_>>(),
+            "δ #{d}: realizations 0…{} each stored once",
+            n - 1
+        );
+    }
+    let dup = query(
+        db,
+        &format!(
+            "SELECT kind, delta_index, idx, COUNT(*) FROM realizations WHERE job_id = {job_id} \
+             GROUP BY kind, delta_index, idx HAVING COUNT(*) > 1"
+        ),
+    );
+    assert!(dup.is_empty(), "duplicated realizations: {dup:?}");
+    let fixed = query(
+        db,
+        &format!(
+            "SELECT kind, COUNT(*) FROM realizations WHERE job_id = {job_id} AND delta_index = -1 \
+             GROUP BY kind ORDER BY kind"
+        ),
+    );
+    for row in &fixed {
+        assert_eq!(row[1].int(), 1, "fixed task {:?} stored once", row[0]);
+    }
+    n_s
+}
+
+/// A small seeded generator (SplitMix64): reproducible random moments for chaos tests.
+#[derive(Clone, Debug)]
+pub struct SplitMix(pub u64);
+
+impl SplitMix {
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+
+    /// Uniform in [lo, hi).
+    pub fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
+        lo + (hi - lo) * (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
     }
 }
 

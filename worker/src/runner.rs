@@ -7,14 +7,16 @@
 //!   jitter; after `--death-timeout` seconds without contact the worker exits (error).
 //! - A heartbeat answered "stop" (job cancelled, batch no longer needed) or 409 (the
 //!   lease was lost to another attempt) abandons the batch.
-//! - SIGTERM or ctrl-c drains: stop claiming, hand back the batches not started,
-//!   finish (and upload) the ones started, exit 0. A second signal hands back
-//!   everything at once and exits 0.
+//! - SIGTERM or ctrl-c drains: stop claiming and hand back every held batch at once (it
+//!   is offered to other workers right away, not after its lease). Tasks not started
+//!   are dropped; a batch whose every task had started is finished and uploaded — stored
+//!   if nobody claimed it meanwhile, refused (409) if somebody did; then exit 0. A
+//!   second signal exits at once (0).
 //! - `--exit-when-idle`: exit 0 once the coordinator has no active job left (the
 //!   work-queue pattern of a Kubernetes Job, or a test).
 
 use std::collections::HashMap;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -284,7 +286,8 @@ async fn main_loop(shared: Arc<Shared>, exit_when_idle: bool) -> Result<()> {
 async fn on_signal(shared: &Arc<Shared>, count: usize) -> Result<()> {
     if count == 1 {
         tracing::info!(
-            "signal: draining (no new claims; unstarted batches handed back, started ones finished)"
+            "signal: draining (no new claims; every batch handed back at once; a batch whose tasks \
+             have all started is finished and uploaded unless claimed again meanwhile)"
         );
         shared.drain.send_replace(true);
         shared.wake.notify_one();
@@ -393,18 +396,19 @@ async fn run_batch_inner(shared: &Arc<Shared>, batch: &Batch) -> Result<(), Fata
         batch.heartbeat_ms,
         stop_tx,
     ));
-    let started_any = Arc::new(AtomicBool::new(false));
     let started_at = Instant::now();
+    let started = Arc::new(AtomicUsize::new(0));
     let mut tasks = JoinSet::new();
     for (k, &task) in batch.tasks.iter().enumerate() {
         let shared = shared.clone();
         let job = job.clone();
-        let started_any = started_any.clone();
+        let started = started.clone();
+        let batch_id = batch.batch_id;
         let mut stop = stop_rx.clone();
         let mut drain = shared.drain.subscribe();
         tasks.spawn(async move {
-            let give_up =
-                |stop: bool, drain: bool| stop || (drain && !started_any.load(Ordering::SeqCst));
+            // Told to stop, or draining: a task not started is not started.
+            let give_up = |stop: bool, drain: bool| stop || drain;
             let permit = loop {
                 if give_up(*stop.borrow(), *drain.borrow()) {
                     break None;
@@ -418,7 +422,9 @@ async fn run_batch_inner(shared: &Arc<Shared>, batch: &Batch) -> Result<(), Fata
             shared.queued.fetch_sub(1, Ordering::SeqCst);
             let end = match permit {
                 Some(permit) if !give_up(*stop.borrow(), *drain.borrow()) => {
-                    started_any.store(true, Ordering::SeqCst);
+                    if started.fetch_add(1, Ordering::SeqCst) + 1 == n {
+                        tracing::info!(batch = batch_id, "every task of the batch started");
+                    }
                     let result = tokio::task::spawn_blocking(move || job.run(task)).await;
                     drop(permit);
                     let result = result.unwrap_or_else(|e| {
@@ -435,10 +441,20 @@ async fn run_batch_inner(shared: &Arc<Shared>, batch: &Batch) -> Result<(), Fata
         });
     }
     let mut ends: Vec<Option<TaskEnd>> = (0..n).map(|_| None).collect();
+    let mut skipped = false;
     while let Some(joined) = tasks.join_next().await {
         let (k, end) = joined.map_err(|e| anyhow!("a task panicked: {e}"))?;
+        if matches!(end, TaskEnd::Skipped) {
+            skipped = true;
+            if shared.draining() {
+                // The batch cannot be completed and the worker is leaving: do not wait
+                // for its running tasks (their threads end with the process).
+                break;
+            }
+        }
         ends[k] = Some(end);
     }
+    drop(tasks);
     heartbeat.abort();
     let heartbeat_fatal = match heartbeat.await {
         Ok(Err(fatal)) => Some(fatal),
@@ -451,11 +467,20 @@ async fn run_batch_inner(shared: &Arc<Shared>, batch: &Batch) -> Result<(), Fata
         tracing::info!(batch = batch.batch_id, "batch abandoned (told to stop)");
         return Ok(());
     }
+    if skipped {
+        // Usually handed back already by the heartbeat loop; this is for a drain that
+        // came before its first beat. A no-op if another attempt holds the batch now.
+        tracing::info!(batch = batch.batch_id, "handing the batch back (draining)");
+        let released = shared
+            .client
+            .release(batch.batch_id, &shared.lease(batch.attempt))
+            .await;
+        return report(released, batch.batch_id, "release");
+    }
     let mut outputs = Vec::with_capacity(n);
-    let mut skipped = false;
     for end in ends.into_iter().flatten() {
         match end {
-            TaskEnd::Skipped => skipped = true,
+            TaskEnd::Skipped => {}
             TaskEnd::Ran(task, result) => match *result {
                 Err(error) => {
                     tracing::error!(batch = batch.batch_id, ?task, error = %error, "simulation failed");
@@ -478,14 +503,6 @@ async fn run_batch_inner(shared: &Arc<Shared>, batch: &Batch) -> Result<(), Fata
                 }),
             },
         }
-    }
-    if skipped {
-        tracing::info!(batch = batch.batch_id, "handing the batch back (draining)");
-        let released = shared
-            .client
-            .release(batch.batch_id, &shared.lease(batch.attempt))
-            .await;
-        return report(released, batch.batch_id, "release");
     }
     let seconds = started_at.elapsed().as_secs_f64();
     let req = UploadRequest {
@@ -521,7 +538,9 @@ fn report<T>(result: Result<T, CallError>, batch_id: i64, what: &str) -> Result<
 }
 
 /// Extend the lease every `period_ms`; flip `stop` when told to stop or when the lease
-/// is lost. Unreachable coordinator: fatal.
+/// is lost. Unreachable coordinator: fatal. On a drain, hand the batch back at once and
+/// stop beating (a beat would lease it again); the batch's calls are serialized here, so
+/// a beat in flight cannot undo the hand-back.
 async fn heartbeat_loop(
     shared: Arc<Shared>,
     batch_id: i64,
@@ -530,8 +549,28 @@ async fn heartbeat_loop(
     stop: watch::Sender<bool>,
 ) -> Result<(), Fatal> {
     let period = Duration::from_millis(period_ms.max(100));
+    let mut drain = shared.drain.subscribe();
     loop {
-        tokio::time::sleep(period).await;
+        if !*drain.borrow_and_update() {
+            tokio::select! {
+                _ = tokio::time::sleep(period) => {}
+                _ = drain.changed() => {}
+            }
+        }
+        if *drain.borrow() {
+            let released = shared
+                .client
+                .release(batch_id, &shared.lease(attempt))
+                .await;
+            if let Ok(r) = &released {
+                tracing::info!(
+                    batch = batch_id,
+                    released = r.released,
+                    "batch handed back (draining)"
+                );
+            }
+            return report(released, batch_id, "release");
+        }
         match shared
             .client
             .heartbeat(batch_id, &shared.lease(attempt))

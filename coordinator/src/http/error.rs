@@ -58,8 +58,15 @@ impl From<crate::store::StoreError> for ApiError {
     }
 }
 
-/// Parse a JSON body (any content type: `curl -d` sends form-urlencoded by default).
+/// Parse a JSON body (any JSON-like content type: `curl -d` sends form-urlencoded by
+/// default). A refusal names the field it stopped at (`detail.field`).
 pub fn parse_json<T: serde::de::DeserializeOwned>(body: &[u8]) -> Result<T, ApiError> {
-    serde_json::from_slice(body)
-        .map_err(|e| ApiError::bad_request(format!("invalid request body: {e}")))
+    let text = std::str::from_utf8(body).map_err(|e| {
+        ApiError::bad_request(format!("body: the body is not UTF-8: {e}"))
+            .with_detail(json!({"field": "body"}))
+    })?;
+    shared::job::parse_json(text).map_err(|e| {
+        ApiError::bad_request(format!("invalid request body: {e}"))
+            .with_detail(json!({"field": e.field}))
+    })
 }

@@ -2,7 +2,8 @@
 
 use axum::Json;
 use axum::body::Bytes;
-use axum::extract::{Path, State};
+use axum::extract::rejection::QueryRejection;
+use axum::extract::{Path, Query, State};
 use axum::http::{StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use serde_json::{Value, json};
@@ -16,7 +17,7 @@ use crate::store::{CancelOutcome, ResultLookup};
 /// with the field at fault, and nothing is stored.
 pub async fn submit(State(state): State<AppState>, body: Bytes) -> Result<Response, ApiError> {
     let text = std::str::from_utf8(&body).map_err(|e| {
-        ApiError::bad_request(format!("the body is not UTF-8: {e}"))
+        ApiError::bad_request(format!("body: the body is not UTF-8: {e}"))
             .with_detail(json!({"field": "body"}))
     })?;
     match state.scheduler.submit(text).await {
@@ -30,24 +31,99 @@ pub async fn submit(State(state): State<AppState>, body: Bytes) -> Result<Respon
             )
                 .into_response())
         }
-        Err(SubmitError::Parse(e)) => Err(ApiError::new(StatusCode::BAD_REQUEST, e.message)
+        // The message starts with the field ("deltas[1]: …"), which `detail.field` repeats.
+        Err(SubmitError::Parse(e)) => Err(ApiError::new(StatusCode::BAD_REQUEST, e.to_string())
             .with_detail(json!({"field": e.field}))),
-        Err(SubmitError::Invalid(e)) => {
-            Err(ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, e.message)
-                .with_detail(json!({"field": e.field})))
-        }
+        Err(SubmitError::Invalid(e)) => Err(ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            e.to_string(),
+        )
+        .with_detail(json!({"field": e.field}))),
         Err(SubmitError::Store(e)) => Err(e.into()),
     }
 }
 
-/// `GET /v1/jobs`.
-pub async fn list(State(state): State<AppState>) -> Result<Json<Value>, ApiError> {
-    let jobs = state.store().list_jobs().await?;
-    let jobs: Vec<Value> = jobs
+/// Jobs per page of `GET /v1/jobs` unless `limit` says otherwise, and the most.
+pub const DEFAULT_PAGE: usize = 100;
+pub const MAX_PAGE: usize = 1000;
+
+/// `GET /v1/jobs[?limit=N][&after=ID]`: the jobs oldest first, a page at a time.
+/// `next_after` is the id to pass as `after` for the next page (null on the last).
+pub async fn list(
+    State(state): State<AppState>,
+    query: Result<Query<Vec<(String, String)>>, QueryRejection>,
+) -> Result<Json<Value>, ApiError> {
+    let pairs = query
+        .map_err(|e| {
+            ApiError::bad_request(format!("query: not a query string: {}", e.body_text()))
+                .with_detail(json!({"field": "query"}))
+        })?
+        .0;
+    let (limit, after) = page_params(pairs)?;
+    let page = state
+        .store()
+        .list_jobs_page(after.as_deref(), limit)
+        .await?
+        .ok_or_else(|| {
+            ApiError::bad_request(format!(
+                "after: no job {}",
+                after.as_deref().unwrap_or_default()
+            ))
+            .with_detail(json!({"field": "after"}))
+        })?;
+    let jobs: Vec<Value> = page
+        .jobs
         .iter()
         .map(|j| json!({"id": j.uid, "name": j.name, "state": j.state.as_str(), "created_at": j.created_at}))
         .collect();
-    Ok(Json(json!({"jobs": jobs})))
+    let next_after = page
+        .more
+        .then(|| page.jobs.last().map(|j| j.uid.clone()))
+        .flatten();
+    Ok(Json(
+        json!({"jobs": jobs, "next_after": next_after, "limit": limit}),
+    ))
+}
+
+/// The query of `GET /v1/jobs`: `limit` in 1..=MAX_PAGE, `after` a job id; nothing else.
+fn page_params(pairs: Vec<(String, String)>) -> Result<(usize, Option<String>), ApiError> {
+    let bad = |field: &str, message: String| {
+        ApiError::bad_request(format!("{field}: {message}")).with_detail(json!({"field": field}))
+    };
+    let (mut limit, mut after) = (None, None);
+    for (key, value) in pairs {
+        match key.as_str() {
+            "limit" if limit.is_none() => {
+                let n = value
+                    .parse::<usize>()
+                    .ok()
+                    .filter(|n| (1..=MAX_PAGE).contains(n))
+                    .ok_or_else(|| {
+                        bad("limit", format!("must be a whole number in 1..={MAX_PAGE}"))
+                    })?;
+                limit = Some(n);
+            }
+            "after" if after.is_none() => {
+                super::check_job_id(&value).map_err(|_| bad("after", "must be a job id".into()))?;
+                after = Some(value);
+            }
+            "limit" | "after" => return Err(bad(&key, "given twice".into())),
+            _ => {
+                return Err(bad(
+                    "query",
+                    format!(
+                        "unknown parameter {:?} (known: limit, after)",
+                        key.chars().take(40).collect::<String>()
+                    ),
+                ));
+            }
+        }
+    }
+    Ok((limit.unwrap_or(DEFAULT_PAGE), after))
+}
+
+fn no_job(id: &str) -> ApiError {
+    ApiError::not_found(format!("id: no job {id}")).with_detail(json!({"field": "id"}))
 }
 
 /// `GET /v1/jobs/{id}`.
@@ -59,7 +135,7 @@ pub async fn status(
         .store()
         .job_view(&id)
         .await?
-        .ok_or_else(|| ApiError::not_found(format!("no job {id}")))?;
+        .ok_or_else(|| no_job(&id))?;
     let deltas: Vec<Value> = view
         .deltas
         .iter()
@@ -115,7 +191,7 @@ pub async fn result(
             ),
         )
         .with_detail(json!({"state": s.as_str()}))),
-        ResultLookup::NotFound => Err(ApiError::not_found(format!("no job {id}"))),
+        ResultLookup::NotFound => Err(no_job(&id)),
     }
 }
 
@@ -135,7 +211,7 @@ pub async fn cancel(
             format!("job {id} is already {}", s.as_str()),
         )
         .with_detail(json!({"state": s.as_str()}))),
-        CancelOutcome::NotFound => Err(ApiError::not_found(format!("no job {id}"))),
+        CancelOutcome::NotFound => Err(no_job(&id)),
     }
 }
 

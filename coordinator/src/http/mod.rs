@@ -1,32 +1,44 @@
 //! The HTTP surface: the client API of api.md ([`jobs`]), the worker protocol
 //! ([`work`], messages in [`crate::protocol`]), `/healthz` and `/metrics`.
+//!
+//! Around every route: bearer tokens by kind (401 without a valid token, 403 for the
+//! other kind's token), the `{id}` of a path checked before any handler runs (400 naming
+//! `id`), a JSON content type (415 naming `content-type`), the body limit (413) and the
+//! request timeout (408). Every error, including those made by the layers, has the JSON
+//! body of api.md (`{"error", "detail"}`).
 
 pub mod error;
 pub mod jobs;
 pub mod work;
 
-use std::time::Duration;
-
 use axum::Router;
-use axum::extract::{DefaultBodyLimit, Request, State};
-use axum::http::{StatusCode, header};
+use axum::extract::rejection::RawPathParamsRejection;
+use axum::extract::{DefaultBodyLimit, RawPathParams, Request, State};
+use axum::http::{HeaderValue, Method, StatusCode, header};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
+use serde_json::json;
 use tower_http::limit::RequestBodyLimitLayer;
 use tower_http::timeout::TimeoutLayer;
-use tower_http::trace::TraceLayer;
+use tower_http::trace::{DefaultMakeSpan, TraceLayer};
 
 use crate::AppState;
 use error::ApiError;
 
+/// The longest job id accepted in a path (ours are 19 hex digits).
+pub const MAX_JOB_ID: usize = 64;
+
 /// The whole service as a router (no socket: `tower::ServiceExt::oneshot` can drive it).
 pub fn app(state: AppState) -> Router {
+    // route_layer: the last added runs first, so authentication comes before any look
+    // at the path or the body.
     let client = Router::new()
         .route("/v1/jobs", post(jobs::submit).get(jobs::list))
         .route("/v1/jobs/{id}", get(jobs::status).delete(jobs::cancel))
         .route("/v1/jobs/{id}/result", get(jobs::result))
         .route("/v1/workers", get(jobs::workers))
+        .route_layer(middleware::from_fn(client_request))
         .route_layer(middleware::from_fn_with_state(state.clone(), client_auth));
     let work = Router::new()
         .route("/v1/work/claim", post(work::claim))
@@ -34,21 +46,34 @@ pub fn app(state: AppState) -> Router {
         .route("/v1/work/batches/{id}/result", post(work::upload))
         .route("/v1/work/batches/{id}/release", post(work::release))
         .route("/v1/work/batches/{id}/fail", post(work::fail))
+        .route_layer(middleware::from_fn(work_request))
         .route_layer(middleware::from_fn_with_state(state.clone(), worker_auth));
     let max_body = state.settings.max_body_bytes;
+    let timeout = state.settings.request_timeout;
     Router::new()
         .merge(client)
         .merge(work)
         .route("/healthz", get(|| async { "ok" }))
         .route("/metrics", get(metrics))
-        .fallback(|| async { ApiError::not_found("no such endpoint") })
+        .fallback(|| async {
+            ApiError::not_found("path: no such endpoint").with_detail(json!({"field": "path"}))
+        })
         .layer(DefaultBodyLimit::disable())
         .layer(RequestBodyLimitLayer::new(max_body))
         .layer(TimeoutLayer::with_status_code(
             StatusCode::REQUEST_TIMEOUT,
-            Duration::from_secs(120),
+            timeout,
         ))
-        .layer(TraceLayer::new_for_http())
+        .layer(middleware::map_response_with_state(
+            state.clone(),
+            json_errors,
+        ))
+        // Method, URI and status only: never the headers (the Authorization header
+        // carries a token).
+        .layer(
+            TraceLayer::new_for_http()
+                .make_span_with(DefaultMakeSpan::new().include_headers(false)),
+        )
         .with_state(state)
 }
 
@@ -65,47 +90,310 @@ async fn metrics(State(state): State<AppState>) -> Result<Response, ApiError> {
         .into_response())
 }
 
-/// Constant-time comparison of a presented token with the configured one.
-fn token_matches(presented: &[u8], expected: &[u8]) -> bool {
-    if presented.len() != expected.len() {
-        return false;
+/// Replace the body of an error response that is not JSON (made by a layer or by axum:
+/// 413 of the body limit, 408 of the timeout, 405, a path that does not parse) with the
+/// error body of api.md.
+async fn json_errors(
+    State(state): State<AppState>,
+    method: Method,
+    response: Response,
+) -> Response {
+    let status = response.status();
+    if !(status.is_client_error() || status.is_server_error()) {
+        return response;
     }
-    presented
-        .iter()
-        .zip(expected)
-        .fold(0u8, |acc, (a, b)| acc | (a ^ b))
-        == 0
+    let is_json = response
+        .headers()
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .is_some_and(|v| v.starts_with("application/json"));
+    if is_json {
+        return response;
+    }
+    let (mut parts, body) = response.into_parts();
+    let text = axum::body::to_bytes(body, 16 << 10)
+        .await
+        .map(|b| String::from_utf8_lossy(&b).trim().to_string())
+        .unwrap_or_default();
+    let settings = &state.settings;
+    let (error, detail) = match status {
+        StatusCode::PAYLOAD_TOO_LARGE => (
+            format!(
+                "body: the request body is larger than the limit of {} bytes (--max-body-mib)",
+                settings.max_body_bytes
+            ),
+            json!({"field": "body", "limit_bytes": settings.max_body_bytes}),
+        ),
+        StatusCode::REQUEST_TIMEOUT => (
+            format!(
+                "the request was not answered within {} ms (--request-timeout-seconds); a body that \
+                 arrives too slowly is cut off too",
+                settings.request_timeout.as_millis()
+            ),
+            json!({"limit_ms": settings.request_timeout.as_millis() as u64}),
+        ),
+        StatusCode::METHOD_NOT_ALLOWED => (
+            format!("method: {method} is not allowed on this endpoint"),
+            json!({"field": "method"}),
+        ),
+        _ if text.is_empty() => (
+            status.canonical_reason().unwrap_or("error").to_string(),
+            serde_json::Value::Null,
+        ),
+        _ => (text, serde_json::Value::Null),
+    };
+    parts.headers.remove(header::CONTENT_LENGTH);
+    parts.headers.insert(
+        header::CONTENT_TYPE,
+        HeaderValue::from_static("application/json"),
+    );
+    let body = json!({"error": error, "detail": detail}).to_string();
+    Response::from_parts(parts, axum::body::Body::from(body))
 }
 
-fn check_bearer(req: &Request, expected: Option<&str>) -> Result<(), ApiError> {
+/// Which kind of caller a route is for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Kind {
+    Client,
+    Worker,
+}
+
+/// Comparison of a presented token with a configured one whose time depends on the
+/// configured token's length only: every byte is compared, whatever matches.
+fn token_matches(presented: &[u8], expected: &[u8]) -> bool {
+    let mut diff = u8::from(presented.len() != expected.len());
+    for (k, &e) in expected.iter().enumerate() {
+        let p = presented.get(k).copied().unwrap_or(!e);
+        diff |= std::hint::black_box(p ^ e);
+    }
+    std::hint::black_box(diff) == 0
+}
+
+/// The bearer token of a request, if it has an `Authorization: Bearer …` header.
+fn bearer(req: &Request) -> Option<&str> {
+    let value = req.headers().get(header::AUTHORIZATION)?.to_str().ok()?;
+    let (scheme, token) = value.split_once(' ')?;
+    scheme
+        .eq_ignore_ascii_case("bearer")
+        .then(|| token.trim())
+        .filter(|t| !t.is_empty())
+}
+
+/// 401 without a valid token (with `WWW-Authenticate: Bearer`), 403 for a valid token
+/// of the other kind. The token is never echoed or logged.
+fn check_bearer(req: &Request, kind: Kind, state: &AppState) -> Result<(), Response> {
+    let s = &state.settings;
+    let (expected, other, this, that) = match kind {
+        Kind::Client => (
+            s.client_token.as_deref(),
+            s.worker_token.as_deref(),
+            "the client token",
+            "the worker token",
+        ),
+        Kind::Worker => (
+            s.worker_token.as_deref(),
+            s.client_token.as_deref(),
+            "the worker token",
+            "the client token",
+        ),
+    };
     let Some(expected) = expected else {
         return Ok(());
     };
-    let presented = req
-        .headers()
-        .get(header::AUTHORIZATION)
-        .and_then(|v| v.to_str().ok())
-        .and_then(|v| v.strip_prefix("Bearer "))
-        .map(str::trim);
-    match presented {
-        Some(t) if token_matches(t.as_bytes(), expected.as_bytes()) => Ok(()),
-        _ => Err(ApiError::new(
-            StatusCode::UNAUTHORIZED,
-            "missing or wrong bearer token",
-        )),
+    let unauthorized = |message: String| {
+        let mut r = ApiError::new(StatusCode::UNAUTHORIZED, message)
+            .with_detail(json!({"field": "authorization"}))
+            .into_response();
+        r.headers_mut()
+            .insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
+        r
+    };
+    let Some(presented) = bearer(req) else {
+        return Err(unauthorized(format!(
+            "authorization: missing bearer token (send `Authorization: Bearer TOKEN` with {this})"
+        )));
+    };
+    // Both comparisons always run.
+    let is_this = token_matches(presented.as_bytes(), expected.as_bytes());
+    let is_other = other.is_some_and(|o| token_matches(presented.as_bytes(), o.as_bytes()));
+    if is_this {
+        Ok(())
+    } else if is_other {
+        Err(ApiError::new(
+            StatusCode::FORBIDDEN,
+            format!("authorization: {that} is not valid on this endpoint; it needs {this}"),
+        )
+        .with_detail(json!({"field": "authorization"}))
+        .into_response())
+    } else {
+        Err(unauthorized(
+            "authorization: the bearer token is not valid".into(),
+        ))
     }
 }
 
 async fn client_auth(State(state): State<AppState>, req: Request, next: Next) -> Response {
-    match check_bearer(&req, state.settings.client_token.as_deref()) {
+    match check_bearer(&req, Kind::Client, &state) {
+        Ok(()) => next.run(req).await,
+        Err(r) => r,
+    }
+}
+
+async fn worker_auth(State(state): State<AppState>, req: Request, next: Next) -> Response {
+    match check_bearer(&req, Kind::Worker, &state) {
+        Ok(()) => next.run(req).await,
+        Err(r) => r,
+    }
+}
+
+/// A job id in a path: 1 to [`MAX_JOB_ID`] ASCII letters, digits, `-` or `_` (a
+/// well-formed id that names no job is a 404).
+pub fn check_job_id(id: &str) -> Result<(), ApiError> {
+    let ok = !id.is_empty()
+        && id.len() <= MAX_JOB_ID
+        && id
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_');
+    if ok {
+        return Ok(());
+    }
+    Err(ApiError::bad_request(format!(
+        "id: a job id is 1 to {MAX_JOB_ID} letters, digits, '-' or '_' (got {})",
+        shown(id)
+    ))
+    .with_detail(json!({"field": "id"})))
+}
+
+/// A batch id in a path: a decimal integer >= 1.
+pub fn check_batch_id(id: &str) -> Result<i64, ApiError> {
+    match id.parse::<i64>() {
+        Ok(n) if n >= 1 && id.bytes().all(|b| b.is_ascii_digit()) => Ok(n),
+        _ => Err(ApiError::bad_request(format!(
+            "id: a batch id is a decimal integer >= 1 (got {})",
+            shown(id)
+        ))
+        .with_detail(json!({"field": "id"}))),
+    }
+}
+
+/// A user-supplied value in a message: quoted, escaped, and cut to 40 characters.
+fn shown(value: &str) -> String {
+    let mut s: String = value.chars().take(40).collect();
+    if s.len() < value.len() {
+        s.push('…');
+    }
+    format!("{s:?}")
+}
+
+/// What every request with a body must send: JSON, or no content type. A form type is
+/// tolerated because `curl -d` sends one by default (the body must still be JSON).
+fn check_content_type(req: &Request) -> Result<(), ApiError> {
+    let Some(value) = req.headers().get(header::CONTENT_TYPE) else {
+        return Ok(());
+    };
+    let mime = value
+        .to_str()
+        .ok()
+        .and_then(|v| v.split(';').next())
+        .map(|v| v.trim().to_ascii_lowercase())
+        .unwrap_or_default();
+    let json_like = mime == "application/json"
+        || (mime.starts_with("application/") && mime.ends_with("+json"))
+        || mime == "application/x-www-form-urlencoded";
+    if json_like {
+        return Ok(());
+    }
+    Err(ApiError::new(
+        StatusCode::UNSUPPORTED_MEDIA_TYPE,
+        format!(
+            "content-type: the body must be JSON (Content-Type: application/json), got {}",
+            shown(&mime)
+        ),
+    )
+    .with_detail(json!({"field": "content-type"})))
+}
+
+/// The `{id}` of the path and the content type, checked before the handler.
+async fn check_request(
+    params: Result<RawPathParams, RawPathParamsRejection>,
+    kind: Kind,
+    req: Request,
+    next: Next,
+) -> Response {
+    let checked = (|| {
+        match &params {
+            Ok(params) => {
+                // Every route's only parameter is `{id}`.
+                for (_, value) in params.iter() {
+                    match kind {
+                        Kind::Client => check_job_id(value)?,
+                        Kind::Worker => {
+                            check_batch_id(value)?;
+                        }
+                    }
+                }
+            }
+            Err(RawPathParamsRejection::InvalidUtf8InPathParam(_)) => {
+                return Err(
+                    ApiError::bad_request("id: the id is not UTF-8 once percent-decoded")
+                        .with_detail(json!({"field": "id"})),
+                );
+            }
+            // A route without parameters.
+            Err(_) => {}
+        }
+        if req.method() == Method::POST {
+            check_content_type(&req)?;
+        }
+        Ok::<(), ApiError>(())
+    })();
+    match checked {
         Ok(()) => next.run(req).await,
         Err(e) => e.into_response(),
     }
 }
 
-async fn worker_auth(State(state): State<AppState>, req: Request, next: Next) -> Response {
-    match check_bearer(&req, state.settings.worker_token.as_deref()) {
-        Ok(()) => next.run(req).await,
-        Err(e) => e.into_response(),
+async fn client_request(
+    params: Result<RawPathParams, RawPathParamsRejection>,
+    req: Request,
+    next: Next,
+) -> Response {
+    check_request(params, Kind::Client, req, next).await
+}
+
+async fn work_request(
+    params: Result<RawPathParams, RawPathParamsRejection>,
+    req: Request,
+    next: Next,
+) -> Response {
+    check_request(params, Kind::Worker, req, next).await
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tokens_match_only_themselves() {
+        assert!(token_matches(b"secret", b"secret"));
+        assert!(!token_matches(b"secreT", b"secret"));
+        assert!(!token_matches(b"secret-and-more", b"secret"));
+        assert!(!token_matches(b"secre", b"secret"));
+        assert!(!token_matches(b"", b"secret"));
+        // A presented prefix padded with the complement never matches by accident.
+        assert!(!token_matches(b"sec", b"sec\0\0"));
+    }
+
+    #[test]
+    fn ids_are_checked() {
+        assert!(check_job_id("0199a1b2c3d4e5f60718").is_ok());
+        assert!(check_job_id("550e8400-e29b-41d4-a716-446655440000").is_ok());
+        for bad in ["", "../etc", "a b", "x".repeat(65).as_str(), "é"] {
+            assert!(check_job_id(bad).is_err(), "{bad}");
+        }
+        assert_eq!(check_batch_id("42").unwrap(), 42);
+        for bad in ["0", "-1", "+1", "1.0", "abc", "99999999999999999999", ""] {
+            assert!(check_batch_id(bad).is_err(), "{bad}");
+        }
     }
 }

@@ -14,7 +14,7 @@ use crate::AppState;
 use crate::metrics::Metrics;
 use crate::protocol::{
     Action, Batch, ClaimRequest, ClaimResponse, FailRequest, HeartbeatResponse, LeaseRequest,
-    MAX_FAILURES, PROTOCOL_VERSION, ReleaseResponse, UploadRequest, UploadResponse,
+    PROTOCOL_VERSION, ReleaseResponse, UploadRequest, UploadResponse,
 };
 use crate::scheduler::UploadError;
 use crate::store::{FailOutcome, HeartbeatOutcome, WorkerInfo, codec};
@@ -125,8 +125,16 @@ pub async fn heartbeat(
             lease_expires_at_ms: 0,
         })),
         HeartbeatOutcome::Stale => Err(stale(batch_id, req.attempt)),
-        HeartbeatOutcome::NotFound => Err(ApiError::not_found(format!("no batch {batch_id}"))),
+        HeartbeatOutcome::NotFound => Err(ApiError::not_found(format!("no batch {batch_id}"))
+            .with_detail(json!({"reason": "not_found", "batch": batch_id}))),
     }
+}
+
+/// The fencing fields of an upload, read when its outputs do not parse.
+#[derive(serde::Deserialize)]
+struct UploadHeader {
+    worker_id: String,
+    attempt: i64,
 }
 
 /// `POST /v1/work/batches/{id}/result`.
@@ -136,20 +144,74 @@ pub async fn upload(
     body: Bytes,
 ) -> Result<Json<UploadResponse>, ApiError> {
     let started = Instant::now();
+    let outcome = upload_inner(&state, batch_id, body).await;
+    state.metrics.upload_seconds.observe(started.elapsed());
+    if outcome.is_err() {
+        Metrics::add(&state.metrics.uploads_rejected, 1);
+    }
+    outcome
+}
+
+async fn upload_inner(
+    state: &AppState,
+    batch_id: i64,
+    body: Bytes,
+) -> Result<Json<UploadResponse>, ApiError> {
     // A batch's outputs are a large body: decode them off the async threads, and a few
     // at a time (uploads pass the single writer one by one anyway), so that claims and
     // heartbeats keep their CPU.
-    let req: UploadRequest = {
+    let parsed: Result<UploadRequest, (String, Option<UploadHeader>)> = {
         let _permit = DECODING.acquire().await.map_err(ApiError::internal)?;
-        tokio::task::spawn_blocking(move || parse_json(&body))
-            .await
-            .map_err(ApiError::internal)??
+        tokio::task::spawn_blocking(move || {
+            serde_json::from_slice::<UploadRequest>(&body).map_err(|e| {
+                // Outputs that do not parse (a blob that is not whole f64s, a number out
+                // of range…) from a worker that names its attempt: a bad upload of that
+                // attempt, refused like invalid outputs.
+                (
+                    e.to_string(),
+                    serde_json::from_slice::<UploadHeader>(&body).ok(),
+                )
+            })
+        })
+        .await
+        .map_err(ApiError::internal)?
+    };
+    let req = match parsed {
+        Ok(req) => req,
+        Err((message, header)) => {
+            let mut detail = json!({"reason": "unreadable", "field": "body", "batch": batch_id});
+            if let Some(h) = header {
+                Metrics::add(&state.metrics.uploads_invalid, 1);
+                let then = state
+                    .scheduler
+                    .refuse_unreadable(batch_id, h.attempt, &h.worker_id, &message)
+                    .await?;
+                detail["batch_is"] = json!(then.as_str());
+                tracing::warn!(batch = batch_id, attempt = h.attempt, worker = %h.worker_id,
+                    error = %message, batch_is = then.as_str(), "unreadable upload refused");
+            }
+            return Err(
+                ApiError::bad_request(format!("invalid request body: {message}"))
+                    .with_detail(detail),
+            );
+        }
     };
     let outcome = state
         .scheduler
         .upload(batch_id, req.attempt, &req.worker_id, &req.outputs)
         .await;
-    state.metrics.upload_seconds.observe(started.elapsed());
+    let mismatches = match &outcome {
+        Ok(report) => report.mismatches,
+        Err(UploadError::Stale { mismatches, .. } | UploadError::Mismatch { mismatches, .. }) => {
+            *mismatches
+        }
+        Err(_) => 0,
+    };
+    if mismatches > 0 {
+        state
+            .metrics
+            .record_mismatches(&req.worker_id, mismatches as u64);
+    }
     match outcome {
         Ok(report) => {
             state
@@ -158,29 +220,47 @@ pub async fn upload(
                 .observe(report.write_time);
             Metrics::add(&state.metrics.realizations_stored, report.stored as u64);
             Metrics::add(&state.metrics.duplicates, report.duplicates as u64);
-            Metrics::add(
-                &state.metrics.duplicate_mismatches,
-                report.mismatches as u64,
-            );
             Ok(Json(UploadResponse {
                 stored: report.stored,
                 duplicates: report.duplicates,
                 already_accepted: report.already_accepted,
             }))
         }
-        Err(e) => {
-            Metrics::add(&state.metrics.uploads_rejected, 1);
-            Err(match e {
-                UploadError::NotFound(_) => ApiError::not_found(e.to_string()),
-                UploadError::Stale { batch, attempt } => stale(batch, attempt),
-                UploadError::Gone(_) => ApiError::new(StatusCode::CONFLICT, e.to_string())
-                    .with_detail(json!({"reason": "gone"})),
-                UploadError::Invalid { .. } => {
-                    ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, e.to_string())
-                }
-                UploadError::Job { .. } | UploadError::Store(_) => ApiError::internal(e),
-            })
-        }
+        Err(e) => Err(match e {
+            UploadError::NotFound(_) => ApiError::not_found(e.to_string())
+                .with_detail(json!({"reason": "not_found", "batch": batch_id})),
+            UploadError::Stale {
+                batch,
+                attempt,
+                mismatches,
+            } => stale(batch, attempt).with_detail(json!({
+                "reason": "stale", "batch": batch, "attempt": attempt, "mismatches": mismatches
+            })),
+            UploadError::Gone(_) => ApiError::new(StatusCode::CONFLICT, e.to_string())
+                .with_detail(json!({"reason": "gone", "batch": batch_id})),
+            UploadError::Mismatch { batch, mismatches } => {
+                ApiError::new(StatusCode::CONFLICT, e.to_string()).with_detail(
+                    json!({"reason": "mismatch", "batch": batch, "mismatches": mismatches}),
+                )
+            }
+            UploadError::Invalid {
+                batch,
+                ref field,
+                ref message,
+                ref then,
+            } => {
+                Metrics::add(&state.metrics.uploads_invalid, 1);
+                tracing::warn!(batch, attempt = req.attempt, worker = %req.worker_id, field = %field,
+                    error = %message, batch_is = then.as_str(), "invalid upload refused");
+                ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, e.to_string()).with_detail(json!({
+                    "reason": "invalid",
+                    "field": field,
+                    "batch": batch,
+                    "batch_is": then.as_str(),
+                }))
+            }
+            UploadError::Job { .. } | UploadError::Store(_) => ApiError::internal(e),
+        }),
     }
 }
 
@@ -210,18 +290,16 @@ pub async fn fail(
         Some(task) => format!("{task:?}: {}", req.error),
         None => req.error.clone(),
     };
-    tracing::warn!(batch = batch_id, worker = %req.worker_id, error = %error, "a worker could not run a batch");
     match state
-        .store()
-        .fail_batch(batch_id, req.attempt, &error, MAX_FAILURES)
+        .scheduler
+        .fail(batch_id, req.attempt, &req.worker_id, &error)
         .await?
     {
-        FailOutcome::Requeued => Ok(Json(ReleaseResponse { released: true })),
-        FailOutcome::JobFailed { job_id } => {
-            tracing::error!(job = job_id, error = %error, "job failed: a batch failed {MAX_FAILURES} times");
-            state.scheduler.forget(job_id);
+        FailOutcome::Requeued { .. } | FailOutcome::JobFailed { .. } => {
             Ok(Json(ReleaseResponse { released: true }))
         }
         FailOutcome::Stale => Err(stale(batch_id, req.attempt)),
+        FailOutcome::NotFound => Err(ApiError::not_found(format!("no batch {batch_id}"))
+            .with_detail(json!({"reason": "not_found", "batch": batch_id}))),
     }
 }

@@ -40,6 +40,14 @@ pub struct JobRow {
     pub updated_at: String,
 }
 
+/// One page of `GET /v1/jobs`.
+#[derive(Clone, Debug)]
+pub struct JobPage {
+    pub jobs: Vec<JobRow>,
+    /// More jobs follow the last of this page.
+    pub more: bool,
+}
+
 #[derive(Clone, Debug)]
 pub struct DeltaRow {
     pub delta_index: i64,
@@ -149,6 +157,34 @@ impl Store {
         .fetch_all(&self.read)
         .await?;
         rows.iter().map(job_row).collect()
+    }
+
+    /// A page of jobs, oldest first: at most `limit` after the job `after` (from the
+    /// first without it). None when `after` names no job.
+    pub async fn list_jobs_page(
+        &self,
+        after: Option<&str>,
+        limit: usize,
+    ) -> Result<Option<JobPage>> {
+        let after_id = match after {
+            None => 0,
+            Some(uid) => match self.job_by_uid(uid).await? {
+                Some(job) => job.id,
+                None => return Ok(None),
+            },
+        };
+        let rows = sqlx::query(
+            "SELECT id, uid, name, state, error, created_at, updated_at FROM jobs
+             WHERE id > ? ORDER BY id LIMIT ?",
+        )
+        .bind(after_id)
+        .bind(limit.saturating_add(1).min(i64::MAX as usize) as i64)
+        .fetch_all(&self.read)
+        .await?;
+        let mut jobs = rows.iter().map(job_row).collect::<Result<Vec<_>>>()?;
+        let more = jobs.len() > limit;
+        jobs.truncate(limit);
+        Ok(Some(JobPage { jobs, more }))
     }
 
     pub async fn job_by_uid(&self, uid: &str) -> Result<Option<JobRow>> {

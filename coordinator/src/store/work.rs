@@ -68,7 +68,8 @@ pub enum UploadOutcome {
         /// The job has every realization it needs and is now `analyzing`.
         analysis_ready: bool,
     },
-    /// This attempt's upload was accepted before (a retried request).
+    /// This attempt's upload was accepted before (a retried request): nothing is written;
+    /// the caller compares the outputs with the stored copies ([`Store::compare_stored`]).
     AlreadyAccepted,
     /// Another attempt holds the batch.
     Stale,
@@ -79,9 +80,30 @@ pub enum UploadOutcome {
 
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub enum FailOutcome {
-    Requeued,
-    JobFailed { job_id: i64 },
+    /// The batch is back in the queue; it has failed this many times.
+    Requeued {
+        failures: i64,
+    },
+    /// The batch failed `max_failures` times: its job is `failed` with `error`, which
+    /// names the δ (or fixed task), the batch and every failed attempt with its worker.
+    JobFailed {
+        job_id: i64,
+        error: String,
+    },
+    /// The attempt does not hold the batch (a newer attempt does, or it is done or cancelled).
     Stale,
+    NotFound,
+}
+
+/// Longest worker id or error text kept in a batch's failure history (both come from
+/// workers: untrusted sizes).
+const HISTORY_FIELD_CHARS: usize = 300;
+
+fn clip(text: &str, chars: usize) -> String {
+    match text.char_indices().nth(chars) {
+        Some((end, _)) => format!("{}…", &text[..end]),
+        None => text.to_string(),
+    }
 }
 
 /// The convergence rule, as the store's caller applies it: `decide(delta_index, conv
@@ -383,31 +405,13 @@ impl Store {
             stored += insert.execute(&mut *tx).await?.rows_affected() as usize;
         }
         let duplicates = outputs.len() - stored;
-        let mut mismatches = 0usize;
-        if duplicates > 0 {
-            // A realization is a pure function of (spec, task): a copy stored before must be
-            // bit-identical to this one. Verify every output this upload did not store.
-            for o in outputs {
-                let existing = sqlx::query(
-                    "SELECT conv, spectrum, omega_decimated, batch_id, attempt FROM realizations
-                     WHERE job_id = ? AND kind = ? AND delta_index = ? AND idx = ?",
-                )
-                .bind(batch.job_id)
-                .bind(o.kind)
-                .bind(o.delta_index)
-                .bind(o.idx)
-                .fetch_one(&mut *tx)
-                .await?;
-                let ours = existing.try_get::<i64, _>("batch_id")? == batch_id
-                    && existing.try_get::<i64, _>("attempt")? == attempt;
-                let same = existing.try_get::<f64, _>("conv")?.to_bits() == o.conv.to_bits()
-                    && existing.try_get::<Vec<u8>, _>("spectrum")? == o.spectrum
-                    && existing.try_get::<Vec<u8>, _>("omega_decimated")? == o.omega_decimated;
-                if !ours && !same {
-                    mismatches += 1;
-                }
-            }
-        }
+        // A realization is a pure function of (spec, task): a copy stored before must be
+        // bit-identical to this one. Verify every output this upload did not store.
+        let mismatches = if duplicates > 0 {
+            differing(&mut tx, batch.job_id, outputs, Some((batch_id, attempt))).await?
+        } else {
+            0
+        };
         sqlx::query(
             "UPDATE batches SET state = 'done', lease_owner = NULL, lease_expires_at = NULL, updated_at = ?
              WHERE id = ? AND attempt = ?",
@@ -485,22 +489,30 @@ impl Store {
             > 0)
     }
 
-    /// A task of the batch could not be simulated: offer the batch again, or fail the job
-    /// after `max_failures` failures.
+    /// An attempt of the batch failed — its worker could not simulate a task, or its
+    /// upload was refused as invalid: offer the batch again at once, or fail the job after
+    /// `max_failures` failures. Each failure is kept in the batch's history
+    /// (`last_error`: "attempt N by worker 'W': error; …"), and the job's error quotes it.
     pub async fn fail_batch(
         &self,
         batch_id: i64,
         attempt: i64,
+        worker_id: &str,
         error: &str,
         max_failures: i64,
     ) -> Result<FailOutcome> {
         let mut tx = self.write.begin_with("BEGIN IMMEDIATE").await?;
-        let row = sqlx::query("SELECT job_id, attempt, state, failures FROM batches WHERE id = ?")
-            .bind(batch_id)
-            .fetch_optional(&mut *tx)
-            .await?;
+        let row = sqlx::query(
+            "SELECT b.job_id, b.kind, b.delta_index, b.first_index, b.count, b.attempt, b.state,
+                    b.failures, b.last_error, d.delta
+             FROM batches b LEFT JOIN job_deltas d ON d.job_id = b.job_id AND d.delta_index = b.delta_index
+             WHERE b.id = ?",
+        )
+        .bind(batch_id)
+        .fetch_optional(&mut *tx)
+        .await?;
         let Some(row) = row else {
-            return Ok(FailOutcome::Stale);
+            return Ok(FailOutcome::NotFound);
         };
         let job_id: i64 = row.try_get("job_id")?;
         let state: String = row.try_get("state")?;
@@ -510,30 +522,57 @@ impl Store {
             return Ok(FailOutcome::Stale);
         }
         let failures = row.try_get::<i64, _>("failures")? + 1;
+        let entry = format!(
+            "attempt {attempt} by worker '{}': {}",
+            clip(worker_id, HISTORY_FIELD_CHARS),
+            clip(error, HISTORY_FIELD_CHARS)
+        );
+        let history = match row.try_get::<Option<String>, _>("last_error")? {
+            Some(before) if !before.is_empty() => format!("{before}; {entry}"),
+            _ => entry,
+        };
         sqlx::query(
             "UPDATE batches SET state = 'pending', failures = ?, last_error = ?, lease_owner = NULL,
                  lease_expires_at = NULL, updated_at = ?
              WHERE id = ?",
         )
         .bind(failures)
-        .bind(error)
+        .bind(&history)
         .bind(now_ms())
         .bind(batch_id)
         .execute(&mut *tx)
         .await?;
         let outcome = if failures >= max_failures {
-            fail_job_in(
-                &mut tx,
-                job_id,
-                &format!("batch {batch_id} failed {failures} times: {error}"),
-            )
-            .await?;
-            FailOutcome::JobFailed { job_id }
+            let kind: String = row.try_get("kind")?;
+            let what = match kind.as_str() {
+                "sample" => {
+                    let first: i64 = row.try_get("first_index")?;
+                    let count: i64 = row.try_get("count")?;
+                    let delta: Option<f64> = row.try_get("delta")?;
+                    format!(
+                        "δ = {} (deltas[{}]) failed: realizations {first}–{} (batch {batch_id})",
+                        delta.map_or("?".to_string(), |d| d.to_string()),
+                        row.try_get::<i64, _>("delta_index")?,
+                        first + count - 1
+                    )
+                }
+                fixed => format!("the {fixed} task failed (batch {batch_id})"),
+            };
+            let error = format!("{what} failed on {failures} attempts: {history}");
+            fail_job_in(&mut tx, job_id, &error).await?;
+            FailOutcome::JobFailed { job_id, error }
         } else {
-            FailOutcome::Requeued
+            FailOutcome::Requeued { failures }
         };
         tx.commit().await?;
         Ok(outcome)
+    }
+
+    /// How many of `outputs` differ, bit for bit, from the copy stored for the same
+    /// (job, kind, δ, i) — a missing copy counts as different. Reads only.
+    pub async fn compare_stored(&self, job_id: i64, outputs: &[EncodedOutput]) -> Result<usize> {
+        let mut conn = self.read.acquire().await?;
+        differing(&mut conn, job_id, outputs, None).await
     }
 
     /// The workers seen, most recent first: (id, host, build, threads, first_seen, last_seen).
@@ -544,6 +583,55 @@ impl Store {
         .fetch_all(&self.read)
         .await?)
     }
+}
+
+/// How many of `outputs` differ from their stored copies (conv, G_b, solver counts,
+/// spectrum, decimated ω_bit, the record if both have one); `own`: rows stored by this
+/// (batch, attempt) are skipped (they are these very outputs).
+async fn differing(
+    conn: &mut sqlx::SqliteConnection,
+    job_id: i64,
+    outputs: &[EncodedOutput],
+    own: Option<(i64, i64)>,
+) -> Result<usize> {
+    let mut differing = 0usize;
+    for o in outputs {
+        let existing = sqlx::query(
+            "SELECT conv, g, stats, spectrum, omega_decimated, record, batch_id, attempt FROM realizations
+             WHERE job_id = ? AND kind = ? AND delta_index = ? AND idx = ?",
+        )
+        .bind(job_id)
+        .bind(o.kind)
+        .bind(o.delta_index)
+        .bind(o.idx)
+        .fetch_optional(&mut *conn)
+        .await?;
+        let Some(existing) = existing else {
+            differing += 1;
+            continue;
+        };
+        let key = (
+            existing.try_get::<i64, _>("batch_id")?,
+            existing.try_get::<i64, _>("attempt")?,
+        );
+        if own == Some(key) {
+            continue;
+        }
+        let record_same = match (existing.try_get::<Option<String>, _>("record")?, &o.record) {
+            (Some(a), Some(b)) => a == *b,
+            _ => true,
+        };
+        let same = existing.try_get::<f64, _>("conv")?.to_bits() == o.conv.to_bits()
+            && existing.try_get::<String, _>("g")? == o.g
+            && existing.try_get::<String, _>("stats")? == o.stats
+            && existing.try_get::<Vec<u8>, _>("spectrum")? == o.spectrum
+            && existing.try_get::<Vec<u8>, _>("omega_decimated")? == o.omega_decimated
+            && record_same;
+        if !same {
+            differing += 1;
+        }
+    }
+    Ok(differing)
 }
 
 /// After an upload to δ `delta_index`: advance its contiguous prefix, and if it moved,
@@ -663,5 +751,15 @@ mod tests {
         let spans: Vec<(i64, i64)> = b.iter().map(|b| (b.first, b.count)).collect();
         assert_eq!(spans, vec![(20, 10), (30, 10), (40, 5)]);
         assert!(sample_batches(0, 10, 10, 10).is_empty());
+    }
+
+    #[test]
+    fn failure_history_fields_are_clipped_on_char_boundaries() {
+        assert_eq!(clip("short", 10), "short");
+        assert_eq!(clip("δδδδ", 2), "δδ…");
+        assert_eq!(
+            clip(&"x".repeat(1000), HISTORY_FIELD_CHARS).chars().count(),
+            301
+        );
     }
 }

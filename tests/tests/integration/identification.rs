@@ -137,3 +137,44 @@ fn one_experiment_scatters_but_the_estimator_is_centred_on_delta_exp() {
         optima.iter().map(|d| (d * 100.0).round() as u64).collect();
     assert!(distinct.len() > 2, "delta_opt takes only {distinct:?}");
 }
+
+/// A job on the full `seed` preset runs end to end through the same `identify` the
+/// service uses, over a short window (Δt = 1e-3, 0–6 s, window 3–6 s, two δ, four
+/// realizations each): every realization goes through the lateral families and the
+/// fixed point, the result records the seed model (166 modal coordinates, every
+/// parameter resolved), and it is the same bytes with one thread and with two.
+#[test]
+fn a_seed_job_identifies_end_to_end_deterministically() {
+    let spec = JobSpec::from_json(
+        r#"{"name": "seed-short",
+            "model": {"preset": "seed", "params": {"dt": 0.001, "t_end": 6}},
+            "deltas": [0.04, 0.08],
+            "experiment": {"synthetic": {"delta": 0.06, "seed": 2024}},
+            "sampling": {"seed": 1, "batch_size": 2, "min_realizations": 4, "max_realizations": 4},
+            "analysis": {"t_window": [3.0, 6.0], "n_t": 300}}"#,
+    )
+    .expect("valid seed job");
+    let one = identify(&spec, 1, &mut |_| {}).expect("identifies");
+    let two = identify(&spec, 2, &mut |_| {}).expect("identifies");
+    assert_eq!(
+        serde_json::to_vec(&one).unwrap(),
+        serde_json::to_vec(&two).unwrap()
+    );
+    assert_eq!(one.n_modes, 166);
+    assert_eq!(one.model_params["n_lateral_modes"], 79.0);
+    assert_eq!(one.model_params["impacts"], 1.0);
+    assert_eq!(one.curve.len(), 2);
+    assert!(one.curve.iter().all(|p| p.log_likelihood.is_finite()));
+    assert!(one.curve.iter().all(|p| p.n_s == 4));
+    // The solver counters show the fixed point at work in every realization.
+    assert!(
+        one.deltas
+            .iter()
+            .all(|d| d.solver.fixed_point_iterations >= d.solver.n_steps && d.solver.n_steps > 0)
+    );
+    assert!(
+        one.experiment_spectrum
+            .iter()
+            .all(|v| v.is_finite() && *v >= 0.0)
+    );
+}

@@ -3,5 +3,10 @@
 //! processes on loopback.
 
 mod allocation;
+mod chaos;
+mod fencing;
 mod identification;
+mod load;
+mod poison;
 mod service;
+mod stop;

@@ -8,10 +8,12 @@ use std::path::PathBuf;
 use std::sync::Mutex;
 use std::time::Duration;
 
-use drillid_tests::{Binaries, Coordinator, Http, TempDir, Worker, wait_for};
+use drillid_tests::{
+    Binaries, Cell, Coordinator, FakeWorker, Http, TempDir, Worker, query, wait_for,
+};
 use serde_json::Value;
 
-fn bins() -> Binaries {
+pub(crate) fn bins() -> Binaries {
     Binaries {
         coordinator: PathBuf::from(env!("CARGO_BIN_EXE_drillid-test-coordinator")),
         worker: PathBuf::from(env!("CARGO_BIN_EXE_drillid-test-worker")),
@@ -32,7 +34,7 @@ const SLOWER: &str = r#"{
   "analysis": {"t_window": [30.0, 60.0], "n_t": 3000}
 }"#;
 
-const SMALL: &str = r#"{
+pub(crate) const SMALL: &str = r#"{
   "name": "small",
   "model": {"preset": "axial-torsional", "params": {"dt": 0.001, "t_end": 60}},
   "deltas": [0.03, 0.06, 0.09],
@@ -62,7 +64,7 @@ const SLOW: &str = r#"{
 }"#;
 
 /// `serde_json::to_vec` of the library's `identify` of `spec` (computed once per spec).
-fn reference(spec: &'static str) -> Vec<u8> {
+pub(crate) fn reference(spec: &'static str) -> Vec<u8> {
     static CACHE: Mutex<BTreeMap<&'static str, Vec<u8>>> = Mutex::new(BTreeMap::new());
     let mut cache = CACHE.lock().unwrap_or_else(|p| p.into_inner());
     cache
@@ -75,12 +77,12 @@ fn reference(spec: &'static str) -> Vec<u8> {
         .clone()
 }
 
-const LONG: Duration = Duration::from_secs(240);
-const POLL: Duration = Duration::from_millis(25);
+pub(crate) const LONG: Duration = Duration::from_secs(240);
+pub(crate) const POLL: Duration = Duration::from_millis(25);
 
 /// Poll the job until it is done (panics on failed/cancelled or timeout); returns the
 /// distinct states seen, in order.
-fn follow(http: &Http, id: &str) -> Vec<String> {
+pub(crate) fn follow(http: &Http, id: &str) -> Vec<String> {
     let mut states: Vec<String> = Vec::new();
     let mut result_checked_while_running = false;
     let finished = wait_for(LONG, POLL, || {
@@ -111,7 +113,7 @@ fn follow(http: &Http, id: &str) -> Vec<String> {
 }
 
 /// The result over HTTP, and a check that it equals the library's, byte for byte.
-fn assert_result_is_reference(http: &Http, id: &str, spec: &'static str) {
+pub(crate) fn assert_result_is_reference(http: &Http, id: &str, spec: &'static str) {
     let r = http.get(&format!("/v1/jobs/{id}/result"));
     assert_eq!(r.status, 200, "{}", r.text());
     let expected = reference(spec);
@@ -388,39 +390,111 @@ fn a_lost_workers_lease_expires_and_another_worker_finishes() {
     );
 }
 
+/// The batch leased to `owner` in the database, if any: (id, attempt, count).
+fn held_by(db: &std::path::Path, owner: &str) -> Option<(i64, i64, i64)> {
+    query(
+        db,
+        &format!(
+            "SELECT id, attempt, count FROM batches WHERE state = 'leased' AND lease_owner = '{owner}'"
+        ),
+    )
+    .first()
+    .map(|r| (r[0].int(), r[1].int(), r[2].int()))
+}
+
 #[test]
-fn sigterm_drains_a_worker_finishing_its_batch_and_handing_back_the_rest() {
+fn sigterm_drains_a_worker_handing_its_batches_back_at_once() {
     let b = bins();
     let dir = TempDir::new("drain");
-    // A long lease: a batch that comes back before the job ends was handed back, not expired.
+    let db = dir.path().join("db.sqlite");
+    // A 600 s lease: a batch offered again within the test was handed back, not expired.
     let c = Coordinator::start(
         &b.coordinator,
-        &dir.path().join("db.sqlite"),
+        &db,
         "127.0.0.1:0",
-        &["--lease-seconds", "300"],
+        &["--lease-seconds", "600"],
     );
     let http = c.client();
     let id = http.submit(SLOW);
-    let mut w = Worker::start(&b.worker, &c.url, 2, dir.path(), "w1", &[]);
-    wait_for(LONG, POLL, || w.log().contains("claimed").then_some(())).expect("the worker claimed");
-    std::thread::sleep(Duration::from_millis(300));
-    let status = w
+
+    // A one-thread worker in the middle of a batch of five: one task running, four not
+    // started. SIGTERM: the batch is handed back at once and the worker exits 0.
+    let mut w1 = Worker::start(&b.worker, &c.url, 1, dir.path(), "w1", &[]);
+    let (batch, attempt, _) = wait_for(LONG, POLL, || {
+        held_by(&db, "w1").filter(|&(_, _, count)| count == 5)
+    })
+    .expect("w1 holds a sample batch");
+    let status = w1
         .terminate(Duration::from_secs(60))
         .expect("the worker exits after draining");
-    assert!(status.success(), "exit status {status}; log:\n{}", w.log());
-    assert!(w.log().contains("draining"), "{}", w.log());
+    assert!(status.success(), "exit status {status}; log:\n{}", w1.log());
+    let log = w1.log();
+    assert!(log.contains("draining"), "{log}");
+    assert!(log.contains("batch handed back"), "{log}");
+    assert_eq!(
+        query(
+            &db,
+            &format!("SELECT state, attempt, lease_owner FROM batches WHERE id = {batch}")
+        ),
+        vec![vec![
+            Cell::Text("pending".into()),
+            Cell::Int(attempt),
+            Cell::Null
+        ]],
+        "the batch is back in the queue, not leased until its lease ends"
+    );
+    // Another worker gets it now, 600 s before its lease would have ended.
+    let probe = FakeWorker::new(http, "probe");
+    let again = probe
+        .claim_within(Duration::from_secs(10))
+        .expect("the handed-back batch is offered");
+    assert_eq!(again["batch_id"].as_i64(), Some(batch), "{again}");
+    assert_eq!(again["attempt"].as_i64(), Some(attempt + 1), "{again}");
+    assert_eq!(probe.release(batch, attempt + 1).json()["released"], true);
+
+    // A worker whose every task of its batch has started: SIGTERM hands the batch back
+    // at once too, and the worker still finishes it; nobody claimed it meanwhile, so
+    // its upload (same attempt) is stored.
+    let mut w2 = Worker::start(&b.worker, &c.url, 5, dir.path(), "w2", &[]);
+    let (batch2, attempt2, _) = wait_for(LONG, POLL, || {
+        held_by(&db, "w2").filter(|&(_, _, count)| count == 5)
+    })
+    .expect("w2 holds a sample batch");
+    wait_for(LONG, POLL, || {
+        w2.log()
+            .contains("every task of the batch started")
+            .then_some(())
+    })
+    .expect("w2 started every task");
+    let status = w2
+        .terminate(Duration::from_secs(120))
+        .expect("the worker exits after draining");
+    assert!(status.success(), "exit status {status}; log:\n{}", w2.log());
+    let log = w2.log();
+    assert!(log.contains("batch handed back"), "{log}");
+    assert!(log.contains("uploaded"), "{log}");
+    assert_eq!(
+        query(
+            &db,
+            &format!("SELECT state, attempt FROM batches WHERE id = {batch2}")
+        ),
+        vec![vec![Cell::Text("done".into()), Cell::Int(attempt2)]]
+    );
+    let stored = query(
+        &db,
+        &format!(
+            "SELECT COUNT(*) FROM realizations WHERE batch_id = {batch2} AND worker_id = 'w2'"
+        ),
+    );
+    assert_eq!(stored[0][0], Cell::Int(5));
+
     assert_eq!(
         http.metric("drillid_batches{state=\"leased\"}"),
         Some(0.0),
         "a batch is still leased"
     );
     assert_eq!(http.metric("drillid_lease_expiries_total"), Some(0.0));
-    let job = http.job(&id);
-    assert_eq!(job["state"], "running");
-    assert!(
-        job["progress"]["realizations_done"].as_u64() >= Some(1),
-        "the started batch was finished: {job}"
-    );
+    assert_eq!(http.job(&id)["state"], "running");
 }
 
 #[test]
@@ -436,7 +510,7 @@ fn an_invalid_body_is_refused_naming_the_field_and_nothing_is_stored() {
     let http = c.client();
     let exp = r#""experiment": {"synthetic": {"delta": 0.06, "seed": 1}}"#;
     let cases: Vec<(String, u16, &str, &str)> = vec![
-        (format!(r#"{{"model": {{"preset": "axial-torsional"}}, {exp}, "bogus": 1}}"#), 400, "body", "bogus"),
+        (format!(r#"{{"model": {{"preset": "axial-torsional"}}, {exp}, "bogus": 1}}"#), 400, "bogus", "bogus"),
         ("this is not json".into(), 400, "body", ""),
         (format!(r#"{{"model": {{"preset": "axial-torsional"}}, "deltas": [0.9], {exp}}}"#), 422, "deltas[0]", ""),
         (format!(r#"{{"model": {{"preset": "axial-torsional"}}, "deltas": [], {exp}}}"#), 422, "deltas", ""),
@@ -464,7 +538,7 @@ fn an_invalid_body_is_refused_naming_the_field_and_nothing_is_stored() {
         (
             format!(r#"{{"model": {{"preset": "axial-torsional", "params": {{"no_such_param": 1}}}}, {exp}}}"#),
             422,
-            "model.params",
+            "model.params.no_such_param",
             "no_such_param",
         ),
     ];
@@ -494,4 +568,55 @@ fn an_invalid_body_is_refused_naming_the_field_and_nothing_is_stored() {
             .len(),
         1
     );
+}
+
+#[test]
+fn a_crash_during_the_analysis_is_recovered_from_the_stored_realizations() {
+    let b = bins();
+    let dir = TempDir::new("recompute");
+    let db = dir.path().join("db.sqlite");
+    // The analysis waits (test hook) long enough for the crash to land in `analyzing`.
+    let mut first = Coordinator::start(
+        &b.coordinator,
+        &db,
+        "127.0.0.1:0",
+        &["--analysis-delay-ms", "600000"],
+    );
+    let http = first.client();
+    let id = http.submit(SMALL);
+    let mut workers: Vec<Worker> = (0..2)
+        .map(|k| Worker::start(&b.worker, &first.url, 1, dir.path(), &format!("w{k}"), &[]))
+        .collect();
+    wait_for(LONG, POLL, || {
+        (http.job(&id)["state"] == "analyzing").then_some(())
+    })
+    .expect("the job reaches analyzing");
+    for w in &mut workers {
+        w.kill();
+    }
+    let snapshot = "SELECT kind, delta_index, idx, conv, spectrum, omega_decimated, batch_id, attempt \
+                    FROM realizations ORDER BY kind, delta_index, idx";
+    let stored = query(&db, snapshot);
+    first.kill(); // SIGKILL in the middle of `analyzing`
+    assert_eq!(
+        query(&db, "SELECT state FROM jobs"),
+        vec![vec![Cell::Text("analyzing".into())]]
+    );
+    assert_eq!(
+        query(&db, "SELECT COUNT(*) FROM results"),
+        vec![vec![Cell::Int(0)]]
+    );
+
+    // Restarted (no workers, no delay): the analysis runs again from the stored rows.
+    let second = Coordinator::start(&b.coordinator, &db, "127.0.0.1:0", &[]);
+    let http = second.client();
+    follow(&http, &id);
+    assert_result_is_reference(&http, &id, SMALL);
+    assert!(
+        second.log().contains("resuming the analysis"),
+        "{}",
+        second.log()
+    );
+    assert_eq!(query(&db, snapshot), stored, "the realizations changed");
+    drillid_tests::assert_prefixes_stored_once(&db, &id);
 }

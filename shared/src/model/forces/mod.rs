@@ -659,10 +659,10 @@ mod tests {
 
     /// Undamped (α = β = 0), no bit, no impacts, no fluid: 2 s of free vibration from
     /// the initial state (axial v0, spin Ω, the D9 lateral velocity) at Δt = 5e-5 with
-    /// f_KE and f_SE on. Measured: largest relative drift of E = kinetic + quadratic
-    /// + U_nl over the run 3.9e-7 of E₀ = 1.07 J (the gyroscopic force is skew at
-    /// constant spin, f_SE derives from U_nl, and the spin barely varies); asserted
-    /// < 1e-6.
+    /// f_KE and f_SE on. Measured: largest relative drift of the energy (kinetic,
+    /// quadratic and U_nl) over the run 3.9e-7 of E₀ = 1.07 J (the gyroscopic force is
+    /// skew at constant spin, f_SE derives from U_nl, and the spin barely varies);
+    /// asserted below 1e-6.
     #[test]
     fn undamped_free_vibration_keeps_its_energy() {
         let m = seed(&[

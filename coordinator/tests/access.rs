@@ -1,0 +1,323 @@
+//! Access and limits on a real socket (issue 5, items 4 and 5): the `coordinator serve`
+//! binary refuses a non-loopback address without both tokens; on a socket a missing
+//! token is 401 and the other kind's token 403; no token ever reaches the log, even at
+//! `RUST_LOG=trace`; a body that arrives too slowly gets the JSON 408 of the request
+//! timeout, and a declared length over the limit the JSON 413.
+
+mod common;
+
+use std::io::{Read, Write};
+use std::net::{SocketAddr, TcpStream};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+use common::{TINY, TempDir};
+use coordinator::store::Store;
+use coordinator::{AppState, Settings, app};
+
+const BIN: &str = env!("CARGO_BIN_EXE_coordinator");
+
+/// `coordinator serve …` with no token in its environment.
+fn serve(dir: &TempDir, args: &[&str]) -> Command {
+    let mut cmd = Command::new(BIN);
+    cmd.arg("serve")
+        .arg("--db")
+        .arg(dir.0.join("db.sqlite"))
+        .args(args)
+        .env_remove("DRILLID_CLIENT_TOKEN")
+        .env_remove("DRILLID_WORKER_TOKEN")
+        .stdin(Stdio::null());
+    cmd
+}
+
+/// Run to the end (at most 60 s): exit status and stderr.
+fn run_to_end(mut cmd: Command) -> (std::process::ExitStatus, String) {
+    let mut child = cmd
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            let mut err = String::new();
+            child
+                .stderr
+                .take()
+                .unwrap()
+                .read_to_string(&mut err)
+                .unwrap();
+            return (status, err);
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("`coordinator serve` still running after 60 s: it should have refused");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+#[test]
+fn serve_refuses_a_non_loopback_address_without_both_tokens() {
+    let dir = TempDir::new("access-bind");
+    let (status, err) = run_to_end(serve(&dir, &["--listen", "0.0.0.0:0"]));
+    assert!(!status.success(), "exit {status}: {err}");
+    assert!(
+        err.contains("refusing to listen on 0.0.0.0:0")
+            && err.contains("--client-token")
+            && err.contains("--worker-token"),
+        "{err}"
+    );
+    assert!(
+        !dir.0.join("db.sqlite").exists(),
+        "refused before opening the database"
+    );
+
+    // One token is not enough; the missing one is named.
+    let mut cmd = serve(&dir, &["--listen", "[::]:0"]);
+    cmd.env("DRILLID_CLIENT_TOKEN", "only-the-client-token");
+    let (status, err) = run_to_end(cmd);
+    assert!(!status.success(), "exit {status}: {err}");
+    assert!(
+        err.contains("--worker-token") && !err.contains("--client-token ("),
+        "{err}"
+    );
+    assert!(!err.contains("only-the-client-token"), "{err}");
+
+    // The same token for both kinds is refused.
+    let mut cmd = serve(&dir, &["--listen", "127.0.0.1:0"]);
+    cmd.env("DRILLID_CLIENT_TOKEN", "same-token-twice")
+        .env("DRILLID_WORKER_TOKEN", "same-token-twice");
+    let (status, err) = run_to_end(cmd);
+    assert!(!status.success(), "exit {status}: {err}");
+    assert!(err.contains("are the same"), "{err}");
+    assert!(!err.contains("same-token-twice"), "{err}");
+}
+
+#[test]
+fn help_does_not_show_the_tokens_of_the_environment() {
+    let out = Command::new(BIN)
+        .args(["serve", "--help"])
+        .env("DRILLID_CLIENT_TOKEN", "help-client-9c1e")
+        .env("DRILLID_WORKER_TOKEN", "help-worker-77ad")
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("DRILLID_CLIENT_TOKEN"), "{text}");
+    assert!(
+        !text.contains("help-client-9c1e") && !text.contains("help-worker-77ad"),
+        "{text}"
+    );
+}
+
+/// One HTTP/1.1 request on a fresh connection: status and body.
+fn http(
+    addr: SocketAddr,
+    method: &str,
+    path: &str,
+    token: Option<&str>,
+    body: &str,
+) -> (u16, Value) {
+    let mut s = TcpStream::connect(addr).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(60))).unwrap();
+    let auth = token.map_or(String::new(), |t| format!("Authorization: Bearer {t}\r\n"));
+    write!(
+        s,
+        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n{auth}\
+         Content-Type: application/json\r\nContent-Length: {}\r\n\r\n{body}",
+        body.len()
+    )
+    .unwrap();
+    read_response(&mut s)
+}
+
+fn read_response(s: &mut TcpStream) -> (u16, Value) {
+    let mut raw = Vec::new();
+    s.read_to_end(&mut raw).unwrap();
+    let text = String::from_utf8_lossy(&raw);
+    let status = text
+        .split(' ')
+        .nth(1)
+        .and_then(|c| c.parse().ok())
+        .unwrap_or_else(|| panic!("not HTTP: {text}"));
+    let body = text.split_once("\r\n\r\n").map_or("", |(_, b)| b);
+    let value = serde_json::from_str(body).unwrap_or(Value::String(body.to_string()));
+    (status, value)
+}
+
+/// Wait for the "listening on http://ADDR" line of a log file.
+fn listening_address(log: &std::path::Path) -> SocketAddr {
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        let text = std::fs::read_to_string(log).unwrap_or_default();
+        if let Some(rest) = text.split("listening on http://").nth(1) {
+            let addr: String = rest
+                .chars()
+                .take_while(|c| !c.is_whitespace() && *c != '"')
+                .collect();
+            return addr.parse().unwrap();
+        }
+        assert!(Instant::now() < deadline, "no address in the log: {text}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+#[test]
+fn tokens_on_a_socket_401_403_and_never_in_the_log() {
+    let dir = TempDir::new("access-log");
+    let client = format!("client-{:x}-secret", std::process::id() as u64 * 7919);
+    let worker = format!("worker-{:x}-secret", std::process::id() as u64 * 104_729);
+    let log = dir.0.join("coordinator.log");
+    for format in ["text", "json"] {
+        let mut child = serve(&dir, &["--listen", "127.0.0.1:0", "--log-format", format])
+            .env("DRILLID_CLIENT_TOKEN", &client)
+            .env("DRILLID_WORKER_TOKEN", &worker)
+            // Everything any crate logs, the HTTP layer's spans included.
+            .env("RUST_LOG", "trace")
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(&log).unwrap())
+            .spawn()
+            .unwrap();
+        let addr = listening_address(&log);
+
+        let claim = format!(
+            r#"{{"worker_id": "w", "host": "h", "build": "b", "threads": 1, "protocol": {}}}"#,
+            coordinator::protocol::PROTOCOL_VERSION
+        );
+        let checks = [
+            ("GET", "/v1/jobs", None, "", 401),
+            ("GET", "/v1/jobs", Some(worker.as_str()), "", 403),
+            ("GET", "/v1/jobs", Some("guessed-token"), "", 401),
+            ("GET", "/v1/jobs", Some(client.as_str()), "", 200),
+            ("GET", "/v1/workers", Some(worker.as_str()), "", 403),
+            ("POST", "/v1/jobs", Some(worker.as_str()), TINY, 403),
+            ("POST", "/v1/jobs", Some(client.as_str()), TINY, 201),
+            ("POST", "/v1/work/claim", None, claim.as_str(), 401),
+            (
+                "POST",
+                "/v1/work/claim",
+                Some(client.as_str()),
+                claim.as_str(),
+                403,
+            ),
+            (
+                "POST",
+                "/v1/work/claim",
+                Some(worker.as_str()),
+                claim.as_str(),
+                200,
+            ),
+            (
+                "POST",
+                "/v1/work/batches/1/heartbeat",
+                Some(client.as_str()),
+                "{}",
+                403,
+            ),
+            ("GET", "/healthz", None, "", 200),
+        ];
+        for (method, path, token, body, expected) in checks {
+            let (status, answer) = http(addr, method, path, token, body);
+            assert_eq!(status, expected, "{format}: {method} {path}: {answer}");
+            if status >= 400 {
+                assert_eq!(answer["detail"]["field"], "authorization", "{answer}");
+                let text = answer.to_string();
+                assert!(!text.contains(&client) && !text.contains(&worker), "{text}");
+            }
+        }
+
+        // SIGTERM (a graceful stop flushes the log), to the process this test started.
+        let _ = Command::new("kill")
+            .args(["-TERM", &child.id().to_string()])
+            .status();
+        let deadline = Instant::now() + Duration::from_secs(30);
+        while child.try_wait().unwrap().is_none() {
+            if Instant::now() > deadline {
+                let _ = child.kill();
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let _ = child.wait();
+
+        let text = std::fs::read_to_string(&log).unwrap();
+        // The log did record the requests (so the test can see a leak)…
+        assert!(
+            text.contains("/v1/work/claim") && text.contains("403"),
+            "{format}: the requests are not in the log:\n{text}"
+        );
+        // … and neither token, nor the header that carries them.
+        assert!(
+            !text.contains(&client) && !text.contains(&worker),
+            "{format}: a token is in the log"
+        );
+        assert!(
+            !text.to_ascii_lowercase().contains("bearer "),
+            "{format}: an Authorization header is in the log"
+        );
+    }
+}
+
+/// The request timeout and the body limit, on a socket, with their JSON bodies.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_slow_body_gets_408_and_a_declared_oversize_body_413() {
+    let dir = TempDir::new("access-limits");
+    let store = Store::open(&dir.0.join("db.sqlite")).await.unwrap();
+    let state = AppState::start(
+        store,
+        Settings {
+            request_timeout: Duration::from_millis(300),
+            max_body_bytes: 1 << 20,
+            ..Settings::default()
+        },
+    )
+    .await
+    .unwrap();
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    tokio::spawn(async move { axum::serve(listener, app(state)).await });
+
+    let (status, body, elapsed) = tokio::task::spawn_blocking(move || {
+        let mut s = TcpStream::connect(addr).unwrap();
+        s.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+        let started = Instant::now();
+        // 1000 bytes announced, 10 sent, and then silence.
+        write!(
+            s,
+            "POST /v1/jobs HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\
+             Content-Type: application/json\r\nContent-Length: 1000\r\n\r\n{{\"model\":"
+        )
+        .unwrap();
+        let (status, body) = read_response(&mut s);
+        (status, body, started.elapsed())
+    })
+    .await
+    .unwrap();
+    assert_eq!(status, 408, "{body}");
+    assert!(body["error"].as_str().unwrap().contains("300 ms"), "{body}");
+    assert_eq!(body["detail"]["limit_ms"], 300);
+    assert!(elapsed < Duration::from_secs(10), "{elapsed:?}");
+
+    let (status, body) = tokio::task::spawn_blocking(move || {
+        let mut s = TcpStream::connect(addr).unwrap();
+        s.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+        // The declared length alone is refused: nothing of the body is read.
+        write!(
+            s,
+            "POST /v1/jobs HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\
+             Content-Type: application/json\r\nContent-Length: {}\r\n\r\n",
+            (1 << 20) + 1
+        )
+        .unwrap();
+        read_response(&mut s)
+    })
+    .await
+    .unwrap();
+    assert_eq!(status, 413, "{body}");
+    assert_eq!(body["detail"]["field"], "body");
+    assert_eq!(body["detail"]["limit_bytes"], 1 << 20);
+}
