@@ -149,6 +149,8 @@ pub async fn status(
                 "conv": d.conv,
                 "n_red": d.n_red,
                 "log_likelihood": d.log_likelihood,
+                "failed": d.error.is_some(),
+                "error": d.error,
             })
         })
         .collect();

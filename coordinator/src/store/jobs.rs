@@ -59,6 +59,8 @@ pub struct DeltaRow {
     pub n_s: Option<i64>,
     pub n_red: Option<i64>,
     pub log_likelihood: Option<f64>,
+    /// Set when a batch of this δ failed on its last allowed attempt.
+    pub error: Option<String>,
 }
 
 /// What `GET /v1/jobs/{id}` shows.
@@ -203,7 +205,7 @@ impl Store {
             return Ok(None);
         };
         let rows = sqlx::query(
-            "SELECT delta_index, delta, planned, stored, prefix, conv, n_s, n_red, log_likelihood
+            "SELECT delta_index, delta, planned, stored, prefix, conv, n_s, n_red, log_likelihood, error
              FROM job_deltas WHERE job_id = ? ORDER BY delta_index",
         )
         .bind(job.id)
@@ -221,6 +223,7 @@ impl Store {
                 n_s: r.try_get("n_s")?,
                 n_red: r.try_get("n_red")?,
                 log_likelihood: r.try_get("log_likelihood")?,
+                error: r.try_get("error")?,
             });
         }
         let realizations_planned: i64 = sqlx::query_scalar(

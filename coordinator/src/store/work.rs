@@ -559,6 +559,14 @@ impl Store {
                 fixed => format!("the {fixed} task failed (batch {batch_id})"),
             };
             let error = format!("{what} failed on {failures} attempts: {history}");
+            if kind.as_str() == "sample" {
+                sqlx::query("UPDATE job_deltas SET error = ? WHERE job_id = ? AND delta_index = ?")
+                    .bind(&error)
+                    .bind(job_id)
+                    .bind(row.try_get::<i64, _>("delta_index")?)
+                    .execute(&mut *tx)
+                    .await?;
+            }
             fail_job_in(&mut tx, job_id, &error).await?;
             FailOutcome::JobFailed { job_id, error }
         } else {

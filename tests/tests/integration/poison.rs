@@ -140,6 +140,9 @@ fn bad_uploads_are_refused_and_offered_again_and_a_third_failure_fails_the_job()
             "the job's error lacks '{needle}': {error}"
         );
     }
+    // The δ itself is marked failed, with the same error.
+    assert_eq!(view["deltas"][0]["failed"], true, "{view}");
+    assert_eq!(view["deltas"][0]["error"].as_str(), Some(error));
     assert!(w[3].claim_batch().is_none(), "a failed job offers nothing");
     let rows = query(
         &db,
@@ -226,6 +229,7 @@ fn bad_uploads_are_refused_and_offered_again_and_a_third_failure_fails_the_job()
         "{view}"
     );
     assert_eq!(view["deltas"][0]["realizations"], 2, "{view}");
+    assert_eq!(view["deltas"][0]["failed"], false, "{view}");
     assert_eq!(view["error"], Value::Null);
 
     // What /metrics counted.
