@@ -290,7 +290,6 @@ impl ModelParams {
             "strain_axial_torsion",
             "strain_axial_lateral",
             "strain_torsion_bending",
-            "strain_form",
             "impacts",
             "gyroscopic",
         ] {
@@ -298,6 +297,12 @@ impl ModelParams {
             if v != 0.0 && v != 1.0 {
                 return bad(name, "is a switch: 0 (off) or 1 (on)");
             }
+        }
+        if self.strain_form != 0.0 && self.strain_form != 1.0 {
+            return bad(
+                "strain_form",
+                "is 0 (spin-invariant, the default) or 1 (the cos/sin form of section 3.3)",
+            );
         }
         let stab_elements = self.x_stab / self.element_length;
         if !(self.x_stab > 0.0 && self.x_stab < self.length())
