@@ -682,6 +682,79 @@ pub fn wait_for<T>(
     }
 }
 
+/// Valid outputs of each kind of task, simulated once and serialized once, for load
+/// generators (the load test and `cargo bench -p drillid-tests --bench load`): a fake
+/// worker answers any batch of the job with them, so the coordinator is the only thing
+/// doing work. Valid for every task of the job (same spec), not equal to what a real
+/// worker would compute for index ≠ 0.
+pub struct CannedOutputs {
+    sample: String,
+    deterministic: String,
+    deterministic_record: String,
+    experiment: String,
+}
+
+impl CannedOutputs {
+    /// Simulate one output of each kind of `job`.
+    pub fn of(job: &shared::job::PreparedJob) -> anyhow::Result<CannedOutputs> {
+        use shared::identify::procedure::Task;
+        use shared::protocol::WireOutput;
+        let (det, det_record) = job.run(Task::Deterministic)?;
+        let (exp, _) = job.run(Task::Experiment)?;
+        let (sample, _) = job.run(Task::Sample {
+            delta_index: 0,
+            index: 0,
+        })?;
+        Ok(CannedOutputs {
+            sample: serde_json::to_string(&WireOutput::from_output(&sample))?,
+            deterministic: serde_json::to_string(&WireOutput::from_output(&det))?,
+            deterministic_record: serde_json::to_string(&det_record)?,
+            experiment: serde_json::to_string(&WireOutput::from_output(&exp))?,
+        })
+    }
+
+    /// The upload body of a batch of `tasks` (assembled from the serialized outputs).
+    pub fn upload_body(
+        &self,
+        worker: &str,
+        attempt: i64,
+        tasks: &[shared::identify::procedure::Task],
+    ) -> String {
+        use shared::identify::procedure::Task;
+        let mut body = format!(r#"{{"worker_id":"{worker}","attempt":{attempt},"outputs":["#);
+        for (k, task) in tasks.iter().enumerate() {
+            if k > 0 {
+                body.push(',');
+            }
+            let task_json = serde_json::to_string(task).expect("a task serializes");
+            match task {
+                Task::Deterministic => body.push_str(&format!(
+                    r#"{{"task":{task_json},"output":{},"record":{}}}"#,
+                    self.deterministic, self.deterministic_record
+                )),
+                Task::Experiment => body.push_str(&format!(
+                    r#"{{"task":{task_json},"output":{}}}"#,
+                    self.experiment
+                )),
+                Task::Sample { .. } => body.push_str(&format!(
+                    r#"{{"task":{task_json},"output":{}}}"#,
+                    self.sample
+                )),
+            }
+        }
+        body.push_str("]}");
+        body
+    }
+}
+
+/// The p-quantile of sorted latencies, in ms (0 for none).
+pub fn quantile_ms(sorted: &[Duration], p: f64) -> f64 {
+    if sorted.is_empty() {
+        return 0.0;
+    }
+    sorted[((sorted.len() - 1) as f64 * p).round() as usize].as_secs_f64() * 1e3
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

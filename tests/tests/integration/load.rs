@@ -7,16 +7,16 @@
 //! uploads seen by the workers are printed (`--nocapture`); nothing is timed.
 //!
 //! `DRILLID_LOAD_SECONDS` (default 60) and `DRILLID_LOAD_WORKERS` (default 64) change
-//! the run; `cargo bench -p coordinator --bench load` is the in-process benchmark.
+//! the run; `cargo bench -p drillid-tests --bench load` is the in-process benchmark.
 
 use std::collections::BTreeSet;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use drillid_tests::{Coordinator, TempDir, query};
+use drillid_tests::{CannedOutputs, Coordinator, TempDir, quantile_ms, query};
 use shared::identify::procedure::Task;
 use shared::job::JobSpec;
-use shared::protocol::{ClaimRequest, ClaimResponse, PROTOCOL_VERSION, UploadResponse, WireOutput};
+use shared::protocol::{ClaimRequest, ClaimResponse, PROTOCOL_VERSION, UploadResponse};
 
 use crate::chaos::HEAVY;
 use crate::service::bins;
@@ -38,40 +38,6 @@ fn load_spec(name: &str) -> String {
             "sampling": {{"batch_size": 10, "min_realizations": 5000, "max_realizations": 5000}}}}"#,
         deltas.join(", ")
     )
-}
-
-/// The JSON of one output of each kind, to assemble upload bodies from.
-struct Outputs {
-    sample: String,
-    deterministic: String,
-    deterministic_record: String,
-    experiment: String,
-}
-
-fn upload_body(outputs: &Outputs, worker: &str, attempt: i64, tasks: &[Task]) -> String {
-    let mut body = format!(r#"{{"worker_id":"{worker}","attempt":{attempt},"outputs":["#);
-    for (k, task) in tasks.iter().enumerate() {
-        if k > 0 {
-            body.push(',');
-        }
-        let task_json = serde_json::to_string(task).expect("task");
-        match task {
-            Task::Deterministic => body.push_str(&format!(
-                r#"{{"task":{task_json},"output":{},"record":{}}}"#,
-                outputs.deterministic, outputs.deterministic_record
-            )),
-            Task::Experiment => body.push_str(&format!(
-                r#"{{"task":{task_json},"output":{}}}"#,
-                outputs.experiment
-            )),
-            Task::Sample { .. } => body.push_str(&format!(
-                r#"{{"task":{task_json},"output":{}}}"#,
-                outputs.sample
-            )),
-        }
-    }
-    body.push_str("]}");
-    body
 }
 
 /// The row key of a task (as the realizations table has it).
@@ -97,7 +63,7 @@ struct Seen {
 async fn worker(
     url: String,
     name: String,
-    outputs: Arc<Outputs>,
+    outputs: Arc<CannedOutputs>,
     deadline: Instant,
 ) -> anyhow::Result<Seen> {
     let http = reqwest::Client::builder()
@@ -134,7 +100,7 @@ async fn worker(
             tokio::time::sleep(Duration::from_millis(10)).await;
             continue;
         };
-        let body = upload_body(&outputs, &name, b.attempt, &b.tasks);
+        let body = outputs.upload_body(&name, b.attempt, &b.tasks);
         let t1 = Instant::now();
         let r = http
             .post(format!("{url}/v1/work/batches/{}/result", b.batch_id))
@@ -166,13 +132,6 @@ async fn worker(
     Ok(seen)
 }
 
-fn quantile(sorted: &[Duration], p: f64) -> f64 {
-    if sorted.is_empty() {
-        return 0.0;
-    }
-    sorted[((sorted.len() - 1) as f64 * p).round() as usize].as_secs_f64() * 1e3
-}
-
 #[test]
 fn sixty_four_workers_for_a_minute_lose_and_double_nothing() {
     let _heavy = HEAVY.lock().unwrap_or_else(|p| p.into_inner());
@@ -187,20 +146,7 @@ fn sixty_four_workers_for_a_minute_lose_and_double_nothing() {
     // One output of each kind, simulated once (they are valid for every task).
     let spec = load_spec("load-1");
     let job = JobSpec::from_json(&spec).unwrap().prepare().unwrap();
-    let (det, det_record) = job.run(Task::Deterministic).unwrap();
-    let (exp, _) = job.run(Task::Experiment).unwrap();
-    let (sample, _) = job
-        .run(Task::Sample {
-            delta_index: 0,
-            index: 0,
-        })
-        .unwrap();
-    let outputs = Arc::new(Outputs {
-        sample: serde_json::to_string(&WireOutput::from_output(&sample)).unwrap(),
-        deterministic: serde_json::to_string(&WireOutput::from_output(&det)).unwrap(),
-        deterministic_record: serde_json::to_string(&det_record).unwrap(),
-        experiment: serde_json::to_string(&WireOutput::from_output(&exp)).unwrap(),
-    });
+    let outputs = Arc::new(CannedOutputs::of(&job).unwrap());
     http.submit(&spec);
     http.submit(&load_spec("load-2"));
 
@@ -241,13 +187,13 @@ fn sixty_four_workers_for_a_minute_lose_and_double_nothing() {
          claims {} (p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms); uploads {} (p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms)",
         stored as f64 / elapsed,
         claims.len(),
-        quantile(&claims, 0.5),
-        quantile(&claims, 0.99),
-        quantile(&claims, 1.0),
+        quantile_ms(&claims, 0.5),
+        quantile_ms(&claims, 0.99),
+        quantile_ms(&claims, 1.0),
         uploads.len(),
-        quantile(&uploads, 0.5),
-        quantile(&uploads, 0.99),
-        quantile(&uploads, 1.0),
+        quantile_ms(&uploads, 0.5),
+        quantile_ms(&uploads, 0.99),
+        quantile_ms(&uploads, 1.0),
     );
     let errors: Vec<&String> = seen.iter().flat_map(|s| &s.errors).collect();
     assert!(

@@ -9,17 +9,17 @@
 //! (p50/p99/max) seen by the workers. Targets on a 2-core machine: ≥ 2000 realizations/s, claim p99 ≤ 20 ms.
 //! It measures; it does not assert.
 //!
-//! `cargo bench -p coordinator --bench load` (env: BENCH_WORKERS, BENCH_DELTAS,
+//! `cargo bench -p drillid-tests --bench load` (env: BENCH_WORKERS, BENCH_DELTAS,
 //! BENCH_REALIZATIONS per δ, BENCH_BATCH).
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
-use coordinator::protocol::{ClaimRequest, ClaimResponse, PROTOCOL_VERSION, WireOutput};
+use coordinator::protocol::{ClaimRequest, ClaimResponse, PROTOCOL_VERSION};
 use coordinator::store::Store;
 use coordinator::{AppState, Settings, app};
-use shared::identify::procedure::Task;
+use drillid_tests::{CannedOutputs, quantile_ms};
 use shared::job::JobSpec;
 
 fn env_usize(name: &str, default: usize) -> usize {
@@ -27,48 +27,6 @@ fn env_usize(name: &str, default: usize) -> usize {
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(default)
-}
-
-/// The pre-serialized JSON of each kind of output.
-struct Outputs {
-    sample: String,
-    deterministic: String,
-    deterministic_record: String,
-    experiment: String,
-}
-
-/// The upload body of a batch, assembled from the pre-serialized outputs.
-fn upload_body(outputs: &Outputs, worker: &str, attempt: i64, tasks: &[Task]) -> String {
-    let mut body = format!(r#"{{"worker_id":"{worker}","attempt":{attempt},"outputs":["#);
-    for (k, task) in tasks.iter().enumerate() {
-        if k > 0 {
-            body.push(',');
-        }
-        let task_json = serde_json::to_string(task).expect("task");
-        match task {
-            Task::Deterministic => body.push_str(&format!(
-                r#"{{"task":{task_json},"output":{},"record":{}}}"#,
-                outputs.deterministic, outputs.deterministic_record
-            )),
-            Task::Experiment => body.push_str(&format!(
-                r#"{{"task":{task_json},"output":{}}}"#,
-                outputs.experiment
-            )),
-            Task::Sample { .. } => body.push_str(&format!(
-                r#"{{"task":{task_json},"output":{}}}"#,
-                outputs.sample
-            )),
-        }
-    }
-    body.push_str("]}");
-    body
-}
-
-fn quantile(sorted: &[Duration], p: f64) -> Duration {
-    if sorted.is_empty() {
-        return Duration::ZERO;
-    }
-    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
 }
 
 /// From a Prometheus histogram in `text`: the bucket bounds holding p50 and p99, and the mean.
@@ -118,18 +76,7 @@ fn main() -> anyhow::Result<()> {
     let spec = JobSpec::from_json(&spec_text).map_err(|e| anyhow::anyhow!("{e}"))?;
     let job = spec.prepare().map_err(|e| anyhow::anyhow!("{e}"))?;
     eprintln!("precomputing one output of each kind …");
-    let (det, det_record) = job.run(Task::Deterministic)?;
-    let (exp, _) = job.run(Task::Experiment)?;
-    let (sample, _) = job.run(Task::Sample {
-        delta_index: 0,
-        index: 0,
-    })?;
-    let outputs = Arc::new(Outputs {
-        sample: serde_json::to_string(&WireOutput::from_output(&sample))?,
-        deterministic: serde_json::to_string(&WireOutput::from_output(&det))?,
-        deterministic_record: serde_json::to_string(&det_record)?,
-        experiment: serde_json::to_string(&WireOutput::from_output(&exp))?,
-    });
+    let outputs = Arc::new(CannedOutputs::of(&job)?);
     let target = (n_deltas * per_delta + 2) as u64;
 
     let runtime = tokio::runtime::Builder::new_multi_thread()
@@ -185,7 +132,7 @@ fn main() -> anyhow::Result<()> {
                         tokio::time::sleep(Duration::from_millis(2)).await;
                         continue;
                     };
-                    let body = upload_body(&outputs, &worker_id, b.attempt, &b.tasks);
+                    let body = outputs.upload_body(&worker_id, b.attempt, &b.tasks);
                     let t1 = Instant::now();
                     let r = http
                         .post(format!("{url}/v1/work/batches/{}/result", b.batch_id))
@@ -212,21 +159,20 @@ fn main() -> anyhow::Result<()> {
         claims.sort();
         uploads.sort();
         let n = stored.load(Ordering::Relaxed);
-        let ms = |d: Duration| d.as_secs_f64() * 1e3;
         println!("realizations stored: {n} in {:.2} s = {:.0} realizations/s", elapsed.as_secs_f64(), n as f64 / elapsed.as_secs_f64());
         println!(
             "claims: {} — p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms",
             claims.len(),
-            ms(quantile(&claims, 0.5)),
-            ms(quantile(&claims, 0.99)),
-            ms(quantile(&claims, 1.0))
+            quantile_ms(&claims, 0.5),
+            quantile_ms(&claims, 0.99),
+            quantile_ms(&claims, 1.0)
         );
         println!(
             "uploads: {} — p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms",
             uploads.len(),
-            ms(quantile(&uploads, 0.5)),
-            ms(quantile(&uploads, 0.99)),
-            ms(quantile(&uploads, 1.0))
+            quantile_ms(&uploads, 0.5),
+            quantile_ms(&uploads, 0.99),
+            quantile_ms(&uploads, 1.0)
         );
         let metrics = http.get(format!("{url}/metrics")).send().await?.text().await?;
         for name in ["drillid_claim_seconds", "drillid_upload_seconds", "drillid_upload_write_seconds"] {
