@@ -272,31 +272,19 @@ impl SeedForces<'_> {
     }
 }
 
-/// dst = shapes · state (column-major slices; the three columns of `state` in one
-/// pass over `shapes`, contiguous and vectorizable — faster here than a general gemm).
+/// dst = shapes · state, column by column (a zero coefficient is skipped, so the z
+/// plane's unused acceleration column costs nothing).
 fn expand(dst: &mut DMatrix<f64>, shapes: &DMatrix<f64>, state: &DMatrix<f64>) {
-    let rows = shapes.nrows();
-    let k = state.ncols();
-    let out = dst.as_mut_slice();
-    out.fill(0.0);
-    let sh = shapes.as_slice();
-    let st = state.as_slice();
-    let n = shapes.ncols();
-    for j in 0..n {
-        let col = &sh[j * rows..(j + 1) * rows];
-        for c in 0..k {
-            let a = st[c * n + j];
-            if a != 0.0 {
-                let o = &mut out[c * rows..(c + 1) * rows];
-                for (o, s) in o.iter_mut().zip(col) {
-                    *o += s * a;
-                }
-            }
-        }
+    for c in 0..state.ncols() {
+        expand_column(
+            dst.column_mut(c).as_mut_slice(),
+            shapes,
+            state.column(c).as_slice(),
+        );
     }
 }
 
-/// dst = shapes · coeffs, one column (the same order of operations as [`expand`]).
+/// dst = shapes · coeffs, one column (contiguous columns of `shapes`, vectorizable).
 fn expand_column(dst: &mut [f64], shapes: &DMatrix<f64>, coeffs: &[f64]) {
     let rows = shapes.nrows();
     dst.fill(0.0);
