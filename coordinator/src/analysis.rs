@@ -1,5 +1,6 @@
-//! The analysis of a job whose every δ has converged: read realizations 0 … n_s−1 of
-//! every δ back from the store, run `shared::identify::procedure::analyze` (the very
+//! The analysis of a job whose every δ has converged: read the converged prefix of
+//! realizations of every δ (failed and rejected ones included) and the experiments
+//! back from the store, run `shared::identify::procedure::analyze` (the very
 //! function the in-process `identify` ends with) on a blocking thread, store the result.
 //!
 //! Jobs are analysed one at a time, in the order they became ready. A job still
@@ -18,6 +19,7 @@ pub fn summary(result: &IdentificationResult) -> serde_json::Value {
         "delta_opt": result.delta_opt,
         "curve": result.curve,
         "on_grid_edge": result.on_grid_edge,
+        "confidence_set": result.confidence_set,
     })
 }
 
@@ -67,15 +69,12 @@ async fn analyze_job(state: &AppState, job_id: i64) -> anyhow::Result<bool> {
     let job = state.scheduler.prepared(job_id).await?;
     let inputs = state.store().analysis_inputs(job_id).await?;
     let computed = tokio::task::spawn_blocking(move || -> anyhow::Result<Computed> {
-        let experiment_spectrum = job.experiment_spectrum(inputs.experiment.as_ref())?;
-        let experiment_g = inputs.experiment.as_ref().map(|o| o.g);
         let (det_out, det_rec) = &inputs.deterministic;
         let result = analyze(
             &job,
             &inputs.samples,
             (det_out, det_rec),
-            experiment_spectrum,
-            experiment_g,
+            &inputs.experiments,
         )?;
         let per_delta = result
             .curve

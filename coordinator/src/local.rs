@@ -1,9 +1,10 @@
 //! `coordinator local JOB.json`: the embedded default (api.md). The service runs in this
 //! process on a loopback port over an SQLite file, N real `worker` processes talk to it
 //! over real HTTP, the job is submitted like any client would, progress is shown on
-//! stderr, and the curve and δ_opt are printed at the end. The result is written to
-//! `OUT/result.json` and the seed's figures 1–5 to `OUT/fig*.svg`; the logs of the
-//! coordinator and the workers go to `OUT/*.log`.
+//! stderr, and the curve, δ_opt, what the sampling of each δ left out and the confidence
+//! set of δ_opt are printed at the end. The result is written to `OUT/result.json` and the
+//! figures to `OUT/fig*.svg` (the seed's 1–5, the calibration, the terms of L); the logs
+//! of the coordinator and the workers go to `OUT/*.log`.
 
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
@@ -14,7 +15,8 @@ use anyhow::{Context, Result, anyhow, bail};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use serde_json::Value;
 
-use shared::identify::procedure::IdentificationResult;
+use shared::identify::calibration::ConfidenceSet;
+use shared::identify::procedure::{DeltaResult, IdentificationResult};
 use shared::job::JobSpec;
 
 use crate::config::{LocalArgs, LogFormat, init_logging, seconds};
@@ -283,6 +285,72 @@ fn print_curve(result: &IdentificationResult) {
             ""
         }
     );
+    for d in &result.deltas {
+        if let Some(line) = sampling_line(d) {
+            println!("{line}");
+        }
+    }
+    if let Some(set) = &result.confidence_set {
+        let grid: Vec<f64> = result.curve.iter().map(|p| p.delta).collect();
+        println!("{}", confidence_line(result.delta_opt, set, &grid));
+    }
+}
+
+/// "delta_opt = 0.06, 90 % confidence set 0.03 … 0.09 (calibrated on 2 400
+/// pseudo-experiments, coverage 0.91)"; "… set empty (…)" when no δ accepts it.
+fn confidence_line(delta_opt: f64, set: &ConfidenceSet, grid: &[f64]) -> String {
+    let groups = if set.group_size > 1 {
+        format!(" of {} germs each", set.group_size)
+    } else {
+        String::new()
+    };
+    format!(
+        "delta_opt = {}, {} (calibrated on {} pseudo-experiments{groups}, coverage {:.2})",
+        crate::figures::grid_name(grid, delta_opt),
+        crate::figures::confidence_phrase(set, grid),
+        crate::figures::grouped(set.pseudo_experiments),
+        set.coverage
+    )
+}
+
+/// What the sampling of one δ left out or re-ran, when anything: "delta 0.0400: 3 of
+/// 310 drawn stick, 3 rejected, 1 re-run at a finer step, 2 failed (first: #17 …)".
+fn sampling_line(d: &DeltaResult) -> Option<String> {
+    let mut parts = Vec::new();
+    if d.stick > 0 {
+        parts.push(format!("{} stick (ω_bit ≤ 0)", d.stick));
+    }
+    if d.rejected > 0 {
+        parts.push(format!("{} rejected", d.rejected));
+    }
+    if !d.refined_dt.is_empty() {
+        let finest = d
+            .refined_dt
+            .iter()
+            .map(|r| r.dt)
+            .fold(f64::INFINITY, f64::min);
+        parts.push(format!(
+            "{} re-run at a finer step (down to dt = {finest:e} s)",
+            d.refined_dt.len()
+        ));
+    }
+    if let Some(first) = d.failed.first() {
+        parts.push(format!(
+            "{} failed (first: realization {}: {})",
+            d.failed.len(),
+            first.index,
+            first.reason
+        ));
+    }
+    if parts.is_empty() {
+        return None;
+    }
+    Some(format!(
+        "delta {:.4}: of {} drawn, {}",
+        d.analysis.delta,
+        d.drawn,
+        parts.join(", ")
+    ))
 }
 
 /// Progress on stderr: a bar per δ and the realizations per second on a terminal, a
@@ -373,5 +441,38 @@ impl Progress {
             b.finish();
         }
         eprintln!("done in {:.1} s", self.started.elapsed().as_secs_f64());
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shared::identify::calibration::Method;
+
+    #[test]
+    fn confidence_line_says_the_set_or_that_it_is_empty() {
+        let grid: Vec<f64> = (1..=10).map(|k| f64::from(k) / 100.0).collect();
+        let mut set = ConfidenceSet {
+            level: 0.9,
+            deltas: vec![0.03, 0.04, 0.05, 0.06, 0.07, 0.08, 0.09],
+            interval: Some([0.03, 0.09]),
+            coverage: 0.912,
+            pseudo_experiments: 2400,
+            group_size: 1,
+            method: Method::KeepBasis,
+        };
+        assert_eq!(
+            confidence_line(0.06, &set, &grid),
+            "delta_opt = 0.06, 90 % confidence set 0.03 … 0.09 \
+             (calibrated on 2 400 pseudo-experiments, coverage 0.91)"
+        );
+        set.deltas.clear();
+        set.interval = None;
+        set.group_size = 3;
+        assert_eq!(
+            confidence_line(0.1, &set, &grid),
+            "delta_opt = 0.10, 90 % confidence set empty \
+             (calibrated on 2 400 pseudo-experiments of 3 germs each, coverage 0.91)"
+        );
     }
 }

@@ -3,17 +3,17 @@
 //! has converged goes to the analysis.
 //!
 //! The policy lives here; the SQL lives in [`crate::store`]. Which realizations a δ
-//! needs is decided by `shared::identify::procedure::needed` on the contiguous prefix
-//! of stored realizations only, so n_s — and with it the result — does not depend on
-//! how many workers ran, how fast, or in which order their batches arrived.
+//! needs is decided by `shared::identify::procedure::plan` on the contiguous prefix
+//! of stored realizations only (failed and rejected ones included, in index order), so
+//! n_s — and with it the result — does not depend on how many workers ran, how fast, or
+//! in which order their batches arrived.
 
 use std::collections::{HashMap, HashSet};
 use std::hash::{BuildHasher, Hasher};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use shared::identify::convergence::Verdict;
-use shared::identify::procedure::{FIGURE_DECIMATION, Task, needed};
+use shared::identify::procedure::{Drawn, FIGURE_DECIMATION, Plan, Task, max_drawn, plan};
 use shared::job::{JobError, JobSpec, PreparedJob};
 
 use crate::protocol::{MAX_FAILURES, TaskOutput};
@@ -197,14 +197,23 @@ impl Scheduler {
         Ok(row)
     }
 
-    /// How far realizations should be enqueued for a δ with this prefix (None: converged).
-    fn plan_up_to(&self, job: &PreparedJob, conv_prefix: &[f64]) -> Option<usize> {
-        match needed(job, conv_prefix) {
-            Verdict::Converged { .. } => None,
-            Verdict::NeedMore { up_to } => Some(
-                (up_to + self.lookahead_batches * job.rule.batch_size)
-                    .min(job.rule.max_realizations),
-            ),
+    /// How far realizations should be enqueued for a δ with this prefix (None: nothing
+    /// more to draw, converged or exhausted).
+    fn plan_up_to(&self, job: &PreparedJob, drawn: &[Drawn]) -> Option<usize> {
+        match self.plan_ahead(job, drawn) {
+            Plan::NeedMore { up_to } => Some(up_to),
+            Plan::Converged { .. } | Plan::Exhausted { .. } => None,
+        }
+    }
+
+    /// The prefix rule with this scheduler's lookahead: `lookahead_batches` batches beyond
+    /// what the rule needs now, never past the index cap [`max_drawn`].
+    fn plan_ahead(&self, job: &PreparedJob, drawn: &[Drawn]) -> Plan {
+        match plan(job, drawn) {
+            Plan::NeedMore { up_to } => Plan::NeedMore {
+                up_to: (up_to + self.lookahead_batches * job.rule.batch_size).min(max_drawn(job)),
+            },
+            other => other,
         }
     }
 
@@ -302,13 +311,7 @@ impl Scheduler {
                 .await;
         }
         let decide_job = job.clone();
-        let decide = move |_d: usize, conv: &[f64]| match needed(&decide_job, conv) {
-            Verdict::NeedMore { up_to } => Verdict::NeedMore {
-                up_to: (up_to + self.lookahead_batches * decide_job.rule.batch_size)
-                    .min(decide_job.rule.max_realizations),
-            },
-            converged => converged,
-        };
+        let decide = move |_d: usize, drawn: &[Drawn]| self.plan_ahead(&decide_job, drawn);
         let write_started = std::time::Instant::now();
         let outcome = self
             .store
@@ -328,8 +331,13 @@ impl Scheduler {
                 duplicates,
                 mismatches,
                 analysis_ready,
+                job_failed,
             } => {
                 self.log_mismatches(batch_id, attempt, worker_id, mismatches);
+                if let Some(error) = job_failed {
+                    tracing::error!(job = job_id, batch = batch_id, error = %error, "job failed");
+                    self.forget(job_id);
+                }
                 if analysis_ready {
                     tracing::info!(job = job_id, "every δ has converged; analysing");
                     self.start_analysis(job_id);
@@ -482,8 +490,12 @@ impl Scheduler {
     }
 }
 
-/// The outputs must be exactly the batch's tasks, each with the sizes of the job and
-/// finite values. Err: (the field at fault, e.g. `outputs[2].output.spectrum`, message).
+/// Longest failure text of an uploaded output (the library's are a line).
+const MAX_FAILURE_BYTES: usize = 4096;
+
+/// The outputs must be exactly the batch's tasks, each with the sizes of the job (none
+/// for a failed sample) and finite values. Err: (the field at fault, e.g.
+/// `outputs[2].output.spectrum`, message).
 fn validate_outputs(
     job: &PreparedJob,
     batch: &BatchRow,
@@ -518,7 +530,44 @@ fn validate_outputs(
             return Err((at(".task"), format!("task {:?} is listed twice", o.task)));
         }
         let out = &o.output;
-        if out.spectrum.len() != n_freq {
+        if let Some(failure) = &out.failure {
+            // A sample the solver could not finish: stored (and skipped by the prefix
+            // rule) with empty blobs. The fixed tasks cannot do without their output: their
+            // failure is a `fail` of the batch.
+            if !matches!(o.task, Task::Sample { .. }) {
+                return Err((
+                    at(".output.failure"),
+                    format!(
+                        "{:?}: only a sample can be uploaded as failed (report it with /fail)",
+                        o.task
+                    ),
+                ));
+            }
+            if failure.len() > MAX_FAILURE_BYTES {
+                return Err((
+                    at(".output.failure"),
+                    format!(
+                        "{:?}: a failure text of {} bytes (at most {MAX_FAILURE_BYTES})",
+                        o.task,
+                        failure.len()
+                    ),
+                ));
+            }
+            for (field, len) in [
+                ("spectrum", out.spectrum.len()),
+                ("omega_decimated", out.omega_decimated.len()),
+            ] {
+                if len != 0 {
+                    return Err((
+                        at(&format!(".output.{field}")),
+                        format!(
+                            "{:?}: a failed realization has {len} {field} values, not 0",
+                            o.task
+                        ),
+                    ));
+                }
+            }
+        } else if out.spectrum.len() != n_freq {
             return Err((
                 at(".output.spectrum"),
                 format!(
@@ -528,7 +577,7 @@ fn validate_outputs(
                 ),
             ));
         }
-        if out.omega_decimated.len() != n_omega {
+        if out.failure.is_none() && out.omega_decimated.len() != n_omega {
             return Err((
                 at(".output.omega_decimated"),
                 format!(
@@ -546,13 +595,21 @@ fn validate_outputs(
             ),
             ("spectrum", out.spectrum.all_finite()),
             ("omega_decimated", out.omega_decimated.all_finite()),
+            (
+                "refined_dt",
+                out.refined_dt.is_none_or(|dt| dt.is_finite() && dt > 0.0),
+            ),
         ]
         .into_iter()
         .find(|(_, finite)| !finite);
         if let Some((field, _)) = non_finite {
             return Err((
                 at(&format!(".output.{field}")),
-                format!("{:?}: non-finite values in {field}", o.task),
+                if field == "refined_dt" {
+                    format!("{:?}: refined_dt must be a finite step > 0", o.task)
+                } else {
+                    format!("{:?}: non-finite values in {field}", o.task)
+                },
             ));
         }
         match (o.task, &o.record) {

@@ -332,3 +332,231 @@ async fn stale_attempts_are_fenced_and_expired_leases_come_back() {
     assert_eq!(status, StatusCode::CONFLICT);
     assert_eq!(body["detail"]["state"], "cancelled");
 }
+
+/// The output a worker uploads for a sample the solver could not finish at any step.
+fn failed_output(job: &shared::job::PreparedJob, task: Task, reason: &str) -> TaskOutput {
+    let Task::Sample { delta_index, index } = task else {
+        panic!("only samples fail: {task:?}")
+    };
+    let g = shared::model::realization::realization_matrix(
+        Some(job.deltas[delta_index]),
+        shared::random::streams::Domain::Simulation,
+        job.spec.sampling.seed,
+        index,
+    );
+    let output = shared::identify::procedure::RealizationOutput {
+        spectrum: Vec::new(),
+        conv: 0.0,
+        omega_decimated: Vec::new(),
+        g,
+        stats: Default::default(),
+        refined_dt: Some(job.model.params.dt / 32.0),
+        stick: false,
+        failure: Some(reason.to_string()),
+    };
+    TaskOutput {
+        task,
+        output: WireOutput::from_output(&output),
+        record: None,
+    }
+}
+
+fn body_of(worker: &str, attempt: i64, outputs: Vec<TaskOutput>) -> String {
+    serde_json::to_string(&UploadRequest {
+        worker_id: worker.into(),
+        attempt,
+        outputs,
+    })
+    .unwrap()
+}
+
+/// Claim one batch as `worker`: (id, attempt, tasks), None when the queue is empty.
+async fn claim(s: &coordinator::AppState, worker: &str) -> Option<(i64, i64, Vec<Task>)> {
+    let (status, c) = call(s, "POST", "/v1/work/claim", None, Some(claim_body(worker))).await;
+    assert_eq!(status, StatusCode::OK, "{c}");
+    let b = &c["batch"];
+    if b.is_null() {
+        return None;
+    }
+    Some((
+        b["batch_id"].as_i64().unwrap(),
+        b["attempt"].as_i64().unwrap(),
+        serde_json::from_value(b["tasks"].clone()).unwrap(),
+    ))
+}
+
+async fn upload(s: &coordinator::AppState, batch: i64, body: String) -> (StatusCode, Value) {
+    call(
+        s,
+        "POST",
+        &format!("/v1/work/batches/{batch}/result"),
+        None,
+        Some(body),
+    )
+    .await
+}
+
+#[tokio::test]
+async fn a_failed_sample_is_stored_skipped_by_the_rule_and_reported_in_the_result() {
+    let f = fixture(Settings::default()).await;
+    let s = &f.state;
+    let job = JobSpec::from_json(TINY).unwrap().prepare().unwrap();
+    let (status, created) = call(s, "POST", "/v1/jobs", None, Some(TINY.into())).await;
+    assert_eq!(status, StatusCode::CREATED, "{created}");
+    let id = created["id"].as_str().unwrap().to_string();
+
+    // Realization 0 fails at every step; the others finish.
+    let reason = "Newton did not converge at t = 12.3 s (at dt = 3.125e-5 s, after 5 re-runs at half the step)";
+    let mut uploads = 0;
+    while let Some((batch, attempt, tasks)) = claim(s, "w").await {
+        let outputs: Vec<TaskOutput> = tasks
+            .iter()
+            .map(|&task| match task {
+                Task::Sample { index: 0, .. } => failed_output(&job, task, reason),
+                _ => serde_json::from_str::<UploadRequest>(&upload_body("w", attempt, &[task]))
+                    .unwrap()
+                    .outputs
+                    .remove(0),
+            })
+            .collect();
+        let (status, body) = upload(s, batch, body_of("w", attempt, outputs.clone())).await;
+        assert_eq!(status, StatusCode::OK, "{body}");
+        if tasks.contains(
+            &(Task::Sample {
+                delta_index: 0,
+                index: 0,
+            }),
+        ) {
+            // A repeat with another failure text is a mismatch, not a second copy.
+            let mut other = outputs.clone();
+            let k = tasks
+                .iter()
+                .position(|t| matches!(t, Task::Sample { index: 0, .. }))
+                .unwrap();
+            other[k] = failed_output(&job, tasks[k], "another reason");
+            let (status, body) = upload(s, batch, body_of("w", attempt, other)).await;
+            assert_eq!(status, StatusCode::CONFLICT, "{body}");
+            assert_eq!(body["detail"]["reason"], "mismatch", "{body}");
+            // And one with another refined step too.
+            let mut other = outputs.clone();
+            let mut o = failed_output(&job, tasks[k], reason);
+            o.output.refined_dt = Some(job.model.params.dt / 16.0);
+            other[k] = o;
+            let (status, body) = upload(s, batch, body_of("w", attempt, other)).await;
+            assert_eq!(status, StatusCode::CONFLICT, "{body}");
+        }
+        uploads += 1;
+        assert!(uploads < 20, "the job never stops asking");
+    }
+    let mut view = Value::Null;
+    for _ in 0..600 {
+        view = call(s, "GET", &format!("/v1/jobs/{id}"), None, None)
+            .await
+            .1;
+        if view["state"] != "running" && view["state"] != "analyzing" {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    assert_eq!(view["state"], "done", "{view}");
+    assert_eq!(view["deltas"][0]["failed_realizations"], 1, "{view}");
+    assert_eq!(view["deltas"][0]["failed"], false, "{view}");
+    let (status, result) = call(s, "GET", &format!("/v1/jobs/{id}/result"), None, None).await;
+    assert_eq!(status, StatusCode::OK);
+    let d = &result["deltas"][0];
+    assert_eq!(d["failed"], json!([{"index": 0, "reason": reason}]), "{d}");
+    let drawn = d["drawn"].as_u64().unwrap() as usize;
+    assert_eq!(d["n_s"].as_u64().unwrap() as usize, drawn - 1, "{d}");
+    assert_eq!(view["deltas"][0]["n_s"], d["n_s"]);
+
+    // The service's result is the library's analysis of the same outputs, byte for byte.
+    let (det, record) = job.run(Task::Deterministic).unwrap();
+    let samples: Vec<_> = (0..drawn as u64)
+        .map(|index| {
+            let task = Task::Sample {
+                delta_index: 0,
+                index,
+            };
+            if index == 0 {
+                failed_output(&job, task, reason).output.to_output()
+            } else {
+                job.run(task).unwrap().0
+            }
+        })
+        .collect();
+    let expected = shared::identify::procedure::analyze(
+        &job,
+        &[samples],
+        (&det, &record),
+        &Default::default(),
+    )
+    .unwrap();
+    assert_eq!(result, serde_json::to_value(&expected).unwrap());
+}
+
+#[tokio::test]
+async fn a_delta_without_enough_usable_realizations_fails_the_job() {
+    let f = fixture(Settings::default()).await;
+    let s = &f.state;
+    let job = JobSpec::from_json(TINY).unwrap().prepare().unwrap();
+    let (_, created) = call(s, "POST", "/v1/jobs", None, Some(TINY.into())).await;
+    let id = created["id"].as_str().unwrap().to_string();
+    let (batch, attempt, tasks) = claim(s, "w").await.unwrap();
+    assert_eq!(tasks, vec![Task::Deterministic]);
+
+    // Only a sample can be uploaded as failed.
+    let mut det =
+        serde_json::from_str::<UploadRequest>(&upload_body("w", attempt, &tasks)).unwrap();
+    det.outputs[0].output.failure = Some("no".into());
+    let (status, body) = upload(s, batch, serde_json::to_string(&det).unwrap()).await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{body}");
+    assert_eq!(
+        body["detail"]["field"], "outputs[0].output.failure",
+        "{body}"
+    );
+    let (batch, attempt, tasks) = claim(s, "w").await.unwrap();
+    assert_eq!(tasks, vec![Task::Deterministic], "offered again");
+    let (status, body) = upload(s, batch, upload_body("w", attempt, &tasks)).await;
+    assert_eq!(status, StatusCode::OK, "{body}");
+
+    // A failed sample carries no spectrum.
+    let (batch, attempt, tasks) = claim(s, "w").await.unwrap();
+    let mut outputs: Vec<TaskOutput> = tasks
+        .iter()
+        .map(|&t| failed_output(&job, t, "diverged"))
+        .collect();
+    let real =
+        serde_json::from_str::<UploadRequest>(&upload_body("w", attempt, &tasks[..1])).unwrap();
+    outputs[0].output.spectrum = real.outputs[0].output.spectrum.clone();
+    let (status, body) = upload(s, batch, body_of("w", attempt, outputs)).await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{body}");
+    assert_eq!(
+        body["detail"]["field"], "outputs[0].output.spectrum",
+        "{body}"
+    );
+
+    // Every realization fails: after 2 × max_realizations = 8 the δ is given up.
+    let mut drawn = 0;
+    while let Some((batch, attempt, tasks)) = claim(s, "w").await {
+        drawn += tasks.len();
+        let outputs = tasks
+            .iter()
+            .map(|&t| failed_output(&job, t, "diverged"))
+            .collect();
+        let (status, body) = upload(s, batch, body_of("w", attempt, outputs)).await;
+        assert_eq!(status, StatusCode::OK, "{body}");
+        assert!(drawn <= 8, "more than the cap was drawn");
+    }
+    assert_eq!(drawn, 8);
+    let (_, view) = call(s, "GET", &format!("/v1/jobs/{id}"), None, None).await;
+    assert_eq!(view["state"], "failed", "{view}");
+    let d = &view["deltas"][0];
+    assert_eq!(d["failed"], true, "{view}");
+    assert_eq!(d["failed_realizations"], 8, "{view}");
+    let error = view["error"].as_str().unwrap();
+    assert!(
+        error.contains("only 0 of its first 8 realizations are usable"),
+        "{error}"
+    );
+    assert_eq!(d["error"], view["error"]);
+}

@@ -4,6 +4,9 @@
 //!   band [0, 1.5] Hz, n_ω = 250, FFT length 16 600) — paid once per realization.
 //! - `analysis_10x200`: `analyze_delta` for 10 candidate δ, each with 200 spectra of 250 values, then
 //!   `optimum` — the whole post-processing of a seed-sized job, which must stay well under 1 s.
+//! - `calibration_10x300`: the leave-one-germ-out calibration of the default likelihood
+//!   (`shared::identify::calibration`, keep-basis) on 10 δ × 300 spectra — 3 000
+//!   pseudo-experiments, each scored against every δ — on one thread.
 //!
 //! The synthetic spectra have a full-rank covariance with eigenvalues decaying like e^{−j/5}, so that
 //! ε = 1e-4 keeps about as many components (≈ 45) as the seed's N_red = 40.
@@ -12,9 +15,12 @@ use std::f64::consts::PI;
 use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
+use shared::identify::calibration::{DeltaSamples, LikelihoodSettings, Method, pseudo_optima};
+use shared::identify::density::densities;
 use shared::identify::kde::Bandwidth;
 use shared::identify::likelihood::{analyze_delta, optimum};
 use shared::identify::spectrum::SpectrumPlan;
+use shared::job::Likelihood;
 
 /// splitmix64 + Box–Muller: deterministic inputs without extra dependencies.
 struct Rng(u64);
@@ -98,7 +104,62 @@ fn bench_analysis(c: &mut Criterion) {
     });
 }
 
+fn bench_calibration(c: &mut Criterion) {
+    let grid: Vec<f64> = (1..=10).map(|i| 0.01 * i as f64).collect();
+    // Realization i draws the same germs at every δ (common random numbers).
+    let sets: Vec<Vec<Vec<f64>>> = grid
+        .iter()
+        .map(|&d| (0..300).map(|i| spectrum(d, &mut Rng(1000 + i))).collect())
+        .collect();
+    let germs: Vec<u64> = (0..300).collect();
+    let settings = LikelihoodSettings {
+        likelihood: Likelihood::Seed,
+        eps: 1e-4,
+        n_red: None,
+        bandwidth: Bandwidth::Silverman,
+    };
+    c.bench_function("calibration_10x300", |b| {
+        b.iter(|| {
+            let refs: Vec<&[Vec<f64>]> = sets.iter().map(Vec::as_slice).collect();
+            let dens = densities(
+                &grid,
+                &refs,
+                Likelihood::Seed,
+                1e-4,
+                None,
+                Bandwidth::Silverman,
+            )
+            .expect("valid spectra");
+            let samples: Vec<DeltaSamples> = refs
+                .iter()
+                .map(|s| DeltaSamples {
+                    spectra: s,
+                    germs: &germs,
+                })
+                .collect();
+            pseudo_optima(
+                &grid,
+                &samples,
+                &dens,
+                1,
+                usize::MAX,
+                Method::KeepBasis,
+                settings,
+            )
+            .expect("calibrates")
+        })
+    });
+}
+
 criterion_group!(spectrum_benches, bench_spectrum);
+criterion_group! {
+    name = calibration_benches;
+    // One iteration is a few seconds: criterion's minimum of 10 samples.
+    config = Criterion::default()
+        .sample_size(10)
+        .measurement_time(std::time::Duration::from_secs(60));
+    targets = bench_calibration
+}
 criterion_group! {
     name = analysis_benches;
     // One iteration is ~0.2 s: 30 samples in 10 s keep the run short and within criterion's budget.
@@ -107,4 +168,4 @@ criterion_group! {
         .measurement_time(std::time::Duration::from_secs(10));
     targets = bench_analysis
 }
-criterion_main!(spectrum_benches, analysis_benches);
+criterion_main!(spectrum_benches, analysis_benches, calibration_benches);

@@ -38,6 +38,27 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "delta_opt = {} (on grid edge: {})",
         result.delta_opt, result.on_grid_edge
     );
+    if let Some(c) = &result.confidence_set {
+        match c.interval {
+            Some([lo, hi]) => println!(
+                "{:.0} % confidence set {lo} … {hi} ({:?}; calibrated on {} pseudo-experiments, coverage {:.2})",
+                100.0 * c.level,
+                c.deltas,
+                c.pseudo_experiments,
+                c.coverage
+            ),
+            None => println!("the {:.0} % confidence set is empty", 100.0 * c.level),
+        }
+    }
+    if let Some(rows) = &result.calibration {
+        println!("calibration: true delta, n, mean and sd of delta_opt, edge fraction, counts");
+        for r in rows {
+            println!(
+                "{:>6.3} {:>5} {:>8.4} {:>8.4} {:>6.2} {:?}",
+                r.delta, r.n, r.mean, r.sd, r.edge_fraction, r.counts
+            );
+        }
+    }
     if let Some(out) = args.get(3) {
         std::fs::write(out, serde_json::to_vec(&result)?)?;
     }

@@ -8,6 +8,7 @@
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
+use crate::identify::calibration::Method as CalibrationMethod;
 use crate::identify::convergence::ConvergenceRule;
 use crate::identify::kde::Bandwidth;
 use crate::identify::spectrum::SpectrumPlan;
@@ -39,6 +40,9 @@ pub mod limits {
     pub const MAX_SERIES: usize = 10_000_000;
     /// Bytes of `name`.
     pub const MAX_NAME: usize = 200;
+    /// Experiments of one job (the entries of `experiment`, each synthetic one counted
+    /// `count` times).
+    pub const MAX_EXPERIMENTS: usize = 1_000;
     /// Finite elements of the mesh, (l_dp + l_dc) / element_length (the default is 160):
     /// the modal basis is a dense eigenproblem of this size per family.
     pub const MAX_ELEMENTS: usize = 2_000;
@@ -54,7 +58,7 @@ pub struct JobSpec {
     pub model: ModelSpec,
     #[serde(default = "seed_grid")]
     pub deltas: Vec<f64>,
-    pub experiment: ExperimentSpec,
+    pub experiment: Experiments,
     #[serde(default)]
     pub sampling: SamplingSpec,
     #[serde(default)]
@@ -73,13 +77,77 @@ pub struct ModelSpec {
     pub params: BTreeMap<String, ParamValue>,
 }
 
-/// The one experimental observation (identification.md §4).
+/// The `experiment` field: one experimental observation, or several records of the same
+/// drill string whose log-likelihoods add (L(δ) = Σ_e L_e(δ)). Written back in the form
+/// it was given.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Experiments {
+    One(ExperimentSpec),
+    Many(Vec<ExperimentSpec>),
+}
+
+impl Experiments {
+    /// The entries as given (one or several).
+    pub fn entries(&self) -> &[ExperimentSpec] {
+        match self {
+            Experiments::One(e) => std::slice::from_ref(e),
+            Experiments::Many(v) => v,
+        }
+    }
+}
+
+impl Serialize for Experiments {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self {
+            Experiments::One(e) => e.serialize(s),
+            Experiments::Many(v) => v.serialize(s),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for Experiments {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl<'de> serde::de::Visitor<'de> for V {
+            type Value = Experiments;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("an experiment object ({\"synthetic\": …}, {\"series\": …}, {\"spectrum\": …}) or an array of them")
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(
+                self,
+                m: A,
+            ) -> Result<Experiments, A::Error> {
+                ExperimentSpec::deserialize(serde::de::value::MapAccessDeserializer::new(m))
+                    .map(Experiments::One)
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(
+                self,
+                q: A,
+            ) -> Result<Experiments, A::Error> {
+                Vec::<ExperimentSpec>::deserialize(serde::de::value::SeqAccessDeserializer::new(q))
+                    .map(Experiments::Many)
+            }
+        }
+        d.deserialize_any(V)
+    }
+}
+
+fn one() -> u64 {
+    1
+}
+
+/// One experimental observation (identification.md §4).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case", deny_unknown_fields)]
 pub enum ExperimentSpec {
-    /// One realization of the same model at δ_exp from the experiment's own stream
-    /// (δ_exp = 0: the deterministic model).
-    Synthetic { delta: f64, seed: u64 },
+    /// `count` realizations of the same model at δ_exp, from germs 0 … count − 1 of the
+    /// experiment's own stream (δ_exp = 0: the deterministic model).
+    Synthetic {
+        delta: f64,
+        seed: u64,
+        #[serde(default = "one")]
+        count: u64,
+    },
     /// A measured ω_bit(t), samples at `sample_rate_hz` from `t0_s`.
     Series {
         sample_rate_hz: f64,
@@ -99,6 +167,19 @@ pub struct SamplingSpec {
     pub max_realizations: usize,
     pub window: usize,
     pub tol: f64,
+    pub reject: Reject,
+}
+
+/// Which realizations the Monte Carlo leaves out (replaced by the next germs).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Reject {
+    /// Keep every realization the solver finished.
+    #[default]
+    None,
+    /// Leave out realizations whose bit speed reaches ω_bit ≤ 0 in the window (the seed
+    /// "only considered stable behaviours").
+    Stick,
 }
 
 impl Default for SamplingSpec {
@@ -110,6 +191,7 @@ impl Default for SamplingSpec {
             max_realizations: 1000,
             window: 3,
             tol: 1e-3,
+            reject: Reject::None,
         }
     }
 }
@@ -123,6 +205,86 @@ pub struct AnalysisSpec {
     pub n_freq: usize,
     pub pca_eps: f64,
     pub bandwidth: Bandwidth,
+    pub likelihood: Likelihood,
+    /// A fixed number of components for the whole grid (`common_basis` only); None: from
+    /// `pca_eps`.
+    pub n_red: Option<usize>,
+    /// The calibration of δ_opt by leaving germs out; None (`false` in JSON): off.
+    #[serde(with = "calibration_field")]
+    pub calibration: Option<CalibrationSpec>,
+}
+
+/// The likelihood L(δ) of the analysis.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Likelihood {
+    /// The seed's eqs. 13–17: a PCA basis and N_red per δ, standardized scores.
+    #[default]
+    Seed,
+    /// One PCA basis of the pooled spectra of every δ, one N for the grid, densities of the
+    /// unstandardized coordinates: L(δ) values of the same space at every δ.
+    CommonBasis,
+}
+
+/// Settings of the calibration (leave-germs-out pseudo-experiments, Neyman confidence set).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CalibrationSpec {
+    /// Level 1 − α of the confidence set.
+    pub level: f64,
+    /// At most this many pseudo-experiments in all, spread evenly over the grid; None:
+    /// every usable group of germs of every δ.
+    pub pseudo_experiments: Option<usize>,
+    /// How a group of germs is left out: `keep_basis` (each δ's basis kept, the group's
+    /// kernels dropped; seconds) or `refit` (every density rebuilt without the group;
+    /// exact, a PCA per group and δ).
+    pub method: CalibrationMethod,
+}
+
+impl Default for CalibrationSpec {
+    fn default() -> Self {
+        CalibrationSpec {
+            level: 0.9,
+            pseudo_experiments: None,
+            method: CalibrationMethod::KeepBasis,
+        }
+    }
+}
+
+/// `analysis.calibration`: an object of settings, `true` (the defaults) or `false` (off).
+mod calibration_field {
+    use super::CalibrationSpec;
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum Field {
+        Switch(bool),
+        Settings(CalibrationSpec),
+    }
+
+    pub fn serialize<S: Serializer>(v: &Option<CalibrationSpec>, s: S) -> Result<S::Ok, S::Error> {
+        match v {
+            Some(c) => c.serialize(s),
+            None => false.serialize(s),
+        }
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(
+        d: D,
+    ) -> Result<Option<CalibrationSpec>, D::Error> {
+        Ok(
+            match Field::deserialize(d).map_err(|_| {
+                serde::de::Error::custom(
+                    "must be false, true or {\"level\": 0.9, \"pseudo_experiments\": null}",
+                )
+            })? {
+                Field::Switch(false) => None,
+                Field::Switch(true) => Some(CalibrationSpec::default()),
+                Field::Settings(c) => Some(c),
+            },
+        )
+    }
 }
 
 impl Default for AnalysisSpec {
@@ -134,6 +296,9 @@ impl Default for AnalysisSpec {
             n_freq: 250,
             pca_eps: 1e-4,
             bandwidth: Bandwidth::Silverman,
+            likelihood: Likelihood::Seed,
+            n_red: None,
+            calibration: Some(CalibrationSpec::default()),
         }
     }
 }
@@ -179,12 +344,14 @@ fn err<T>(field: impl Into<String>, message: impl Into<String>) -> Result<T, Job
     })
 }
 
-/// The experiment once checked.
+/// One experiment once checked.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Experiment {
+    /// Germ `germ` of the experiment stream of `seed`.
     Synthetic {
         delta: Option<Dispersion>,
         seed: u64,
+        germ: u64,
     },
     /// ω_bit already resampled onto the window grid.
     Series {
@@ -201,7 +368,8 @@ pub struct PreparedJob {
     pub spec: JobSpec,
     pub model: Model,
     pub deltas: Vec<Dispersion>,
-    pub experiment: Experiment,
+    /// Every experiment, a synthetic entry of `count` m expanded into its m germs.
+    pub experiments: Vec<Experiment>,
     pub window: Window,
     pub plan: SpectrumPlan,
     pub rule: ConvergenceRule,
@@ -401,47 +569,122 @@ impl JobSpec {
             },
         )?;
 
-        let experiment = match &self.experiment {
-            ExperimentSpec::Synthetic { delta, seed } => {
-                let delta = if *delta == 0.0 {
-                    None
-                } else {
-                    Some(Dispersion::new(*delta).map_err(|e| JobError {
-                        field: "experiment.synthetic.delta".into(),
-                        message: e.to_string(),
-                    })?)
-                };
-                Experiment::Synthetic { delta, seed: *seed }
+        let many = matches!(self.experiment, Experiments::Many(_));
+        if many && self.experiment.entries().is_empty() {
+            return err("experiment", "the list of experiments is empty");
+        }
+        let mut experiments = Vec::new();
+        for (e, entry) in self.experiment.entries().iter().enumerate() {
+            let field = if many {
+                format!("experiment[{e}]")
+            } else {
+                "experiment".to_string()
+            };
+            match entry {
+                ExperimentSpec::Synthetic { delta, seed, count } => {
+                    let delta = if *delta == 0.0 {
+                        None
+                    } else {
+                        Some(Dispersion::new(*delta).map_err(|e| JobError {
+                            field: format!("{field}.synthetic.delta"),
+                            message: e.to_string(),
+                        })?)
+                    };
+                    if *count < 1 || *count > limits::MAX_EXPERIMENTS as u64 {
+                        return err(
+                            format!("{field}.synthetic.count"),
+                            format!("must lie in 1..={}", limits::MAX_EXPERIMENTS),
+                        );
+                    }
+                    for germ in 0..*count {
+                        experiments.push(Experiment::Synthetic {
+                            delta,
+                            seed: *seed,
+                            germ,
+                        });
+                    }
+                }
+                ExperimentSpec::Series {
+                    sample_rate_hz,
+                    t0_s,
+                    omega_bit,
+                } => experiments.push(Experiment::Series {
+                    omega_bit: resample_series(
+                        &format!("{field}.series"),
+                        *sample_rate_hz,
+                        *t0_s,
+                        omega_bit,
+                        &window,
+                    )?,
+                }),
+                ExperimentSpec::Spectrum { values } => {
+                    if values.len() != a.n_freq {
+                        return err(
+                            format!("{field}.spectrum.values"),
+                            format!(
+                                "has {} values, the frequency grid has n_freq = {}",
+                                values.len(),
+                                a.n_freq
+                            ),
+                        );
+                    }
+                    if let Some(k) = values.iter().position(|v| !v.is_finite() || *v < 0.0) {
+                        return err(
+                            format!("{field}.spectrum.values[{k}]"),
+                            "must be a finite modulus >= 0",
+                        );
+                    }
+                    experiments.push(Experiment::Spectrum {
+                        values: values.clone(),
+                    });
+                }
             }
-            ExperimentSpec::Series {
-                sample_rate_hz,
-                t0_s,
-                omega_bit,
-            } => Experiment::Series {
-                omega_bit: resample_series(*sample_rate_hz, *t0_s, omega_bit, &window)?,
-            },
-            ExperimentSpec::Spectrum { values } => {
-                if values.len() != a.n_freq {
-                    return err(
-                        "experiment.spectrum.values",
-                        format!(
-                            "has {} values, the frequency grid has n_freq = {}",
-                            values.len(),
-                            a.n_freq
-                        ),
-                    );
-                }
-                if let Some(k) = values.iter().position(|v| !v.is_finite() || *v < 0.0) {
-                    return err(
-                        format!("experiment.spectrum.values[{k}]"),
-                        "must be a finite modulus >= 0",
-                    );
-                }
-                Experiment::Spectrum {
-                    values: values.clone(),
-                }
+            if experiments.len() > limits::MAX_EXPERIMENTS {
+                return err(
+                    "experiment",
+                    format!("more than {} experiments in all", limits::MAX_EXPERIMENTS),
+                );
             }
-        };
+        }
+        match (a.likelihood, a.n_red) {
+            (Likelihood::Seed, Some(_)) => {
+                return err(
+                    "analysis.n_red",
+                    "a fixed n_red needs \"likelihood\": \"common_basis\" (the seed's likelihood takes N_red per delta from pca_eps)",
+                );
+            }
+            (_, Some(n)) if n < 1 || n > a.n_freq => {
+                return err(
+                    "analysis.n_red",
+                    format!("must lie in 1..=n_freq ({})", a.n_freq),
+                );
+            }
+            _ => {}
+        }
+        if let Some(c) = &a.calibration {
+            if !(c.level.is_finite() && c.level > 0.0 && c.level < 1.0) {
+                return err("analysis.calibration.level", "must lie in (0, 1)");
+            }
+            if c.pseudo_experiments == Some(0) {
+                return err(
+                    "analysis.calibration.pseudo_experiments",
+                    "must be >= 1, or null for every usable realization",
+                );
+            }
+            // The calibration leaves m germs out together: each δ must keep enough samples.
+            let m = experiments.len();
+            if 2 * m > s.min_realizations {
+                return err(
+                    "analysis.calibration",
+                    format!(
+                        "{m} experiments leave {m} germs out together, more than half of \
+                         sampling.min_realizations = {}: raise min_realizations or set \
+                         \"calibration\": false",
+                        s.min_realizations
+                    ),
+                );
+            }
+        }
         let model = Model::new(preset, params).map_err(|e| JobError {
             field: "model".into(),
             message: e.to_string(),
@@ -450,7 +693,7 @@ impl JobSpec {
             spec: self.clone(),
             model,
             deltas,
-            experiment,
+            experiments,
             window,
             plan,
             rule,
@@ -461,12 +704,12 @@ impl JobSpec {
 /// Resample a measured series onto the window's sample instants by linear
 /// interpolation; the series must cover every instant.
 fn resample_series(
+    field: &str,
     rate: f64,
     t0: f64,
     values: &[f64],
     window: &Window,
 ) -> Result<Vec<f64>, JobError> {
-    let field = "experiment.series";
     if !(rate.is_finite() && rate > 0.0) {
         return err(
             format!("{field}.sample_rate_hz"),
@@ -562,6 +805,10 @@ mod tests {
                 include_str!("../../examples/seed-axial-torsional.json"),
             ),
             ("seed-full", include_str!("../../examples/seed-full.json")),
+            (
+                "axial-torsional-10-records",
+                include_str!("../../examples/axial-torsional.json"),
+            ),
         ] {
             let job = JobSpec::from_json(text)
                 .and_then(|j| j.prepare())
@@ -619,6 +866,41 @@ mod tests {
                 r#"{"experiment": {"series": {"sample_rate_hz": 100, "t0_s": 0, "omega_bit": [1, 2, 3]}}}"#,
                 "too short",
             ),
+            (r#"{"experiment": []}"#, "experiment"),
+            (
+                r#"{"experiment": [{"synthetic": {"delta": 0.06, "seed": 1}}, {"spectrum": {"values": [1.0]}}]}"#,
+                "experiment[1].spectrum.values",
+            ),
+            (
+                r#"{"experiment": {"synthetic": {"delta": 0.06, "seed": 1, "count": 0}}}"#,
+                "experiment.synthetic.count",
+            ),
+            (
+                r#"{"experiment": {"synthetic": {"delta": 0.06, "seed": 1, "count": 30}}}"#,
+                "analysis.calibration",
+            ),
+            (r#"{"analysis": {"n_red": 10}}"#, "analysis.n_red"),
+            (
+                r#"{"analysis": {"likelihood": "common_basis", "n_red": 0}}"#,
+                "analysis.n_red",
+            ),
+            (
+                r#"{"analysis": {"calibration": {"level": 1.5}}}"#,
+                "analysis.calibration.level",
+            ),
+            (
+                r#"{"analysis": {"calibration": {"pseudo_experiments": 0}}}"#,
+                "analysis.calibration.pseudo_experiments",
+            ),
+            (
+                r#"{"analysis": {"calibration": "yes"}}"#,
+                "analysis.calibration",
+            ),
+            (
+                r#"{"analysis": {"likelihood": "joint"}}"#,
+                "analysis.likelihood",
+            ),
+            (r#"{"sampling": {"reject": "all"}}"#, "sampling.reject"),
             (r#"{"unknown": 1}"#, "unknown"),
             (r#"{"sampling": {"seeds": 1}}"#, "seeds"),
         ];
@@ -706,6 +988,56 @@ mod tests {
         }
     }
 
+    /// Several experiments: a list, synthetic ones expanded by `count` into germs of the
+    /// experiment stream; the calibration switch takes false, true or its settings; the
+    /// spec is written back in the form it was given.
+    #[test]
+    fn several_experiments_and_the_calibration_switch() {
+        let job = with(
+            r#"{"experiment": [{"synthetic": {"delta": 0.06, "seed": 5, "count": 3}},
+                               {"spectrum": {"values": [1.0, 2.0]}}],
+                "analysis": {"n_freq": 2, "likelihood": "common_basis", "n_red": 2,
+                             "calibration": {"level": 0.8}},
+                "sampling": {"reject": "stick"}}"#,
+        )
+        .unwrap();
+        assert_eq!(job.experiments.len(), 4);
+        assert!(matches!(
+            job.experiments[2],
+            Experiment::Synthetic {
+                seed: 5,
+                germ: 2,
+                ..
+            }
+        ));
+        assert_eq!(job.spec.sampling.reject, Reject::Stick);
+        let c = job.spec.analysis.calibration.clone().unwrap();
+        assert_eq!((c.level, c.pseudo_experiments), (0.8, None));
+        let text = serde_json::to_string(&job.spec).unwrap();
+        assert!(
+            text.contains(r#""experiment":[{"synthetic":{"delta":0.06,"seed":5,"count":3}}"#),
+            "{text}"
+        );
+        assert_eq!(JobSpec::from_json(&text).unwrap(), job.spec);
+
+        let off = with(r#"{"analysis": {"calibration": false}}"#).unwrap();
+        assert_eq!(off.spec.analysis.calibration, None);
+        let text = serde_json::to_string(&off.spec).unwrap();
+        assert!(text.contains(r#""calibration":false"#), "{text}");
+        let on = with(r#"{"analysis": {"calibration": true}}"#).unwrap();
+        assert_eq!(
+            on.spec.analysis.calibration,
+            Some(CalibrationSpec::default())
+        );
+        // One experiment object stays one object, with its count written out.
+        let one = JobSpec::from_json(MINIMAL).unwrap();
+        let text = serde_json::to_string(&one).unwrap();
+        assert!(
+            text.contains(r#""experiment":{"synthetic":{"delta":0.06,"seed":2024,"count":1}}"#),
+            "{text}"
+        );
+    }
+
     /// A measured series is resampled onto the window grid by linear interpolation.
     #[test]
     fn series_is_resampled_onto_the_window() {
@@ -716,11 +1048,11 @@ mod tests {
         };
         // 1 kHz ramp from t0 = 9 s: ω(t) = 2t, linear, so interpolation is exact.
         let values: Vec<f64> = (0..3001).map(|k| 2.0 * (9.0 + k as f64 * 1e-3)).collect();
-        let r = resample_series(1000.0, 9.0, &values, &w).unwrap();
+        let r = resample_series("experiment.series", 1000.0, 9.0, &values, &w).unwrap();
         for (k, v) in r.iter().enumerate() {
             let t = 10.0 + k as f64 * 0.01;
             assert!((v - 2.0 * t).abs() < 1e-9, "{k}: {v}");
         }
-        assert!(resample_series(1000.0, 10.5, &values, &w).is_err());
+        assert!(resample_series("experiment.series", 1000.0, 10.5, &values, &w).is_err());
     }
 }

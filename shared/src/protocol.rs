@@ -23,7 +23,7 @@ use crate::model::newmark::SolverStats;
 use crate::model::realization::Record;
 
 /// Bumped when a message changes incompatibly; sent with every claim.
-pub const PROTOCOL_VERSION: u32 = 1;
+pub const PROTOCOL_VERSION: u32 = 2;
 
 /// `POST /v1/work/claim`: "give me a batch".
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -128,6 +128,15 @@ pub struct WireOutput {
     pub stats: SolverStats,
     pub spectrum: F64s,
     pub omega_decimated: F64s,
+    /// The step of a re-run at a finer Δt (None: the model's Δt).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub refined_dt: Option<f64>,
+    /// ω_bit ≤ 0 in the window.
+    #[serde(default)]
+    pub stick: bool,
+    /// The solver could not finish the history at any step; spectrum and ω_bit are empty.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub failure: Option<String>,
 }
 
 impl WireOutput {
@@ -138,6 +147,9 @@ impl WireOutput {
             stats: o.stats,
             spectrum: F64s::from_values(&o.spectrum),
             omega_decimated: F64s::from_values(&o.omega_decimated),
+            refined_dt: o.refined_dt,
+            stick: o.stick,
+            failure: o.failure.clone(),
         }
     }
 
@@ -148,6 +160,9 @@ impl WireOutput {
             omega_decimated: self.omega_decimated.values(),
             g: self.g,
             stats: self.stats,
+            refined_dt: self.refined_dt,
+            stick: self.stick,
+            failure: self.failure.clone(),
         }
     }
 }
@@ -282,6 +297,9 @@ mod tests {
                 newton_iterations: 30,
                 ..SolverStats::default()
             },
+            refined_dt: Some(2.5e-4),
+            stick: true,
+            failure: None,
         };
         let text = serde_json::to_string(&WireOutput::from_output(&o)).unwrap();
         let back: WireOutput = serde_json::from_str(&text).unwrap();

@@ -587,8 +587,10 @@ pub fn realization_keys(db: &Path) -> Vec<(i64, String, i64, i64)> {
 }
 
 /// Check the stored realizations of a finished job against the analysis' needs: for
-/// every δ with n_s set, the sample rows 0 … n_s−1 are there exactly once (no gap, no
-/// duplicate), and the fixed tasks once each. Returns the n_s per δ.
+/// every δ with n_s set, the sample rows 0 … prefix−1 (the converged prefix, n_s usable
+/// realizations and any failed or rejected among them) are there exactly once (no gap,
+/// no duplicate), and the fixed tasks (each experiment by its index) once each. Returns
+/// the n_s per δ.
 pub fn assert_prefixes_stored_once(db: &Path, job_uid: &str) -> Vec<i64> {
     let job = query(
         db,
@@ -599,14 +601,15 @@ pub fn assert_prefixes_stored_once(db: &Path, job_uid: &str) -> Vec<i64> {
     );
     assert_eq!(job.len(), 1, "job {job_uid} in the database");
     let job_id = job[0][0].int();
-    let n_s: Vec<i64> = query(
+    let deltas: Vec<(i64, i64)> = query(
         db,
-        &format!("SELECT n_s FROM job_deltas WHERE job_id = {job_id} ORDER BY delta_index"),
+        &format!("SELECT n_s, prefix FROM job_deltas WHERE job_id = {job_id} ORDER BY delta_index"),
     )
     .into_iter()
-    .map(|r| r[0].int())
+    .map(|r| (r[0].int(), r[1].int()))
     .collect();
-    for (d, n) in n_s.iter().enumerate() {
+    for (d, (n_s, n)) in deltas.iter().enumerate() {
+        assert!(n_s <= n, "δ #{d}: n_s = {n_s} beyond its prefix {n}");
         let idx: Vec<i64> = query(
             db,
             &format!(
@@ -635,14 +638,20 @@ pub fn assert_prefixes_stored_once(db: &Path, job_uid: &str) -> Vec<i64> {
     let fixed = query(
         db,
         &format!(
-            "SELECT kind, COUNT(*) FROM realizations WHERE job_id = {job_id} AND delta_index = -1 \
-             GROUP BY kind ORDER BY kind"
+            "SELECT kind, idx, COUNT(*) FROM realizations WHERE job_id = {job_id} AND delta_index = -1 \
+             GROUP BY kind, idx ORDER BY kind, idx"
         ),
     );
     for row in &fixed {
-        assert_eq!(row[1].int(), 1, "fixed task {:?} stored once", row[0]);
+        assert_eq!(
+            row[2].int(),
+            1,
+            "fixed task {:?} #{:?} stored once",
+            row[0],
+            row[1]
+        );
     }
-    n_s
+    deltas.into_iter().map(|(n_s, _)| n_s).collect()
 }
 
 /// A small seeded generator (SplitMix64): reproducible random moments for chaos tests.
@@ -700,7 +709,7 @@ impl CannedOutputs {
         use shared::identify::procedure::Task;
         use shared::protocol::WireOutput;
         let (det, det_record) = job.run(Task::Deterministic)?;
-        let (exp, _) = job.run(Task::Experiment)?;
+        let (exp, _) = job.run(Task::Experiment { index: 0 })?;
         let (sample, _) = job.run(Task::Sample {
             delta_index: 0,
             index: 0,
@@ -732,7 +741,7 @@ impl CannedOutputs {
                     r#"{{"task":{task_json},"output":{},"record":{}}}"#,
                     self.deterministic, self.deterministic_record
                 )),
-                Task::Experiment => body.push_str(&format!(
+                Task::Experiment { .. } => body.push_str(&format!(
                     r#"{{"task":{task_json},"output":{}}}"#,
                     self.experiment
                 )),

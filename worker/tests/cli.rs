@@ -60,6 +60,9 @@ fn simulate_prints_the_summary_of_the_window() {
     let peak = s["peak_hz"].as_f64().unwrap();
     assert!((peak - 0.2313).abs() < 0.02, "{peak}");
     assert_eq!(s["n_steps"].as_u64().unwrap(), 4_999_800);
+    // The deterministic model finishes at its own Δt, and its bit keeps turning.
+    assert!(s["refined_dt"].is_null(), "{s}");
+    assert_eq!(s["stick"], false, "{s}");
 }
 
 #[test]

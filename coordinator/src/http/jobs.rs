@@ -151,6 +151,8 @@ pub async fn status(
                 "log_likelihood": d.log_likelihood,
                 "failed": d.error.is_some(),
                 "error": d.error,
+                "stick": d.stick,
+                "failed_realizations": d.failed,
             })
         })
         .collect();

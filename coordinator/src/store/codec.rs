@@ -24,13 +24,20 @@ pub struct EncodedOutput {
     pub spectrum: Vec<u8>,
     pub omega_decimated: Vec<u8>,
     pub record: Option<String>,
+    /// The step of a re-run at a finer Δt (None: the model's Δt).
+    pub refined_dt: Option<f64>,
+    /// ω_bit ≤ 0 in the window.
+    pub stick: bool,
+    /// Why the solver failed at every step tried (a sample only; its blobs are empty).
+    pub failure: Option<String>,
 }
 
-/// The row key of a task: (kind, delta_index, idx), delta_index −1 for the fixed tasks.
+/// The row key of a task: (kind, delta_index, idx), delta_index −1 for the fixed tasks;
+/// idx is the experiment's index for an experiment (and a batch's first_index).
 pub fn task_key(task: Task) -> (&'static str, i64, i64) {
     match task {
         Task::Deterministic => ("deterministic", -1, 0),
-        Task::Experiment => ("experiment", -1, 0),
+        Task::Experiment { index } => ("experiment", -1, index as i64),
         Task::Sample { delta_index, index } => ("sample", delta_index as i64, index as i64),
     }
 }
@@ -39,7 +46,9 @@ pub fn task_key(task: Task) -> (&'static str, i64, i64) {
 pub fn batch_tasks(kind: &str, delta_index: i64, first: i64, count: i64) -> Result<Vec<Task>> {
     match kind {
         "deterministic" => Ok(vec![Task::Deterministic]),
-        "experiment" => Ok(vec![Task::Experiment]),
+        "experiment" if first >= 0 => Ok(vec![Task::Experiment {
+            index: first as usize,
+        }]),
         "sample" if delta_index >= 0 && first >= 0 => Ok((first..first + count)
             .map(|i| Task::Sample {
                 delta_index: delta_index as usize,
@@ -93,6 +102,9 @@ pub fn encode(task: Task, output: &WireOutput, record: Option<&Record>) -> Resul
         spectrum: output.spectrum.bytes().to_vec(),
         omega_decimated: output.omega_decimated.bytes().to_vec(),
         record,
+        refined_dt: output.refined_dt,
+        stick: output.stick,
+        failure: output.failure.clone(),
     })
 }
 
@@ -107,6 +119,9 @@ pub struct OutputColumns {
     pub stats: String,
     pub spectrum: Vec<u8>,
     pub omega_decimated: Vec<u8>,
+    pub refined_dt: Option<f64>,
+    pub stick: bool,
+    pub failure: Option<String>,
 }
 
 pub fn decode(c: OutputColumns) -> Result<RealizationOutput> {
@@ -120,6 +135,9 @@ pub fn decode(c: OutputColumns) -> Result<RealizationOutput> {
         omega_decimated: blob_to_f64s(&c.omega_decimated)?,
         g,
         stats,
+        refined_dt: c.refined_dt,
+        stick: c.stick,
+        failure: c.failure,
     })
 }
 
@@ -165,6 +183,14 @@ mod tests {
         assert_eq!(
             batch_tasks("deterministic", -1, 0, 1).unwrap(),
             vec![Task::Deterministic]
+        );
+        assert_eq!(
+            batch_tasks("experiment", -1, 3, 1).unwrap(),
+            vec![Task::Experiment { index: 3 }]
+        );
+        assert_eq!(
+            task_key(Task::Experiment { index: 3 }),
+            ("experiment", -1, 3)
         );
         assert!(batch_tasks("sample", -1, 0, 1).is_err());
     }

@@ -1,5 +1,7 @@
 //! Jobs: submit, list, status, cancel, the analysis' inputs and the result.
 
+use std::collections::BTreeMap;
+
 use sqlx::Row;
 
 use shared::identify::procedure::RealizationOutput;
@@ -59,8 +61,13 @@ pub struct DeltaRow {
     pub n_s: Option<i64>,
     pub n_red: Option<i64>,
     pub log_likelihood: Option<f64>,
-    /// Set when a batch of this δ failed on its last allowed attempt.
+    /// Set when a batch of this δ failed on its last allowed attempt, or when too few of
+    /// its realizations were usable.
     pub error: Option<String>,
+    /// Stored realizations whose bit speed reached ω_bit ≤ 0 in the window.
+    pub stick: i64,
+    /// Stored realizations the solver could not finish at any step.
+    pub failed: i64,
 }
 
 /// What `GET /v1/jobs/{id}` shows.
@@ -90,10 +97,12 @@ pub enum ResultLookup {
 
 /// What [`analyze`](shared::identify::procedure::analyze) needs, read back from the rows.
 pub struct AnalysisInputs {
-    /// Per δ: realizations 0 … n_s−1 in index order.
+    /// Per δ: realizations 0 … prefix−1 (the contiguous prefix the prefix rule converged
+    /// on) in index order, failed and sticking ones included.
     pub samples: Vec<Vec<RealizationOutput>>,
     pub deterministic: (RealizationOutput, Record),
-    pub experiment: Option<RealizationOutput>,
+    /// The synthetic experiments' outputs by experiment index.
+    pub experiments: BTreeMap<usize, RealizationOutput>,
 }
 
 fn job_row(row: &sqlx::sqlite::SqliteRow) -> Result<JobRow> {
@@ -115,6 +124,9 @@ fn output_columns(row: &sqlx::sqlite::SqliteRow) -> Result<OutputColumns> {
         stats: row.try_get("stats")?,
         spectrum: row.try_get("spectrum")?,
         omega_decimated: row.try_get("omega_decimated")?,
+        refined_dt: row.try_get("refined_dt")?,
+        stick: row.try_get("stick")?,
+        failure: row.try_get("failure")?,
     })
 }
 
@@ -211,10 +223,23 @@ impl Store {
         .bind(job.id)
         .fetch_all(&self.read)
         .await?;
+        // Per δ: (sticking, failed) realizations stored, from the covering index.
+        let outcomes: BTreeMap<i64, (i64, i64)> = sqlx::query_as::<_, (i64, i64, i64)>(
+            "SELECT delta_index, COALESCE(SUM(stick), 0), COUNT(failure) FROM realizations
+             WHERE job_id = ? AND kind = 'sample' GROUP BY delta_index",
+        )
+        .bind(job.id)
+        .fetch_all(&self.read)
+        .await?
+        .into_iter()
+        .map(|(d, stick, failed)| (d, (stick, failed)))
+        .collect();
         let mut deltas = Vec::with_capacity(rows.len());
         for r in &rows {
+            let delta_index: i64 = r.try_get("delta_index")?;
+            let (stick, failed) = outcomes.get(&delta_index).copied().unwrap_or((0, 0));
             deltas.push(DeltaRow {
-                delta_index: r.try_get("delta_index")?,
+                delta_index,
                 delta: r.try_get("delta")?,
                 planned: r.try_get("planned")?,
                 stored: r.try_get("stored")?,
@@ -224,6 +249,8 @@ impl Store {
                 n_red: r.try_get("n_red")?,
                 log_likelihood: r.try_get("log_likelihood")?,
                 error: r.try_get("error")?,
+                stick,
+                failed,
             });
         }
         let realizations_planned: i64 = sqlx::query_scalar(
@@ -370,33 +397,37 @@ impl Store {
         }
     }
 
-    /// Read back what the analysis of a job needs: realizations 0 … n_s−1 of every δ
-    /// (in index order), the deterministic run with its record, and the experiment.
+    /// Read back what the analysis of a job needs: realizations 0 … prefix−1 of every δ
+    /// (the contiguous prefix its prefix rule converged on, in index order, with the
+    /// failed and sticking ones: `analyze` applies the rule again and picks the usable
+    /// ones), the deterministic run with its record, and the experiments by index.
     pub async fn analysis_inputs(&self, job_id: i64) -> Result<AnalysisInputs> {
-        let n_s: Vec<(i64, Option<i64>)> = sqlx::query_as(
-            "SELECT delta_index, n_s FROM job_deltas WHERE job_id = ? ORDER BY delta_index",
+        let deltas: Vec<(i64, i64, Option<i64>)> = sqlx::query_as(
+            "SELECT delta_index, prefix, n_s FROM job_deltas WHERE job_id = ? ORDER BY delta_index",
         )
         .bind(job_id)
         .fetch_all(&self.read)
         .await?;
-        let mut samples = Vec::with_capacity(n_s.len());
-        for (d, n) in n_s {
-            let n = n.ok_or_else(|| {
-                StoreError::Corrupt(format!("job {job_id}: δ #{d} has not converged"))
-            })?;
+        let mut samples = Vec::with_capacity(deltas.len());
+        for (d, prefix, n_s) in deltas {
+            if n_s.is_none() {
+                return Err(StoreError::Corrupt(format!(
+                    "job {job_id}: δ #{d} has not converged"
+                )));
+            }
             let rows = sqlx::query(
-                "SELECT idx, conv, g, stats, spectrum, omega_decimated
+                "SELECT idx, conv, g, stats, spectrum, omega_decimated, refined_dt, stick, failure
                  FROM realizations WHERE job_id = ? AND kind = 'sample' AND delta_index = ? AND idx < ?
                  ORDER BY idx",
             )
             .bind(job_id)
             .bind(d)
-            .bind(n)
+            .bind(prefix)
             .fetch_all(&self.read)
             .await?;
-            if rows.len() as i64 != n {
+            if rows.len() as i64 != prefix {
                 return Err(StoreError::Corrupt(format!(
-                    "job {job_id}: δ #{d} has {} of its {n} realizations",
+                    "job {job_id}: δ #{d} has {} of the {prefix} realizations of its prefix",
                     rows.len()
                 )));
             }
@@ -412,14 +443,14 @@ impl Store {
             samples.push(outputs);
         }
         let fixed = sqlx::query(
-            "SELECT kind, conv, g, stats, spectrum, omega_decimated, record
+            "SELECT kind, idx, conv, g, stats, spectrum, omega_decimated, refined_dt, stick, failure, record
              FROM realizations WHERE job_id = ? AND kind IN ('deterministic', 'experiment')",
         )
         .bind(job_id)
         .fetch_all(&self.read)
         .await?;
         let mut deterministic = None;
-        let mut experiment = None;
+        let mut experiments = BTreeMap::new();
         for r in &fixed {
             let output = decode(output_columns(r)?)?;
             match r.try_get::<String, _>("kind")?.as_str() {
@@ -432,7 +463,13 @@ impl Store {
                     })?;
                     deterministic = Some((output, decode_record(&record)?));
                 }
-                _ => experiment = Some(output),
+                _ => {
+                    let idx: i64 = r.try_get("idx")?;
+                    let index = usize::try_from(idx).map_err(|_| {
+                        StoreError::Corrupt(format!("job {job_id}: experiment index {idx}"))
+                    })?;
+                    experiments.insert(index, output);
+                }
             }
         }
         let deterministic = deterministic.ok_or_else(|| {
@@ -441,7 +478,7 @@ impl Store {
         Ok(AnalysisInputs {
             samples,
             deterministic,
-            experiment,
+            experiments,
         })
     }
 

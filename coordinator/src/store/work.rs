@@ -4,12 +4,13 @@
 //! `attempt`, so a holder whose lease expired and whose batch was claimed again writes
 //! nothing. An upload also does the bookkeeping of its δ in the same transaction:
 //! it advances the contiguous prefix of stored realizations, asks the caller's
-//! convergence rule for a verdict on that prefix, and either records n_s or enqueues
-//! the batches the rule needs next.
+//! convergence rule for a plan on that prefix, and either records n_s, enqueues the
+//! batches the rule needs next, or fails the job when the δ has run out of usable
+//! realizations.
 
 use sqlx::Row;
 
-use shared::identify::convergence::Verdict;
+use shared::identify::procedure::{Drawn, Plan};
 
 use super::codec::EncodedOutput;
 use super::jobs::{NewBatch, fail_job_in, insert_batch};
@@ -67,6 +68,9 @@ pub enum UploadOutcome {
         mismatches: usize,
         /// The job has every realization it needs and is now `analyzing`.
         analysis_ready: bool,
+        /// The upload left a δ with too few usable realizations: the job is now `failed`
+        /// with this error.
+        job_failed: Option<String>,
     },
     /// This attempt's upload was accepted before (a retried request): nothing is written;
     /// the caller compares the outputs with the stored copies ([`Store::compare_stored`]).
@@ -106,9 +110,9 @@ fn clip(text: &str, chars: usize) -> String {
     }
 }
 
-/// The convergence rule, as the store's caller applies it: `decide(delta_index, conv
-/// prefix)` on conv_i of realizations 0 … k−1, all present.
-pub type Decide<'a> = &'a (dyn Fn(usize, &[f64]) -> Verdict + Send + Sync);
+/// The convergence rule, as the store's caller applies it: `decide(delta_index, drawn)`
+/// on (conv_i, failed, stick) of realizations 0 … k−1, all present, in index order.
+pub type Decide<'a> = &'a (dyn Fn(usize, &[Drawn]) -> Plan + Send + Sync);
 
 fn batch_row(r: &sqlx::sqlite::SqliteRow) -> Result<BatchRow> {
     Ok(BatchRow {
@@ -376,10 +380,11 @@ impl Store {
 
         let mut stored = 0usize;
         for chunk in outputs.chunks(INSERT_ROWS) {
-            let values = vec!["(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)"; chunk.len()].join(", ");
+            let values =
+                vec!["(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)"; chunk.len()].join(", ");
             let sql = format!(
                 "INSERT INTO realizations (job_id, kind, delta_index, idx, conv, g, stats, batch_id, attempt,
-                     worker_id, stored_at, spectrum, omega_decimated, record)
+                     worker_id, stored_at, spectrum, omega_decimated, record, refined_dt, stick, failure)
                  VALUES {values}
                  ON CONFLICT (job_id, kind, delta_index, idx) DO NOTHING"
             );
@@ -400,7 +405,10 @@ impl Store {
                     .bind(now)
                     .bind(o.spectrum.clone())
                     .bind(o.omega_decimated.clone())
-                    .bind(o.record.clone());
+                    .bind(o.record.clone())
+                    .bind(o.refined_dt)
+                    .bind(o.stick)
+                    .bind(o.failure.clone());
             }
             stored += insert.execute(&mut *tx).await?.rows_affected() as usize;
         }
@@ -422,8 +430,9 @@ impl Store {
         .execute(&mut *tx)
         .await?;
 
+        let mut job_failed = None;
         if batch.kind == "sample" {
-            advance_delta(
+            job_failed = advance_delta(
                 &mut tx,
                 batch.job_id,
                 batch.delta_index,
@@ -471,6 +480,7 @@ impl Store {
             duplicates,
             mismatches,
             analysis_ready,
+            job_failed,
         })
     }
 
@@ -556,6 +566,10 @@ impl Store {
                         first + count - 1
                     )
                 }
+                "experiment" => format!(
+                    "the experiment task (experiment #{}) failed (batch {batch_id})",
+                    row.try_get::<i64, _>("first_index")?
+                ),
                 fixed => format!("the {fixed} task failed (batch {batch_id})"),
             };
             let error = format!("{what} failed on {failures} attempts: {history}");
@@ -594,7 +608,8 @@ impl Store {
 }
 
 /// How many of `outputs` differ from their stored copies (conv, G_b, solver counts,
-/// spectrum, decimated ω_bit, the record if both have one); `own`: rows stored by this
+/// spectrum, decimated ω_bit, refined Δt, stick, failure text, the record if both have
+/// one); `own`: rows stored by this
 /// (batch, attempt) are skipped (they are these very outputs).
 async fn differing(
     conn: &mut sqlx::SqliteConnection,
@@ -605,7 +620,8 @@ async fn differing(
     let mut differing = 0usize;
     for o in outputs {
         let existing = sqlx::query(
-            "SELECT conv, g, stats, spectrum, omega_decimated, record, batch_id, attempt FROM realizations
+            "SELECT conv, g, stats, spectrum, omega_decimated, record, refined_dt, stick, failure,
+                    batch_id, attempt FROM realizations
              WHERE job_id = ? AND kind = ? AND delta_index = ? AND idx = ?",
         )
         .bind(job_id)
@@ -634,6 +650,12 @@ async fn differing(
             && existing.try_get::<String, _>("stats")? == o.stats
             && existing.try_get::<Vec<u8>, _>("spectrum")? == o.spectrum
             && existing.try_get::<Vec<u8>, _>("omega_decimated")? == o.omega_decimated
+            && existing
+                .try_get::<Option<f64>, _>("refined_dt")?
+                .map(f64::to_bits)
+                == o.refined_dt.map(f64::to_bits)
+            && existing.try_get::<bool, _>("stick")? == o.stick
+            && existing.try_get::<Option<String>, _>("failure")? == o.failure
             && record_same;
         if !same {
             differing += 1;
@@ -643,7 +665,9 @@ async fn differing(
 }
 
 /// After an upload to δ `delta_index`: advance its contiguous prefix, and if it moved,
-/// apply the convergence rule to it — record n_s, or enqueue the batches it needs.
+/// apply the convergence rule to it — record n_s, enqueue the batches it needs, or (too
+/// few usable realizations within the cap) mark the δ failed and fail the job, whose
+/// error is returned.
 async fn advance_delta(
     tx: &mut sqlx::SqliteConnection,
     job_id: i64,
@@ -651,21 +675,22 @@ async fn advance_delta(
     newly_stored: i64,
     decide: Decide<'_>,
     batch_size: usize,
-) -> Result<()> {
+) -> Result<Option<String>> {
     let row = sqlx::query(
         "UPDATE job_deltas SET stored = stored + ? WHERE job_id = ? AND delta_index = ?
-         RETURNING planned, prefix, n_s",
+         RETURNING delta, planned, prefix, n_s",
     )
     .bind(newly_stored)
     .bind(job_id)
     .bind(delta_index)
     .fetch_one(&mut *tx)
     .await?;
+    let delta: f64 = row.try_get("delta")?;
     let planned: i64 = row.try_get("planned")?;
     let old_prefix: i64 = row.try_get("prefix")?;
     let n_s: Option<i64> = row.try_get("n_s")?;
     if n_s.is_some() {
-        return Ok(());
+        return Ok(None);
     }
     let beyond: Vec<i64> = sqlx::query_scalar(
         "SELECT idx FROM realizations WHERE job_id = ? AND kind = 'sample' AND delta_index = ? AND idx >= ?
@@ -684,20 +709,31 @@ async fn advance_delta(
         prefix += 1;
     }
     if prefix == old_prefix {
-        return Ok(());
+        return Ok(None);
     }
-    let conv: Vec<f64> = sqlx::query_scalar(
-        "SELECT conv FROM realizations WHERE job_id = ? AND kind = 'sample' AND delta_index = ? AND idx < ?
+    let drawn: Vec<Drawn> = sqlx::query_as::<_, (f64, bool, bool)>(
+        "SELECT conv, failure IS NOT NULL, stick FROM realizations
+         WHERE job_id = ? AND kind = 'sample' AND delta_index = ? AND idx < ?
          ORDER BY idx",
     )
     .bind(job_id)
     .bind(delta_index)
     .bind(prefix)
     .fetch_all(&mut *tx)
-    .await?;
-    let conv_mean = conv.iter().sum::<f64>() / conv.len() as f64;
-    match decide(delta_index as usize, &conv) {
-        Verdict::Converged { n_s } => {
+    .await?
+    .into_iter()
+    .map(|(conv, failed, stick)| Drawn {
+        conv,
+        failed,
+        stick,
+    })
+    .collect();
+    // conv(prefix) of the status page: the mean over the finished realizations.
+    let finished: Vec<f64> = drawn.iter().filter(|d| !d.failed).map(|d| d.conv).collect();
+    let conv_mean =
+        (!finished.is_empty()).then(|| finished.iter().sum::<f64>() / finished.len() as f64);
+    match decide(delta_index as usize, &drawn) {
+        Plan::Converged { n_s, consumed } => {
             sqlx::query(
                 "UPDATE job_deltas SET prefix = ?, conv = ?, n_s = ? WHERE job_id = ? AND delta_index = ?",
             )
@@ -708,7 +744,7 @@ async fn advance_delta(
             .bind(delta_index)
             .execute(&mut *tx)
             .await?;
-            // Realizations from n_s on are never read: stop whoever computes them.
+            // Realizations from `consumed` on are never read: stop whoever computes them.
             sqlx::query(
                 "UPDATE batches SET state = 'cancelled', lease_owner = NULL, lease_expires_at = NULL, updated_at = ?
                  WHERE job_id = ? AND kind = 'sample' AND delta_index = ? AND first_index >= ?
@@ -717,11 +753,12 @@ async fn advance_delta(
             .bind(now_ms())
             .bind(job_id)
             .bind(delta_index)
-            .bind(n_s as i64)
+            .bind(consumed as i64)
             .execute(&mut *tx)
             .await?;
+            Ok(None)
         }
-        Verdict::NeedMore { up_to } => {
+        Plan::NeedMore { up_to } => {
             let up_to = up_to as i64;
             let now = now_ms();
             if up_to > planned {
@@ -744,9 +781,28 @@ async fn advance_delta(
             .bind(delta_index)
             .execute(&mut *tx)
             .await?;
+            Ok(None)
+        }
+        Plan::Exhausted { usable, drawn } => {
+            let error = format!(
+                "δ = {delta} (deltas[{delta_index}]) cannot be analysed: only {usable} of its first \
+                 {drawn} realizations are usable (the others failed or were rejected by \
+                 sampling.reject), fewer than sampling.min_realizations"
+            );
+            sqlx::query(
+                "UPDATE job_deltas SET prefix = ?, conv = ?, error = ? WHERE job_id = ? AND delta_index = ?",
+            )
+            .bind(prefix)
+            .bind(conv_mean)
+            .bind(&error)
+            .bind(job_id)
+            .bind(delta_index)
+            .execute(&mut *tx)
+            .await?;
+            fail_job_in(tx, job_id, &error).await?;
+            Ok(Some(error))
         }
     }
-    Ok(())
 }
 
 #[cfg(test)]

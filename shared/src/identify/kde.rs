@@ -163,6 +163,49 @@ impl Kde {
         self.log_norm + top + sum.ln()
     }
 
+    /// ln p(y) of the same KDE with the kernels at positions `excluded` (sorted, distinct,
+    /// in range) left out and the rest renormalized: the density of the other samples,
+    /// with the bandwidth and centres of all n (a leave-out changes h by a factor
+    /// ((n − m)/n)^{-1/5} ≈ 1 + m/(5n), which this keeps out). −∞ if every kernel is excluded.
+    pub fn log_density_without(&self, y: f64, excluded: &[usize]) -> f64 {
+        if excluded.is_empty() {
+            return self.log_density(y);
+        }
+        if y.is_nan() {
+            return f64::NAN;
+        }
+        let n = self.centers.len();
+        let kept = n - excluded.len();
+        if kept == 0 || y.is_infinite() {
+            return f64::NEG_INFINITY;
+        }
+        let exponent = |c: f64| {
+            let z = (y - c) * self.inv_bandwidth;
+            -0.5 * z * z
+        };
+        // The kept kernels as contiguous runs between the excluded positions, so that each
+        // pass is a tight loop over a slice.
+        let runs = || {
+            let mut start = 0;
+            excluded.iter().chain(std::iter::once(&n)).map(move |&e| {
+                let run = &self.centers[start.min(e)..e];
+                start = e + 1;
+                run
+            })
+        };
+        let top = runs()
+            .flat_map(|r| r.iter())
+            .map(|&c| exponent(c))
+            .fold(f64::NEG_INFINITY, f64::max);
+        if top == f64::NEG_INFINITY {
+            return f64::NEG_INFINITY;
+        }
+        let sum: f64 = runs()
+            .map(|r| r.iter().map(|&c| (exponent(c) - top).exp()).sum::<f64>())
+            .sum();
+        self.log_norm + (n as f64 / kept as f64).ln() + top + sum.ln()
+    }
+
     /// The density itself (may underflow to 0 far from the data; use `log_density` for likelihoods).
     pub fn density(&self, y: f64) -> f64 {
         self.log_density(y).exp()
@@ -187,6 +230,42 @@ mod tests {
     fn normals(seed: u64, n: usize) -> Vec<f64> {
         let mut rng = SplitMix64::new(seed);
         (0..n).map(|_| 0.3 + 1.7 * rng.normal()).collect()
+    }
+
+    /// Leaving kernels out equals the KDE of the other centres with the same bandwidth.
+    #[test]
+    fn leaving_kernels_out_is_the_density_of_the_others() {
+        let x = normals(11, 40);
+        for rule in RULES {
+            let k = Kde::new(&x, rule).unwrap();
+            let excluded = [0usize, 7, 39];
+            for y in [-3.0, 0.1, 2.5, 40.0] {
+                let h = k.bandwidth();
+                let kept: Vec<f64> = k
+                    .centers()
+                    .iter()
+                    .enumerate()
+                    .filter(|(i, _)| !excluded.contains(i))
+                    .map(|(_, &c)| c)
+                    .collect();
+                let direct = (kept
+                    .iter()
+                    .map(|c| (-(y - c).powi(2) / (2.0 * h * h)).exp())
+                    .sum::<f64>()
+                    / (kept.len() as f64 * h * (2.0 * PI).sqrt()))
+                .ln();
+                let got = k.log_density_without(y, &excluded);
+                if direct.is_finite() {
+                    assert!(
+                        (got - direct).abs() < 1e-12 * direct.abs().max(1.0),
+                        "{y}: {got} {direct}"
+                    );
+                } else {
+                    assert!(got.is_finite() && got < -100.0, "{y}: {got}");
+                }
+            }
+            assert_eq!(k.log_density_without(0.3, &[]), k.log_density(0.3));
+        }
     }
 
     fn naive_log_density(k: &Kde, y: f64) -> f64 {

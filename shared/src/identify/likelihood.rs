@@ -26,8 +26,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::kde::{Bandwidth, Kde};
-use super::pca::Pca;
+use super::density::{DeltaDensity, check_spectra};
+use super::kde::Bandwidth;
 
 /// Everything that can be wrong with the input of the identification analysis.
 #[derive(Debug, thiserror::Error, Clone, PartialEq)]
@@ -76,53 +76,16 @@ pub struct DeltaAnalysis {
     pub residual: f64,
     /// The strictly positive eigenvalues of the covariance, decreasing.
     pub eigenvalues: Vec<f64>,
-    /// y_k^exp, k < N_red (seed eq. 15).
+    /// y_k^exp, k < N_red (seed eq. 15), of the first experiment (with the common basis:
+    /// the unstandardized coordinates z_k).
     pub y_exp: Vec<f64>,
-    /// log10 p̂_Yk(y_k^exp), k < N_red.
+    /// log10 p̂_Yk(y_k^exp), k < N_red, summed over the experiments.
     pub log10_terms: Vec<f64>,
     /// L(δ) = Σ_k log10_terms[k] (seed eq. 16), summed in order k = 0, 1, …
     pub log_likelihood: f64,
-}
-
-fn validate_inputs(
-    delta: f64,
-    spectra: &[Vec<f64>],
-    experiment: &[f64],
-) -> Result<(), AnalysisError> {
-    if !delta.is_finite() {
-        return Err(AnalysisError::NonFinite {
-            what: "delta".into(),
-        });
-    }
-    if spectra.len() < 2 {
-        return Err(AnalysisError::TooFewSamples { n: spectra.len() });
-    }
-    let n_w = spectra[0].len();
-    for (i, s) in spectra.iter().enumerate() {
-        if s.len() != n_w {
-            return Err(AnalysisError::LengthMismatch {
-                expected: n_w,
-                got: s.len(),
-            });
-        }
-        if let Some(k) = s.iter().position(|x| !x.is_finite()) {
-            return Err(AnalysisError::NonFinite {
-                what: format!("spectra[{i}][{k}]"),
-            });
-        }
-    }
-    if experiment.len() != n_w {
-        return Err(AnalysisError::LengthMismatch {
-            expected: n_w,
-            got: experiment.len(),
-        });
-    }
-    if let Some(k) = experiment.iter().position(|x| !x.is_finite()) {
-        return Err(AnalysisError::NonFinite {
-            what: format!("experiment[{k}]"),
-        });
-    }
-    Ok(())
+    /// L_e(δ) of each experiment e (L = Σ_e L_e).
+    #[serde(default)]
+    pub experiments_log_likelihood: Vec<f64>,
 }
 
 /// L(δ) of the experimental spectrum given the simulated spectra at δ (seed eqs. 13–16).
@@ -139,39 +102,19 @@ pub fn analyze_delta(
     pca_eps: f64,
     bandwidth: Bandwidth,
 ) -> Result<DeltaAnalysis, AnalysisError> {
-    validate_inputs(delta, spectra, experiment)?;
-    let pca = Pca::fit(spectra, pca_eps)?;
-    let n_s = spectra.len();
-    let n_red = pca.n_red;
-
-    // Scores of the simulations, stored component-major so each KDE sees a contiguous slice.
-    let mut by_component = vec![0.0; n_red * n_s];
-    let mut row = vec![0.0; n_red];
-    for (i, w) in spectra.iter().enumerate() {
-        pca.scores_into(w, &mut row)?;
-        for (k, &y) in row.iter().enumerate() {
-            by_component[k * n_s + i] = y;
-        }
+    if !delta.is_finite() {
+        return Err(AnalysisError::NonFinite {
+            what: "delta".into(),
+        });
     }
-    let y_exp = pca.scores(experiment)?;
-
-    let mut log10_terms = Vec::with_capacity(n_red);
-    for (k, &y) in y_exp.iter().enumerate() {
-        let kde = Kde::new(&by_component[k * n_s..(k + 1) * n_s], bandwidth)?;
-        log10_terms.push(kde.log_density(y) / std::f64::consts::LN_10);
+    let n_w = check_spectra(spectra, "spectra")?;
+    if experiment.len() != n_w {
+        return Err(AnalysisError::LengthMismatch {
+            expected: n_w,
+            got: experiment.len(),
+        });
     }
-    let log_likelihood = log10_terms.iter().sum();
-
-    Ok(DeltaAnalysis {
-        delta,
-        n_s,
-        n_red,
-        residual: pca.residual,
-        eigenvalues: pca.positive_eigenvalues().to_vec(),
-        y_exp,
-        log10_terms,
-        log_likelihood,
-    })
+    DeltaDensity::seed(delta, spectra, pca_eps, bandwidth)?.analysis(&[experiment.to_vec()])
 }
 
 /// δ_opt of the trial method (seed eq. 17).
@@ -276,6 +219,7 @@ mod tests {
     use super::test_rng::SplitMix64;
     use super::*;
     use crate::identify::kde;
+    use crate::identify::pca::Pca;
 
     const GRID: [f64; 10] = [0.01, 0.02, 0.03, 0.04, 0.05, 0.06, 0.07, 0.08, 0.09, 0.10];
     const DELTA_EXP: f64 = 0.06;
@@ -360,6 +304,7 @@ mod tests {
             y_exp: vec![],
             log10_terms: vec![],
             log_likelihood: l,
+            experiments_log_likelihood: vec![l],
         }
     }
 

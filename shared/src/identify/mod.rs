@@ -2,7 +2,9 @@
 //! speed, convergence of the Monte Carlo, PCA reduction, kernel density estimation
 //! and the log-likelihood of the one experimental spectrum.
 
+pub mod calibration;
 pub mod convergence;
+pub mod density;
 pub mod kde;
 pub mod likelihood;
 pub mod pca;

@@ -168,6 +168,17 @@ pub struct SolverStats {
     pub fixed_point_failures: u64,
 }
 
+impl SolverStats {
+    /// Add another run's counts to these.
+    pub fn add(&mut self, o: &SolverStats) {
+        self.n_steps += o.n_steps;
+        self.n_halvings += o.n_halvings;
+        self.newton_iterations += o.newton_iterations;
+        self.fixed_point_iterations += o.fixed_point_iterations;
+        self.fixed_point_failures += o.fixed_point_failures;
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum StepError {
     #[error(

@@ -104,6 +104,7 @@ parameters! {
     newmark_beta [ "1" ] = 0.25; "Newmark beta (average acceleration, D13)"
     newmark_gamma [ "1" ] = 0.5; "Newmark gamma (D13)"
     max_halvings [ "1" ] = 10.0; "how many times a step may be halved when its implicit solve fails (D13)"
+    max_refinements [ "1" ] = 5.0; "how many times a realization whose solve fails is re-run from t = 0 at half the step (dt/2, dt/4, ...) before it is reported failed"
     x_observe [ "m" ] = 700.0; "depth at which the axial speed is observed (seed figure 1b)"
     n_lateral_modes [ "1" ] = 79.0; "lateral modes kept per bending plane, seed preset (0: bending planes off; -1 or \"all\": no reduction)"
     k_stab [ "N/m" ] = 17.5e6; "lateral stiffness of the stabilizer, on u_y and u_z, always active (part of K)"
@@ -337,6 +338,12 @@ impl ModelParams {
         }
         if self.max_halvings < 0.0 || self.max_halvings > 30.0 || self.max_halvings.fract() != 0.0 {
             return bad("max_halvings", "must be a whole number in 0..=30");
+        }
+        if self.max_refinements < 0.0
+            || self.max_refinements > 10.0
+            || self.max_refinements.fract() != 0.0
+        {
+            return bad("max_refinements", "must be a whole number in 0..=10");
         }
         if self.newmark_gamma < 0.5
             || self.newmark_beta < 0.25 * (0.5 + self.newmark_gamma).powi(2) - 1e-12

@@ -40,6 +40,9 @@ pub enum SimulationError {
     Window(String),
     #[error(transparent)]
     Step(#[from] StepError),
+    /// The solve failed at the model's step and at every finer step tried.
+    #[error("{0}")]
+    Unfinished(String),
 }
 
 impl Window {
@@ -160,19 +163,30 @@ impl Model {
     /// the non-diagonal fluid terms) by the fixed point of §3.6; `axial-torsional` has
     /// none and takes the single implicit solve per step.
     pub fn simulate(&self, g: GMatrix, window: &Window) -> Result<Simulation, SimulationError> {
-        self.integrate(g, window)
+        self.integrate(g, window, self.params.dt)
     }
 
-    /// The integration itself, with the explicit forces of the model if it has any
-    /// (the guard of [`Model::simulate`] aside).
+    /// [`Model::simulate`] with the time step `dt` instead of the model's own (a re-run at
+    /// a finer step; the window must still fall on whole steps).
+    pub fn simulate_at(
+        &self,
+        g: GMatrix,
+        window: &Window,
+        dt: f64,
+    ) -> Result<Simulation, SimulationError> {
+        self.integrate(g, window, dt)
+    }
+
+    /// The integration itself, with the explicit forces of the model if it has any.
     pub(crate) fn integrate(
         &self,
         g: GMatrix,
         window: &Window,
+        dt: f64,
     ) -> Result<Simulation, SimulationError> {
         match &self.forces {
-            Some(f) => self.integrate_with(g, window, &mut f.work()),
-            None => self.integrate_with(g, window, &mut NoExplicitForce),
+            Some(f) => self.integrate_with(g, window, dt, &mut f.work()),
+            None => self.integrate_with(g, window, dt, &mut NoExplicitForce),
         }
     }
 
@@ -180,15 +194,16 @@ impl Model {
         &self,
         g: GMatrix,
         window: &Window,
+        dt: f64,
         forces: &mut impl ExplicitForce,
     ) -> Result<Simulation, SimulationError> {
         let p = &self.params;
-        let (first, stride) = window.steps(p.t_end, p.dt)?;
+        let (first, stride) = window.steps(p.t_end, dt)?;
         let last = first + stride * (window.n_t as u64 - 1);
         let law = RealizationLaw { law: self.law, g };
         let mut nm = Newmark::new(
             &self.system,
-            p.dt,
+            dt,
             p.newmark_beta,
             p.newmark_gamma,
             p.max_halvings as u32,
@@ -210,7 +225,7 @@ impl Model {
                 nm.step_with(&mut state, &law, forces)?;
             }
             if step == next {
-                let t = step as f64 * p.dt;
+                let t = step as f64 * dt;
                 let b = state.bit;
                 rec.time.push(t);
                 rec.omega_bit.push(state.v_bit[1]);

@@ -44,7 +44,7 @@ fn load_spec(name: &str) -> String {
 fn key(job: &str, task: Task) -> (String, String, i64, i64) {
     let (kind, d, i) = match task {
         Task::Deterministic => ("deterministic", -1, 0),
-        Task::Experiment => ("experiment", -1, 0),
+        Task::Experiment { index } => ("experiment", -1, index as i64),
         Task::Sample { delta_index, index } => ("sample", delta_index as i64, index as i64),
     };
     (job.to_string(), kind.to_string(), d, i)

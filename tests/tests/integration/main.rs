@@ -3,6 +3,7 @@
 //! processes on loopback.
 
 mod allocation;
+mod calibration;
 mod chaos;
 mod fencing;
 mod identification;

@@ -43,6 +43,21 @@ pub(crate) const SMALL: &str = r#"{
   "analysis": {"t_window": [30.0, 60.0], "n_t": 3000}
 }"#;
 
+/// SMALL with four experiments (three germs of one synthetic record and one of another),
+/// sticking realizations left out, and the common-basis likelihood; calibrated (the
+/// default): 2 × 4 experiments ≤ min_realizations. At Ω = 3.5 rad/s some realizations of
+/// δ = 0.06 stick (ω_bit ≤ 0), so the rejection has something to reject.
+const MULTI: &str = r#"{
+  "name": "multi",
+  "model": {"preset": "axial-torsional", "params": {"dt": 0.001, "t_end": 60, "omega": 3.5}},
+  "deltas": [0.03, 0.06, 0.09],
+  "experiment": [{"synthetic": {"delta": 0.06, "seed": 2024, "count": 3}},
+                 {"synthetic": {"delta": 0.05, "seed": 5}}],
+  "sampling": {"seed": 7, "batch_size": 5, "min_realizations": 10, "max_realizations": 40,
+               "window": 2, "tol": 0.02, "reject": "stick"},
+  "analysis": {"t_window": [30.0, 60.0], "n_t": 3000, "likelihood": "common_basis"}
+}"#;
+
 /// The same shape, five times slower per realization (for restarts and lost workers).
 const MEDIUM: &str = r#"{
   "name": "medium",
@@ -136,6 +151,7 @@ pub(crate) fn assert_result_is_reference(http: &Http, id: &str, spec: &'static s
     assert_eq!(job["result"]["delta_opt"], want["delta_opt"]);
     assert_eq!(job["result"]["curve"], want["curve"]);
     assert_eq!(job["result"]["on_grid_edge"], want["on_grid_edge"]);
+    assert_eq!(job["result"]["confidence_set"], want["confidence_set"]);
     for (d, point) in job["deltas"]
         .as_array()
         .unwrap()
@@ -225,6 +241,82 @@ fn three_workers_with_speculative_batches_give_the_same_bytes() {
     assert_result_is_reference(&http, &id, SMALL);
     let workers = http.get("/v1/workers").json();
     assert_eq!(workers["workers"].as_array().unwrap().len(), 3, "{workers}");
+}
+
+#[test]
+fn several_experiments_rejection_and_calibration_give_the_librarys_bytes() {
+    let b = bins();
+    let dir = TempDir::new("multi");
+    let db = dir.path().join("db.sqlite");
+    let c = Coordinator::start(
+        &b.coordinator,
+        &db,
+        "127.0.0.1:0",
+        &["--lookahead-batches", "1"],
+    );
+    let http = c.client();
+    let id = http.submit(MULTI);
+    let _workers: Vec<Worker> = (0..3)
+        .map(|k| Worker::start(&b.worker, &c.url, 1, dir.path(), &format!("w{k}"), &[]))
+        .collect();
+    follow(&http, &id);
+    assert_result_is_reference(&http, &id, MULTI);
+
+    let result = http.get(&format!("/v1/jobs/{id}/result")).json();
+    assert!(
+        result["confidence_set"].is_object(),
+        "{}",
+        result["confidence_set"]
+    );
+    assert!(
+        result["calibration"]
+            .as_array()
+            .is_some_and(|rows| !rows.is_empty()),
+        "{}",
+        result["calibration"]
+    );
+    assert_eq!(
+        result["experiment_spectra"].as_array().map(Vec::len),
+        Some(4)
+    );
+    assert_eq!(result["experiment_gs"].as_array().map(Vec::len), Some(4));
+    // One experiment task per germ, stored under its index.
+    assert_eq!(
+        query(
+            &db,
+            "SELECT idx FROM realizations WHERE kind = 'experiment' ORDER BY idx"
+        ),
+        (0..4).map(|i| vec![Cell::Int(i)]).collect::<Vec<_>>()
+    );
+    // The service's stick counts per δ are its stored rows'; those the result looked at
+    // (its prefix) are a part of them.
+    let job = http.job(&id);
+    for (d, delta) in result["deltas"].as_array().unwrap().iter().enumerate() {
+        let view = &job["deltas"][d];
+        assert!(
+            view["stick"].as_u64() >= delta["stick"].as_u64(),
+            "δ #{d}: {view} / stick {}",
+            delta["stick"]
+        );
+        assert_eq!(
+            delta["rejected"], delta["stick"],
+            "δ #{d}: every stick is rejected"
+        );
+        assert!(
+            view["failed_realizations"].as_u64()
+                >= delta["failed"].as_array().map(|f| f.len() as u64),
+            "δ #{d}: {view} / failed {}",
+            delta["failed"]
+        );
+    }
+    let rejected: u64 = result["deltas"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|d| d["rejected"].as_u64().unwrap())
+        .sum();
+    assert!(rejected > 0, "nothing was rejected: {}", job["deltas"]);
+    drillid_tests::assert_prefixes_stored_once(&db, &id);
 }
 
 #[test]

@@ -632,7 +632,10 @@ mod tests {
             n_t: 1000,
         };
         let g = GMatrix::IDENTITY;
-        let (rs, ra) = (s.integrate(g, &w).unwrap(), a.simulate(g, &w).unwrap());
+        let (rs, ra) = (
+            s.integrate(g, &w, s.params.dt).unwrap(),
+            a.simulate(g, &w).unwrap(),
+        );
         assert_eq!(rs.record, ra.record);
         assert_eq!(rs.conv, ra.conv);
         assert_eq!(rs.stats, ra.stats);

@@ -1,0 +1,512 @@
+//! The calibration of δ_opt, tested as statistical claims (docs: README "What to
+//! expect from the method"; `shared::identify::calibration`).
+//!
+//! Every test here works on one set of simulations, made once: the axial–torsional
+//! model at Δt = 1e-3 s, the seed's grid 0.01 … 0.10, 200 realizations per δ (sampling
+//! seed 1). Fresh experiments come from the experiment stream, which no simulation
+//! uses. Each test states its false-alarm rate and has a control that shows it can
+//! reject. All seeds are fixed, so each verdict is reproducible.
+
+use std::collections::BTreeMap;
+use std::sync::OnceLock;
+
+use shared::identify::calibration::{
+    DeltaSamples, LikelihoodSettings, Method, pseudo_optima, summarize,
+};
+use shared::identify::density::{DeltaDensity, densities};
+use shared::identify::kde::Bandwidth;
+use shared::identify::likelihood::optimum;
+use shared::identify::procedure::{RealizationOutput, Task, analyze, run_tasks};
+use shared::job::{Experiment, JobSpec, Likelihood, PreparedJob};
+use shared::model::realization::Record;
+use shared::random::sg_plus::Dispersion;
+
+/// Realizations per δ of the shared simulations.
+const N: usize = 200;
+
+struct Sims {
+    job: PreparedJob,
+    grid: Vec<f64>,
+    samples: Vec<Vec<RealizationOutput>>,
+    deterministic: (RealizationOutput, Record),
+}
+
+impl Sims {
+    fn spectra(&self) -> Vec<Vec<Vec<f64>>> {
+        self.samples
+            .iter()
+            .map(|s| s.iter().map(|o| o.spectrum.clone()).collect())
+            .collect()
+    }
+}
+
+fn sims() -> &'static Sims {
+    static SIMS: OnceLock<Sims> = OnceLock::new();
+    SIMS.get_or_init(|| {
+        let spec = JobSpec::from_json(&format!(
+            r#"{{"name": "calibration-tests",
+                "model": {{"preset": "axial-torsional", "params": {{"dt": 0.001}}}},
+                "experiment": {{"synthetic": {{"delta": 0.06, "seed": 2024}}}},
+                "sampling": {{"seed": 1, "min_realizations": {N}, "max_realizations": {N}}}}}"#
+        ))
+        .expect("valid spec");
+        let job = spec.prepare().expect("valid");
+        let mut tasks = vec![Task::Deterministic];
+        for d in 0..job.deltas.len() {
+            tasks.extend((0..N as u64).map(|index| Task::Sample {
+                delta_index: d,
+                index,
+            }));
+        }
+        let mut outs = run_tasks(&job, &tasks, 2)
+            .into_iter()
+            .map(|r| r.expect("simulates"));
+        let deterministic = outs.next().expect("deterministic");
+        let samples: Vec<Vec<RealizationOutput>> = (0..job.deltas.len())
+            .map(|_| outs.by_ref().take(N).map(|o| o.0).collect())
+            .collect();
+        assert!(
+            samples.iter().flatten().all(|o| o.failure.is_none()),
+            "every realization finishes"
+        );
+        Sims {
+            grid: job.deltas.iter().map(|d| d.value()).collect(),
+            job,
+            samples,
+            deterministic,
+        }
+    })
+}
+
+/// The spectra of synthetic experiments at `delta` from germs `germs` of the
+/// experiment stream of `seed`.
+fn fresh_experiments(
+    job: &PreparedJob,
+    delta: f64,
+    seed: u64,
+    germs: std::ops::Range<u64>,
+) -> Vec<Vec<f64>> {
+    let mut j = job.clone();
+    j.experiments = germs
+        .map(|germ| Experiment::Synthetic {
+            delta: Some(Dispersion::new(delta).expect("valid")),
+            seed,
+            germ,
+        })
+        .collect();
+    let tasks: Vec<Task> = (0..j.experiments.len())
+        .map(|index| Task::Experiment { index })
+        .collect();
+    run_tasks(&j, &tasks, 2)
+        .into_iter()
+        .map(|r| r.expect("simulates").0.spectrum)
+        .collect()
+}
+
+fn settings() -> LikelihoodSettings {
+    LikelihoodSettings {
+        likelihood: Likelihood::Seed,
+        eps: 1e-4,
+        n_red: None,
+        bandwidth: Bandwidth::Silverman,
+    }
+}
+
+/// The δ_opt (grid index) of every pseudo-experiment, groups of `m` germs, at most `cap`
+/// groups per δ.
+fn calibrate(
+    s: &Sims,
+    dens: &[DeltaDensity],
+    m: usize,
+    cap: usize,
+    method: Method,
+) -> Vec<Vec<usize>> {
+    let spectra = s.spectra();
+    let germs: Vec<Vec<u64>> = (0..s.grid.len()).map(|_| (0..N as u64).collect()).collect();
+    let samples: Vec<DeltaSamples> = spectra
+        .iter()
+        .zip(&germs)
+        .map(|(sp, g)| DeltaSamples {
+            spectra: sp,
+            germs: g,
+        })
+        .collect();
+    pseudo_optima(&s.grid, &samples, dens, m, cap, method, settings()).expect("calibrates")
+}
+
+fn seed_densities(s: &Sims) -> Vec<DeltaDensity> {
+    let spectra = s.spectra();
+    let refs: Vec<&[Vec<f64>]> = spectra.iter().map(Vec::as_slice).collect();
+    densities(
+        &s.grid,
+        &refs,
+        Likelihood::Seed,
+        1e-4,
+        None,
+        Bandwidth::Silverman,
+    )
+    .expect("densities")
+}
+
+/// A deterministic uniform generator for the Monte Carlo p-values (splitmix64).
+struct Uniform(u64);
+
+impl Uniform {
+    fn next(&mut self) -> f64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+/// Pearson's X² of observed counts against cell probabilities.
+fn pearson(observed: &[usize], p: &[f64]) -> f64 {
+    let n: usize = observed.iter().sum();
+    observed
+        .iter()
+        .zip(p)
+        .map(|(&o, &p)| (o as f64 - n as f64 * p).powi(2) / (n as f64 * p))
+        .sum()
+}
+
+/// Goodness of fit of `observed` counts to a calibration row (counts over the grid):
+/// the row's cell probabilities with half a pseudo-count per cell (so that a cell the
+/// calibration never reached is improbable, not impossible), Pearson's X², and its
+/// p-value by 20 000 multinomial draws under those probabilities (exact in the limit,
+/// valid for sparse cells where the χ² approximation is not).
+fn fit_p_value(observed: &[usize], row: &[usize], seed: u64) -> f64 {
+    let total = row.iter().sum::<usize>() as f64 + 0.5 * row.len() as f64;
+    let p: Vec<f64> = row.iter().map(|&c| (c as f64 + 0.5) / total).collect();
+    let n: usize = observed.iter().sum();
+    let x2 = pearson(observed, &p);
+    let mut u = Uniform(seed);
+    let draws = 20_000;
+    let mut at_least = 0;
+    let mut counts = vec![0usize; p.len()];
+    for _ in 0..draws {
+        counts.iter_mut().for_each(|c| *c = 0);
+        for _ in 0..n {
+            let mut r = u.next();
+            let mut k = 0;
+            while k + 1 < p.len() && r >= p[k] {
+                r -= p[k];
+                k += 1;
+            }
+            counts[k] += 1;
+        }
+        if pearson(&counts, &p) >= x2 - 1e-12 {
+            at_least += 1;
+        }
+    }
+    (at_least + 1) as f64 / (draws + 1) as f64
+}
+
+/// Two-sided exact binomial p-value of `k` successes in `n` trials at probability `p`
+/// (the sum of the probabilities of outcomes no more likely than `k`).
+fn binomial_p_value(k: usize, n: usize, p: f64) -> f64 {
+    let ln_fact: Vec<f64> = std::iter::once(0.0)
+        .chain((1..=n).scan(0.0, |s, i| {
+            *s += (i as f64).ln();
+            Some(*s)
+        }))
+        .collect();
+    let pmf = |i: usize| {
+        (ln_fact[n] - ln_fact[i] - ln_fact[n - i]
+            + i as f64 * p.ln()
+            + (n - i) as f64 * (1.0 - p).ln())
+        .exp()
+    };
+    let at = pmf(k);
+    (0..=n)
+        .map(pmf)
+        .filter(|&q| q <= at * (1.0 + 1e-9))
+        .sum::<f64>()
+        .min(1.0)
+}
+
+/// Leaving the group's kernels out of each δ's density (the cheap calibration the
+/// analysis uses) gives the confusion matrix of refitting every density without the
+/// group (exact) within Monte Carlo noise. On the same 300 pseudo-experiments (the first
+/// 30 germs of each δ), the rows of the two methods are compared as samples of 30: a
+/// permutation test of homogeneity (labels reassigned at random within each row, 20 000
+/// times) of Σ_cells (n_keep − n_refit)²/(n_keep + n_refit), false alarm 1 %. Control:
+/// the same test rejects refit's rows against keep-basis rows of the truth two grid steps
+/// away — the resolution the claim needs.
+///
+/// Measured beside it, and reported rather than asserted: the two methods are not
+/// identical pseudo-experiment by pseudo-experiment — 276 of 300 agree, and a paired
+/// test (swaps within pairs) detects the difference (p ≈ 1e-4).
+#[test]
+fn keeping_the_basis_gives_the_confusion_matrix_of_refitting() {
+    let s = sims();
+    let dens = seed_densities(s);
+    let cap = 30;
+    let keep = calibrate(s, &dens, 1, cap, Method::KeepBasis);
+    let refit = calibrate(s, &dens, 1, cap, Method::Refit);
+    let n_delta = s.grid.len();
+    let chi2 = |ca: &[i64], cb: &[i64]| -> f64 {
+        ca.iter()
+            .zip(cb)
+            .filter(|(a, b)| *a + *b > 0)
+            .map(|(a, b)| ((a - b) * (a - b)) as f64 / (a + b) as f64)
+            .sum()
+    };
+    let counts = |r: &[usize]| {
+        let mut c = vec![0i64; n_delta];
+        for &o in r {
+            c[o] += 1;
+        }
+        c
+    };
+    // Unpaired: pool each pair of rows and deal the pool out again at random.
+    let unpaired = |a: &[&Vec<usize>], b: &[&Vec<usize>], seed: u64| {
+        let observed: f64 = a
+            .iter()
+            .zip(b)
+            .map(|(ra, rb)| chi2(&counts(ra), &counts(rb)))
+            .sum();
+        let mut u = Uniform(seed);
+        let perms = 20_000;
+        let mut at_least = 0;
+        for _ in 0..perms {
+            let mut x = 0.0;
+            for (ra, rb) in a.iter().zip(b) {
+                let mut pool: Vec<usize> = ra.iter().chain(rb.iter()).copied().collect();
+                for k in (1..pool.len()).rev() {
+                    let j = (u.next() * (k + 1) as f64) as usize;
+                    pool.swap(k, j.min(k));
+                }
+                let (pa, pb) = pool.split_at(ra.len());
+                x += chi2(&counts(pa), &counts(pb));
+            }
+            if x >= observed - 1e-12 {
+                at_least += 1;
+            }
+        }
+        ((at_least + 1) as f64 / (perms + 1) as f64, observed)
+    };
+    // Paired: swap the two answers within each pseudo-experiment.
+    let paired = |a: &[Vec<usize>], b: &[Vec<usize>], seed: u64| {
+        let stat = |swap: &mut dyn FnMut() -> bool| -> f64 {
+            a.iter()
+                .zip(b)
+                .map(|(ra, rb)| {
+                    let (mut ca, mut cb) = (vec![0i64; n_delta], vec![0i64; n_delta]);
+                    for (&oa, &ob) in ra.iter().zip(rb) {
+                        let (oa, ob) = if swap() { (ob, oa) } else { (oa, ob) };
+                        ca[oa] += 1;
+                        cb[ob] += 1;
+                    }
+                    chi2(&ca, &cb)
+                })
+                .sum()
+        };
+        let observed = stat(&mut || false);
+        let mut u = Uniform(seed);
+        let perms = 20_000;
+        let at_least = (0..perms)
+            .filter(|_| stat(&mut || u.next() < 0.5) >= observed - 1e-12)
+            .count();
+        ((at_least + 1) as f64 / (perms + 1) as f64, observed)
+    };
+    fn rows(v: &[Vec<usize>], range: std::ops::Range<usize>) -> Vec<&Vec<usize>> {
+        v[range].iter().collect()
+    }
+    let (p, x) = unpaired(&rows(&keep, 0..n_delta), &rows(&refit, 0..n_delta), 42);
+    let (p_control, x_control) =
+        unpaired(&rows(&keep, 2..n_delta), &rows(&refit, 0..n_delta - 2), 43);
+    let (p_paired, x_paired) = paired(&keep, &refit, 44);
+    let agree: usize = keep
+        .iter()
+        .zip(&refit)
+        .map(|(a, b)| a.iter().zip(b).filter(|(x, y)| x == y).count())
+        .sum();
+    eprintln!(
+        "keep vs refit, rows as samples: X = {x:.1}, p = {p:.4}; against the truth two steps \
+         away: X = {x_control:.1}, p = {p_control:.5}; pair by pair: {agree} of {} agree, \
+         X = {x_paired:.1}, p = {p_paired:.5}",
+        n_delta * cap
+    );
+    assert!(
+        p > 0.01,
+        "keep-basis and refit confusion matrices differ: p = {p}"
+    );
+    assert!(
+        p_control <= 0.01,
+        "the control was not rejected: p = {p_control}"
+    );
+}
+
+/// (a) 30 fresh synthetic experiments at δ = 0.06 (germs 0 … 29 of the experiment
+/// stream of seed 7000), each identified by the whole analysis against the shared
+/// simulations, give a δ_opt distribution that agrees with the calibration row of
+/// 0.06 (goodness of fit, Monte Carlo p-value, false alarm 1 %). Control: the same
+/// observations are rejected against the row of δ = 0.02.
+#[test]
+fn fresh_experiments_follow_their_calibration_row() {
+    let s = sims();
+    let fresh = fresh_experiments(&s.job, 0.06, 7000, 0..30);
+    // The job's own analysis, calibration included, with its first fresh experiment.
+    let mut job = s.job.clone();
+    // The fresh spectra enter as given spectra: the experiment stream was used above.
+    let run = |job: &PreparedJob, e: &[Vec<f64>]| {
+        let mut j = job.clone();
+        j.experiments = e
+            .iter()
+            .map(|w| Experiment::Spectrum { values: w.clone() })
+            .collect();
+        let deterministic = (&s.deterministic.0, &s.deterministic.1);
+        analyze(&j, &s.samples, deterministic, &BTreeMap::new()).expect("analysis")
+    };
+    let calibrated = run(&job, &fresh[..1]);
+    let rows = calibrated.calibration.expect("calibrated by default");
+    let row_06 = &rows[5];
+    assert_eq!(row_06.delta, 0.06);
+    assert_eq!(row_06.n, N);
+    job.spec.analysis.calibration = None;
+    let mut observed = vec![0usize; s.grid.len()];
+    for w in &fresh {
+        let r = run(&job, std::slice::from_ref(w));
+        let k = s
+            .grid
+            .iter()
+            .position(|&d| d == r.delta_opt)
+            .expect("on the grid");
+        observed[k] += 1;
+    }
+    let p = fit_p_value(&observed, &row_06.counts, 1);
+    let p_wrong = fit_p_value(&observed, &rows[1].counts, 2);
+    eprintln!(
+        "fresh at 0.06: {observed:?}; row 0.06 {:?} (p = {p:.4}); row 0.02 {:?} (p = {p_wrong:.5})",
+        row_06.counts, rows[1].counts
+    );
+    assert!(
+        p > 0.01,
+        "fresh experiments disagree with the calibration row: p = {p}"
+    );
+    assert!(
+        p_wrong <= 0.01,
+        "the wrong row was not rejected: p = {p_wrong}"
+    );
+}
+
+/// (b) The coverage the calibration reports is the coverage of fresh experiments: 20
+/// fresh experiments at each grid δ (200 in all, seeds 8000 + d), each with its
+/// confidence set at level 0.9; the number whose set holds their true δ is tested
+/// against the reported coverage by a two-sided exact binomial test (false alarm 1 %).
+/// Control: the sets of a calibration at level 0.5 are rejected against the same claim.
+#[test]
+fn fresh_experiments_are_covered_as_often_as_the_calibration_says() {
+    let s = sims();
+    let dens = seed_densities(s);
+    let optima = calibrate(s, &dens, 1, usize::MAX, Method::KeepBasis);
+    let (_, claimed) = summarize(&s.grid, &optima, 0, 0.9, 1, Method::KeepBasis);
+    let per_delta = 20;
+    let (mut covered, mut covered_half, mut total) = (0, 0, 0);
+    for (d, &delta) in s.grid.iter().enumerate() {
+        for w in fresh_experiments(&s.job, delta, 8000 + d as u64, 0..per_delta) {
+            let analyses: Vec<_> = dens
+                .iter()
+                .map(|x| x.analysis(std::slice::from_ref(&w)).unwrap())
+                .collect();
+            let observed = optimum(&analyses).unwrap().index;
+            let (_, set) = summarize(&s.grid, &optima, observed, 0.9, 1, Method::KeepBasis);
+            let (_, half) = summarize(&s.grid, &optima, observed, 0.5, 1, Method::KeepBasis);
+            covered += usize::from(set.deltas.contains(&delta));
+            covered_half += usize::from(half.deltas.contains(&delta));
+            total += 1;
+        }
+    }
+    let p = binomial_p_value(covered, total, claimed.coverage);
+    let p_control = binomial_p_value(covered_half, total, claimed.coverage);
+    eprintln!(
+        "claimed coverage {:.3}; fresh: {covered}/{total} (p = {p:.4}); level-0.5 sets: \
+         {covered_half}/{total} (p = {p_control:.2e})",
+        claimed.coverage
+    );
+    assert!(
+        p > 0.01,
+        "coverage {covered}/{total} against the claimed {}: p = {p}",
+        claimed.coverage
+    );
+    assert!(
+        p_control <= 0.01,
+        "the control was not rejected: p = {p_control}"
+    );
+}
+
+/// (c) Ten experiments narrow the confidence set: for 8 experiment seeds (9001 … 9008)
+/// at δ_exp = 0.06, the set of 10 experiments (germs 0 … 9, calibrated with groups of
+/// 10 germs) against the set of one (germ 0, groups of 1), on the same simulations: the
+/// median number of grid δ in the set is at least 2× smaller with 10. Control: one
+/// experiment calibrated on as few pseudo-experiments as the ten (every 10th germ, 20
+/// per δ) is not 2× narrower — the narrowing is information, not coarser counts.
+#[test]
+fn ten_experiments_give_a_confidence_set_twice_narrower() {
+    let s = sims();
+    let dens = seed_densities(s);
+    let one = calibrate(s, &dens, 1, usize::MAX, Method::KeepBasis);
+    let ten = calibrate(s, &dens, 10, usize::MAX, Method::KeepBasis);
+    // The control's calibration: one germ left out, germs 0, 10, 20, … only.
+    let spectra = s.spectra();
+    let sparse: Vec<Vec<usize>> = spectra
+        .iter()
+        .map(|sp| {
+            (0..N / 10)
+                .map(|g| {
+                    let j = 10 * g;
+                    let l: Vec<f64> = dens
+                        .iter()
+                        .map(|d| {
+                            let mut c = vec![0.0; d.n_components()];
+                            d.coords_into(&sp[j], &mut c).unwrap();
+                            d.log10_without(&c, &[j])
+                        })
+                        .collect();
+                    let mut best = 0;
+                    for (k, &v) in l.iter().enumerate() {
+                        if v > l[best] {
+                            best = k;
+                        }
+                    }
+                    best
+                })
+                .collect()
+        })
+        .collect();
+    let size = |optima: &[Vec<usize>], e: &[Vec<f64>], m: usize| {
+        let analyses: Vec<_> = dens.iter().map(|x| x.analysis(e).unwrap()).collect();
+        let observed = optimum(&analyses).unwrap().index;
+        summarize(&s.grid, optima, observed, 0.9, m, Method::KeepBasis)
+            .1
+            .deltas
+            .len()
+    };
+    let (mut sizes_1, mut sizes_10, mut sizes_sparse) = (Vec::new(), Vec::new(), Vec::new());
+    for seed in 9001..9009 {
+        let e = fresh_experiments(&s.job, 0.06, seed, 0..10);
+        sizes_1.push(size(&one, &e[..1], 1));
+        sizes_10.push(size(&ten, &e, 10));
+        sizes_sparse.push(size(&sparse, &e[..1], 1));
+    }
+    let median = |v: &mut Vec<usize>| {
+        v.sort_unstable();
+        0.5 * (v[v.len() / 2 - 1] + v[v.len() / 2]) as f64
+    };
+    let (m1, m10, ms) = (
+        median(&mut sizes_1),
+        median(&mut sizes_10),
+        median(&mut sizes_sparse),
+    );
+    eprintln!(
+        "set sizes: one {sizes_1:?} (median {m1}), ten {sizes_10:?} (median {m10}), \
+         one on 20 pseudo-experiments per delta {sizes_sparse:?} (median {ms})"
+    );
+    assert!(
+        m1 >= 2.0 * m10,
+        "median set size {m1} with one experiment, {m10} with ten"
+    );
+    assert!(m1 < 2.0 * ms, "the control narrowed too: {m1} vs {ms}");
+}
