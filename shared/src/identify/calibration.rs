@@ -115,7 +115,7 @@ fn positions(germs: &[u64], left_out: &[u64]) -> Vec<usize> {
 }
 
 /// Argmax with ties to the smaller δ (as the analysis's optimum).
-fn argmax(l: &[f64]) -> usize {
+pub fn argmax(l: &[f64]) -> usize {
     let mut best = 0;
     for (k, &v) in l.iter().enumerate().skip(1) {
         if v > l[best] {

@@ -11,7 +11,7 @@ use std::collections::BTreeMap;
 use std::sync::OnceLock;
 
 use shared::identify::calibration::{
-    DeltaSamples, LikelihoodSettings, Method, pseudo_optima, summarize,
+    DeltaSamples, LikelihoodSettings, Method, argmax, pseudo_optima, summarize,
 };
 use shared::identify::density::{DeltaDensity, densities};
 use shared::identify::kde::Bandwidth;
@@ -465,13 +465,7 @@ fn ten_experiments_give_a_confidence_set_twice_narrower() {
                             d.log10_without(&c, &[j])
                         })
                         .collect();
-                    let mut best = 0;
-                    for (k, &v) in l.iter().enumerate() {
-                        if v > l[best] {
-                            best = k;
-                        }
-                    }
-                    best
+                    argmax(&l)
                 })
                 .collect()
         })
