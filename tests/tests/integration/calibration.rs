@@ -226,6 +226,19 @@ fn binomial_p_value(k: usize, n: usize, p: f64) -> f64 {
         .min(1.0)
 }
 
+/// P(X ≤ k) for X ~ Binomial(n, p): the one-sided p-value of "the rate is below p".
+fn binomial_lower_tail(k: usize, n: usize, p: f64) -> f64 {
+    let mut ln_choose = 0.0; // ln C(n, i), built up from i = 0
+    let mut total = 0.0;
+    for i in 0..=k {
+        if i > 0 {
+            ln_choose += ((n - i + 1) as f64).ln() - (i as f64).ln();
+        }
+        total += (ln_choose + i as f64 * p.ln() + (n - i) as f64 * (1.0 - p).ln()).exp();
+    }
+    total.min(1.0)
+}
+
 /// Leaving the group's kernels out of each δ's density (the cheap calibration the
 /// analysis uses) gives the confusion matrix of refitting every density without the
 /// group (exact) within Monte Carlo noise. On the same 300 pseudo-experiments (the first
@@ -395,8 +408,11 @@ fn fresh_experiments_follow_their_calibration_row() {
 /// (b) The coverage the calibration reports is the coverage of fresh experiments: 20
 /// fresh experiments at each grid δ (200 in all, seeds 8000 + d), each with its
 /// confidence set at level 0.9; the number whose set holds their true δ is tested
-/// against the reported coverage by a two-sided exact binomial test (false alarm 1 %).
-/// Control: the sets of a calibration at level 0.5 are rejected against the same claim.
+/// against the reported coverage by a two-sided exact binomial test, and against the
+/// level — a confidence set promises at least its level — by a one-sided one (each at a
+/// false alarm of 1 %). The reported coverage exceeds the level by the granularity of the
+/// counts (a region holds at least 90 % of its row). Control: the sets of a calibration
+/// at level 0.5 are rejected by both.
 #[test]
 fn fresh_experiments_are_covered_as_often_as_the_calibration_says() {
     let s = sims();
@@ -421,9 +437,12 @@ fn fresh_experiments_are_covered_as_often_as_the_calibration_says() {
     }
     let p = binomial_p_value(covered, total, claimed.coverage);
     let p_control = binomial_p_value(covered_half, total, claimed.coverage);
+    let p_level = binomial_lower_tail(covered, total, 0.9);
+    let p_level_control = binomial_lower_tail(covered_half, total, 0.9);
     eprintln!(
-        "claimed coverage {:.3}; fresh: {covered}/{total} (p = {p:.4}); level-0.5 sets: \
-         {covered_half}/{total} (p = {p_control:.2e})",
+        "claimed coverage {:.3}; fresh: {covered}/{total} (p = {p:.4}; not below 0.9: \
+         p = {p_level:.4}); level-0.5 sets: {covered_half}/{total} (p = {p_control:.2e}; \
+         {p_level_control:.2e})",
         claimed.coverage
     );
     assert!(
@@ -432,8 +451,12 @@ fn fresh_experiments_are_covered_as_often_as_the_calibration_says() {
         claimed.coverage
     );
     assert!(
-        p_control <= 0.01,
-        "the control was not rejected: p = {p_control}"
+        p_level > 0.01,
+        "coverage {covered}/{total} below the level 0.9: p = {p_level}"
+    );
+    assert!(
+        p_control <= 0.01 && p_level_control <= 0.01,
+        "the control was not rejected: p = {p_control}, {p_level_control}"
     );
 }
 
