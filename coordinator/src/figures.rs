@@ -392,7 +392,7 @@ pub fn confidence_phrase(set: &ConfidenceSet, grid: &[f64]) -> String {
     }
 }
 
-/// `v` as the grid writes it ([`grid_labels`]) when it is a grid value, else [`label`].
+/// `v` as the grid writes it (`grid_labels`) when it is a grid value, else as `label` writes it.
 pub fn grid_name(grid: &[f64], v: f64) -> String {
     match grid.iter().position(|&g| same(g, v)) {
         Some(i) => grid_labels(grid).swap_remove(i),

@@ -81,7 +81,7 @@ pub struct DeltaAnalysis {
     pub y_exp: Vec<f64>,
     /// log10 p̂_Yk(y_k^exp), k < N_red, summed over the experiments.
     pub log10_terms: Vec<f64>,
-    /// L(δ) = Σ_k log10_terms[k] (seed eq. 16), summed in order k = 0, 1, …
+    /// L(δ) = Σ_k `log10_terms[k]` (seed eq. 16), summed in order k = 0, 1, …
     pub log_likelihood: f64,
     /// L_e(δ) of each experiment e (L = Σ_e L_e).
     #[serde(default)]
