@@ -1,5 +1,5 @@
-//! `worker simulate` and `worker modes` (api.md "Processes"): the model on this
-//! machine, no coordinator. Both go through the same `shared` code as a job.
+//! `worker simulate`, `worker modes` and `worker params`: the model on this machine, no
+//! coordinator. They go through the same `shared` code as a job.
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
@@ -35,6 +35,18 @@ pub enum Command {
     Simulate(SimulateArgs),
     /// Print the natural frequencies (Hz) of the reduced basis by family, as JSON.
     Modes(ModesArgs),
+    /// List every model parameter with its unit, default and meaning.
+    Params(ParamsArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct ParamsArgs {
+    /// The defaults of this preset (axial-torsional or seed; both share one table).
+    #[arg(long, default_value = "axial-torsional")]
+    pub preset: String,
+    /// Print JSON (an array of {name, unit, default, meaning}) instead of a table.
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Args, Debug)]
@@ -194,6 +206,44 @@ pub fn simulate(args: &SimulateArgs) -> Result<()> {
         });
         std::fs::write(path, serde_json::to_vec(&full)?)
             .with_context(|| format!("--out {}", path.display()))?;
+    }
+    Ok(())
+}
+
+/// `worker params`: the parameter table, the defaults resolved for the preset.
+pub fn params(args: &ParamsArgs) -> Result<()> {
+    let preset = Preset::parse(&args.preset).context("--preset")?;
+    let defaults = ModelParams::for_preset(preset, &BTreeMap::new())?;
+    let rows: Vec<serde_json::Value> = ModelParams::TABLE
+        .iter()
+        .map(|p| {
+            serde_json::json!({
+                "name": p.name,
+                "unit": p.unit,
+                "default": defaults.get(p.name).unwrap_or(p.default),
+                "meaning": p.meaning,
+            })
+        })
+        .collect();
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&rows)?);
+        return Ok(());
+    }
+    let width = ModelParams::TABLE
+        .iter()
+        .map(|p| p.name.len())
+        .max()
+        .unwrap_or(4);
+    println!(
+        "{:<width$}  {:<8}  {:>12}  meaning",
+        "name", "unit", "default"
+    );
+    for p in ModelParams::TABLE {
+        let value = defaults.get(p.name).unwrap_or(p.default);
+        println!(
+            "{:<width$}  {:<8}  {:>12}  {}",
+            p.name, p.unit, value, p.meaning
+        );
     }
     Ok(())
 }

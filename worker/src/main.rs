@@ -1,6 +1,6 @@
 //! `worker`: pulls realization batches from a coordinator and simulates them
 //! (`worker --coordinator URL`), or runs one realization or the modal analysis on this
-//! machine without a coordinator (`worker simulate`, `worker modes`). A thin shell over
+//! machine without a coordinator (`worker simulate`, `worker modes`, `worker params`). A thin shell over
 //! [`worker::cli`] and [`worker::runner`].
 
 use clap::Parser;
@@ -11,6 +11,7 @@ fn main() -> std::process::ExitCode {
     let outcome = match cli.command {
         Some(Command::Simulate(args)) => worker::cli::simulate(&args),
         Some(Command::Modes(args)) => worker::cli::modes(&args),
+        Some(Command::Params(args)) => worker::cli::params(&args),
         None => worker::runner::run(cli.run),
     };
     match outcome {

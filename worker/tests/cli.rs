@@ -1,4 +1,4 @@
-//! `worker simulate` and `worker modes` as a user runs them (api.md "Processes"):
+//! `worker simulate`, `worker modes` and `worker params` as a user runs them (api.md "Processes"):
 //! the real binary, its stdout, its exit status and its error messages.
 
 use std::process::{Command, Output};
@@ -189,4 +189,47 @@ fn modes_of_the_seed_preset() {
     assert!((lateral[78] - 2.34).abs() < 0.01 * 2.34, "{}", lateral[78]);
     let torsional = m["torsional"][0].as_f64().unwrap();
     assert!((torsional - 0.2313).abs() < 5e-3 * 0.2313, "{torsional}");
+}
+
+/// `worker params` lists every parameter of the model with its unit, default and meaning
+/// (as JSON and as a table), and the error for an unknown parameter points to it.
+#[test]
+fn params_lists_every_parameter_and_the_unknown_one_points_to_it() {
+    let rows = json(&worker(&["params", "--json"]));
+    let rows = rows.as_array().expect("an array");
+    let names: Vec<&str> = rows.iter().map(|r| r["name"].as_str().unwrap()).collect();
+    assert_eq!(names.len(), shared::model::params::ModelParams::TABLE.len());
+    let f_c = rows
+        .iter()
+        .find(|r| r["name"] == "f_c")
+        .expect("f_c listed");
+    assert_eq!(f_c["unit"], "N");
+    assert_eq!(f_c["default"], 100e3);
+    assert!(f_c["meaning"].as_str().unwrap().contains("weight on bit"));
+    assert!(names.contains(&"max_refinements") && names.contains(&"n_lateral_modes"));
+
+    let table = worker(&["params", "--preset", "seed"]);
+    assert!(table.status.success());
+    let text = String::from_utf8_lossy(&table.stdout);
+    assert_eq!(text.lines().count(), names.len() + 1, "{text}");
+    assert!(
+        text.lines()
+            .any(|l| l.starts_with("dt ") && l.contains("0.00005")),
+        "{text}"
+    );
+
+    let unknown = worker(&[
+        "simulate",
+        "--preset",
+        "axial-torsional",
+        "--delta",
+        "0",
+        "--param",
+        "f_cc=1",
+    ]);
+    assert!(!unknown.status.success());
+    assert!(String::from_utf8_lossy(&unknown.stderr).contains("worker params"));
+    let bad = worker(&["params", "--preset", "cubic"]);
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("cubic"));
 }

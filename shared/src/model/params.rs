@@ -22,7 +22,7 @@ pub enum ParamValue {
 /// Errors of parameter handling; each names the parameter at fault.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ParamError {
-    #[error("unknown model parameter '{0}' (see `worker params` or ARCHITECTURE.md for the list)")]
+    #[error("unknown model parameter '{0}' (`worker params` lists them all)")]
     Unknown(String),
     #[error("model parameter '{name}': {reason}")]
     Invalid { name: String, reason: String },
