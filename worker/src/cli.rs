@@ -9,7 +9,7 @@ use std::time::Instant;
 use shared::identify::spectrum::SpectrumPlan;
 use shared::model::Model;
 use shared::model::params::{ModelParams, Preset};
-use shared::model::realization::{SimulationError, Window, realization_matrix};
+use shared::model::realization::{Window, realization_matrix};
 use shared::random::sg_plus::Dispersion;
 use shared::random::streams::Domain;
 
@@ -138,27 +138,10 @@ pub fn simulate(args: &SimulateArgs) -> Result<()> {
     };
     let g = realization_matrix(delta, Domain::Simulation, args.seed, args.realization);
     let started = Instant::now();
-    // As a job's task does: a history whose solve fails is re-run from t = 0 at Δt/2,
-    // Δt/4, … up to `max_refinements` times.
-    let mut dt = model.params.dt;
-    let mut refinements = 0;
-    let sim = loop {
-        match model.simulate_at(g, &window, dt) {
-            Ok(sim) => break sim,
-            Err(SimulationError::Step(e)) if refinements < model.params.max_refinements as u32 => {
-                eprintln!("the solve failed at dt = {dt:e} s ({e}); re-running at half the step");
-                refinements += 1;
-                dt *= 0.5;
-            }
-            Err(SimulationError::Step(e)) => {
-                bail!("{e} (at dt = {dt:e} s, after {refinements} re-runs at half the step)")
-            }
-            Err(e) => return Err(e.into()),
-        }
-    };
+    // As a job's task does: a history whose solve fails is re-run at a finer step.
+    let (sim, refined_dt) = model.simulate_refined(g, &window)?;
     let wall_s = started.elapsed().as_secs_f64();
-    let refined_dt = (refinements > 0).then_some(dt);
-    let stick = sim.record.omega_bit.iter().any(|&w| w <= 0.0);
+    let stick = sim.record.sticks();
     let plan = SpectrumPlan::new(window.n_t, window.sample_rate(), (0.0, 1.5), 250)?;
     let spectrum = plan.modulus(&sim.record.omega_bit)?;
     let freqs = plan.frequencies();

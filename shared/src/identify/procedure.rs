@@ -70,7 +70,7 @@ pub struct RealizationOutput {
 impl RealizationOutput {
     /// Whether the Monte Carlo uses this realization under the job's `sampling.reject`.
     pub fn usable(&self, reject: Reject) -> bool {
-        !(self.failure.is_some() || (reject == Reject::Stick && self.stick))
+        Drawn::of(self).usable(reject)
     }
 }
 
@@ -98,40 +98,26 @@ impl PreparedJob {
                 index,
             ),
         };
-        let mut dt = self.model.params.dt;
-        let mut refinements = 0;
-        let sim = loop {
-            let attempt = self.model.simulate_at(g, &self.window, dt);
-            match attempt {
-                Ok(sim) => break sim,
-                Err(SimulationError::Step(e)) => {
-                    if refinements < self.model.params.max_refinements as u32 {
-                        refinements += 1;
-                        dt *= 0.5;
-                        continue;
-                    }
-                    let reason = format!(
-                        "{e} (at dt = {dt:e} s, after {refinements} re-runs at half the step)"
-                    );
-                    if !matches!(task, Task::Sample { .. }) {
-                        return Err(SimulationError::Unfinished(reason));
-                    }
-                    return Ok((
-                        RealizationOutput {
-                            spectrum: Vec::new(),
-                            conv: 0.0,
-                            omega_decimated: Vec::new(),
-                            g,
-                            stats: SolverStats::default(),
-                            refined_dt: Some(dt),
-                            stick: false,
-                            failure: Some(reason),
-                        },
-                        Record::default(),
-                    ));
-                }
-                Err(e) => return Err(e),
+        let (sim, refined_dt) = match self.model.simulate_refined(g, &self.window) {
+            Ok(done) => done,
+            Err(SimulationError::Unfinished { reason, dt })
+                if matches!(task, Task::Sample { .. }) =>
+            {
+                return Ok((
+                    RealizationOutput {
+                        spectrum: Vec::new(),
+                        conv: 0.0,
+                        omega_decimated: Vec::new(),
+                        g,
+                        stats: SolverStats::default(),
+                        refined_dt: Some(dt),
+                        stick: false,
+                        failure: Some(reason),
+                    },
+                    Record::default(),
+                ));
             }
+            Err(e) => return Err(e),
         };
         let stats = sim.stats;
         let spectrum = self
@@ -145,7 +131,7 @@ impl PreparedJob {
             .step_by(FIGURE_DECIMATION)
             .copied()
             .collect();
-        let stick = sim.record.omega_bit.iter().any(|&w| w <= 0.0);
+        let stick = sim.record.sticks();
         Ok((
             RealizationOutput {
                 spectrum,
@@ -153,7 +139,7 @@ impl PreparedJob {
                 omega_decimated,
                 g,
                 stats,
-                refined_dt: (refinements > 0).then_some(dt),
+                refined_dt,
                 stick,
                 failure: None,
             },
@@ -214,7 +200,8 @@ impl Drawn {
         }
     }
 
-    fn usable(&self, reject: Reject) -> bool {
+    /// Whether the prefix rule counts it under `sampling.reject`.
+    pub fn usable(&self, reject: Reject) -> bool {
         !(self.failed || (reject == Reject::Stick && self.stick))
     }
 }
@@ -391,6 +378,18 @@ pub fn versions() -> BTreeMap<String, String> {
     v
 }
 
+/// What the sampling of one δ left for its [`DeltaResult`], besides the analysis.
+struct Sampled {
+    drawn: usize,
+    refined_dt: Vec<Refined>,
+    failed: Vec<Failed>,
+    stick: usize,
+    rejected: usize,
+    solver: SolverStats,
+    conv_history: Vec<f64>,
+    converged_by_tol: bool,
+}
+
 /// The analysis of a job from its outputs: `samples[d]` holds realizations 0 … k − 1 of
 /// δ_d in index order (at least up to where [`plan`] says the δ converged; any beyond are
 /// ignored), `experiments` the outputs of the `Task::Experiment` tasks by index.
@@ -453,16 +452,16 @@ pub fn analyze(
         }
         let conv: Vec<f64> = u.iter().map(|o| o.conv).collect();
         let converged_by_tol = matches!(verdict(&conv, &job.rule), Verdict::Converged { n_s } if n_s < job.rule.max_realizations);
-        partial.push((
-            consumed,
+        partial.push(Sampled {
+            drawn: consumed,
             refined_dt,
             failed,
             stick,
             rejected,
             solver,
-            conv,
+            conv_history: conv_history(&conv),
             converged_by_tol,
-        ));
+        });
         used.push(u);
         germs.push(g);
     }
@@ -515,19 +514,17 @@ pub fn analyze(
     };
 
     let mut deltas = Vec::with_capacity(samples.len());
-    for (analysis, (consumed, refined_dt, failed, stick, rejected, solver, conv, by_tol)) in
-        analyses.iter().cloned().zip(partial)
-    {
+    for (analysis, p) in analyses.iter().cloned().zip(partial) {
         deltas.push(DeltaResult {
             analysis,
-            drawn: consumed,
-            refined_dt,
-            failed,
-            stick,
-            rejected,
-            conv_history: conv_history(&conv),
-            converged_by_tol: by_tol,
-            solver,
+            drawn: p.drawn,
+            refined_dt: p.refined_dt,
+            failed: p.failed,
+            stick: p.stick,
+            rejected: p.rejected,
+            conv_history: p.conv_history,
+            converged_by_tol: p.converged_by_tol,
+            solver: p.solver,
         });
     }
     let curve = deltas

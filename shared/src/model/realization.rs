@@ -40,9 +40,9 @@ pub enum SimulationError {
     Window(String),
     #[error(transparent)]
     Step(#[from] StepError),
-    /// The solve failed at the model's step and at every finer step tried.
-    #[error("{0}")]
-    Unfinished(String),
+    /// The solve failed at the model's step and at every finer step tried, the last `dt`.
+    #[error("{reason}")]
+    Unfinished { reason: String, dt: f64 },
 }
 
 impl Window {
@@ -119,6 +119,13 @@ pub struct Record {
     pub rop: Vec<f64>,
 }
 
+impl Record {
+    /// Whether the bit sticks or turns backwards in the window: ω_bit ≤ 0 at some sample.
+    pub fn sticks(&self) -> bool {
+        self.omega_bit.iter().any(|&w| w <= 0.0)
+    }
+}
+
 /// The outcome of one simulated history.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Simulation {
@@ -175,6 +182,38 @@ impl Model {
         dt: f64,
     ) -> Result<Simulation, SimulationError> {
         self.integrate(g, window, dt)
+    }
+
+    /// [`Model::simulate`], re-run from t = 0 at Δt/2, Δt/4, … up to `max_refinements`
+    /// times while the solve fails — the same sequence wherever it runs, so the outcome stays
+    /// a pure function of (model, g, window). Returns the history and the finer step it
+    /// took (None at the model's Δt); `Unfinished` when every step failed.
+    pub fn simulate_refined(
+        &self,
+        g: GMatrix,
+        window: &Window,
+    ) -> Result<(Simulation, Option<f64>), SimulationError> {
+        let mut dt = self.params.dt;
+        let mut refinements = 0;
+        loop {
+            match self.simulate_at(g, window, dt) {
+                Ok(sim) => return Ok((sim, (refinements > 0).then_some(dt))),
+                Err(SimulationError::Step(e)) => {
+                    if refinements < self.params.max_refinements as u32 {
+                        refinements += 1;
+                        dt *= 0.5;
+                        continue;
+                    }
+                    return Err(SimulationError::Unfinished {
+                        reason: format!(
+                            "{e} (at dt = {dt:e} s, after {refinements} re-runs at half the step)"
+                        ),
+                        dt,
+                    });
+                }
+                Err(e) => return Err(e),
+            }
+        }
     }
 
     /// The integration itself, with the explicit forces of the model if it has any.
