@@ -1,4 +1,4 @@
--- The coordinator's schema (issue 3). One job travels one way through it:
+-- The coordinator's schema. One job travels one way through it:
 -- jobs → job_deltas + batches → realizations → results.
 -- Times: jobs carry RFC 3339 text (shown to clients); batches and workers carry
 -- unix milliseconds (compared in leases).
@@ -23,7 +23,7 @@ CREATE TABLE job_deltas (
     planned         INTEGER NOT NULL DEFAULT 0, -- realizations 0 … planned−1 have batches
     stored          INTEGER NOT NULL DEFAULT 0, -- realizations stored, any index
     prefix          INTEGER NOT NULL DEFAULT 0, -- realizations 0 … prefix−1 are all stored
-    conv            REAL,                       -- conv(prefix) (identification.md §2)
+    conv            REAL,                       -- conv(prefix) (docs/method.md §2)
     n_s             INTEGER,                    -- set once the prefix rule has converged
     n_red           INTEGER,                    -- from the result, once done
     log_likelihood  REAL,                       -- from the result, once done
@@ -83,7 +83,7 @@ CREATE INDEX realizations_conv ON realizations (job_id, kind, delta_index, idx, 
 CREATE TABLE results (
     job_id      INTEGER PRIMARY KEY REFERENCES jobs (id) ON DELETE CASCADE,
     summary     TEXT NOT NULL,                  -- {"delta_opt", "curve", "on_grid_edge"}
-    result      TEXT NOT NULL,                  -- the IdentificationResult (identification.md §5)
+    result      TEXT NOT NULL,                  -- the IdentificationResult (docs/method.md §5)
     created_at  TEXT NOT NULL DEFAULT (strftime('%Y-%m-%dT%H:%M:%fZ', 'now'))
 );
 

@@ -1,5 +1,5 @@
 //! Records the versions of the numerical dependencies from the workspace's
-//! Cargo.lock, so a result can say which crates computed it (identification.md §5).
+//! Cargo.lock, so a result can say which crates computed it (docs/method.md §5).
 
 fn main() {
     println!("cargo:rerun-if-changed=../Cargo.lock");

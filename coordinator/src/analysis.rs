@@ -13,7 +13,7 @@ use shared::identify::procedure::{IdentificationResult, analyze};
 use crate::AppState;
 use crate::metrics::Metrics;
 
-/// The summary of a result shown in `GET /v1/jobs/{id}` (api.md).
+/// The summary of a result shown in `GET /v1/jobs/{id}` (docs/api.md).
 pub fn summary(result: &IdentificationResult) -> serde_json::Value {
     serde_json::json!({
         "delta_opt": result.delta_opt,

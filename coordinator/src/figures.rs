@@ -1,4 +1,4 @@
-//! The seed's figures 1–5 from a result (identification.md §5), as self-contained SVG
+//! The seed's figures 1–5 from a result (docs/method.md §5), as self-contained SVG
 //! line charts: no plotting crate, no fonts (the text is SVG `<text>`, drawn by the
 //! viewer). `coordinator local` writes them next to `result.json`, with two of its own:
 //! the calibration of δ_opt (confusion matrix, acceptance regions, confidence set) when

@@ -1,4 +1,4 @@
-//! The drillid coordinator (issue 3): an HTTP service over SQLite that turns a job
+//! The drillid coordinator: an HTTP service over SQLite that turns a job
 //! spec into realization batches, leases them to pull workers, stores their outputs,
 //! follows the prefix convergence rule per δ, and runs the analysis of `shared` once
 //! every δ has converged.

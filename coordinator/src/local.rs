@@ -1,4 +1,4 @@
-//! `coordinator local JOB.json`: the embedded default (api.md). The service runs in this
+//! `coordinator local JOB.json`: the embedded default (docs/api.md). The service runs in this
 //! process on a loopback port over an SQLite file, N real `worker` processes talk to it
 //! over real HTTP, the job is submitted like any client would, progress is shown on
 //! stderr, and the curve, δ_opt, what the sampling of each δ left out and the confidence

@@ -1,5 +1,5 @@
 //! Scheduling: a job spec becomes batches, uploads advance the Monte Carlo of each δ
-//! under the prefix convergence rule (identification.md §2), and a job whose every δ
+//! under the prefix convergence rule (docs/method.md §2), and a job whose every δ
 //! has converged goes to the analysis.
 //!
 //! The policy lives here; the SQL lives in [`crate::store`]. Which realizations a δ

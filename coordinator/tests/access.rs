@@ -1,4 +1,4 @@
-//! Access and limits on a real socket (issue 5, items 4 and 5): the `coordinator serve`
+//! Access and limits on a real socket: the `coordinator serve`
 //! binary refuses a non-loopback address without both tokens; on a socket a missing
 //! token is 401 and the other kind's token 403; no token ever reaches the log, even at
 //! `RUST_LOG=trace`; a body that arrives too slowly gets the JSON 408 of the request

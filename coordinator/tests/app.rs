@@ -138,7 +138,7 @@ async fn an_invalid_job_names_its_field_and_stores_nothing() {
     assert!(jobs.is_empty() && batches.is_empty() && realizations == 0);
 }
 
-/// `GET /v1/jobs` in pages: `limit`, `after`, `next_after`; the fields of api.md kept.
+/// `GET /v1/jobs` in pages: `limit`, `after`, `next_after`; the fields of docs/api.md kept.
 #[tokio::test]
 async fn job_lists_come_in_pages() {
     let f = fixture(Settings::default()).await;

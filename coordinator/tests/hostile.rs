@@ -1,4 +1,4 @@
-//! Hostile input (issue 5, item 6): malformed requests on every endpoint, each refused
+//! Hostile input: malformed requests on every endpoint, each refused
 //! with a 4xx whose JSON message names the field at fault, and the database unchanged
 //! afterwards (every row of every table compared); then random job bodies (proptest):
 //! never a 5xx, never a panic.
@@ -596,7 +596,7 @@ fn cases(batch: i64) -> Vec<Case> {
         ),
         // Bodies of the work protocol (on a batch that exists and is leased). The bodies
         // of uploads are not here: an unreadable upload of the current attempt is
-        // refused and its batch offered again (issue 5, item 3), which is a change.
+        // refused and its batch offered again, which is a change.
         work(
             "claim: not JSON",
             "/v1/work/claim".into(),

@@ -1,4 +1,4 @@
-//! Benchmarks of the identification analysis (identification.md §1 step 4 and §3):
+//! Benchmarks of the identification analysis (docs/method.md §1 step 4 and §3):
 //!
 //! - `spectrum_10000`: one `SpectrumPlan::modulus` on the seed grid (n_t = 10 000 samples at 100 Hz,
 //!   band [0, 1.5] Hz, n_ω = 250, FFT length 16 600) — paid once per realization.

@@ -1,5 +1,5 @@
 //! Cost of one axial–torsional realization (0–250 s) at the seed's Δt = 5e-5 s and
-//! at Δt = 1e-3 s, on one core (issue 2, item 8).
+//! at Δt = 1e-3 s, on one core.
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use std::collections::BTreeMap;

@@ -1,4 +1,4 @@
-//! Cost of one time step of the `seed` preset (issue 4): 0.2 s at Δt = 5e-5 s
+//! Cost of one time step of the `seed` preset: 0.2 s at Δt = 5e-5 s
 //! (4 000 steps, all explicit forces on, fixed point of §3.6), on one core; divide the
 //! reported time by 4 000 for µs/step. The first 0.2 s are the dearest stretch of a
 //! realization: the D9 transient needs 1.34 fixed-point iterations a step over the first

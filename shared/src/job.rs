@@ -1,4 +1,4 @@
-//! The job spec (api.md, `POST /v1/jobs` and `coordinator local JOB.json`): its
+//! The job spec (docs/api.md, `POST /v1/jobs` and `coordinator local JOB.json`): its
 //! defaults and its validation, in one place for the command line and the service.
 //!
 //! A [`JobSpec`] is what the user wrote; [`JobSpec::prepare`] checks every field and
@@ -136,7 +136,7 @@ fn one() -> u64 {
     1
 }
 
-/// One experimental observation (identification.md §4).
+/// One experimental observation (docs/method.md §4).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case", deny_unknown_fields)]
 pub enum ExperimentSpec {

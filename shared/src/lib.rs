@@ -4,11 +4,11 @@
 //! coordinator service and its workers compute exactly the same thing:
 //!
 //! - [`model`]: the drill-string model, from named parameters to one simulated
-//!   realization (drillstring-model.md);
+//!   realization (docs/model.md);
 //! - [`random`]: per-realization random streams and the SG+ generator of the random
 //!   bit–rock law;
 //! - [`identify`]: spectra, Monte Carlo convergence, PCA, kernel densities, the
-//!   likelihood L(δ) and δ_opt (identification.md §1–§3);
+//!   likelihood L(δ) and δ_opt (docs/method.md §1–§3);
 //! - [`job`]: the job spec, its defaults and validation;
 //! - [`protocol`]: the wire messages of the coordinator and its workers.
 

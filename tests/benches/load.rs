@@ -1,4 +1,4 @@
-//! Load generator for the coordinator alone (issue 3, item 6; issue 5, item 7): the real
+//! Load generator for the coordinator alone: the real
 //! service on a loopback port over an SQLite file, and 64 concurrent fake workers that
 //! claim batches and upload precomputed valid outputs as fast as they can (no
 //! simulation). The test `load::sixty_four_workers_for_a_minute_lose_and_double_nothing`

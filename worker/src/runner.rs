@@ -1,4 +1,4 @@
-//! The pull loop of a worker (issue 3): claim batches from the coordinator, run
+//! The pull loop of a worker: claim batches from the coordinator, run
 //! `--threads` realizations at once, heartbeat while running, upload the outputs.
 //!
 //! - Tasks, not batches, fill the threads: a batch's tasks run in parallel, and a new

@@ -1,4 +1,4 @@
-//! `worker simulate`, `worker modes` and `worker params` as a user runs them (api.md "Processes"):
+//! `worker simulate`, `worker modes` and `worker params` as a user runs them (docs/api.md "Processes"):
 //! the real binary, its stdout, its exit status and its error messages.
 
 use std::process::{Command, Output};
@@ -168,8 +168,8 @@ fn bad_arguments_are_named() {
     }
 }
 
-/// The seed preset's linear structure (issue 4, first half): the lateral family of
-/// drillstring-model.md §10.2 — 0.0223 Hz first (with fluid added mass), the 79th
+/// The seed preset's linear structure: the lateral family of
+/// docs/model.md §10.2 — 0.0223 Hz first (with fluid added mass), the 79th
 /// near 2.34 Hz — and the torsional family of the bar model.
 #[test]
 fn modes_of_the_seed_preset() {

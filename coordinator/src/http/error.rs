@@ -1,4 +1,4 @@
-//! The error body of every endpoint: `{"error": "...", "detail": ...}` (api.md).
+//! The error body of every endpoint: `{"error": "...", "detail": ...}` (docs/api.md).
 
 use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};

@@ -1,4 +1,4 @@
-//! The client API (api.md): submit, list, status, result, cancel; and the workers seen.
+//! The client API (docs/api.md): submit, list, status, result, cancel; and the workers seen.
 
 use axum::Json;
 use axum::body::Bytes;
@@ -177,7 +177,7 @@ pub async fn status(
     })))
 }
 
-/// `GET /v1/jobs/{id}/result`: the whole result (identification.md §5), 409 until done.
+/// `GET /v1/jobs/{id}/result`: the whole result (docs/method.md §5), 409 until done.
 /// The body is the stored JSON, byte for byte.
 pub async fn result(
     State(state): State<AppState>,

@@ -1,11 +1,11 @@
-//! The HTTP surface: the client API of api.md ([`jobs`]), the worker protocol
+//! The HTTP surface: the client API of docs/api.md ([`jobs`]), the worker protocol
 //! ([`work`], messages in [`crate::protocol`]), `/healthz` and `/metrics`.
 //!
 //! Around every route: bearer tokens by kind (401 without a valid token, 403 for the
 //! other kind's token), the `{id}` of a path checked before any handler runs (400 naming
 //! `id`), a JSON content type (415 naming `content-type`), the body limit (413) and the
 //! request timeout (408). Every error, including those made by the layers, has the JSON
-//! body of api.md (`{"error", "detail"}`).
+//! body of docs/api.md (`{"error", "detail"}`).
 
 pub mod error;
 pub mod jobs;
@@ -92,7 +92,7 @@ async fn metrics(State(state): State<AppState>) -> Result<Response, ApiError> {
 
 /// Replace the body of an error response that is not JSON (made by a layer or by axum:
 /// 413 of the body limit, 408 of the timeout, 405, a path that does not parse) with the
-/// error body of api.md.
+/// error body of docs/api.md.
 async fn json_errors(
     State(state): State<AppState>,
     method: Method,

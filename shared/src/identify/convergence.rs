@@ -1,4 +1,4 @@
-//! When to stop the Monte Carlo at one δ (identification.md §2, seed section 5 and figure 3a).
+//! When to stop the Monte Carlo at one δ (docs/method.md §2, seed section 5 and figure 3a).
 //!
 //! conv(n) = (1/n)·Σ_{i<n} conv_i is the running mean of the per-realization integrals
 //! conv_i = ∫‖U‖² dt. The stopping rule looks only at conv over the **prefix** of realization indices
@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 
 use super::likelihood::AnalysisError;
 
-/// The Monte Carlo stopping rule (identification.md §2).
+/// The Monte Carlo stopping rule (docs/method.md §2).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ConvergenceRule {
     /// Realizations are scheduled and checked in batches of this size (candidates are its multiples).
@@ -161,7 +161,7 @@ pub fn try_verdict(
     })
 }
 
-/// The stopping rule of identification.md §2 for the contiguous prefix `conv_i_prefix` (realizations
+/// The stopping rule of docs/method.md §2 for the contiguous prefix `conv_i_prefix` (realizations
 /// 0 … len − 1).
 ///
 /// Never panics. If [`try_verdict`] reports an error (invalid rule, non-finite conv_i) this degrades to

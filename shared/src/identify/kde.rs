@@ -1,5 +1,5 @@
 //! Gaussian kernel density estimate of one PCA score, evaluated in log space
-//! (identification.md §3 step 5).
+//! (docs/method.md §3 step 5).
 //!
 //! Why log space: L(δ) (seed eq. 16) sums log10 p_Yk(y_k^exp), and in the trailing components y_k^exp
 //! routinely lies 10 or more bandwidths from every simulated score. The naive
@@ -19,7 +19,7 @@
 //! - `SoizeCorrected` (Soize & Ghanem 2016, "Data-driven probability concentration and sampling on
 //!   manifold", eq. for the modified Silverman bandwidth): ŝ = s/√(s² + (n − 1)/n), kernel std h = ŝ·σ̂,
 //!   and the data shrunk by ŝ/s towards their mean: c_i = μ̂ + (ŝ/s)(y_i − μ̂). Soize writes this for
-//!   normalized data (μ̂ = 0, σ̂ = 1), where it is exactly identification.md's ĥ = h/√(h² + (n − 1)/n) with
+//!   normalized data (μ̂ = 0, σ̂ = 1), where it is exactly docs/method.md's ĥ = h/√(h² + (n − 1)/n) with
 //!   centres (ĥ/h)·y_i; the form above is the same estimator made location–scale equivariant. Its point:
 //!   the mixture's variance is (ŝ/s)²·σ̂²(n − 1)/n + ŝ²σ̂² = σ̂² exactly, whereas Silverman's KDE inflates
 //!   the variance to σ̂²(n − 1)/n + h² (tested below).
@@ -30,7 +30,7 @@ use serde::{Deserialize, Serialize};
 
 use super::likelihood::AnalysisError;
 
-/// Bandwidth rule of the kernel density estimate (identification.md §3.5).
+/// Bandwidth rule of the kernel density estimate (docs/method.md §3.5).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Bandwidth {

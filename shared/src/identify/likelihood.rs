@@ -1,5 +1,5 @@
 //! The reduced log-likelihood L(δ) and the trial-method optimum δ_opt
-//! (identification.md §3 steps 4–7, seed eqs. 13–17), and the error type of the whole `identify` module.
+//! (docs/method.md §3 steps 4–7, seed eqs. 13–17), and the error type of the whole `identify` module.
 //!
 //! For one candidate δ, [`analyze_delta`] takes the n_s simulated spectra (realizations 0 … n_s − 1, as
 //! fixed by the convergence rule of §2) and the one experimental spectrum, and computes
@@ -14,7 +14,7 @@
 //! What this likelihood is, exactly — and what it is not. The seed evaluates densities of the
 //! *standardized* scores y = ⟨w − M, X⟩/√λ without the Jacobian Π_k λ_k^{-1/2} that would turn them into a
 //! density of W in the PCA coordinates. This module implements the seed's L as written and does not
-//! "fix" it (alternatives are options for later, identification.md §3, never silent substitutions).
+//! "fix" it (alternatives are options for later, docs/method.md §3, never silent substitutions).
 //! Consequence, tested below: if δ only scales the fluctuations around a δ-independent mean
 //! (W = m + δ·ξ), the scores of the experiment are (δ_exp/δ)·ξ_exp, which every unimodal p̂ prefers
 //! small, so L(δ) increases with δ and the argmax runs to the upper edge of the grid — such a δ is not
@@ -58,7 +58,7 @@ pub enum AnalysisError {
     EigenFailed { dim: usize },
 }
 
-/// The analysis of one candidate δ (identification.md §5: what a result holds for each δ).
+/// The analysis of one candidate δ (docs/method.md §5: what a result holds for each δ).
 ///
 /// Non-finite floats do not survive JSON (serde_json writes `null`); `log10_terms` is finite for any
 /// experiment within ~10¹⁵⁰ bandwidths of the simulations, i.e. always in practice. Serialization is

@@ -1,5 +1,5 @@
 //! Statistical reduction of the random spectrum by principal component analysis
-//! (identification.md §3 steps 1–4, seed eqs. 11–15).
+//! (docs/method.md §3 steps 1–4, seed eqs. 11–15).
 //!
 //! The n_ω spectrum values are strongly correlated, so the seed (after Soize et al. 2008) maximizes the
 //! likelihood of the uncorrelated, standardized PCA coordinates Y_k instead of the joint density of W.

@@ -1,4 +1,4 @@
-//! The whole identification, end to end (identification.md §1–§5): the tasks a job
+//! The whole identification, end to end (docs/method.md §1–§5): the tasks a job
 //! needs simulated, the result of the analysis of their outputs, and [`identify`], the
 //! in-process driver that runs every task on local threads.
 //!
@@ -227,7 +227,7 @@ pub fn max_drawn(job: &PreparedJob) -> usize {
     job.rule.max_realizations.saturating_mul(2)
 }
 
-/// The prefix rule of identification.md §2 over the usable realizations: failed ones, and
+/// The prefix rule of docs/method.md §2 over the usable realizations: failed ones, and
 /// with `sampling.reject = "stick"` sticking ones, are skipped and replaced by the next
 /// germs. `drawn` are realizations 0 … k − 1 in index order. A pure function of them,
 /// whatever order they were simulated in.
@@ -293,7 +293,7 @@ pub struct Failed {
     pub reason: String,
 }
 
-/// The result for one candidate δ (identification.md §5).
+/// The result for one candidate δ (docs/method.md §5).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct DeltaResult {
     #[serde(flatten)]
@@ -335,7 +335,7 @@ pub struct Figures {
     pub spectrum_mean: Vec<f64>,
 }
 
-/// The whole result of a job (identification.md §5). A pure function of the spec.
+/// The whole result of a job (docs/method.md §5). A pure function of the spec.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct IdentificationResult {
     pub name: String,

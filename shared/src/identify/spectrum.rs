@@ -1,4 +1,4 @@
-//! The observed random spectrum W of the bit speed (identification.md §1 step 4, seed eq. 8).
+//! The observed random spectrum W of the bit speed (docs/method.md §1 step 4, seed eq. 8).
 //!
 //! W_k = |∫_{t_i}^{t_f} e^{−i2πf_k t} ω_bit(t) dt|, evaluated by the rectangle rule on the n_t samples
 //! x_j = ω_bit(t_i + j/f_s):

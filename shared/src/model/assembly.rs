@@ -1,7 +1,7 @@
 //! Assembly of the finite-element matrices by family.
 //!
 //! The linear prestressed operator does not couple the axial, torsional and the two
-//! lateral families (drillstring-model.md §3.5), so each family is assembled, reduced
+//! lateral families (docs/model.md §3.5), so each family is assembled, reduced
 //! and integrated as its own block. The axial–torsional model uses the two bar
 //! families; the full model adds the lateral ones on the same mesh, with the same
 //! assembly loop.

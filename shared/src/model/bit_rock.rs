@@ -1,4 +1,4 @@
-//! The bit–rock interaction law (drillstring-model.md §6 and §8).
+//! The bit–rock interaction law (docs/model.md §6 and §8).
 //!
 //! Tucker & Wang's law, regularized by Z(ω) = ω/√(ω² + e²), written as
 //! f_bit = −A_b(ẋ) ẋ with ẋ = (u̇, ω) the bit's axial speed and rotational speed and
@@ -200,7 +200,7 @@ mod tests {
         ((a - b) / b).abs()
     }
 
-    /// drillstring-model.md §6, nominal values at ω = Ω = 5.24 rad/s.
+    /// docs/model.md §6, nominal values at ω = Ω = 5.24 rad/s.
     #[test]
     fn nominal_values_of_the_spec() {
         let l = law();

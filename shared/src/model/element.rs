@@ -1,5 +1,5 @@
 //! Element matrices. The axial bar and the torsion shaft use linear shape functions
-//! (drillstring-model.md §2.1: u_x and θ_x are linear on the element), giving the
+//! (docs/model.md §2.1: u_x and θ_x are linear on the element), giving the
 //! classical consistent 2×2 matrices of §2.2.
 //!
 //! Bending uses the two-node Timoshenko beam with the interdependent interpolation

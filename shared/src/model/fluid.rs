@@ -1,4 +1,4 @@
-//! Fluid–structure terms of drillstring-model.md §4 (after Païdoussis, Luu & Prabhakar
+//! Fluid–structure terms of docs/model.md §4 (after Païdoussis, Luu & Prabhakar
 //! 2008): the drilling fluid flows down inside the string at U_i and back up the
 //! annulus at U_o. Per bending plane, with N_w = N_v the lateral IIE shape functions:
 //!

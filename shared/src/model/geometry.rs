@@ -1,11 +1,11 @@
 //! The string's geometry: two tubular sections (drill pipe over drill collar) cut into
-//! equal finite elements (drillstring-model.md §1, decision D5). Axis x points down,
+//! equal finite elements (docs/model.md §1, decision D5). Axis x points down,
 //! x = 0 at the top, x = L at the bit.
 
 use super::params::ModelParams;
 use std::f64::consts::PI;
 
-/// Section properties of one tube (drillstring-model.md §1).
+/// Section properties of one tube (docs/model.md §1).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Section {
     pub d_o: f64,
@@ -94,7 +94,7 @@ mod tests {
         ((a - b) / b).abs()
     }
 
-    /// Section table of drillstring-model.md §1 (values computed independently there).
+    /// Section table of docs/model.md §1 (values computed independently there).
     #[test]
     fn section_properties_match_the_spec_table() {
         let p = ModelParams::default();

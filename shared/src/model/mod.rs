@@ -5,6 +5,11 @@
 //! [`fluid`] and [`assembly`] (family matrices) → [`prestress`] (u_S, hook load) → [`modes`]
 //! (reduced basis) → [`Model`] (reduced operators) → [`newmark`] (time integration,
 //! with the bit law of [`bit_rock`]) → [`realization`] (observation of one (δ, i)).
+//!
+//! Section numbers (§N) and decisions (D1–D15) in the comments of this module refer to
+//! `docs/model.md`, which states every equation the code implements and the reason for
+//! each choice the paper leaves open; "eq. N" is an equation of the paper (Ritto, Soize
+//! & Sampaio).
 
 pub mod assembly;
 pub mod bit_rock;
@@ -467,7 +472,7 @@ mod tests {
         Ok(modes::family_basis(&fam, 0, None)?.flexible_hz())
     }
 
-    /// `worker modes --preset seed` against drillstring-model.md §10.2 (issue 4):
+    /// `worker modes --preset seed` against docs/model.md §10.2:
     /// torsional fixed–free and axial free–free within 0.5 % (measured: torsional
     /// 0.23150, 1.19881, 2.32120, 3.45908 Hz, +0.09 % at most — the torsional geometric
     /// stiffness N J/A of the prestress; axial 1.20061, 2.87680, 4.66076 Hz); lateral

@@ -1,4 +1,4 @@
-//! The modal basis (drillstring-model.md §3.5): normal modes of each family of the
+//! The modal basis (docs/model.md §3.5): normal modes of each family of the
 //! linearized prestressed structure, mass-normalized, lowest first. The reduced model
 //! keeps, per family, the rigid-body modes and the first flexible ones (the seed's
 //! 3 axial + 4 torsional + 2 rigid, counts being parameters); keeping every mode of a
@@ -180,7 +180,7 @@ mod tests {
         }
     }
 
-    /// drillstring-model.md §10.2: free–free axial 1.2006, 2.8768, 4.6608 Hz and
+    /// docs/model.md §10.2: free–free axial 1.2006, 2.8768, 4.6608 Hz and
     /// fixed–free torsional 0.2313, 1.1978, 2.3193, 3.4562 Hz, within 0.5 %.
     #[test]
     fn frequencies_of_the_spec() {

@@ -1,4 +1,4 @@
-//! Implicit Newmark time integration of the reduced model (drillstring-model.md §3.6,
+//! Implicit Newmark time integration of the reduced model (docs/model.md §3.6,
 //! decision D13).
 //!
 //! The reduced equations are q̈ + C_r q̇ + K_r q = p + Bᵀ f(v), v = v₀ + B q̇, with
@@ -60,7 +60,7 @@ pub trait PointLaw {
 }
 
 /// Modal forces evaluated explicitly from a trial state inside the Newmark fixed point
-/// (drillstring-model.md §3.6): Φᵀ f(u, u̇, ü) with u = u_S + Φq etc.
+/// (docs/model.md §3.6): Φᵀ f(u, u̇, ü) with u = u_S + Φq etc.
 pub trait ExplicitForce {
     /// False when there is no explicit force: the step is then the single implicit
     /// solve of the bit law (no fixed point).

@@ -1,7 +1,7 @@
 //! Named model parameters: every number of the drill-string model has a name, a unit,
 //! a default and a one-line meaning, so that a job can override any of them by name
 //! (`--param f_c=90000`, `"params": {"f_c": 90000}`) and a realization can record the
-//! values it actually used (drillstring-model.md §1 and decisions D1–D15).
+//! values it actually used (docs/model.md §1 and decisions D1–D15).
 //!
 //! The table is written once, in the `parameters!` invocation below; the struct, the
 //! lookup by name and the documentation table are generated from it so they cannot
@@ -133,9 +133,9 @@ parameters! {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Preset {
-    /// The axial–torsional bar model of drillstring-model.md §11.
+    /// The axial–torsional bar model of docs/model.md §11.
     AxialTorsional,
-    /// The full model of the seed (issue 4).
+    /// The full model of the seed.
     Seed,
 }
 

@@ -1,4 +1,4 @@
-//! The static prestressed state u_S (drillstring-model.md §3.4): the string hangs from
+//! The static prestressed state u_S (docs/model.md §3.4): the string hangs from
 //! the top under gravity while the rock pushes the bit up with the constant reaction
 //! f_c. The top reaction of that static problem is the hook load F_hook = W − f_c,
 //! applied in the dynamic problem as a constant force, so the dynamic unknown is the
@@ -74,7 +74,7 @@ mod tests {
         (mesh, s)
     }
 
-    /// The static top reaction is W − f_c (drillstring-model.md §3.4, §10.1).
+    /// The static top reaction is W − f_c (docs/model.md §3.4, §10.1).
     #[test]
     fn top_reaction_is_weight_minus_f_c() {
         let p = ModelParams::default();

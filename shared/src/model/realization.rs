@@ -1,5 +1,5 @@
 //! One realization: draw G_b for (δ, i), integrate the model over 0 … t_f with that
-//! G_b fixed, and observe the window (identification.md §1, steps 1–3 and 5).
+//! G_b fixed, and observe the window (docs/method.md §1, steps 1–3 and 5).
 //!
 //! Samples are taken exactly at step ends (the sample interval and the window start
 //! must be whole numbers of Δt), so no interpolation enters the observation and a
@@ -329,7 +329,7 @@ mod tests {
         v.iter().sum::<f64>() / v.len() as f64
     }
 
-    /// drillstring-model.md §10.1 on the seed's set-up (Δt = 5e-5, window 150–250 s):
+    /// docs/model.md §10.1 on the seed's set-up (Δt = 5e-5, window 150–250 s):
     /// the top rotation is imposed, so the bit turns at Ω on average; the hook load
     /// is constant, so the rock carries f_c on average.
     #[test]

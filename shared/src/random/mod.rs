@@ -1,5 +1,5 @@
 //! Random numbers: per-realization counter-based streams and Soize's SG+ generator
-//! (identification.md §1). Everything random in a job is a pure function of the job's
+//! (docs/method.md §1). Everything random in a job is a pure function of the job's
 //! seed and the realization index, never of scheduling.
 
 pub mod sg_plus;

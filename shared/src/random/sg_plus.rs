@@ -1,5 +1,5 @@
 //! Soize's SG+ ensemble of random positive-definite 2×2 matrices
-//! (drillstring-model.md §8, identification.md §1).
+//! (docs/model.md §8, docs/method.md §1).
 //!
 //! G = LᵀL with L upper triangular, σ = δ/√3, L₁₂ = σU (U standard normal) and
 //! L_jj = σ√(2V_j), V_j ~ Gamma(α_j, 1) with the **one-based** shape
@@ -117,7 +117,7 @@ mod tests {
     }
 
     /// E[G] = I, std(G₁₁) = √(2/3)δ, std(G₁₂) = δ/√3 within 3 standard errors, on
-    /// 10⁵ draws, at δ = 0.06 and 0.3 (drillstring-model.md §8).
+    /// 10⁵ draws, at δ = 0.06 and 0.3 (docs/model.md §8).
     #[test]
     fn moments_match_theory() {
         let n = 100_000;

@@ -1,4 +1,4 @@
-//! One ChaCha8 stream per realization (identification.md §1, "Random numbers").
+//! One ChaCha8 stream per realization (docs/method.md §1, "Random numbers").
 //!
 //! The key of the generator is derived from (domain, seed): simulations and the
 //! synthetic experiment live in different domains, so no simulation realization can

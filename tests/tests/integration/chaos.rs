@@ -1,4 +1,4 @@
-//! The chaos run (issue 5, item 1): a coordinator and three workers on one job; workers
+//! The chaos run: a coordinator and three workers on one job; workers
 //! are SIGKILLed at seeded random moments while they hold a batch, and restarted; the
 //! coordinator is SIGKILLed once and restarted on the same SQLite file and port (the
 //! workers, retrying, carry on). The job completes with a result equal, byte for byte,

@@ -1,4 +1,4 @@
-//! Fencing and duplicates (issue 5, item 2) against the real coordinator, with the
+//! Fencing and duplicates against the real coordinator, with the
 //! test playing the workers. The router-level test `stale_attempts_are_fenced_and_expired_leases_come_back`
 //! (coordinator/tests/app.rs) shows the 409s and a retried upload; this one adds what
 //! only the stored bytes can show: a late upload of a reclaimed lease — identical or

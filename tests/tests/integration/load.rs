@@ -1,4 +1,4 @@
-//! Load (issue 5, item 7): 64 concurrent workers against one real coordinator process
+//! Load: 64 concurrent workers against one real coordinator process
 //! for 60 s, over loopback keep-alive connections. The workers claim and upload
 //! precomputed valid outputs as fast as they can (no simulation: the coordinator is the
 //! thing under load). Afterwards the database must hold exactly the realizations the

@@ -1,4 +1,4 @@
-//! Poison work and bad workers (issue 5, item 3) against the real coordinator, with the
+//! Poison work and bad workers against the real coordinator, with the
 //! test playing the workers: an upload of the wrong size, with non-finite values, that
 //! does not parse, or for a batch that does not exist is refused with a 4xx whose JSON
 //! names what is wrong, and the batch is offered again at once (the lease is 600 s: it

@@ -1,4 +1,4 @@
-//! The service with its real binaries on loopback (issue 3, item 5): `coordinator
+//! The service with its real binaries on loopback: `coordinator
 //! serve` over an SQLite file in a temporary directory, `worker` processes pulling from
 //! it, and this test as the HTTP client. Results are compared byte for byte with the
 //! library's in-process `shared::identify::identify` of the same spec.

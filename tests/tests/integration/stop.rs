@@ -1,4 +1,4 @@
-//! Graceful stop of the coordinator (issue 5, item 8): SIGTERM while an upload is in
+//! Graceful stop of the coordinator: SIGTERM while an upload is in
 //! flight — its body half sent — stops new connections, lets that request finish with
 //! 200, exits 0, and leaves a clean SQLite file (no WAL content left, integrity check
 //! ok, every stored row there on reopening). The worker's side of item 8 is

@@ -1,4 +1,4 @@
-//! Borehole impacts and rubbing (drillstring-model.md §5, decision D11).
+//! Borehole impacts and rubbing (docs/model.md §5, decision D11).
 //!
 //! At a node with lateral displacement (u_y, u_z) in the fixed frame, r = √(u_y² + u_z²)
 //! and gap r_g = (D_ch − D_o)/2 of its section (the collar's at the x = l_dp junction):

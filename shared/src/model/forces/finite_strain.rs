@@ -1,4 +1,4 @@
-//! The finite-strain force f_SE of drillstring-model.md §3.3–§3.4 (decision D2), in the
+//! The finite-strain force f_SE of docs/model.md §3.3–§3.4 (decision D2), in the
 //! spin-invariant form (ṽ′ = u_y′, w̃′ = u_z′): the energy depends on θ_x only through
 //! t = θ_x′, so a rigid spin adds no strain energy.
 //!

@@ -1,4 +1,4 @@
-//! The gyroscopic / inertial coupling f_KE of drillstring-model.md §3.2 (decision D4).
+//! The gyroscopic / inertial coupling f_KE of docs/model.md §3.2 (decision D4).
 //!
 //! T_g = −∫ρJ θ̇_x θ̇_z θ_y dx (rotation sequence z → y → x, ω₁ ≈ θ̇_x − θ̇_z θ_y), moved to
 //! the right-hand side: f_KE = −(d/dt ∂T_g/∂q̇ − ∂T_g/∂q), i.e. per unit length

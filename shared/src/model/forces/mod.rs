@@ -1,4 +1,4 @@
-//! The explicit nonlinear forces of the `seed` preset (drillstring-model.md §3.2, §3.4,
+//! The explicit nonlinear forces of the `seed` preset (docs/model.md §3.2, §3.4,
 //! §4, §5), evaluated in physical coordinates from the modal state and projected with
 //! Φᵀ, for the Newmark fixed point ([`ExplicitForce`]):
 //!
