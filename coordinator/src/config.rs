@@ -24,6 +24,9 @@ pub enum Command {
     /// Run one job on this machine: a coordinator on a loopback port, local worker
     /// processes, progress on stderr, the curve and δ_opt at the end.
     Local(LocalArgs),
+    /// Write the figures of a saved result (`result.json`, as `GET /v1/jobs/{id}/result`
+    /// gives it) as SVG files: the same files as `local` writes.
+    Figures(FiguresArgs),
     /// Run the worker's pull loop (`worker --coordinator URL …`) from this binary: what
     /// `coordinator local` starts when no `worker` binary sits next to it.
     #[command(hide = true)]
@@ -67,6 +70,10 @@ pub struct ServeArgs {
     pub request_timeout_seconds: f64,
     #[arg(long, value_enum, default_value_t = LogFormat::Text)]
     pub log_format: LogFormat,
+    /// Seconds after its last request during which a worker counts as active in
+    /// `/metrics` (`drillid_workers_active`): the workers' own `--death-timeout`.
+    #[arg(long, default_value_t = 60.0)]
+    pub worker_death_timeout_seconds: f64,
     /// Test hook: wait this long before each analysis, so that a test can watch a job
     /// in the `analyzing` state.
     #[arg(long, default_value_t = 0, hide = true)]
@@ -95,6 +102,68 @@ pub struct LocalArgs {
     /// Seconds a claimed batch stays leased without a heartbeat.
     #[arg(long, default_value_t = 30.0)]
     pub lease_seconds: f64,
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct FiguresArgs {
+    /// The result (JSON, docs/result.md).
+    pub result: PathBuf,
+    /// Directory for the SVG files, created if needed (default: the result's directory).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+/// What the service is run with. Its `Debug` form hides the tokens.
+#[derive(Clone)]
+pub struct Settings {
+    /// How long a claimed batch stays leased without a heartbeat.
+    pub lease: Duration,
+    /// Batches enqueued per δ beyond what the convergence rule needs now.
+    pub lookahead_batches: usize,
+    /// Bearer token of the client API (`/v1/jobs…`, `/v1/workers`); None: open.
+    pub client_token: Option<String>,
+    /// Bearer token of the worker protocol (`/v1/work…`); None: open.
+    pub worker_token: Option<String>,
+    /// Largest accepted request body (413 above).
+    pub max_body_bytes: usize,
+    /// Longest time to answer one request, body upload included (408 after).
+    pub request_timeout: Duration,
+    /// Pause before each analysis (a test hook; zero in production).
+    pub analysis_delay: Duration,
+    /// How long after its last request a worker counts as active (the workers'
+    /// `--death-timeout`, 60 s by default).
+    pub worker_death_timeout: Duration,
+}
+
+impl std::fmt::Debug for Settings {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let hidden = |t: &Option<String>| t.as_ref().map(|_| "<hidden>");
+        f.debug_struct("Settings")
+            .field("lease", &self.lease)
+            .field("lookahead_batches", &self.lookahead_batches)
+            .field("client_token", &hidden(&self.client_token))
+            .field("worker_token", &hidden(&self.worker_token))
+            .field("max_body_bytes", &self.max_body_bytes)
+            .field("request_timeout", &self.request_timeout)
+            .field("analysis_delay", &self.analysis_delay)
+            .field("worker_death_timeout", &self.worker_death_timeout)
+            .finish()
+    }
+}
+
+impl Default for Settings {
+    fn default() -> Self {
+        Settings {
+            lease: Duration::from_secs(60),
+            lookahead_batches: 0,
+            client_token: None,
+            worker_token: None,
+            max_body_bytes: 256 << 20,
+            request_timeout: Duration::from_secs(120),
+            analysis_delay: Duration::ZERO,
+            worker_death_timeout: Duration::from_secs(60),
+        }
+    }
 }
 
 /// A token from the command line or the environment. Its `Debug` form hides it, so

@@ -15,13 +15,14 @@ use anyhow::{Context, Result, anyhow, bail};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use serde_json::Value;
 
+use shared::identification::{DeltaResult, IdentificationResult};
 use shared::identify::calibration::ConfidenceSet;
-use shared::identify::procedure::{DeltaResult, IdentificationResult};
 use shared::job::JobSpec;
 
-use crate::config::{LocalArgs, LogFormat, init_logging, seconds};
+use crate::config::{LocalArgs, LogFormat, Settings, init_logging, seconds};
+use crate::http::app;
+use crate::state::AppState;
 use crate::store::Store;
-use crate::{AppState, Settings, app};
 
 /// How a worker process is started: a program, and the arguments before the worker's own.
 struct WorkerCommand {

@@ -1,5 +1,6 @@
-//! `coordinator serve` (the HTTP service) and `coordinator local JOB.json` (the
-//! embedded default): a thin shell over the `coordinator` library.
+//! `coordinator serve` (the HTTP service), `coordinator local JOB.json` (the embedded
+//! default) and `coordinator figures RESULT.json`: a thin shell over the `coordinator`
+//! library.
 
 use clap::Parser;
 use coordinator::config::{Cli, Command};
@@ -13,6 +14,7 @@ fn main() -> std::process::ExitCode {
             .map_err(anyhow::Error::from)
             .and_then(|rt| rt.block_on(coordinator::serve::run(args))),
         Command::Local(args) => coordinator::local::run(args),
+        Command::Figures(args) => coordinator::figures::command::run(args),
         Command::Worker(args) => worker::runner::run(args),
     };
     match outcome {

@@ -5,9 +5,10 @@ use std::net::SocketAddr;
 
 use anyhow::Context;
 
-use crate::config::{ServeArgs, init_logging, seconds, token};
+use crate::config::{ServeArgs, Settings, init_logging, seconds, token};
+use crate::http::app;
+use crate::state::AppState;
 use crate::store::Store;
-use crate::{AppState, Settings, app};
 
 /// Without both tokens the service is open to anyone who reaches it, so it listens on
 /// loopback only: a non-loopback address is refused, with the missing tokens named.
@@ -55,6 +56,10 @@ pub fn settings(args: &ServeArgs) -> anyhow::Result<Settings> {
         max_body_bytes: args.max_body_mib.max(1) << 20,
         request_timeout: seconds(args.request_timeout_seconds, "--request-timeout-seconds")?,
         analysis_delay: std::time::Duration::from_millis(args.analysis_delay_ms),
+        worker_death_timeout: seconds(
+            args.worker_death_timeout_seconds,
+            "--worker-death-timeout-seconds",
+        )?,
     })
 }
 

@@ -3,6 +3,10 @@
 //! token is 401 and the other kind's token 403; no token ever reaches the log, even at
 //! `RUST_LOG=trace`; a body that arrives too slowly gets the JSON 408 of the request
 //! timeout, and a declared length over the limit the JSON 413.
+//!
+//! Ordinary requests go through `reqwest`; only the two requests that are malformed on
+//! purpose (a body that stops arriving, a declared length over the limit) are written
+//! by hand on a `TcpStream`.
 
 mod common;
 
@@ -114,27 +118,31 @@ fn help_does_not_show_the_tokens_of_the_environment() {
     );
 }
 
-/// One HTTP/1.1 request on a fresh connection: status and body.
-fn http(
+/// One request with `reqwest`: status and body (JSON, or the text as a JSON string).
+async fn http(
+    client: &reqwest::Client,
     addr: SocketAddr,
     method: &str,
     path: &str,
     token: Option<&str>,
     body: &str,
 ) -> (u16, Value) {
-    let mut s = TcpStream::connect(addr).unwrap();
-    s.set_read_timeout(Some(Duration::from_secs(60))).unwrap();
-    let auth = token.map_or(String::new(), |t| format!("Authorization: Bearer {t}\r\n"));
-    write!(
-        s,
-        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n{auth}\
-         Content-Type: application/json\r\nContent-Length: {}\r\n\r\n{body}",
-        body.len()
-    )
-    .unwrap();
-    read_response(&mut s)
+    let method = reqwest::Method::from_bytes(method.as_bytes()).unwrap();
+    let mut req = client
+        .request(method, format!("http://{addr}{path}"))
+        .header("content-type", "application/json")
+        .body(body.to_string());
+    if let Some(t) = token {
+        req = req.bearer_auth(t);
+    }
+    let response = req.send().await.unwrap();
+    let status = response.status().as_u16();
+    let text = response.text().await.unwrap();
+    let value = serde_json::from_str(&text).unwrap_or(Value::String(text));
+    (status, value)
 }
 
+/// The answer to a request written by hand: status and body.
 fn read_response(s: &mut TcpStream) -> (u16, Value) {
     let mut raw = Vec::new();
     s.read_to_end(&mut raw).unwrap();
@@ -166,8 +174,9 @@ fn listening_address(log: &std::path::Path) -> SocketAddr {
     }
 }
 
-#[test]
-fn tokens_on_a_socket_401_403_and_never_in_the_log() {
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn tokens_on_a_socket_401_403_and_never_in_the_log() {
+    let requests = reqwest::Client::new();
     let dir = TempDir::new("access-log");
     let client = format!("client-{:x}-secret", std::process::id() as u64 * 7919);
     let worker = format!("worker-{:x}-secret", std::process::id() as u64 * 104_729);
@@ -182,7 +191,7 @@ fn tokens_on_a_socket_401_403_and_never_in_the_log() {
             .stderr(std::fs::File::create(&log).unwrap())
             .spawn()
             .unwrap();
-        let addr = listening_address(&log);
+        let addr = tokio::task::block_in_place(|| listening_address(&log));
 
         let claim = format!(
             r#"{{"worker_id": "w", "host": "h", "build": "b", "threads": 1, "protocol": {}}}"#,
@@ -221,7 +230,7 @@ fn tokens_on_a_socket_401_403_and_never_in_the_log() {
             ("GET", "/healthz", None, "", 200),
         ];
         for (method, path, token, body, expected) in checks {
-            let (status, answer) = http(addr, method, path, token, body);
+            let (status, answer) = http(&requests, addr, method, path, token, body).await;
             assert_eq!(status, expected, "{format}: {method} {path}: {answer}");
             if status >= 400 {
                 assert_eq!(answer["detail"]["field"], "authorization", "{answer}");
@@ -240,7 +249,7 @@ fn tokens_on_a_socket_401_403_and_never_in_the_log() {
                 let _ = child.kill();
                 break;
             }
-            std::thread::sleep(Duration::from_millis(50));
+            tokio::time::sleep(Duration::from_millis(50)).await;
         }
         let _ = child.wait();
 

@@ -11,10 +11,10 @@ use std::time::Duration;
 use serde_json::{Value, json};
 
 use axum::http::StatusCode;
-use common::{TINY, call, fixture};
+use common::{TINY, assert_tally_matches_rows, call, fixture};
 use coordinator::Settings;
 use coordinator::protocol::{TaskOutput, UploadRequest, WireOutput};
-use shared::identify::procedure::Task;
+use shared::identification::Task;
 use shared::job::JobSpec;
 
 fn claim_body(worker: &str) -> String {
@@ -113,6 +113,27 @@ async fn tokens_guard_their_own_endpoints() {
         call(s, "GET", "/nope", None, None).await.0,
         StatusCode::NOT_FOUND
     );
+    // The figures are the client API's: its token, and 404 for an unknown job behind it.
+    for path in [
+        "/v1/jobs/no-such-job/figures",
+        "/v1/jobs/no-such-job/figures/fig3b-likelihood.svg",
+    ] {
+        assert_eq!(
+            call(s, "GET", path, None, None).await.0,
+            StatusCode::UNAUTHORIZED,
+            "{path}"
+        );
+        assert_eq!(
+            call(s, "GET", path, Some("worker-secret"), None).await.0,
+            StatusCode::FORBIDDEN,
+            "{path}"
+        );
+        assert_eq!(
+            call(s, "GET", path, Some("client-secret"), None).await.0,
+            StatusCode::NOT_FOUND,
+            "{path}"
+        );
+    }
 }
 
 #[tokio::test]
@@ -134,8 +155,9 @@ async fn an_invalid_job_names_its_field_and_stores_nothing() {
     assert_eq!(status, StatusCode::BAD_REQUEST);
     assert_eq!(body["detail"]["field"], "body");
     assert!(s.store().list_jobs().await.unwrap().is_empty());
-    let (jobs, batches, realizations) = s.store().counts().await.unwrap();
-    assert!(jobs.is_empty() && batches.is_empty() && realizations == 0);
+    let counts = s.store().count_rows().await.unwrap();
+    assert_eq!(counts, coordinator::store::Counts::default());
+    assert_tally_matches_rows(s).await;
 }
 
 /// `GET /v1/jobs` in pages: `limit`, `after`, `next_after`; the fields of docs/api.md kept.
@@ -316,8 +338,14 @@ async fn stale_attempts_are_fenced_and_expired_leases_come_back() {
         c3["batch"]["spec"].is_object(),
         "no known_jobs in the claim: the spec comes along"
     );
+    let row = s.store().job_by_uid(&id).await.unwrap().unwrap().id;
+    assert!(s.service.scheduler().is_cached(row));
     let (status, _) = call(s, "DELETE", &format!("/v1/jobs/{id}"), None, None).await;
     assert_eq!(status, StatusCode::OK);
+    assert!(
+        !s.service.scheduler().is_cached(row),
+        "the service's cancel drops the prepared job"
+    );
     let hb = json!({"worker_id": "b", "attempt": a3}).to_string();
     let (_, body) = call(
         s,
@@ -331,6 +359,7 @@ async fn stale_attempts_are_fenced_and_expired_leases_come_back() {
     let (status, body) = call(s, "GET", &format!("/v1/jobs/{id}/result"), None, None).await;
     assert_eq!(status, StatusCode::CONFLICT);
     assert_eq!(body["detail"]["state"], "cancelled");
+    assert_tally_matches_rows(s).await;
 }
 
 /// The output a worker uploads for a sample the solver could not finish at any step.
@@ -338,13 +367,13 @@ fn failed_output(job: &shared::job::PreparedJob, task: Task, reason: &str) -> Ta
     let Task::Sample { delta_index, index } = task else {
         panic!("only samples fail: {task:?}")
     };
-    let g = shared::model::realization::realization_matrix(
+    let g = shared::random::realization_matrix(
         Some(job.deltas[delta_index]),
         shared::random::streams::Domain::Simulation,
         job.spec.sampling.seed,
         index,
     );
-    let output = shared::identify::procedure::RealizationOutput {
+    let output = shared::identification::RealizationOutput {
         spectrum: Vec::new(),
         conv: 0.0,
         omega_decimated: Vec::new(),
@@ -459,6 +488,11 @@ async fn a_failed_sample_is_stored_skipped_by_the_rule_and_reported_in_the_resul
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
     assert_eq!(view["state"], "done", "{view}");
+    let row = s.store().job_by_uid(&id).await.unwrap().unwrap().id;
+    assert!(
+        !s.service.scheduler().is_cached(row),
+        "the end of the analysis drops the prepared job"
+    );
     assert_eq!(view["deltas"][0]["failed_realizations"], 1, "{view}");
     assert_eq!(view["deltas"][0]["failed"], false, "{view}");
     let (status, result) = call(s, "GET", &format!("/v1/jobs/{id}/result"), None, None).await;
@@ -484,14 +518,11 @@ async fn a_failed_sample_is_stored_skipped_by_the_rule_and_reported_in_the_resul
             }
         })
         .collect();
-    let expected = shared::identify::procedure::analyze(
-        &job,
-        &[samples],
-        (&det, &record),
-        &Default::default(),
-    )
-    .unwrap();
+    let expected =
+        shared::identification::analyze(&job, &[samples], (&det, &record), &Default::default())
+            .unwrap();
     assert_eq!(result, serde_json::to_value(&expected).unwrap());
+    assert_tally_matches_rows(s).await;
 }
 
 #[tokio::test]
@@ -559,4 +590,210 @@ async fn a_delta_without_enough_usable_realizations_fails_the_job() {
         "{error}"
     );
     assert_eq!(d["error"], view["error"]);
+    let row = s.store().job_by_uid(&id).await.unwrap().unwrap().id;
+    assert!(
+        !s.service.scheduler().is_cached(row),
+        "a failed job's prepared form is dropped"
+    );
+    assert_tally_matches_rows(s).await;
+}
+
+/// `/metrics` from memory: rows by state as the tally keeps them, requests by matched
+/// route and status, the build, the workers seen within the death timeout; and the
+/// tally survives a restart (counted again from the rows).
+#[tokio::test]
+async fn metrics_name_routes_build_and_active_workers() {
+    let f = fixture(Settings::default()).await;
+    let s = &f.state;
+    let (status, created) = call(s, "POST", "/v1/jobs", None, Some(TINY.into())).await;
+    assert_eq!(status, StatusCode::CREATED, "{created}");
+    let id = created["id"].as_str().unwrap().to_string();
+    assert_eq!(
+        uuid::Uuid::parse_str(&id).unwrap().get_version_num(),
+        7,
+        "new ids are UUID v7: {id}"
+    );
+    call(s, "GET", &format!("/v1/jobs/{id}"), None, None).await;
+    call(s, "GET", "/v1/jobs/no-such-job", None, None).await;
+    call(s, "GET", "/nope", None, None).await;
+    let (_, c) = call(s, "POST", "/v1/work/claim", None, Some(claim_body("w-1"))).await;
+    assert!(c["batch"].is_object(), "{c}");
+    let (_, metrics) = call(s, "GET", "/metrics", None, None).await;
+    let text = metrics.as_str().unwrap().to_string();
+    for line in [
+        r#"drillid_http_requests_total{method="POST",route="/v1/jobs",status="201"} 1"#,
+        r#"drillid_http_requests_total{method="GET",route="/v1/jobs/{id}",status="200"} 1"#,
+        r#"drillid_http_requests_total{method="GET",route="/v1/jobs/{id}",status="404"} 1"#,
+        r#"drillid_http_requests_total{method="GET",route="unmatched",status="404"} 1"#,
+        r#"drillid_http_requests_total{method="POST",route="/v1/work/claim",status="200"} 1"#,
+        r#"drillid_jobs{state="running"} 1"#,
+        r#"drillid_batches{state="leased"} 1"#,
+        r#"drillid_realizations 0"#,
+        r#"drillid_workers_active 1"#,
+        r#"drillid_claims_total 1"#,
+    ] {
+        assert!(text.contains(&format!("{line}\n")), "{line} not in\n{text}");
+    }
+    assert!(
+        text.contains(&format!(
+            "drillid_build_info{{version=\"{}\",protocol=\"{}\"}} 1\n",
+            env!("CARGO_PKG_VERSION"),
+            coordinator::protocol::PROTOCOL_VERSION
+        )),
+        "{text}"
+    );
+    assert_tally_matches_rows(s).await;
+
+    // A restart counts the rows again, and remembers the worker as recently seen.
+    let store = coordinator::store::Store::open(&f.db).await.unwrap();
+    let again = coordinator::AppState::start(store, Settings::default())
+        .await
+        .unwrap();
+    assert_eq!(
+        again.store().tally().snapshot(),
+        s.store().tally().snapshot()
+    );
+    let (_, metrics) = call(&again, "GET", "/metrics", None, None).await;
+    let text = metrics.as_str().unwrap();
+    assert!(text.contains("drillid_workers_active 1\n"), "{text}");
+    assert!(
+        text.contains("drillid_jobs{state=\"running\"} 1\n"),
+        "{text}"
+    );
+}
+
+/// A job stored by an earlier version keeps its id (19 hex digits, not a UUID): it is
+/// listed, shown and cancelled by that id.
+#[tokio::test]
+async fn ids_of_earlier_versions_still_work() {
+    let f = fixture(Settings::default()).await;
+    let s = &f.state;
+    let job = JobSpec::from_json(TINY).unwrap().prepare().unwrap();
+    let old = "0199a1b2c3d4e5f6071";
+    s.store()
+        .create_job(&coordinator::store::NewJob {
+            uid: old.into(),
+            name: "old".into(),
+            spec_json: serde_json::to_string(&job.spec).unwrap(),
+            deltas: job.deltas.iter().map(|d| d.value()).collect(),
+            planned: vec![0],
+            batches: Vec::new(),
+        })
+        .await
+        .unwrap();
+    let (status, view) = call(s, "GET", &format!("/v1/jobs/{old}"), None, None).await;
+    assert_eq!(status, StatusCode::OK, "{view}");
+    assert_eq!(view["id"], old);
+    let (_, list) = call(s, "GET", "/v1/jobs", None, None).await;
+    assert_eq!(list["jobs"][0]["id"], old);
+    let (status, body) = call(s, "DELETE", &format!("/v1/jobs/{old}"), None, None).await;
+    assert_eq!(status, StatusCode::OK, "{body}");
+    assert_tally_matches_rows(s).await;
+}
+
+/// `GET path`: status, content type and the body's bytes.
+async fn get_bytes(s: &coordinator::AppState, path: &str) -> (StatusCode, String, Vec<u8>) {
+    use tower::ServiceExt;
+    let req = axum::http::Request::builder()
+        .uri(path)
+        .body(axum::body::Body::empty())
+        .unwrap();
+    let response = coordinator::app(s.clone()).oneshot(req).await.unwrap();
+    let status = response.status();
+    let content_type = response
+        .headers()
+        .get("content-type")
+        .map(|v| v.to_str().unwrap().to_string())
+        .unwrap_or_default();
+    let body = axum::body::to_bytes(response.into_body(), usize::MAX)
+        .await
+        .unwrap();
+    (status, content_type, body.to_vec())
+}
+
+#[tokio::test]
+async fn figures_are_409_until_done_then_the_renderers_svg() {
+    let f = fixture(Settings::default()).await;
+    let s = &f.state;
+    let (_, created) = call(s, "POST", "/v1/jobs", None, Some(TINY.into())).await;
+    let id = created["id"].as_str().unwrap().to_string();
+    let list = format!("/v1/jobs/{id}/figures");
+    let one = format!("/v1/jobs/{id}/figures/fig3b-likelihood.svg");
+    for path in [&list, &one] {
+        let (status, body) = call(s, "GET", path, None, None).await;
+        assert_eq!(status, StatusCode::CONFLICT, "{path}: {body}");
+        assert_eq!(body["detail"]["state"], "queued", "{body}");
+        assert!(body["error"].as_str().unwrap().contains("done"), "{body}");
+    }
+    for path in [
+        "/v1/jobs/0199a1b2c3d4e5f60718/figures",
+        "/v1/jobs/0199a1b2c3d4e5f60718/figures/fig1a-bit-displacement.svg",
+    ] {
+        let (status, body) = call(s, "GET", path, None, None).await;
+        assert_eq!(status, StatusCode::NOT_FOUND, "{path}: {body}");
+        assert_eq!(body["detail"]["field"], "id", "{body}");
+    }
+
+    // Run the job to its end.
+    while let Some((batch, attempt, tasks)) = claim(s, "w").await {
+        let (status, body) = upload(s, batch, upload_body("w", attempt, &tasks)).await;
+        assert_eq!(status, StatusCode::OK, "{body}");
+    }
+    let mut state = Value::Null;
+    for _ in 0..600 {
+        state = call(s, "GET", &format!("/v1/jobs/{id}"), None, None)
+            .await
+            .1["state"]
+            .clone();
+        if state == "done" {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    assert_eq!(state, "done");
+
+    let (status, listed) = call(s, "GET", &list, None, None).await;
+    assert_eq!(status, StatusCode::OK, "{listed}");
+    let (_, _, result) = get_bytes(s, &format!("/v1/jobs/{id}/result")).await;
+    let result: shared::identification::IdentificationResult =
+        serde_json::from_slice(&result).unwrap();
+    let expected = coordinator::figures::figures(&result);
+    let names: Vec<&str> = listed["figures"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, expected.iter().map(|f| f.name).collect::<Vec<_>>());
+    assert!(names.contains(&"fig3b-likelihood"), "{names:?}");
+    for (entry, figure) in listed["figures"].as_array().unwrap().iter().zip(&expected) {
+        assert_eq!(entry["title"], figure.title.as_str());
+        let (status, content_type, svg) =
+            get_bytes(s, &format!("/v1/jobs/{id}/figures/{}.svg", figure.name)).await;
+        assert_eq!(status, StatusCode::OK, "{}", figure.name);
+        assert_eq!(content_type, "image/svg+xml");
+        assert_eq!(
+            svg,
+            figure.svg().into_bytes(),
+            "{}: the renderer's bytes",
+            figure.name
+        );
+    }
+    for bad in [
+        "fig3b-likelihood",
+        "fig3b-likelihood.png",
+        "fig9-nothing.svg",
+        "..svg",
+    ] {
+        let (status, body) = call(
+            s,
+            "GET",
+            &format!("/v1/jobs/{id}/figures/{bad}"),
+            None,
+            None,
+        )
+        .await;
+        assert_eq!(status, StatusCode::NOT_FOUND, "{bad}: {body}");
+        assert_eq!(body["detail"]["field"], "name", "{body}");
+    }
 }

@@ -14,7 +14,7 @@ use proptest::prelude::*;
 use proptest::test_runner::{Config, TestRunner};
 use serde_json::{Value, json};
 
-use common::{TINY, call, fixture, rows, send, snapshot};
+use common::{TINY, assert_tally_matches_rows, call, fixture, rows, send, snapshot};
 use coordinator::Settings;
 
 const CLIENT: &str = "hostile-client-token";
@@ -743,6 +743,7 @@ async fn malformed_requests_get_a_4xx_naming_the_field_and_change_nothing() {
     let (status, _) = call(s, "DELETE", &format!("/v1/jobs/{id}"), Some(CLIENT), None).await;
     assert_eq!(status, StatusCode::OK);
     assert_ne!(snapshot(&f.db).await, after);
+    assert_tally_matches_rows(s).await;
 }
 
 /// Any string as the `{id}` of any route (every byte percent-encoded): never a 5xx;
@@ -959,6 +960,7 @@ fn random_job_bodies_never_get_a_5xx() {
         .unwrap();
     let statuses = statuses.into_inner().unwrap();
     println!("statuses: {statuses:?}");
+    rt.block_on(assert_tally_matches_rows(&f.state));
     // The mutations keep some jobs valid: the generator is not all noise.
     assert!(statuses.contains_key(&201), "{statuses:?}");
     assert!(

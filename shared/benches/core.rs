@@ -6,9 +6,9 @@ use std::collections::BTreeMap;
 use std::hint::black_box;
 
 use shared::model::Model;
-use shared::model::bit_rock::GMatrix;
 use shared::model::params::{ModelParams, ParamValue, Preset};
 use shared::model::realization::Window;
+use shared::random::GMatrix;
 
 fn model(dt: f64) -> Model {
     let mut o = BTreeMap::new();

@@ -6,50 +6,79 @@
 //!
 //! `cargo run --release -p shared --example dt_study -- [PRESET] [T_I,T_F] [DT,DT,…]`
 //! (defaults: seed, 150,250, 5e-5,1e-4,2e-4,5e-4; δ = 0.06, seed 1, realization 0;
-//! the environment variables DELTA, SEED, REALIZATION change those).
+//! the environment variables DELTA, SEED, REALIZATION or the options --delta, --seed,
+//! --realization change those).
 
 use std::collections::BTreeMap;
 use std::time::Instant;
 
+use clap::Parser;
+
 use shared::identify::spectrum::SpectrumPlan;
 use shared::model::Model;
 use shared::model::params::{ModelParams, ParamValue, Preset};
-use shared::model::realization::{Window, realization_matrix};
+use shared::model::realization::Window;
+use shared::random::realization_matrix;
 use shared::random::sg_plus::Dispersion;
 use shared::random::streams::Domain;
 
 /// One run: its spectrum, µs per step, halvings and fixed-point iterations.
 type Run = (Vec<f64>, f64, u64, u64);
 
-fn env_or<T: std::str::FromStr>(name: &str, default: T) -> T {
-    std::env::var(name)
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(default)
+/// One realization simulated at several Δt, its spectrum compared with the finest.
+#[derive(Parser, Debug)]
+#[command(name = "dt_study")]
+struct Args {
+    /// Model preset: axial-torsional or seed.
+    #[arg(default_value = "seed", value_parser = preset)]
+    preset: Preset,
+    /// Observation window T_I,T_F in seconds (sampled at 100 Hz); the run ends at T_F.
+    #[arg(value_name = "T_I,T_F", default_value = "150,250", value_parser = window)]
+    window: (f64, f64),
+    /// The time steps Δt, s, comma-separated.
+    #[arg(
+        value_name = "DT,DT,…",
+        default_value = "5e-5,1e-4,2e-4,5e-4",
+        value_delimiter = ','
+    )]
+    steps: Vec<f64>,
+    /// Dispersion δ of the realization.
+    #[arg(long, env = "DELTA", default_value_t = 0.06)]
+    delta: f64,
+    /// Sampling seed.
+    #[arg(long, env = "SEED", default_value_t = 1)]
+    seed: u64,
+    /// Realization index i.
+    #[arg(long, env = "REALIZATION", default_value_t = 0)]
+    realization: u64,
+}
+
+fn preset(text: &str) -> Result<Preset, String> {
+    Preset::parse(text).map_err(|e| e.to_string())
+}
+
+fn window(text: &str) -> Result<(f64, f64), String> {
+    let expected = || format!("expected T_I,T_F in seconds with T_I < T_F, got '{text}'");
+    let (a, b) = text.split_once(',').ok_or_else(expected)?;
+    match (a.trim().parse::<f64>(), b.trim().parse::<f64>()) {
+        (Ok(t_i), Ok(t_f)) if t_i.is_finite() && t_f.is_finite() && t_i < t_f => Ok((t_i, t_f)),
+        _ => Err(expected()),
+    }
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let args: Vec<String> = std::env::args().collect();
-    let preset = Preset::parse(args.get(1).map_or("seed", String::as_str))?;
-    let window: Vec<f64> = args
-        .get(2)
-        .map_or("150,250", String::as_str)
-        .split(',')
-        .map(str::parse)
-        .collect::<Result<_, _>>()?;
-    let [t_i, t_f] = window[..] else {
-        return Err("the window is T_I,T_F".into());
-    };
-    let mut steps: Vec<f64> = args
-        .get(3)
-        .map_or("5e-5,1e-4,2e-4,5e-4", String::as_str)
-        .split(',')
-        .map(str::parse)
-        .collect::<Result<_, _>>()?;
+    let Args {
+        preset,
+        window: (t_i, t_f),
+        mut steps,
+        delta,
+        seed,
+        realization,
+    } = Args::parse();
+    if steps.is_empty() {
+        return Err("no time step given".into());
+    }
     steps.sort_by(f64::total_cmp);
-    let delta: f64 = env_or("DELTA", 0.06);
-    let seed: u64 = env_or("SEED", 1);
-    let realization: u64 = env_or("REALIZATION", 0);
     let n_t = ((t_f - t_i) * 100.0).round() as usize;
     let w = Window {
         t_start: t_i,

@@ -2,17 +2,36 @@
 //! `cargo run --release -p shared --example identify -- JOB.json [THREADS] [RESULT.json]`.
 //! Prints the curve L(δ) and δ_opt; the same numbers as `coordinator local`.
 
+use std::path::PathBuf;
 use std::time::Instant;
 
+use clap::Parser;
+
+/// A whole identification in this process, without the service: progress on stderr, the
+/// curve L(δ), δ_opt, its confidence set and the calibration on stdout.
+#[derive(Parser, Debug)]
+#[command(name = "identify")]
+struct Args {
+    /// The job spec (JSON, as for POST /v1/jobs; docs/api.md).
+    #[arg(value_name = "JOB.json")]
+    job: PathBuf,
+    /// Realizations simulated at once.
+    #[arg(default_value_t = 2)]
+    threads: usize,
+    /// Write the whole result (docs/result.md) to this file.
+    #[arg(value_name = "RESULT.json")]
+    result: Option<PathBuf>,
+}
+
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let args: Vec<String> = std::env::args().collect();
-    let path = args
-        .get(1)
-        .ok_or("usage: identify JOB.json [THREADS] [RESULT.json]")?;
-    let threads = args.get(2).map(|t| t.parse()).transpose()?.unwrap_or(2);
-    let spec = shared::job::JobSpec::from_json(&std::fs::read_to_string(path)?)?;
+    let args = Args::parse();
+    let text = std::fs::read_to_string(&args.job)
+        .map_err(|e| format!("reading {}: {e}", args.job.display()))?;
+    let spec = shared::job::JobSpec::from_json(&text)
+        .map_err(|e| format!("{}: {e}", args.job.display()))?;
+    let threads = args.threads;
     let started = Instant::now();
-    let result = shared::identify::identify(&spec, threads, &mut |p| {
+    let result = shared::identification::identify(&spec, threads, &mut |p| {
         eprintln!(
             "{:>6} realizations, {:.1} s: {}",
             p.realizations_done,
@@ -59,8 +78,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             );
         }
     }
-    if let Some(out) = args.get(3) {
-        std::fs::write(out, serde_json::to_vec(&result)?)?;
+    if let Some(out) = &args.result {
+        std::fs::write(out, serde_json::to_vec(&result)?)
+            .map_err(|e| format!("writing {}: {e}", out.display()))?;
     }
     Ok(())
 }

@@ -5,16 +5,33 @@
 //! finer step (`refined_dt`), of realizations with ω_bit ≤ 0 in the window (`stick`) and
 //! of failures, as a table and as one JSON line per δ.
 
-use shared::identify::procedure::{Task, run_tasks};
+use clap::Parser;
+use shared::identification::{Task, run_tasks};
 use shared::job::JobSpec;
 
+/// Per δ of the seed's grid (axial–torsional preset): how many of realizations 0 … N − 1
+/// are re-run at a finer step, stick (ω_bit ≤ 0 in the window) or fail.
+#[derive(Parser, Debug)]
+#[command(name = "outcomes")]
+struct Args {
+    /// The time step Δt, s (checked as the job's model.params.dt).
+    dt: f64,
+    /// The sampling seed (a job's sampling.seed).
+    seed: u64,
+    /// Realizations per δ.
+    n: u64,
+    /// Realizations simulated at once.
+    #[arg(default_value_t = 1)]
+    threads: usize,
+}
+
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let args: Vec<String> = std::env::args().collect();
-    let usage = "usage: outcomes DT SEED N [THREADS]";
-    let dt: f64 = args.get(1).ok_or(usage)?.parse()?;
-    let seed: u64 = args.get(2).ok_or(usage)?.parse()?;
-    let n: u64 = args.get(3).ok_or(usage)?.parse()?;
-    let threads: usize = args.get(4).map(|t| t.parse()).transpose()?.unwrap_or(1);
+    let Args {
+        dt,
+        seed,
+        n,
+        threads,
+    } = Args::parse();
     let spec = JobSpec::from_json(&format!(
         r#"{{"model": {{"preset": "axial-torsional", "params": {{"dt": {dt}}}}},
             "experiment": {{"synthetic": {{"delta": 0.06, "seed": 2024}}}},

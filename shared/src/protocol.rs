@@ -17,13 +17,73 @@
 use serde::{Deserialize, Serialize};
 use serde_json::value::RawValue;
 
-use crate::identify::procedure::{RealizationOutput, Task};
-use crate::model::bit_rock::GMatrix;
+use crate::codec;
+use crate::job::{RealizationOutput, Task};
 use crate::model::newmark::SolverStats;
 use crate::model::realization::Record;
+use crate::random::GMatrix;
 
 /// Bumped when a message changes incompatibly; sent with every claim.
 pub const PROTOCOL_VERSION: u32 = 2;
+
+/// The kind of a [`Task`], named as serde names the variants of `Task` on the wire
+/// (`rename_all = "snake_case"`): `"deterministic"`, `"experiment"`, `"sample"`. The
+/// coordinator stores these names in the `kind` column of its batches and
+/// realizations, so they never change.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TaskKind {
+    Deterministic,
+    Experiment,
+    Sample,
+}
+
+impl TaskKind {
+    pub const ALL: [TaskKind; 3] = [
+        TaskKind::Deterministic,
+        TaskKind::Experiment,
+        TaskKind::Sample,
+    ];
+
+    pub fn of(task: Task) -> TaskKind {
+        match task {
+            Task::Deterministic => TaskKind::Deterministic,
+            Task::Experiment { .. } => TaskKind::Experiment,
+            Task::Sample { .. } => TaskKind::Sample,
+        }
+    }
+
+    /// The serde name (a test checks this table against serde, for `TaskKind` and for
+    /// the variants of `Task`).
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            TaskKind::Deterministic => "deterministic",
+            TaskKind::Experiment => "experiment",
+            TaskKind::Sample => "sample",
+        }
+    }
+}
+
+impl std::fmt::Display for TaskKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// A name that is not a [`TaskKind`].
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("unknown task kind '{0}'")]
+pub struct UnknownTaskKind(pub String);
+
+impl std::str::FromStr for TaskKind {
+    type Err = UnknownTaskKind;
+    fn from_str(s: &str) -> Result<TaskKind, UnknownTaskKind> {
+        TaskKind::ALL
+            .into_iter()
+            .find(|k| k.as_str() == s)
+            .ok_or_else(|| UnknownTaskKind(s.to_string()))
+    }
+}
 
 /// `POST /v1/work/claim`: "give me a batch".
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -167,17 +227,14 @@ impl WireOutput {
     }
 }
 
-/// f64 values as their little-endian bytes; serialized as a base64 string.
+/// f64 values as their little-endian bytes ([`crate::codec`]); serialized as a base64
+/// string.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct F64s(Vec<u8>);
 
 impl F64s {
     pub fn from_values(values: &[f64]) -> F64s {
-        let mut bytes = Vec::with_capacity(values.len() * 8);
-        for v in values {
-            bytes.extend_from_slice(&v.to_le_bytes());
-        }
-        F64s(bytes)
+        F64s(codec::f64s_to_bytes(values))
     }
 
     pub fn len(&self) -> usize {
@@ -197,16 +254,11 @@ impl F64s {
     }
 
     pub fn values(&self) -> Vec<f64> {
-        self.0
-            .chunks_exact(8)
-            .map(|c| f64::from_le_bytes(c.try_into().expect("chunks of 8")))
-            .collect()
+        codec::values(&self.0).collect()
     }
 
     pub fn all_finite(&self) -> bool {
-        self.0
-            .chunks_exact(8)
-            .all(|c| f64::from_le_bytes(c.try_into().expect("chunks of 8")).is_finite())
+        codec::all_finite(&self.0)
     }
 }
 
@@ -220,12 +272,7 @@ impl<'de> Deserialize<'de> for F64s {
     fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<F64s, D::Error> {
         let text = <std::borrow::Cow<'de, str>>::deserialize(d)?;
         let bytes = base64_decode(&text).map_err(serde::de::Error::custom)?;
-        if !bytes.len().is_multiple_of(8) {
-            return Err(serde::de::Error::custom(format!(
-                "{} bytes is not a whole number of f64",
-                bytes.len()
-            )));
-        }
+        codec::check_whole(&bytes).map_err(serde::de::Error::custom)?;
         Ok(F64s(bytes))
     }
 }
@@ -278,6 +325,39 @@ mod tests {
         assert_eq!(base64_encode(b"fo"), "Zm8=");
         assert!(base64_decode("Zm8").is_err());
         assert!(base64_decode("Z!8=").is_err());
+    }
+
+    #[test]
+    fn task_kinds_are_the_serde_names_of_the_tasks() {
+        let tasks = [
+            Task::Deterministic,
+            Task::Experiment { index: 3 },
+            Task::Sample {
+                delta_index: 1,
+                index: 7,
+            },
+        ];
+        for task in tasks {
+            let kind = TaskKind::of(task);
+            // A unit variant is its name; the others an object with the name as only key.
+            let tag = match serde_json::to_value(task).unwrap() {
+                serde_json::Value::String(s) => s,
+                serde_json::Value::Object(m) => {
+                    assert_eq!(m.len(), 1, "{m:?}");
+                    m.keys().next().unwrap().clone()
+                }
+                other => panic!("{other}"),
+            };
+            assert_eq!(kind.as_str(), tag);
+            assert_eq!(serde_json::to_value(kind).unwrap(), kind.as_str());
+            assert_eq!(kind.as_str().parse::<TaskKind>().unwrap(), kind);
+        }
+        assert_eq!(
+            TaskKind::ALL.map(TaskKind::as_str),
+            ["deterministic", "experiment", "sample"],
+            "stored in the coordinator's database: never renamed"
+        );
+        assert!("realization".parse::<TaskKind>().is_err());
     }
 
     #[test]

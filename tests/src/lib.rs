@@ -1,18 +1,21 @@
 //! Helpers of the integration tests: the real `coordinator` and `worker` binaries as
-//! processes on loopback, a tiny HTTP client, a scripted worker speaking the work
-//! protocol by hand ([`FakeWorker`]), direct reads of the coordinator's SQLite file
-//! ([`query`]), temporary directories, polling.
+//! processes on loopback, a blocking HTTP client ([`Http`]), a scripted worker speaking
+//! the work protocol by hand ([`FakeWorker`]), direct reads of the coordinator's SQLite
+//! file ([`query`]), temporary directories, polling, and inputs that several tests
+//! share, made once per build ([`made_once`]).
 //!
 //! Every process started here is killed when its handle is dropped, so a failing test
 //! leaves nothing running.
 
-use std::io::{BufRead, BufReader, Read, Write};
-use std::net::{SocketAddr, TcpStream};
+use std::io::{BufRead, BufReader};
+use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use serde::Serialize;
+use serde::de::DeserializeOwned;
 use serde_json::Value;
 
 /// Paths of the binaries under test (the tests pass `env!("CARGO_BIN_EXE_…")`).
@@ -73,6 +76,7 @@ pub struct Coordinator {
     pub addr: SocketAddr,
     pub url: String,
     pub log: Arc<Mutex<String>>,
+    http: Http,
 }
 
 impl Coordinator {
@@ -157,6 +161,7 @@ impl Coordinator {
             addr,
             url: format!("http://{addr}"),
             log,
+            http: Http::new(addr),
         })
     }
 
@@ -180,8 +185,9 @@ impl Coordinator {
         wait_exit(&mut self.child, Duration::from_secs(20))
     }
 
+    /// A client of this coordinator.
     pub fn client(&self) -> Http {
-        Http { addr: self.addr }
+        self.http.clone()
     }
 }
 
@@ -258,11 +264,15 @@ impl Drop for Worker {
     }
 }
 
-/// A minimal HTTP/1.1 client (one connection per request): enough for tests that
-/// must not depend on the code under test.
-#[derive(Clone, Copy, Debug)]
+/// A blocking HTTP client of one coordinator (reqwest), one connection per request: no
+/// pooled connection outlives a coordinator that a test kills or restarts on the same
+/// port, and every request is a new connection that the server accepts (stop.rs relies
+/// on it). Cheap to clone (the clones share one client).
+#[derive(Clone, Debug)]
 pub struct Http {
     pub addr: SocketAddr,
+    base: String,
+    client: reqwest::blocking::Client,
 }
 
 /// A response: status and body.
@@ -284,40 +294,51 @@ impl Response {
 }
 
 impl Http {
+    pub fn new(addr: SocketAddr) -> Http {
+        let client = reqwest::blocking::Client::builder()
+            .connect_timeout(Duration::from_secs(5))
+            .timeout(Duration::from_secs(60))
+            .pool_max_idle_per_host(0)
+            .build()
+            .expect("an HTTP client");
+        Http {
+            addr,
+            base: format!("http://{addr}"),
+            client,
+        }
+    }
+
+    /// `METHOD path` with a JSON body, if any; any status is a response.
     pub fn request(
         &self,
-        method: &str,
+        method: reqwest::Method,
         path: &str,
         body: Option<&[u8]>,
-    ) -> std::io::Result<Response> {
-        let mut stream = TcpStream::connect_timeout(&self.addr, Duration::from_secs(5))?;
-        stream.set_read_timeout(Some(Duration::from_secs(60)))?;
-        let body = body.unwrap_or(&[]);
-        let head = format!(
-            "{method} {path} HTTP/1.1\r\nHost: {}\r\nConnection: close\r\nContent-Type: application/json\r\n\
-             Content-Length: {}\r\n\r\n",
-            self.addr,
-            body.len()
-        );
-        stream.write_all(head.as_bytes())?;
-        stream.write_all(body)?;
-        let mut raw = Vec::new();
-        stream.read_to_end(&mut raw)?;
-        parse_response(&raw).ok_or_else(|| std::io::Error::other("malformed HTTP response"))
+    ) -> reqwest::Result<Response> {
+        let mut request = self.client.request(method, format!("{}{path}", self.base));
+        if let Some(body) = body {
+            request = request
+                .header(reqwest::header::CONTENT_TYPE, "application/json")
+                .body(body.to_vec());
+        }
+        let response = request.send()?;
+        let status = response.status().as_u16();
+        let body = response.bytes()?.to_vec();
+        Ok(Response { status, body })
     }
 
     pub fn get(&self, path: &str) -> Response {
-        self.request("GET", path, None)
+        self.request(reqwest::Method::GET, path, None)
             .unwrap_or_else(|e| panic!("GET {path}: {e}"))
     }
 
     pub fn post(&self, path: &str, body: &[u8]) -> Response {
-        self.request("POST", path, Some(body))
+        self.request(reqwest::Method::POST, path, Some(body))
             .unwrap_or_else(|e| panic!("POST {path}: {e}"))
     }
 
     pub fn delete(&self, path: &str) -> Response {
-        self.request("DELETE", path, None)
+        self.request(reqwest::Method::DELETE, path, None)
             .unwrap_or_else(|e| panic!("DELETE {path}: {e}"))
     }
 
@@ -344,36 +365,6 @@ impl Http {
     }
 }
 
-fn parse_response(raw: &[u8]) -> Option<Response> {
-    let split = raw.windows(4).position(|w| w == b"\r\n\r\n")?;
-    let head = std::str::from_utf8(&raw[..split]).ok()?;
-    let status: u16 = head.split_whitespace().nth(1)?.parse().ok()?;
-    let mut body = raw[split + 4..].to_vec();
-    let chunked = head.lines().any(|l| {
-        l.to_ascii_lowercase().starts_with("transfer-encoding:")
-            && l.to_ascii_lowercase().contains("chunked")
-    });
-    if chunked {
-        body = dechunk(&body)?;
-    }
-    Some(Response { status, body })
-}
-
-fn dechunk(mut data: &[u8]) -> Option<Vec<u8>> {
-    let mut out = Vec::new();
-    loop {
-        let line_end = data.windows(2).position(|w| w == b"\r\n")?;
-        let size =
-            usize::from_str_radix(std::str::from_utf8(&data[..line_end]).ok()?.trim(), 16).ok()?;
-        data = &data[line_end + 2..];
-        if size == 0 {
-            return Some(out);
-        }
-        out.extend_from_slice(data.get(..size)?);
-        data = data.get(size + 2..)?;
-    }
-}
-
 /// A worker played by the test: the work protocol's requests, one by one, with the
 /// bodies the test chooses (valid or not).
 #[derive(Clone, Debug)]
@@ -383,9 +374,9 @@ pub struct FakeWorker {
 }
 
 impl FakeWorker {
-    pub fn new(http: Http, id: &str) -> FakeWorker {
+    pub fn new(http: &Http, id: &str) -> FakeWorker {
         FakeWorker {
-            http,
+            http: http.clone(),
             id: id.to_string(),
         }
     }
@@ -472,7 +463,7 @@ pub fn upload_body(
 }
 
 /// The batch id, attempt and tasks of a claimed batch (the JSON of `Batch`).
-pub fn batch_parts(batch: &Value) -> (i64, i64, Vec<shared::identify::procedure::Task>) {
+pub fn batch_parts(batch: &Value) -> (i64, i64, Vec<shared::identification::Task>) {
     let id = batch["batch_id"].as_i64().expect("batch_id");
     let attempt = batch["attempt"].as_i64().expect("attempt");
     let tasks = serde_json::from_value(batch["tasks"].clone()).expect("tasks");
@@ -482,9 +473,9 @@ pub fn batch_parts(batch: &Value) -> (i64, i64, Vec<shared::identify::procedure:
 /// Simulate `tasks` of `job` in this process: the outputs a correct worker uploads.
 pub fn simulate(
     job: &shared::job::PreparedJob,
-    tasks: &[shared::identify::procedure::Task],
+    tasks: &[shared::identification::Task],
 ) -> Vec<shared::protocol::TaskOutput> {
-    use shared::identify::procedure::Task;
+    use shared::identification::Task;
     tasks
         .iter()
         .map(|&task| {
@@ -673,6 +664,60 @@ impl SplitMix {
     }
 }
 
+/// `make()`, made once per build of the calling test binary and kept as JSON in `dir`
+/// (the binary's `env!("CARGO_TARGET_TMPDIR")`), for an input several of its tests share
+/// (thousands of simulations): under nextest every test is a process of its own, and
+/// each would otherwise make it again.
+///
+/// The file is named by `name` and the test binary's path, size and modification time,
+/// so a rebuild (any change to the code under test) makes it anew and removes the older
+/// files of `name`. A lock file makes a second process wait for the first one's value
+/// instead of computing it too. An unreadable file is made again. Give it values whose
+/// JSON round trip is exact (serde_json's `float_roundtrip`, or the wire's base64 f64).
+pub fn made_once<T: Serialize + DeserializeOwned>(
+    dir: &Path,
+    name: &str,
+    make: impl FnOnce() -> T,
+) -> T {
+    use std::hash::{DefaultHasher, Hash, Hasher};
+    let exe = std::env::current_exe().expect("the test binary's path");
+    let meta = std::fs::metadata(&exe).expect("the test binary's metadata");
+    let modified = meta
+        .modified()
+        .ok()
+        .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+        .map_or(0, |d| d.as_nanos());
+    let mut hasher = DefaultHasher::new();
+    (&exe, meta.len(), modified).hash(&mut hasher);
+    let file_name = format!("{name}-{:016x}.json", hasher.finish());
+    std::fs::create_dir_all(dir).unwrap_or_else(|e| panic!("create {}: {e}", dir.display()));
+    let lock = std::fs::File::create(dir.join(format!("{name}.lock")))
+        .unwrap_or_else(|e| panic!("the lock file of {name}: {e}"));
+    lock.lock()
+        .unwrap_or_else(|e| panic!("locking the lock file of {name}: {e}"));
+    let path = dir.join(&file_name);
+    if let Ok(bytes) = std::fs::read(&path)
+        && let Ok(value) = serde_json::from_slice(&bytes)
+    {
+        return value;
+    }
+    let value = make();
+    if let Ok(entries) = std::fs::read_dir(dir) {
+        for entry in entries.flatten() {
+            let other = entry.file_name().to_string_lossy().into_owned();
+            if other.starts_with(&format!("{name}-")) && other.ends_with(".json") {
+                let _ = std::fs::remove_file(entry.path());
+            }
+        }
+    }
+    let partial = dir.join(format!("{file_name}.partial"));
+    let bytes = serde_json::to_vec(&value).expect("the value serializes");
+    std::fs::write(&partial, bytes)
+        .and_then(|()| std::fs::rename(&partial, &path))
+        .unwrap_or_else(|e| panic!("writing {}: {e}", path.display()));
+    value
+}
+
 /// Poll `f` every `every` until it returns Some, at most `timeout`.
 pub fn wait_for<T>(
     timeout: Duration,
@@ -706,7 +751,7 @@ pub struct CannedOutputs {
 impl CannedOutputs {
     /// Simulate one output of each kind of `job`.
     pub fn of(job: &shared::job::PreparedJob) -> anyhow::Result<CannedOutputs> {
-        use shared::identify::procedure::Task;
+        use shared::identification::Task;
         use shared::protocol::WireOutput;
         let (det, det_record) = job.run(Task::Deterministic)?;
         let (exp, _) = job.run(Task::Experiment { index: 0 })?;
@@ -727,9 +772,9 @@ impl CannedOutputs {
         &self,
         worker: &str,
         attempt: i64,
-        tasks: &[shared::identify::procedure::Task],
+        tasks: &[shared::identification::Task],
     ) -> String {
-        use shared::identify::procedure::Task;
+        use shared::identification::Task;
         let mut body = format!(r#"{{"worker_id":"{worker}","attempt":{attempt},"outputs":["#);
         for (k, task) in tasks.iter().enumerate() {
             if k > 0 {
@@ -781,13 +826,5 @@ mod tests {
             Some("127.0.0.1:8080".parse().unwrap())
         );
         assert_eq!(parse_listening("nothing here"), None);
-    }
-
-    #[test]
-    fn parses_chunked_responses() {
-        let raw = b"HTTP/1.1 200 OK\r\ntransfer-encoding: chunked\r\n\r\n3\r\nabc\r\n2\r\nde\r\n0\r\n\r\n";
-        let r = parse_response(raw).unwrap();
-        assert_eq!(r.status, 200);
-        assert_eq!(r.body, b"abcde");
     }
 }

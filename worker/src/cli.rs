@@ -8,8 +8,9 @@ use std::time::Instant;
 
 use shared::identify::spectrum::SpectrumPlan;
 use shared::model::Model;
-use shared::model::params::{ModelParams, Preset};
-use shared::model::realization::{Window, realization_matrix};
+use shared::model::params::{ModelParams, ParamValue, Preset};
+use shared::model::realization::Window;
+use shared::random::realization_matrix;
 use shared::random::sg_plus::Dispersion;
 use shared::random::streams::Domain;
 
@@ -42,8 +43,8 @@ pub enum Command {
 #[derive(Args, Debug)]
 pub struct ParamsArgs {
     /// The defaults of this preset (axial-torsional or seed; both share one table).
-    #[arg(long, default_value = "axial-torsional")]
-    pub preset: String,
+    #[arg(long, default_value = "axial-torsional", value_parser = preset)]
+    pub preset: Preset,
     /// Print JSON (an array of {name, unit, default, meaning}) instead of a table.
     #[arg(long)]
     pub json: bool,
@@ -52,11 +53,11 @@ pub struct ParamsArgs {
 #[derive(Args, Debug)]
 pub struct ModelArgs {
     /// Model preset: axial-torsional or seed.
-    #[arg(long)]
-    pub preset: String,
+    #[arg(long, value_parser = preset)]
+    pub preset: Preset,
     /// Override one model parameter, e.g. --param f_c=90000 (repeatable).
-    #[arg(long = "param", value_name = "KEY=VALUE")]
-    pub params: Vec<String>,
+    #[arg(long = "param", value_name = "KEY=VALUE", value_parser = assignment)]
+    pub params: Vec<Assignment>,
 }
 
 #[derive(Args, Debug)]
@@ -64,7 +65,7 @@ pub struct SimulateArgs {
     #[command(flatten)]
     pub model: ModelArgs,
     /// Dispersion δ of the random bit–rock law; 0 is the deterministic model.
-    #[arg(long, allow_negative_numbers = true)]
+    #[arg(long, allow_negative_numbers = true, value_parser = delta)]
     pub delta: f64,
     /// Seed of the realization streams (a job's sampling.seed).
     #[arg(long, default_value_t = 1)]
@@ -73,8 +74,8 @@ pub struct SimulateArgs {
     #[arg(long, default_value_t = 0)]
     pub realization: u64,
     /// Observation window T_I,T_F in seconds (sampled at 100 Hz).
-    #[arg(long, value_name = "T_I,T_F", default_value = "150,250")]
-    pub window: String,
+    #[arg(long, value_name = "T_I,T_F", default_value = "150,250", value_parser = window)]
+    pub window: WindowArg,
     /// Write the time series and the spectrum as JSON to this file.
     #[arg(long)]
     pub out: Option<std::path::PathBuf>,
@@ -89,39 +90,77 @@ pub struct ModesArgs {
 /// The sample rate of `worker simulate`'s window (the seed's 100 Hz).
 const SAMPLE_RATE_HZ: f64 = 100.0;
 
-fn build_model(args: &ModelArgs) -> Result<Model> {
-    let preset = Preset::parse(&args.preset)?;
-    let mut overrides = BTreeMap::new();
-    for text in &args.params {
-        let (k, v) = ModelParams::parse_assignment(text)?;
-        overrides.insert(k, v);
-    }
-    let params = ModelParams::for_preset(preset, &overrides)?;
-    Ok(Model::new(preset, params)?)
+/// `--preset`: a preset's name.
+fn preset(text: &str) -> Result<Preset, String> {
+    Preset::parse(text).map_err(|e| e.to_string())
 }
 
-fn parse_window(text: &str) -> Result<(f64, f64)> {
-    let parts: Vec<&str> = text.split(',').collect();
-    if parts.len() != 2 {
-        bail!("--window: expected T_I,T_F, got '{text}'");
+/// One `--param KEY=VALUE`. The name is checked against the table when the model is
+/// built (the message then points to `worker params`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Assignment {
+    pub name: String,
+    pub value: ParamValue,
+}
+
+fn assignment(text: &str) -> Result<Assignment, String> {
+    let (name, value) = ModelParams::parse_assignment(text).map_err(|e| e.to_string())?;
+    Ok(Assignment { name, value })
+}
+
+/// `--delta`: 0 (the deterministic model) or a dispersion of the SG+ ensemble.
+fn delta(text: &str) -> Result<f64, String> {
+    let value: f64 = text
+        .trim()
+        .parse()
+        .map_err(|e| format!("delta: '{text}' is not a number ({e})"))?;
+    if value != 0.0 {
+        Dispersion::new(value).map_err(|e| e.to_string())?;
     }
-    let ti: f64 = parts[0]
-        .trim()
-        .parse()
-        .with_context(|| format!("--window: bad T_I '{}'", parts[0]))?;
-    let tf: f64 = parts[1]
-        .trim()
-        .parse()
-        .with_context(|| format!("--window: bad T_F '{}'", parts[1]))?;
-    Ok((ti, tf))
+    Ok(value)
+}
+
+/// `--window T_I,T_F`: an observation window in seconds, T_I < T_F.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct WindowArg {
+    pub start: f64,
+    pub end: f64,
+}
+
+fn window(text: &str) -> Result<WindowArg, String> {
+    let expected =
+        || format!("expected T_I,T_F in seconds with T_I < T_F (e.g. 150,250), got '{text}'");
+    let (a, b) = text.split_once(',').ok_or_else(expected)?;
+    let seconds = |part: &str, name: &str| {
+        part.trim()
+            .parse::<f64>()
+            .ok()
+            .filter(|v| v.is_finite())
+            .ok_or_else(|| format!("bad {name} '{part}': {}", expected()))
+    };
+    let (start, end) = (seconds(a, "T_I")?, seconds(b, "T_F")?);
+    if start >= end {
+        return Err(expected());
+    }
+    Ok(WindowArg { start, end })
+}
+
+fn build_model(args: &ModelArgs) -> Result<Model> {
+    let overrides: BTreeMap<String, ParamValue> = args
+        .params
+        .iter()
+        .map(|a| (a.name.clone(), a.value.clone()))
+        .collect();
+    let params = ModelParams::for_preset(args.preset, &overrides)?;
+    Ok(Model::new(args.preset, params)?)
 }
 
 pub fn simulate(args: &SimulateArgs) -> Result<()> {
-    let (ti, tf) = parse_window(&args.window)?;
+    let WindowArg { start: ti, end: tf } = args.window;
     let model = build_model(&args.model)?;
     let n_t = ((tf - ti) * SAMPLE_RATE_HZ).round();
     if !(n_t >= 1.0 && n_t.is_finite()) {
-        bail!("--window: T_F must be after T_I, got {ti},{tf}");
+        bail!("--window: {ti},{tf} holds no sample at {SAMPLE_RATE_HZ} Hz");
     }
     let window = Window {
         t_start: ti,
@@ -195,8 +234,7 @@ pub fn simulate(args: &SimulateArgs) -> Result<()> {
 
 /// `worker params`: the parameter table, the defaults resolved for the preset.
 pub fn params(args: &ParamsArgs) -> Result<()> {
-    let preset = Preset::parse(&args.preset).context("--preset")?;
-    let defaults = ModelParams::for_preset(preset, &BTreeMap::new())?;
+    let defaults = ModelParams::for_preset(args.preset, &BTreeMap::new())?;
     let rows: Vec<serde_json::Value> = ModelParams::TABLE
         .iter()
         .map(|p| {

@@ -1,12 +1,14 @@
-//! The worker's side of the worker protocol: one HTTP client that retries while the
-//! coordinator is unreachable (exponential backoff with jitter) and gives up after the
-//! death timeout without any contact.
+//! The worker's side of the worker protocol (docs/api.md): one HTTP client that retries
+//! while the coordinator is unreachable (exponential backoff with jitter) and gives up
+//! after the death timeout without any contact.
 //!
 //! The messages are `shared::protocol`, the one definition both sides use.
 
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
+use rand::RngExt;
+use reqwest::StatusCode;
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 
@@ -18,31 +20,99 @@ use protocol::{
 };
 
 /// Why a call did not succeed.
-#[derive(Debug)]
+///
+/// The messages carry the coordinator's answer (or the last transport error) in their
+/// text, so that a log line shows it; none has a `source()`.
+#[derive(Debug, thiserror::Error)]
 pub enum CallError {
     /// 409: this attempt no longer holds the batch, or the batch is no longer needed.
+    #[error("conflict: {0}")]
     Conflict(String),
     /// Another 4xx: retrying the same request cannot help (auth, a bad request).
+    #[error("refused ({status}): {message}")]
     Rejected { status: u16, message: String },
+    /// A 2xx whose body is not the message the protocol promises (a different build?).
+    #[error("refused ({status}): unreadable answer: {error}")]
+    Unreadable {
+        status: u16,
+        error: serde_json::Error,
+    },
+    /// The request could not be encoded as JSON (a bug of this worker).
+    #[error("encoding the request: {0}")]
+    Encode(serde_json::Error),
     /// No answer from the coordinator for longer than the death timeout.
-    Unreachable(String),
+    #[error(
+        "the coordinator is unreachable: no contact for {:.0} s (last error: {last_error})",
+        .since.as_secs_f64()
+    )]
+    Unreachable {
+        since: Duration,
+        last_error: Transient,
+    },
 }
 
-impl std::fmt::Display for CallError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            CallError::Conflict(m) => write!(f, "conflict: {m}"),
-            CallError::Rejected { status, message } => write!(f, "refused ({status}): {message}"),
-            CallError::Unreachable(m) => write!(f, "the coordinator is unreachable: {m}"),
+/// Why one try of a call failed in a way that retrying may cure.
+#[derive(Debug, thiserror::Error)]
+pub enum Transient {
+    /// 408, 429 or 5xx, with the body of the answer.
+    #[error("{status}: {body}")]
+    Status { status: StatusCode, body: String },
+    /// A status the protocol does not use (1xx, 3xx).
+    #[error("unexpected status {0}")]
+    Unexpected(StatusCode),
+    /// The answer's head arrived, its body did not.
+    #[error("reading the answer: {0}")]
+    Read(reqwest::Error),
+    /// No answer: refused, reset, timed out.
+    #[error("{0}")]
+    Send(reqwest::Error),
+}
+
+/// Why [`Client::new`] could not make a client.
+#[derive(Debug, thiserror::Error)]
+pub enum SetupError {
+    #[error("--coordinator must be an http:// URL, got '{0}'")]
+    NotHttp(String),
+    #[error("building the HTTP client")]
+    Build(#[source] reqwest::Error),
+}
+
+/// The first pause between retries, before jitter.
+pub const BACKOFF_FIRST: Duration = Duration::from_millis(250);
+/// The largest pause between retries, before jitter.
+pub const BACKOFF_MAX: Duration = Duration::from_secs(10);
+
+/// The pause before retry number `retries` (0, 1, …), before jitter: doubling from
+/// [`BACKOFF_FIRST`] up to [`BACKOFF_MAX`].
+pub fn backoff(retries: u32) -> Duration {
+    BACKOFF_FIRST
+        .saturating_mul(1u32 << retries.min(16))
+        .min(BACKOFF_MAX)
+}
+
+/// `d` scaled by a random factor in [0.5, 1.5), so that workers started together do not
+/// call together (the thread's generator, seeded by the OS: jitter only, no result
+/// depends on it).
+pub fn jitter(d: Duration) -> Duration {
+    d.mul_f64(rand::rng().random_range(0.5..1.5))
+}
+
+/// Whether `base` is an http(s) URL the client can use: the check of `--coordinator`.
+pub fn check_base(base: &str) -> Result<String, SetupError> {
+    let base = base.trim().trim_end_matches('/');
+    match reqwest::Url::parse(base) {
+        Ok(url) if matches!(url.scheme(), "http" | "https") && url.has_host() => {
+            Ok(base.to_string())
         }
+        _ => Err(SetupError::NotHttp(base.to_string())),
     }
 }
 
-impl std::error::Error for CallError {}
-
-/// First and largest pause between retries.
-const BACKOFF_FIRST: Duration = Duration::from_millis(250);
-const BACKOFF_MAX: Duration = Duration::from_secs(10);
+/// What one try of a call ended with.
+enum Try<R> {
+    Done(Result<R, CallError>),
+    Retry(Transient),
+}
 
 pub struct Client {
     http: reqwest::Client,
@@ -50,7 +120,6 @@ pub struct Client {
     token: Option<String>,
     death_timeout: Duration,
     last_contact: Mutex<Instant>,
-    rng: Mutex<u64>,
 }
 
 impl Client {
@@ -58,22 +127,19 @@ impl Client {
         base: &str,
         token: Option<String>,
         death_timeout: Duration,
-    ) -> anyhow::Result<Client> {
-        let base = base.trim_end_matches('/').to_string();
-        if !(base.starts_with("http://") || base.starts_with("https://")) {
-            anyhow::bail!("--coordinator must be an http:// URL, got '{base}'");
-        }
+    ) -> Result<Client, SetupError> {
+        let base = check_base(base)?;
         let http = reqwest::Client::builder()
             .connect_timeout(Duration::from_secs(5))
             .timeout(Duration::from_secs(120))
-            .build()?;
+            .build()
+            .map_err(SetupError::Build)?;
         Ok(Client {
             http,
             base,
             token: token.filter(|t| !t.trim().is_empty()),
             death_timeout,
             last_contact: Mutex::new(Instant::now()),
-            rng: Mutex::new(seed()),
         })
     }
 
@@ -90,20 +156,6 @@ impl Client {
         *self.last_contact.lock().expect("contact lock") = Instant::now();
     }
 
-    /// A uniform number in [0, 1) (xorshift64*: jitter only).
-    pub fn random(&self) -> f64 {
-        let mut s = self.rng.lock().expect("rng lock");
-        *s ^= *s >> 12;
-        *s ^= *s << 25;
-        *s ^= *s >> 27;
-        (s.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 11) as f64 / (1u64 << 53) as f64
-    }
-
-    /// `d` scaled by a random factor in [0.5, 1.5).
-    pub fn jitter(&self, d: Duration) -> Duration {
-        d.mul_f64(0.5 + self.random())
-    }
-
     /// POST `body` as JSON to `path`; retry on no answer, 5xx, 408 and 429 until the
     /// death timeout has passed without contact.
     pub async fn post<T: Serialize, R: DeserializeOwned>(
@@ -112,70 +164,50 @@ impl Client {
         body: &T,
     ) -> Result<R, CallError> {
         let url = format!("{}{path}", self.base);
-        let bytes = serde_json::to_vec(body).map_err(|e| CallError::Rejected {
-            status: 0,
-            message: format!("encoding the request: {e}"),
-        })?;
+        let bytes = serde_json::to_vec(body).map_err(CallError::Encode)?;
         let mut retries = 0u32;
         loop {
-            let mut request = self
-                .http
-                .post(&url)
-                .header(reqwest::header::CONTENT_TYPE, "application/json")
-                .body(bytes.clone());
-            if let Some(t) = &self.token {
-                request = request.bearer_auth(t);
-            }
-            let failure = match request.send().await {
-                Ok(response) => {
-                    let status = response.status();
-                    let text = response.bytes().await;
-                    self.touch();
-                    match (status.as_u16(), text) {
-                        (200..=299, Ok(b)) => {
-                            return serde_json::from_slice(&b).map_err(|e| CallError::Rejected {
-                                status: status.as_u16(),
-                                message: format!("unreadable answer: {e}"),
-                            });
-                        }
-                        (409, Ok(b)) => {
-                            return Err(CallError::Conflict(
-                                String::from_utf8_lossy(&b).into_owned(),
-                            ));
-                        }
-                        (408 | 429 | 500..=599, Ok(b)) => {
-                            format!("{status}: {}", String::from_utf8_lossy(&b))
-                        }
-                        (code @ 400..=499, Ok(b)) => {
-                            return Err(CallError::Rejected {
-                                status: code,
-                                message: String::from_utf8_lossy(&b).into_owned(),
-                            });
-                        }
-                        (_, Ok(_)) => format!("unexpected status {status}"),
-                        (_, Err(e)) => format!("reading the answer: {e}"),
-                    }
-                }
-                Err(e) => format!("{e}"),
+            let failure = match self.try_once(&url, &bytes).await {
+                Try::Done(result) => return result,
+                Try::Retry(failure) => failure,
             };
             let since = self.since_contact();
             if since >= self.death_timeout {
-                return Err(CallError::Unreachable(format!(
-                    "no contact for {:.0} s (last error: {failure})",
-                    since.as_secs_f64()
-                )));
+                return Err(CallError::Unreachable {
+                    since,
+                    last_error: failure,
+                });
             }
-            let pause = BACKOFF_FIRST
-                .saturating_mul(1u32 << retries.min(16))
-                .min(BACKOFF_MAX);
-            let pause = self
-                .jitter(pause)
+            let pause = jitter(backoff(retries))
                 .min(self.death_timeout - since + Duration::from_millis(50));
             if retries == 0 || retries.is_multiple_of(5) {
                 tracing::warn!(url = %url, error = %failure, retry_in_ms = pause.as_millis() as u64, "coordinator call failed; retrying");
             }
             retries += 1;
             tokio::time::sleep(pause).await;
+        }
+    }
+
+    /// One POST and what its answer means: a result, or a reason to retry.
+    async fn try_once<R: DeserializeOwned>(&self, url: &str, bytes: &[u8]) -> Try<R> {
+        let mut request = self
+            .http
+            .post(url)
+            .header(reqwest::header::CONTENT_TYPE, "application/json")
+            .body(bytes.to_vec());
+        if let Some(t) = &self.token {
+            request = request.bearer_auth(t);
+        }
+        let response = match request.send().await {
+            Ok(response) => response,
+            Err(e) => return Try::Retry(Transient::Send(e)),
+        };
+        let status = response.status();
+        let body = response.bytes().await;
+        self.touch();
+        match body {
+            Ok(body) => classify(status, &body),
+            Err(e) => Try::Retry(Transient::Read(e)),
         }
     }
 
@@ -220,10 +252,136 @@ impl Client {
     }
 }
 
-/// A seed for the jitter that differs between processes started together.
-fn seed() -> u64 {
-    use std::hash::{BuildHasher, Hasher};
-    let mut h = std::collections::hash_map::RandomState::new().build_hasher();
-    h.write_u32(std::process::id());
-    h.finish() | 1
+/// The meaning of an answer (docs/api.md, worker protocol): 2xx the message, 409 a lost
+/// lease or a batch no longer needed, 408/429/5xx try again, another 4xx final.
+fn classify<R: DeserializeOwned>(status: StatusCode, body: &[u8]) -> Try<R> {
+    let text = || String::from_utf8_lossy(body).into_owned();
+    match status.as_u16() {
+        200..=299 => {
+            Try::Done(
+                serde_json::from_slice(body).map_err(|error| CallError::Unreadable {
+                    status: status.as_u16(),
+                    error,
+                }),
+            )
+        }
+        409 => Try::Done(Err(CallError::Conflict(text()))),
+        408 | 429 | 500..=599 => Try::Retry(Transient::Status {
+            status,
+            body: text(),
+        }),
+        code @ 400..=499 => Try::Done(Err(CallError::Rejected {
+            status: code,
+            message: text(),
+        })),
+        _ => Try::Retry(Transient::Unexpected(status)),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn backoff_doubles_up_to_its_cap_and_jitter_stays_within_half() {
+        assert_eq!(backoff(0), Duration::from_millis(250));
+        assert_eq!(backoff(1), Duration::from_millis(500));
+        assert_eq!(backoff(5), Duration::from_secs(8));
+        assert_eq!(backoff(6), BACKOFF_MAX);
+        assert_eq!(backoff(u32::MAX), BACKOFF_MAX);
+        let d = Duration::from_millis(1000);
+        let draws: Vec<Duration> = (0..1000).map(|_| jitter(d)).collect();
+        assert!(draws.iter().all(|j| *j >= d / 2 && *j < d.mul_f64(1.5)));
+        // Not a constant: the draws spread over the interval.
+        let (lo, hi) = (draws.iter().min().unwrap(), draws.iter().max().unwrap());
+        assert!(*hi - *lo > Duration::from_millis(500), "{lo:?} … {hi:?}");
+    }
+
+    #[test]
+    fn the_base_must_be_an_http_url() {
+        assert_eq!(
+            check_base("http://10.0.0.5:8080/").unwrap(),
+            "http://10.0.0.5:8080"
+        );
+        assert_eq!(check_base("https://coord").unwrap(), "https://coord");
+        for bad in ["coord:8080", "ftp://coord", "http://", ""] {
+            let e = check_base(bad).unwrap_err();
+            assert!(
+                e.to_string()
+                    .starts_with("--coordinator must be an http:// URL"),
+                "{bad}: {e}"
+            );
+        }
+    }
+
+    #[test]
+    fn answers_are_classified_by_status() {
+        let ok: Try<serde_json::Value> = classify(StatusCode::OK, br#"{"a":1}"#);
+        assert!(matches!(ok, Try::Done(Ok(v)) if v["a"] == 1));
+        let garbled: Try<serde_json::Value> = classify(StatusCode::OK, b"<html>");
+        assert!(matches!(
+            garbled,
+            Try::Done(Err(CallError::Unreadable { status: 200, .. }))
+        ));
+        let conflict: Try<()> = classify(StatusCode::CONFLICT, b"stale attempt");
+        match conflict {
+            Try::Done(Err(e @ CallError::Conflict(_))) => {
+                assert_eq!(e.to_string(), "conflict: stale attempt")
+            }
+            _ => panic!("409 is a conflict"),
+        }
+        let refused: Try<()> = classify(StatusCode::UNAUTHORIZED, b"no token");
+        match refused {
+            Try::Done(Err(e @ CallError::Rejected { status: 401, .. })) => {
+                assert_eq!(e.to_string(), "refused (401): no token")
+            }
+            _ => panic!("401 is final"),
+        }
+        for status in [
+            StatusCode::REQUEST_TIMEOUT,
+            StatusCode::TOO_MANY_REQUESTS,
+            StatusCode::SERVICE_UNAVAILABLE,
+        ] {
+            let t: Try<()> = classify(status, b"busy");
+            match t {
+                Try::Retry(reason) => assert_eq!(reason.to_string(), format!("{status}: busy")),
+                Try::Done(_) => panic!("{status} is retried"),
+            }
+        }
+        let moved: Try<()> = classify(StatusCode::MOVED_PERMANENTLY, b"");
+        assert!(matches!(moved, Try::Retry(Transient::Unexpected(_))));
+    }
+
+    /// Against a port nobody listens on, a call retries until the death timeout and then
+    /// names how long it went without contact and its last error.
+    #[tokio::test]
+    async fn a_silent_coordinator_is_unreachable_after_the_death_timeout() {
+        let free = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let addr = free.local_addr().unwrap();
+        drop(free);
+        let client =
+            Client::new(&format!("http://{addr}"), None, Duration::from_millis(600)).unwrap();
+        let started = Instant::now();
+        let e = client
+            .post::<_, serde_json::Value>("/v1/work/claim", &serde_json::json!({}))
+            .await
+            .unwrap_err();
+        assert!(started.elapsed() >= Duration::from_millis(600));
+        assert!(
+            matches!(
+                e,
+                CallError::Unreachable {
+                    last_error: Transient::Send(_),
+                    ..
+                }
+            ),
+            "{e:?}"
+        );
+        let text = e.to_string();
+        assert!(
+            text.starts_with("the coordinator is unreachable: no contact for ")
+                && text.contains(" s (last error: "),
+            "{text}"
+        );
+    }
 }

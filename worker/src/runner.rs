@@ -21,10 +21,11 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow};
-use tokio::sync::{Notify, Semaphore, watch};
+use rand::RngExt;
+use tokio::sync::{Notify, OwnedSemaphorePermit, Semaphore, watch};
 use tokio::task::JoinSet;
 
-use shared::identify::procedure::{RealizationOutput, Task};
+use shared::identification::{RealizationOutput, Task};
 use shared::job::{JobSpec, PreparedJob};
 use shared::model::realization::{Record, SimulationError};
 
@@ -33,13 +34,13 @@ use crate::client::protocol::{
     Action, Batch, ClaimRequest, FailRequest, LeaseRequest, PROTOCOL_VERSION, TaskOutput,
     UploadRequest,
 };
-use crate::client::{CallError, Client};
+use crate::client::{CallError, Client, jitter};
 
 /// Options of `worker --coordinator URL`.
 #[derive(clap::Args, Debug, Clone)]
 pub struct RunArgs {
     /// Base URL of the coordinator, e.g. http://10.0.0.5:8080.
-    #[arg(long)]
+    #[arg(long, value_parser = coordinator_url)]
     pub coordinator: Option<String>,
     /// Realizations run at once (default: all cores).
     #[arg(long)]
@@ -48,8 +49,8 @@ pub struct RunArgs {
     #[arg(long, env = "DRILLID_WORKER_TOKEN", hide_env_values = true)]
     pub token: Option<String>,
     /// Exit (with an error) after this many seconds without contact with the coordinator.
-    #[arg(long, default_value_t = 60.0)]
-    pub death_timeout: f64,
+    #[arg(long, default_value = "60", value_parser = positive_seconds)]
+    pub death_timeout: Duration,
     /// Exit 0 as soon as the coordinator has no active job left.
     #[arg(long)]
     pub exit_when_idle: bool,
@@ -61,6 +62,20 @@ pub struct RunArgs {
     pub log_json: bool,
 }
 
+/// `--coordinator`: an http(s) URL, without its trailing `/`.
+fn coordinator_url(text: &str) -> Result<String, String> {
+    crate::client::check_base(text)
+        .map_err(|_| "expected an http:// URL with a host, e.g. http://10.0.0.5:8080".to_string())
+}
+
+/// `--death-timeout`: a finite number of seconds > 0.
+fn positive_seconds(text: &str) -> Result<Duration, String> {
+    match text.trim().parse::<f64>() {
+        Ok(s) if s.is_finite() && s > 0.0 => Ok(Duration::from_secs_f64(s)),
+        _ => Err(format!("expected a number of seconds > 0, got '{text}'")),
+    }
+}
+
 /// Prepared jobs kept (a worker rarely sees more than one or two at a time).
 const JOB_CACHE: usize = 16;
 
@@ -69,24 +84,17 @@ pub fn run(args: RunArgs) -> Result<()> {
         anyhow!("--coordinator URL is required (or use `worker simulate` / `worker modes`)")
     })?;
     init_logging(args.log_json);
-    if !(args.death_timeout.is_finite() && args.death_timeout > 0.0) {
-        anyhow::bail!("--death-timeout must be a number of seconds > 0");
-    }
     let threads = args
         .threads
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
         .max(1);
-    let client = Client::new(
-        &url,
-        args.token.clone(),
-        Duration::from_secs_f64(args.death_timeout),
-    )?;
+    let client = Client::new(&url, args.token.clone(), args.death_timeout)?;
     let host = hostname();
     let worker_id = args.worker_id.clone().unwrap_or_else(|| {
         format!(
             "{host}-{}-{:04x}",
             std::process::id(),
-            (client.random() * 65536.0) as u32
+            rand::rng().random::<u16>()
         )
     });
     let runtime = tokio::runtime::Builder::new_multi_thread()
@@ -137,7 +145,7 @@ fn hostname() -> String {
 }
 
 fn build() -> String {
-    let versions: Vec<String> = shared::identify::procedure::versions()
+    let versions: Vec<String> = shared::identification::versions()
         .into_iter()
         .map(|(k, v)| format!("{k}={v}"))
         .collect();
@@ -198,65 +206,30 @@ async fn main_loop(shared: Arc<Shared>, exit_when_idle: bool) -> Result<()> {
                 tracing::info!("drained; exiting");
                 return Ok(());
             }
-        } else {
-            let idle_threads = shared
-                .permits
-                .available_permits()
-                .saturating_sub(shared.queued.load(Ordering::SeqCst));
-            let may_claim =
-                idle_threads > 0 && idle_until.is_none_or(|t| t <= tokio::time::Instant::now());
-            if may_claim {
-                let request = ClaimRequest {
-                    worker_id: shared.worker_id.clone(),
-                    host: shared.host.clone(),
-                    build: build(),
-                    threads: shared.threads,
-                    protocol: PROTOCOL_VERSION,
-                    known_jobs: shared
-                        .jobs
-                        .lock()
-                        .expect("jobs lock")
-                        .keys()
-                        .cloned()
-                        .collect(),
-                };
-                let claimed = tokio::select! {
-                    r = shared.client.claim(&request) => r,
-                    s = signals.next() => { on_signal(&shared, s).await?; continue; }
-                };
-                match claimed {
-                    Ok(response) => match response.batch {
-                        Some(batch) => {
-                            idle_until = None;
-                            tracing::info!(
-                                batch = batch.batch_id,
-                                attempt = batch.attempt,
-                                job = %batch.job_id,
-                                tasks = batch.tasks.len(),
-                                "claimed"
-                            );
-                            shared.queued.fetch_add(batch.tasks.len(), Ordering::SeqCst);
-                            shared
-                                .held
-                                .lock()
-                                .expect("held lock")
-                                .insert(batch.batch_id, batch.attempt);
-                            batches.spawn(run_batch(shared.clone(), batch));
-                            continue;
-                        }
-                        None => {
-                            if exit_when_idle && response.active_jobs == 0 && batches.is_empty() {
-                                tracing::info!("no work left; exiting (--exit-when-idle)");
-                                return Ok(());
-                            }
-                            let wait = shared
-                                .client
-                                .jitter(Duration::from_millis(response.retry_after_ms.max(100)));
-                            idle_until = Some(tokio::time::Instant::now() + wait);
-                        }
-                    },
-                    Err(e @ CallError::Unreachable(_)) => return Err(e.into()),
-                    Err(e) => return Err(anyhow!(e).context("the coordinator refused the claim")),
+        } else if may_claim(&shared, idle_until) {
+            let request = claim_request(&shared);
+            let claimed = tokio::select! {
+                r = shared.client.claim(&request) => r,
+                s = signals.next() => { on_signal(&shared, s).await?; continue; }
+            };
+            let response = match claimed {
+                Ok(response) => response,
+                Err(e @ CallError::Unreachable { .. }) => return Err(e.into()),
+                Err(e) => return Err(anyhow!(e).context("the coordinator refused the claim")),
+            };
+            match response.batch {
+                Some(batch) => {
+                    idle_until = None;
+                    start_batch(&shared, &mut batches, batch);
+                    continue;
+                }
+                None => {
+                    if exit_when_idle && response.active_jobs == 0 && batches.is_empty() {
+                        tracing::info!("no work left; exiting (--exit-when-idle)");
+                        return Ok(());
+                    }
+                    let wait = jitter(Duration::from_millis(response.retry_after_ms.max(100)));
+                    idle_until = Some(tokio::time::Instant::now() + wait);
                 }
             }
         }
@@ -280,6 +253,52 @@ async fn main_loop(shared: Arc<Shared>, exit_when_idle: bool) -> Result<()> {
             s = signals.next() => on_signal(&shared, s).await?,
         }
     }
+}
+
+/// Whether to claim now: a thread would otherwise fall idle, and the coordinator's
+/// "nothing to do, ask again later" has run out.
+fn may_claim(shared: &Shared, idle_until: Option<tokio::time::Instant>) -> bool {
+    let idle_threads = shared
+        .permits
+        .available_permits()
+        .saturating_sub(shared.queued.load(Ordering::SeqCst));
+    idle_threads > 0 && idle_until.is_none_or(|t| t <= tokio::time::Instant::now())
+}
+
+/// The claim of this worker, naming the jobs whose spec it holds.
+fn claim_request(shared: &Shared) -> ClaimRequest {
+    ClaimRequest {
+        worker_id: shared.worker_id.clone(),
+        host: shared.host.clone(),
+        build: build(),
+        threads: shared.threads,
+        protocol: PROTOCOL_VERSION,
+        known_jobs: shared
+            .jobs
+            .lock()
+            .expect("jobs lock")
+            .keys()
+            .cloned()
+            .collect(),
+    }
+}
+
+/// Hold a claimed batch and run it in the background.
+fn start_batch(shared: &Arc<Shared>, batches: &mut JoinSet<Result<(), Fatal>>, batch: Batch) {
+    tracing::info!(
+        batch = batch.batch_id,
+        attempt = batch.attempt,
+        job = %batch.job_id,
+        tasks = batch.tasks.len(),
+        "claimed"
+    );
+    shared.queued.fetch_add(batch.tasks.len(), Ordering::SeqCst);
+    shared
+        .held
+        .lock()
+        .expect("held lock")
+        .insert(batch.batch_id, batch.attempt);
+    batches.spawn(run_batch(shared.clone(), batch));
 }
 
 /// First signal: drain. Second: hand back everything and exit.
@@ -360,33 +379,11 @@ async fn run_batch(shared: Arc<Shared>, batch: Batch) -> Result<(), Fatal> {
     outcome
 }
 
+/// The steps of a batch: its job; its tasks, under a heartbeat; then what their ends call
+/// for (abandon, hand back, report the failure, or upload).
 async fn run_batch_inner(shared: &Arc<Shared>, batch: &Batch) -> Result<(), Fatal> {
-    let n = batch.tasks.len();
-    let job = match prepared(shared, batch).await {
-        Ok(job) => job,
-        Err(Unprepared::NoSpec) => {
-            shared.queued.fetch_sub(n, Ordering::SeqCst);
-            let released = shared
-                .client
-                .release(batch.batch_id, &shared.lease(batch.attempt))
-                .await;
-            return report(released, batch.batch_id, "release");
-        }
-        Err(Unprepared::Invalid(error)) => {
-            shared.queued.fetch_sub(n, Ordering::SeqCst);
-            tracing::error!(batch = batch.batch_id, error = %error, "cannot run the batch");
-            let req = FailRequest {
-                worker_id: shared.worker_id.clone(),
-                attempt: batch.attempt,
-                task: None,
-                error,
-            };
-            return report(
-                shared.client.fail(batch.batch_id, &req).await,
-                batch.batch_id,
-                "fail",
-            );
-        }
+    let Some(job) = job_of(shared, batch).await? else {
+        return Ok(());
     };
     let (stop_tx, stop_rx) = watch::channel(false);
     let heartbeat = tokio::spawn(heartbeat_loop(
@@ -397,48 +394,80 @@ async fn run_batch_inner(shared: &Arc<Shared>, batch: &Batch) -> Result<(), Fata
         stop_tx,
     ));
     let started_at = Instant::now();
+    let ran = run_tasks(shared, batch, &job, &stop_rx).await?;
+    heartbeat.abort();
+    if let Ok(Err(fatal)) = heartbeat.await {
+        return Err(fatal);
+    }
+    if *stop_rx.borrow() {
+        tracing::info!(batch = batch.batch_id, "batch abandoned (told to stop)");
+        return Ok(());
+    }
+    if ran.skipped {
+        // Usually handed back already by the heartbeat loop; this is for a drain that
+        // came before its first beat. A no-op if another attempt holds the batch now.
+        tracing::info!(batch = batch.batch_id, "handing the batch back (draining)");
+        return hand_back(shared, batch).await;
+    }
+    match outputs(ran.ends) {
+        Ok(outputs) => upload(shared, batch, outputs, started_at).await,
+        Err((task, error)) => {
+            tracing::error!(batch = batch.batch_id, ?task, error = %error, "simulation failed");
+            fail(shared, batch, Some(task), error.to_string()).await
+        }
+    }
+}
+
+/// The prepared job of `batch`; None once the batch has been handed back (its job left
+/// the cache) or reported failed (its spec does not prepare on this worker).
+async fn job_of(shared: &Arc<Shared>, batch: &Batch) -> Result<Option<Arc<PreparedJob>>, Fatal> {
+    let unprepared = match prepared(shared, batch).await {
+        Ok(job) => return Ok(Some(job)),
+        Err(unprepared) => unprepared,
+    };
+    shared.queued.fetch_sub(batch.tasks.len(), Ordering::SeqCst);
+    match unprepared {
+        Unprepared::NoSpec => hand_back(shared, batch).await?,
+        Unprepared::Invalid(error) => {
+            tracing::error!(batch = batch.batch_id, error = %error, "cannot run the batch");
+            fail(shared, batch, None, error).await?;
+        }
+    }
+    Ok(None)
+}
+
+/// What the tasks of a batch came to.
+struct Ran {
+    /// Per task, in the batch's order; None for those not waited for (a drain).
+    ends: Vec<Option<TaskEnd>>,
+    /// Some task was not started: told to stop, or draining.
+    skipped: bool,
+}
+
+/// Start every task of the batch (each waits for a thread) and collect their ends.
+/// Draining, stop waiting at the first task that was not started: the batch cannot be
+/// completed and the worker is leaving, so its running tasks are not waited for (their
+/// threads end with the process).
+async fn run_tasks(
+    shared: &Arc<Shared>,
+    batch: &Batch,
+    job: &Arc<PreparedJob>,
+    stop: &watch::Receiver<bool>,
+) -> Result<Ran, Fatal> {
+    let n = batch.tasks.len();
     let started = Arc::new(AtomicUsize::new(0));
     let mut tasks = JoinSet::new();
     for (k, &task) in batch.tasks.iter().enumerate() {
-        let shared = shared.clone();
-        let job = job.clone();
-        let started = started.clone();
-        let batch_id = batch.batch_id;
-        let mut stop = stop_rx.clone();
-        let mut drain = shared.drain.subscribe();
-        tasks.spawn(async move {
-            // Told to stop, or draining: a task not started is not started.
-            let give_up = |stop: bool, drain: bool| stop || drain;
-            let permit = loop {
-                if give_up(*stop.borrow(), *drain.borrow()) {
-                    break None;
-                }
-                tokio::select! {
-                    p = shared.permits.clone().acquire_owned() => break p.ok(),
-                    _ = stop.changed() => {}
-                    _ = drain.changed() => {}
-                }
-            };
-            shared.queued.fetch_sub(1, Ordering::SeqCst);
-            let end = match permit {
-                Some(permit) if !give_up(*stop.borrow(), *drain.borrow()) => {
-                    if started.fetch_add(1, Ordering::SeqCst) + 1 == n {
-                        tracing::info!(batch = batch_id, "every task of the batch started");
-                    }
-                    let result = tokio::task::spawn_blocking(move || job.run(task)).await;
-                    drop(permit);
-                    let result = result.unwrap_or_else(|e| {
-                        Err(SimulationError::Window(format!(
-                            "the simulation thread died: {e}"
-                        )))
-                    });
-                    TaskEnd::Ran(task, Box::new(result))
-                }
-                _ => TaskEnd::Skipped,
-            };
-            shared.wake.notify_one();
-            (k, end)
-        });
+        let slot = TaskSlot {
+            shared: shared.clone(),
+            job: job.clone(),
+            batch_id: batch.batch_id,
+            started: started.clone(),
+            of: n,
+            stop: stop.clone(),
+            drain: shared.drain.subscribe(),
+        };
+        tasks.spawn(async move { (k, slot.run(task).await) });
     }
     let mut ends: Vec<Option<TaskEnd>> = (0..n).map(|_| None).collect();
     let mut skipped = false;
@@ -447,63 +476,95 @@ async fn run_batch_inner(shared: &Arc<Shared>, batch: &Batch) -> Result<(), Fata
         if matches!(end, TaskEnd::Skipped) {
             skipped = true;
             if shared.draining() {
-                // The batch cannot be completed and the worker is leaving: do not wait
-                // for its running tasks (their threads end with the process).
                 break;
             }
         }
         ends[k] = Some(end);
     }
-    drop(tasks);
-    heartbeat.abort();
-    let heartbeat_fatal = match heartbeat.await {
-        Ok(Err(fatal)) => Some(fatal),
-        _ => None,
-    };
-    if let Some(fatal) = heartbeat_fatal {
-        return Err(fatal);
+    Ok(Ran { ends, skipped })
+}
+
+/// One task of a batch, waiting for a thread.
+struct TaskSlot {
+    shared: Arc<Shared>,
+    job: Arc<PreparedJob>,
+    batch_id: i64,
+    /// How many tasks of the batch have started, out of `of`.
+    started: Arc<AtomicUsize>,
+    of: usize,
+    stop: watch::Receiver<bool>,
+    drain: watch::Receiver<bool>,
+}
+
+impl TaskSlot {
+    /// Told to stop, or draining: a task not started is not started.
+    fn give_up(&self) -> bool {
+        *self.stop.borrow() || *self.drain.borrow()
     }
-    if *stop_rx.borrow() {
-        tracing::info!(batch = batch.batch_id, "batch abandoned (told to stop)");
-        return Ok(());
-    }
-    if skipped {
-        // Usually handed back already by the heartbeat loop; this is for a drain that
-        // came before its first beat. A no-op if another attempt holds the batch now.
-        tracing::info!(batch = batch.batch_id, "handing the batch back (draining)");
-        let released = shared
-            .client
-            .release(batch.batch_id, &shared.lease(batch.attempt))
-            .await;
-        return report(released, batch.batch_id, "release");
-    }
-    let mut outputs = Vec::with_capacity(n);
-    for end in ends.into_iter().flatten() {
-        match end {
-            TaskEnd::Skipped => {}
-            TaskEnd::Ran(task, result) => match *result {
-                Err(error) => {
-                    tracing::error!(batch = batch.batch_id, ?task, error = %error, "simulation failed");
-                    let req = FailRequest {
-                        worker_id: shared.worker_id.clone(),
-                        attempt: batch.attempt,
-                        task: Some(task),
-                        error: error.to_string(),
-                    };
-                    return report(
-                        shared.client.fail(batch.batch_id, &req).await,
-                        batch.batch_id,
-                        "fail",
-                    );
-                }
-                Ok((output, record)) => outputs.push(TaskOutput {
-                    task,
-                    output: WireOutput::from_output(&output),
-                    record: (task == Task::Deterministic).then_some(record),
-                }),
-            },
+
+    /// A thread's permit, unless the task is given up first.
+    async fn permit(&mut self) -> Option<OwnedSemaphorePermit> {
+        loop {
+            if self.give_up() {
+                return None;
+            }
+            tokio::select! {
+                p = self.shared.permits.clone().acquire_owned() => return p.ok(),
+                _ = self.stop.changed() => {}
+                _ = self.drain.changed() => {}
+            }
         }
     }
+
+    /// Simulate `task` on a blocking thread once a permit is held.
+    async fn run(mut self, task: Task) -> TaskEnd {
+        let permit = self.permit().await;
+        self.shared.queued.fetch_sub(1, Ordering::SeqCst);
+        let end = match permit {
+            Some(permit) if !self.give_up() => {
+                if self.started.fetch_add(1, Ordering::SeqCst) + 1 == self.of {
+                    tracing::info!(batch = self.batch_id, "every task of the batch started");
+                }
+                let job = self.job.clone();
+                let result = tokio::task::spawn_blocking(move || job.run(task)).await;
+                drop(permit);
+                let result = result.unwrap_or_else(|e| {
+                    Err(SimulationError::Window(format!(
+                        "the simulation thread died: {e}"
+                    )))
+                });
+                TaskEnd::Ran(task, Box::new(result))
+            }
+            _ => TaskEnd::Skipped,
+        };
+        self.shared.wake.notify_one();
+        end
+    }
+}
+
+/// The wire outputs of a batch whose every task ran, or its first failure.
+fn outputs(ends: Vec<Option<TaskEnd>>) -> Result<Vec<TaskOutput>, (Task, SimulationError)> {
+    let mut outputs = Vec::with_capacity(ends.len());
+    for end in ends.into_iter().flatten() {
+        let TaskEnd::Ran(task, result) = end else {
+            continue;
+        };
+        let (output, record) = (*result).map_err(|error| (task, error))?;
+        outputs.push(TaskOutput {
+            task,
+            output: WireOutput::from_output(&output),
+            record: (task == Task::Deterministic).then_some(record),
+        });
+    }
+    Ok(outputs)
+}
+
+async fn upload(
+    shared: &Shared,
+    batch: &Batch,
+    outputs: Vec<TaskOutput>,
+    started_at: Instant,
+) -> Result<(), Fatal> {
     let seconds = started_at.elapsed().as_secs_f64();
     let req = UploadRequest {
         worker_id: shared.worker_id.clone(),
@@ -525,11 +586,41 @@ async fn run_batch_inner(shared: &Arc<Shared>, batch: &Batch) -> Result<(), Fata
     }
 }
 
+/// Hand the batch back (release): offered to other workers at once.
+async fn hand_back(shared: &Shared, batch: &Batch) -> Result<(), Fatal> {
+    let released = shared
+        .client
+        .release(batch.batch_id, &shared.lease(batch.attempt))
+        .await;
+    report(released, batch.batch_id, "release")
+}
+
+/// Report the batch failed (a failed attempt: the coordinator offers it again, and
+/// fails its δ at the third).
+async fn fail(
+    shared: &Shared,
+    batch: &Batch,
+    task: Option<Task>,
+    error: String,
+) -> Result<(), Fatal> {
+    let req = FailRequest {
+        worker_id: shared.worker_id.clone(),
+        attempt: batch.attempt,
+        task,
+        error,
+    };
+    report(
+        shared.client.fail(batch.batch_id, &req).await,
+        batch.batch_id,
+        "fail",
+    )
+}
+
 /// Log the end of a call whose failure only costs this batch; unreachable is fatal.
 fn report<T>(result: Result<T, CallError>, batch_id: i64, what: &str) -> Result<(), Fatal> {
     match result {
         Ok(_) => Ok(()),
-        Err(e @ CallError::Unreachable(_)) => Err(e.into()),
+        Err(e @ CallError::Unreachable { .. }) => Err(e.into()),
         Err(e) => {
             tracing::warn!(batch = batch_id, error = %e, "{what} not accepted; the batch is dropped");
             Ok(())
@@ -582,9 +673,9 @@ async fn heartbeat_loop(
                 stop.send_replace(true);
                 return Ok(());
             }
-            Err(CallError::Unreachable(m)) => {
+            Err(e @ CallError::Unreachable { .. }) => {
                 stop.send_replace(true);
-                return Err(anyhow!("heartbeat: the coordinator is unreachable: {m}"));
+                return Err(anyhow::Error::new(e).context("heartbeat"));
             }
             Err(e) => {
                 tracing::warn!(batch = batch_id, error = %e, "lease lost");

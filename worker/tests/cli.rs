@@ -1,5 +1,5 @@
-//! `worker simulate`, `worker modes` and `worker params` as a user runs them (docs/api.md "Processes"):
-//! the real binary, its stdout, its exit status and its error messages.
+//! `worker simulate`, `worker modes`, `worker params` and the pull loop's flags as a user
+//! runs them: the real binary, its stdout, its exit status and its error messages.
 
 use std::process::{Command, Output};
 
@@ -146,6 +146,10 @@ fn bad_arguments_are_named() {
         ),
         (sim(&["--window", "150,300"]), "past the simulated time"),
         (sim(&["--window", "150"]), "--window"),
+        (sim(&["--window", "250,150"]), "T_I < T_F"),
+        (sim(&["--window", "150,late"]), "T_F"),
+        (sim(&["--window", "150,150.001"]), "holds no sample"),
+        (sim(&["--delta", "lots"]), "delta"),
         (
             worker(&[
                 "modes",
@@ -232,4 +236,43 @@ fn params_lists_every_parameter_and_the_unknown_one_points_to_it() {
     let bad = worker(&["params", "--preset", "cubic"]);
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("cubic"));
+}
+
+/// The pull loop's flags are checked before it starts: a usage error (exit 2) naming
+/// the flag, no attempt to reach a coordinator.
+#[test]
+fn bad_run_flags_are_named_before_anything_starts() {
+    let cases: [(&[&str], &str); 4] = [
+        (&["--coordinator", "ftp://coord:8080"], "--coordinator"),
+        (&["--coordinator", "coord:8080"], "--coordinator"),
+        (
+            &[
+                "--coordinator",
+                "http://127.0.0.1:9",
+                "--death-timeout",
+                "0",
+            ],
+            "--death-timeout",
+        ),
+        (
+            &[
+                "--coordinator",
+                "http://127.0.0.1:9",
+                "--death-timeout",
+                "soon",
+            ],
+            "--death-timeout",
+        ),
+    ];
+    for (args, flag) in cases {
+        let out = worker(args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(flag), "{args:?}: {err}");
+        assert!(!err.contains("worker started"), "{args:?}: {err}");
+    }
+    // Without --coordinator and without a subcommand: exit 1, naming what is missing.
+    let out = worker(&[]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--coordinator URL is required"));
 }

@@ -9,8 +9,8 @@ use axum::response::{IntoResponse, Response};
 use serde_json::{Value, json};
 
 use super::error::ApiError;
-use crate::AppState;
-use crate::scheduler::SubmitError;
+use crate::service::SubmitError;
+use crate::state::AppState;
 use crate::store::{CancelOutcome, ResultLookup};
 
 /// `POST /v1/jobs`: validate, store, expand into batches. An invalid body is refused
@@ -20,9 +20,8 @@ pub async fn submit(State(state): State<AppState>, body: Bytes) -> Result<Respon
         ApiError::bad_request(format!("body: the body is not UTF-8: {e}"))
             .with_detail(json!({"field": "body"}))
     })?;
-    match state.scheduler.submit(text).await {
+    match state.service.jobs().submit(text).await {
         Ok(job) => {
-            tracing::info!(job = job.id, id = %job.uid, name = %job.name, "job submitted");
             let url = format!("/v1/jobs/{}", job.uid);
             Ok((
                 StatusCode::CREATED,
@@ -61,8 +60,9 @@ pub async fn list(
         .0;
     let (limit, after) = page_params(pairs)?;
     let page = state
-        .store()
-        .list_jobs_page(after.as_deref(), limit)
+        .service
+        .jobs()
+        .list(after.as_deref(), limit)
         .await?
         .ok_or_else(|| {
             ApiError::bad_request(format!(
@@ -132,8 +132,9 @@ pub async fn status(
     Path(id): Path<String>,
 ) -> Result<Json<Value>, ApiError> {
     let view = state
-        .store()
-        .job_view(&id)
+        .service
+        .jobs()
+        .status(&id)
         .await?
         .ok_or_else(|| no_job(&id))?;
     let deltas: Vec<Value> = view
@@ -183,7 +184,7 @@ pub async fn result(
     State(state): State<AppState>,
     Path(id): Path<String>,
 ) -> Result<Response, ApiError> {
-    match state.store().result(&id).await? {
+    match state.service.jobs().result(&id).await? {
         ResultLookup::Ready(text) => {
             Ok(([(header::CONTENT_TYPE, "application/json")], text).into_response())
         }
@@ -204,12 +205,8 @@ pub async fn cancel(
     State(state): State<AppState>,
     Path(id): Path<String>,
 ) -> Result<Json<Value>, ApiError> {
-    match state.store().cancel_job(&id).await? {
-        CancelOutcome::Cancelled { id: job_id } => {
-            tracing::info!(job = job_id, id = %id, "job cancelled");
-            state.scheduler.forget(job_id);
-            Ok(Json(json!({"id": id, "state": "cancelled"})))
-        }
+    match state.service.jobs().cancel(&id).await? {
+        CancelOutcome::Cancelled { .. } => Ok(Json(json!({"id": id, "state": "cancelled"}))),
         CancelOutcome::NotActive(s) => Err(ApiError::new(
             StatusCode::CONFLICT,
             format!("job {id} is already {}", s.as_str()),
@@ -223,15 +220,16 @@ pub async fn cancel(
 pub async fn workers(State(state): State<AppState>) -> Result<Json<Value>, ApiError> {
     let now = crate::store::now_ms();
     let workers: Vec<Value> = state
-        .store()
+        .service
+        .jobs()
         .workers()
         .await?
         .into_iter()
-        .map(|(id, host, build, threads, first_seen, last_seen)| {
+        .map(|w| {
             json!({
-                "id": id, "host": host, "build": build, "threads": threads,
-                "first_seen_ms": first_seen, "last_seen_ms": last_seen,
-                "seconds_since_seen": (now - last_seen) as f64 / 1000.0,
+                "id": w.id, "host": w.host, "build": w.build, "threads": w.threads,
+                "first_seen_ms": w.first_seen, "last_seen_ms": w.last_seen,
+                "seconds_since_seen": (now - w.last_seen) as f64 / 1000.0,
             })
         })
         .collect();

@@ -5,15 +5,21 @@
 //! other kind's token), the `{id}` of a path checked before any handler runs (400 naming
 //! `id`), a JSON content type (415 naming `content-type`), the body limit (413) and the
 //! request timeout (408). Every error, including those made by the layers, has the JSON
-//! body of docs/api.md (`{"error", "detail"}`).
+//! body of docs/api.md (`{"error", "detail"}`). Every answer is counted by method, matched
+//! route and status (`drillid_http_requests_total`).
+//!
+//! The handlers call the service layer ([`crate::service`]) only: they parse requests
+//! and turn outcomes into answers.
 
 pub mod error;
+pub mod figures;
 pub mod jobs;
+pub mod pages;
 pub mod work;
 
 use axum::Router;
 use axum::extract::rejection::RawPathParamsRejection;
-use axum::extract::{DefaultBodyLimit, RawPathParams, Request, State};
+use axum::extract::{DefaultBodyLimit, MatchedPath, RawPathParams, Request, State};
 use axum::http::{HeaderValue, Method, StatusCode, header};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
@@ -23,10 +29,12 @@ use tower_http::limit::RequestBodyLimitLayer;
 use tower_http::timeout::TimeoutLayer;
 use tower_http::trace::{DefaultMakeSpan, TraceLayer};
 
-use crate::AppState;
+use crate::metrics::{CONTENT_TYPE, RequestLabels};
+use crate::state::AppState;
 use error::ApiError;
 
-/// The longest job id accepted in a path (ours are 19 hex digits).
+/// The longest job id accepted in a path (ours are UUIDs, 36 characters; those of
+/// earlier versions 19 hex digits).
 pub const MAX_JOB_ID: usize = 64;
 
 /// The whole service as a router (no socket: `tower::ServiceExt::oneshot` can drive it).
@@ -37,6 +45,8 @@ pub fn app(state: AppState) -> Router {
         .route("/v1/jobs", post(jobs::submit).get(jobs::list))
         .route("/v1/jobs/{id}", get(jobs::status).delete(jobs::cancel))
         .route("/v1/jobs/{id}/result", get(jobs::result))
+        .route("/v1/jobs/{id}/figures", get(figures::list))
+        .route("/v1/jobs/{id}/figures/{file}", get(figures::svg))
         .route("/v1/workers", get(jobs::workers))
         .route_layer(middleware::from_fn(client_request))
         .route_layer(middleware::from_fn_with_state(state.clone(), client_auth));
@@ -48,11 +58,19 @@ pub fn app(state: AppState) -> Router {
         .route("/v1/work/batches/{id}/fail", post(work::fail))
         .route_layer(middleware::from_fn(work_request))
         .route_layer(middleware::from_fn_with_state(state.clone(), worker_auth));
+    // The pages (docs/api.md, "Pages"): public HTML whose script calls the client API
+    // with the user's token; every answer carries the pages' security headers.
+    let pages = Router::new()
+        .route("/", get(pages::index))
+        .route("/jobs/{id}", get(pages::job))
+        .route("/assets/{name}", get(pages::asset))
+        .route_layer(middleware::map_response(pages::security_headers));
     let max_body = state.settings.max_body_bytes;
     let timeout = state.settings.request_timeout;
     Router::new()
         .merge(client)
         .merge(work)
+        .merge(pages)
         .route("/healthz", get(|| async { "ok" }))
         .route("/metrics", get(metrics))
         .fallback(|| async {
@@ -68,6 +86,10 @@ pub fn app(state: AppState) -> Router {
             state.clone(),
             json_errors,
         ))
+        .layer(middleware::from_fn_with_state(
+            state.clone(),
+            count_requests,
+        ))
         // Method, URI and status only: never the headers (the Authorization header
         // carries a token).
         .layer(
@@ -77,17 +99,41 @@ pub fn app(state: AppState) -> Router {
         .with_state(state)
 }
 
-async fn metrics(State(state): State<AppState>) -> Result<Response, ApiError> {
-    let (jobs, batches, realizations) = state.store().counts().await?;
-    let text = state.metrics.render(&jobs, &batches, realizations);
-    Ok((
-        [(
-            header::CONTENT_TYPE,
-            "text/plain; version=0.0.4; charset=utf-8",
-        )],
-        text,
+/// `GET /metrics`: from memory, no query.
+async fn metrics(State(state): State<AppState>) -> Response {
+    (
+        [(header::CONTENT_TYPE, CONTENT_TYPE)],
+        state.service.render_metrics(),
     )
-        .into_response())
+        .into_response()
+}
+
+/// Count the answer by method, matched route (its template: `/v1/jobs/{id}`) and status.
+async fn count_requests(State(state): State<AppState>, req: Request, next: Next) -> Response {
+    let method = method_label(req.method());
+    let route = req
+        .extensions()
+        .get::<MatchedPath>()
+        .map_or("unmatched", |m| m.as_str())
+        .to_string();
+    let response = next.run(req).await;
+    state.service.metrics().record_request(RequestLabels {
+        method,
+        route,
+        status: response.status().as_u16(),
+    });
+    response
+}
+
+/// A method as a label: one of the methods of HTTP/1.1, or `other` (a label's values
+/// must stay few).
+fn method_label(method: &Method) -> &'static str {
+    [
+        "GET", "POST", "PUT", "DELETE", "PATCH", "HEAD", "OPTIONS", "TRACE", "CONNECT",
+    ]
+    .into_iter()
+    .find(|m| method.as_str() == *m)
+    .unwrap_or("other")
 }
 
 /// Replace the body of an error response that is not JSON (made by a layer or by axum:
@@ -159,14 +205,15 @@ enum Kind {
 }
 
 /// Comparison of a presented token with a configured one whose time depends on the
-/// configured token's length only: every byte is compared, whatever matches.
+/// configured token's length only (`subtle`'s constant-time equality): the presented
+/// bytes are cut or zero-padded to that length, and their own length is compared apart.
 fn token_matches(presented: &[u8], expected: &[u8]) -> bool {
-    let mut diff = u8::from(presented.len() != expected.len());
-    for (k, &e) in expected.iter().enumerate() {
-        let p = presented.get(k).copied().unwrap_or(!e);
-        diff |= std::hint::black_box(p ^ e);
-    }
-    std::hint::black_box(diff) == 0
+    use subtle::ConstantTimeEq;
+    let fitted: Vec<u8> = (0..expected.len())
+        .map(|k| presented.get(k).copied().unwrap_or(0))
+        .collect();
+    let same_length = (presented.len() as u64).ct_eq(&(expected.len() as u64));
+    (fitted.as_slice().ct_eq(expected) & same_length).into()
 }
 
 /// The bearer token of a request, if it has an `Authorization: Bearer …` header.
@@ -323,8 +370,8 @@ async fn check_request(
     let checked = (|| {
         match &params {
             Ok(params) => {
-                // Every route's only parameter is `{id}`.
-                for (_, value) in params.iter() {
+                // `{id}` is a job or batch id; a figure's `{file}` is looked up by name.
+                for (_, value) in params.iter().filter(|(name, _)| *name == "id") {
                     match kind {
                         Kind::Client => check_job_id(value)?,
                         Kind::Worker => {
@@ -380,13 +427,16 @@ mod tests {
         assert!(!token_matches(b"secret-and-more", b"secret"));
         assert!(!token_matches(b"secre", b"secret"));
         assert!(!token_matches(b"", b"secret"));
-        // A presented prefix padded with the complement never matches by accident.
+        // A presented prefix padded with zeros never matches by accident.
         assert!(!token_matches(b"sec", b"sec\0\0"));
+        assert!(!token_matches(b"sec\0\0", b"sec"));
+        assert!(token_matches(b"", b""));
     }
 
     #[test]
     fn ids_are_checked() {
         assert!(check_job_id("0199a1b2c3d4e5f60718").is_ok());
+        assert!(check_job_id(&crate::service::jobs::new_job_id()).is_ok());
         assert!(check_job_id("550e8400-e29b-41d4-a716-446655440000").is_ok());
         for bad in ["", "../etc", "a b", "x".repeat(65).as_str(), "é"] {
             assert!(check_job_id(bad).is_err(), "{bad}");

@@ -1,19 +1,22 @@
-//! Outputs to rows and back. Vectors of f64 are stored as little-endian blobs (a
-//! spectrum of 250 values is 2 000 bytes), which keeps every bit: the analysis that
-//! reads them back computes exactly what the in-process `identify` computes.
+//! Outputs to rows and back. Vectors of f64 are stored as little-endian blobs
+//! (`shared::codec`, the bytes the wire carries too; a spectrum of 250 values is 2 000
+//! bytes), which keeps every bit: the analysis that reads them back computes exactly
+//! what the in-process `identify` computes. The `kind` column holds the serde names of
+//! the tasks ([`TaskKind`]).
 
-use shared::identify::procedure::{RealizationOutput, Task};
-use shared::model::bit_rock::GMatrix;
+use shared::codec::bytes_to_f64s;
+use shared::identification::{RealizationOutput, Task};
 use shared::model::newmark::SolverStats;
 use shared::model::realization::Record;
+use shared::protocol::{TaskKind, WireOutput};
+use shared::random::GMatrix;
 
 use super::{Result, StoreError};
-use crate::protocol::WireOutput;
 
 /// A task's output ready for an INSERT: the row key and the encoded columns.
 #[derive(Clone, Debug)]
 pub struct EncodedOutput {
-    pub kind: &'static str,
+    pub kind: TaskKind,
     pub delta_index: i64,
     pub idx: i64,
     pub conv: f64,
@@ -34,52 +37,43 @@ pub struct EncodedOutput {
 
 /// The row key of a task: (kind, delta_index, idx), delta_index −1 for the fixed tasks;
 /// idx is the experiment's index for an experiment (and a batch's first_index).
-pub fn task_key(task: Task) -> (&'static str, i64, i64) {
+pub fn task_key(task: Task) -> (TaskKind, i64, i64) {
+    let kind = TaskKind::of(task);
     match task {
-        Task::Deterministic => ("deterministic", -1, 0),
-        Task::Experiment { index } => ("experiment", -1, index as i64),
-        Task::Sample { delta_index, index } => ("sample", delta_index as i64, index as i64),
+        Task::Deterministic => (kind, -1, 0),
+        Task::Experiment { index } => (kind, -1, index as i64),
+        Task::Sample { delta_index, index } => (kind, delta_index as i64, index as i64),
     }
 }
 
+/// A `kind` column.
+pub fn task_kind(text: &str) -> Result<TaskKind> {
+    text.parse()
+        .map_err(|e: shared::protocol::UnknownTaskKind| StoreError::Corrupt(e.to_string()))
+}
+
 /// The tasks of a batch row.
-pub fn batch_tasks(kind: &str, delta_index: i64, first: i64, count: i64) -> Result<Vec<Task>> {
+pub fn batch_tasks(kind: TaskKind, delta_index: i64, first: i64, count: i64) -> Result<Vec<Task>> {
     match kind {
-        "deterministic" => Ok(vec![Task::Deterministic]),
-        "experiment" if first >= 0 => Ok(vec![Task::Experiment {
+        TaskKind::Deterministic => Ok(vec![Task::Deterministic]),
+        TaskKind::Experiment if first >= 0 => Ok(vec![Task::Experiment {
             index: first as usize,
         }]),
-        "sample" if delta_index >= 0 && first >= 0 => Ok((first..first + count)
+        TaskKind::Sample if delta_index >= 0 && first >= 0 => Ok((first..first + count)
             .map(|i| Task::Sample {
                 delta_index: delta_index as usize,
                 index: i as u64,
             })
             .collect()),
         _ => Err(StoreError::Corrupt(format!(
-            "batch kind '{kind}' delta_index {delta_index}"
+            "batch kind '{kind}' delta_index {delta_index} first_index {first}"
         ))),
     }
 }
 
-pub fn f64s_to_blob(values: &[f64]) -> Vec<u8> {
-    let mut out = Vec::with_capacity(values.len() * 8);
-    for v in values {
-        out.extend_from_slice(&v.to_le_bytes());
-    }
-    out
-}
-
+/// The values of an f64 blob.
 pub fn blob_to_f64s(blob: &[u8]) -> Result<Vec<f64>> {
-    if !blob.len().is_multiple_of(8) {
-        return Err(StoreError::Corrupt(format!(
-            "an f64 blob of {} bytes",
-            blob.len()
-        )));
-    }
-    Ok(blob
-        .chunks_exact(8)
-        .map(|c| f64::from_le_bytes(c.try_into().expect("chunks of 8")))
-        .collect())
+    bytes_to_f64s(blob).map_err(|e| StoreError::Corrupt(format!("an f64 blob: {e}")))
 }
 
 /// Encode one output (done outside the write transaction: it is CPU work). The wire
@@ -150,19 +144,20 @@ mod tests {
     use super::*;
 
     #[test]
-    fn blobs_keep_every_bit() {
+    fn blobs_are_the_wire_bytes() {
         let v = vec![0.1, -0.0, f64::MIN_POSITIVE, 1e300, -7.25, f64::EPSILON];
-        let back = blob_to_f64s(&f64s_to_blob(&v)).unwrap();
-        assert_eq!(v.len(), back.len());
-        for (a, b) in v.iter().zip(&back) {
-            assert_eq!(a.to_bits(), b.to_bits());
-        }
+        let wire = shared::protocol::F64s::from_values(&v);
+        let back = blob_to_f64s(wire.bytes()).unwrap();
+        assert_eq!(
+            v.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
+            back.iter().map(|x| x.to_bits()).collect::<Vec<_>>()
+        );
         assert!(blob_to_f64s(&[0u8; 7]).is_err());
     }
 
     #[test]
     fn batch_tasks_expand_in_index_order() {
-        let t = batch_tasks("sample", 2, 10, 3).unwrap();
+        let t = batch_tasks(TaskKind::Sample, 2, 10, 3).unwrap();
         assert_eq!(
             t,
             vec![
@@ -181,17 +176,19 @@ mod tests {
             ]
         );
         assert_eq!(
-            batch_tasks("deterministic", -1, 0, 1).unwrap(),
+            batch_tasks(TaskKind::Deterministic, -1, 0, 1).unwrap(),
             vec![Task::Deterministic]
         );
         assert_eq!(
-            batch_tasks("experiment", -1, 3, 1).unwrap(),
+            batch_tasks(TaskKind::Experiment, -1, 3, 1).unwrap(),
             vec![Task::Experiment { index: 3 }]
         );
         assert_eq!(
             task_key(Task::Experiment { index: 3 }),
-            ("experiment", -1, 3)
+            (TaskKind::Experiment, -1, 3)
         );
-        assert!(batch_tasks("sample", -1, 0, 1).is_err());
+        assert!(batch_tasks(TaskKind::Sample, -1, 0, 1).is_err());
+        assert_eq!(task_kind("sample").unwrap(), TaskKind::Sample);
+        assert!(task_kind("realization").is_err());
     }
 }

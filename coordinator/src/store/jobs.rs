@@ -4,11 +4,13 @@ use std::collections::BTreeMap;
 
 use sqlx::Row;
 
-use shared::identify::procedure::RealizationOutput;
+use shared::identification::RealizationOutput;
 use shared::model::realization::Record;
+use shared::protocol::TaskKind;
 
-use super::codec::{OutputColumns, decode, decode_record};
-use super::{JobState, Result, Store, StoreError, now_ms};
+use super::codec::{OutputColumns, decode, decode_record, task_kind};
+use super::tally::Changes;
+use super::{BatchState, JobState, Result, Store, StoreError, now_ms};
 
 /// A job to insert, with its first batches.
 #[derive(Clone, Debug)]
@@ -22,10 +24,10 @@ pub struct NewJob {
     pub batches: Vec<NewBatch>,
 }
 
-/// A batch to insert: `count` tasks from `first` (kind 'sample'), or one fixed task.
+/// A batch to insert: `count` tasks from `first` (a sample batch), or one fixed task.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct NewBatch {
-    pub kind: &'static str,
+    pub kind: TaskKind,
     pub delta_index: i64,
     pub first: i64,
     pub count: i64,
@@ -95,7 +97,7 @@ pub enum ResultLookup {
     Ready(String),
 }
 
-/// What [`analyze`](shared::identify::procedure::analyze) needs, read back from the rows.
+/// What [`analyze`](shared::identification::analyze) needs, read back from the rows.
 pub struct AnalysisInputs {
     /// Per δ: realizations 0 … prefix−1 (the contiguous prefix the prefix rule converged
     /// on) in index order, failed and sticking ones included.
@@ -160,6 +162,10 @@ impl Store {
             insert_batch(&mut tx, created.id, b, now).await?;
         }
         tx.commit().await?;
+        let mut changes = Changes::default();
+        changes.jobs(None, JobState::Queued, 1);
+        changes.batches(None, BatchState::Pending, job.batches.len() as u64);
+        self.tally.apply(&changes);
         Ok(created)
     }
 
@@ -226,9 +232,10 @@ impl Store {
         // Per δ: (sticking, failed) realizations stored, from the covering index.
         let outcomes: BTreeMap<i64, (i64, i64)> = sqlx::query_as::<_, (i64, i64, i64)>(
             "SELECT delta_index, COALESCE(SUM(stick), 0), COUNT(failure) FROM realizations
-             WHERE job_id = ? AND kind = 'sample' GROUP BY delta_index",
+             WHERE job_id = ? AND kind = ? GROUP BY delta_index",
         )
         .bind(job.id)
+        .bind(TaskKind::Sample.as_str())
         .fetch_all(&self.read)
         .await?
         .into_iter()
@@ -297,15 +304,6 @@ impl Store {
         )
     }
 
-    /// Jobs that are queued, running or analyzing.
-    pub async fn active_jobs(&self) -> Result<i64> {
-        Ok(sqlx::query_scalar(
-            "SELECT COUNT(*) FROM jobs WHERE state IN ('queued', 'running', 'analyzing')",
-        )
-        .fetch_one(&self.read)
-        .await?)
-    }
-
     /// Cancel a job that is still active; its open batches are cancelled with it, so
     /// their holders are told to stop at their next heartbeat.
     pub async fn cancel_job(&self, uid: &str) -> Result<CancelOutcome> {
@@ -328,16 +326,21 @@ impl Store {
         .bind(id)
         .execute(&mut *tx)
         .await?;
-        close_open_batches(&mut tx, id).await?;
+        let mut changes = Changes::default();
+        changes.jobs(Some(state), JobState::Cancelled, 1);
+        close_open_batches(&mut tx, id, &mut changes).await?;
         tx.commit().await?;
+        self.tally.apply(&changes);
         Ok(CancelOutcome::Cancelled { id })
     }
 
     /// A job fails (a poison batch, an analysis error): its open batches are cancelled.
     pub async fn fail_job(&self, job_id: i64, error: &str) -> Result<bool> {
         let mut tx = self.write.begin_with("BEGIN IMMEDIATE").await?;
-        let changed = fail_job_in(&mut tx, job_id, error).await?;
+        let mut changes = Changes::default();
+        let changed = fail_job_in(&mut tx, job_id, error, &mut changes).await?;
         tx.commit().await?;
+        self.tally.apply(&changes);
         Ok(changed)
     }
 
@@ -378,6 +381,9 @@ impl Store {
                 .await?;
         }
         tx.commit().await?;
+        let mut changes = Changes::default();
+        changes.jobs(Some(JobState::Analyzing), JobState::Done, 1);
+        self.tally.apply(&changes);
         Ok(true)
     }
 
@@ -417,10 +423,11 @@ impl Store {
             }
             let rows = sqlx::query(
                 "SELECT idx, conv, g, stats, spectrum, omega_decimated, refined_dt, stick, failure
-                 FROM realizations WHERE job_id = ? AND kind = 'sample' AND delta_index = ? AND idx < ?
+                 FROM realizations WHERE job_id = ? AND kind = ? AND delta_index = ? AND idx < ?
                  ORDER BY idx",
             )
             .bind(job_id)
+            .bind(TaskKind::Sample.as_str())
             .bind(d)
             .bind(prefix)
             .fetch_all(&self.read)
@@ -444,17 +451,19 @@ impl Store {
         }
         let fixed = sqlx::query(
             "SELECT kind, idx, conv, g, stats, spectrum, omega_decimated, refined_dt, stick, failure, record
-             FROM realizations WHERE job_id = ? AND kind IN ('deterministic', 'experiment')",
+             FROM realizations WHERE job_id = ? AND kind IN (?, ?)",
         )
         .bind(job_id)
+        .bind(TaskKind::Deterministic.as_str())
+        .bind(TaskKind::Experiment.as_str())
         .fetch_all(&self.read)
         .await?;
         let mut deterministic = None;
         let mut experiments = BTreeMap::new();
         for r in &fixed {
             let output = decode(output_columns(r)?)?;
-            match r.try_get::<String, _>("kind")?.as_str() {
-                "deterministic" => {
+            match task_kind(r.try_get("kind")?)? {
+                TaskKind::Deterministic => {
                     let record: Option<String> = r.try_get("record")?;
                     let record = record.ok_or_else(|| {
                         StoreError::Corrupt(format!(
@@ -463,7 +472,7 @@ impl Store {
                     })?;
                     deterministic = Some((output, decode_record(&record)?));
                 }
-                _ => {
+                TaskKind::Experiment | TaskKind::Sample => {
                     let idx: i64 = r.try_get("idx")?;
                     let index = usize::try_from(idx).map_err(|_| {
                         StoreError::Corrupt(format!("job {job_id}: experiment index {idx}"))
@@ -481,20 +490,6 @@ impl Store {
             experiments,
         })
     }
-
-    /// Counts for `/metrics`: jobs by state, batches by state, realizations stored.
-    pub async fn counts(&self) -> Result<(Vec<(String, i64)>, Vec<(String, i64)>, i64)> {
-        let jobs = sqlx::query_as("SELECT state, COUNT(*) FROM jobs GROUP BY state")
-            .fetch_all(&self.read)
-            .await?;
-        let batches = sqlx::query_as("SELECT state, COUNT(*) FROM batches GROUP BY state")
-            .fetch_all(&self.read)
-            .await?;
-        let realizations = sqlx::query_scalar("SELECT COUNT(*) FROM realizations")
-            .fetch_one(&self.read)
-            .await?;
-        Ok((jobs, batches, realizations))
-    }
 }
 
 pub(super) async fn insert_batch(
@@ -508,7 +503,7 @@ pub(super) async fn insert_batch(
          VALUES (?, ?, ?, ?, ?, 'pending', ?, ?)",
     )
     .bind(job_id)
-    .bind(b.kind)
+    .bind(b.kind.as_str())
     .bind(b.delta_index)
     .bind(b.first)
     .bind(b.count)
@@ -520,34 +515,54 @@ pub(super) async fn insert_batch(
 }
 
 /// Cancel every pending or leased batch of a job.
-pub(super) async fn close_open_batches(tx: &mut sqlx::SqliteConnection, job_id: i64) -> Result<()> {
-    sqlx::query(
-        "UPDATE batches SET state = 'cancelled', lease_owner = NULL, lease_expires_at = NULL, updated_at = ?
-         WHERE job_id = ? AND state IN ('pending', 'leased')",
-    )
-    .bind(now_ms())
-    .bind(job_id)
-    .execute(&mut *tx)
-    .await?;
+pub(super) async fn close_open_batches(
+    tx: &mut sqlx::SqliteConnection,
+    job_id: i64,
+    changes: &mut Changes,
+) -> Result<()> {
+    for from in [BatchState::Pending, BatchState::Leased] {
+        let closed = sqlx::query(
+            "UPDATE batches SET state = 'cancelled', lease_owner = NULL, lease_expires_at = NULL, updated_at = ?
+             WHERE job_id = ? AND state = ?",
+        )
+        .bind(now_ms())
+        .bind(job_id)
+        .bind(from.as_str())
+        .execute(&mut *tx)
+        .await?
+        .rows_affected();
+        changes.batches(Some(from), BatchState::Cancelled, closed);
+    }
     Ok(())
 }
 
+/// Fail a job that is still active (its open batches are cancelled); false when it had
+/// already ended.
 pub(super) async fn fail_job_in(
     tx: &mut sqlx::SqliteConnection,
     job_id: i64,
     error: &str,
+    changes: &mut Changes,
 ) -> Result<bool> {
-    let changed = sqlx::query(
+    let state: Option<String> = sqlx::query_scalar("SELECT state FROM jobs WHERE id = ?")
+        .bind(job_id)
+        .fetch_optional(&mut *tx)
+        .await?;
+    let Some(state) = state.map(|s| s.parse::<JobState>()).transpose()? else {
+        return Ok(false);
+    };
+    if !state.is_active() {
+        return Ok(false);
+    }
+    sqlx::query(
         "UPDATE jobs SET state = 'failed', error = ?, updated_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now')
-         WHERE id = ? AND state IN ('queued', 'running', 'analyzing')",
+         WHERE id = ?",
     )
     .bind(error)
     .bind(job_id)
     .execute(&mut *tx)
-    .await?
-    .rows_affected();
-    if changed > 0 {
-        close_open_batches(tx, job_id).await?;
-    }
-    Ok(changed > 0)
+    .await?;
+    changes.jobs(Some(state), JobState::Failed, 1);
+    close_open_batches(tx, job_id, changes).await?;
+    Ok(true)
 }

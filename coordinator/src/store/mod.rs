@@ -8,12 +8,16 @@
 //! - [`jobs`]: submit, list, status, cancel, results;
 //! - [`work`]: the batch queue — claim, heartbeat, upload (with the per-δ prefix
 //!   bookkeeping), release, fail, lease expiry;
-//! - [`codec`]: outputs to and from rows (spectra as little-endian f64 blobs).
+//! - [`codec`]: outputs to and from rows (spectra as little-endian f64 blobs);
+//! - [`tally`]: jobs and batches by state and the realizations stored, kept in memory
+//!   beside the rows (counted once at open, then updated by every committed write), so
+//!   that `/metrics` and claims count nothing in SQL.
 //!
 //! Moving to Postgres (`FOR UPDATE SKIP LOCKED` claims) is a change inside this module.
 
 pub mod codec;
 pub mod jobs;
+pub mod tally;
 pub mod work;
 
 use std::path::Path;
@@ -25,8 +29,14 @@ use sqlx::sqlite::{
 };
 
 pub use codec::EncodedOutput;
-pub use jobs::{CancelOutcome, DeltaRow, JobRow, JobView, NewBatch, NewJob, ResultLookup};
-pub use work::{BatchRow, Claimed, FailOutcome, HeartbeatOutcome, UploadOutcome, WorkerInfo};
+pub use jobs::{
+    AnalysisInputs, CancelOutcome, DeltaRow, JobPage, JobRow, JobView, NewBatch, NewJob,
+    ResultLookup,
+};
+pub use tally::{Counts, Tally};
+pub use work::{
+    BatchRow, Claimed, FailOutcome, HeartbeatOutcome, UploadOutcome, WorkerInfo, WorkerRow,
+};
 
 /// The migrations of `../migrations`, embedded at build time.
 pub static MIGRATOR: sqlx::migrate::Migrator = sqlx::migrate!("../migrations");
@@ -95,7 +105,47 @@ impl FromStr for JobState {
 }
 
 /// The states of a batch.
-pub const BATCH_STATES: [&str; 4] = ["pending", "leased", "done", "cancelled"];
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum BatchState {
+    Pending,
+    Leased,
+    Done,
+    Cancelled,
+}
+
+impl BatchState {
+    pub const ALL: [BatchState; 4] = [
+        BatchState::Pending,
+        BatchState::Leased,
+        BatchState::Done,
+        BatchState::Cancelled,
+    ];
+
+    /// The name in the `state` column (and the label of `/metrics`).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            BatchState::Pending => "pending",
+            BatchState::Leased => "leased",
+            BatchState::Done => "done",
+            BatchState::Cancelled => "cancelled",
+        }
+    }
+
+    /// Whether a worker may still hold or be given the batch.
+    pub fn is_open(self) -> bool {
+        matches!(self, BatchState::Pending | BatchState::Leased)
+    }
+}
+
+impl FromStr for BatchState {
+    type Err = StoreError;
+    fn from_str(s: &str) -> Result<Self> {
+        BatchState::ALL
+            .into_iter()
+            .find(|state| state.as_str() == s)
+            .ok_or_else(|| StoreError::Corrupt(format!("unknown batch state '{s}'")))
+    }
+}
 
 /// The SQLite database of a coordinator.
 #[derive(Clone, Debug)]
@@ -106,6 +156,7 @@ pub struct Store {
     /// writer: short writes (claims, heartbeats) queue behind one upload, not behind all.
     bulk: std::sync::Arc<tokio::sync::Semaphore>,
     housekeeping: std::sync::Arc<std::sync::Mutex<Housekeeping>>,
+    tally: std::sync::Arc<Tally>,
 }
 
 /// When claims last swept expired leases, and when each worker was last recorded.
@@ -140,12 +191,26 @@ impl Store {
             .acquire_timeout(Duration::from_secs(30))
             .connect_with(options)
             .await?;
+        let tally = std::sync::Arc::new(Tally::default());
+        tally.set(count_rows(&write).await?);
         Ok(Store {
             write,
             read,
             bulk: std::sync::Arc::new(tokio::sync::Semaphore::new(1)),
             housekeeping: Default::default(),
+            tally,
         })
+    }
+
+    /// The rows by state, as kept in memory (no SQL).
+    pub fn tally(&self) -> &std::sync::Arc<Tally> {
+        &self.tally
+    }
+
+    /// The rows by state, counted in SQL (what [`Store::tally`] is started from, and is
+    /// checked against in tests).
+    pub async fn count_rows(&self) -> Result<Counts> {
+        count_rows(&self.read).await
     }
 
     /// Copy the WAL into the database file as far as readers allow (PASSIVE: it waits
@@ -162,6 +227,29 @@ impl Store {
         self.read.close().await;
         self.write.close().await;
     }
+}
+
+/// Jobs and batches by state, and the realizations stored.
+async fn count_rows(pool: &SqlitePool) -> Result<Counts> {
+    let mut counts = Counts::default();
+    let jobs: Vec<(String, i64)> =
+        sqlx::query_as("SELECT state, COUNT(*) FROM jobs GROUP BY state")
+            .fetch_all(pool)
+            .await?;
+    for (state, n) in jobs {
+        counts.jobs[tally::job_slot(state.parse()?)] = n;
+    }
+    let batches: Vec<(String, i64)> =
+        sqlx::query_as("SELECT state, COUNT(*) FROM batches GROUP BY state")
+            .fetch_all(pool)
+            .await?;
+    for (state, n) in batches {
+        counts.batches[tally::batch_slot(state.parse()?)] = n;
+    }
+    counts.realizations = sqlx::query_scalar("SELECT COUNT(*) FROM realizations")
+        .fetch_one(pool)
+        .await?;
+    Ok(counts)
 }
 
 /// Milliseconds since the Unix epoch (leases survive a restart, so they are wall-clock).

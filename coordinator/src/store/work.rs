@@ -10,11 +10,13 @@
 
 use sqlx::Row;
 
-use shared::identify::procedure::{Drawn, Plan};
+use shared::identification::{Drawn, Plan};
+use shared::protocol::TaskKind;
 
-use super::codec::EncodedOutput;
-use super::jobs::{NewBatch, fail_job_in, insert_batch};
-use super::{JobState, Result, Store, now_ms};
+use super::codec::{EncodedOutput, task_kind};
+use super::jobs::{NewBatch, close_open_batches, fail_job_in, insert_batch};
+use super::tally::Changes;
+use super::{BatchState, JobState, Result, Store, now_ms};
 
 /// Rows per INSERT statement (SQLite allows 32 766 bound values).
 const INSERT_ROWS: usize = 500;
@@ -32,12 +34,24 @@ pub struct WorkerInfo {
 pub struct BatchRow {
     pub id: i64,
     pub job_id: i64,
-    pub kind: String,
+    pub kind: TaskKind,
     pub delta_index: i64,
     pub first: i64,
     pub count: i64,
-    pub state: String,
+    pub state: BatchState,
     pub attempt: i64,
+}
+
+/// A worker as `GET /v1/workers` shows it.
+#[derive(Clone, Debug)]
+pub struct WorkerRow {
+    pub id: String,
+    pub host: String,
+    pub build: String,
+    pub threads: i64,
+    /// Unix ms.
+    pub first_seen: i64,
+    pub last_seen: i64,
 }
 
 /// A claimed batch.
@@ -118,11 +132,11 @@ fn batch_row(r: &sqlx::sqlite::SqliteRow) -> Result<BatchRow> {
     Ok(BatchRow {
         id: r.try_get("id")?,
         job_id: r.try_get("job_id")?,
-        kind: r.try_get("kind")?,
+        kind: task_kind(r.try_get("kind")?)?,
         delta_index: r.try_get("delta_index")?,
         first: r.try_get("first_index")?,
         count: r.try_get("count")?,
-        state: r.try_get("state")?,
+        state: r.try_get::<String, _>("state")?.parse()?,
         attempt: r.try_get("attempt")?,
     })
 }
@@ -137,7 +151,7 @@ pub fn sample_batches(
     (from..to)
         .step_by(batch_size.max(1))
         .map(|first| NewBatch {
-            kind: "sample",
+            kind: TaskKind::Sample,
             delta_index: delta_index as i64,
             first: first as i64,
             count: (to - first).min(batch_size) as i64,
@@ -148,15 +162,11 @@ pub fn sample_batches(
 impl Store {
     /// Put expired leases back in the queue; returns how many expired.
     pub async fn expire_leases(&self, now: i64) -> Result<u64> {
-        Ok(sqlx::query(
-            "UPDATE batches SET state = 'pending', lease_owner = NULL, lease_expires_at = NULL, updated_at = ?
-             WHERE state = 'leased' AND lease_expires_at < ?",
-        )
-        .bind(now)
-        .bind(now)
-        .execute(&self.write)
-        .await?
-        .rows_affected())
+        let mut conn = self.write.acquire().await?;
+        let mut changes = Changes::default();
+        let expired = expire_in(&mut conn, now, &mut changes).await?;
+        self.tally.apply(&changes);
+        Ok(expired)
     }
 
     /// Lease the next batch to `worker` for `lease_ms`: expired leases are first put back
@@ -172,16 +182,9 @@ impl Store {
         let expires = now + lease_ms;
         let (sweep, upsert_worker) = self.housekeeping(now, &worker.id);
         let mut tx = self.write.begin_with("BEGIN IMMEDIATE").await?;
+        let mut changes = Changes::default();
         let expired = if sweep {
-            sqlx::query(
-                "UPDATE batches SET state = 'pending', lease_owner = NULL, lease_expires_at = NULL, updated_at = ?
-                 WHERE state = 'leased' AND lease_expires_at < ?",
-            )
-            .bind(now)
-            .bind(now)
-            .execute(&mut *tx)
-            .await?
-            .rows_affected()
+            expire_in(&mut tx, now, &mut changes).await?
         } else {
             0
         };
@@ -214,16 +217,20 @@ impl Store {
         .await?;
         let Some(row) = row else {
             tx.commit().await?;
+            self.tally.apply(&changes);
             return Ok((None, expired));
         };
         let batch = batch_row(&row)?;
-        sqlx::query(
+        changes.batches(Some(BatchState::Pending), BatchState::Leased, 1);
+        let started = sqlx::query(
             "UPDATE jobs SET state = 'running', updated_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now')
              WHERE id = ? AND state = 'queued'",
         )
         .bind(batch.job_id)
         .execute(&mut *tx)
-        .await?;
+        .await?
+        .rows_affected();
+        changes.jobs(Some(JobState::Queued), JobState::Running, started);
         // The spec only if the worker does not hold it already.
         let known = serde_json::to_string(known_jobs).unwrap_or_else(|_| "[]".into());
         let row = sqlx::query(
@@ -237,6 +244,7 @@ impl Store {
         let job_uid: String = row.try_get("uid")?;
         let spec: Option<String> = row.try_get("spec")?;
         tx.commit().await?;
+        self.tally.apply(&changes);
         Ok((
             Some(Claimed {
                 batch,
@@ -300,18 +308,19 @@ impl Store {
         let Some(row) = row else {
             return Ok(HeartbeatOutcome::NotFound);
         };
-        let state: String = row.try_get("state")?;
+        let state: BatchState = row.try_get::<String, _>("state")?.parse()?;
         let job_state: JobState = row.try_get::<String, _>("job_state")?.parse()?;
         if row.try_get::<i64, _>("attempt")? != attempt {
             return Ok(HeartbeatOutcome::Stale);
         }
+        let mut changes = Changes::default();
         sqlx::query("UPDATE workers SET last_seen = ? WHERE id = ?")
             .bind(now)
             .bind(worker_id)
             .execute(&mut *tx)
             .await?;
         let outcome = if !matches!(job_state, JobState::Queued | JobState::Running)
-            || !matches!(state.as_str(), "leased" | "pending")
+            || !state.is_open()
         {
             HeartbeatOutcome::Stop
         } else {
@@ -329,11 +338,15 @@ impl Store {
             .bind(attempt)
             .execute(&mut *tx)
             .await?;
+            if state == BatchState::Pending {
+                changes.batches(Some(BatchState::Pending), BatchState::Leased, 1);
+            }
             HeartbeatOutcome::Continue {
                 lease_expires_at: expires,
             }
         };
         tx.commit().await?;
+        self.tally.apply(&changes);
         Ok(outcome)
     }
 
@@ -354,64 +367,19 @@ impl Store {
             .expect("the bulk semaphore is never closed");
         let now = now_ms();
         let mut tx = self.write.begin_with("BEGIN IMMEDIATE").await?;
-        let row = sqlx::query(
-            "SELECT b.id, b.job_id, b.kind, b.delta_index, b.first_index, b.count, b.state, b.attempt,
-                    j.state AS job_state
-             FROM batches b JOIN jobs j ON j.id = b.job_id WHERE b.id = ?",
-        )
-        .bind(batch_id)
-        .fetch_optional(&mut *tx)
-        .await?;
-        let Some(row) = row else {
-            return Ok(UploadOutcome::NotFound);
+        let (batch, job_state) = match held_batch(&mut tx, batch_id, attempt).await? {
+            Ok(held) => held,
+            Err(outcome) => return Ok(outcome),
         };
-        let batch = batch_row(&row)?;
-        let job_state: JobState = row.try_get::<String, _>("job_state")?.parse()?;
-        if batch.attempt != attempt {
-            return Ok(UploadOutcome::Stale);
-        }
-        if batch.state == "done" {
-            return Ok(UploadOutcome::AlreadyAccepted);
-        }
-        if batch.state == "cancelled" || !matches!(job_state, JobState::Queued | JobState::Running)
-        {
-            return Ok(UploadOutcome::Gone);
-        }
-
-        let mut stored = 0usize;
-        for chunk in outputs.chunks(INSERT_ROWS) {
-            let values =
-                vec!["(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)"; chunk.len()].join(", ");
-            let sql = format!(
-                "INSERT INTO realizations (job_id, kind, delta_index, idx, conv, g, stats, batch_id, attempt,
-                     worker_id, stored_at, spectrum, omega_decimated, record, refined_dt, stick, failure)
-                 VALUES {values}
-                 ON CONFLICT (job_id, kind, delta_index, idx) DO NOTHING"
-            );
-            // Only placeholders are spliced in: every value is bound.
-            let mut insert = sqlx::query(sqlx::AssertSqlSafe(sql));
-            for o in chunk {
-                insert = insert
-                    .bind(batch.job_id)
-                    .bind(o.kind)
-                    .bind(o.delta_index)
-                    .bind(o.idx)
-                    .bind(o.conv)
-                    .bind(o.g.clone())
-                    .bind(o.stats.clone())
-                    .bind(batch_id)
-                    .bind(attempt)
-                    .bind(worker_id.to_string())
-                    .bind(now)
-                    .bind(o.spectrum.clone())
-                    .bind(o.omega_decimated.clone())
-                    .bind(o.record.clone())
-                    .bind(o.refined_dt)
-                    .bind(o.stick)
-                    .bind(o.failure.clone());
-            }
-            stored += insert.execute(&mut *tx).await?.rows_affected() as usize;
-        }
+        let mut changes = Changes::default();
+        let upload = Upload {
+            batch: &batch,
+            attempt,
+            worker_id,
+            now,
+        };
+        let stored = upload.insert(&mut tx, outputs).await?;
+        changes.realizations(stored as u64);
         let duplicates = outputs.len() - stored;
         // A realization is a pure function of (spec, task): a copy stored before must be
         // bit-identical to this one. Verify every output this upload did not store.
@@ -429,51 +397,22 @@ impl Store {
         .bind(attempt)
         .execute(&mut *tx)
         .await?;
+        changes.batches(Some(batch.state), BatchState::Done, 1);
 
         let mut job_failed = None;
-        if batch.kind == "sample" {
-            job_failed = advance_delta(
-                &mut tx,
-                batch.job_id,
-                batch.delta_index,
-                stored as i64,
+        if batch.kind == TaskKind::Sample {
+            let delta = Delta {
+                job_id: batch.job_id,
+                delta_index: batch.delta_index,
                 decide,
                 batch_size,
-            )
-            .await?;
+            };
+            job_failed = delta.advance(&mut tx, stored as i64, &mut changes).await?;
         }
-
-        // Every δ converged and the fixed tasks stored: the job is ready for analysis.
-        let open_deltas: i64 =
-            sqlx::query_scalar("SELECT COUNT(*) FROM job_deltas WHERE job_id = ? AND n_s IS NULL")
-                .bind(batch.job_id)
-                .fetch_one(&mut *tx)
-                .await?;
-        let open_fixed: i64 = if open_deltas > 0 {
-            1 // not ready anyway: spare the query
-        } else {
-            sqlx::query_scalar(
-                "SELECT COUNT(*) FROM batches WHERE job_id = ? AND delta_index = -1 AND state != 'done'",
-            )
-            .bind(batch.job_id)
-            .fetch_one(&mut *tx)
-            .await?
-        };
-        let mut analysis_ready = false;
-        if open_deltas == 0 && open_fixed == 0 {
-            analysis_ready = sqlx::query(
-                "UPDATE jobs SET state = 'analyzing', updated_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now')
-                 WHERE id = ? AND state IN ('queued', 'running')",
-            )
-            .bind(batch.job_id)
-            .execute(&mut *tx)
-            .await?
-            .rows_affected()
-                > 0;
-            // Nothing else of this job is needed (e.g. speculative batches).
-            super::jobs::close_open_batches(&mut tx, batch.job_id).await?;
-        }
+        let analysis_ready = job_failed.is_none()
+            && start_analysis_if_ready(&mut tx, batch.job_id, job_state, &mut changes).await?;
         tx.commit().await?;
+        self.tally.apply(&changes);
         Ok(UploadOutcome::Stored {
             job_id: batch.job_id,
             stored,
@@ -486,7 +425,7 @@ impl Store {
 
     /// Hand back an unstarted (or abandoned) batch: it goes back to the queue at once.
     pub async fn release(&self, batch_id: i64, attempt: i64) -> Result<bool> {
-        Ok(sqlx::query(
+        let released = sqlx::query(
             "UPDATE batches SET state = 'pending', lease_owner = NULL, lease_expires_at = NULL, updated_at = ?
              WHERE id = ? AND attempt = ? AND state = 'leased'",
         )
@@ -495,8 +434,11 @@ impl Store {
         .bind(attempt)
         .execute(&self.write)
         .await?
-        .rows_affected()
-            > 0)
+        .rows_affected();
+        let mut changes = Changes::default();
+        changes.batches(Some(BatchState::Leased), BatchState::Pending, released);
+        self.tally.apply(&changes);
+        Ok(released > 0)
     }
 
     /// An attempt of the batch failed — its worker could not simulate a task, or its
@@ -525,10 +467,8 @@ impl Store {
             return Ok(FailOutcome::NotFound);
         };
         let job_id: i64 = row.try_get("job_id")?;
-        let state: String = row.try_get("state")?;
-        if row.try_get::<i64, _>("attempt")? != attempt
-            || !matches!(state.as_str(), "leased" | "pending")
-        {
+        let state: BatchState = row.try_get::<String, _>("state")?.parse()?;
+        if row.try_get::<i64, _>("attempt")? != attempt || !state.is_open() {
             return Ok(FailOutcome::Stale);
         }
         let failures = row.try_get::<i64, _>("failures")? + 1;
@@ -552,41 +492,45 @@ impl Store {
         .bind(batch_id)
         .execute(&mut *tx)
         .await?;
+        let mut changes = Changes::default();
+        changes.batches(Some(state), BatchState::Pending, 1);
         let outcome = if failures >= max_failures {
-            let kind: String = row.try_get("kind")?;
-            let what = match kind.as_str() {
-                "sample" => {
-                    let first: i64 = row.try_get("first_index")?;
+            let kind = task_kind(row.try_get("kind")?)?;
+            let delta_index: i64 = row.try_get("delta_index")?;
+            let first: i64 = row.try_get("first_index")?;
+            let what = match kind {
+                TaskKind::Sample => {
                     let count: i64 = row.try_get("count")?;
                     let delta: Option<f64> = row.try_get("delta")?;
                     format!(
-                        "δ = {} (deltas[{}]) failed: realizations {first}–{} (batch {batch_id})",
+                        "δ = {} (deltas[{delta_index}]) failed: realizations {first}–{} (batch {batch_id})",
                         delta.map_or("?".to_string(), |d| d.to_string()),
-                        row.try_get::<i64, _>("delta_index")?,
                         first + count - 1
                     )
                 }
-                "experiment" => format!(
-                    "the experiment task (experiment #{}) failed (batch {batch_id})",
-                    row.try_get::<i64, _>("first_index")?
-                ),
-                fixed => format!("the {fixed} task failed (batch {batch_id})"),
+                TaskKind::Experiment => {
+                    format!("the experiment task (experiment #{first}) failed (batch {batch_id})")
+                }
+                TaskKind::Deterministic => {
+                    format!("the {kind} task failed (batch {batch_id})")
+                }
             };
             let error = format!("{what} failed on {failures} attempts: {history}");
-            if kind.as_str() == "sample" {
+            if kind == TaskKind::Sample {
                 sqlx::query("UPDATE job_deltas SET error = ? WHERE job_id = ? AND delta_index = ?")
                     .bind(&error)
                     .bind(job_id)
-                    .bind(row.try_get::<i64, _>("delta_index")?)
+                    .bind(delta_index)
                     .execute(&mut *tx)
                     .await?;
             }
-            fail_job_in(&mut tx, job_id, &error).await?;
+            fail_job_in(&mut tx, job_id, &error, &mut changes).await?;
             FailOutcome::JobFailed { job_id, error }
         } else {
             FailOutcome::Requeued { failures }
         };
         tx.commit().await?;
+        self.tally.apply(&changes);
         Ok(outcome)
     }
 
@@ -597,13 +541,26 @@ impl Store {
         differing(&mut conn, job_id, outputs, None).await
     }
 
-    /// The workers seen, most recent first: (id, host, build, threads, first_seen, last_seen).
-    pub async fn workers(&self) -> Result<Vec<(String, String, String, i64, i64, i64)>> {
-        Ok(sqlx::query_as(
+    /// The workers seen, most recent first.
+    pub async fn workers(&self) -> Result<Vec<WorkerRow>> {
+        let rows: Vec<(String, String, String, i64, i64, i64)> = sqlx::query_as(
             "SELECT id, host, build, threads, first_seen, last_seen FROM workers ORDER BY last_seen DESC",
         )
         .fetch_all(&self.read)
-        .await?)
+        .await?;
+        Ok(rows
+            .into_iter()
+            .map(
+                |(id, host, build, threads, first_seen, last_seen)| WorkerRow {
+                    id,
+                    host,
+                    build,
+                    threads,
+                    first_seen,
+                    last_seen,
+                },
+            )
+            .collect())
     }
 }
 
@@ -625,7 +582,7 @@ async fn differing(
              WHERE job_id = ? AND kind = ? AND delta_index = ? AND idx = ?",
         )
         .bind(job_id)
-        .bind(o.kind)
+        .bind(o.kind.as_str())
         .bind(o.delta_index)
         .bind(o.idx)
         .fetch_optional(&mut *conn)
@@ -664,144 +621,357 @@ async fn differing(
     Ok(differing)
 }
 
-/// After an upload to δ `delta_index`: advance its contiguous prefix, and if it moved,
-/// apply the convergence rule to it — record n_s, enqueue the batches it needs, or (too
-/// few usable realizations within the cap) mark the δ failed and fail the job, whose
-/// error is returned.
-async fn advance_delta(
+/// Put every expired lease back in the queue.
+async fn expire_in(
+    conn: &mut sqlx::SqliteConnection,
+    now: i64,
+    changes: &mut Changes,
+) -> Result<u64> {
+    let expired = sqlx::query(
+        "UPDATE batches SET state = 'pending', lease_owner = NULL, lease_expires_at = NULL, updated_at = ?
+         WHERE state = 'leased' AND lease_expires_at < ?",
+    )
+    .bind(now)
+    .bind(now)
+    .execute(&mut *conn)
+    .await?
+    .rows_affected();
+    changes.batches(Some(BatchState::Leased), BatchState::Pending, expired);
+    Ok(expired)
+}
+
+/// The batch an upload is for and the state of its job, if `attempt` holds it and both
+/// still want outputs; else what the upload gets.
+async fn held_batch(
+    tx: &mut sqlx::SqliteConnection,
+    batch_id: i64,
+    attempt: i64,
+) -> Result<Result<(BatchRow, JobState), UploadOutcome>> {
+    let row = sqlx::query(
+        "SELECT b.id, b.job_id, b.kind, b.delta_index, b.first_index, b.count, b.state, b.attempt,
+                j.state AS job_state
+         FROM batches b JOIN jobs j ON j.id = b.job_id WHERE b.id = ?",
+    )
+    .bind(batch_id)
+    .fetch_optional(&mut *tx)
+    .await?;
+    let Some(row) = row else {
+        return Ok(Err(UploadOutcome::NotFound));
+    };
+    let batch = batch_row(&row)?;
+    let job_state: JobState = row.try_get::<String, _>("job_state")?.parse()?;
+    Ok(if batch.attempt != attempt {
+        Err(UploadOutcome::Stale)
+    } else if batch.state == BatchState::Done {
+        Err(UploadOutcome::AlreadyAccepted)
+    } else if batch.state == BatchState::Cancelled
+        || !matches!(job_state, JobState::Queued | JobState::Running)
+    {
+        Err(UploadOutcome::Gone)
+    } else {
+        Ok((batch, job_state))
+    })
+}
+
+/// Who uploads to which batch, for the rows it inserts.
+struct Upload<'a> {
+    batch: &'a BatchRow,
+    attempt: i64,
+    worker_id: &'a str,
+    now: i64,
+}
+
+impl Upload<'_> {
+    /// Insert the outputs that are not stored yet; returns how many were.
+    async fn insert(
+        &self,
+        tx: &mut sqlx::SqliteConnection,
+        outputs: &[EncodedOutput],
+    ) -> Result<usize> {
+        let mut stored = 0usize;
+        for chunk in outputs.chunks(INSERT_ROWS) {
+            let values =
+                vec!["(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)"; chunk.len()].join(", ");
+            let sql = format!(
+                "INSERT INTO realizations (job_id, kind, delta_index, idx, conv, g, stats, batch_id, attempt,
+                     worker_id, stored_at, spectrum, omega_decimated, record, refined_dt, stick, failure)
+                 VALUES {values}
+                 ON CONFLICT (job_id, kind, delta_index, idx) DO NOTHING"
+            );
+            // Only placeholders are spliced in: every value is bound.
+            let mut insert = sqlx::query(sqlx::AssertSqlSafe(sql));
+            for o in chunk {
+                insert = insert
+                    .bind(self.batch.job_id)
+                    .bind(o.kind.as_str())
+                    .bind(o.delta_index)
+                    .bind(o.idx)
+                    .bind(o.conv)
+                    .bind(o.g.clone())
+                    .bind(o.stats.clone())
+                    .bind(self.batch.id)
+                    .bind(self.attempt)
+                    .bind(self.worker_id.to_string())
+                    .bind(self.now)
+                    .bind(o.spectrum.clone())
+                    .bind(o.omega_decimated.clone())
+                    .bind(o.record.clone())
+                    .bind(o.refined_dt)
+                    .bind(o.stick)
+                    .bind(o.failure.clone());
+            }
+            stored += insert.execute(&mut *tx).await?.rows_affected() as usize;
+        }
+        Ok(stored)
+    }
+}
+
+/// Every δ converged and the fixed tasks stored: the job (in `job_state`, queued or
+/// running) is now `analyzing`, and its open batches (e.g. speculative ones) are closed.
+async fn start_analysis_if_ready(
     tx: &mut sqlx::SqliteConnection,
     job_id: i64,
-    delta_index: i64,
-    newly_stored: i64,
-    decide: Decide<'_>,
-    batch_size: usize,
-) -> Result<Option<String>> {
-    let row = sqlx::query(
-        "UPDATE job_deltas SET stored = stored + ? WHERE job_id = ? AND delta_index = ?
-         RETURNING delta, planned, prefix, n_s",
+    job_state: JobState,
+    changes: &mut Changes,
+) -> Result<bool> {
+    let open_deltas: i64 =
+        sqlx::query_scalar("SELECT COUNT(*) FROM job_deltas WHERE job_id = ? AND n_s IS NULL")
+            .bind(job_id)
+            .fetch_one(&mut *tx)
+            .await?;
+    if open_deltas > 0 {
+        return Ok(false);
+    }
+    let open_fixed: i64 = sqlx::query_scalar(
+        "SELECT COUNT(*) FROM batches WHERE job_id = ? AND delta_index = -1 AND state != 'done'",
     )
-    .bind(newly_stored)
     .bind(job_id)
-    .bind(delta_index)
     .fetch_one(&mut *tx)
     .await?;
-    let delta: f64 = row.try_get("delta")?;
-    let planned: i64 = row.try_get("planned")?;
-    let old_prefix: i64 = row.try_get("prefix")?;
-    let n_s: Option<i64> = row.try_get("n_s")?;
-    if n_s.is_some() {
-        return Ok(None);
+    if open_fixed > 0 {
+        return Ok(false);
     }
-    let beyond: Vec<i64> = sqlx::query_scalar(
-        "SELECT idx FROM realizations WHERE job_id = ? AND kind = 'sample' AND delta_index = ? AND idx >= ?
-         ORDER BY idx",
+    let ready = sqlx::query(
+        "UPDATE jobs SET state = 'analyzing', updated_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now')
+         WHERE id = ? AND state IN ('queued', 'running')",
     )
     .bind(job_id)
-    .bind(delta_index)
-    .bind(old_prefix)
-    .fetch_all(&mut *tx)
-    .await?;
-    let mut prefix = old_prefix;
-    for idx in beyond {
-        if idx != prefix {
-            break;
-        }
-        prefix += 1;
-    }
-    if prefix == old_prefix {
-        return Ok(None);
-    }
-    let drawn: Vec<Drawn> = sqlx::query_as::<_, (f64, bool, bool)>(
-        "SELECT conv, failure IS NOT NULL, stick FROM realizations
-         WHERE job_id = ? AND kind = 'sample' AND delta_index = ? AND idx < ?
-         ORDER BY idx",
-    )
-    .bind(job_id)
-    .bind(delta_index)
-    .bind(prefix)
-    .fetch_all(&mut *tx)
+    .execute(&mut *tx)
     .await?
-    .into_iter()
-    .map(|(conv, failed, stick)| Drawn {
-        conv,
-        failed,
-        stick,
-    })
-    .collect();
-    // conv(prefix) of the status page: the mean over the finished realizations.
-    let finished: Vec<f64> = drawn.iter().filter(|d| !d.failed).map(|d| d.conv).collect();
-    let conv_mean =
-        (!finished.is_empty()).then(|| finished.iter().sum::<f64>() / finished.len() as f64);
-    match decide(delta_index as usize, &drawn) {
-        Plan::Converged { n_s, consumed } => {
-            sqlx::query(
-                "UPDATE job_deltas SET prefix = ?, conv = ?, n_s = ? WHERE job_id = ? AND delta_index = ?",
-            )
-            .bind(prefix)
-            .bind(conv_mean)
-            .bind(n_s as i64)
-            .bind(job_id)
-            .bind(delta_index)
-            .execute(&mut *tx)
-            .await?;
-            // Realizations from `consumed` on are never read: stop whoever computes them.
-            sqlx::query(
+    .rows_affected();
+    changes.jobs(Some(job_state), JobState::Analyzing, ready);
+    // Nothing else of this job is needed.
+    close_open_batches(tx, job_id, changes).await?;
+    Ok(ready > 0)
+}
+
+/// The bookkeeping of one δ after an upload to it (the module doc).
+struct Delta<'a> {
+    job_id: i64,
+    delta_index: i64,
+    decide: Decide<'a>,
+    batch_size: usize,
+}
+
+/// Where a δ stands once its prefix moved.
+struct Prefix {
+    delta: f64,
+    planned: i64,
+    /// Realizations 0 … prefix−1 are all stored.
+    prefix: i64,
+    /// conv(prefix) of the status page: the mean over the finished realizations.
+    conv_mean: Option<f64>,
+}
+
+impl Delta<'_> {
+    /// Advance the contiguous prefix, and if it moved, apply the convergence rule to it —
+    /// record n_s, enqueue the batches it needs, or (too few usable realizations within
+    /// the cap) mark the δ failed and fail the job, whose error is returned.
+    async fn advance(
+        &self,
+        tx: &mut sqlx::SqliteConnection,
+        newly_stored: i64,
+        changes: &mut Changes,
+    ) -> Result<Option<String>> {
+        let Some((p, drawn)) = self.moved_prefix(tx, newly_stored).await? else {
+            return Ok(None);
+        };
+        match (self.decide)(self.delta_index as usize, &drawn) {
+            Plan::Converged { n_s, consumed } => {
+                self.converged(tx, &p, n_s, consumed, changes).await?;
+                Ok(None)
+            }
+            Plan::NeedMore { up_to } => {
+                self.need_more(tx, &p, up_to, changes).await?;
+                Ok(None)
+            }
+            Plan::Exhausted { usable, drawn } => {
+                let error = format!(
+                    "δ = {} (deltas[{}]) cannot be analysed: only {usable} of its first \
+                     {drawn} realizations are usable (the others failed or were rejected by \
+                     sampling.reject), fewer than sampling.min_realizations",
+                    p.delta, self.delta_index
+                );
+                sqlx::query(
+                    "UPDATE job_deltas SET prefix = ?, conv = ?, error = ? WHERE job_id = ? AND delta_index = ?",
+                )
+                .bind(p.prefix)
+                .bind(p.conv_mean)
+                .bind(&error)
+                .bind(self.job_id)
+                .bind(self.delta_index)
+                .execute(&mut *tx)
+                .await?;
+                fail_job_in(tx, self.job_id, &error, changes).await?;
+                Ok(Some(error))
+            }
+        }
+    }
+
+    /// Count the new realizations; if the prefix moved, where it stands and
+    /// (conv, failed, stick) of realizations 0 … prefix−1 in index order.
+    async fn moved_prefix(
+        &self,
+        tx: &mut sqlx::SqliteConnection,
+        newly_stored: i64,
+    ) -> Result<Option<(Prefix, Vec<Drawn>)>> {
+        let row = sqlx::query(
+            "UPDATE job_deltas SET stored = stored + ? WHERE job_id = ? AND delta_index = ?
+             RETURNING delta, planned, prefix, n_s",
+        )
+        .bind(newly_stored)
+        .bind(self.job_id)
+        .bind(self.delta_index)
+        .fetch_one(&mut *tx)
+        .await?;
+        let old_prefix: i64 = row.try_get("prefix")?;
+        if row.try_get::<Option<i64>, _>("n_s")?.is_some() {
+            return Ok(None);
+        }
+        let sample = TaskKind::Sample.as_str();
+        let beyond: Vec<i64> = sqlx::query_scalar(
+            "SELECT idx FROM realizations WHERE job_id = ? AND kind = ? AND delta_index = ? AND idx >= ?
+             ORDER BY idx",
+        )
+        .bind(self.job_id)
+        .bind(sample)
+        .bind(self.delta_index)
+        .bind(old_prefix)
+        .fetch_all(&mut *tx)
+        .await?;
+        let mut prefix = old_prefix;
+        for idx in beyond {
+            if idx != prefix {
+                break;
+            }
+            prefix += 1;
+        }
+        if prefix == old_prefix {
+            return Ok(None);
+        }
+        let drawn: Vec<Drawn> = sqlx::query_as::<_, (f64, bool, bool)>(
+            "SELECT conv, failure IS NOT NULL, stick FROM realizations
+             WHERE job_id = ? AND kind = ? AND delta_index = ? AND idx < ?
+             ORDER BY idx",
+        )
+        .bind(self.job_id)
+        .bind(sample)
+        .bind(self.delta_index)
+        .bind(prefix)
+        .fetch_all(&mut *tx)
+        .await?
+        .into_iter()
+        .map(|(conv, failed, stick)| Drawn {
+            conv,
+            failed,
+            stick,
+        })
+        .collect();
+        let finished: Vec<f64> = drawn.iter().filter(|d| !d.failed).map(|d| d.conv).collect();
+        let conv_mean =
+            (!finished.is_empty()).then(|| finished.iter().sum::<f64>() / finished.len() as f64);
+        let p = Prefix {
+            delta: row.try_get("delta")?,
+            planned: row.try_get("planned")?,
+            prefix,
+            conv_mean,
+        };
+        Ok(Some((p, drawn)))
+    }
+
+    /// n_s is known: record it, and stop whoever computes realizations from `consumed`
+    /// on (they are never read).
+    async fn converged(
+        &self,
+        tx: &mut sqlx::SqliteConnection,
+        p: &Prefix,
+        n_s: usize,
+        consumed: usize,
+        changes: &mut Changes,
+    ) -> Result<()> {
+        sqlx::query(
+            "UPDATE job_deltas SET prefix = ?, conv = ?, n_s = ? WHERE job_id = ? AND delta_index = ?",
+        )
+        .bind(p.prefix)
+        .bind(p.conv_mean)
+        .bind(n_s as i64)
+        .bind(self.job_id)
+        .bind(self.delta_index)
+        .execute(&mut *tx)
+        .await?;
+        for from in [BatchState::Pending, BatchState::Leased] {
+            let cancelled = sqlx::query(
                 "UPDATE batches SET state = 'cancelled', lease_owner = NULL, lease_expires_at = NULL, updated_at = ?
-                 WHERE job_id = ? AND kind = 'sample' AND delta_index = ? AND first_index >= ?
-                   AND state IN ('pending', 'leased')",
+                 WHERE job_id = ? AND kind = ? AND delta_index = ? AND first_index >= ? AND state = ?",
             )
             .bind(now_ms())
-            .bind(job_id)
-            .bind(delta_index)
+            .bind(self.job_id)
+            .bind(TaskKind::Sample.as_str())
+            .bind(self.delta_index)
             .bind(consumed as i64)
+            .bind(from.as_str())
             .execute(&mut *tx)
-            .await?;
-            Ok(None)
+            .await?
+            .rows_affected();
+            changes.batches(Some(from), BatchState::Cancelled, cancelled);
         }
-        Plan::NeedMore { up_to } => {
-            let up_to = up_to as i64;
-            let now = now_ms();
-            if up_to > planned {
-                for b in sample_batches(
-                    delta_index as usize,
-                    planned as usize,
-                    up_to as usize,
-                    batch_size,
-                ) {
-                    insert_batch(tx, job_id, &b, now).await?;
-                }
-            }
-            sqlx::query(
-                "UPDATE job_deltas SET prefix = ?, conv = ?, planned = MAX(planned, ?) WHERE job_id = ? AND delta_index = ?",
-            )
-            .bind(prefix)
-            .bind(conv_mean)
-            .bind(up_to)
-            .bind(job_id)
-            .bind(delta_index)
-            .execute(&mut *tx)
-            .await?;
-            Ok(None)
-        }
-        Plan::Exhausted { usable, drawn } => {
-            let error = format!(
-                "δ = {delta} (deltas[{delta_index}]) cannot be analysed: only {usable} of its first \
-                 {drawn} realizations are usable (the others failed or were rejected by \
-                 sampling.reject), fewer than sampling.min_realizations"
+        Ok(())
+    }
+
+    /// The rule needs realizations up to `up_to`: enqueue what has no batch yet.
+    async fn need_more(
+        &self,
+        tx: &mut sqlx::SqliteConnection,
+        p: &Prefix,
+        up_to: usize,
+        changes: &mut Changes,
+    ) -> Result<()> {
+        let up_to = up_to as i64;
+        let now = now_ms();
+        if up_to > p.planned {
+            let batches = sample_batches(
+                self.delta_index as usize,
+                p.planned as usize,
+                up_to as usize,
+                self.batch_size,
             );
-            sqlx::query(
-                "UPDATE job_deltas SET prefix = ?, conv = ?, error = ? WHERE job_id = ? AND delta_index = ?",
-            )
-            .bind(prefix)
-            .bind(conv_mean)
-            .bind(&error)
-            .bind(job_id)
-            .bind(delta_index)
-            .execute(&mut *tx)
-            .await?;
-            fail_job_in(tx, job_id, &error).await?;
-            Ok(Some(error))
+            for b in &batches {
+                insert_batch(tx, self.job_id, b, now).await?;
+            }
+            changes.batches(None, BatchState::Pending, batches.len() as u64);
         }
+        sqlx::query(
+            "UPDATE job_deltas SET prefix = ?, conv = ?, planned = MAX(planned, ?)
+             WHERE job_id = ? AND delta_index = ?",
+        )
+        .bind(p.prefix)
+        .bind(p.conv_mean)
+        .bind(up_to)
+        .bind(self.job_id)
+        .bind(self.delta_index)
+        .execute(&mut *tx)
+        .await?;
+        Ok(())
     }
 }
 

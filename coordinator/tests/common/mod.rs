@@ -141,3 +141,14 @@ pub fn rows<'a>(snapshot: &'a [(String, Vec<String>)], table: &str) -> &'a [Stri
         .map(|(_, r)| r.as_slice())
         .unwrap_or_else(|| panic!("no table {table}"))
 }
+
+/// The store's in-memory tally (what `/metrics` and claims read) equals a fresh count of
+/// the rows.
+pub async fn assert_tally_matches_rows(state: &AppState) {
+    let counted = state.store().count_rows().await.unwrap();
+    assert_eq!(
+        state.store().tally().snapshot(),
+        counted,
+        "the in-memory tally drifted from the rows"
+    );
+}

@@ -17,7 +17,7 @@
 //! (exact, a PCA per group and δ). [`Method::KeepBasis`] keeps each δ's basis and drops
 //! the group's own kernels from the KDEs (the bandwidth of n kernels kept): one PCA per δ,
 //! a few seconds for 10 δ × 300. The integration tests compare the two confusion matrices
-//! on the same simulations (a χ² test of homogeneity per row); the analysis uses
+//! on the same simulations (a permutation test of homogeneity per row); the analysis uses
 //! KeepBasis.
 //!
 //! **Neyman set.** At level 1 − α, the acceptance region A_i of δ_i is the smallest set of
@@ -29,10 +29,9 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::density::{DeltaDensity, densities};
+use super::density::{DeltaDensity, Likelihood, densities};
+use super::error::AnalysisError;
 use super::kde::Bandwidth;
-use super::likelihood::AnalysisError;
-use crate::job::Likelihood;
 
 /// How a group of germs is left out of the densities.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]

@@ -14,9 +14,10 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::likelihood::AnalysisError;
+use super::error::AnalysisError;
 
-/// The Monte Carlo stopping rule (docs/method.md §2).
+/// The Monte Carlo stopping rule (docs/method.md §2): the one owner of the sampling
+/// sizes' defaults ([`Default`]) and of their checks (`check_*`, [`Self::validate`]).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ConvergenceRule {
     /// Realizations are scheduled and checked in batches of this size (candidates are its multiples).
@@ -31,6 +32,8 @@ pub struct ConvergenceRule {
     pub tol: f64,
 }
 
+/// The defaults of docs/method.md §2; a job's `sampling` takes its defaults from here
+/// (docs/api.md).
 impl Default for ConvergenceRule {
     fn default() -> Self {
         Self {
@@ -43,41 +46,128 @@ impl Default for ConvergenceRule {
     }
 }
 
+/// A check of a [`ConvergenceRule`] that failed: the field at fault and why. A job names
+/// the field `sampling.{field}`; [`ConvergenceRule::validate`] reports
+/// `"{field} {message}"`.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("{field} {message}")]
+pub struct RuleViolation {
+    pub field: &'static str,
+    pub message: String,
+}
+
+fn violation(field: &'static str, message: String) -> Result<(), RuleViolation> {
+    Err(RuleViolation { field, message })
+}
+
+/// The checks of a rule, one per condition. They are the only statement of what a valid
+/// rule is: [`ConvergenceRule::validate`] runs them all, and a job's validation runs them
+/// interleaved with its own limits, each in the order its errors have always come.
 impl ConvergenceRule {
-    /// Check the rule: batch_size ≥ 1, window ≥ 1, 2 ≤ min ≤ max, tol finite and > 0, and
-    /// (window + 1)·batch_size representable.
-    pub fn validate(&self) -> Result<(), AnalysisError> {
-        let bad = |m: String| Err(AnalysisError::InvalidRule(m));
+    /// batch_size ≥ 1.
+    pub fn check_batch_size(&self) -> Result<(), RuleViolation> {
         if self.batch_size < 1 {
-            return bad("batch_size must be >= 1".into());
+            return violation("batch_size", "must be >= 1".into());
         }
-        if self.window < 1 {
-            return bad("window must be >= 1 batch".into());
-        }
+        Ok(())
+    }
+
+    /// min_realizations ≥ 2.
+    pub fn check_min_realizations(&self) -> Result<(), RuleViolation> {
         if self.min_realizations < 2 {
-            return bad(format!(
-                "min_realizations must be >= 2 (a covariance needs 2 samples), got {}",
-                self.min_realizations
-            ));
+            return violation(
+                "min_realizations",
+                format!(
+                    "must be >= 2 (a covariance needs two samples), got {}",
+                    self.min_realizations
+                ),
+            );
         }
-        if self.min_realizations > self.max_realizations {
-            return bad(format!(
-                "min_realizations {} > max_realizations {}",
-                self.min_realizations, self.max_realizations
-            ));
+        Ok(())
+    }
+
+    /// max_realizations ≥ min_realizations.
+    pub fn check_max_realizations(&self) -> Result<(), RuleViolation> {
+        if self.max_realizations < self.min_realizations {
+            return violation(
+                "max_realizations",
+                format!(
+                    "must be >= min_realizations ({}), got {}",
+                    self.min_realizations, self.max_realizations
+                ),
+            );
         }
+        Ok(())
+    }
+
+    /// window ≥ 1 batch.
+    pub fn check_window(&self) -> Result<(), RuleViolation> {
+        if self.window < 1 {
+            return violation("window", "must be >= 1 batch".into());
+        }
+        Ok(())
+    }
+
+    /// tol finite and > 0.
+    pub fn check_tol(&self) -> Result<(), RuleViolation> {
         if !(self.tol.is_finite() && self.tol > 0.0) {
-            return bad(format!("tol must be finite and > 0, got {}", self.tol));
+            return violation(
+                "tol",
+                format!("must be a finite number > 0, got {}", self.tol),
+            );
         }
+        Ok(())
+    }
+
+    /// (window + 1)·batch_size representable (the first candidate n_s).
+    pub fn check_representable(&self) -> Result<(), RuleViolation> {
         if self
             .window
             .checked_add(1)
             .and_then(|w| w.checked_mul(self.batch_size))
             .is_none()
         {
-            return bad("(window + 1) * batch_size overflows".into());
+            return violation(
+                "window",
+                "is too large: (window + 1) * batch_size overflows".into(),
+            );
         }
         Ok(())
+    }
+
+    /// batch_size ≤ max_realizations (a larger batch is never a candidate n_s).
+    pub fn check_batch_fits(&self) -> Result<(), RuleViolation> {
+        if self.batch_size > self.max_realizations {
+            return violation("batch_size", "must be <= max_realizations".into());
+        }
+        Ok(())
+    }
+
+    /// window ≤ max_realizations (the window counts batches: a larger one never fits).
+    pub fn check_window_fits(&self) -> Result<(), RuleViolation> {
+        if self.window > self.max_realizations {
+            return violation(
+                "window",
+                "must be <= max_realizations (it counts batches)".into(),
+            );
+        }
+        Ok(())
+    }
+
+    /// Check the rule: batch_size ≥ 1, window ≥ 1, 2 ≤ min ≤ max, tol finite and > 0,
+    /// (window + 1)·batch_size representable, and batch_size and window ≤ max. (With a
+    /// batch or a window larger than max only the cap can decide, so [`verdict`] gives
+    /// the same answer whether or not those two hold.)
+    pub fn validate(&self) -> Result<(), AnalysisError> {
+        self.check_batch_size()
+            .and_then(|()| self.check_window())
+            .and_then(|()| self.check_min_realizations())
+            .and_then(|()| self.check_max_realizations())
+            .and_then(|()| self.check_tol())
+            .and_then(|()| self.check_representable())
+            .and_then(|()| self.check_batch_fits())
+            .and_then(|()| self.check_window_fits())
+            .map_err(|v| AnalysisError::InvalidRule(v.to_string()))
     }
 
     /// The smallest candidate n_s: a multiple of batch_size, ≥ min_realizations and ≥ (window + 1)·b

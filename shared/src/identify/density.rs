@@ -12,14 +12,63 @@
 //!   Jacobian Π λ_k^{-1/2}, which differs between δ).
 //!
 //! L(δ) = Σ_e Σ_k log10 p̂_k(c_k^e) over the experiments e (several records add their
-//! log-likelihoods) and the components k.
+//! log-likelihoods) and the components k (docs/method.md §3.6, §6.3, §6.4).
+//!
+//! What a density yields, [`DeltaAnalysis`], and the choice between the two likelihoods,
+//! [`Likelihood`], are defined here, beside the one thing that produces them: the
+//! likelihood, the calibration and the job spec then all build on this module, and this
+//! module only on the public API of [`super::pca`] and [`super::kde`].
 
 use std::sync::Arc;
 
+use serde::{Deserialize, Serialize};
+
+use super::error::AnalysisError;
 use super::kde::{Bandwidth, Kde};
-use super::likelihood::{AnalysisError, DeltaAnalysis};
 use super::pca::Pca;
-use crate::job::Likelihood;
+
+/// The likelihood L(δ) of the analysis (a job's `analysis.likelihood`, docs/api.md;
+/// docs/method.md §6.4).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Likelihood {
+    /// The seed's eqs. 13–17: a PCA basis and N_red per δ, standardized scores.
+    #[default]
+    Seed,
+    /// One PCA basis of the pooled spectra of every δ, one N for the grid, densities of the
+    /// unstandardized coordinates: L(δ) values of the same space at every δ.
+    CommonBasis,
+}
+
+/// The analysis of one candidate δ (docs/method.md §5: what a result holds for each δ).
+///
+/// Non-finite floats do not survive JSON (serde_json writes `null`); `log10_terms` is finite for any
+/// experiment within ~10¹⁵⁰ bandwidths of the simulations, i.e. always in practice. Serialization is
+/// deterministic (same value, same text), but serde_json without its `float_roundtrip` feature may parse
+/// the text back 1 ulp off: compare stored results as text, or enable that feature.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DeltaAnalysis {
+    /// The candidate δ.
+    pub delta: f64,
+    /// Number of realizations analysed (0 … n_s − 1).
+    pub n_s: usize,
+    /// N_red (seed eq. 14).
+    pub n_red: usize,
+    /// 1 − Σ_{k≤N_red} λ_k / tr(C).
+    pub residual: f64,
+    /// The strictly positive eigenvalues of the covariance, decreasing.
+    pub eigenvalues: Vec<f64>,
+    /// y_k^exp, k < N_red (seed eq. 15), of the first experiment (with the common basis:
+    /// the unstandardized coordinates z_k).
+    pub y_exp: Vec<f64>,
+    /// log10 p̂_Yk(y_k^exp), k < N_red, summed over the experiments.
+    pub log10_terms: Vec<f64>,
+    /// L(δ) = Σ_k `log10_terms[k]` (seed eq. 16), summed in order k = 0, 1, …
+    pub log_likelihood: f64,
+    /// L_e(δ) of each experiment e (L = Σ_e L_e).
+    #[serde(default)]
+    pub experiments_log_likelihood: Vec<f64>,
+}
 
 /// The density model of one δ.
 #[derive(Clone, Debug)]
@@ -33,8 +82,13 @@ pub struct DeltaDensity {
     n_s: usize,
 }
 
-/// Check a set of spectra: at least 2, equal lengths, finite (`what[i][k]` names a bad value).
-pub(crate) fn check_spectra(spectra: &[Vec<f64>], what: &str) -> Result<usize, AnalysisError> {
+/// Check a set of spectra: at least 2, equal lengths, finite (`what[i][k]` names a bad
+/// value); returns their length n_ω. Every constructor of a density runs it first, and
+/// a caller that must order its own checks (as [`super::likelihood::analyze_delta`]) can
+/// run it before.
+///
+/// Errors: `TooFewSamples`, `LengthMismatch`, `NonFinite{what: "{what}[i][k]"}`.
+pub fn check_spectra(spectra: &[Vec<f64>], what: &str) -> Result<usize, AnalysisError> {
     if spectra.len() < 2 {
         return Err(AnalysisError::TooFewSamples { n: spectra.len() });
     }

@@ -28,7 +28,7 @@ use std::f64::consts::PI;
 
 use serde::{Deserialize, Serialize};
 
-use super::likelihood::AnalysisError;
+use super::error::AnalysisError;
 
 /// Bandwidth rule of the kernel density estimate (docs/method.md §3.5).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -223,12 +223,12 @@ pub fn log_density(samples: &[f64], y: f64, rule: Bandwidth) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::identify::likelihood::test_rng::SplitMix64;
+    use crate::identify::test_rng::TestRng;
 
     const RULES: [Bandwidth; 2] = [Bandwidth::Silverman, Bandwidth::SoizeCorrected];
 
     fn normals(seed: u64, n: usize) -> Vec<f64> {
-        let mut rng = SplitMix64::new(seed);
+        let mut rng = TestRng::new(seed);
         (0..n).map(|_| 0.3 + 1.7 * rng.normal()).collect()
     }
 

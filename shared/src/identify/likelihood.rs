@@ -1,5 +1,5 @@
 //! The reduced log-likelihood L(δ) and the trial-method optimum δ_opt
-//! (docs/method.md §3 steps 4–7, seed eqs. 13–17), and the error type of the whole `identify` module.
+//! (docs/method.md §3 steps 4–7, seed eqs. 13–17).
 //!
 //! For one candidate δ, [`analyze_delta`] takes the n_s simulated spectra (realizations 0 … n_s − 1, as
 //! fixed by the convergence rule of §2) and the one experimental spectrum, and computes
@@ -26,67 +26,11 @@
 
 use serde::{Deserialize, Serialize};
 
+/// What [`analyze_delta`] yields and [`optimum`] reads; built by the density of a δ.
+pub use super::density::DeltaAnalysis;
 use super::density::{DeltaDensity, check_spectra};
+use super::error::AnalysisError;
 use super::kde::Bandwidth;
-
-/// Everything that can be wrong with the input of the identification analysis.
-#[derive(Debug, thiserror::Error, Clone, PartialEq)]
-pub enum AnalysisError {
-    /// Fewer samples than the computation needs (a covariance or a standard deviation needs 2).
-    #[error("too few samples: {n}")]
-    TooFewSamples { n: usize },
-    /// A vector does not have the length its context requires.
-    #[error("length mismatch: expected {expected}, got {got}")]
-    LengthMismatch { expected: usize, got: usize },
-    /// A NaN or infinity, located by `what` (e.g. `spectra[3][17]`).
-    #[error("non-finite value in {what}")]
-    NonFinite { what: String },
-    /// A frequency or δ grid that cannot be used.
-    #[error("bad grid: {0}")]
-    BadGrid(String),
-    /// A scalar parameter out of its domain.
-    #[error("invalid parameter: {0}")]
-    InvalidParameter(String),
-    /// A Monte Carlo convergence rule that cannot be applied.
-    #[error("invalid convergence rule: {0}")]
-    InvalidRule(String),
-    /// The data have no spread (e.g. all spectra equal: δ = 0 simulated as if random).
-    #[error("zero variance: {what}")]
-    ZeroVariance { what: String },
-    /// nalgebra's symmetric eigen-solver did not converge within its iteration budget.
-    #[error("symmetric eigen-decomposition of a {dim}x{dim} matrix did not converge")]
-    EigenFailed { dim: usize },
-}
-
-/// The analysis of one candidate δ (docs/method.md §5: what a result holds for each δ).
-///
-/// Non-finite floats do not survive JSON (serde_json writes `null`); `log10_terms` is finite for any
-/// experiment within ~10¹⁵⁰ bandwidths of the simulations, i.e. always in practice. Serialization is
-/// deterministic (same value, same text), but serde_json without its `float_roundtrip` feature may parse
-/// the text back 1 ulp off: compare stored results as text, or enable that feature.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct DeltaAnalysis {
-    /// The candidate δ.
-    pub delta: f64,
-    /// Number of realizations analysed (0 … n_s − 1).
-    pub n_s: usize,
-    /// N_red (seed eq. 14).
-    pub n_red: usize,
-    /// 1 − Σ_{k≤N_red} λ_k / tr(C).
-    pub residual: f64,
-    /// The strictly positive eigenvalues of the covariance, decreasing.
-    pub eigenvalues: Vec<f64>,
-    /// y_k^exp, k < N_red (seed eq. 15), of the first experiment (with the common basis:
-    /// the unstandardized coordinates z_k).
-    pub y_exp: Vec<f64>,
-    /// log10 p̂_Yk(y_k^exp), k < N_red, summed over the experiments.
-    pub log10_terms: Vec<f64>,
-    /// L(δ) = Σ_k `log10_terms[k]` (seed eq. 16), summed in order k = 0, 1, …
-    pub log_likelihood: f64,
-    /// L_e(δ) of each experiment e (L = Σ_e L_e).
-    #[serde(default)]
-    pub experiments_log_likelihood: Vec<f64>,
-}
 
 /// L(δ) of the experimental spectrum given the simulated spectra at δ (seed eqs. 13–16).
 ///
@@ -171,55 +115,12 @@ pub fn optimum(analyses: &[DeltaAnalysis]) -> Result<Optimum, AnalysisError> {
     })
 }
 
-/// A deterministic test PRNG (splitmix64 + Box–Muller), shared by the tests of `identify`.
-#[cfg(test)]
-pub(crate) mod test_rng {
-    pub struct SplitMix64 {
-        state: u64,
-        spare: Option<f64>,
-    }
-
-    impl SplitMix64 {
-        pub fn new(seed: u64) -> Self {
-            Self {
-                state: seed,
-                spare: None,
-            }
-        }
-
-        pub fn next_u64(&mut self) -> u64 {
-            self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut z = self.state;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            z ^ (z >> 31)
-        }
-
-        /// Uniform on the open interval (0, 1).
-        pub fn uniform(&mut self) -> f64 {
-            ((self.next_u64() >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-        }
-
-        /// Standard normal (Box–Muller, both values used).
-        pub fn normal(&mut self) -> f64 {
-            if let Some(z) = self.spare.take() {
-                return z;
-            }
-            let (u1, u2) = (self.uniform(), self.uniform());
-            let r = (-2.0 * u1.ln()).sqrt();
-            let (s, c) = (2.0 * std::f64::consts::PI * u2).sin_cos();
-            self.spare = Some(r * s);
-            r * c
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
-    use super::test_rng::SplitMix64;
     use super::*;
     use crate::identify::kde;
     use crate::identify::pca::Pca;
+    use crate::identify::test_rng::TestRng;
 
     const GRID: [f64; 10] = [0.01, 0.02, 0.03, 0.04, 0.05, 0.06, 0.07, 0.08, 0.09, 0.10];
     const DELTA_EXP: f64 = 0.06;
@@ -262,7 +163,7 @@ mod tests {
             Family { m, patterns, shift }
         }
 
-        fn draw(&self, delta: f64, rng: &mut SplitMix64) -> Vec<f64> {
+        fn draw(&self, delta: f64, rng: &mut TestRng) -> Vec<f64> {
             let z: Vec<f64> = (0..RANK).map(|_| rng.normal()).collect();
             (0..N_W)
                 .map(|k| {
@@ -275,16 +176,13 @@ mod tests {
         /// Realization i has its own stream, the same at every δ (common random numbers, §1).
         fn spectra(&self, delta: f64) -> Vec<Vec<f64>> {
             (0..N_S)
-                .map(|i| self.draw(delta, &mut SplitMix64::new(0xA5A5_0000 + i as u64)))
+                .map(|i| self.draw(delta, &mut TestRng::new(0xA5A5_0000 + i as u64)))
                 .collect()
         }
 
         /// The experiment's stream is outside the simulations' seed domain.
         fn experiment(&self, seed: u64) -> Vec<f64> {
-            self.draw(
-                DELTA_EXP,
-                &mut SplitMix64::new(0xE000_0000_0000_0000 ^ seed),
-            )
+            self.draw(DELTA_EXP, &mut TestRng::new(0xE000_0000_0000_0000 ^ seed))
         }
 
         fn curve(&self, exp: &[f64], bw: Bandwidth) -> Vec<DeltaAnalysis> {
@@ -533,18 +431,5 @@ mod tests {
                 what: "analyses[0].delta".into()
             })
         );
-    }
-
-    #[test]
-    fn error_messages_name_the_problem() {
-        let e = AnalysisError::LengthMismatch {
-            expected: 250,
-            got: 249,
-        };
-        assert_eq!(e.to_string(), "length mismatch: expected 250, got 249");
-        let e = AnalysisError::NonFinite {
-            what: "experiment[3]".into(),
-        };
-        assert_eq!(e.to_string(), "non-finite value in experiment[3]");
     }
 }

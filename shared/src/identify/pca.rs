@@ -34,7 +34,7 @@
 use nalgebra::{DMatrix, SymmetricEigen};
 use serde::{Deserialize, Serialize};
 
-use super::likelihood::AnalysisError;
+use super::error::AnalysisError;
 
 /// Which eigenproblem [`Pca::fit_with`] solves; both give the same nonzero eigenpairs.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -96,6 +96,172 @@ fn decreasing_order(vals: &[f64]) -> Vec<usize> {
     idx
 }
 
+/// Check the input of a fit (in the order its errors are documented on [`Pca::fit_with`])
+/// and return the largest |x| of the samples, the scale of their rounding errors.
+fn check_samples(samples: &[Vec<f64>], eps: f64) -> Result<f64, AnalysisError> {
+    let n_s = samples.len();
+    if n_s < 2 {
+        return Err(AnalysisError::TooFewSamples { n: n_s });
+    }
+    let n_w = samples[0].len();
+    if n_w == 0 {
+        return Err(AnalysisError::InvalidParameter(
+            "samples have no components".into(),
+        ));
+    }
+    let mut scale = 0.0_f64;
+    for (i, s) in samples.iter().enumerate() {
+        if s.len() != n_w {
+            return Err(AnalysisError::LengthMismatch {
+                expected: n_w,
+                got: s.len(),
+            });
+        }
+        for (k, &x) in s.iter().enumerate() {
+            if !x.is_finite() {
+                return Err(AnalysisError::NonFinite {
+                    what: format!("samples[{i}][{k}]"),
+                });
+            }
+            scale = scale.max(x.abs());
+        }
+    }
+    if !(eps.is_finite() && (0.0..1.0).contains(&eps)) {
+        return Err(AnalysisError::InvalidParameter(format!(
+            "PCA accuracy eps must be in [0, 1), got {eps}"
+        )));
+    }
+    if samples.iter().all(|s| s == &samples[0]) {
+        return Err(AnalysisError::ZeroVariance {
+            what: format!("all {n_s} samples are identical"),
+        });
+    }
+    Ok(scale)
+}
+
+/// The sample mean M (§3.1) and the centred n_s × n_ω data A = samples − M.
+fn centred(samples: &[Vec<f64>]) -> (Vec<f64>, DMatrix<f64>) {
+    let (n_s, n_w) = (samples.len(), samples[0].len());
+    let mut mean = vec![0.0; n_w];
+    for s in samples {
+        for (m, &x) in mean.iter_mut().zip(s) {
+            *m += x;
+        }
+    }
+    for m in &mut mean {
+        *m /= n_s as f64;
+    }
+    let a = DMatrix::from_fn(n_s, n_w, |i, k| samples[i][k] - mean[k]);
+    (mean, a)
+}
+
+/// tr(C) = Σ A²/(n_s − 1) of the centred data; an error when it is at the level that
+/// rounding leaves in data of magnitude `scale`.
+fn total_variance(a: &DMatrix<f64>, scale: f64) -> Result<f64, AnalysisError> {
+    let (n_s, n_w) = a.shape();
+    let denom = (n_s - 1) as f64;
+    let trace = a.iter().map(|x| x * x).sum::<f64>() / denom;
+    // Centring leaves O(ε·scale) residues even for data that are equal up to rounding; a total
+    // variance at that level is no variance at all.
+    let floor = n_w as f64 * (64.0 * f64::EPSILON * scale).powi(2);
+    // Finite samples ⇒ finite trace: a plain comparison suffices.
+    if trace <= floor {
+        return Err(AnalysisError::ZeroVariance {
+            what: format!("total variance {trace:e} is at rounding level"),
+        });
+    }
+    Ok(trace)
+}
+
+/// (eigenvalues, eigenvectors as n_ω-long columns) of C = AᵀA/(n_s − 1), unsorted: the
+/// n_ω × n_ω eigenproblem.
+fn primal_eigenpairs(a: &DMatrix<f64>) -> Result<(Vec<f64>, DMatrix<f64>), AnalysisError> {
+    let denom = (a.nrows() - 1) as f64;
+    let mut c = a.tr_mul(a);
+    c /= denom;
+    symmetrize(&mut c);
+    let e = eigen(c)?;
+    Ok((e.eigenvalues.as_slice().to_vec(), e.eigenvectors))
+}
+
+/// The same eigenpairs from the n_s × n_s matrix B = (AQ)ᵀ(AQ)/(n_s − 1), Q an
+/// orthonormal basis of the row space of A (see the module doc).
+fn dual_eigenpairs(a: &DMatrix<f64>) -> Result<(Vec<f64>, DMatrix<f64>), AnalysisError> {
+    let denom = (a.nrows() - 1) as f64;
+    // Orthonormal basis of the row space of A: thin Householder QR of Aᵀ (n_ω × n_s, n_s ≤ n_ω
+    // or not — QR gives min(n_ω, n_s) orthonormal columns either way).
+    let q = a.transpose().qr().q();
+    let aq = a * &q;
+    let mut b = aq.tr_mul(&aq);
+    b /= denom;
+    symmetrize(&mut b);
+    let e = eigen(b)?;
+    let x = &q * &e.eigenvectors;
+    Ok((e.eigenvalues.as_slice().to_vec(), x))
+}
+
+/// The conventions of §3.2 on unsorted eigenpairs of the covariance of n_s samples: the
+/// eigenvalues decreasing (length n_ω, the not strictly positive ones exactly 0, see the
+/// module doc) and the eigenvectors of the positive ones, in the same order, each with its
+/// largest-magnitude component positive.
+fn sorted_positive_basis(
+    vals: &[f64],
+    vecs: &DMatrix<f64>,
+    n_s: usize,
+) -> Result<(Vec<f64>, DMatrix<f64>), AnalysisError> {
+    let n_w = vecs.nrows();
+    let order = decreasing_order(vals);
+    let lambda_max = vals[order[0]].max(0.0);
+    let rank_tol = lambda_max * n_s.max(n_w) as f64 * f64::EPSILON;
+    let rank_cap = (n_s - 1).min(n_w);
+    let n_positive = order
+        .iter()
+        .take(rank_cap)
+        .take_while(|&&i| vals[i] > rank_tol)
+        .count();
+    if n_positive == 0 {
+        return Err(AnalysisError::ZeroVariance {
+            what: "no eigenvalue of the covariance is above rounding level".into(),
+        });
+    }
+
+    let mut eigenvalues = vec![0.0; n_w];
+    let mut eigenvectors = DMatrix::zeros(n_w, n_positive);
+    for (c, &i) in order.iter().take(n_positive).enumerate() {
+        eigenvalues[c] = vals[i];
+        let col = vecs.column(i);
+        // Sign convention: the first component of largest magnitude is positive.
+        let mut arg = 0;
+        for (k, v) in col.iter().enumerate() {
+            if v.abs() > col[arg].abs() {
+                arg = k;
+            }
+        }
+        let sign = if col[arg] < 0.0 { -1.0 } else { 1.0 };
+        for (dst, &v) in eigenvectors.column_mut(c).iter_mut().zip(col.iter()) {
+            *dst = sign * v;
+        }
+    }
+    Ok((eigenvalues, eigenvectors))
+}
+
+/// N_red of eq. 14 among the positive eigenvalues `positive` (decreasing) and the
+/// residual 1 − Σ_{k≤N_red} λ_k / tr(C), unclamped; if they never reach ε, all of them.
+fn reduced_dimension(positive: &[f64], trace: f64, eps: f64) -> (usize, f64) {
+    let mut cum = 0.0;
+    let mut n_red = positive.len();
+    let mut residual = 1.0;
+    for (k, &l) in positive.iter().enumerate() {
+        cum += l;
+        residual = 1.0 - cum / trace;
+        if residual <= eps {
+            n_red = k + 1;
+            break;
+        }
+    }
+    (n_red, residual)
+}
+
 impl Pca {
     /// PCA with the default method ([`PcaMethod::Auto`]) and accuracy ε (`eps`, 1e-4 in the seed).
     pub fn fit(samples: &[Vec<f64>], eps: f64) -> Result<Pca, AnalysisError> {
@@ -112,137 +278,23 @@ impl Pca {
         eps: f64,
         method: PcaMethod,
     ) -> Result<Pca, AnalysisError> {
-        let n_s = samples.len();
-        if n_s < 2 {
-            return Err(AnalysisError::TooFewSamples { n: n_s });
-        }
-        let n_w = samples[0].len();
-        if n_w == 0 {
-            return Err(AnalysisError::InvalidParameter(
-                "samples have no components".into(),
-            ));
-        }
-        let mut scale = 0.0_f64;
-        for (i, s) in samples.iter().enumerate() {
-            if s.len() != n_w {
-                return Err(AnalysisError::LengthMismatch {
-                    expected: n_w,
-                    got: s.len(),
-                });
-            }
-            for (k, &x) in s.iter().enumerate() {
-                if !x.is_finite() {
-                    return Err(AnalysisError::NonFinite {
-                        what: format!("samples[{i}][{k}]"),
-                    });
-                }
-                scale = scale.max(x.abs());
-            }
-        }
-        if !(eps.is_finite() && (0.0..1.0).contains(&eps)) {
-            return Err(AnalysisError::InvalidParameter(format!(
-                "PCA accuracy eps must be in [0, 1), got {eps}"
-            )));
-        }
-        if samples.iter().all(|s| s == &samples[0]) {
-            return Err(AnalysisError::ZeroVariance {
-                what: format!("all {n_s} samples are identical"),
-            });
-        }
-
-        let mut mean = vec![0.0; n_w];
-        for s in samples {
-            for (m, &x) in mean.iter_mut().zip(s) {
-                *m += x;
-            }
-        }
-        for m in &mut mean {
-            *m /= n_s as f64;
-        }
-        let a = DMatrix::from_fn(n_s, n_w, |i, k| samples[i][k] - mean[k]);
-        let denom = (n_s - 1) as f64;
-        let trace = a.iter().map(|x| x * x).sum::<f64>() / denom;
-        // Centring leaves O(ε·scale) residues even for data that are equal up to rounding; a total
-        // variance at that level is no variance at all.
-        let floor = n_w as f64 * (64.0 * f64::EPSILON * scale).powi(2);
-        // Finite samples ⇒ finite trace: a plain comparison suffices.
-        if trace <= floor {
-            return Err(AnalysisError::ZeroVariance {
-                what: format!("total variance {trace:e} is at rounding level"),
-            });
-        }
-
+        let scale = check_samples(samples, eps)?;
+        let (n_s, n_w) = (samples.len(), samples[0].len());
+        let (mean, a) = centred(samples);
+        let trace = total_variance(&a, scale)?;
         let use_dual = match method {
             PcaMethod::Auto => n_s <= n_w,
             PcaMethod::Primal => false,
             PcaMethod::Dual => true,
         };
-        // (eigenvalues, eigenvectors as n_ω-long columns) of C, unsorted.
         let (vals, vecs) = if use_dual {
-            // Orthonormal basis of the row space of A: thin Householder QR of Aᵀ (n_ω × n_s, n_s ≤ n_ω
-            // or not — QR gives min(n_ω, n_s) orthonormal columns either way).
-            let q = a.transpose().qr().q();
-            let aq = &a * &q;
-            let mut b = aq.tr_mul(&aq);
-            b /= denom;
-            symmetrize(&mut b);
-            let e = eigen(b)?;
-            let x = &q * &e.eigenvectors;
-            (e.eigenvalues.as_slice().to_vec(), x)
+            dual_eigenpairs(&a)?
         } else {
-            let mut c = a.tr_mul(&a);
-            c /= denom;
-            symmetrize(&mut c);
-            let e = eigen(c)?;
-            (e.eigenvalues.as_slice().to_vec(), e.eigenvectors)
+            primal_eigenpairs(&a)?
         };
-
-        let order = decreasing_order(&vals);
-        let lambda_max = vals[order[0]].max(0.0);
-        let rank_tol = lambda_max * n_s.max(n_w) as f64 * f64::EPSILON;
-        let rank_cap = (n_s - 1).min(n_w);
-        let n_positive = order
-            .iter()
-            .take(rank_cap)
-            .take_while(|&&i| vals[i] > rank_tol)
-            .count();
-        if n_positive == 0 {
-            return Err(AnalysisError::ZeroVariance {
-                what: "no eigenvalue of the covariance is above rounding level".into(),
-            });
-        }
-
-        let mut eigenvalues = vec![0.0; n_w];
-        let mut eigenvectors = DMatrix::zeros(n_w, n_positive);
-        for (c, &i) in order.iter().take(n_positive).enumerate() {
-            eigenvalues[c] = vals[i];
-            let col = vecs.column(i);
-            // Sign convention: the first component of largest magnitude is positive.
-            let mut arg = 0;
-            for (k, v) in col.iter().enumerate() {
-                if v.abs() > col[arg].abs() {
-                    arg = k;
-                }
-            }
-            let sign = if col[arg] < 0.0 { -1.0 } else { 1.0 };
-            for (dst, &v) in eigenvectors.column_mut(c).iter_mut().zip(col.iter()) {
-                *dst = sign * v;
-            }
-        }
-
-        // Eq. 14 among the positive eigenvalues; if they never reach ε, keep them all and say so.
-        let mut cum = 0.0;
-        let mut n_red = n_positive;
-        let mut residual = 1.0;
-        for (k, &l) in eigenvalues.iter().take(n_positive).enumerate() {
-            cum += l;
-            residual = 1.0 - cum / trace;
-            if residual <= eps {
-                n_red = k + 1;
-                break;
-            }
-        }
-
+        let (eigenvalues, eigenvectors) = sorted_positive_basis(&vals, &vecs, n_s)?;
+        let n_positive = eigenvectors.ncols();
+        let (n_red, residual) = reduced_dimension(&eigenvalues[..n_positive], trace, eps);
         Ok(Pca {
             mean,
             eigenvalues,
@@ -311,7 +363,7 @@ impl Pca {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::identify::likelihood::test_rng::SplitMix64;
+    use crate::identify::test_rng::TestRng;
 
     /// A fixed orthogonal n × n matrix: product of Householder reflections from fixed vectors.
     fn orthogonal(n: usize) -> DMatrix<f64> {
@@ -326,7 +378,7 @@ mod tests {
     }
 
     fn gaussian_samples(
-        rng: &mut SplitMix64,
+        rng: &mut TestRng,
         q: &DMatrix<f64>,
         var: &[f64],
         mean: &[f64],
@@ -348,7 +400,7 @@ mod tests {
         let var = [9.0, 4.0, 1.0, 0.01, 0.0001, 0.0];
         let mean = [10.0, -3.0, 0.5, 2.0, 7.0, 1.0];
         let q = orthogonal(6);
-        let mut rng = SplitMix64::new(42);
+        let mut rng = TestRng::new(42);
         let n_s = 20_000;
         let s = gaussian_samples(&mut rng, &q, &var, &mean, n_s);
         let pca = Pca::fit(&s, 1e-3).unwrap();
@@ -418,7 +470,7 @@ mod tests {
     fn scores_of_the_samples_are_standardized() {
         let var: Vec<f64> = (0..8).map(|k| 4.0 * 0.5_f64.powi(k)).collect();
         let q = orthogonal(8);
-        let mut rng = SplitMix64::new(9);
+        let mut rng = TestRng::new(9);
         let s = gaussian_samples(&mut rng, &q, &var, &[5.0; 8], 300);
         let pca = Pca::fit(&s, 1e-3).unwrap();
         let n = s.len() as f64;
@@ -440,7 +492,7 @@ mod tests {
         let n_w = 80;
         let var: Vec<f64> = (0..n_w).map(|k| (-(k as f64) / 6.0).exp()).collect();
         let q = orthogonal(n_w);
-        let mut rng = SplitMix64::new(2024);
+        let mut rng = TestRng::new(2024);
         let s = gaussian_samples(&mut rng, &q, &var, &vec![1.0; n_w], 60);
         let p = Pca::fit_with(&s, 1e-4, PcaMethod::Primal).unwrap();
         let d = Pca::fit_with(&s, 1e-4, PcaMethod::Dual).unwrap();
@@ -483,7 +535,7 @@ mod tests {
     fn fit_is_bit_for_bit_deterministic() {
         let q = orthogonal(30);
         let var: Vec<f64> = (0..30).map(|k| 1.0 / (1.0 + k as f64).powi(2)).collect();
-        let mut rng = SplitMix64::new(5);
+        let mut rng = TestRng::new(5);
         let s = gaussian_samples(&mut rng, &q, &var, &[0.0; 30], 20);
         for method in [PcaMethod::Primal, PcaMethod::Dual] {
             let a = Pca::fit_with(&s, 1e-4, method).unwrap();

@@ -24,7 +24,7 @@ use std::sync::Arc;
 use rustfft::num_complex::Complex;
 use rustfft::{Fft, FftPlanner};
 
-use super::likelihood::AnalysisError;
+use super::error::AnalysisError;
 
 /// Relative tolerance for "f_s/Δf is an integer" and "f_lo is a whole number of bins".
 const INTEGER_TOL: f64 = 1e-9;
@@ -237,7 +237,7 @@ pub fn direct_modulus(samples: &[f64], sample_rate_hz: f64, freqs: &[f64]) -> Ve
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::identify::likelihood::test_rng::SplitMix64;
+    use crate::identify::test_rng::TestRng;
 
     const N_T: usize = 10_000;
     const FS: f64 = 100.0;
@@ -301,7 +301,7 @@ mod tests {
     #[test]
     fn fft_matches_direct_sum_on_random_data() {
         let plan = seed_plan();
-        let mut rng = SplitMix64::new(0x5eed);
+        let mut rng = TestRng::new(0x5eed);
         let x: Vec<f64> = (0..N_T)
             .map(|j| {
                 let t = j as f64 / FS;
@@ -359,7 +359,7 @@ mod tests {
         // Δf = 0.05 Hz, N = 50/0.05 = 1000, f_lo = 10 bins.
         let plan = SpectrumPlan::new(1500, 50.0, (0.5, 2.0), 31).unwrap();
         assert_eq!(plan.fft_len(), Some(1000));
-        let mut rng = SplitMix64::new(7);
+        let mut rng = TestRng::new(7);
         let x: Vec<f64> = (0..1500).map(|_| rng.normal() + 1.0).collect();
         let e = rel_err(
             &plan.modulus(&x).unwrap(),
@@ -373,7 +373,7 @@ mod tests {
         // Δf = 1 Hz ⇒ N = 100 < n_t = 1000: folding modulo N.
         let plan = SpectrumPlan::new(1000, 100.0, (0.0, 10.0), 11).unwrap();
         assert_eq!(plan.fft_len(), Some(100));
-        let mut rng = SplitMix64::new(11);
+        let mut rng = TestRng::new(11);
         let x: Vec<f64> = (0..1000).map(|_| rng.normal()).collect();
         let e = rel_err(
             &plan.modulus(&x).unwrap(),
@@ -384,7 +384,7 @@ mod tests {
 
     #[test]
     fn non_integer_length_or_off_bin_start_falls_back_to_direct_sum() {
-        let mut rng = SplitMix64::new(3);
+        let mut rng = TestRng::new(3);
         let x: Vec<f64> = (0..2000).map(|_| rng.normal()).collect();
         // f_s/Δf = 100·249/1.4 is not an integer.
         let p1 = SpectrumPlan::new(2000, 100.0, (0.0, 1.4), 250).unwrap();

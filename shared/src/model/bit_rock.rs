@@ -12,6 +12,9 @@
 //! torsional coefficient A₂₂ = a4 u̇/r + a5/ρ is smooth through ω = 0.
 
 use super::params::ModelParams;
+/// The law's random matrix; it belongs to [`crate::random`] (what the draw produces),
+/// and is named here too because every caller of the law passes one.
+use crate::random::GMatrix;
 
 /// The constants a1…a5 and e of the law.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -164,27 +167,6 @@ impl TuckerWang {
             jacobian,
             on_bottom: true,
         }
-    }
-}
-
-/// A symmetric 2×2 matrix G_b of the random law (G = I: deterministic).
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct GMatrix {
-    pub g11: f64,
-    pub g12: f64,
-    pub g22: f64,
-}
-
-impl GMatrix {
-    pub const IDENTITY: GMatrix = GMatrix {
-        g11: 1.0,
-        g12: 0.0,
-        g22: 1.0,
-    };
-
-    /// Whether the matrix is positive definite.
-    pub fn is_positive_definite(&self) -> bool {
-        self.g11 > 0.0 && self.g11 * self.g22 - self.g12 * self.g12 > 0.0
     }
 }
 

@@ -7,6 +7,10 @@
 //! (the (u_y, θ_z) plane); the (u_z, θ_y) plane, where θ_y ≈ −∂u_z/∂x, uses the same
 //! matrices conjugated by T = diag(1, −1, 1, −1) ([`z_plane`]). The closed forms are
 //! those of §2.2; the tests integrate the shape functions numerically against them.
+//!
+//! Why the IIE beam: its shape functions solve the static Timoshenko equations exactly
+//! for any shear parameter Φ and reduce to Hermite's at Φ = 0 (docs/model.md §2.1), so
+//! shear is carried without a locking correction.
 
 /// A 2×2 element matrix on the element's two nodes.
 pub type Mat2 = [[f64; 2]; 2];

@@ -1,6 +1,11 @@
 //! The string's geometry: two tubular sections (drill pipe over drill collar) cut into
 //! equal finite elements (docs/model.md §1, decision D5). Axis x points down,
 //! x = 0 at the top, x = L at the bit.
+//!
+//! Why equal elements of 10 m: the low modes are converged at that size and each bending
+//! plane keeps at least the paper's 79 modes (D5); every length the model places on the
+//! mesh (l_dp, l_dc, x_stab) must then be a whole number of elements, which
+//! `ModelParams::validate` checks.
 
 use super::params::ModelParams;
 use std::f64::consts::PI;

@@ -6,6 +6,12 @@
 //! (reduced basis) → [`Model`] (reduced operators) → [`newmark`] (time integration,
 //! with the bit law of [`bit_rock`]) → [`realization`] (observation of one (δ, i)).
 //!
+//! Why a built [`Model`]: everything that does not depend on the realization (mesh,
+//! prestress, modal bases, reduced operators, the seed preset's force data) is computed
+//! once by [`Model::new`] and shared by every realization of a job and every thread of
+//! a worker; a realization adds only its G_b, drawn by [`crate::random`]. The model
+//! imports nothing of the identification or of the job.
+//!
 //! Section numbers (§N) and decisions (D1–D15) in the comments of this module refer to
 //! `docs/model.md`, which states every equation the code implements and the reason for
 //! each choice the paper leaves open; "eq. N" is an equation of the paper (Ritto, Soize
@@ -109,148 +115,78 @@ fn mode_count(v: f64) -> Option<usize> {
     }
 }
 
+/// The two bending planes while the model is built: their bases and the family matrices
+/// the seed's explicit forces and initial velocity still need.
+struct LateralPlanes {
+    bases: LateralBases,
+    y: FamilyMatrices,
+    z: FamilyMatrices,
+}
+
 impl Model {
+    /// Build the model of `preset` with `params` (checked first): the mesh, the static
+    /// prestress, the modal bases by family and the reduced operators, once per job.
     pub fn new(preset: Preset, params: ModelParams) -> Result<Model, ModelError> {
         params.validate()?;
         let mesh = Mesh::new(&params);
         let lateral_on = preset == Preset::Seed;
         let fluid_on = lateral_on && params.fluid == 1.0;
         let axial_fam = assembly::axial(&mesh, &params);
-        let mut gravity = assembly::gravity_loads(&mesh, &params);
-        if fluid_on {
-            gravity += assembly::fluid_axial_loads(&mesh, &params);
-        }
-        let ea: Vec<f64> = mesh
-            .sections
-            .iter()
-            .map(|s| params.young * s.area)
-            .collect();
-        let lengths: Vec<f64> = (0..mesh.n_elements())
-            .map(|e| mesh.element_length(e))
-            .collect();
-        let prestress = prestress::solve(&axial_fam, &gravity, params.f_c, &ea, &lengths)?;
+        let prestress = static_prestress(&mesh, &params, &axial_fam, fluid_on)?;
         let torsion_fam = if lateral_on && params.strain_axial_torsion == 1.0 {
             assembly::torsional_prestressed(&mesh, &params, &prestress.element_force)
         } else {
             assembly::torsional(&mesh, &params)
         };
-        let mut lateral_fams: Option<(FamilyMatrices, FamilyMatrices)> = None;
-        let lateral = if lateral_on {
-            let terms = LateralTerms {
-                fluid_mass: fluid_on,
-                fluid_stiffness: fluid_on,
-            };
-            let n_lat = mode_count(params.n_lateral_modes);
-            let fam =
-                |family| assembly::lateral(&mesh, &params, family, &prestress.element_force, terms);
-            let (fy, fz) = (fam(Family::LateralY), fam(Family::LateralZ));
-            let bases = LateralBases {
-                y: modes::family_basis(&fy, 0, n_lat)?,
-                z: modes::family_basis(&fz, 0, n_lat)?,
-            };
-            lateral_fams = Some((fy, fz));
-            Some(bases)
+        let planes = if lateral_on {
+            Some(lateral_planes(&mesh, &params, &prestress, fluid_on)?)
         } else {
             None
         };
         let axial = modes::family_basis(&axial_fam, 1, mode_count(params.n_axial_modes))?;
         let torsional = modes::family_basis(&torsion_fam, 0, mode_count(params.n_torsional_modes))?;
 
-        let bit_node = mesh.n_nodes() - 1;
-        let obs_node = mesh.nearest_node(params.x_observe);
-        let row = |b: &FamilyBasis, node: usize| -> Vec<f64> {
-            match b.row_of(node) {
-                Some(r) => b.shapes.row(r).iter().copied().collect(),
-                None => vec![0.0; b.n_modes()],
-            }
-        };
-        let (na, nt) = (axial.n_modes(), torsional.n_modes());
-        let zeros = |n: usize| vec![0.0; n];
-        let concat = |a: Vec<f64>, b: Vec<f64>| -> Vec<f64> { a.into_iter().chain(b).collect() };
-
-        let (ny, nz) = lateral
-            .as_ref()
-            .map_or((0, 0), |b| (b.y.n_modes(), b.z.n_modes()));
-        let lateral_omega2: Vec<f64> = lateral
-            .as_ref()
-            .map(|b| b.y.omega2.iter().chain(&b.z.omega2).copied().collect())
-            .unwrap_or_default();
-        let omega2 = concat(
-            concat(axial.omega2.clone(), torsional.omega2.clone()),
-            lateral_omega2,
+        let lateral = planes.as_ref().map(|p| &p.bases);
+        let system = reduced_system(&mesh, &params, &axial, &torsional, lateral, &torsion_fam);
+        let initial_velocity = initial_velocity(
+            &mesh,
+            &params,
+            (&axial_fam, &axial),
+            &torsional,
+            planes.as_ref(),
         );
-        let (alpha, beta) = (params.alpha_damping, params.beta_damping);
-        let damping = omega2.iter().map(|w2| alpha + beta * w2).collect();
-        // Constant loads: +f_c on the bit (it balances the static reaction, §3.4) and
-        // the Rayleigh mass damping of the imposed spin, −αΩ M 1, on the torsional DOFs
-        // (damping acts on the total velocity, as with Option A of §3.5). Gravity, the
-        // hook load and the fluid's axial load are balanced by the prestress; the
-        // lateral planes carry no constant load.
-        let bit_axial = row(&axial, bit_node);
-        let axial_load: Vec<f64> = bit_axial.iter().map(|phi| phi * params.f_c).collect();
-        let spin_drag =
-            torsional.shapes.transpose() * &torsion_fam.mass_row_sums * (-alpha * params.omega);
-        let nl = ny + nz;
-        let load = concat(
-            concat(axial_load, spin_drag.iter().copied().collect()),
-            zeros(nl),
-        );
-        let bit_torsion = row(&torsional, bit_node);
-        let system = ReducedSystem {
-            stiffness: omega2,
-            damping,
-            load,
-            bit: [
-                concat(concat(bit_axial, zeros(nt)), zeros(nl)),
-                concat(concat(zeros(na), bit_torsion), zeros(nl)),
-            ],
-            bit_offset: [0.0, params.omega],
-        };
-        let v0 = DVector::from_element(axial_fam.nodes.len(), params.v0_axial);
-        let qd_axial = axial.shapes.transpose() * &axial_fam.mass * v0;
-        let mut initial_velocity = concat(qd_axial.iter().copied().collect(), zeros(nt));
-        let mut forces = None;
-        if let (Some(lat), Some((fy, fz))) = (&lateral, &lateral_fams) {
-            // D9: u̇_y = v0_lateral on the bottom-assembly nodes (x ≥ l_dp), projected on
-            // the mass-normalized modes (q̇ = Φᵀ M u̇).
-            let v = DVector::from_iterator(
-                fy.nodes.len(),
-                fy.nodes.iter().zip(&fy.components).map(|(&n, &c)| {
-                    if c == 0 && mesh.x[n] >= params.l_dp - 1e-9 {
-                        params.v0_lateral
-                    } else {
-                        0.0
-                    }
-                }),
-            );
-            let qd_y = lat.y.shapes.transpose() * &fy.mass * v;
-            initial_velocity.extend(qd_y.iter());
-            initial_velocity.extend(zeros(nz));
-            forces = Some(seed_forces(
+        let forces = planes.as_ref().map(|p| {
+            seed_forces(
                 &mesh,
                 &params,
                 (&axial, &torsional),
-                lat,
-                (fy, fz),
+                &p.bases,
+                (&p.y, &p.z),
                 fluid_on,
-            ));
-        }
+            )
+        });
         let gram = block_gram(&[
             Some(&axial),
             Some(&torsional),
-            lateral.as_ref().map(|b| &b.y),
-            lateral.as_ref().map(|b| &b.z),
+            lateral.map(|b| &b.y),
+            lateral.map(|b| &b.z),
         ]);
+        let nl = lateral.map_or(0, |b| b.y.n_modes() + b.z.n_modes());
+        let obs_node = mesh.nearest_node(params.x_observe);
+        let observe_row = concat(
+            concat(row(&axial, obs_node), zeros(torsional.n_modes())),
+            zeros(nl),
+        );
         Ok(Model {
             preset,
             law: TuckerWang::from_params(&params),
-            observe_row: concat(concat(row(&axial, obs_node), zeros(nt)), zeros(nl)),
+            observe_row,
             params,
             mesh,
             prestress,
             axial,
             torsional,
-            lateral,
+            lateral: planes.map(|p| p.bases),
             system,
             forces,
             initial_velocity,
@@ -286,6 +222,153 @@ impl Model {
             boundary_conditions: bc,
         }
     }
+}
+
+/// The row of a family's basis at `node` (zeros where the node's DOF is constrained).
+fn row(b: &FamilyBasis, node: usize) -> Vec<f64> {
+    match b.row_of(node) {
+        Some(r) => b.shapes.row(r).iter().copied().collect(),
+        None => vec![0.0; b.n_modes()],
+    }
+}
+
+fn zeros(n: usize) -> Vec<f64> {
+    vec![0.0; n]
+}
+
+fn concat(a: Vec<f64>, b: Vec<f64>) -> Vec<f64> {
+    a.into_iter().chain(b).collect()
+}
+
+/// The static prestress (§3.4): gravity and, with the fluid on, its axial flow load,
+/// balanced by the hook load and the rock's f_c.
+fn static_prestress(
+    mesh: &Mesh,
+    params: &ModelParams,
+    axial_fam: &FamilyMatrices,
+    fluid_on: bool,
+) -> Result<Prestress, ModelError> {
+    let mut gravity = assembly::gravity_loads(mesh, params);
+    if fluid_on {
+        gravity += assembly::fluid_axial_loads(mesh, params);
+    }
+    let ea: Vec<f64> = mesh
+        .sections
+        .iter()
+        .map(|s| params.young * s.area)
+        .collect();
+    let lengths: Vec<f64> = (0..mesh.n_elements())
+        .map(|e| mesh.element_length(e))
+        .collect();
+    Ok(prestress::solve(
+        axial_fam, &gravity, params.f_c, &ea, &lengths,
+    )?)
+}
+
+/// The family matrices and modal bases of the two bending planes (§3.5) on the
+/// prestressed string.
+fn lateral_planes(
+    mesh: &Mesh,
+    params: &ModelParams,
+    prestress: &Prestress,
+    fluid_on: bool,
+) -> Result<LateralPlanes, ModelError> {
+    let terms = LateralTerms {
+        fluid_mass: fluid_on,
+        fluid_stiffness: fluid_on,
+    };
+    let n_lat = mode_count(params.n_lateral_modes);
+    let fam = |family| assembly::lateral(mesh, params, family, &prestress.element_force, terms);
+    let (y, z) = (fam(Family::LateralY), fam(Family::LateralZ));
+    let bases = LateralBases {
+        y: modes::family_basis(&y, 0, n_lat)?,
+        z: modes::family_basis(&z, 0, n_lat)?,
+    };
+    Ok(LateralPlanes { bases, y, z })
+}
+
+/// The reduced operators on [axial, torsional, lateral y, lateral z] modes: the
+/// diagonal stiffness ω² and Rayleigh damping, the constant loads and the bit's rows.
+fn reduced_system(
+    mesh: &Mesh,
+    params: &ModelParams,
+    axial: &FamilyBasis,
+    torsional: &FamilyBasis,
+    lateral: Option<&LateralBases>,
+    torsion_fam: &FamilyMatrices,
+) -> ReducedSystem {
+    let bit_node = mesh.n_nodes() - 1;
+    let (na, nt) = (axial.n_modes(), torsional.n_modes());
+    let (ny, nz) = lateral.map_or((0, 0), |b| (b.y.n_modes(), b.z.n_modes()));
+    let lateral_omega2: Vec<f64> = lateral
+        .map(|b| b.y.omega2.iter().chain(&b.z.omega2).copied().collect())
+        .unwrap_or_default();
+    let omega2 = concat(
+        concat(axial.omega2.clone(), torsional.omega2.clone()),
+        lateral_omega2,
+    );
+    let (alpha, beta) = (params.alpha_damping, params.beta_damping);
+    let damping = omega2.iter().map(|w2| alpha + beta * w2).collect();
+    // Constant loads: +f_c on the bit (it balances the static reaction, §3.4) and
+    // the Rayleigh mass damping of the imposed spin, −αΩ M 1, on the torsional DOFs
+    // (damping acts on the total velocity, as with Option A of §3.5). Gravity, the
+    // hook load and the fluid's axial load are balanced by the prestress; the
+    // lateral planes carry no constant load.
+    let bit_axial = row(axial, bit_node);
+    let axial_load: Vec<f64> = bit_axial.iter().map(|phi| phi * params.f_c).collect();
+    let spin_drag =
+        torsional.shapes.transpose() * &torsion_fam.mass_row_sums * (-alpha * params.omega);
+    let nl = ny + nz;
+    let load = concat(
+        concat(axial_load, spin_drag.iter().copied().collect()),
+        zeros(nl),
+    );
+    let bit_torsion = row(torsional, bit_node);
+    ReducedSystem {
+        stiffness: omega2,
+        damping,
+        load,
+        bit: [
+            concat(concat(bit_axial, zeros(nt)), zeros(nl)),
+            concat(concat(zeros(na), bit_torsion), zeros(nl)),
+        ],
+        bit_offset: [0.0, params.omega],
+    }
+}
+
+/// Initial modal velocities q̇ = Φᵀ M u̇ (mass-normalized modes): the uniform axial speed
+/// v0, no torsional one (θ̇ = Ω is the offset), and in the seed preset the D9 lateral
+/// velocity u̇_y = v0_lateral on the bottom-assembly nodes (x ≥ l_dp), none in z.
+fn initial_velocity(
+    mesh: &Mesh,
+    params: &ModelParams,
+    (axial_fam, axial): (&FamilyMatrices, &FamilyBasis),
+    torsional: &FamilyBasis,
+    planes: Option<&LateralPlanes>,
+) -> Vec<f64> {
+    let v0 = DVector::from_element(axial_fam.nodes.len(), params.v0_axial);
+    let qd_axial = axial.shapes.transpose() * &axial_fam.mass * v0;
+    let mut initial_velocity = concat(
+        qd_axial.iter().copied().collect(),
+        zeros(torsional.n_modes()),
+    );
+    if let Some(p) = planes {
+        let fy = &p.y;
+        let v = DVector::from_iterator(
+            fy.nodes.len(),
+            fy.nodes.iter().zip(&fy.components).map(|(&n, &c)| {
+                if c == 0 && mesh.x[n] >= params.l_dp - 1e-9 {
+                    params.v0_lateral
+                } else {
+                    0.0
+                }
+            }),
+        );
+        let qd_y = p.bases.y.shapes.transpose() * &fy.mass * v;
+        initial_velocity.extend(qd_y.iter());
+        initial_velocity.extend(zeros(p.bases.z.n_modes()));
+    }
+    initial_velocity
 }
 
 /// ΦᵀΦ of the block-diagonal basis [axial, torsional, lateral y, lateral z] (absent
@@ -417,8 +500,8 @@ impl Family {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::bit_rock::GMatrix;
     use crate::model::realization::Window;
+    use crate::random::GMatrix;
     use params::ParamValue;
     use std::collections::BTreeMap;
 

@@ -3,6 +3,11 @@
 //! keeps, per family, the rigid-body modes and the first flexible ones (the seed's
 //! 3 axial + 4 torsional + 2 rigid, counts being parameters); keeping every mode of a
 //! family is the unreduced finite-element model written in modal coordinates.
+//!
+//! Why by family: the linear prestressed operator does not couple the families
+//! (docs/model.md §3.5), so each is a small dense eigenproblem of its own, and
+//! mass-normalized modes make the reduced Rayleigh damping diagonal, which keeps the
+//! Newmark matrix diagonal.
 
 use nalgebra::{DMatrix, DVector, SymmetricEigen};
 

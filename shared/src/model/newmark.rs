@@ -23,8 +23,9 @@
 //! tol‖q̈^(k+1)‖ and, after `max_iter` iterations without that, halves the step. The
 //! first iterate is q̈ extrapolated linearly from the last two steps (2q̈ₙ − q̈ₙ₋₁), not
 //! q̈ₙ: its error is O(Δt²) instead of O(Δt), so about two steps in three converge on
-//! the first evaluation of the explicit forces (1.34 evaluations a step on the seed
-//! preset at Δt = 5e-5, against 2.0 when starting from q̈ₙ; the accepted states agree
+//! the first evaluation of the explicit forces (on the seed preset at Δt = 5e-5: 1.005
+//! evaluations a step over a 250 s realization and 1.34 over the start-up transient of
+//! the first second, against 2.0 when starting from q̈ₙ; the accepted states agree
 //! to 1e-15 relative, both being converged to the same tolerance). With no
 //! explicit force ([`NoExplicitForce`]) the step is the single implicit solve, bit for
 //! bit.

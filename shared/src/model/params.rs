@@ -26,8 +26,16 @@ pub enum ParamError {
     Unknown(String),
     #[error("model parameter '{name}': {reason}")]
     Invalid { name: String, reason: String },
-    #[error("unknown preset '{0}' (known: axial-torsional, seed)")]
+    #[error("unknown preset '{0}' (known: {known})", known = Preset::known_names())]
     UnknownPreset(String),
+}
+
+/// The error of a parameter `name` that is not admissible, and why.
+fn invalid(name: &str, reason: &str) -> Result<(), ParamError> {
+    Err(ParamError::Invalid {
+        name: name.into(),
+        reason: reason.into(),
+    })
 }
 
 /// One row of the parameter table.
@@ -129,7 +137,9 @@ parameters! {
     fixed_point_max_iter [ "1" ] = 50.0; "fixed-point iterations per step before the step is halved (D13)"
 }
 
-/// The model families a preset switches on.
+/// The model families a preset switches on. Its names are its serde names (kebab-case):
+/// `Preset::parse`, a job's `model.preset` and the command line's `--preset` all read
+/// them through serde, so there is one spelling of each.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Preset {
@@ -140,19 +150,37 @@ pub enum Preset {
 }
 
 impl Preset {
+    /// Every preset, in the order an error lists them.
+    pub const ALL: [Preset; 2] = [Preset::AxialTorsional, Preset::Seed];
+
+    /// The preset of a name (its serde name); an unknown name is an error that lists
+    /// the known ones.
     pub fn parse(name: &str) -> Result<Self, ParamError> {
-        match name {
-            "axial-torsional" => Ok(Preset::AxialTorsional),
-            "seed" => Ok(Preset::Seed),
-            other => Err(ParamError::UnknownPreset(other.to_string())),
-        }
+        use serde::de::IntoDeserializer;
+        use serde::de::value::{Error, StrDeserializer};
+        let de: StrDeserializer<Error> = name.into_deserializer();
+        Preset::deserialize(de).map_err(|_| ParamError::UnknownPreset(name.to_string()))
     }
 
+    /// The name of the preset (its serde name; a test checks the two agree).
     pub fn name(self) -> &'static str {
         match self {
             Preset::AxialTorsional => "axial-torsional",
             Preset::Seed => "seed",
         }
+    }
+
+    /// "axial-torsional, seed": the names of [`Preset::ALL`], for messages.
+    pub fn known_names() -> String {
+        Preset::ALL.map(Preset::name).join(", ")
+    }
+}
+
+impl std::str::FromStr for Preset {
+    type Err = ParamError;
+
+    fn from_str(name: &str) -> Result<Self, ParamError> {
+        Preset::parse(name)
     }
 }
 
@@ -206,20 +234,35 @@ impl ModelParams {
         Ok((k, value))
     }
 
-    /// Physical and numerical admissibility of every parameter.
+    /// Physical and numerical admissibility of every parameter, checked in a fixed order
+    /// (the first fault is the one reported): finite numbers, signs, the geometry of the
+    /// string and its mesh, the switches, the stabilizer's node, the mode counts, the
+    /// solver's settings and the observation point.
     pub fn validate(&self) -> Result<(), ParamError> {
-        let bad = |name: &str, reason: &str| {
-            Err(ParamError::Invalid {
-                name: name.into(),
-                reason: reason.into(),
-            })
-        };
+        self.check_finite()?;
+        self.check_signs()?;
+        self.check_geometry()?;
+        self.check_switches()?;
+        self.check_stabilizer()?;
+        self.check_mode_counts()?;
+        self.check_solver()?;
+        self.check_observation()
+    }
+
+    /// Every parameter is a finite number.
+    fn check_finite(&self) -> Result<(), ParamError> {
         for info in Self::TABLE {
             let v = self.get(info.name).unwrap_or(f64::NAN);
             if !v.is_finite() {
-                return bad(info.name, "must be a finite number");
+                return invalid(info.name, "must be a finite number");
             }
         }
+        Ok(())
+    }
+
+    /// Lengths, material constants, the bit law's constants and the time step are > 0;
+    /// loads, damping, inner diameters, the stabilizer, the fluid and the wall are ≥ 0.
+    fn check_signs(&self) -> Result<(), ParamError> {
         let positive = [
             "l_dp",
             "l_dc",
@@ -245,7 +288,7 @@ impl ModelParams {
         ];
         for name in positive {
             if self.get(name).unwrap_or(0.0) <= 0.0 {
-                return bad(name, "must be > 0");
+                return invalid(name, "must be > 0");
             }
         }
         for name in [
@@ -264,27 +307,38 @@ impl ModelParams {
             "mu_ip",
         ] {
             if self.get(name).unwrap_or(-1.0) < 0.0 {
-                return bad(name, "must be >= 0");
+                return invalid(name, "must be >= 0");
             }
         }
+        Ok(())
+    }
+
+    /// Hollow sections inside the borehole, an admissible Poisson coefficient, and each
+    /// section a whole number of elements.
+    fn check_geometry(&self) -> Result<(), ParamError> {
         if self.d_i_dp >= self.d_o_dp {
-            return bad("d_i_dp", "must be smaller than d_o_dp");
+            return invalid("d_i_dp", "must be smaller than d_o_dp");
         }
         if self.d_i_dc >= self.d_o_dc {
-            return bad("d_i_dc", "must be smaller than d_o_dc");
+            return invalid("d_i_dc", "must be smaller than d_o_dc");
         }
         if self.d_o_dc >= self.d_ch || self.d_o_dp >= self.d_ch {
-            return bad("d_ch", "the borehole must be wider than the string");
+            return invalid("d_ch", "the borehole must be wider than the string");
         }
         if !(-1.0 < self.poisson && self.poisson < 0.5) {
-            return bad("poisson", "must lie in (-1, 0.5)");
+            return invalid("poisson", "must lie in (-1, 0.5)");
         }
         for (name, len) in [("l_dp", self.l_dp), ("l_dc", self.l_dc)] {
             let n = len / self.element_length;
             if (n - n.round()).abs() > 1e-9 * n.max(1.0) || n.round() < 1.0 {
-                return bad(name, "must be a whole number (>= 1) of element_length");
+                return invalid(name, "must be a whole number (>= 1) of element_length");
             }
         }
+        Ok(())
+    }
+
+    /// The on/off switches are 0 or 1, and `strain_form` one of its two forms.
+    fn check_switches(&self) -> Result<(), ParamError> {
         for name in [
             "fluid",
             "buoyancy",
@@ -296,24 +350,34 @@ impl ModelParams {
         ] {
             let v = self.get(name).unwrap_or(-1.0);
             if v != 0.0 && v != 1.0 {
-                return bad(name, "is a switch: 0 (off) or 1 (on)");
+                return invalid(name, "is a switch: 0 (off) or 1 (on)");
             }
         }
         if self.strain_form != 0.0 && self.strain_form != 1.0 {
-            return bad(
+            return invalid(
                 "strain_form",
                 "is 0 (spin-invariant, the default) or 1 (the cos/sin form of section 3.3)",
             );
         }
+        Ok(())
+    }
+
+    /// The stabilizer sits on an interior node of the mesh.
+    fn check_stabilizer(&self) -> Result<(), ParamError> {
         let stab_elements = self.x_stab / self.element_length;
         if !(self.x_stab > 0.0 && self.x_stab < self.length())
             || (stab_elements - stab_elements.round()).abs() > 1e-9 * stab_elements.max(1.0)
         {
-            return bad(
+            return invalid(
                 "x_stab",
                 "must be an interior node of the mesh (a whole number of element_length in (0, L))",
             );
         }
+        Ok(())
+    }
+
+    /// Mode counts are whole numbers (≥ 1, or ≥ 0 for the lateral planes), or "all".
+    fn check_mode_counts(&self) -> Result<(), ParamError> {
         for name in ["n_axial_modes", "n_torsional_modes", "n_lateral_modes"] {
             let v = self.get(name).unwrap_or(0.0);
             // n_lateral_modes = 0 switches the bending planes off in the seed preset.
@@ -324,40 +388,51 @@ impl ModelParams {
                 } else {
                     "must be a whole number >= 1, or \"all\""
                 };
-                return bad(name, msg);
+                return invalid(name, msg);
             }
         }
+        Ok(())
+    }
+
+    /// The fixed point, the rubbing regularization, the halvings and re-runs, Newmark's
+    /// unconditional stability (D13) and the time step.
+    fn check_solver(&self) -> Result<(), ParamError> {
         if !(self.fixed_point_tol > 0.0 && self.fixed_point_tol < 1.0) {
-            return bad("fixed_point_tol", "must lie in (0, 1)");
+            return invalid("fixed_point_tol", "must lie in (0, 1)");
         }
         if self.fixed_point_max_iter < 1.0 || self.fixed_point_max_iter.fract() != 0.0 {
-            return bad("fixed_point_max_iter", "must be a whole number >= 1");
+            return invalid("fixed_point_max_iter", "must be a whole number >= 1");
         }
         if self.rub_eps.is_nan() || self.rub_eps <= 0.0 {
-            return bad("rub_eps", "must be > 0");
+            return invalid("rub_eps", "must be > 0");
         }
         if self.max_halvings < 0.0 || self.max_halvings > 30.0 || self.max_halvings.fract() != 0.0 {
-            return bad("max_halvings", "must be a whole number in 0..=30");
+            return invalid("max_halvings", "must be a whole number in 0..=30");
         }
         if self.max_refinements < 0.0
             || self.max_refinements > 10.0
             || self.max_refinements.fract() != 0.0
         {
-            return bad("max_refinements", "must be a whole number in 0..=10");
+            return invalid("max_refinements", "must be a whole number in 0..=10");
         }
         if self.newmark_gamma < 0.5
             || self.newmark_beta < 0.25 * (0.5 + self.newmark_gamma).powi(2) - 1e-12
         {
-            return bad(
+            return invalid(
                 "newmark_beta",
                 "Newmark is unconditionally stable only for gamma >= 1/2 and beta >= (gamma + 1/2)^2/4",
             );
         }
         if self.dt > 0.1 || self.dt * 1e9 < self.t_end {
-            return bad("dt", "must lie in (t_end/1e9, 0.1] s");
+            return invalid("dt", "must lie in (t_end/1e9, 0.1] s");
         }
+        Ok(())
+    }
+
+    /// The observation point lies on the string.
+    fn check_observation(&self) -> Result<(), ParamError> {
         if !(0.0..=self.l_dp + self.l_dc).contains(&self.x_observe) {
-            return bad("x_observe", "must lie on the string, in [0, l_dp + l_dc]");
+            return invalid("x_observe", "must lie on the string, in [0, l_dp + l_dc]");
         }
         Ok(())
     }
@@ -453,6 +528,33 @@ mod tests {
         );
         let p = ModelParams::for_preset(Preset::Seed, &o).unwrap();
         assert_eq!(p.n_lateral_modes, ALL_MODES);
+    }
+
+    /// Each preset's name is its serde name and parses back; nothing else parses, and the
+    /// error lists the names.
+    #[test]
+    fn preset_names_are_the_serde_names() {
+        for p in Preset::ALL {
+            assert_eq!(
+                serde_json::to_string(&p).unwrap(),
+                format!("\"{}\"", p.name())
+            );
+            assert_eq!(Preset::parse(p.name()), Ok(p));
+            assert_eq!(p.name().parse::<Preset>(), Ok(p));
+        }
+        for bad in [
+            "cubic",
+            "Seed",
+            "axial_torsional",
+            "AxialTorsional",
+            "",
+            " seed",
+        ] {
+            assert_eq!(
+                Preset::parse(bad).unwrap_err().to_string(),
+                format!("unknown preset '{bad}' (known: axial-torsional, seed)")
+            );
+        }
     }
 
     #[test]

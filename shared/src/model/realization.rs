@@ -1,5 +1,6 @@
-//! One realization: draw G_b for (δ, i), integrate the model over 0 … t_f with that
-//! G_b fixed, and observe the window (docs/method.md §1, steps 1–3 and 5).
+//! One realization: with G_b drawn for (δ, i) ([`crate::random::realization_matrix`]),
+//! integrate the model over 0 … t_f with that G_b fixed, and observe the window
+//! (docs/method.md §1, steps 1–3 and 5).
 //!
 //! Samples are taken exactly at step ends (the sample interval and the window start
 //! must be whole numbers of Δt), so no interpolation enters the observation and a
@@ -8,12 +9,11 @@
 use serde::{Deserialize, Serialize};
 
 use super::Model;
-use super::bit_rock::{GMatrix, TuckerWang};
+use super::bit_rock::TuckerWang;
 use super::newmark::{
     ExplicitForce, FixedPoint, Newmark, NoExplicitForce, PointLaw, SolverStats, StepError,
 };
-use crate::random::sg_plus::{Dispersion, Germs};
-use crate::random::streams::{Domain, stream};
+use crate::random::GMatrix;
 
 /// The observation window [t_start, t_end) sampled at n_t instants t_k = t_start + kΔs.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -146,20 +146,6 @@ struct RealizationLaw {
 impl PointLaw for RealizationLaw {
     fn load(&self, v: [f64; 2]) -> super::bit_rock::BitLoad {
         self.law.load(&self.g, v[0], v[1])
-    }
-}
-
-/// G_b of realization `index`: the identity for the deterministic model, else the SG+
-/// draw from the stream (domain, seed, index).
-pub fn realization_matrix(
-    delta: Option<Dispersion>,
-    domain: Domain,
-    seed: u64,
-    index: u64,
-) -> GMatrix {
-    match delta {
-        None => GMatrix::IDENTITY,
-        Some(d) => Germs::draw(&mut stream(domain, seed, index)).matrix(d),
     }
 }
 
@@ -296,7 +282,6 @@ impl Model {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::identify::spectrum::SpectrumPlan;
     use crate::model::params::{ModelParams, ParamValue, Preset};
     use std::collections::BTreeMap;
 
@@ -311,18 +296,6 @@ mod tests {
 
     fn num(v: f64) -> ParamValue {
         ParamValue::Number(v)
-    }
-
-    fn spectrum(sim: &Simulation, w: &Window) -> Vec<f64> {
-        SpectrumPlan::new(w.n_t, w.sample_rate(), (0.0, 1.5), 250)
-            .unwrap()
-            .modulus(&sim.record.omega_bit)
-            .unwrap()
-    }
-
-    fn rel_l2(a: &[f64], b: &[f64]) -> f64 {
-        let d: f64 = a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum();
-        (d / b.iter().map(|y| y * y).sum::<f64>()).sqrt()
     }
 
     fn mean(v: &[f64]) -> f64 {
@@ -410,64 +383,6 @@ mod tests {
         assert!(lo > 0.0 && hi - lo > 1.0, "omega_bit in [{lo}, {hi}]");
         assert!(mean(&r.rop) > 0.0);
         assert_eq!(sim.stats.fixed_point_failures, 0);
-    }
-
-    /// δ → 0 reproduces the deterministic model bit for bit (G = I exactly).
-    #[test]
-    fn delta_zero_is_the_deterministic_model() {
-        assert_eq!(
-            realization_matrix(None, Domain::Simulation, 1, 5),
-            GMatrix::IDENTITY
-        );
-    }
-
-    /// Spectra at Δt and Δt/2 agree (time convergence). Measured on a random
-    /// realization (δ = 0.1, seed 1, i = 3): relative L2 difference 5.3e-4 between
-    /// Δt = 1e-3 and 2.5e-5, 1.1e-6 between 5e-5 and 2.5e-5; asserted with margin.
-    #[test]
-    fn spectra_converge_in_the_time_step() {
-        let w = Window {
-            t_start: 150.0,
-            t_end: 250.0,
-            n_t: 10_000,
-        };
-        let g = realization_matrix(
-            Some(Dispersion::new(0.1).unwrap()),
-            Domain::Simulation,
-            1,
-            3,
-        );
-        let run = |dt: f64| spectrum(&model(&[("dt", num(dt))]).simulate(g, &w).unwrap(), &w);
-        let coarse = run(1e-3);
-        let half = run(5e-4);
-        let d = rel_l2(&coarse, &half);
-        assert!(d < 2e-3, "dt 1e-3 vs 5e-4: {d}");
-        let fine = run(5e-5);
-        let finer = run(2.5e-5);
-        let d = rel_l2(&fine, &finer);
-        assert!(d < 1e-5, "dt 5e-5 vs 2.5e-5: {d}");
-    }
-
-    /// The seed's reduced basis (1 rigid + 3 axial, 4 torsional, the spin imposed)
-    /// against the unreduced model (every mode: the full FE model). Measured: relative
-    /// L2 difference of the spectra 1.0e-3 at Δt = 5e-5 (7.3e-3 at Δt = 1e-3, where
-    /// the unreduced model's high modes are under-resolved); asserted with margin.
-    #[test]
-    fn reduced_and_unreduced_models_agree() {
-        let w = Window::default();
-        let g = realization_matrix(
-            Some(Dispersion::new(0.1).unwrap()),
-            Domain::Simulation,
-            1,
-            3,
-        );
-        let all = ParamValue::Word("all".into());
-        let reduced = spectrum(&model(&[]).simulate(g, &w).unwrap(), &w);
-        let full_model = model(&[("n_axial_modes", all.clone()), ("n_torsional_modes", all)]);
-        assert_eq!(full_model.n_modes(), 161 + 160);
-        let full = spectrum(&full_model.simulate(g, &w).unwrap(), &w);
-        let d = rel_l2(&reduced, &full);
-        assert!(d < 5e-3, "reduced vs unreduced: {d}");
     }
 
     /// A window past the simulated time, or off the time grid, is refused by name.

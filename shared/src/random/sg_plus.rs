@@ -6,12 +6,14 @@
 //! α_j = 3/(2δ²) + (1 − j)/2. The germs (U, u₁, u₂) are drawn first, δ-free, and
 //! mapped through inverse CDFs, so one realization's germs serve every δ (common
 //! random numbers) and G(δ) is continuous in δ for a fixed realization.
+//! [`realization_matrix`] is the one draw of G_b(δ) for realization i of a stream: the
+//! jobs, `worker simulate` and the tests all call it, so a realization has the same
+//! G_b wherever it runs.
 
-use super::streams::open_uniform;
+use super::g_matrix::GMatrix;
+use super::streams::{Domain, open_uniform, stream};
 use rand::Rng;
 use statrs::distribution::{ContinuousCDF, Gamma, Normal};
-
-use crate::model::bit_rock::GMatrix;
 
 /// The admissible upper bound of δ for n = 2: √((n+1)/(n+5)) = √(3/7).
 pub fn delta_max() -> f64 {
@@ -84,10 +86,24 @@ impl Germs {
     }
 }
 
+/// G_b of realization `index`: the identity for the deterministic model (`delta` None),
+/// else the SG+ matrix of dispersion δ from the germs of the stream (domain, seed, index)
+/// (docs/method.md §1.1).
+pub fn realization_matrix(
+    delta: Option<Dispersion>,
+    domain: Domain,
+    seed: u64,
+    index: u64,
+) -> GMatrix {
+    match delta {
+        None => GMatrix::IDENTITY,
+        Some(d) => Germs::draw(&mut stream(domain, seed, index)).matrix(d),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::random::streams::{Domain, stream};
 
     fn moments(delta: f64, n: usize) -> ([f64; 3], [f64; 3], f64) {
         let d = Dispersion::new(delta).unwrap();
@@ -208,6 +224,15 @@ mod tests {
         let tiny = germs.matrix(Dispersion::new(1e-6).unwrap());
         assert!(
             (tiny.g11 - 1.0).abs() < 1e-4 && tiny.g12.abs() < 1e-4 && (tiny.g22 - 1.0).abs() < 1e-4
+        );
+    }
+
+    /// δ → 0 reproduces the deterministic model bit for bit (G = I exactly).
+    #[test]
+    fn delta_zero_is_the_deterministic_model() {
+        assert_eq!(
+            realization_matrix(None, Domain::Simulation, 1, 5),
+            GMatrix::IDENTITY
         );
     }
 

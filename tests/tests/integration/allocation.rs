@@ -8,10 +8,11 @@ use std::cell::Cell;
 use std::collections::BTreeMap;
 
 use shared::model::Model;
-use shared::model::bit_rock::{BitLoad, GMatrix};
+use shared::model::bit_rock::BitLoad;
 use shared::model::newmark::{Newmark, PointLaw};
 use shared::model::params::{ModelParams, ParamValue, Preset};
 use shared::model::realization::Window;
+use shared::random::GMatrix;
 
 struct CountingAllocator;
 

@@ -8,17 +8,19 @@
 //! reject. All seeds are fixed, so each verdict is reproducible.
 
 use std::collections::BTreeMap;
+use std::path::Path;
 use std::sync::OnceLock;
 
+use shared::identification::{RealizationOutput, Task, analyze, run_tasks};
 use shared::identify::calibration::{
     DeltaSamples, LikelihoodSettings, Method, argmax, pseudo_optima, summarize,
 };
 use shared::identify::density::{DeltaDensity, densities};
 use shared::identify::kde::Bandwidth;
 use shared::identify::likelihood::optimum;
-use shared::identify::procedure::{RealizationOutput, Task, analyze, run_tasks};
 use shared::job::{Experiment, JobSpec, Likelihood, PreparedJob};
 use shared::model::realization::Record;
+use shared::protocol::{TaskOutput, WireOutput};
 use shared::random::sg_plus::Dispersion;
 
 /// Realizations per δ of the shared simulations.
@@ -58,10 +60,34 @@ fn sims() -> &'static Sims {
                 index,
             }));
         }
-        let mut outs = run_tasks(&job, &tasks, 2)
-            .into_iter()
-            .map(|r| r.expect("simulates"));
-        let deterministic = outs.next().expect("deterministic");
+        // Made once per build and shared by this file's tests, which nextest runs as
+        // processes of their own; outputs in the wire form (exact f64 bytes).
+        let made: Vec<TaskOutput> = drillid_tests::made_once(
+            Path::new(env!("CARGO_TARGET_TMPDIR")),
+            "calibration-sims",
+            || {
+                tasks
+                    .iter()
+                    .zip(run_tasks(&job, &tasks, 2))
+                    .map(|(&task, r)| {
+                        let (output, record) = r.expect("simulates");
+                        TaskOutput {
+                            task,
+                            output: WireOutput::from_output(&output),
+                            record: (task == Task::Deterministic).then_some(record),
+                        }
+                    })
+                    .collect()
+            },
+        );
+        assert_eq!(
+            made.iter().map(|o| o.task).collect::<Vec<_>>(),
+            tasks,
+            "the simulations of these tasks"
+        );
+        let mut outs = made.into_iter().map(|o| (o.output.to_output(), o.record));
+        let (det, record) = outs.next().expect("deterministic");
+        let deterministic = (det, record.expect("the deterministic record"));
         let samples: Vec<Vec<RealizationOutput>> = (0..job.deltas.len())
             .map(|_| outs.by_ref().take(N).map(|o| o.0).collect())
             .collect();

@@ -17,7 +17,9 @@ use drillid_tests::{
 
 use crate::service::{LONG, assert_result_is_reference, bins, follow};
 
-/// Tests that load both cores for a long time take turns (chaos, load).
+/// Tests that load both cores for a long time take turns (chaos, load) when this binary
+/// runs its tests as threads of one process (`cargo test`); under nextest each test is a
+/// process of its own and the `busy-service` group of .config/nextest.toml does this.
 pub(crate) static HEAVY: Mutex<()> = Mutex::new(());
 
 /// Three δ, batches of eight realizations of 0.1–0.3 s each: a batch holds a one-thread

@@ -59,8 +59,8 @@ fn a_reclaimed_lease_fences_its_old_holder_and_duplicates_are_verified_bit_for_b
     let http = c.client();
     let id = http.submit(TINY);
     let job = JobSpec::from_json(TINY).unwrap().prepare().unwrap();
-    let a = FakeWorker::new(http, "worker-a");
-    let bw = FakeWorker::new(http, "worker-b");
+    let a = FakeWorker::new(&http, "worker-a");
+    let bw = FakeWorker::new(&http, "worker-b");
 
     // The deterministic run, uploaded at once.
     let det = a.claim_batch().expect("the deterministic batch");

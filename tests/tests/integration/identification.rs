@@ -2,12 +2,12 @@
 //! statistical behaviour of δ_opt (how far one experiment can be trusted) is tested in
 //! `calibration.rs`.
 
-use shared::identify::identify;
-use shared::identify::procedure::Task;
+use shared::identification::Task;
+use shared::identification::identify;
 use shared::job::JobSpec;
 
-/// The set-up: δ_exp = 0.06 (seed 2024), grid 0.02 … 0.10, 100 realizations
-/// per δ. Δt = 1e-3 s: on this model it changes the spectra by 5e-4 (relative L2)
+/// A synthetic experiment at δ_exp = 0.06 (experiment seed 2024) on the grid 0.02 …
+/// 0.10, `realizations` per δ. Δt = 1e-3 s: on this model it changes the spectra by 5e-4 (relative L2)
 /// against Δt = 2.5e-5 (see `spectra_converge_in_the_time_step`).
 fn seed_2024_spec(realizations: usize) -> JobSpec {
     JobSpec::from_json(&format!(

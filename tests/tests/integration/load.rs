@@ -14,7 +14,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use drillid_tests::{CannedOutputs, Coordinator, TempDir, quantile_ms, query};
-use shared::identify::procedure::Task;
+use shared::identification::Task;
 use shared::job::JobSpec;
 use shared::protocol::{ClaimRequest, ClaimResponse, PROTOCOL_VERSION, UploadResponse};
 

@@ -3,11 +3,14 @@
 //! processes on loopback.
 
 mod allocation;
+mod browser;
 mod calibration;
 mod chaos;
 mod fencing;
+mod figures;
 mod identification;
 mod load;
+mod local;
 mod poison;
 mod service;
 mod stop;

@@ -18,11 +18,7 @@ use crate::fencing::TINY;
 use crate::service::bins;
 
 /// A worker claims, and the batch it gets must be `batch` again, with the next attempt.
-fn reclaim(
-    w: &FakeWorker,
-    batch: i64,
-    attempt: i64,
-) -> (i64, Vec<shared::identify::procedure::Task>) {
+fn reclaim(w: &FakeWorker, batch: i64, attempt: i64) -> (i64, Vec<shared::identification::Task>) {
     let again = w
         .claim_within(Duration::from_secs(5))
         .unwrap_or_else(|| panic!("batch {batch} was not offered again"));
@@ -41,7 +37,7 @@ fn with_spectrum(outputs: &[TaskOutput], f: impl Fn(&mut Vec<f64>)) -> Vec<TaskO
 
 /// Submit TINY, upload its deterministic run, and claim its sample batch as `w`.
 fn job_at_its_sample_batch(
-    http: Http,
+    http: &Http,
     job: &PreparedJob,
     w: &FakeWorker,
 ) -> (String, i64, i64, Vec<TaskOutput>) {
@@ -82,7 +78,7 @@ fn bad_uploads_are_refused_and_offered_again_and_a_third_failure_fails_the_job()
     let http = c.client();
     let job = JobSpec::from_json(TINY).unwrap().prepare().unwrap();
     let w: Vec<FakeWorker> = (0..8)
-        .map(|k| FakeWorker::new(http, &format!("bad-{k}")))
+        .map(|k| FakeWorker::new(&http, &format!("bad-{k}")))
         .collect();
 
     // Unknown batches: 404 with a JSON error, for every call of the protocol.
@@ -95,7 +91,7 @@ fn bad_uploads_are_refused_and_offered_again_and_a_third_failure_fails_the_job()
     assert_eq!(w[0].release(987_654, 1).json()["released"], false);
 
     // Job A: three bad attempts of its sample batch.
-    let (id_a, batch, a1, good) = job_at_its_sample_batch(http, &job, &w[0]);
+    let (id_a, batch, a1, good) = job_at_its_sample_batch(&http, &job, &w[0]);
     let short = with_spectrum(&good, |v| {
         v.pop();
     });
@@ -163,7 +159,7 @@ fn bad_uploads_are_refused_and_offered_again_and_a_third_failure_fails_the_job()
     );
 
     // Job B: an unreadable upload, infinities, a wrong number of outputs: failed too.
-    let (id_b, batch, b1, good) = job_at_its_sample_batch(http, &job, &w[4]);
+    let (id_b, batch, b1, good) = job_at_its_sample_batch(&http, &job, &w[4]);
     let mut body: Value = serde_json::from_slice(&upload_body("bad-4", b1, &good)).unwrap();
     body["outputs"][1]["output"]["spectrum"] = Value::String("AAAAAAAAAA==".into()); // 7 bytes
     let r = w[4].upload_raw(batch, body.to_string().as_bytes());
@@ -195,7 +191,7 @@ fn bad_uploads_are_refused_and_offered_again_and_a_third_failure_fails_the_job()
     }
 
     // Job C: two bad attempts, then a good one is stored.
-    let (id_c, batch, c1, good) = job_at_its_sample_batch(http, &job, &w[7]);
+    let (id_c, batch, c1, good) = job_at_its_sample_batch(&http, &job, &w[7]);
     let mut wrong_task = good.clone();
     wrong_task[1].task = wrong_task[0].task;
     let r = w[7].upload(batch, c1, &wrong_task);

@@ -1,7 +1,7 @@
 //! The service with its real binaries on loopback: `coordinator
 //! serve` over an SQLite file in a temporary directory, `worker` processes pulling from
 //! it, and this test as the HTTP client. Results are compared byte for byte with the
-//! library's in-process `shared::identify::identify` of the same spec.
+//! library's in-process `shared::identification::identify` of the same spec.
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -86,7 +86,7 @@ pub(crate) fn reference(spec: &'static str) -> Vec<u8> {
         .entry(spec)
         .or_insert_with(|| {
             let spec = shared::job::JobSpec::from_json(spec).expect("test spec parses");
-            let result = shared::identify::identify(&spec, 2, &mut |_| {}).expect("identify");
+            let result = shared::identification::identify(&spec, 2, &mut |_| {}).expect("identify");
             serde_json::to_vec(&result).expect("serialize")
         })
         .clone()
@@ -536,7 +536,7 @@ fn sigterm_drains_a_worker_handing_its_batches_back_at_once() {
         "the batch is back in the queue, not leased until its lease ends"
     );
     // Another worker gets it now, 600 s before its lease would have ended.
-    let probe = FakeWorker::new(http, "probe");
+    let probe = FakeWorker::new(&http, "probe");
     let again = probe
         .claim_within(Duration::from_secs(10))
         .expect("the handed-back batch is offered");

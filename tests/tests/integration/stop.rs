@@ -31,12 +31,14 @@ fn sigterm_on_the_coordinator_finishes_an_upload_in_flight_and_closes_the_databa
     let http = c.client();
     let id = http.submit(TINY);
     let job = JobSpec::from_json(TINY).unwrap().prepare().unwrap();
-    let w = FakeWorker::new(http, "w");
+    let w = FakeWorker::new(&http, "w");
     let det = w.claim_batch().expect("the deterministic batch");
     let (batch, attempt, tasks) = batch_parts(&det);
     let body = upload_body("w", attempt, &simulate(&job, &tasks));
 
-    // The upload starts: its head and the first half of its body.
+    // The upload starts: its head and the first half of its body. A raw socket, not the
+    // HTTP client: the test must hold a request whose body is half sent while the
+    // coordinator gets SIGTERM, then send the rest, and no client exposes that.
     let mut stream = TcpStream::connect(c.addr).unwrap();
     stream
         .set_read_timeout(Some(Duration::from_secs(60)))
@@ -57,7 +59,8 @@ fn sigterm_on_the_coordinator_finishes_an_upload_in_flight_and_closes_the_databa
     std::thread::sleep(Duration::from_millis(300));
 
     sigterm(c.child());
-    // The listener closes at once: new connections are refused …
+    // The listener closes at once: new connections are refused … (a bare connect: the
+    // question is whether the port accepts, not what a request would get)
     wait_for(Duration::from_secs(20), Duration::from_millis(20), || {
         TcpStream::connect_timeout(&c.addr, Duration::from_millis(500))
             .is_err()
@@ -68,7 +71,9 @@ fn sigterm_on_the_coordinator_finishes_an_upload_in_flight_and_closes_the_databa
         c.child().try_wait().unwrap().is_none(),
         "the coordinator exited with a request in flight"
     );
-    // … while the request in flight completes.
+    // … while the request in flight completes. Its answer is read as bytes up to the
+    // close (`Connection: close`): the status line and the stored count are all the test
+    // needs from it, whatever the framing of the body.
     stream.write_all(&body[half..]).unwrap();
     let mut raw = Vec::new();
     stream.read_to_end(&mut raw).unwrap();

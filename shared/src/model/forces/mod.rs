@@ -533,10 +533,11 @@ impl SeedForces<'_> {
 mod tests {
     use super::PlaneExpansion;
     use crate::model::Model;
-    use crate::model::bit_rock::{BitLoad, GMatrix};
+    use crate::model::bit_rock::BitLoad;
     use crate::model::newmark::{FixedPoint, Newmark, PointLaw};
     use crate::model::params::{ModelParams, ParamValue, Preset};
     use crate::model::realization::Window;
+    use crate::random::GMatrix;
     use std::collections::BTreeMap;
 
     fn seed(overrides: &[(&str, f64)]) -> Model {
@@ -759,7 +760,7 @@ mod tests {
     }
 
     /// A deterministic seed run (all forces on, Δt = 5e-5, 0–2 s): finite, the fixed
-    /// point converges in 1–2 iterations a step (1.3 on average: the first iterate,
+    /// point converges in 1–2 iterations a step (1.3 on average over this start-up: the first iterate,
     /// extrapolated from the last two steps' q̈, is often already within 1e-6), lateral
     /// motion appears from the D9 perturbation in y and, through f_KE
     /// and the fluid terms, in z (measured over 0–2 s: max |u_y| 2.26e-3 m, max |u_z|

@@ -1,348 +1,21 @@
-//! The job spec (docs/api.md, `POST /v1/jobs` and `coordinator local JOB.json`): its
-//! defaults and its validation, in one place for the command line and the service.
+//! Validation of a job spec: [`JobSpec::prepare`] and its steps, one per part of the
+//! spec (docs/api.md lists every field with its limits).
 //!
-//! A [`JobSpec`] is what the user wrote; [`JobSpec::prepare`] checks every field and
-//! yields a [`PreparedJob`] with every default resolved and the model built, or a
-//! [`JobError`] that names the field at fault. Nothing downstream re-validates.
+//! Why each step returns what it checked (the parameters, the δ grid, the rule, the
+//! window and spectrum plan, the experiments): a value is checked once, where it is
+//! built, and what comes out is what the job runs with. The steps run in a fixed order,
+//! so a spec with several faults always names the same field first.
 
-use serde::{Deserialize, Serialize};
-use std::collections::BTreeMap;
-
-use crate::identify::calibration::Method as CalibrationMethod;
-use crate::identify::convergence::ConvergenceRule;
-use crate::identify::kde::Bandwidth;
+use super::error::{JobError, err};
+use super::limits;
+use super::spec::{ExperimentSpec, Experiments, JobSpec};
+use crate::identify::convergence::{ConvergenceRule, RuleViolation};
+use crate::identify::density::Likelihood;
 use crate::identify::spectrum::SpectrumPlan;
 use crate::model::Model;
-use crate::model::params::{ModelParams, ParamError, ParamValue, Preset};
+use crate::model::params::{ModelParams, ParamError, Preset};
 use crate::model::realization::Window;
 use crate::random::sg_plus::Dispersion;
-
-/// The seed's trial grid δ ∈ {0.01, …, 0.10}.
-pub fn seed_grid() -> Vec<f64> {
-    (1..=10).map(|k| k as f64 / 100.0).collect()
-}
-
-/// Upper bounds that keep one job within what a coordinator can hold and its workers
-/// can run. Each refusal names the field at fault.
-pub mod limits {
-    /// Candidates δ in one grid (`deltas`).
-    pub const MAX_DELTAS: usize = 200;
-    /// Realizations per δ (`sampling.max_realizations`).
-    pub const MAX_REALIZATIONS: usize = 100_000;
-    /// Realizations of the whole job: the δ count × `sampling.max_realizations`
-    /// (each stored realization holds a spectrum and a decimated ω_bit).
-    pub const MAX_JOB_REALIZATIONS: usize = 1_000_000;
-    /// Window samples (`analysis.n_t`).
-    pub const MAX_N_T: usize = 1_000_000;
-    /// Frequencies of the spectrum grid (`analysis.n_freq`).
-    pub const MAX_N_FREQ: usize = 4_096;
-    /// Samples of a measured series (`experiment.series.omega_bit`).
-    pub const MAX_SERIES: usize = 10_000_000;
-    /// Bytes of `name`.
-    pub const MAX_NAME: usize = 200;
-    /// Experiments of one job (the entries of `experiment`, each synthetic one counted
-    /// `count` times).
-    pub const MAX_EXPERIMENTS: usize = 1_000;
-    /// Finite elements of the mesh, (l_dp + l_dc) / element_length (the default is 160):
-    /// the modal basis is a dense eigenproblem of this size per family.
-    pub const MAX_ELEMENTS: usize = 2_000;
-    /// Time steps of one realization, t_end / dt (the default is 5 000 000).
-    pub const MAX_STEPS: f64 = 1e8;
-}
-
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct JobSpec {
-    #[serde(default = "default_name")]
-    pub name: String,
-    pub model: ModelSpec,
-    #[serde(default = "seed_grid")]
-    pub deltas: Vec<f64>,
-    pub experiment: Experiments,
-    #[serde(default)]
-    pub sampling: SamplingSpec,
-    #[serde(default)]
-    pub analysis: AnalysisSpec,
-}
-
-fn default_name() -> String {
-    "unnamed".into()
-}
-
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ModelSpec {
-    pub preset: String,
-    #[serde(default)]
-    pub params: BTreeMap<String, ParamValue>,
-}
-
-/// The `experiment` field: one experimental observation, or several records of the same
-/// drill string whose log-likelihoods add (L(δ) = Σ_e L_e(δ)). Written back in the form
-/// it was given.
-#[derive(Clone, Debug, PartialEq)]
-pub enum Experiments {
-    One(ExperimentSpec),
-    Many(Vec<ExperimentSpec>),
-}
-
-impl Experiments {
-    /// The entries as given (one or several).
-    pub fn entries(&self) -> &[ExperimentSpec] {
-        match self {
-            Experiments::One(e) => std::slice::from_ref(e),
-            Experiments::Many(v) => v,
-        }
-    }
-}
-
-impl Serialize for Experiments {
-    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-        match self {
-            Experiments::One(e) => e.serialize(s),
-            Experiments::Many(v) => v.serialize(s),
-        }
-    }
-}
-
-impl<'de> Deserialize<'de> for Experiments {
-    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        struct V;
-        impl<'de> serde::de::Visitor<'de> for V {
-            type Value = Experiments;
-            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
-                f.write_str("an experiment object ({\"synthetic\": …}, {\"series\": …}, {\"spectrum\": …}) or an array of them")
-            }
-            fn visit_map<A: serde::de::MapAccess<'de>>(
-                self,
-                m: A,
-            ) -> Result<Experiments, A::Error> {
-                ExperimentSpec::deserialize(serde::de::value::MapAccessDeserializer::new(m))
-                    .map(Experiments::One)
-            }
-            fn visit_seq<A: serde::de::SeqAccess<'de>>(
-                self,
-                q: A,
-            ) -> Result<Experiments, A::Error> {
-                Vec::<ExperimentSpec>::deserialize(serde::de::value::SeqAccessDeserializer::new(q))
-                    .map(Experiments::Many)
-            }
-        }
-        d.deserialize_any(V)
-    }
-}
-
-fn one() -> u64 {
-    1
-}
-
-/// One experimental observation (docs/method.md §4).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case", deny_unknown_fields)]
-pub enum ExperimentSpec {
-    /// `count` realizations of the same model at δ_exp, from germs 0 … count − 1 of the
-    /// experiment's own stream (δ_exp = 0: the deterministic model).
-    Synthetic {
-        delta: f64,
-        seed: u64,
-        #[serde(default = "one")]
-        count: u64,
-    },
-    /// A measured ω_bit(t), samples at `sample_rate_hz` from `t0_s`.
-    Series {
-        sample_rate_hz: f64,
-        t0_s: f64,
-        omega_bit: Vec<f64>,
-    },
-    /// A spectrum on the job's frequency grid.
-    Spectrum { values: Vec<f64> },
-}
-
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct SamplingSpec {
-    pub seed: u64,
-    pub batch_size: usize,
-    pub min_realizations: usize,
-    pub max_realizations: usize,
-    pub window: usize,
-    pub tol: f64,
-    pub reject: Reject,
-}
-
-/// Which realizations the Monte Carlo leaves out (replaced by the next germs).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Reject {
-    /// Keep every realization the solver finished.
-    #[default]
-    None,
-    /// Leave out realizations whose bit speed reaches ω_bit ≤ 0 in the window (the seed
-    /// "only considered stable behaviours").
-    Stick,
-}
-
-impl Default for SamplingSpec {
-    fn default() -> Self {
-        SamplingSpec {
-            seed: 1,
-            batch_size: 10,
-            min_realizations: 50,
-            max_realizations: 1000,
-            window: 3,
-            tol: 1e-3,
-            reject: Reject::None,
-        }
-    }
-}
-
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct AnalysisSpec {
-    pub t_window: [f64; 2],
-    pub n_t: usize,
-    pub band_hz: [f64; 2],
-    pub n_freq: usize,
-    pub pca_eps: f64,
-    pub bandwidth: Bandwidth,
-    pub likelihood: Likelihood,
-    /// A fixed number of components for the whole grid (`common_basis` only); None: from
-    /// `pca_eps`.
-    pub n_red: Option<usize>,
-    /// The calibration of δ_opt by leaving germs out; None (`false` in JSON): off.
-    #[serde(with = "calibration_field")]
-    pub calibration: Option<CalibrationSpec>,
-}
-
-/// The likelihood L(δ) of the analysis.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Likelihood {
-    /// The seed's eqs. 13–17: a PCA basis and N_red per δ, standardized scores.
-    #[default]
-    Seed,
-    /// One PCA basis of the pooled spectra of every δ, one N for the grid, densities of the
-    /// unstandardized coordinates: L(δ) values of the same space at every δ.
-    CommonBasis,
-}
-
-/// Settings of the calibration (leave-germs-out pseudo-experiments, Neyman confidence set).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct CalibrationSpec {
-    /// Level 1 − α of the confidence set.
-    pub level: f64,
-    /// At most this many pseudo-experiments in all, spread evenly over the grid; None:
-    /// every usable group of germs of every δ.
-    pub pseudo_experiments: Option<usize>,
-    /// How a group of germs is left out: `keep_basis` (each δ's basis kept, the group's
-    /// kernels dropped; seconds) or `refit` (every density rebuilt without the group;
-    /// exact, a PCA per group and δ).
-    pub method: CalibrationMethod,
-}
-
-impl Default for CalibrationSpec {
-    fn default() -> Self {
-        CalibrationSpec {
-            level: 0.9,
-            pseudo_experiments: None,
-            method: CalibrationMethod::KeepBasis,
-        }
-    }
-}
-
-/// `analysis.calibration`: an object of settings, `true` (the defaults) or `false` (off).
-mod calibration_field {
-    use super::CalibrationSpec;
-    use serde::{Deserialize, Deserializer, Serialize, Serializer};
-
-    #[derive(Deserialize)]
-    #[serde(untagged)]
-    enum Field {
-        Switch(bool),
-        Settings(CalibrationSpec),
-    }
-
-    pub fn serialize<S: Serializer>(v: &Option<CalibrationSpec>, s: S) -> Result<S::Ok, S::Error> {
-        match v {
-            Some(c) => c.serialize(s),
-            None => false.serialize(s),
-        }
-    }
-
-    pub fn deserialize<'de, D: Deserializer<'de>>(
-        d: D,
-    ) -> Result<Option<CalibrationSpec>, D::Error> {
-        Ok(
-            match Field::deserialize(d).map_err(|_| {
-                serde::de::Error::custom(
-                    "must be false, true or {\"level\": 0.9, \"pseudo_experiments\": null}",
-                )
-            })? {
-                Field::Switch(false) => None,
-                Field::Switch(true) => Some(CalibrationSpec::default()),
-                Field::Settings(c) => Some(c),
-            },
-        )
-    }
-}
-
-impl Default for AnalysisSpec {
-    fn default() -> Self {
-        AnalysisSpec {
-            t_window: [150.0, 250.0],
-            n_t: 10_000,
-            band_hz: [0.0, 1.5],
-            n_freq: 250,
-            pca_eps: 1e-4,
-            bandwidth: Bandwidth::Silverman,
-            likelihood: Likelihood::Seed,
-            n_red: None,
-            calibration: Some(CalibrationSpec::default()),
-        }
-    }
-}
-
-/// Parse JSON text into `T`; an error names the field it stopped at, as a path
-/// (`sampling.batch_size`, `deltas[3]`, `experiment.series.omega_bit[7]`), or `body`
-/// when the text is not JSON at all (empty, cut short, trailing characters). Used for job
-/// specs and for the service's other request bodies.
-pub fn parse_json<T: serde::de::DeserializeOwned>(text: &str) -> Result<T, JobError> {
-    let mut de = serde_json::Deserializer::from_str(text);
-    let value = serde_path_to_error::deserialize(&mut de).map_err(|e| {
-        let path = e.path().to_string();
-        let inner = e.into_inner();
-        JobError {
-            // A truncated body is the body's fault, not the field's it ended in.
-            field: if path == "." || inner.is_eof() {
-                "body".into()
-            } else {
-                path
-            },
-            message: inner.to_string(),
-        }
-    })?;
-    de.end().map_err(|e| JobError {
-        field: "body".into(),
-        message: e.to_string(),
-    })?;
-    Ok(value)
-}
-
-/// A field of the job that is not valid, and why.
-#[derive(Debug, Clone, PartialEq, thiserror::Error, Serialize)]
-#[error("{field}: {message}")]
-pub struct JobError {
-    pub field: String,
-    pub message: String,
-}
-
-fn err<T>(field: impl Into<String>, message: impl Into<String>) -> Result<T, JobError> {
-    Err(JobError {
-        field: field.into(),
-        message: message.into(),
-    })
-}
 
 /// One experiment once checked.
 #[derive(Clone, Debug, PartialEq)]
@@ -376,27 +49,45 @@ pub struct PreparedJob {
 }
 
 impl JobSpec {
-    /// Parse a job from JSON text; a serde error names the field it stopped at.
-    pub fn from_json(text: &str) -> Result<JobSpec, JobError> {
-        // serde would also read a struct from an array, by position: not a job.
-        let first = text.trim_start().chars().next();
-        if first.is_some() && first != Some('{') {
-            return err(
-                "body",
-                "a job is a JSON object ({\"model\": …, \"experiment\": …})",
-            );
-        }
-        parse_json(text)
-    }
-
     /// Validate every field and build the model.
     pub fn prepare(&self) -> Result<PreparedJob, JobError> {
+        self.check_name()?;
+        let (preset, params) = self.model_params()?;
+        check_model_size(&params)?;
+        let deltas = self.delta_grid()?;
+        let rule = self.sampling_rule()?;
+        let (window, plan) = self.window_and_spectrum(&params)?;
+        let experiments = self.experiments(&window)?;
+        self.check_n_red()?;
+        self.check_calibration(experiments.len())?;
+        let model = Model::new(preset, params).map_err(|e| JobError {
+            field: "model".into(),
+            message: e.to_string(),
+        })?;
+        Ok(PreparedJob {
+            spec: self.clone(),
+            model,
+            deltas,
+            experiments,
+            window,
+            plan,
+            rule,
+        })
+    }
+
+    /// `name`: at most `limits::MAX_NAME` bytes.
+    fn check_name(&self) -> Result<(), JobError> {
         if self.name.len() > limits::MAX_NAME {
             return err(
                 "name",
                 format!("longer than {} characters", limits::MAX_NAME),
             );
         }
+        Ok(())
+    }
+
+    /// `model`: the preset and its parameters with the overrides applied, each checked.
+    fn model_params(&self) -> Result<(Preset, ModelParams), JobError> {
         let preset = Preset::parse(&self.model.preset).map_err(|e| JobError {
             field: "model.preset".into(),
             message: e.to_string(),
@@ -413,30 +104,12 @@ impl JobSpec {
                 message: e.to_string(),
             }
         })?;
-        // The size of the model and of one realization: a dense eigenproblem per family
-        // of the mesh's size, and t_end / dt time steps.
-        let elements = params.length() / params.element_length;
-        if elements.is_nan() || elements > limits::MAX_ELEMENTS as f64 {
-            return err(
-                "model.params.element_length",
-                format!(
-                    "the mesh (l_dp + l_dc) / element_length has {elements:.0} elements, more than {}",
-                    limits::MAX_ELEMENTS
-                ),
-            );
-        }
-        let steps = params.t_end / params.dt;
-        if steps.is_nan() || steps > limits::MAX_STEPS {
-            return err(
-                "model.params.dt",
-                format!(
-                    "t_end / dt = {steps:.3e} time steps per realization, more than {:.0e}",
-                    limits::MAX_STEPS
-                ),
-            );
-        }
+        Ok((preset, params))
+    }
 
-        // δ grid: non-empty, strictly increasing, each in (0, √(3/7)).
+    /// `deltas`: non-empty, at most `limits::MAX_DELTAS`, strictly increasing, each in
+    /// (0, √(3/7)).
+    fn delta_grid(&self) -> Result<Vec<Dispersion>, JobError> {
         if self.deltas.is_empty() {
             return err("deltas", "the grid of candidate deltas is empty");
         }
@@ -460,65 +133,53 @@ impl JobSpec {
                 );
             }
         }
+        Ok(deltas)
+    }
 
-        let s = &self.sampling;
-        let rule = ConvergenceRule {
-            batch_size: s.batch_size,
-            min_realizations: s.min_realizations,
-            max_realizations: s.max_realizations,
-            window: s.window,
-            tol: s.tol,
+    /// `sampling`: the convergence rule's own checks ([`ConvergenceRule`]'s `check_*`),
+    /// interleaved with the job's limits on the number of realizations.
+    fn sampling_rule(&self) -> Result<ConvergenceRule, JobError> {
+        let rule = self.sampling.rule();
+        let named = |v: RuleViolation| JobError {
+            field: format!("sampling.{}", v.field),
+            message: v.message,
         };
-        if s.batch_size == 0 {
-            return err("sampling.batch_size", "must be >= 1");
-        }
-        if s.min_realizations < 2 {
-            return err(
-                "sampling.min_realizations",
-                "must be >= 2 (a covariance needs two samples)",
-            );
-        }
-        if s.max_realizations < s.min_realizations {
-            return err("sampling.max_realizations", "must be >= min_realizations");
-        }
-        if s.max_realizations > limits::MAX_REALIZATIONS {
+        rule.check_batch_size().map_err(named)?;
+        rule.check_min_realizations().map_err(named)?;
+        rule.check_max_realizations().map_err(named)?;
+        let max = rule.max_realizations;
+        if max > limits::MAX_REALIZATIONS {
             return err(
                 "sampling.max_realizations",
                 format!("must be <= {}", limits::MAX_REALIZATIONS),
             );
         }
-        let job_realizations = self.deltas.len().saturating_mul(s.max_realizations);
+        let job_realizations = self.deltas.len().saturating_mul(max);
         if job_realizations > limits::MAX_JOB_REALIZATIONS {
             return err(
                 "sampling.max_realizations",
                 format!(
                     "{} deltas × max_realizations {} = {job_realizations} realizations, more than {} per job",
                     self.deltas.len(),
-                    s.max_realizations,
+                    max,
                     limits::MAX_JOB_REALIZATIONS
                 ),
             );
         }
-        if s.batch_size > s.max_realizations {
-            return err("sampling.batch_size", "must be <= max_realizations");
-        }
-        if s.window == 0 {
-            return err("sampling.window", "must be >= 1 batch");
-        }
-        if s.window > s.max_realizations {
-            return err(
-                "sampling.window",
-                "must be <= max_realizations (it counts batches)",
-            );
-        }
-        if !(s.tol.is_finite() && s.tol > 0.0) {
-            return err("sampling.tol", "must be a finite number > 0");
-        }
-        rule.validate().map_err(|e| JobError {
-            field: "sampling".into(),
-            message: e.to_string(),
-        })?;
+        rule.check_batch_fits().map_err(named)?;
+        rule.check_window().map_err(named)?;
+        rule.check_window_fits().map_err(named)?;
+        rule.check_tol().map_err(named)?;
+        rule.check_representable().map_err(named)?;
+        Ok(rule)
+    }
 
+    /// `analysis.t_window`, `n_t`, `band_hz`, `n_freq` and `pca_eps`: the window on the
+    /// model's time grid and the spectrum's frequency grid below its Nyquist frequency.
+    fn window_and_spectrum(
+        &self,
+        params: &ModelParams,
+    ) -> Result<(Window, SpectrumPlan), JobError> {
         let a = &self.analysis;
         if a.n_t < 16 || a.n_t > limits::MAX_N_T {
             return err(
@@ -568,7 +229,12 @@ impl JobSpec {
                 message: e.to_string(),
             },
         )?;
+        Ok((window, plan))
+    }
 
+    /// `experiment`: one entry or a non-empty list, each checked and a synthetic entry of
+    /// `count` m expanded into its m germs; at most `limits::MAX_EXPERIMENTS` in all.
+    fn experiments(&self, window: &Window) -> Result<Vec<Experiment>, JobError> {
         let many = matches!(self.experiment, Experiments::Many(_));
         if many && self.experiment.entries().is_empty() {
             return err("experiment", "the list of experiments is empty");
@@ -580,65 +246,7 @@ impl JobSpec {
             } else {
                 "experiment".to_string()
             };
-            match entry {
-                ExperimentSpec::Synthetic { delta, seed, count } => {
-                    let delta = if *delta == 0.0 {
-                        None
-                    } else {
-                        Some(Dispersion::new(*delta).map_err(|e| JobError {
-                            field: format!("{field}.synthetic.delta"),
-                            message: e.to_string(),
-                        })?)
-                    };
-                    if *count < 1 || *count > limits::MAX_EXPERIMENTS as u64 {
-                        return err(
-                            format!("{field}.synthetic.count"),
-                            format!("must lie in 1..={}", limits::MAX_EXPERIMENTS),
-                        );
-                    }
-                    for germ in 0..*count {
-                        experiments.push(Experiment::Synthetic {
-                            delta,
-                            seed: *seed,
-                            germ,
-                        });
-                    }
-                }
-                ExperimentSpec::Series {
-                    sample_rate_hz,
-                    t0_s,
-                    omega_bit,
-                } => experiments.push(Experiment::Series {
-                    omega_bit: resample_series(
-                        &format!("{field}.series"),
-                        *sample_rate_hz,
-                        *t0_s,
-                        omega_bit,
-                        &window,
-                    )?,
-                }),
-                ExperimentSpec::Spectrum { values } => {
-                    if values.len() != a.n_freq {
-                        return err(
-                            format!("{field}.spectrum.values"),
-                            format!(
-                                "has {} values, the frequency grid has n_freq = {}",
-                                values.len(),
-                                a.n_freq
-                            ),
-                        );
-                    }
-                    if let Some(k) = values.iter().position(|v| !v.is_finite() || *v < 0.0) {
-                        return err(
-                            format!("{field}.spectrum.values[{k}]"),
-                            "must be a finite modulus >= 0",
-                        );
-                    }
-                    experiments.push(Experiment::Spectrum {
-                        values: values.clone(),
-                    });
-                }
-            }
+            self.push_experiment(&field, entry, window, &mut experiments)?;
             if experiments.len() > limits::MAX_EXPERIMENTS {
                 return err(
                     "experiment",
@@ -646,6 +254,83 @@ impl JobSpec {
                 );
             }
         }
+        Ok(experiments)
+    }
+
+    /// One entry of `experiment` (named `field`), checked, appended to `out`.
+    fn push_experiment(
+        &self,
+        field: &str,
+        entry: &ExperimentSpec,
+        window: &Window,
+        out: &mut Vec<Experiment>,
+    ) -> Result<(), JobError> {
+        match entry {
+            ExperimentSpec::Synthetic { delta, seed, count } => {
+                let delta = if *delta == 0.0 {
+                    None
+                } else {
+                    Some(Dispersion::new(*delta).map_err(|e| JobError {
+                        field: format!("{field}.synthetic.delta"),
+                        message: e.to_string(),
+                    })?)
+                };
+                if *count < 1 || *count > limits::MAX_EXPERIMENTS as u64 {
+                    return err(
+                        format!("{field}.synthetic.count"),
+                        format!("must lie in 1..={}", limits::MAX_EXPERIMENTS),
+                    );
+                }
+                for germ in 0..*count {
+                    out.push(Experiment::Synthetic {
+                        delta,
+                        seed: *seed,
+                        germ,
+                    });
+                }
+            }
+            ExperimentSpec::Series {
+                sample_rate_hz,
+                t0_s,
+                omega_bit,
+            } => out.push(Experiment::Series {
+                omega_bit: resample_series(
+                    &format!("{field}.series"),
+                    *sample_rate_hz,
+                    *t0_s,
+                    omega_bit,
+                    window,
+                )?,
+            }),
+            ExperimentSpec::Spectrum { values } => {
+                let n_freq = self.analysis.n_freq;
+                if values.len() != n_freq {
+                    return err(
+                        format!("{field}.spectrum.values"),
+                        format!(
+                            "has {} values, the frequency grid has n_freq = {}",
+                            values.len(),
+                            n_freq
+                        ),
+                    );
+                }
+                if let Some(k) = values.iter().position(|v| !v.is_finite() || *v < 0.0) {
+                    return err(
+                        format!("{field}.spectrum.values[{k}]"),
+                        "must be a finite modulus >= 0",
+                    );
+                }
+                out.push(Experiment::Spectrum {
+                    values: values.clone(),
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// `analysis.n_red`: only with the common basis, in 1..=n_freq.
+    fn check_n_red(&self) -> Result<(), JobError> {
+        let a = &self.analysis;
         match (a.likelihood, a.n_red) {
             (Likelihood::Seed, Some(_)) => {
                 return err(
@@ -661,44 +346,64 @@ impl JobSpec {
             }
             _ => {}
         }
-        if let Some(c) = &a.calibration {
-            if !(c.level.is_finite() && c.level > 0.0 && c.level < 1.0) {
-                return err("analysis.calibration.level", "must lie in (0, 1)");
-            }
-            if c.pseudo_experiments == Some(0) {
-                return err(
-                    "analysis.calibration.pseudo_experiments",
-                    "must be >= 1, or null for every usable realization",
-                );
-            }
-            // The calibration leaves m germs out together: each δ must keep enough samples.
-            let m = experiments.len();
-            if 2 * m > s.min_realizations {
-                return err(
-                    "analysis.calibration",
-                    format!(
-                        "{m} experiments leave {m} germs out together, more than half of \
-                         sampling.min_realizations = {}: raise min_realizations or set \
-                         \"calibration\": false",
-                        s.min_realizations
-                    ),
-                );
-            }
-        }
-        let model = Model::new(preset, params).map_err(|e| JobError {
-            field: "model".into(),
-            message: e.to_string(),
-        })?;
-        Ok(PreparedJob {
-            spec: self.clone(),
-            model,
-            deltas,
-            experiments,
-            window,
-            plan,
-            rule,
-        })
+        Ok(())
     }
+
+    /// `analysis.calibration`: its level and count, and room in every δ's sample for the
+    /// `m` germs (one per experiment) each pseudo-experiment leaves out.
+    fn check_calibration(&self, m: usize) -> Result<(), JobError> {
+        let Some(c) = &self.analysis.calibration else {
+            return Ok(());
+        };
+        if !(c.level.is_finite() && c.level > 0.0 && c.level < 1.0) {
+            return err("analysis.calibration.level", "must lie in (0, 1)");
+        }
+        if c.pseudo_experiments == Some(0) {
+            return err(
+                "analysis.calibration.pseudo_experiments",
+                "must be >= 1, or null for every usable realization",
+            );
+        }
+        // The calibration leaves m germs out together: each δ must keep enough samples.
+        let min = self.sampling.min_realizations;
+        if 2 * m > min {
+            return err(
+                "analysis.calibration",
+                format!(
+                    "{m} experiments leave {m} germs out together, more than half of \
+                     sampling.min_realizations = {min}: raise min_realizations or set \
+                     \"calibration\": false"
+                ),
+            );
+        }
+        Ok(())
+    }
+}
+
+/// The size of the model and of one realization: a dense eigenproblem per family of the
+/// mesh's size, and t_end / dt time steps.
+fn check_model_size(params: &ModelParams) -> Result<(), JobError> {
+    let elements = params.length() / params.element_length;
+    if elements.is_nan() || elements > limits::MAX_ELEMENTS as f64 {
+        return err(
+            "model.params.element_length",
+            format!(
+                "the mesh (l_dp + l_dc) / element_length has {elements:.0} elements, more than {}",
+                limits::MAX_ELEMENTS
+            ),
+        );
+    }
+    let steps = params.t_end / params.dt;
+    if steps.is_nan() || steps > limits::MAX_STEPS {
+        return err(
+            "model.params.dt",
+            format!(
+                "t_end / dt = {steps:.3e} time steps per realization, more than {:.0e}",
+                limits::MAX_STEPS
+            ),
+        );
+    }
+    Ok(())
 }
 
 /// Resample a measured series onto the window's sample instants by linear
@@ -758,6 +463,7 @@ fn resample_series(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::job::{AnalysisSpec, CalibrationSpec, Reject, SamplingSpec, seed_grid};
     use serde_json::json;
 
     const MINIMAL: &str = r#"{"model": {"preset": "axial-torsional"},
@@ -802,12 +508,15 @@ mod tests {
         for (name, text) in [
             (
                 "seed-axial-torsional",
-                include_str!("../../examples/seed-axial-torsional.json"),
+                include_str!("../../../examples/seed-axial-torsional.json"),
             ),
-            ("seed-full", include_str!("../../examples/seed-full.json")),
+            (
+                "seed-full",
+                include_str!("../../../examples/seed-full.json"),
+            ),
             (
                 "axial-torsional-10-records",
-                include_str!("../../examples/axial-torsional.json"),
+                include_str!("../../../examples/axial-torsional.json"),
             ),
         ] {
             let job = JobSpec::from_json(text)

@@ -1,187 +1,39 @@
-//! The whole identification, end to end (docs/method.md §1–§5): the tasks a job
-//! needs simulated, the result of the analysis of their outputs, and [`identify`], the
-//! in-process driver that runs every task on local threads.
+//! The whole identification, end to end (docs/method.md §1–§5): which realizations of
+//! each δ count (the prefix rule over the usable ones), the analysis of the outputs of a
+//! job's tasks into its result, and [`identify`], the in-process driver that runs every
+//! task on local threads.
 //!
-//! The coordinator service runs the same tasks on remote workers, stores their
-//! [`RealizationOutput`]s and calls the same [`analyze`]: the in-process run and the
+//! Why the analysis is one function of the stored outputs: the coordinator service runs
+//! the same tasks on remote workers (`PreparedJob::run`, in `crate::job`), stores their
+//! [`RealizationOutput`]s and calls the same [`analyze`], so the in-process run and the
 //! service share every number-producing line, which is what makes their results
 //! bit-identical.
+//!
+//! It sits above both `crate::identify` (the method on plain spectra and settings) and
+//! `crate::job` (which builds on `identify`), so that neither of them needs it.
 
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
-use std::sync::Mutex;
-use std::sync::atomic::{AtomicUsize, Ordering};
 
-use super::calibration::{
+use crate::identify::calibration::{
     CalibrationRow, ConfidenceSet, DeltaSamples, LikelihoodSettings, pseudo_optima, summarize,
 };
-use super::convergence::{Verdict, conv_history, verdict};
-use super::density::densities;
-use super::likelihood::{AnalysisError, DeltaAnalysis, optimum};
-use crate::job::{Experiment, JobError, JobSpec, PreparedJob, Reject};
-use crate::model::bit_rock::GMatrix;
+use crate::identify::convergence::{Verdict, conv_history, verdict};
+use crate::identify::density::{DeltaDensity, densities};
+use crate::identify::error::AnalysisError;
+use crate::identify::likelihood::{DeltaAnalysis, optimum};
+/// The tasks and their outputs, defined with the job that runs them and named here too,
+/// where the analysis reads them.
+pub use crate::job::{FIGURE_DECIMATION, RealizationOutput, Task, TaskOutcome, run_tasks};
+use crate::job::{JobError, JobSpec, PreparedJob, Reject};
 use crate::model::newmark::SolverStats;
-use crate::model::realization::{Record, SimulationError, realization_matrix};
-use crate::random::streams::Domain;
+use crate::model::realization::{Record, SimulationError};
+use crate::random::GMatrix;
 
-/// Every how many window samples the time series kept for the figures are taken
-/// (10 Hz with the seed's 100 Hz window: ample for a 0.23 Hz torsional motion).
-pub const FIGURE_DECIMATION: usize = 10;
-
-/// Something to simulate for a job.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Task {
-    /// The deterministic model (G = I), for the figures.
-    Deterministic,
-    /// Synthetic experiment `index` (of the job's list of experiments), from the
-    /// experiment's own stream.
-    Experiment { index: usize },
-    /// Realization `index` of candidate `delta_index`.
-    Sample { delta_index: usize, index: u64 },
-}
-
-/// What a simulated task returns, and all that the analysis needs of it.
-///
-/// A realization the solver could not finish even at the finest step it was allowed
-/// (`max_refinements` halvings of Δt) has `failure` set, an empty spectrum and
-/// conv = 0: it is reported and skipped, never a reason to fail the job.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct RealizationOutput {
-    pub spectrum: Vec<f64>,
-    pub conv: f64,
-    /// ω_bit on every FIGURE_DECIMATION-th window sample.
-    pub omega_decimated: Vec<f64>,
-    pub g: GMatrix,
-    /// Solver work of every attempt, summed.
-    pub stats: SolverStats,
-    /// The step the history was integrated with, when the model's own Δt failed and the
-    /// realization was re-run from t = 0 at Δt/2, Δt/4, …; None at the model's Δt.
-    #[serde(default)]
-    pub refined_dt: Option<f64>,
-    /// ω_bit ≤ 0 somewhere in the window (the bit sticks or turns backwards).
-    #[serde(default)]
-    pub stick: bool,
-    /// Why the solver failed at every step tried; None for a finished realization.
-    #[serde(default)]
-    pub failure: Option<String>,
-}
-
-impl RealizationOutput {
-    /// Whether the Monte Carlo uses this realization under the job's `sampling.reject`.
-    pub fn usable(&self, reject: Reject) -> bool {
-        Drawn::of(self).usable(reject)
-    }
-}
-
-impl PreparedJob {
-    /// Simulate one task. A pure function of (job spec, task).
-    ///
-    /// A history whose solve fails is re-run from t = 0 at Δt/2, Δt/4, … up to
-    /// `max_refinements` times (the same sequence on every worker, so the result stays a
-    /// pure function of the spec). A Monte Carlo sample that fails at every step comes back
-    /// as an output with `failure` set; the deterministic run and an experiment that fail
-    /// are errors (the job cannot do without them).
-    pub fn run(&self, task: Task) -> TaskOutcome {
-        let g = match task {
-            Task::Deterministic => GMatrix::IDENTITY,
-            Task::Experiment { index } => match self.experiments.get(index) {
-                Some(Experiment::Synthetic { delta, seed, germ }) => {
-                    realization_matrix(*delta, Domain::Experiment, *seed, *germ)
-                }
-                _ => GMatrix::IDENTITY,
-            },
-            Task::Sample { delta_index, index } => realization_matrix(
-                Some(self.deltas[delta_index]),
-                Domain::Simulation,
-                self.spec.sampling.seed,
-                index,
-            ),
-        };
-        let (sim, refined_dt) = match self.model.simulate_refined(g, &self.window) {
-            Ok(done) => done,
-            Err(SimulationError::Unfinished { reason, dt })
-                if matches!(task, Task::Sample { .. }) =>
-            {
-                return Ok((
-                    RealizationOutput {
-                        spectrum: Vec::new(),
-                        conv: 0.0,
-                        omega_decimated: Vec::new(),
-                        g,
-                        stats: SolverStats::default(),
-                        refined_dt: Some(dt),
-                        stick: false,
-                        failure: Some(reason),
-                    },
-                    Record::default(),
-                ));
-            }
-            Err(e) => return Err(e),
-        };
-        let stats = sim.stats;
-        let spectrum = self
-            .plan
-            .modulus(&sim.record.omega_bit)
-            .map_err(|e| SimulationError::Window(e.to_string()))?;
-        let omega_decimated = sim
-            .record
-            .omega_bit
-            .iter()
-            .step_by(FIGURE_DECIMATION)
-            .copied()
-            .collect();
-        let stick = sim.record.sticks();
-        Ok((
-            RealizationOutput {
-                spectrum,
-                conv: sim.conv,
-                omega_decimated,
-                g,
-                stats,
-                refined_dt,
-                stick,
-                failure: None,
-            },
-            sim.record,
-        ))
-    }
-
-    /// The tasks the job always needs besides the Monte Carlo samples: the deterministic
-    /// run and each synthetic experiment.
-    pub fn fixed_tasks(&self) -> Vec<Task> {
-        let mut tasks = vec![Task::Deterministic];
-        for (index, e) in self.experiments.iter().enumerate() {
-            if matches!(e, Experiment::Synthetic { .. }) {
-                tasks.push(Task::Experiment { index });
-            }
-        }
-        tasks
-    }
-
-    /// The experimental spectra, one per experiment: simulated (synthetic; `simulated`
-    /// holds the outputs of the `Task::Experiment` tasks by index), computed from a
-    /// series, or given.
-    pub fn experiment_spectra(
-        &self,
-        simulated: &BTreeMap<usize, RealizationOutput>,
-    ) -> Result<Vec<Vec<f64>>, AnalysisError> {
-        self.experiments
-            .iter()
-            .enumerate()
-            .map(|(e, x)| match x {
-                Experiment::Synthetic { .. } => simulated
-                    .get(&e)
-                    .map(|o| o.spectrum.clone())
-                    .ok_or(AnalysisError::BadGrid(format!(
-                        "synthetic experiment {e} has not been simulated"
-                    ))),
-                Experiment::Series { omega_bit } => self.plan.modulus(omega_bit),
-                Experiment::Spectrum { values } => Ok(values.clone()),
-            })
-            .collect()
-    }
-}
+/// The version of the layout of [`IdentificationResult`] (docs/result.md), its first
+/// field `schema_version`. Raised when a field is removed or changes meaning; a result
+/// without the field predates it and reads as 0.
+pub const RESULT_SCHEMA_VERSION: u32 = 1;
 
 /// What the Monte Carlo rule needs to know of one drawn realization.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -202,7 +54,7 @@ impl Drawn {
 
     /// Whether the prefix rule counts it under `sampling.reject`.
     pub fn usable(&self, reject: Reject) -> bool {
-        !(self.failed || (reject == Reject::Stick && self.stick))
+        reject.keeps(self.failed, self.stick)
     }
 }
 
@@ -338,6 +190,9 @@ pub struct Figures {
 /// The whole result of a job (docs/method.md §5). A pure function of the spec.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct IdentificationResult {
+    /// [`RESULT_SCHEMA_VERSION`] (0 when read from a result written before the field).
+    #[serde(default)]
+    pub schema_version: u32,
     pub name: String,
     pub delta_opt: f64,
     pub on_grid_edge: bool,
@@ -390,6 +245,14 @@ struct Sampled {
     converged_by_tol: bool,
 }
 
+/// The realizations of one δ the analysis uses: the usable ones of the converged prefix,
+/// in index order, and their germs (realization indices).
+struct Usable<'a> {
+    outputs: Vec<&'a RealizationOutput>,
+    germs: Vec<u64>,
+    sampled: Sampled,
+}
+
 /// The analysis of a job from its outputs: `samples[d]` holds realizations 0 … k − 1 of
 /// δ_d in index order (at least up to where [`plan`] says the δ converged; any beyond are
 /// ignored), `experiments` the outputs of the `Task::Experiment` tasks by index.
@@ -400,75 +263,21 @@ pub fn analyze(
     experiments: &BTreeMap<usize, RealizationOutput>,
 ) -> Result<IdentificationResult, AnalysisError> {
     let a = &job.spec.analysis;
-    let reject = job.spec.sampling.reject;
     let experiment_spectra = job.experiment_spectra(experiments)?;
     let experiment_gs: Vec<Option<GMatrix>> = (0..job.experiments.len())
         .map(|e| experiments.get(&e).map(|o| o.g))
         .collect();
 
     // Per δ: the usable realizations the prefix rule chose, and what was left out.
-    let mut used: Vec<Vec<&RealizationOutput>> = Vec::with_capacity(samples.len());
-    let mut germs: Vec<Vec<u64>> = Vec::with_capacity(samples.len());
-    let mut partial = Vec::with_capacity(samples.len());
-    for (d, outputs) in samples.iter().enumerate() {
-        let delta = job.deltas[d].value();
-        let drawn: Vec<Drawn> = outputs.iter().map(Drawn::of).collect();
-        let consumed = match plan(job, &drawn) {
-            Plan::Converged { consumed, .. } => consumed,
-            other => {
-                return Err(AnalysisError::InvalidParameter(format!(
-                    "delta {delta}: the Monte Carlo has not converged ({other:?})"
-                )));
-            }
-        };
-        let mut u = Vec::new();
-        let mut g = Vec::new();
-        let mut refined_dt = Vec::new();
-        let mut failed = Vec::new();
-        let (mut stick, mut rejected) = (0, 0);
-        let mut solver = SolverStats::default();
-        for (i, o) in outputs[..consumed].iter().enumerate() {
-            if let Some(dt) = o.refined_dt.filter(|_| o.failure.is_none()) {
-                refined_dt.push(Refined {
-                    index: i as u64,
-                    dt,
-                });
-            }
-            if let Some(reason) = &o.failure {
-                failed.push(Failed {
-                    index: i as u64,
-                    reason: reason.clone(),
-                });
-            }
-            stick += usize::from(o.stick);
-            if o.failure.is_none() && !o.usable(reject) {
-                rejected += 1;
-            }
-            if o.usable(reject) {
-                solver.add(&o.stats);
-                u.push(o);
-                g.push(i as u64);
-            }
-        }
-        let conv: Vec<f64> = u.iter().map(|o| o.conv).collect();
-        let converged_by_tol = matches!(verdict(&conv, &job.rule), Verdict::Converged { n_s } if n_s < job.rule.max_realizations);
-        partial.push(Sampled {
-            drawn: consumed,
-            refined_dt,
-            failed,
-            stick,
-            rejected,
-            solver,
-            conv_history: conv_history(&conv),
-            converged_by_tol,
-        });
-        used.push(u);
-        germs.push(g);
-    }
-
-    let spectra: Vec<Vec<Vec<f64>>> = used
+    let usable: Vec<Usable> = samples
         .iter()
-        .map(|u| u.iter().map(|o| o.spectrum.clone()).collect())
+        .enumerate()
+        .map(|(d, outputs)| usable_realizations(job, d, outputs))
+        .collect::<Result<_, _>>()?;
+
+    let spectra: Vec<Vec<Vec<f64>>> = usable
+        .iter()
+        .map(|u| u.outputs.iter().map(|o| o.spectrum.clone()).collect())
         .collect();
     let refs: Vec<&[Vec<f64>]> = spectra.iter().map(Vec::as_slice).collect();
     let grid: Vec<f64> = job.deltas.iter().map(|d| d.value()).collect();
@@ -479,69 +288,35 @@ pub fn analyze(
         .collect::<Result<_, _>>()?;
     let opt = optimum(&analyses)?;
 
-    let (calibration, confidence_set) = match &a.calibration {
-        None => (None, None),
-        Some(c) => {
-            let m = experiment_spectra.len();
-            let cap = c
-                .pseudo_experiments
-                .map_or(usize::MAX, |n| n.div_ceil(grid.len()));
-            let delta_samples: Vec<DeltaSamples> = refs
-                .iter()
-                .zip(&germs)
-                .map(|(s, g)| DeltaSamples {
-                    spectra: s,
-                    germs: g,
-                })
-                .collect();
-            let optima = pseudo_optima(
-                &grid,
-                &delta_samples,
-                &dens,
-                m,
-                cap,
-                c.method,
-                LikelihoodSettings {
-                    likelihood: a.likelihood,
-                    eps: a.pca_eps,
-                    n_red: a.n_red,
-                    bandwidth: a.bandwidth,
-                },
-            )?;
-            let (rows, set) = summarize(&grid, &optima, opt.index, c.level, m, c.method);
-            (Some(rows), Some(set))
-        }
-    };
-
-    let mut deltas = Vec::with_capacity(samples.len());
-    for (analysis, p) in analyses.iter().cloned().zip(partial) {
-        deltas.push(DeltaResult {
-            analysis,
-            drawn: p.drawn,
-            refined_dt: p.refined_dt,
-            failed: p.failed,
-            stick: p.stick,
-            rejected: p.rejected,
-            conv_history: p.conv_history,
-            converged_by_tol: p.converged_by_tol,
-            solver: p.solver,
-        });
-    }
-    let curve = deltas
+    let delta_samples: Vec<DeltaSamples> = refs
         .iter()
-        .map(|d| CurvePoint {
-            delta: d.analysis.delta,
-            log_likelihood: d.analysis.log_likelihood,
-            n_red: d.analysis.n_red,
-            n_s: d.analysis.n_s,
+        .zip(&usable)
+        .map(|(spectra, u)| DeltaSamples {
+            spectra,
+            germs: &u.germs,
         })
         .collect();
-    let figures = figures(job, &used[opt.index], deterministic);
+    let (calibration, confidence_set) = calibrate(
+        job,
+        &grid,
+        &delta_samples,
+        &dens,
+        experiment_spectra.len(),
+        opt.index,
+    )?;
+
+    let figures = figures(job, &usable[opt.index].outputs, deterministic);
+    let deltas: Vec<DeltaResult> = analyses
+        .into_iter()
+        .zip(usable)
+        .map(|(analysis, u)| delta_result(analysis, u.sampled))
+        .collect();
     Ok(IdentificationResult {
+        schema_version: RESULT_SCHEMA_VERSION,
         name: job.spec.name.clone(),
         delta_opt: opt.delta_opt,
         on_grid_edge: opt.on_grid_edge,
-        curve,
+        curve: curve(&deltas),
         deltas,
         frequencies_hz: job.plan.frequencies().to_vec(),
         experiment_spectrum: experiment_spectra[0].clone(),
@@ -556,6 +331,137 @@ pub fn analyze(
         versions: versions(),
         figures,
     })
+}
+
+/// The usable realizations of δ_d among `outputs` (realizations 0, 1, … of it), up to
+/// where the prefix rule converged, and the tally of those it left out.
+fn usable_realizations<'a>(
+    job: &PreparedJob,
+    d: usize,
+    outputs: &'a [RealizationOutput],
+) -> Result<Usable<'a>, AnalysisError> {
+    let reject = job.spec.sampling.reject;
+    let delta = job.deltas[d].value();
+    let drawn: Vec<Drawn> = outputs.iter().map(Drawn::of).collect();
+    let consumed = match plan(job, &drawn) {
+        Plan::Converged { consumed, .. } => consumed,
+        other => {
+            return Err(AnalysisError::InvalidParameter(format!(
+                "delta {delta}: the Monte Carlo has not converged ({other:?})"
+            )));
+        }
+    };
+    let mut u = Vec::new();
+    let mut g = Vec::new();
+    let mut refined_dt = Vec::new();
+    let mut failed = Vec::new();
+    let (mut stick, mut rejected) = (0, 0);
+    let mut solver = SolverStats::default();
+    for (i, o) in outputs[..consumed].iter().enumerate() {
+        if let Some(dt) = o.refined_dt.filter(|_| o.failure.is_none()) {
+            refined_dt.push(Refined {
+                index: i as u64,
+                dt,
+            });
+        }
+        if let Some(reason) = &o.failure {
+            failed.push(Failed {
+                index: i as u64,
+                reason: reason.clone(),
+            });
+        }
+        stick += usize::from(o.stick);
+        if o.failure.is_none() && !o.usable(reject) {
+            rejected += 1;
+        }
+        if o.usable(reject) {
+            solver.add(&o.stats);
+            u.push(o);
+            g.push(i as u64);
+        }
+    }
+    let conv: Vec<f64> = u.iter().map(|o| o.conv).collect();
+    let converged_by_tol = matches!(verdict(&conv, &job.rule), Verdict::Converged { n_s } if n_s < job.rule.max_realizations);
+    Ok(Usable {
+        outputs: u,
+        germs: g,
+        sampled: Sampled {
+            drawn: consumed,
+            refined_dt,
+            failed,
+            stick,
+            rejected,
+            solver,
+            conv_history: conv_history(&conv),
+            converged_by_tol,
+        },
+    })
+}
+
+/// The calibration of δ_opt (docs/method.md §6), if the job asks for it: the
+/// pseudo-optima of every δ from `samples` (each δ's usable spectra and their germs) and
+/// `dens` (the densities of the whole samples), groups of `m` germs left out together
+/// (the job's number of experiments); the rows of the confusion matrix and the confidence
+/// set of the observed optimum `observed`.
+fn calibrate(
+    job: &PreparedJob,
+    grid: &[f64],
+    samples: &[DeltaSamples],
+    dens: &[DeltaDensity],
+    m: usize,
+    observed: usize,
+) -> Result<(Option<Vec<CalibrationRow>>, Option<ConfidenceSet>), AnalysisError> {
+    let a = &job.spec.analysis;
+    let Some(c) = &a.calibration else {
+        return Ok((None, None));
+    };
+    let cap = c
+        .pseudo_experiments
+        .map_or(usize::MAX, |n| n.div_ceil(grid.len()));
+    let optima = pseudo_optima(
+        grid,
+        samples,
+        dens,
+        m,
+        cap,
+        c.method,
+        LikelihoodSettings {
+            likelihood: a.likelihood,
+            eps: a.pca_eps,
+            n_red: a.n_red,
+            bandwidth: a.bandwidth,
+        },
+    )?;
+    let (rows, set) = summarize(grid, &optima, observed, c.level, m, c.method);
+    Ok((Some(rows), Some(set)))
+}
+
+/// The result of one δ: its analysis and what its sampling left.
+fn delta_result(analysis: DeltaAnalysis, p: Sampled) -> DeltaResult {
+    DeltaResult {
+        analysis,
+        drawn: p.drawn,
+        refined_dt: p.refined_dt,
+        failed: p.failed,
+        stick: p.stick,
+        rejected: p.rejected,
+        conv_history: p.conv_history,
+        converged_by_tol: p.converged_by_tol,
+        solver: p.solver,
+    }
+}
+
+/// L(δ) over the grid, as the result lists it.
+fn curve(deltas: &[DeltaResult]) -> Vec<CurvePoint> {
+    deltas
+        .iter()
+        .map(|d| CurvePoint {
+            delta: d.analysis.delta,
+            log_likelihood: d.analysis.log_likelihood,
+            n_red: d.analysis.n_red,
+            n_s: d.analysis.n_s,
+        })
+        .collect()
 }
 
 fn figures(
@@ -664,37 +570,6 @@ pub struct Progress {
     pub realizations_done: usize,
     /// Per δ: realizations simulated so far and whether the δ has converged.
     pub per_delta: Vec<(f64, usize, bool)>,
-}
-
-/// What simulating one task gives: its output and the full window record.
-pub type TaskOutcome = Result<(RealizationOutput, Record), SimulationError>;
-
-/// Run the tasks on `threads` threads; outputs come back in the order of `tasks`.
-pub fn run_tasks(job: &PreparedJob, tasks: &[Task], threads: usize) -> Vec<TaskOutcome> {
-    let next = AtomicUsize::new(0);
-    let slots: Vec<Mutex<Option<TaskOutcome>>> = tasks.iter().map(|_| Mutex::new(None)).collect();
-    std::thread::scope(|scope| {
-        for _ in 0..threads.clamp(1, tasks.len().max(1)) {
-            scope.spawn(|| {
-                loop {
-                    let k = next.fetch_add(1, Ordering::Relaxed);
-                    if k >= tasks.len() {
-                        break;
-                    }
-                    let out = job.run(tasks[k]);
-                    *slots[k].lock().unwrap_or_else(|p| p.into_inner()) = Some(out);
-                }
-            });
-        }
-    });
-    slots
-        .into_iter()
-        .map(|m| {
-            m.into_inner()
-                .unwrap_or_else(|p| p.into_inner())
-                .expect("every task slot is filled by the scope above")
-        })
-        .collect()
 }
 
 /// A whole identification in this process: the deterministic run, the experiment,
@@ -873,6 +748,56 @@ mod tests {
                 n_s: 14,
                 consumed: 40
             }
+        );
+    }
+
+    /// The result opens with `"schema_version": 1`, and a result written before the
+    /// field existed still reads (as version 0).
+    #[test]
+    fn the_result_leads_with_its_schema_version() {
+        let job = job("none", 10, 40);
+        let result = IdentificationResult {
+            schema_version: RESULT_SCHEMA_VERSION,
+            name: job.spec.name.clone(),
+            delta_opt: 0.06,
+            on_grid_edge: false,
+            curve: Vec::new(),
+            deltas: Vec::new(),
+            frequencies_hz: Vec::new(),
+            experiment_spectrum: Vec::new(),
+            experiment_g: None,
+            experiment_spectra: Vec::new(),
+            experiment_gs: Vec::new(),
+            confidence_set: None,
+            calibration: None,
+            spec: job.spec.clone(),
+            model_params: BTreeMap::new(),
+            n_modes: 8,
+            versions: versions(),
+            figures: Figures {
+                deterministic: Record::default(),
+                deterministic_spectrum: Vec::new(),
+                time_decimated: Vec::new(),
+                sample_omega: Vec::new(),
+                coefficient_of_variation: Vec::new(),
+                spectrum_q05: Vec::new(),
+                spectrum_q95: Vec::new(),
+                spectrum_mean: Vec::new(),
+            },
+        };
+        let text = serde_json::to_string(&result).unwrap();
+        assert!(text.starts_with(r#"{"schema_version":1,"name":"#), "{text}");
+        let back: IdentificationResult = serde_json::from_str(&text).unwrap();
+        assert_eq!(back, result);
+        let old = text.replacen(r#""schema_version":1,"#, "", 1);
+        let back: IdentificationResult = serde_json::from_str(&old).unwrap();
+        assert_eq!(back.schema_version, 0);
+        assert_eq!(
+            IdentificationResult {
+                schema_version: RESULT_SCHEMA_VERSION,
+                ..back
+            },
+            result
         );
     }
 }

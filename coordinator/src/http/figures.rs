@@ -1,0 +1,74 @@
+//! The figures of a done job (docs/api.md): `GET /v1/jobs/{id}/figures` lists them,
+//! `GET /v1/jobs/{id}/figures/{name}.svg` serves one as `image/svg+xml`. Both are 409
+//! (with `detail.state`) until the job is done and 404 for an unknown job.
+
+use axum::Json;
+use axum::extract::{Path, State};
+use axum::http::{StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use serde_json::{Value, json};
+
+use super::error::ApiError;
+use crate::service::FigureLookup;
+use crate::state::AppState;
+
+/// The content type of a figure.
+pub const SVG: &str = "image/svg+xml";
+
+fn no_job(id: &str) -> ApiError {
+    ApiError::not_found(format!("id: no job {id}")).with_detail(json!({"field": "id"}))
+}
+
+/// The answer to a lookup that found no figures: 404 or 409.
+fn not_ready<T>(id: &str, lookup: FigureLookup<T>) -> Result<T, ApiError> {
+    match lookup {
+        FigureLookup::Ready(t) => Ok(t),
+        FigureLookup::NotFound => Err(no_job(id)),
+        FigureLookup::NotReady(s) => Err(ApiError::new(
+            StatusCode::CONFLICT,
+            format!(
+                "job {id} is {}: its figures exist once it is done",
+                s.as_str()
+            ),
+        )
+        .with_detail(json!({"state": s.as_str()}))),
+    }
+}
+
+/// `GET /v1/jobs/{id}/figures`: `{"figures": [{"name", "title"}]}`, in name order.
+pub async fn list(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Json<Value>, ApiError> {
+    let figures = not_ready(&id, state.service.figures().list(&id).await?)?;
+    let figures: Vec<Value> = figures
+        .into_iter()
+        .map(|f| json!({"name": f.name, "title": f.title}))
+        .collect();
+    Ok(Json(json!({ "figures": figures })))
+}
+
+/// `GET /v1/jobs/{id}/figures/{name}.svg`: one figure; 404 for a name the job's list
+/// does not have.
+pub async fn svg(
+    State(state): State<AppState>,
+    Path((id, file)): Path<(String, String)>,
+) -> Result<Response, ApiError> {
+    let name = file.strip_suffix(".svg").unwrap_or(&file);
+    let svg = not_ready(&id, state.service.figures().svg(&id, name).await?)?;
+    match svg {
+        Some(svg) if file.ends_with(".svg") => Ok((
+            [
+                (header::CONTENT_TYPE, SVG),
+                (header::X_CONTENT_TYPE_OPTIONS, "nosniff"),
+            ],
+            svg,
+        )
+            .into_response()),
+        _ => Err(ApiError::not_found(format!(
+            "name: job {id} has no figure {:?} (GET /v1/jobs/{id}/figures lists them)",
+            file.chars().take(80).collect::<String>()
+        ))
+        .with_detail(json!({"field": "name"}))),
+    }
+}

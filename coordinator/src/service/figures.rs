@@ -1,0 +1,86 @@
+//! The figures of a done job (docs/api.md, `GET /v1/jobs/{id}/figures`): drawn from the
+//! stored result by [`crate::figures`], the renderer of `coordinator local` and
+//! `coordinator figures`, so that all three give the same bytes.
+//!
+//! Nothing is cached: a request reads the stored result, parses it and draws what it
+//! asks for, on a blocking thread. The result of the README's example job (10 δ × 300
+//! realizations) is 0.5 MB of JSON; parsing it and drawing its 11 figures takes about
+//! 10 ms (`coordinator figures` on it, process start included), which an async worker
+//! thread should not spend, and a grid of 200 δ costs proportionally more.
+
+use shared::identification::IdentificationResult;
+
+use super::Service;
+use crate::store::{JobState, ResultLookup, StoreError};
+
+/// A figure as the list names it.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct FigureEntry {
+    /// The file is `NAME.svg`.
+    pub name: &'static str,
+    pub title: String,
+}
+
+/// The figures of a job, or why there are none.
+#[derive(Debug)]
+pub enum FigureLookup<T> {
+    NotFound,
+    /// Figures exist once the job is done.
+    NotReady(JobState),
+    Ready(T),
+}
+
+/// The figures of the jobs of a [`Service`].
+pub struct Figures<'a>(pub(super) &'a Service);
+
+impl Figures<'_> {
+    /// The names and titles of a done job's figures.
+    pub async fn list(&self, id: &str) -> Result<FigureLookup<Vec<FigureEntry>>, StoreError> {
+        self.with_result(id, |result| {
+            crate::figures::figures(&result)
+                .into_iter()
+                .map(|f| FigureEntry {
+                    name: f.name,
+                    title: f.title,
+                })
+                .collect()
+        })
+        .await
+    }
+
+    /// One figure of a done job as SVG; None when the job has no figure of that name.
+    pub async fn svg(
+        &self,
+        id: &str,
+        name: &str,
+    ) -> Result<FigureLookup<Option<String>>, StoreError> {
+        let name = name.to_string();
+        self.with_result(id, move |result| {
+            crate::figures::figures(&result)
+                .into_iter()
+                .find(|f| f.name == name)
+                .map(|f| f.svg())
+        })
+        .await
+    }
+
+    /// `draw` applied to the stored result of a done job, on a blocking thread.
+    async fn with_result<T: Send + 'static>(
+        &self,
+        id: &str,
+        draw: impl FnOnce(IdentificationResult) -> T + Send + 'static,
+    ) -> Result<FigureLookup<T>, StoreError> {
+        let text = match self.0.store().result(id).await? {
+            ResultLookup::NotFound => return Ok(FigureLookup::NotFound),
+            ResultLookup::NotReady(state) => return Ok(FigureLookup::NotReady(state)),
+            ResultLookup::Ready(text) => text,
+        };
+        let drawn = tokio::task::spawn_blocking(move || {
+            serde_json::from_str::<IdentificationResult>(&text).map(draw)
+        })
+        .await
+        .map_err(|e| StoreError::Corrupt(format!("drawing the figures: {e}")))?
+        .map_err(|e| StoreError::Corrupt(format!("the stored result does not parse: {e}")))?;
+        Ok(FigureLookup::Ready(drawn))
+    }
+}

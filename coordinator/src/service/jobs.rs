@@ -1,0 +1,113 @@
+//! The client API's operations (docs/api.md): submit, list, status, result, cancel, and
+//! the workers seen.
+
+use std::sync::Arc;
+
+use shared::job::JobError;
+
+use super::Service;
+use crate::scheduler::{Scheduler, SpecError};
+use crate::store::{
+    CancelOutcome, JobPage, JobRow, JobView, NewJob, ResultLookup, StoreError, WorkerRow,
+};
+
+/// Why a submitted job was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum SubmitError {
+    /// The body is not a job spec (syntax, unknown field, wrong type): 400.
+    #[error("{0}")]
+    Parse(JobError),
+    /// The spec is well-formed but not valid: 422.
+    #[error("{0}")]
+    Invalid(JobError),
+    #[error(transparent)]
+    Store(#[from] StoreError),
+}
+
+impl From<SpecError> for SubmitError {
+    fn from(e: SpecError) -> SubmitError {
+        match e {
+            SpecError::Parse(e) => SubmitError::Parse(e),
+            SpecError::Invalid(e) => SubmitError::Invalid(e),
+        }
+    }
+}
+
+/// A fresh public job id: a UUID v7 (RFC 9562: milliseconds since the epoch, then 74
+/// random bits), so ids sort by creation time. Ids are opaque to clients (docs/api.md);
+/// those of earlier versions (19 hex digits) stay valid.
+pub fn new_job_id() -> String {
+    uuid::Uuid::now_v7().to_string()
+}
+
+/// The client API of a [`Service`].
+pub struct Jobs<'a>(pub(super) &'a Service);
+
+impl Jobs<'_> {
+    /// Validate and store a job with its first batches. An invalid body stores nothing.
+    pub async fn submit(&self, body: &str) -> Result<JobRow, SubmitError> {
+        let body = body.to_string();
+        // Parsing a long series and building the model are CPU work: off the async threads.
+        let job = tokio::task::spawn_blocking(move || Scheduler::prepare(&body))
+            .await
+            .map_err(|e| StoreError::Corrupt(format!("preparing a job: {e}")))??;
+        let spec_json = serde_json::to_string(&job.spec).map_err(|e| {
+            SubmitError::Invalid(JobError {
+                field: "body".into(),
+                message: e.to_string(),
+            })
+        })?;
+        let (batches, planned) = self.0.scheduler().first_batches(&job);
+        let row = self
+            .0
+            .store()
+            .create_job(&NewJob {
+                uid: new_job_id(),
+                name: job.spec.name.clone(),
+                spec_json,
+                deltas: job.deltas.iter().map(|d| d.value()).collect(),
+                planned,
+                batches,
+            })
+            .await?;
+        self.0.scheduler().remember(row.id, Arc::new(job));
+        tracing::info!(job = row.id, id = %row.uid, name = %row.name, "job submitted");
+        Ok(row)
+    }
+
+    /// A page of jobs, oldest first: at most `limit` after the job `after`. None when
+    /// `after` names no job.
+    pub async fn list(
+        &self,
+        after: Option<&str>,
+        limit: usize,
+    ) -> Result<Option<JobPage>, StoreError> {
+        self.0.store().list_jobs_page(after, limit).await
+    }
+
+    /// A job and where it stands; None for an unknown id.
+    pub async fn status(&self, id: &str) -> Result<Option<JobView>, StoreError> {
+        self.0.store().job_view(id).await
+    }
+
+    /// The whole result of a job (JSON), or why there is none.
+    pub async fn result(&self, id: &str) -> Result<ResultLookup, StoreError> {
+        self.0.store().result(id).await
+    }
+
+    /// Cancel a job that is still active: its open batches are cancelled (their holders
+    /// are told to stop at their next heartbeat) and its prepared form dropped.
+    pub async fn cancel(&self, id: &str) -> Result<CancelOutcome, StoreError> {
+        let outcome = self.0.store().cancel_job(id).await?;
+        if let CancelOutcome::Cancelled { id: job_id } = outcome {
+            tracing::info!(job = job_id, id = %id, "job cancelled");
+            self.0.job_ended(job_id);
+        }
+        Ok(outcome)
+    }
+
+    /// The workers seen, most recent first.
+    pub async fn workers(&self) -> Result<Vec<WorkerRow>, StoreError> {
+        self.0.store().workers().await
+    }
+}

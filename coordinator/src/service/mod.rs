@@ -1,0 +1,231 @@
+//! The service layer: every operation of the client API ([`Jobs`], and the figures of
+//! done jobs: [`Figures`]) and of the worker protocol ([`Work`]), and the end of an
+//! analysis. The HTTP handlers ([`crate::http`]) only translate requests and answers;
+//! they call this layer and nothing below it.
+//!
+//! The service owns the store (the SQL), the scheduler (the policy: first batches, the
+//! prefix rule with lookahead, output checks, the cache of prepared jobs) and the
+//! metrics, and keeps them in step: a job that reaches an end — cancelled, failed,
+//! analysed — leaves the prepared-job cache in [`Service::job_ended`], whichever
+//! operation ended it; every store outcome is counted in the metrics here.
+
+pub mod figures;
+pub mod jobs;
+pub mod work;
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use shared::identification::IdentificationResult;
+use shared::job::PreparedJob;
+
+use crate::config::Settings;
+use crate::metrics::Metrics;
+use crate::scheduler::{PrepareError, Scheduler};
+use crate::store::{AnalysisInputs, JobState, Store, StoreError};
+
+pub use figures::{FigureEntry, FigureLookup, Figures};
+pub use jobs::{Jobs, SubmitError};
+pub use work::{ClaimError, Refused, UploadError, UploadReport, Work};
+
+/// The service; clones share it.
+#[derive(Clone)]
+pub struct Service(Arc<Inner>);
+
+struct Inner {
+    store: Store,
+    scheduler: Scheduler,
+    metrics: Metrics,
+    /// Job ids ready for analysis.
+    analysis: tokio::sync::mpsc::UnboundedSender<i64>,
+    lease: Duration,
+}
+
+/// A finished analysis, ready to store: the whole result and its summary (JSON), and
+/// (N_red, L) per δ.
+pub struct Computed {
+    pub result: String,
+    pub summary: String,
+    pub per_delta: Vec<(i64, f64)>,
+}
+
+impl Computed {
+    pub fn new(result: &IdentificationResult) -> serde_json::Result<Computed> {
+        Ok(Computed {
+            result: serde_json::to_string(result)?,
+            summary: summary(result).to_string(),
+            per_delta: result
+                .curve
+                .iter()
+                .map(|p| (p.n_red as i64, p.log_likelihood))
+                .collect(),
+        })
+    }
+}
+
+/// The summary of a result shown in `GET /v1/jobs/{id}` (docs/api.md).
+pub fn summary(result: &IdentificationResult) -> serde_json::Value {
+    serde_json::json!({
+        "delta_opt": result.delta_opt,
+        "curve": result.curve,
+        "on_grid_edge": result.on_grid_edge,
+        "confidence_set": result.confidence_set,
+    })
+}
+
+impl Service {
+    /// The service over an open store; jobs ready for analysis are sent on `analysis`.
+    pub fn new(
+        store: Store,
+        settings: &Settings,
+        analysis: tokio::sync::mpsc::UnboundedSender<i64>,
+    ) -> Service {
+        let metrics = Metrics::new(store.tally().clone(), settings.worker_death_timeout);
+        Service(Arc::new(Inner {
+            scheduler: Scheduler::new(settings.lookahead_batches),
+            metrics,
+            analysis,
+            lease: settings.lease,
+            store,
+        }))
+    }
+
+    /// Pick up where a previous run stopped: the workers it saw recently count as
+    /// active, and the jobs it left `analyzing` are analysed again.
+    pub async fn resume(&self) -> Result<(), StoreError> {
+        for w in self.store().workers().await? {
+            self.metrics().saw_worker_at(&w.id, w.last_seen);
+        }
+        for job_id in self.store().jobs_in_state(JobState::Analyzing).await? {
+            tracing::info!(
+                job = job_id,
+                "resuming the analysis of a job left analyzing"
+            );
+            self.start_analysis(job_id);
+        }
+        Ok(())
+    }
+
+    /// The client API.
+    pub fn jobs(&self) -> Jobs<'_> {
+        Jobs(self)
+    }
+
+    /// The figures of done jobs.
+    pub fn figures(&self) -> Figures<'_> {
+        Figures(self)
+    }
+
+    /// The worker protocol.
+    pub fn work(&self) -> Work<'_> {
+        Work(self)
+    }
+
+    pub fn store(&self) -> &Store {
+        &self.0.store
+    }
+
+    pub fn scheduler(&self) -> &Scheduler {
+        &self.0.scheduler
+    }
+
+    pub fn metrics(&self) -> &Metrics {
+        &self.0.metrics
+    }
+
+    /// The Prometheus text of `/metrics` (no query: docs/api.md).
+    pub fn render_metrics(&self) -> String {
+        self.metrics().render()
+    }
+
+    /// Once a second: checkpoint the WAL (off the writer, which never checkpoints), and
+    /// put expired leases back in the queue (claims do it too) so that `/metrics` and the
+    /// status pages do not show dead leases as held.
+    pub async fn upkeep(&self) {
+        if let Err(e) = self.store().checkpoint().await {
+            tracing::warn!(error = %e, "WAL checkpoint failed");
+        }
+        match self.store().expire_leases(crate::store::now_ms()).await {
+            Ok(0) => {}
+            Ok(n) => {
+                tracing::info!(
+                    expired = n,
+                    "leases expired; their batches are offered again"
+                );
+                self.metrics().lease_expiries.inc_by(n);
+            }
+            Err(e) => tracing::warn!(error = %e, "lease upkeep failed"),
+        }
+    }
+
+    /// What the analysis of a job needs: its prepared form and its stored outputs.
+    pub async fn analysis_inputs(
+        &self,
+        job_id: i64,
+    ) -> Result<(Arc<PreparedJob>, AnalysisInputs), PrepareError> {
+        let job = self.prepared(job_id).await?;
+        Ok((job, self.store().analysis_inputs(job_id).await?))
+    }
+
+    /// An analysis ended (`outcome`, after `elapsed`): store the result and mark the job
+    /// done (unless it was cancelled meanwhile), or fail the job with the error.
+    pub async fn analysis_finished(
+        &self,
+        job_id: i64,
+        outcome: anyhow::Result<Computed>,
+        started: Instant,
+    ) {
+        let stored = match outcome {
+            Ok(c) => self
+                .store()
+                .finish_job(job_id, &c.summary, &c.result, &c.per_delta)
+                .await
+                .map_err(anyhow::Error::from),
+            Err(e) => Err(e),
+        };
+        match stored {
+            Ok(true) => tracing::info!(
+                job = job_id,
+                seconds = started.elapsed().as_secs_f64(),
+                "job done"
+            ),
+            Ok(false) => tracing::info!(
+                job = job_id,
+                "analysis finished after the job was cancelled; dropped"
+            ),
+            Err(e) => {
+                tracing::error!(job = job_id, error = %e, "analysis failed");
+                if let Err(e2) = self
+                    .store()
+                    .fail_job(job_id, &format!("analysis: {e}"))
+                    .await
+                {
+                    tracing::error!(job = job_id, error = %e2, "could not mark the job failed");
+                }
+            }
+        }
+        self.metrics()
+            .analysis_seconds
+            .observe(started.elapsed().as_secs_f64());
+        self.metrics().analyses.inc();
+        self.job_ended(job_id);
+    }
+
+    /// The prepared job of a row id.
+    async fn prepared(&self, job_id: i64) -> Result<Arc<PreparedJob>, PrepareError> {
+        self.scheduler().prepared(self.store(), job_id).await
+    }
+
+    /// A job reached an end (done, failed, cancelled): nothing will need its prepared
+    /// form again.
+    fn job_ended(&self, job_id: i64) {
+        self.scheduler().forget(job_id);
+    }
+
+    /// Queue a job for analysis.
+    fn start_analysis(&self, job_id: i64) {
+        // The receiver lives as long as the service; a send error means it is shutting down
+        // and the job, still `analyzing`, is analysed again at the next start.
+        let _ = self.0.analysis.send(job_id);
+    }
+}

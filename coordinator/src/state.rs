@@ -1,0 +1,60 @@
+//! The state of the running service: the [`Service`] and the [`Settings`] it runs with,
+//! shared by the HTTP handlers and the background tasks (the analysis queue and the
+//! once-a-second upkeep).
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use crate::analysis;
+use crate::config::Settings;
+use crate::service::Service;
+use crate::store::{Store, StoreError};
+
+/// What the handlers and background tasks share.
+#[derive(Clone)]
+pub struct AppState(Arc<Inner>);
+
+pub struct Inner {
+    pub service: Service,
+    pub settings: Settings,
+}
+
+impl std::ops::Deref for AppState {
+    type Target = Inner;
+    fn deref(&self) -> &Inner {
+        &self.0
+    }
+}
+
+impl AppState {
+    /// Build the state over an open store and start the background tasks: the analysis
+    /// queue (jobs left `analyzing` by a previous run are analysed again) and the lease
+    /// upkeep. Needs a tokio runtime.
+    pub async fn start(store: Store, settings: Settings) -> Result<AppState, StoreError> {
+        let (tx, rx) = tokio::sync::mpsc::unbounded_channel();
+        let service = Service::new(store, &settings, tx);
+        tokio::spawn(analysis::run_queue(
+            service.clone(),
+            rx,
+            settings.analysis_delay,
+        ));
+        service.resume().await?;
+        tokio::spawn(upkeep(service.clone()));
+        Ok(AppState(Arc::new(Inner { service, settings })))
+    }
+
+    /// The store under the service (tests read it).
+    pub fn store(&self) -> &Store {
+        self.service.store()
+    }
+}
+
+/// [`Service::upkeep`] every second.
+async fn upkeep(service: Service) {
+    let mut tick = tokio::time::interval(Duration::from_secs(1));
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    loop {
+        tick.tick().await;
+        service.upkeep().await;
+    }
+}

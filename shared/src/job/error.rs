@@ -1,0 +1,48 @@
+//! The error of a job that is not valid, naming the field at fault, and the JSON parse
+//! that names the field it stopped at. Both the job spec and the service's other request
+//! bodies are read through [`parse_json`], so every refusal of a body has the same form
+//! (docs/api.md, the error body).
+
+use serde::Serialize;
+
+/// Parse JSON text into `T`; an error names the field it stopped at, as a path
+/// (`sampling.batch_size`, `deltas[3]`, `experiment.series.omega_bit[7]`), or `body`
+/// when the text is not JSON at all (empty, cut short, trailing characters). Used for job
+/// specs and for the service's other request bodies.
+pub fn parse_json<T: serde::de::DeserializeOwned>(text: &str) -> Result<T, JobError> {
+    let mut de = serde_json::Deserializer::from_str(text);
+    let value = serde_path_to_error::deserialize(&mut de).map_err(|e| {
+        let path = e.path().to_string();
+        let inner = e.into_inner();
+        JobError {
+            // A truncated body is the body's fault, not the field's it ended in.
+            field: if path == "." || inner.is_eof() {
+                "body".into()
+            } else {
+                path
+            },
+            message: inner.to_string(),
+        }
+    })?;
+    de.end().map_err(|e| JobError {
+        field: "body".into(),
+        message: e.to_string(),
+    })?;
+    Ok(value)
+}
+
+/// A field of the job that is not valid, and why.
+#[derive(Debug, Clone, PartialEq, thiserror::Error, Serialize)]
+#[error("{field}: {message}")]
+pub struct JobError {
+    pub field: String,
+    pub message: String,
+}
+
+/// `Err` of a [`JobError`] for `field`.
+pub(super) fn err<T>(field: impl Into<String>, message: impl Into<String>) -> Result<T, JobError> {
+    Err(JobError {
+        field: field.into(),
+        message: message.into(),
+    })
+}

@@ -1,0 +1,31 @@
+//! The job: its spec (docs/api.md, `POST /v1/jobs` and `coordinator local JOB.json`),
+//! its defaults and its validation, and the tasks a validated job simulates.
+//!
+//! Why one module for all of it: the command line, the service and its workers must
+//! agree on what a job means. A [`JobSpec`] is what the user wrote; [`JobSpec::prepare`]
+//! checks every field and yields a [`PreparedJob`] with every default resolved and the
+//! model built, or a [`JobError`] that names the field at fault, and nothing downstream
+//! re-validates. [`PreparedJob::run`] then turns one [`Task`] into its
+//! [`RealizationOutput`]: the one function from (spec, task) to numbers, called alike by
+//! the in-process `identify()` and by every worker, which is why their results are
+//! bit-identical (docs/method.md §1).
+//!
+//! Files: `spec.rs` (the spec as written, its serde form and defaults), `prepare.rs`
+//! (validation, one named step per part of the spec), [`limits`], `error.rs` (the error
+//! that names a field, and the JSON parse that produces it), `run.rs` (tasks and their
+//! outputs). This file only names what they define.
+
+mod error;
+pub mod limits;
+mod prepare;
+mod run;
+mod spec;
+
+pub use crate::identify::density::Likelihood;
+pub use error::{JobError, parse_json};
+pub use prepare::{Experiment, PreparedJob};
+pub use run::{FIGURE_DECIMATION, RealizationOutput, Task, TaskOutcome, run_tasks};
+pub use spec::{
+    AnalysisSpec, CalibrationSpec, ExperimentSpec, Experiments, JobSpec, ModelSpec, Reject,
+    SamplingSpec, seed_grid,
+};

@@ -1,0 +1,315 @@
+//! The job spec as the user writes it (docs/api.md, "The job spec"): the serde form of
+//! every field and its default. Validation is not here but in `prepare.rs`: a spec that
+//! parses is well-formed, not yet valid, and the service answers the two differently
+//! (400 and 422).
+
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+use super::Likelihood;
+use super::error::{JobError, err, parse_json};
+use crate::identify::calibration::Method as CalibrationMethod;
+use crate::identify::convergence::ConvergenceRule;
+use crate::identify::kde::Bandwidth;
+use crate::model::params::ParamValue;
+
+/// The seed's trial grid δ ∈ {0.01, …, 0.10}.
+pub fn seed_grid() -> Vec<f64> {
+    (1..=10).map(|k| k as f64 / 100.0).collect()
+}
+
+/// A job as the user wrote it (docs/api.md, "Top level").
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JobSpec {
+    #[serde(default = "default_name")]
+    pub name: String,
+    pub model: ModelSpec,
+    #[serde(default = "seed_grid")]
+    pub deltas: Vec<f64>,
+    pub experiment: Experiments,
+    #[serde(default)]
+    pub sampling: SamplingSpec,
+    #[serde(default)]
+    pub analysis: AnalysisSpec,
+}
+
+fn default_name() -> String {
+    "unnamed".into()
+}
+
+/// The `model` field: a preset and parameter overrides.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelSpec {
+    /// A [`Preset`](crate::model::params::Preset) name, read by `Preset::parse` in
+    /// `JobSpec::prepare`: an unknown preset is an invalid field (422, "model.preset"),
+    /// not a malformed body.
+    pub preset: String,
+    #[serde(default)]
+    pub params: BTreeMap<String, ParamValue>,
+}
+
+/// The `experiment` field: one experimental observation, or several records of the same
+/// drill string whose log-likelihoods add (L(δ) = Σ_e L_e(δ)). Written back in the form
+/// it was given.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Experiments {
+    One(ExperimentSpec),
+    Many(Vec<ExperimentSpec>),
+}
+
+impl Experiments {
+    /// The entries as given (one or several).
+    pub fn entries(&self) -> &[ExperimentSpec] {
+        match self {
+            Experiments::One(e) => std::slice::from_ref(e),
+            Experiments::Many(v) => v,
+        }
+    }
+}
+
+impl Serialize for Experiments {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self {
+            Experiments::One(e) => e.serialize(s),
+            Experiments::Many(v) => v.serialize(s),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for Experiments {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl<'de> serde::de::Visitor<'de> for V {
+            type Value = Experiments;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("an experiment object ({\"synthetic\": …}, {\"series\": …}, {\"spectrum\": …}) or an array of them")
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(
+                self,
+                m: A,
+            ) -> Result<Experiments, A::Error> {
+                ExperimentSpec::deserialize(serde::de::value::MapAccessDeserializer::new(m))
+                    .map(Experiments::One)
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(
+                self,
+                q: A,
+            ) -> Result<Experiments, A::Error> {
+                Vec::<ExperimentSpec>::deserialize(serde::de::value::SeqAccessDeserializer::new(q))
+                    .map(Experiments::Many)
+            }
+        }
+        d.deserialize_any(V)
+    }
+}
+
+fn one() -> u64 {
+    1
+}
+
+/// One experimental observation (docs/method.md §4).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum ExperimentSpec {
+    /// `count` realizations of the same model at δ_exp, from germs 0 … count − 1 of the
+    /// experiment's own stream (δ_exp = 0: the deterministic model).
+    Synthetic {
+        delta: f64,
+        seed: u64,
+        #[serde(default = "one")]
+        count: u64,
+    },
+    /// A measured ω_bit(t), samples at `sample_rate_hz` from `t0_s`.
+    Series {
+        sample_rate_hz: f64,
+        t0_s: f64,
+        omega_bit: Vec<f64>,
+    },
+    /// A spectrum on the job's frequency grid.
+    Spectrum { values: Vec<f64> },
+}
+
+/// The `sampling` field: the Monte Carlo's seed, sizes and stopping rule, and which
+/// realizations it leaves out.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SamplingSpec {
+    pub seed: u64,
+    pub batch_size: usize,
+    pub min_realizations: usize,
+    pub max_realizations: usize,
+    pub window: usize,
+    pub tol: f64,
+    pub reject: Reject,
+}
+
+/// Which realizations the Monte Carlo leaves out (replaced by the next germs).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Reject {
+    /// Keep every realization the solver finished.
+    #[default]
+    None,
+    /// Leave out realizations whose bit speed reaches ω_bit ≤ 0 in the window (the seed
+    /// "only considered stable behaviours").
+    Stick,
+}
+
+/// The sizes' defaults are the convergence rule's ([`ConvergenceRule::default`], the one
+/// place they are written); the seed and the rejection are the job's own.
+impl Default for SamplingSpec {
+    fn default() -> Self {
+        let ConvergenceRule {
+            batch_size,
+            min_realizations,
+            max_realizations,
+            window,
+            tol,
+        } = ConvergenceRule::default();
+        SamplingSpec {
+            seed: 1,
+            batch_size,
+            min_realizations,
+            max_realizations,
+            window,
+            tol,
+            reject: Reject::None,
+        }
+    }
+}
+
+impl SamplingSpec {
+    /// The Monte Carlo stopping rule these settings give (docs/method.md §2), unchecked:
+    /// `JobSpec::prepare` checks it.
+    pub fn rule(&self) -> ConvergenceRule {
+        ConvergenceRule {
+            batch_size: self.batch_size,
+            min_realizations: self.min_realizations,
+            max_realizations: self.max_realizations,
+            window: self.window,
+            tol: self.tol,
+        }
+    }
+}
+
+impl Reject {
+    /// Whether the Monte Carlo uses a realization that `failed` (the solver did not
+    /// finish it) or whose bit `stick`s in the window: the one statement of "usable"
+    /// for the prefix rule and the analysis (docs/method.md §6.5).
+    pub fn keeps(self, failed: bool, stick: bool) -> bool {
+        !(failed || (self == Reject::Stick && stick))
+    }
+}
+
+/// The `analysis` field: the window, the spectrum's grid and the likelihood's settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AnalysisSpec {
+    pub t_window: [f64; 2],
+    pub n_t: usize,
+    pub band_hz: [f64; 2],
+    pub n_freq: usize,
+    pub pca_eps: f64,
+    pub bandwidth: Bandwidth,
+    pub likelihood: Likelihood,
+    /// A fixed number of components for the whole grid (`common_basis` only); None: from
+    /// `pca_eps`.
+    pub n_red: Option<usize>,
+    /// The calibration of δ_opt by leaving germs out; None (`false` in JSON): off.
+    #[serde(with = "calibration_field")]
+    pub calibration: Option<CalibrationSpec>,
+}
+
+/// Settings of the calibration (leave-germs-out pseudo-experiments, Neyman confidence set).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CalibrationSpec {
+    /// Level 1 − α of the confidence set.
+    pub level: f64,
+    /// At most this many pseudo-experiments in all, spread evenly over the grid; None:
+    /// every usable group of germs of every δ.
+    pub pseudo_experiments: Option<usize>,
+    /// How a group of germs is left out: `keep_basis` (each δ's basis kept, the group's
+    /// kernels dropped; seconds) or `refit` (every density rebuilt without the group;
+    /// exact, a PCA per group and δ).
+    pub method: CalibrationMethod,
+}
+
+impl Default for CalibrationSpec {
+    fn default() -> Self {
+        CalibrationSpec {
+            level: 0.9,
+            pseudo_experiments: None,
+            method: CalibrationMethod::KeepBasis,
+        }
+    }
+}
+
+/// `analysis.calibration`: an object of settings, `true` (the defaults) or `false` (off).
+mod calibration_field {
+    use super::CalibrationSpec;
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum Field {
+        Switch(bool),
+        Settings(CalibrationSpec),
+    }
+
+    pub fn serialize<S: Serializer>(v: &Option<CalibrationSpec>, s: S) -> Result<S::Ok, S::Error> {
+        match v {
+            Some(c) => c.serialize(s),
+            None => false.serialize(s),
+        }
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(
+        d: D,
+    ) -> Result<Option<CalibrationSpec>, D::Error> {
+        Ok(
+            match Field::deserialize(d).map_err(|_| {
+                serde::de::Error::custom(
+                    "must be false, true or {\"level\": 0.9, \"pseudo_experiments\": null}",
+                )
+            })? {
+                Field::Switch(false) => None,
+                Field::Switch(true) => Some(CalibrationSpec::default()),
+                Field::Settings(c) => Some(c),
+            },
+        )
+    }
+}
+
+impl Default for AnalysisSpec {
+    fn default() -> Self {
+        AnalysisSpec {
+            t_window: [150.0, 250.0],
+            n_t: 10_000,
+            band_hz: [0.0, 1.5],
+            n_freq: 250,
+            pca_eps: 1e-4,
+            bandwidth: Bandwidth::Silverman,
+            likelihood: Likelihood::Seed,
+            n_red: None,
+            calibration: Some(CalibrationSpec::default()),
+        }
+    }
+}
+
+impl JobSpec {
+    /// Parse a job from JSON text; a serde error names the field it stopped at.
+    pub fn from_json(text: &str) -> Result<JobSpec, JobError> {
+        // serde would also read a struct from an array, by position: not a job.
+        let first = text.trim_start().chars().next();
+        if first.is_some() && first != Some('{') {
+            return err(
+                "body",
+                "a job is a JSON object ({\"model\": …, \"experiment\": …})",
+            );
+        }
+        parse_json(text)
+    }
+}

@@ -1,0 +1,739 @@
+//! The pages (docs/api.md, "Pages") in a real browser: the system's headless Chromium,
+//! driven over the DevTools protocol by `headless_chrome`, against a real `coordinator
+//! serve` and real `worker` processes on loopback.
+//!
+//! What they check: the list shows a submitted job; the job page shows the progress of a
+//! running job, goes to done without a reload and then shows δ_opt and every figure; with
+//! tokens, the page asks for the client token, a wrong one shows an error and no data, and
+//! no token reaches a URL, the page or the coordinator's log; the console has no errors;
+//! nothing is fetched from outside the coordinator; and the Content-Security-Policy blocks
+//! other origins, measured in the browser (a fetch and an image to another origin are
+//! refused, with the directive that refused them).
+//!
+//! Screenshots of both pages at 1280×800 and at 390 px wide are written under
+//! `target/browser-screenshots/` (whole pages, and the first screen of a phone).
+//! Without chromium the tests say so and pass; with `CI=true` a missing chromium fails
+//! them.
+
+use std::ffi::OsStr;
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use drillid_tests::{Coordinator, FakeWorker, TempDir, Worker, batch_parts, simulate};
+use headless_chrome::protocol::cdp::types::Event;
+use headless_chrome::protocol::cdp::{Emulation, Network, Page, Runtime};
+use headless_chrome::{Browser, LaunchOptions, Tab};
+use serde_json::Value;
+use shared::job::JobSpec;
+
+use crate::service::bins;
+
+/// A small job: three δ, 10 realizations each at dt = 1e-3 over 40 s, a calibration on
+/// every germ (a few milliseconds a realization; the analysis well under a second).
+const JOB: &str = r#"{
+  "name": "browser check",
+  "model": {"preset": "axial-torsional", "params": {"dt": 0.001, "t_end": 40}},
+  "deltas": [0.03, 0.06, 0.09],
+  "experiment": {"synthetic": {"delta": 0.06, "seed": 2024}},
+  "sampling": {"seed": 7, "batch_size": 5, "min_realizations": 10, "max_realizations": 10, "window": 1},
+  "analysis": {"t_window": [20.0, 40.0], "n_t": 2000}
+}"#;
+
+const DESKTOP: (u32, u32, bool) = (1280, 800, false);
+const PHONE: (u32, u32, bool) = (390, 844, true);
+
+/// The system's chromium, or None (the test then says it skips) — unless `CI=true`,
+/// where a missing chromium fails the test.
+fn chromium() -> Option<PathBuf> {
+    let candidates = std::env::var_os("DRILLID_CHROMIUM")
+        .map(PathBuf::from)
+        .into_iter()
+        .chain(
+            [
+                "/usr/bin/chromium",
+                "/usr/bin/chromium-browser",
+                "/usr/bin/google-chrome",
+            ]
+            .map(PathBuf::from),
+        );
+    let found = candidates.into_iter().find(|p| p.is_file());
+    if found.is_none() {
+        assert!(
+            std::env::var("CI").as_deref() != Ok("true"),
+            "CI=true and no chromium (apt-get install -y chromium, or DRILLID_CHROMIUM=PATH)"
+        );
+        eprintln!(
+            "browser tests skipped: no chromium (apt-get install -y chromium, or DRILLID_CHROMIUM=PATH)"
+        );
+    }
+    found
+}
+
+/// Where the screenshots go: `$CARGO_TARGET_DIR/browser-screenshots`, else the target
+/// directory this test binary was built in.
+fn screenshot_dir() -> PathBuf {
+    let target = match std::env::var_os("CARGO_TARGET_DIR") {
+        Some(dir) => {
+            let dir = PathBuf::from(dir);
+            if dir.is_absolute() {
+                dir
+            } else {
+                PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+                    .join("..")
+                    .join(dir)
+            }
+        }
+        // target/release/deps/integration-HASH
+        None => std::env::current_exe()
+            .ok()
+            .and_then(|exe| exe.ancestors().nth(3).map(PathBuf::from))
+            .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../target")),
+    };
+    let dir = target.join("browser-screenshots");
+    std::fs::create_dir_all(&dir).expect("the screenshot directory");
+    dir
+}
+
+/// What the browser did, from the DevTools events: every request's URL, the response
+/// headers of every document, and every console error or uncaught exception.
+#[derive(Default)]
+struct Seen {
+    requests: Vec<String>,
+    documents: Vec<(String, Value)>,
+    errors: Vec<String>,
+}
+
+/// A headless chromium with one tab whose events are recorded in `seen`.
+struct Session {
+    _browser: Browser,
+    tab: Arc<Tab>,
+    seen: Arc<Mutex<Seen>>,
+    _profile: TempDir,
+}
+
+impl Session {
+    fn start(chromium: PathBuf) -> Session {
+        let profile = TempDir::new("chromium-profile");
+        let args: Vec<&OsStr> = [
+            "--no-sandbox",
+            "--disable-gpu",
+            "--disable-quic",
+            "--no-first-run",
+            "--disable-background-networking",
+            "--disable-component-update",
+            "--disable-sync",
+            "--disable-dev-shm-usage",
+            "--hide-scrollbars",
+        ]
+        .iter()
+        .map(OsStr::new)
+        .collect();
+        let options = LaunchOptions::default_builder()
+            .path(Some(chromium))
+            .headless(true)
+            .sandbox(false)
+            .user_data_dir(Some(profile.path().to_path_buf()))
+            .window_size(Some((DESKTOP.0, DESKTOP.1)))
+            .idle_browser_timeout(Duration::from_secs(120))
+            .args(args)
+            .build()
+            .expect("chromium launch options");
+        let browser = Browser::new(options).expect("start chromium");
+        let tab = browser.new_tab().expect("a tab");
+        tab.set_default_timeout(Duration::from_secs(30));
+        let seen = Arc::new(Mutex::new(Seen::default()));
+        let sink = seen.clone();
+        tab.add_event_listener(Arc::new(move |event: &Event| {
+            let mut seen = sink.lock().unwrap_or_else(|p| p.into_inner());
+            match event {
+                Event::NetworkRequestWillBeSent(e) => {
+                    seen.requests.push(e.params.request.url.clone());
+                }
+                Event::NetworkResponseReceived(e)
+                    if e.params.Type == Network::ResourceType::Document =>
+                {
+                    let headers = e.params.response.headers.0.clone().unwrap_or(Value::Null);
+                    seen.documents
+                        .push((e.params.response.url.clone(), headers));
+                }
+                Event::RuntimeConsoleAPICalled(e)
+                    if matches!(
+                        e.params.Type,
+                        Runtime::ConsoleAPICalledEventTypeOption::Error
+                            | Runtime::ConsoleAPICalledEventTypeOption::Assert
+                    ) =>
+                {
+                    let text: Vec<String> = e
+                        .params
+                        .args
+                        .iter()
+                        .map(|a| {
+                            a.description
+                                .clone()
+                                .or_else(|| a.value.as_ref().map(Value::to_string))
+                                .unwrap_or_default()
+                        })
+                        .collect();
+                    seen.errors.push(format!("console: {}", text.join(" ")));
+                }
+                Event::RuntimeExceptionThrown(e) => {
+                    let d = &e.params.exception_details;
+                    let what = d
+                        .exception
+                        .as_ref()
+                        .and_then(|x| x.description.clone())
+                        .unwrap_or_else(|| d.text.clone());
+                    seen.errors.push(format!("exception: {what}"));
+                }
+                Event::LogEntryAdded(e)
+                    if e.params.entry.level
+                        == headless_chrome::protocol::cdp::Log::LogEntryLevel::Error =>
+                {
+                    seen.errors.push(format!(
+                        "log ({:?}): {} {}",
+                        e.params.entry.source,
+                        e.params.entry.text,
+                        e.params.entry.url.clone().unwrap_or_default()
+                    ));
+                }
+                _ => {}
+            }
+        }))
+        .expect("an event listener");
+        tab.call_method(Network::Enable {
+            max_total_buffer_size: None,
+            max_resource_buffer_size: None,
+            max_post_data_size: None,
+            report_direct_socket_traffic: None,
+            enable_durable_messages: None,
+        })
+        .expect("Network.enable");
+        tab.enable_log().expect("Log.enable");
+        tab.enable_runtime().expect("Runtime.enable");
+        Session {
+            _browser: browser,
+            tab,
+            seen,
+            _profile: profile,
+        }
+    }
+
+    fn seen<T>(&self, f: impl FnOnce(&Seen) -> T) -> T {
+        f(&self.seen.lock().unwrap_or_else(|p| p.into_inner()))
+    }
+
+    fn open(&self, url: &str) {
+        self.tab
+            .navigate_to(url)
+            .and_then(|t| t.wait_until_navigated())
+            .unwrap_or_else(|e| panic!("open {url}: {e}"));
+    }
+
+    /// The value of a JavaScript expression (promises awaited).
+    fn eval(&self, expression: &str) -> Value {
+        let r = self
+            .tab
+            .call_method(Runtime::Evaluate {
+                expression: expression.to_string(),
+                object_group: None,
+                include_command_line_api: None,
+                silent: Some(true),
+                context_id: None,
+                return_by_value: Some(true),
+                generate_preview: None,
+                user_gesture: Some(true),
+                await_promise: Some(true),
+                throw_on_side_effect: None,
+                timeout: None,
+                disable_breaks: None,
+                repl_mode: None,
+                allow_unsafe_eval_blocked_by_csp: None,
+                unique_context_id: None,
+                serialization_options: None,
+            })
+            .unwrap_or_else(|e| panic!("evaluate {expression}: {e}"));
+        if let Some(d) = r.exception_details {
+            panic!("evaluate {expression}: {}", d.text);
+        }
+        r.result.value.unwrap_or(Value::Null)
+    }
+
+    /// Poll a JavaScript expression every 100 ms until it is truthy; its value.
+    fn wait(&self, what: &str, expression: &str, timeout: Duration) -> Value {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let v = self.eval(expression);
+            let truthy = match &v {
+                Value::Null => false,
+                Value::Bool(b) => *b,
+                Value::Number(n) => n.as_f64() != Some(0.0),
+                Value::String(s) => !s.is_empty(),
+                _ => true,
+            };
+            if truthy {
+                return v;
+            }
+            if Instant::now() >= deadline {
+                let text = self.eval("document.body ? document.body.innerText : ''");
+                panic!("timed out waiting for {what} ({expression}); the page shows:\n{text}");
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+
+    fn viewport(&self, (width, height, mobile): (u32, u32, bool)) {
+        self.tab
+            .call_method(Emulation::SetDeviceMetricsOverride {
+                width,
+                height,
+                device_scale_factor: 1.0,
+                mobile,
+                scale: None,
+                screen_width: None,
+                screen_height: None,
+                position_x: None,
+                position_y: None,
+                dont_set_visible_size: None,
+                screen_orientation: None,
+                viewport: None,
+                display_feature: None,
+                device_posture: None,
+            })
+            .expect("Emulation.setDeviceMetricsOverride");
+        // Let the layout settle.
+        std::thread::sleep(Duration::from_millis(300));
+    }
+
+    /// A PNG of the whole page at each size, as NAME-desktop.png and NAME-phone.png: the
+    /// viewport laid out at the size, then stretched to the page's height for the
+    /// capture. The tab is left at the desktop size.
+    fn screenshots(&self, name: &str) {
+        for (size, suffix) in [(PHONE, "phone"), (DESKTOP, "desktop")] {
+            self.viewport(size);
+            if suffix == "phone" {
+                // What a phone shows first, at its own scale.
+                let png = self
+                    .tab
+                    .capture_screenshot(Page::CaptureScreenshotFormatOption::Png, None, None, true)
+                    .expect("Page.captureScreenshot");
+                let path = screenshot_dir().join(format!("{name}-phone-first-screen.png"));
+                std::fs::write(&path, png).expect("write a screenshot");
+            }
+            let height = self
+                .eval("document.documentElement.scrollHeight")
+                .as_u64()
+                .map_or(size.1, |h| (h as u32).clamp(size.1, 8000));
+            self.viewport((size.0, height, size.2));
+            let png = self
+                .tab
+                .capture_screenshot(Page::CaptureScreenshotFormatOption::Png, None, None, true)
+                .expect("Page.captureScreenshot");
+            let path = screenshot_dir().join(format!("{name}-{suffix}.png"));
+            std::fs::write(&path, png).expect("write a screenshot");
+            eprintln!("screenshot: {}", path.display());
+        }
+        self.viewport(DESKTOP);
+    }
+
+    /// Every request went to `origin` (or to a `blob:` URL of it).
+    fn assert_only_origin(&self, origin: &str) {
+        let blob = format!("blob:{origin}/");
+        let foreign: Vec<String> = self.seen(|s| {
+            s.requests
+                .iter()
+                .filter(|u| !(u.starts_with(&format!("{origin}/")) || u.starts_with(&blob)))
+                .cloned()
+                .collect()
+        });
+        assert!(
+            foreign.is_empty(),
+            "fetched from outside {origin}: {foreign:?}"
+        );
+        assert!(self.seen(|s| s.requests.len()) > 0, "no request recorded");
+    }
+
+    /// Every document came with a Content-Security-Policy that allows this origin only
+    /// (and blob: images), and with nosniff.
+    fn assert_document_headers(&self) {
+        let documents = self.seen(|s| s.documents.clone());
+        assert!(!documents.is_empty(), "no document recorded");
+        for (url, headers) in documents {
+            let header = |name: &str| {
+                headers
+                    .as_object()
+                    .and_then(|h| h.iter().find(|(k, _)| k.eq_ignore_ascii_case(name)))
+                    .and_then(|(_, v)| v.as_str())
+                    .unwrap_or_default()
+                    .to_string()
+            };
+            let csp = header("content-security-policy");
+            assert!(csp.contains("default-src 'self'"), "{url}: CSP {csp:?}");
+            for directive in csp.split(';') {
+                for source in directive.split_whitespace().skip(1) {
+                    assert!(
+                        ["'self'", "'none'", "blob:"].contains(&source),
+                        "{url}: CSP allows {source:?}: {csp:?}"
+                    );
+                }
+            }
+            assert_eq!(header("x-content-type-options"), "nosniff", "{url}");
+            assert!(header("content-type").starts_with("text/html"), "{url}");
+        }
+    }
+
+    /// In the page: a fetch and an image to another origin are refused by the CSP. The
+    /// directives that refused them.
+    fn csp_refusals(&self) -> Value {
+        self.eval(
+            r#"new Promise((resolve) => {
+                const seen = [];
+                document.addEventListener('securitypolicyviolation', (e) => {
+                    if (e.blockedURI.startsWith('http://192.0.2.1')) seen.push(e.effectiveDirective);
+                    if (seen.length === 2) resolve(seen.sort());
+                });
+                fetch('http://192.0.2.1/probe').catch(() => {});
+                const img = new Image();
+                img.src = 'http://192.0.2.1/probe.png';
+                setTimeout(() => resolve(seen.sort()), 3000);
+            })"#,
+        )
+    }
+
+    fn errors(&self) -> Vec<String> {
+        self.seen(|s| s.errors.clone())
+    }
+}
+
+/// `GET path` with a bearer token, as a user's script would; (status, body).
+fn get_with_token(url: &str, token: Option<&str>) -> (u16, Value) {
+    let client = reqwest::blocking::Client::new();
+    let mut request = client.get(url);
+    if let Some(t) = token {
+        request = request.bearer_auth(t);
+    }
+    let r = request.send().expect("a request");
+    let status = r.status().as_u16();
+    (status, r.json().unwrap_or(Value::Null))
+}
+
+/// A job run through `coordinator serve`: the list shows it; its page shows it running
+/// (one batch uploaded and one held by a scripted worker), then, once two real workers
+/// finish it, done without a reload, with δ_opt, the curve and every figure. No console
+/// error, nothing from another origin, and the CSP measured in the page.
+#[test]
+fn the_pages_follow_a_job_to_done_with_its_figures() {
+    let Some(chromium) = chromium() else { return };
+    let started = Instant::now();
+    let bins = bins();
+    let dir = TempDir::new("browser");
+    let c = Coordinator::start(
+        &bins.coordinator,
+        &dir.path().join("db.sqlite"),
+        "127.0.0.1:0",
+        &[],
+    );
+    let http = c.client();
+    let id = http.submit(JOB);
+    let job = JobSpec::from_json(JOB).unwrap().prepare().unwrap();
+
+    // A scripted worker makes the job run: batches uploaded (real outputs) until a δ has
+    // realizations (the deterministic run and the experiment come first), the next one
+    // held, so the page sees `running` with progress for as long as the test needs.
+    let scripted = FakeWorker::new(&http, "scripted");
+    let realizations = |http: &drillid_tests::Http| -> i64 {
+        http.job(&id)["deltas"].as_array().map_or(0, |d| {
+            d.iter().filter_map(|d| d["realizations"].as_i64()).sum()
+        })
+    };
+    while realizations(&http) == 0 {
+        let batch = scripted.claim_batch().expect("a batch");
+        let (batch, attempt, tasks) = batch_parts(&batch);
+        let r = scripted.upload(batch, attempt, &simulate(&job, &tasks));
+        assert_eq!(r.status, 200, "{}", r.text());
+    }
+    let held = scripted.claim_batch().expect("a second batch");
+    let (held_id, held_attempt, _) = batch_parts(&held);
+    assert_eq!(http.job(&id)["state"], "running");
+
+    let s = Session::start(chromium);
+    // The list.
+    s.open(&format!("{}/", c.url));
+    s.wait(
+        "the job in the list",
+        &format!("document.querySelector('tr[data-job=\"{id}\"] .state')?.textContent"),
+        Duration::from_secs(20),
+    );
+    let row = s.eval(&format!(
+        "document.querySelector('tr[data-job=\"{id}\"]').innerText"
+    ));
+    let row = row.as_str().unwrap_or_default();
+    assert!(
+        row.contains("browser check") && row.contains("running"),
+        "{row}"
+    );
+    assert!(row.contains("default"), "owner: {row}");
+    s.screenshots("list");
+
+    // The job page while it runs.
+    s.open(&format!("{}/jobs/{id}", c.url));
+    s.wait(
+        "per-δ progress",
+        "document.body.dataset.state === 'running' && document.querySelectorAll('#deltas tbody tr').length === 3",
+        Duration::from_secs(20),
+    );
+    let table = s.eval("document.querySelector('#deltas').innerText");
+    assert!(
+        table.as_str().unwrap_or_default().contains("0.06"),
+        "{table}"
+    );
+    assert_eq!(s.eval("document.getElementById('cancel').hidden"), false);
+    s.screenshots("job-running");
+    // A reload would drop this.
+    s.eval("window.drillidSamePage = true");
+
+    // Two real workers finish the job; the page follows without a reload.
+    let r = scripted.release(held_id, held_attempt);
+    assert_eq!(r.status, 200, "{}", r.text());
+    let _workers: Vec<Worker> = (0..2)
+        .map(|k| {
+            Worker::start(
+                &bins.worker,
+                &c.url,
+                1,
+                dir.path(),
+                &format!("worker-{k}"),
+                &[],
+            )
+        })
+        .collect();
+    let mut states = vec!["running".to_string()];
+    let deadline = Instant::now() + Duration::from_secs(90);
+    while states.last().map(String::as_str) != Some("done") {
+        assert!(
+            Instant::now() < deadline,
+            "the page never showed done: {states:?}"
+        );
+        let state = s.eval("document.body.dataset.state");
+        let state = state.as_str().unwrap_or_default().to_string();
+        if states.last() != Some(&state) {
+            states.push(state);
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert_eq!(
+        s.eval("window.drillidSamePage === true"),
+        true,
+        "the page was reloaded"
+    );
+    assert!(
+        states
+            .iter()
+            .all(|s| ["running", "analyzing", "done"].contains(&s.as_str())),
+        "{states:?}"
+    );
+
+    // δ_opt and the confidence set, as the API says.
+    let status = http.job(&id);
+    let result = &status["result"];
+    let shown = s.wait(
+        "δ_opt",
+        "!document.getElementById('result').hidden && document.getElementById('delta-opt').textContent",
+        Duration::from_secs(10),
+    );
+    let delta_opt = result["delta_opt"].as_f64().expect("delta_opt");
+    assert_eq!(
+        shown.as_str().and_then(|t| t.parse::<f64>().ok()),
+        Some(delta_opt)
+    );
+    let confidence = s.eval("document.getElementById('confidence').textContent");
+    assert!(
+        confidence.as_str().unwrap_or_default().contains("90 % set"),
+        "{confidence}"
+    );
+    assert_eq!(
+        s.eval("document.querySelectorAll('#curve svg circle').length"),
+        3,
+        "one point per δ"
+    );
+
+    // Every figure, loaded from a blob: URL.
+    let figures = http.get(&format!("/v1/jobs/{id}/figures"));
+    assert_eq!(figures.status, 200, "{}", figures.text());
+    let names: Vec<String> = figures.json()["figures"]
+        .as_array()
+        .expect("figures")
+        .iter()
+        .map(|f| f["name"].as_str().expect("name").to_string())
+        .collect();
+    assert!(!names.is_empty());
+    s.wait(
+        "every figure",
+        &format!(
+            "document.querySelectorAll('#figures img[data-loaded]').length === {}",
+            names.len()
+        ),
+        Duration::from_secs(20),
+    );
+    let loaded = s.eval(
+        "[...document.querySelectorAll('#figures img')].map(i => [i.dataset.figure, i.naturalWidth > 0, i.src.startsWith('blob:')])",
+    );
+    for (k, name) in names.iter().enumerate() {
+        assert_eq!(loaded[k], serde_json::json!([name, true, true]), "{loaded}");
+    }
+    assert_eq!(s.eval("document.getElementById('cancel').hidden"), true);
+    s.screenshots("job-done");
+
+    let errors = s.errors();
+    assert!(errors.is_empty(), "console errors: {errors:?}");
+    s.assert_only_origin(&c.url);
+    s.assert_document_headers();
+    let refused = s.csp_refusals();
+    assert_eq!(
+        refused,
+        serde_json::json!(["connect-src", "img-src"]),
+        "the CSP lets another origin through"
+    );
+    eprintln!(
+        "browser: job page test in {:.1} s",
+        started.elapsed().as_secs_f64()
+    );
+}
+
+/// With tokens: the pages ask for the client token, refuse a wrong one with an error
+/// and no data, open with the right one (asked once per tab), and the token is in no
+/// URL, no page and not in the coordinator's log. The cancel button cancels.
+#[test]
+fn the_pages_ask_for_the_token_once_and_show_no_data_for_a_wrong_one() {
+    let Some(chromium) = chromium() else { return };
+    let started = Instant::now();
+    let bins = bins();
+    let dir = TempDir::new("browser-token");
+    let client = "client-secret-5f1c2a";
+    let c = Coordinator::start(
+        &bins.coordinator,
+        &dir.path().join("db.sqlite"),
+        "127.0.0.1:0",
+        &[
+            "--client-token",
+            client,
+            "--worker-token",
+            "worker-secret-9b7e4d",
+        ],
+    );
+    let submitted = reqwest::blocking::Client::new()
+        .post(format!("{}/v1/jobs", c.url))
+        .bearer_auth(client)
+        .header("content-type", "application/json")
+        .body(JOB)
+        .send()
+        .expect("submit");
+    assert_eq!(submitted.status().as_u16(), 201);
+    let id = submitted.json::<Value>().unwrap()["id"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    assert_eq!(get_with_token(&format!("{}/v1/jobs", c.url), None).0, 401);
+
+    let s = Session::start(chromium);
+    s.open(&format!("{}/", c.url));
+    s.wait(
+        "the token form",
+        "!document.getElementById('auth').hidden",
+        Duration::from_secs(20),
+    );
+    assert_eq!(s.eval("document.getElementById('content').hidden"), true);
+
+    // A wrong token: an error, and nothing of the job.
+    let type_token = |token: &str| {
+        s.tab
+            .wait_for_element("#token")
+            .and_then(|e| e.click().map(|_| ()))
+            .expect("the token field");
+        s.tab
+            .type_str(token)
+            .and_then(|t| t.press_key("Enter"))
+            .expect("type");
+    };
+    type_token("not-the-token");
+    let error = s.wait(
+        "the error of a wrong token",
+        "!document.getElementById('auth-error').hidden && document.getElementById('auth-error').textContent",
+        Duration::from_secs(20),
+    );
+    assert!(
+        error.as_str().unwrap_or_default().contains("401"),
+        "{error}"
+    );
+    let body = s.eval("document.documentElement.outerHTML");
+    let body = body.as_str().unwrap_or_default();
+    assert!(
+        !body.contains(&id) && !body.contains("browser check"),
+        "data shown with a wrong token"
+    );
+    assert_eq!(s.eval("document.getElementById('content').hidden"), true);
+    assert_eq!(
+        s.eval("sessionStorage.length"),
+        0,
+        "a refused token is kept"
+    );
+    s.screenshots("token-refused");
+
+    // The right one: the list, and the token kept for the tab only.
+    type_token(client);
+    s.wait(
+        "the job in the list",
+        &format!("document.querySelector('tr[data-job=\"{id}\"]')"),
+        Duration::from_secs(20),
+    );
+    assert_eq!(s.eval("document.getElementById('auth').hidden"), true);
+
+    // The job page in the same tab: no second question.
+    s.open(&format!("{}/jobs/{id}", c.url));
+    s.wait(
+        "the job page",
+        "document.body.dataset.state === 'queued'",
+        Duration::from_secs(20),
+    );
+    assert_eq!(s.eval("document.getElementById('auth').hidden"), true);
+
+    // Cancel (two clicks): the page shows the cancelled state and its message.
+    for _ in 0..2 {
+        s.tab
+            .wait_for_element("#cancel")
+            .and_then(|e| e.click().map(|_| ()))
+            .expect("the cancel button");
+    }
+    s.wait(
+        "the cancelled job",
+        "document.body.dataset.state === 'cancelled' && !document.getElementById('job-error').hidden",
+        Duration::from_secs(20),
+    );
+    let (status, view) = get_with_token(&format!("{}/v1/jobs/{id}", c.url), Some(client));
+    assert_eq!((status, view["state"].as_str()), (200, Some("cancelled")));
+
+    // The token: in no URL, no page, no log line.
+    let html = s.eval("document.documentElement.outerHTML");
+    assert!(!html.as_str().unwrap_or_default().contains(client));
+    for url in s.seen(|s| s.requests.clone()) {
+        assert!(!url.contains(client), "{url}");
+    }
+    let log = c.log();
+    assert!(
+        !log.contains(client) && !log.contains("not-the-token"),
+        "a token in the log"
+    );
+
+    // The only errors are the two refusals of the API (a 401 is logged by the browser).
+    let errors = s.errors();
+    assert!(
+        errors.iter().all(|e| e.contains("401")),
+        "console errors: {errors:?}"
+    );
+    s.assert_only_origin(&c.url);
+    s.assert_document_headers();
+    eprintln!(
+        "browser: token test in {:.1} s",
+        started.elapsed().as_secs_f64()
+    );
+}

@@ -1,0 +1,179 @@
+//! `coordinator local JOB.json` (the README's first command) as a user runs it: the real
+//! binary, an embedded coordinator and two real worker processes, on a small job. Its
+//! exit status, its output, `OUT/result.json` (docs/result.md) — byte for byte the
+//! library's `identify` of the same spec — and the figures it writes; and a bad job file
+//! refused before anything starts, naming the field at fault.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use drillid_tests::TempDir;
+use shared::identification::IdentificationResult;
+
+use crate::service::{bins, reference};
+
+/// The axial–torsional preset at Δt = 1e-3 s over 60 s, two δ, 10–20 realizations each,
+/// the default calibration: a few seconds of work.
+const LOCAL: &str = r#"{
+  "name": "local",
+  "model": {"preset": "axial-torsional", "params": {"dt": 0.001, "t_end": 60}},
+  "deltas": [0.04, 0.08],
+  "experiment": {"synthetic": {"delta": 0.06, "seed": 2024}},
+  "sampling": {"seed": 5, "batch_size": 5, "min_realizations": 10, "max_realizations": 20, "window": 2, "tol": 0.02},
+  "analysis": {"t_window": [30.0, 60.0], "n_t": 3000}
+}"#;
+
+/// The figures `coordinator local` writes besides `result.json` (the names of
+/// `coordinator::figures::write_all`).
+const FIGURES: [&str; 11] = [
+    "fig1a-bit-displacement.svg",
+    "fig1b-axial-speed.svg",
+    "fig2a-bit-rotation-speed.svg",
+    "fig2b-spectrum-deterministic.svg",
+    "fig3a-convergence.svg",
+    "fig3b-likelihood.svg",
+    "fig4a-realizations.svg",
+    "fig4b-coefficient-of-variation.svg",
+    "fig5-spectrum-envelope.svg",
+    "fig6-calibration.svg",
+    "fig7-likelihood-terms.svg",
+];
+
+/// `coordinator local JOB --out OUT --worker-bin WORKER`, waited for.
+fn local(job: &Path, out: &Path) -> Output {
+    let b = bins();
+    Command::new(&b.coordinator)
+        .arg("local")
+        .arg(job)
+        .arg("--out")
+        .arg(out)
+        .arg("--worker-bin")
+        .arg(&b.worker)
+        .env_remove("DRILLID_WORKER_BIN")
+        .env_remove("RUST_LOG")
+        .output()
+        .expect("coordinator local runs")
+}
+
+fn text(bytes: &[u8]) -> String {
+    String::from_utf8_lossy(bytes).into_owned()
+}
+
+#[test]
+fn coordinator_local_writes_the_librarys_result_and_every_figure() {
+    let dir = TempDir::new("local");
+    let job = dir.path().join("job.json");
+    std::fs::write(&job, LOCAL).unwrap();
+    let out = dir.path().join("out");
+    let run = local(&job, &out);
+    let (stdout, stderr) = (text(&run.stdout), text(&run.stderr));
+    assert!(
+        run.status.success(),
+        "exit {:?}\nstdout:\n{stdout}\nstderr:\n{stderr}",
+        run.status
+    );
+
+    // result.json: the bytes of the library's identify() of the same spec.
+    let bytes = std::fs::read(out.join("result.json")).expect("result.json written");
+    let result: IdentificationResult = serde_json::from_slice(&bytes).expect("result.json parses");
+    assert_eq!(result.curve.len(), 2, "{:?}", result.curve);
+    assert!(
+        result
+            .curve
+            .iter()
+            .all(|p| p.log_likelihood.is_finite() && p.n_s >= 10),
+        "{:?}",
+        result.curve
+    );
+    assert!(
+        result.delta_opt == 0.04 || result.delta_opt == 0.08,
+        "δ_opt {} is not a grid value",
+        result.delta_opt
+    );
+    assert!(
+        bytes == reference(LOCAL),
+        "result.json differs from identify() of the same spec"
+    );
+
+    // Every figure, as SVG.
+    for name in FIGURES {
+        let svg = std::fs::read_to_string(out.join(name))
+            .unwrap_or_else(|e| panic!("{name} not written: {e}"));
+        assert!(
+            svg.starts_with("<svg") || svg.starts_with("<?xml"),
+            "{name}: {}",
+            &svg[..svg.len().min(80)]
+        );
+        assert!(svg.trim_end().ends_with("</svg>"), "{name} is cut short");
+    }
+    for log in ["coordinator.log", "worker-0.log", "worker-1.log"] {
+        assert!(out.join(log).is_file(), "{log} not written");
+    }
+
+    // The output ends with δ_opt and its confidence set, then where the files are.
+    let lines: Vec<&str> = stdout.lines().collect();
+    let [.., verdict, result_line, figures_line] = lines[..] else {
+        panic!("too short an output:\n{stdout}");
+    };
+    let opt = if result.delta_opt == 0.04 {
+        "0.04"
+    } else {
+        "0.08"
+    };
+    assert!(
+        verdict.starts_with(&format!("delta_opt = {opt}, 90 % confidence set ")),
+        "{verdict}\n(stdout:\n{stdout})"
+    );
+    assert!(
+        verdict.contains("pseudo-experiments") && verdict.contains("coverage"),
+        "{verdict}"
+    );
+    assert_eq!(
+        result_line,
+        format!("result: {}", out.join("result.json").display())
+    );
+    assert_eq!(
+        figures_line,
+        format!("figures: {} SVG files in {}", FIGURES.len(), out.display())
+    );
+    assert!(stderr.contains("done in "), "{stderr}");
+}
+
+/// A bad job file: exit 1 before anything is started or written, and the message names
+/// the file and the field at fault.
+#[test]
+fn coordinator_local_refuses_a_bad_job_naming_the_field() {
+    let dir = TempDir::new("local-bad");
+    let exp = r#""experiment": {"synthetic": {"delta": 0.06, "seed": 1}}"#;
+    let cases = [
+        (
+            format!(r#"{{"model": {{"preset": "axial-torsional"}}, "deltas": [0.9], {exp}}}"#),
+            "deltas[0]",
+        ),
+        (
+            format!(
+                r#"{{"model": {{"preset": "axial-torsional"}}, {exp}, "sampling": {{"min_realizations": "ten"}}}}"#
+            ),
+            "sampling.min_realizations",
+        ),
+        (
+            format!(r#"{{"model": {{"preset": "axial-torsional"}}, {exp}, "bogus": 1}}"#),
+            "bogus",
+        ),
+    ];
+    for (k, (spec, field)) in cases.iter().enumerate() {
+        let job = dir.path().join(format!("bad-{k}.json"));
+        std::fs::write(&job, spec).unwrap();
+        let out = dir.path().join(format!("out-{k}"));
+        let run = local(&job, &out);
+        let stderr = text(&run.stderr);
+        assert_eq!(run.status.code(), Some(1), "{spec}: {stderr}");
+        assert!(
+            stderr.contains(field) && stderr.contains(&*job.to_string_lossy()),
+            "{spec}: the message does not name {field} in {}: {stderr}",
+            job.display()
+        );
+        assert!(!stderr.contains("panicked"), "{stderr}");
+        assert!(!out.exists(), "{spec}: {} was created", out.display());
+    }
+}
