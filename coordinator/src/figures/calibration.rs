@@ -6,7 +6,7 @@ use std::fmt::Write;
 
 use shared::identify::calibration::{CalibrationRow, ConfidenceSet, Method};
 
-use super::chart::{escape, label, ticks};
+use super::chart::{escape, interpolate, label, ticks};
 use super::{confidence_phrase, grid_labels, grid_name, grouped, percent, same};
 
 /// ColorBrewer's sequential "Blues" (9 classes), light to dark.
@@ -28,22 +28,7 @@ const IN_SET: &str = "#2ca02c";
 
 /// The colour of t ∈ [0, 1] on [`BLUES`], interpolated in RGB.
 fn blues(t: f64) -> String {
-    let t = if t.is_finite() {
-        t.clamp(0.0, 1.0)
-    } else {
-        0.0
-    };
-    let x = t * (BLUES.len() - 1) as f64;
-    let i = (x.floor() as usize).min(BLUES.len() - 2);
-    let f = x - i as f64;
-    let (a, b) = (BLUES[i], BLUES[i + 1]);
-    let mix = |u: u8, v: u8| (f64::from(u) + (f64::from(v) - f64::from(u)) * f).round() as u8;
-    format!(
-        "#{:02x}{:02x}{:02x}",
-        mix(a.0, b.0),
-        mix(a.1, b.1),
-        mix(a.2, b.2)
-    )
+    interpolate(&BLUES, t)
 }
 
 /// The heat map's canvas and square.

@@ -157,15 +157,21 @@ fn drawable(log_y: bool, x: f64, y: f64) -> bool {
 
 /// The colour of t ∈ [0, 1] on [`VIRIDIS`], interpolated in RGB.
 fn ramp(t: f64) -> String {
+    interpolate(&VIRIDIS, t)
+}
+
+/// The colour of t ∈ [0, 1] on a ramp of evenly spaced RGB stops, interpolated
+/// linearly in RGB (a non-finite t is the first stop).
+pub(super) fn interpolate(stops: &[(u8, u8, u8)], t: f64) -> String {
     let t = if t.is_finite() {
         t.clamp(0.0, 1.0)
     } else {
         0.0
     };
-    let x = t * (VIRIDIS.len() - 1) as f64;
-    let i = (x.floor() as usize).min(VIRIDIS.len() - 2);
+    let x = t * (stops.len() - 1) as f64;
+    let i = (x.floor() as usize).min(stops.len() - 2);
     let f = x - i as f64;
-    let (a, b) = (VIRIDIS[i], VIRIDIS[i + 1]);
+    let (a, b) = (stops[i], stops[i + 1]);
     let mix = |u: u8, v: u8| (f64::from(u) + (f64::from(v) - f64::from(u)) * f).round() as u8;
     format!(
         "#{:02x}{:02x}{:02x}",
