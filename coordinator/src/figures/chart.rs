@@ -1,5 +1,5 @@
-//! Line charts as self-contained SVG: the frame and its ticks ([`Frame`], [`axes`]), the
-//! series ([`line`]) and the legend ([`legend`]). No plotting crate and no fonts: text
+//! Line charts as self-contained SVG: the frame and its ticks (`Frame`, `axes`), the
+//! series (`line`) and the legend (`legend`). No plotting crate and no fonts: text
 //! is SVG `<text>`, drawn by the viewer, and every number is written with a fixed number
 //! of decimals, so that a result gives the same bytes wherever it is rendered.
 //!

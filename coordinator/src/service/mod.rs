@@ -6,7 +6,7 @@
 //! The service owns the store (the SQL), the scheduler (the policy: first batches, the
 //! prefix rule with lookahead, output checks, the cache of prepared jobs) and the
 //! metrics, and keeps them in step: a job that reaches an end — cancelled, failed,
-//! analysed — leaves the prepared-job cache in [`Service::job_ended`], whichever
+//! analysed — leaves the prepared-job cache in `Service::job_ended`, whichever
 //! operation ended it; every store outcome is counted in the metrics here.
 
 pub mod figures;
