@@ -10,18 +10,8 @@ use std::process::{Command, Output};
 
 use drillid_tests::{Coordinator, TempDir, Worker};
 
+use crate::local::LOCAL as SPEC;
 use crate::service::{bins, follow};
-
-/// Two δ, 10–20 realizations each at Δt = 1e-3 s over 60 s, the default calibration:
-/// every figure, fig6 included, in a few seconds.
-const SPEC: &str = r#"{
-  "name": "figures",
-  "model": {"preset": "axial-torsional", "params": {"dt": 0.001, "t_end": 60}},
-  "deltas": [0.04, 0.08],
-  "experiment": {"synthetic": {"delta": 0.06, "seed": 2024}},
-  "sampling": {"seed": 5, "batch_size": 5, "min_realizations": 10, "max_realizations": 20, "window": 2, "tol": 0.02},
-  "analysis": {"t_window": [30.0, 60.0], "n_t": 3000}
-}"#;
 
 fn coordinator(args: &[&std::ffi::OsStr]) -> Output {
     Command::new(bins().coordinator)

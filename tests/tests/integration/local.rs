@@ -13,8 +13,9 @@ use shared::identification::IdentificationResult;
 use crate::service::{bins, reference};
 
 /// The axial–torsional preset at Δt = 1e-3 s over 60 s, two δ, 10–20 realizations each,
-/// the default calibration: a few seconds of work.
-const LOCAL: &str = r#"{
+/// the default calibration: a few seconds of work, every figure (fig6 included). The
+/// figures test runs it too.
+pub(crate) const LOCAL: &str = r#"{
   "name": "local",
   "model": {"preset": "axial-torsional", "params": {"dt": 0.001, "t_end": 60}},
   "deltas": [0.04, 0.08],
