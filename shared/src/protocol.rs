@@ -26,6 +26,28 @@ use crate::random::GMatrix;
 /// Bumped when a message changes incompatibly; sent with every claim.
 pub const PROTOCOL_VERSION: u32 = 2;
 
+/// The longest duration a timing flag accepts (`--lease-seconds`,
+/// `--request-timeout-seconds`, `--worker-death-timeout-seconds`, the worker's
+/// `--death-timeout`): 30 days. Longer ones mean "never" in practice, and a deadline far
+/// beyond it would overflow the clock arithmetic of a lease (`Instant + Duration`, and
+/// the millisecond timestamps of the database).
+pub const MAX_SECONDS: f64 = 30.0 * 24.0 * 3600.0;
+
+/// The shortest: one millisecond, the resolution of the stored lease deadlines.
+pub const MIN_SECONDS: f64 = 1e-3;
+
+/// A timing flag's value as a [`std::time::Duration`], checked: a finite number of
+/// seconds in [`MIN_SECONDS`, `MAX_SECONDS`]. The error says what was wrong with the
+/// value; the caller names the flag.
+pub fn checked_seconds(seconds: f64) -> Result<std::time::Duration, String> {
+    if !(seconds.is_finite() && (MIN_SECONDS..=MAX_SECONDS).contains(&seconds)) {
+        return Err(format!(
+            "expected a number of seconds from {MIN_SECONDS} to {MAX_SECONDS} (30 days), got {seconds:?}"
+        ));
+    }
+    Ok(std::time::Duration::from_secs_f64(seconds))
+}
+
 /// The kind of a [`Task`], named as serde names the variants of `Task` on the wire
 /// (`rename_all = "snake_case"`): `"deterministic"`, `"experiment"`, `"sample"`. The
 /// coordinator stores these names in the `kind` column of its batches and
@@ -312,6 +334,32 @@ pub const MAX_FAILURES: i64 = 3;
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Huge, tiny, negative and non-finite values are errors, never a panic of
+    /// `Duration::from_secs_f64`; the bounds themselves are accepted.
+    #[test]
+    fn timing_flags_are_checked_not_panicking() {
+        for bad in [
+            0.0,
+            -1.0,
+            1e-4,
+            MAX_SECONDS * 1.0001,
+            1e20,
+            1e300,
+            f64::MAX,
+            f64::INFINITY,
+            f64::NAN,
+        ] {
+            let err = checked_seconds(bad).unwrap_err();
+            assert!(err.contains("30 days"), "{bad}: {err}");
+        }
+        assert_eq!(checked_seconds(MIN_SECONDS).unwrap().as_millis(), 1);
+        assert_eq!(checked_seconds(MAX_SECONDS).unwrap().as_secs(), 2_592_000);
+        assert_eq!(checked_seconds(1.5).unwrap().as_millis(), 1500);
+        // The longest lease still fits the clock arithmetic that uses it.
+        let far = std::time::Instant::now().checked_add(checked_seconds(MAX_SECONDS).unwrap());
+        assert!(far.is_some());
+    }
 
     #[test]
     fn base64_round_trips_every_length() {

@@ -828,3 +828,22 @@ mod tests {
         assert_eq!(parse_listening("nothing here"), None);
     }
 }
+
+/// A system tool a test needs (chromium, slurmctld, shellcheck, …), found on `PATH`, or
+/// None: the test then says it skips, naming the tool and how to install it. With
+/// `CI=true` a missing tool fails the test instead (`.ci/run` installs them all).
+pub fn required_tool(name: &str, install: &str) -> Option<PathBuf> {
+    let found = std::env::var_os("PATH").and_then(|paths| {
+        std::env::split_paths(&paths)
+            .map(|dir| dir.join(name))
+            .find(|p| p.is_file())
+    });
+    if found.is_none() {
+        assert!(
+            std::env::var("CI").as_deref() != Ok("true"),
+            "CI=true and no `{name}` on PATH ({install})"
+        );
+        eprintln!("skipped: no `{name}` on PATH ({install})");
+    }
+    found
+}

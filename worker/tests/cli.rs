@@ -242,7 +242,7 @@ fn params_lists_every_parameter_and_the_unknown_one_points_to_it() {
 /// the flag, no attempt to reach a coordinator.
 #[test]
 fn bad_run_flags_are_named_before_anything_starts() {
-    let cases: [(&[&str], &str); 4] = [
+    let cases: [(&[&str], &str); 5] = [
         (&["--coordinator", "ftp://coord:8080"], "--coordinator"),
         (&["--coordinator", "coord:8080"], "--coordinator"),
         (
@@ -260,6 +260,15 @@ fn bad_run_flags_are_named_before_anything_starts() {
                 "http://127.0.0.1:9",
                 "--death-timeout",
                 "soon",
+            ],
+            "--death-timeout",
+        ),
+        (
+            &[
+                "--coordinator",
+                "http://127.0.0.1:9",
+                "--death-timeout",
+                "1e300",
             ],
             "--death-timeout",
         ),
