@@ -86,6 +86,11 @@
     if (response.status === 401 || response.status === 403) {
       const body = await response.json().catch(() => null);
       const why = (body && body.error) || response.statusText;
+      // A 403 that names the job's owner (another user's job cannot be cancelled) is
+      // about the request, not the token: keep the token, show the message.
+      if (response.status === 403 && body && body.detail && body.detail.owner) {
+        throw new ApiError(403, why);
+      }
       throw new AuthError(t ? `The token was not accepted (${response.status}): ${why}` : '');
     }
     return response;
@@ -156,11 +161,18 @@
     $('message').hidden = true;
   }
 
-  function showMessage(text, isError) {
+  // A sticky message answers something the user did (a refused cancel): the next poll
+  // keeps it. Others (the coordinator unreachable) go at the next good poll.
+  function showMessage(text, isError, sticky) {
     const m = $('message');
     m.textContent = text;
     m.className = isError ? 'message error' : 'message';
     m.hidden = !text;
+    m.dataset.sticky = text && sticky ? '1' : '';
+  }
+
+  function clearMessage() {
+    if (!$('message').dataset.sticky) showMessage('', false);
   }
 
   let pollTimer = null;
@@ -252,7 +264,7 @@
     if (page.next_after) next.href = `/?${new URLSearchParams({ limit, after: page.next_after })}`;
     $('first').hidden = !after;
     $('content').hidden = false;
-    showMessage('', false);
+    clearMessage();
     const active = page.jobs.some((j, k) => ACTIVE.has((statuses[k] || j).state));
     if (active) poll(loadList, LIST_POLL_MS);
   }
@@ -275,7 +287,7 @@
     const job = await apiJson(`/v1/jobs/${encodeURIComponent(id)}`);
     renderJob(job);
     $('content').hidden = false;
-    showMessage('', false);
+    clearMessage();
     if (ACTIVE.has(job.state)) {
       poll(loadJob, JOB_POLL_MS);
     } else if (job.state === 'done' && !figuresShown) {
@@ -546,15 +558,18 @@
       clearTimeout(armed);
       armed = null;
       button.disabled = true;
+      showMessage('', false);
       try {
         const r = await api(`/v1/jobs/${encodeURIComponent(jobId())}`, { method: 'DELETE' });
         if (!r.ok) {
           const body = await r.json().catch(() => null);
-          showMessage((body && body.error) || `${r.status} ${r.statusText}`, true);
+          showMessage((body && body.error) || `${r.status} ${r.statusText}`, true, true);
         }
         await loadJob();
       } catch (e) {
-        handle(e);
+        // Another user's job (403 naming its owner): the answer stays on the page.
+        if (e instanceof ApiError) showMessage(e.message, true, true);
+        else handle(e);
       } finally {
         button.disabled = false;
         button.textContent = 'Cancel job';

@@ -47,14 +47,34 @@ pub struct ServeArgs {
     /// Address to listen on; port 0 picks a free port (the log says which).
     #[arg(long, default_value = "127.0.0.1:8080")]
     pub listen: SocketAddr,
+    /// Serve HTTPS with this certificate chain (PEM, the server's certificate first);
+    /// with --tls-key (docs/api.md, "Transport").
+    #[arg(long, value_name = "PEM", requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// The private key of --tls-cert (PEM: PKCS#8, PKCS#1 or SEC1).
+    #[arg(long, value_name = "PEM", requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
+    /// Serve plain HTTP on a non-loopback --listen: only behind a proxy that terminates
+    /// TLS in front of the coordinator (the log warns).
+    #[arg(long, conflicts_with = "tls_cert")]
+    pub allow_plaintext: bool,
     /// Bearer token of the client API (/v1/jobs…, /v1/workers). Prefer the environment
     /// variable: a command line is visible to every user of the machine.
     #[arg(long, env = "DRILLID_CLIENT_TOKEN", hide_env_values = true)]
     pub client_token: Option<Secret>,
+    /// Client users, one `NAME TOKEN` a line (blank lines and `#` comments allowed;
+    /// docs/api.md, "Tokens"); the jobs a user submits are its own to cancel. Beside it,
+    /// --client-token is the user `default`.
+    #[arg(long, value_name = "FILE")]
+    pub client_tokens: Option<PathBuf>,
     /// Bearer token of the worker protocol (/v1/work…). Without both tokens the
     /// coordinator refuses to listen on an address other than loopback.
     #[arg(long, env = "DRILLID_WORKER_TOKEN", hide_env_values = true)]
     pub worker_token: Option<Secret>,
+    /// The worker token read from this file (trimmed, one token), so that it is in no
+    /// environment or command line; not with --worker-token.
+    #[arg(long, value_name = "FILE")]
+    pub worker_token_file: Option<PathBuf>,
     /// Seconds a claimed batch stays leased without a heartbeat.
     #[arg(long, default_value_t = 60.0)]
     pub lease_seconds: f64,
@@ -120,8 +140,11 @@ pub struct Settings {
     pub lease: Duration,
     /// Batches enqueued per δ beyond what the convergence rule needs now.
     pub lookahead_batches: usize,
-    /// Bearer token of the client API (`/v1/jobs…`, `/v1/workers`); None: open.
+    /// Bearer token of the client API (`/v1/jobs…`, `/v1/workers`) of the user
+    /// `default`; with no [`Settings::client_tokens`] either, the client API is open.
     pub client_token: Option<String>,
+    /// The named client users (`--client-tokens FILE`), names and tokens all distinct.
+    pub client_tokens: Vec<crate::access::ClientToken>,
     /// Bearer token of the worker protocol (`/v1/work…`); None: open.
     pub worker_token: Option<String>,
     /// Largest accepted request body (413 above).
@@ -142,6 +165,7 @@ impl std::fmt::Debug for Settings {
             .field("lease", &self.lease)
             .field("lookahead_batches", &self.lookahead_batches)
             .field("client_token", &hidden(&self.client_token))
+            .field("client_tokens", &self.client_tokens)
             .field("worker_token", &hidden(&self.worker_token))
             .field("max_body_bytes", &self.max_body_bytes)
             .field("request_timeout", &self.request_timeout)
@@ -151,12 +175,33 @@ impl std::fmt::Debug for Settings {
     }
 }
 
+impl Settings {
+    /// Whether the client API needs a token: `--client-token` or `--client-tokens`.
+    pub fn has_client_tokens(&self) -> bool {
+        self.client_token.is_some() || !self.client_tokens.is_empty()
+    }
+
+    /// Every client user with its token: `default` (`--client-token`) first, then the
+    /// users of `--client-tokens` in file order.
+    pub fn client_users(&self) -> impl Iterator<Item = (&str, &str)> {
+        self.client_token
+            .iter()
+            .map(|t| (crate::access::User::DEFAULT, t.as_str()))
+            .chain(
+                self.client_tokens
+                    .iter()
+                    .map(|c| (c.user.as_str(), c.token())),
+            )
+    }
+}
+
 impl Default for Settings {
     fn default() -> Self {
         Settings {
             lease: Duration::from_secs(60),
             lookahead_batches: 0,
             client_token: None,
+            client_tokens: Vec::new(),
             worker_token: None,
             max_body_bytes: 256 << 20,
             request_timeout: Duration::from_secs(120),
@@ -166,23 +211,9 @@ impl Default for Settings {
     }
 }
 
-/// A token from the command line or the environment. Its `Debug` form hides it, so
-/// that no log of the arguments shows it.
-#[derive(Clone, PartialEq, Eq)]
-pub struct Secret(pub String);
-
-impl std::fmt::Debug for Secret {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str("Secret(<hidden>)")
-    }
-}
-
-impl std::str::FromStr for Secret {
-    type Err = std::convert::Infallible;
-    fn from_str(s: &str) -> Result<Secret, Self::Err> {
-        Ok(Secret(s.to_string()))
-    }
-}
+/// A token from the command line or the environment, hidden from `Debug` (one type for
+/// both binaries: the worker's `--token` is one too).
+pub use worker::runner::Secret;
 
 /// A token given as an empty string counts as none.
 pub fn token(t: &Option<Secret>) -> Option<String> {
@@ -191,11 +222,10 @@ pub fn token(t: &Option<Secret>) -> Option<String> {
         .filter(|s| !s.is_empty())
 }
 
+/// A timing flag's value, checked by [`shared::protocol::checked_seconds`] (a huge value
+/// is an error naming the flag, not a panic).
 pub fn seconds(s: f64, what: &str) -> anyhow::Result<Duration> {
-    if !(s.is_finite() && s > 0.0) {
-        anyhow::bail!("{what} must be a number of seconds > 0, got {s}");
-    }
-    Ok(Duration::from_secs_f64(s))
+    shared::protocol::checked_seconds(s).map_err(|e| anyhow::anyhow!("{what}: {e}"))
 }
 
 /// Structured logs on stderr (or into `file`), `RUST_LOG` filtering (default info).
@@ -246,5 +276,15 @@ mod tests {
         };
         assert_eq!(token(&args.client_token).as_deref(), Some("c-7f3a-secret"));
         assert_eq!(token(&Some(Secret("  ".into()))), None);
+    }
+
+    /// A huge or non-finite duration is an error naming its flag, never a panic.
+    #[test]
+    fn huge_durations_are_errors_naming_the_flag() {
+        for bad in [1e300, f64::INFINITY, f64::NAN, 0.0, -5.0] {
+            let err = seconds(bad, "--lease-seconds").unwrap_err().to_string();
+            assert!(err.starts_with("--lease-seconds: expected"), "{bad}: {err}");
+        }
+        assert_eq!(seconds(90.0, "--lease-seconds").unwrap().as_secs(), 90);
     }
 }

@@ -15,6 +15,7 @@
 //! - [`serve`] is `coordinator serve`, [`local`] is `coordinator local`;
 //! - [`protocol`] is the worker protocol's JSON, shared with the worker.
 
+pub mod access;
 pub mod analysis;
 pub mod config;
 pub mod figures;
@@ -27,6 +28,7 @@ pub mod serve;
 pub mod service;
 pub mod state;
 pub mod store;
+pub mod tls;
 
 pub use config::Settings;
 pub use http::app;

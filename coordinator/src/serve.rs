@@ -5,6 +5,7 @@ use std::net::SocketAddr;
 
 use anyhow::Context;
 
+use crate::access;
 use crate::config::{ServeArgs, Settings, init_logging, seconds, token};
 use crate::http::app;
 use crate::state::AppState;
@@ -18,12 +19,12 @@ pub fn check_listen(listen: SocketAddr, settings: &Settings) -> anyhow::Result<(
     }
     let missing: Vec<&str> = [
         (
-            settings.client_token.is_none(),
-            "--client-token (DRILLID_CLIENT_TOKEN)",
+            !settings.has_client_tokens(),
+            "--client-token (DRILLID_CLIENT_TOKEN) or --client-tokens FILE",
         ),
         (
             settings.worker_token.is_none(),
-            "--worker-token (DRILLID_WORKER_TOKEN)",
+            "--worker-token (DRILLID_WORKER_TOKEN) or --worker-token-file FILE",
         ),
     ]
     .into_iter()
@@ -41,17 +42,45 @@ pub fn check_listen(listen: SocketAddr, settings: &Settings) -> anyhow::Result<(
 
 pub fn settings(args: &ServeArgs) -> anyhow::Result<Settings> {
     let client_token = token(&args.client_token);
-    let worker_token = token(&args.worker_token);
+    // The worker token from a file keeps it out of every environment and command line
+    // (docs/api.md, "Tokens"); one way only, so that no forgotten variable wins.
+    let (worker_token, worker_flag) = match (&args.worker_token_file, token(&args.worker_token)) {
+        (Some(path), Some(_)) => anyhow::bail!(
+            "--worker-token-file {} and --worker-token (DRILLID_WORKER_TOKEN) are both given: give \
+             the worker token one way",
+            path.display()
+        ),
+        (Some(path), None) => (
+            Some(access::read_token_file(path, "--worker-token-file")?),
+            "--worker-token-file",
+        ),
+        (None, t) => (t, "--worker-token"),
+    };
     if client_token.is_some() && client_token == worker_token {
         anyhow::bail!(
-            "--client-token and --worker-token are the same: give workers and clients different \
+            "--client-token and {worker_flag} are the same: give workers and clients different \
              tokens (a worker's machine must not be able to submit or cancel jobs)"
         );
+    }
+    let client_tokens = match &args.client_tokens {
+        Some(path) => access::read_client_tokens(
+            path,
+            access::Reserved {
+                default_token: client_token.as_deref(),
+                worker_token: worker_token.as_deref(),
+            },
+        )?,
+        None => Vec::new(),
+    };
+    if !client_tokens.is_empty() {
+        let names: Vec<&str> = client_tokens.iter().map(|c| c.user.as_str()).collect();
+        tracing::info!(users = %names.join(" "), "client users of --client-tokens");
     }
     Ok(Settings {
         lease: seconds(args.lease_seconds, "--lease-seconds")?,
         lookahead_batches: args.lookahead_batches,
         client_token,
+        client_tokens,
         worker_token,
         max_body_bytes: args.max_body_mib.max(1) << 20,
         request_timeout: seconds(args.request_timeout_seconds, "--request-timeout-seconds")?,
@@ -61,6 +90,20 @@ pub fn settings(args: &ServeArgs) -> anyhow::Result<Settings> {
             "--worker-death-timeout-seconds",
         )?,
     })
+}
+
+/// A non-loopback address carries the tokens and every job across the network: in plain
+/// HTTP it is refused, unless `--allow-plaintext` says that a proxy in front of the
+/// coordinator terminates TLS (docs/api.md, "Transport"). Loopback needs neither.
+pub fn check_transport(listen: SocketAddr, tls: bool, allow_plaintext: bool) -> anyhow::Result<()> {
+    if listen.ip().is_loopback() || tls || allow_plaintext {
+        return Ok(());
+    }
+    anyhow::bail!(
+        "refusing to serve plain HTTP on {listen}, which is not a loopback address: the tokens and \
+         the jobs would cross the network in clear text; give --tls-cert PEM and --tls-key PEM, or \
+         --allow-plaintext if a proxy in front of the coordinator terminates TLS"
+    )
 }
 
 /// Resolves on SIGTERM or ctrl-c.
@@ -89,9 +132,16 @@ pub async fn run(args: ServeArgs) -> anyhow::Result<()> {
     init_logging(args.log_format, None);
     let settings = settings(&args)?;
     check_listen(args.listen, &settings)?;
+    check_transport(args.listen, args.tls_cert.is_some(), args.allow_plaintext)?;
+    // Read before the database is opened: a bad file stops the start with nothing done.
+    let tls = match (&args.tls_cert, &args.tls_key) {
+        (Some(cert), Some(key)) => Some(crate::tls::server_config(cert, key)?),
+        // clap: each of the two flags requires the other.
+        _ => None,
+    };
     let addr = args.listen;
     match (
-        settings.client_token.is_some(),
+        settings.has_client_tokens(),
         settings.worker_token.is_some(),
     ) {
         (true, true) => {}
@@ -112,11 +162,52 @@ pub async fn run(args: ServeArgs) -> anyhow::Result<()> {
         .await
         .with_context(|| format!("binding {addr}"))?;
     let bound = listener.local_addr()?;
-    tracing::info!(db = %args.db.display(), lease_seconds = args.lease_seconds, "listening on http://{bound}");
-    axum::serve(listener, app(state))
-        .with_graceful_shutdown(shutdown_signal())
-        .await?;
+    let app = app(state);
+    match tls {
+        Some(config) => {
+            tracing::info!(db = %args.db.display(), lease_seconds = args.lease_seconds, "listening on https://{bound}");
+            crate::tls::serve(listener, config, app, shutdown_signal()).await?;
+        }
+        None => {
+            if !bound.ip().is_loopback() {
+                tracing::warn!(
+                    "serving plain HTTP on {bound} (--allow-plaintext): the tokens and the jobs \
+                     cross the network in clear text unless a proxy in front terminates TLS"
+                );
+            }
+            tracing::info!(db = %args.db.display(), lease_seconds = args.lease_seconds, "listening on http://{bound}");
+            axum::serve(listener, app)
+                .with_graceful_shutdown(shutdown_signal())
+                .await?;
+        }
+    }
     tracing::info!("shutting down");
     store.close().await;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn plain_http_off_loopback_needs_allow_plaintext() {
+        let public: SocketAddr = "0.0.0.0:8080".parse().unwrap();
+        let e = check_transport(public, false, false)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.starts_with("refusing to serve plain HTTP on 0.0.0.0:8080")
+                && e.contains("--tls-cert PEM and --tls-key PEM")
+                && e.contains("--allow-plaintext"),
+            "{e}"
+        );
+        check_transport(public, true, false).unwrap();
+        check_transport(public, false, true).unwrap();
+        for loopback in ["127.0.0.1:8080", "[::1]:8080", "127.3.4.5:0"] {
+            check_transport(loopback.parse().unwrap(), false, false).unwrap();
+        }
+        let v6: SocketAddr = "[::]:8080".parse().unwrap();
+        assert!(check_transport(v6, false, false).is_err());
+    }
 }

@@ -330,3 +330,255 @@ async fn a_slow_body_gets_408_and_a_declared_oversize_body_413() {
     assert_eq!(body["detail"]["field"], "body");
     assert_eq!(body["detail"]["limit_bytes"], 1 << 20);
 }
+
+/// `--client-tokens` and `--worker-token-file` that cannot be used: the coordinator
+/// exits before opening the database, naming the file and the line (never the token).
+#[test]
+fn bad_token_files_are_refused_naming_the_file_and_the_line() {
+    let dir = TempDir::new("access-token-files");
+    let tokens = dir.0.join("client-tokens");
+    let worker = dir.0.join("worker-token");
+    std::fs::write(&worker, "worker-file-token-0a1b2c3d\n").unwrap();
+    let good = "alice alice-file-token-9f8e7d\n";
+    let cases: [(&str, &str, &str); 8] = [
+        ("# users\nalice\n", ":2: ", "expected `NAME TOKEN`"),
+        (
+            "\n\nal/ice alice-file-token-9f8e7d\n",
+            ":3: ",
+            "the name must be",
+        ),
+        ("alice tooshort-77\n", ":1: ", "shorter than 16 characters"),
+        (
+            "alice alice-file-token-9f8e7d\nalice other-file-token-5a5a5a\n",
+            ":2: ",
+            "duplicate name alice (first on line 1)",
+        ),
+        (
+            "alice alice-file-token-9f8e7d\nbob alice-file-token-9f8e7d\n",
+            ":2: ",
+            "the token of line 1",
+        ),
+        (
+            "alice worker-file-token-0a1b2c3d\n",
+            ":1: ",
+            "the worker token",
+        ),
+        (
+            "default default-file-token-42ab\n",
+            ":1: ",
+            "the user of --client-token",
+        ),
+        ("# nobody\n\n", "", "no `NAME TOKEN` line"),
+    ];
+    for (text, line, what) in cases {
+        std::fs::write(&tokens, text).unwrap();
+        let mut cmd = serve(&dir, &["--listen", "127.0.0.1:0"]);
+        cmd.arg("--client-tokens")
+            .arg(&tokens)
+            .arg("--worker-token-file")
+            .arg(&worker)
+            .env("DRILLID_CLIENT_TOKEN", "legacy-client-token-31");
+        let (status, err) = run_to_end(cmd);
+        assert!(!status.success(), "{text:?}: exit {status}: {err}");
+        let named = format!("--client-tokens {}{line}", tokens.display());
+        assert!(
+            err.contains(&named) && err.contains(what),
+            "{text:?}: {err}"
+        );
+        for secret in ["-file-token-", "tooshort-77", "legacy-client-token-31"] {
+            assert!(!err.contains(secret), "{text:?}: a token in {err}");
+        }
+        assert!(
+            !dir.0.join("db.sqlite").exists(),
+            "refused before opening the database"
+        );
+    }
+
+    // A worker token from both the file and the environment; an empty file; no file.
+    std::fs::write(&tokens, good).unwrap();
+    let mut cmd = serve(&dir, &["--listen", "127.0.0.1:0", "--worker-token-file"]);
+    cmd.arg(&worker)
+        .env("DRILLID_WORKER_TOKEN", "env-worker-token-5c5c");
+    let (status, err) = run_to_end(cmd);
+    assert!(!status.success(), "exit {status}: {err}");
+    assert!(
+        err.contains("--worker-token-file")
+            && err.contains("--worker-token (DRILLID_WORKER_TOKEN)"),
+        "{err}"
+    );
+    assert!(
+        !err.contains("env-worker-token-5c5c") && !err.contains("worker-file-token"),
+        "{err}"
+    );
+    let empty = dir.0.join("empty");
+    std::fs::write(&empty, "\n  \n").unwrap();
+    for (file, what) in [
+        (&empty, "the file is empty"),
+        (&dir.0.join("missing"), "missing"),
+    ] {
+        let mut cmd = serve(&dir, &["--listen", "127.0.0.1:0", "--worker-token-file"]);
+        cmd.arg(file);
+        let (status, err) = run_to_end(cmd);
+        assert!(!status.success(), "exit {status}: {err}");
+        assert!(
+            err.contains(&format!("--worker-token-file {}", file.display())) && err.contains(what),
+            "{err}"
+        );
+    }
+}
+
+/// "Client token set" for the loopback rule means any client token: a tokens file and
+/// a worker token file let the coordinator listen beyond loopback.
+#[test]
+fn a_tokens_file_counts_as_the_client_token_for_the_listen_rule() {
+    use coordinator::serve::check_listen;
+    let everywhere: SocketAddr = "0.0.0.0:8080".parse().unwrap();
+    let file_only = Settings {
+        client_tokens: vec![coordinator::access::ClientToken::new(
+            "alice",
+            "alice-token-0123456789",
+        )],
+        worker_token: Some("worker-token-0123456789".into()),
+        ..Settings::default()
+    };
+    check_listen(everywhere, &file_only).unwrap();
+    let err = check_listen(
+        everywhere,
+        &Settings {
+            worker_token: None,
+            ..file_only.clone()
+        },
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        err.contains("--worker-token-file") && !err.contains("--client-tokens"),
+        "{err}"
+    );
+    let err = check_listen(everywhere, &Settings::default())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("--client-tokens FILE") && err.contains("--worker-token-file FILE"),
+        "{err}"
+    );
+    // The Debug form of the settings names the users, never their tokens.
+    let shown = format!("{file_only:?}");
+    assert!(
+        shown.contains("alice") && !shown.contains("token-0123456789"),
+        "{shown}"
+    );
+}
+
+/// On a socket: users of a tokens file and the `--client-token` user `default`; another
+/// user's cancel is 403; a file readable by others is warned about in the log, which
+/// shows no token.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn users_of_a_tokens_file_on_a_socket() {
+    use std::os::unix::fs::PermissionsExt;
+    let requests = reqwest::Client::new();
+    let dir = TempDir::new("access-users");
+    let alice = "alice-socket-token-7d1e";
+    let bob = "bob-socket-token-22c90f";
+    let legacy = "legacy-socket-token-33";
+    let worker = "worker-socket-token-44";
+    let tokens = dir.0.join("client-tokens");
+    std::fs::write(&tokens, format!("alice {alice}\n# bob\nbob {bob}\n")).unwrap();
+    std::fs::set_permissions(&tokens, std::fs::Permissions::from_mode(0o644)).unwrap();
+    let worker_file = dir.0.join("worker-token");
+    std::fs::write(&worker_file, format!("  {worker}\n")).unwrap();
+    std::fs::set_permissions(&worker_file, std::fs::Permissions::from_mode(0o600)).unwrap();
+    let log = dir.0.join("coordinator.log");
+    let mut cmd = serve(&dir, &["--listen", "127.0.0.1:0"]);
+    cmd.arg("--client-tokens")
+        .arg(&tokens)
+        .arg("--worker-token-file")
+        .arg(&worker_file)
+        .env("DRILLID_CLIENT_TOKEN", legacy)
+        .env("RUST_LOG", "trace")
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(&log).unwrap());
+    let mut child = cmd.spawn().unwrap();
+    let addr = tokio::task::block_in_place(|| listening_address(&log));
+
+    let (status, created) = http(&requests, addr, "POST", "/v1/jobs", Some(alice), TINY).await;
+    assert_eq!(status, 201, "{created}");
+    let id = created["id"].as_str().unwrap().to_string();
+    let (status, created) = http(&requests, addr, "POST", "/v1/jobs", Some(legacy), TINY).await;
+    assert_eq!(status, 201, "{created}");
+    let legacy_id = created["id"].as_str().unwrap().to_string();
+    let path = format!("/v1/jobs/{id}");
+    let (status, view) = http(&requests, addr, "GET", &path, Some(bob), "").await;
+    assert_eq!(
+        (status, &view["owner"]),
+        (200, &Value::from("alice")),
+        "{view}"
+    );
+    let (status, view) = http(
+        &requests,
+        addr,
+        "GET",
+        &format!("/v1/jobs/{legacy_id}"),
+        Some(bob),
+        "",
+    )
+    .await;
+    assert_eq!(
+        (status, &view["owner"]),
+        (200, &Value::from("default")),
+        "{view}"
+    );
+    let (status, body) = http(&requests, addr, "DELETE", &path, Some(bob), "").await;
+    assert_eq!(status, 403, "{body}");
+    assert_eq!(body["detail"]["owner"], "alice", "{body}");
+    let (_, view) = http(&requests, addr, "GET", &path, Some(alice), "").await;
+    assert_eq!(view["state"], "queued", "{view}");
+    let (status, body) = http(&requests, addr, "DELETE", &path, Some(alice), "").await;
+    assert_eq!(status, 200, "{body}");
+    let claim = format!(
+        r#"{{"worker_id": "w", "host": "h", "build": "b", "threads": 1, "protocol": {}}}"#,
+        coordinator::protocol::PROTOCOL_VERSION
+    );
+    let (status, body) = http(
+        &requests,
+        addr,
+        "POST",
+        "/v1/work/claim",
+        Some(worker),
+        &claim,
+    )
+    .await;
+    assert_eq!(
+        status, 200,
+        "the worker token of the file (trimmed): {body}"
+    );
+    let (status, _) = http(&requests, addr, "POST", "/v1/work/claim", Some(bob), &claim).await;
+    assert_eq!(status, 403);
+
+    let _ = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status();
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while child.try_wait().unwrap().is_none() {
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    let _ = child.wait();
+    let text = std::fs::read_to_string(&log).unwrap();
+    assert!(
+        text.contains("accessible to group or others")
+            && text.contains(&tokens.display().to_string()),
+        "no warning about the 0644 file:\n{text}"
+    );
+    assert!(
+        !text.contains("--worker-token-file: the token file is accessible"),
+        "the 0600 file is not warned about:\n{text}"
+    );
+    assert!(text.contains("cancel refused"), "{text}");
+    for secret in [alice, bob, legacy, worker] {
+        assert!(!text.contains(secret), "a token is in the log");
+    }
+}

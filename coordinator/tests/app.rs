@@ -674,6 +674,7 @@ async fn ids_of_earlier_versions_still_work() {
         .create_job(&coordinator::store::NewJob {
             uid: old.into(),
             name: "old".into(),
+            owner: "default".into(),
             spec_json: serde_json::to_string(&job.spec).unwrap(),
             deltas: job.deltas.iter().map(|d| d.value()).collect(),
             planned: vec![0],
@@ -796,4 +797,264 @@ async fn figures_are_409_until_done_then_the_renderers_svg() {
         assert_eq!(status, StatusCode::NOT_FOUND, "{bad}: {body}");
         assert_eq!(body["detail"]["field"], "name", "{body}");
     }
+}
+
+const ALICE: &str = "alice-token-5f1c9e2a";
+const BOB: &str = "bob-token-0d77b3c1e4";
+const LEGACY: &str = "legacy-client-token";
+
+/// Two users of a `--client-tokens` file beside a `--client-token` (the user
+/// `default`): everyone lists and reads every job, with its owner; another user's cancel
+/// is 403 naming the owner and changes nothing; the owner's cancel works.
+#[tokio::test]
+async fn owners_read_every_job_and_cancel_only_their_own() {
+    let dir = common::TempDir::new("owners");
+    let file = dir.0.join("tokens");
+    std::fs::write(
+        &file,
+        format!("# users\nalice {ALICE}\n\nbob@lab.example  {BOB}\n"),
+    )
+    .unwrap();
+    let client_tokens = coordinator::access::read_client_tokens(
+        &file,
+        coordinator::access::Reserved {
+            default_token: Some(LEGACY),
+            worker_token: Some("worker-secret"),
+        },
+    )
+    .unwrap();
+    let f = fixture(Settings {
+        client_token: Some(LEGACY.into()),
+        client_tokens,
+        worker_token: Some("worker-secret".into()),
+        ..Settings::default()
+    })
+    .await;
+    let s = &f.state;
+    let mut ids = Vec::new();
+    for token in [ALICE, BOB, LEGACY] {
+        let (status, created) = call(s, "POST", "/v1/jobs", Some(token), Some(TINY.into())).await;
+        assert_eq!(status, StatusCode::CREATED, "{created}");
+        ids.push(created["id"].as_str().unwrap().to_string());
+    }
+    let owners = ["alice", "bob@lab.example", "default"];
+
+    // Everyone lists and reads everyone's jobs, and sees who owns them.
+    for token in [ALICE, BOB, LEGACY] {
+        let (status, list) = call(s, "GET", "/v1/jobs", Some(token), None).await;
+        assert_eq!(status, StatusCode::OK, "{list}");
+        let listed: Vec<(&str, &str)> = list["jobs"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|j| (j["id"].as_str().unwrap(), j["owner"].as_str().unwrap()))
+            .collect();
+        let expected: Vec<(&str, &str)> = ids.iter().map(String::as_str).zip(owners).collect();
+        assert_eq!(listed, expected);
+        for (id, owner) in &expected {
+            let (status, view) = call(s, "GET", &format!("/v1/jobs/{id}"), Some(token), None).await;
+            assert_eq!(status, StatusCode::OK, "{view}");
+            assert_eq!(view["owner"], *owner);
+        }
+    }
+
+    // Another user's cancel: 403 naming the owner rule, and the database is unchanged.
+    let before = common::snapshot(&f.db).await;
+    for (token, id, owner) in [
+        (BOB, &ids[0], "alice"),
+        (LEGACY, &ids[0], "alice"),
+        (ALICE, &ids[1], "bob@lab.example"),
+        (ALICE, &ids[2], "default"),
+    ] {
+        let (status, body) = call(s, "DELETE", &format!("/v1/jobs/{id}"), Some(token), None).await;
+        assert_eq!(status, StatusCode::FORBIDDEN, "{body}");
+        let error = body["error"].as_str().unwrap();
+        assert!(
+            error.starts_with("authorization: ") && error.contains("only its owner may cancel it"),
+            "{body}"
+        );
+        assert_eq!(body["detail"]["field"], "authorization", "{body}");
+        assert_eq!(body["detail"]["owner"], owner, "{body}");
+        for secret in [ALICE, BOB, LEGACY] {
+            assert!(!body.to_string().contains(secret), "a token in {body}");
+        }
+    }
+    assert_eq!(
+        common::snapshot(&f.db).await,
+        before,
+        "a refused cancel changed rows"
+    );
+    let (_, view) = call(s, "GET", &format!("/v1/jobs/{}", ids[0]), Some(BOB), None).await;
+    assert_eq!(view["state"], "queued", "{view}");
+
+    // The owners' cancels work, the legacy token's for the job of `default`.
+    for (token, id) in [(ALICE, &ids[0]), (BOB, &ids[1]), (LEGACY, &ids[2])] {
+        let (status, body) = call(s, "DELETE", &format!("/v1/jobs/{id}"), Some(token), None).await;
+        assert_eq!(status, StatusCode::OK, "{body}");
+        assert_eq!(body["state"], "cancelled");
+    }
+    let (_, view) = call(s, "GET", &format!("/v1/jobs/{}", ids[0]), Some(BOB), None).await;
+    assert_eq!(view["state"], "cancelled", "{view}");
+    // An ended job of another user is still the owner rule's 403, before the 409.
+    let (status, _) = call(
+        s,
+        "DELETE",
+        &format!("/v1/jobs/{}", ids[0]),
+        Some(BOB),
+        None,
+    )
+    .await;
+    assert_eq!(status, StatusCode::FORBIDDEN);
+    let (status, _) = call(
+        s,
+        "DELETE",
+        &format!("/v1/jobs/{}", ids[0]),
+        Some(ALICE),
+        None,
+    )
+    .await;
+    assert_eq!(status, StatusCode::CONFLICT);
+
+    // Tokens of the file are client tokens: 401 without, 403 on the worker protocol.
+    assert_eq!(
+        call(s, "GET", "/v1/jobs", Some("alice"), None).await.0,
+        StatusCode::UNAUTHORIZED
+    );
+    let (status, body) = call(
+        s,
+        "POST",
+        "/v1/work/claim",
+        Some(BOB),
+        Some(claim_body("w")),
+    )
+    .await;
+    assert_eq!(status, StatusCode::FORBIDDEN, "{body}");
+    let (status, body) = call(s, "GET", "/v1/jobs", Some("worker-secret"), None).await;
+    assert_eq!(status, StatusCode::FORBIDDEN, "{body}");
+    assert_tally_matches_rows(s).await;
+}
+
+/// A `--client-tokens` file alone (no `--client-token`) also closes the client API, and
+/// without any client token everybody is `default`, free to cancel.
+#[tokio::test]
+async fn a_tokens_file_alone_closes_the_api_and_open_means_default() {
+    let f = fixture(Settings {
+        client_tokens: vec![coordinator::access::ClientToken::new("alice", ALICE)],
+        ..Settings::default()
+    })
+    .await;
+    let s = &f.state;
+    assert_eq!(
+        call(s, "GET", "/v1/jobs", None, None).await.0,
+        StatusCode::UNAUTHORIZED
+    );
+    assert_eq!(
+        call(s, "GET", "/v1/jobs", Some(LEGACY), None).await.0,
+        StatusCode::UNAUTHORIZED
+    );
+    let (status, created) = call(s, "POST", "/v1/jobs", Some(ALICE), Some(TINY.into())).await;
+    assert_eq!(status, StatusCode::CREATED, "{created}");
+    let (_, view) = call(
+        s,
+        "GET",
+        &format!("/v1/jobs/{}", created["id"].as_str().unwrap()),
+        Some(ALICE),
+        None,
+    )
+    .await;
+    assert_eq!(view["owner"], "alice");
+
+    let open = fixture(Settings::default()).await;
+    let s = &open.state;
+    let (_, created) = call(s, "POST", "/v1/jobs", None, Some(TINY.into())).await;
+    let id = created["id"].as_str().unwrap();
+    let (_, list) = call(s, "GET", "/v1/jobs", None, None).await;
+    assert_eq!(list["jobs"][0]["owner"], "default", "{list}");
+    // A bearer token on an open API changes nothing: still `default`.
+    let (status, body) = call(s, "DELETE", &format!("/v1/jobs/{id}"), Some(ALICE), None).await;
+    assert_eq!(status, StatusCode::OK, "{body}");
+}
+
+/// A job stored before jobs had owners (a database migrated to 0003, a row written by
+/// that schema) belongs to `default` once the coordinator opens it (0004): listed and
+/// shown with that owner, and cancelled by the user `default` only.
+#[tokio::test]
+async fn jobs_stored_before_owners_belong_to_default() {
+    let dir = common::TempDir::new("owner-migration");
+    let db = dir.0.join("db.sqlite");
+    {
+        use sqlx::ConnectOptions;
+        let mut conn = sqlx::sqlite::SqliteConnectOptions::new()
+            .filename(&db)
+            .create_if_missing(true)
+            .connect()
+            .await
+            .unwrap();
+        coordinator::store::MIGRATOR
+            .run_to(3, &mut conn)
+            .await
+            .unwrap();
+        let columns: Vec<String> = sqlx::query_scalar("SELECT name FROM pragma_table_info('jobs')")
+            .fetch_all(&mut conn)
+            .await
+            .unwrap();
+        assert!(!columns.iter().any(|c| c == "owner"), "{columns:?}");
+        let spec = JobSpec::from_json(TINY).unwrap().prepare().unwrap().spec;
+        sqlx::query("INSERT INTO jobs (uid, name, spec, state) VALUES ('0199a1b2c3d4e5f6071', 'old', ?, 'queued')")
+            .bind(serde_json::to_string(&spec).unwrap())
+            .execute(&mut conn)
+            .await
+            .unwrap();
+        sqlx::query("INSERT INTO job_deltas (job_id, delta_index, delta) VALUES (1, 0, 0.05)")
+            .execute(&mut conn)
+            .await
+            .unwrap();
+    }
+    let store = coordinator::store::Store::open(&db).await.unwrap();
+    let s = coordinator::AppState::start(
+        store,
+        Settings {
+            client_token: Some(LEGACY.into()),
+            client_tokens: vec![coordinator::access::ClientToken::new("alice", ALICE)],
+            ..Settings::default()
+        },
+    )
+    .await
+    .unwrap();
+    let owner: Vec<String> = {
+        use sqlx::ConnectOptions;
+        let mut conn = sqlx::sqlite::SqliteConnectOptions::new()
+            .filename(&db)
+            .read_only(true)
+            .connect()
+            .await
+            .unwrap();
+        sqlx::query_scalar("SELECT owner FROM jobs")
+            .fetch_all(&mut conn)
+            .await
+            .unwrap()
+    };
+    assert_eq!(owner, ["default"]);
+    let (_, list) = call(&s, "GET", "/v1/jobs", Some(ALICE), None).await;
+    assert_eq!(list["jobs"][0]["owner"], "default", "{list}");
+    let (_, view) = call(&s, "GET", "/v1/jobs/0199a1b2c3d4e5f6071", Some(ALICE), None).await;
+    assert_eq!(view["owner"], "default", "{view}");
+    let (status, body) = call(
+        &s,
+        "DELETE",
+        "/v1/jobs/0199a1b2c3d4e5f6071",
+        Some(ALICE),
+        None,
+    )
+    .await;
+    assert_eq!(status, StatusCode::FORBIDDEN, "{body}");
+    let (status, body) = call(
+        &s,
+        "DELETE",
+        "/v1/jobs/0199a1b2c3d4e5f6071",
+        Some(LEGACY),
+        None,
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK, "{body}");
 }

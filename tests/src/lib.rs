@@ -197,9 +197,13 @@ impl Drop for Coordinator {
     }
 }
 
-/// The address in a log line "… listening on http://127.0.0.1:PORT …".
+/// The address in a log line "… listening on http://127.0.0.1:PORT …" (or https://,
+/// `serve --tls-cert`).
 pub fn parse_listening(line: &str) -> Option<SocketAddr> {
-    let rest = &line[line.find("listening on http://")? + "listening on http://".len()..];
+    let at = line.find("listening on http")? + "listening on http".len();
+    let rest = line[at..]
+        .strip_prefix("://")
+        .or_else(|| line[at..].strip_prefix("s://"))?;
     let end = rest
         .find(|c: char| !(c.is_ascii_alphanumeric() || matches!(c, '.' | ':' | '[' | ']')))
         .unwrap_or(rest.len());
@@ -304,6 +308,24 @@ impl Http {
         Http {
             addr,
             base: format!("http://{addr}"),
+            client,
+        }
+    }
+
+    /// A client of `coordinator serve --tls-cert` at `https://ADDR`, trusting the CA
+    /// certificate `ca_pem` besides the system's roots.
+    pub fn https(addr: SocketAddr, ca_pem: &[u8]) -> Http {
+        let ca = reqwest::Certificate::from_pem(ca_pem).expect("a PEM CA certificate");
+        let client = reqwest::blocking::Client::builder()
+            .connect_timeout(Duration::from_secs(5))
+            .timeout(Duration::from_secs(60))
+            .pool_max_idle_per_host(0)
+            .tls_certs_merge([ca])
+            .build()
+            .expect("an HTTPS client");
+        Http {
+            addr,
+            base: format!("https://{addr}"),
             client,
         }
     }
@@ -809,26 +831,6 @@ pub fn quantile_ms(sorted: &[Duration], p: f64) -> f64 {
     sorted[((sorted.len() - 1) as f64 * p).round() as usize].as_secs_f64() * 1e3
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn finds_the_announced_address() {
-        let line = "2026-01-01T00:00:00Z  INFO coordinator::serve: listening on http://127.0.0.1:43123 db=x";
-        assert_eq!(
-            parse_listening(line),
-            Some("127.0.0.1:43123".parse().unwrap())
-        );
-        let json = r#"{"fields":{"message":"listening on http://127.0.0.1:8080","db":"x"}}"#;
-        assert_eq!(
-            parse_listening(json),
-            Some("127.0.0.1:8080".parse().unwrap())
-        );
-        assert_eq!(parse_listening("nothing here"), None);
-    }
-}
-
 /// A system tool a test needs (chromium, slurmctld, shellcheck, …), found on `PATH`, or
 /// None: the test then says it skips, naming the tool and how to install it. With
 /// `CI=true` a missing tool fails the test instead (`.ci/run` installs them all).
@@ -846,4 +848,27 @@ pub fn required_tool(name: &str, install: &str) -> Option<PathBuf> {
         eprintln!("skipped: no `{name}` on PATH ({install})");
     }
     found
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn finds_the_announced_address() {
+        let line = "2026-01-01T00:00:00Z  INFO coordinator::serve: listening on http://127.0.0.1:43123 db=x";
+        assert_eq!(
+            parse_listening(line),
+            Some("127.0.0.1:43123".parse().unwrap())
+        );
+        let json = r#"{"fields":{"message":"listening on http://127.0.0.1:8080","db":"x"}}"#;
+        assert_eq!(
+            parse_listening(json),
+            Some("127.0.0.1:8080".parse().unwrap())
+        );
+        let tls = "INFO coordinator::serve: listening on https://[::1]:8443 db=x";
+        assert_eq!(parse_listening(tls), Some("[::1]:8443".parse().unwrap()));
+        assert_eq!(parse_listening("listening on httpx://127.0.0.1:1"), None);
+        assert_eq!(parse_listening("nothing here"), None);
+    }
 }

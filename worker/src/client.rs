@@ -3,7 +3,13 @@
 //! after the death timeout without any contact.
 //!
 //! The messages are `shared::protocol`, the one definition both sides use.
+//!
+//! HTTPS (docs/api.md, "Transport"): rustls, trusting the system's roots and the CA of
+//! `--ca-cert`. A TLS failure is a configuration error, not an outage: a certificate the
+//! worker does not trust, or a URL whose scheme does not match the port, fails the call
+//! at once ([`CallError::Tls`]) instead of being retried until the death timeout.
 
+use std::path::Path;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
@@ -40,6 +46,9 @@ pub enum CallError {
     /// The request could not be encoded as JSON (a bug of this worker).
     #[error("encoding the request: {0}")]
     Encode(serde_json::Error),
+    /// The TLS handshake failed: retrying cannot help (the message says what to change).
+    #[error("{0}")]
+    Tls(String),
     /// No answer from the coordinator for longer than the death timeout.
     #[error(
         "the coordinator is unreachable: no contact for {:.0} s (last error: {last_error})",
@@ -75,6 +84,76 @@ pub enum SetupError {
     NotHttp(String),
     #[error("building the HTTP client")]
     Build(#[source] reqwest::Error),
+    #[error("--ca-cert {path}: {reason}")]
+    CaCert { path: String, reason: String },
+}
+
+/// The certificates of `--ca-cert` (PEM, one or more `CERTIFICATE` blocks).
+fn ca_certificates(path: &Path) -> Result<Vec<reqwest::Certificate>, SetupError> {
+    let error = |reason: String| SetupError::CaCert {
+        path: path.display().to_string(),
+        reason,
+    };
+    let pem = std::fs::read(path).map_err(|e| error(format!("cannot read it: {e}")))?;
+    let certs = reqwest::Certificate::from_pem_bundle(&pem)
+        .map_err(|e| error(format!("not a PEM certificate file: {e}")))?;
+    if certs.is_empty() {
+        return Err(error(
+            "no PEM certificate in it (expected a \"-----BEGIN CERTIFICATE-----\" block)".into(),
+        ));
+    }
+    Ok(certs)
+}
+
+/// The rustls error somewhere in the causes of `e`, if the call failed in TLS. An
+/// `io::Error` hides the error it wraps from `source()`, so it is opened by hand.
+fn rustls_error<'a>(e: &'a (dyn std::error::Error + 'static)) -> Option<&'a rustls::Error> {
+    let mut next = Some(e);
+    while let Some(err) = next {
+        if let Some(tls) = err.downcast_ref::<rustls::Error>() {
+            return Some(tls);
+        }
+        if let Some(inner) = err
+            .downcast_ref::<std::io::Error>()
+            .and_then(|io| io.get_ref())
+            .and_then(|inner| rustls_error(inner))
+        {
+            return Some(inner);
+        }
+        next = err.source();
+    }
+    None
+}
+
+/// What to tell the user about a failed TLS handshake with `url`.
+fn tls_message(url: &str, e: &rustls::Error) -> String {
+    use rustls::CertificateError as C;
+    match e {
+        rustls::Error::InvalidCertificate(
+            C::UnknownIssuer | C::BadSignature | C::UnhandledCriticalExtension,
+        ) => format!(
+            "TLS: the coordinator's certificate at {url} is not trusted ({e}): pass --ca-cert PEM \
+             with the CA that signed it"
+        ),
+        rustls::Error::InvalidCertificate(
+            C::NotValidForName | C::NotValidForNameContext { .. },
+        ) => {
+            format!(
+                "TLS: the coordinator's certificate at {url} is not valid for that host name ({e}): \
+                 use in --coordinator a name or address the certificate was made for"
+            )
+        }
+        rustls::Error::InvalidCertificate(_) => format!(
+            "TLS: the coordinator's certificate at {url} is refused ({e}): it must be a server \
+             certificate (not a CA's own), valid now, signed by a CA this worker trusts \
+             (docs/api.md, \"Transport\")"
+        ),
+        rustls::Error::InvalidMessage(_) | rustls::Error::InappropriateMessage { .. } => format!(
+            "TLS: {url} did not answer in TLS ({e}): if the coordinator serves plain HTTP, use an \
+             http:// URL"
+        ),
+        e => format!("TLS: the handshake with {url} failed ({e})"),
+    }
 }
 
 /// The first pause between retries, before jitter.
@@ -123,17 +202,22 @@ pub struct Client {
 }
 
 impl Client {
+    /// A client of the coordinator at `base`; `ca_cert`: a PEM file of CA certificates
+    /// trusted besides the system's roots (`--ca-cert`).
     pub fn new(
         base: &str,
         token: Option<String>,
         death_timeout: Duration,
+        ca_cert: Option<&Path>,
     ) -> Result<Client, SetupError> {
         let base = check_base(base)?;
-        let http = reqwest::Client::builder()
+        let mut builder = reqwest::Client::builder()
             .connect_timeout(Duration::from_secs(5))
-            .timeout(Duration::from_secs(120))
-            .build()
-            .map_err(SetupError::Build)?;
+            .timeout(Duration::from_secs(120));
+        if let Some(path) = ca_cert {
+            builder = builder.tls_certs_merge(ca_certificates(path)?);
+        }
+        let http = builder.build().map_err(SetupError::Build)?;
         Ok(Client {
             http,
             base,
@@ -200,7 +284,12 @@ impl Client {
         }
         let response = match request.send().await {
             Ok(response) => response,
-            Err(e) => return Try::Retry(Transient::Send(e)),
+            Err(e) => {
+                return match rustls_error(&e) {
+                    Some(tls) => Try::Done(Err(CallError::Tls(tls_message(&self.base, tls)))),
+                    None => Try::Retry(Transient::Send(e)),
+                };
+            }
         };
         let status = response.status();
         let body = response.bytes().await;
@@ -352,6 +441,29 @@ mod tests {
         assert!(matches!(moved, Try::Retry(Transient::Unexpected(_))));
     }
 
+    /// A certificate error is found behind the `io::Error` that carries it, and each
+    /// kind says what to change.
+    #[test]
+    fn tls_errors_are_found_and_say_what_to_change() {
+        let untrusted = std::io::Error::new(
+            std::io::ErrorKind::InvalidData,
+            rustls::Error::InvalidCertificate(rustls::CertificateError::UnknownIssuer),
+        );
+        let wrapped = anyhow::Error::new(untrusted).context("connecting");
+        let found = rustls_error(wrapped.as_ref()).expect("the rustls error");
+        assert_eq!(
+            tls_message("https://c:8443", found),
+            "TLS: the coordinator's certificate at https://c:8443 is not trusted (invalid peer \
+             certificate: UnknownIssuer): pass --ca-cert PEM with the CA that signed it"
+        );
+        let name = rustls::Error::InvalidCertificate(rustls::CertificateError::NotValidForName);
+        assert!(tls_message("https://c", &name).contains("not valid for that host name"));
+        let plain = rustls::Error::InvalidMessage(rustls::InvalidMessage::InvalidContentType);
+        assert!(tls_message("https://c", &plain).contains("use an http:// URL"));
+        let refused = std::io::Error::new(std::io::ErrorKind::ConnectionRefused, "refused");
+        assert!(rustls_error(&refused).is_none());
+    }
+
     /// Against a port nobody listens on, a call retries until the death timeout and then
     /// names how long it went without contact and its last error.
     #[tokio::test]
@@ -359,8 +471,13 @@ mod tests {
         let free = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
         let addr = free.local_addr().unwrap();
         drop(free);
-        let client =
-            Client::new(&format!("http://{addr}"), None, Duration::from_millis(600)).unwrap();
+        let client = Client::new(
+            &format!("http://{addr}"),
+            None,
+            Duration::from_millis(600),
+            None,
+        )
+        .unwrap();
         let started = Instant::now();
         let e = client
             .post::<_, serde_json::Value>("/v1/work/claim", &serde_json::json!({}))

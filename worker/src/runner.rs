@@ -31,8 +31,8 @@ use shared::model::realization::{Record, SimulationError};
 
 use crate::client::protocol::WireOutput;
 use crate::client::protocol::{
-    Action, Batch, ClaimRequest, FailRequest, LeaseRequest, PROTOCOL_VERSION, TaskOutput,
-    UploadRequest,
+    Action, Batch, ClaimRequest, ClaimResponse, FailRequest, LeaseRequest, PROTOCOL_VERSION,
+    TaskOutput, UploadRequest,
 };
 use crate::client::{CallError, Client, jitter};
 
@@ -40,14 +40,23 @@ use crate::client::{CallError, Client, jitter};
 #[derive(clap::Args, Debug, Clone)]
 pub struct RunArgs {
     /// Base URL of the coordinator, e.g. http://10.0.0.5:8080.
-    #[arg(long, value_parser = coordinator_url)]
+    #[arg(long, env = "DRILLID_COORDINATOR", value_parser = coordinator_url)]
     pub coordinator: Option<String>,
     /// Realizations run at once (default: all cores).
-    #[arg(long)]
+    #[arg(long, env = "DRILLID_THREADS")]
     pub threads: Option<usize>,
-    /// Bearer token of the worker protocol.
+    /// Bearer token of the worker protocol (prefer --token-file: a command line and an
+    /// environment are visible to other processes).
     #[arg(long, env = "DRILLID_WORKER_TOKEN", hide_env_values = true)]
-    pub token: Option<String>,
+    pub token: Option<Secret>,
+    /// The worker token read from this file (trimmed, one token), so that it is in no
+    /// environment or command line; not with --token.
+    #[arg(long, value_name = "FILE")]
+    pub token_file: Option<std::path::PathBuf>,
+    /// CA certificates (PEM) trusted besides the system's roots: for a coordinator serving
+    /// HTTPS with a certificate of a private CA (docs/api.md, "Transport").
+    #[arg(long, value_name = "PEM", env = "DRILLID_CA_CERT")]
+    pub ca_cert: Option<std::path::PathBuf>,
     /// Exit (with an error) after this many seconds without contact with the coordinator.
     #[arg(long, default_value = "60", value_parser = positive_seconds)]
     pub death_timeout: Duration,
@@ -62,19 +71,43 @@ pub struct RunArgs {
     pub log_json: bool,
 }
 
+/// A token from the command line or the environment. Its `Debug` form hides it, so that
+/// no print of the arguments (`RunArgs`, the coordinator's `ServeArgs`) shows it.
+#[derive(Clone, PartialEq, Eq)]
+pub struct Secret(pub String);
+
+impl std::fmt::Debug for Secret {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Secret(<hidden>)")
+    }
+}
+
+impl std::str::FromStr for Secret {
+    type Err = std::convert::Infallible;
+    fn from_str(s: &str) -> Result<Secret, Self::Err> {
+        Ok(Secret(s.to_string()))
+    }
+}
+
 /// `--coordinator`: an http(s) URL, without its trailing `/`.
 fn coordinator_url(text: &str) -> Result<String, String> {
     crate::client::check_base(text)
         .map_err(|_| "expected an http:// URL with a host, e.g. http://10.0.0.5:8080".to_string())
 }
 
-/// `--death-timeout`: a finite number of seconds > 0.
+/// `--death-timeout`: seconds, within the bounds of [`shared::protocol::checked_seconds`]
+/// (a huge value is a usage error, not a panic).
 fn positive_seconds(text: &str) -> Result<Duration, String> {
-    match text.trim().parse::<f64>() {
-        Ok(s) if s.is_finite() && s > 0.0 => Ok(Duration::from_secs_f64(s)),
-        _ => Err(format!("expected a number of seconds > 0, got '{text}'")),
-    }
+    let seconds = text
+        .trim()
+        .parse::<f64>()
+        .map_err(|_| format!("expected a number of seconds, got '{text}'"))?;
+    shared::protocol::checked_seconds(seconds)
 }
+
+/// How long a draining worker waits for the answer of a request already sent (a claim
+/// the coordinator may have granted) before it lets it go.
+const HAND_BACK_WAIT: Duration = Duration::from_secs(10);
 
 /// Prepared jobs kept (a worker rarely sees more than one or two at a time).
 const JOB_CACHE: usize = 16;
@@ -88,7 +121,8 @@ pub fn run(args: RunArgs) -> Result<()> {
         .threads
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
         .max(1);
-    let client = Client::new(&url, args.token.clone(), args.death_timeout)?;
+    let token = worker_token(&args)?;
+    let client = Client::new(&url, token, args.death_timeout, args.ca_cert.as_deref())?;
     let host = hostname();
     let worker_id = args.worker_id.clone().unwrap_or_else(|| {
         format!(
@@ -118,6 +152,52 @@ pub fn run(args: RunArgs) -> Result<()> {
     // Simulations still running after a hard stop cannot be interrupted: do not wait.
     runtime.shutdown_timeout(Duration::from_millis(200));
     outcome
+}
+
+/// The token of `--token` (DRILLID_WORKER_TOKEN) or of `--token-file`, never both: a
+/// file keeps it out of the process's environment and command line (docs/api.md,
+/// "Tokens"). Errors name the file, never the token.
+fn worker_token(args: &RunArgs) -> Result<Option<String>> {
+    let direct = args
+        .token
+        .as_ref()
+        .map(|t| t.0.trim())
+        .filter(|t| !t.is_empty());
+    let Some(path) = &args.token_file else {
+        return Ok(direct.map(str::to_string));
+    };
+    if direct.is_some() {
+        anyhow::bail!(
+            "--token-file {} and --token (DRILLID_WORKER_TOKEN) are both given: give the worker \
+             token one way",
+            path.display()
+        );
+    }
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("--token-file {}", path.display()))?;
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        if let Ok(meta) = std::fs::metadata(path)
+            && meta.permissions().mode() & 0o077 != 0
+        {
+            tracing::warn!(file = %path.display(), "--token-file: the token file is accessible to group or others; `chmod 600` it");
+        }
+    }
+    let token = text.trim();
+    if token.is_empty() {
+        anyhow::bail!(
+            "--token-file {}: the file is empty (expected one token)",
+            path.display()
+        );
+    }
+    if token.split_whitespace().nth(1).is_some() || !token.bytes().all(|b| b.is_ascii_graphic()) {
+        anyhow::bail!(
+            "--token-file {}: expected one token of visible ASCII, without blanks inside",
+            path.display()
+        );
+    }
+    Ok(Some(token.to_string()))
 }
 
 fn init_logging(json: bool) {
@@ -208,13 +288,29 @@ async fn main_loop(shared: Arc<Shared>, exit_when_idle: bool) -> Result<()> {
             }
         } else if may_claim(&shared, idle_until) {
             let request = claim_request(&shared);
+            let claim = shared.client.claim(&request);
+            tokio::pin!(claim);
             let claimed = tokio::select! {
-                r = shared.client.claim(&request) => r,
-                s = signals.next() => { on_signal(&shared, s).await?; continue; }
+                r = &mut claim => r,
+                s = signals.next() => {
+                    on_signal(&shared, s).await?;
+                    // The coordinator may have granted the claim already: take its answer
+                    // (for a while) and hand the batch straight back, rather than leave it
+                    // leased to nobody until its lease expires.
+                    if let Ok(Ok(ClaimResponse { batch: Some(batch), .. })) =
+                        tokio::time::timeout(HAND_BACK_WAIT, claim).await
+                    {
+                        tracing::info!(batch = batch.batch_id, "handing the batch back (draining)");
+                        hand_back(&shared, &batch).await?;
+                    }
+                    continue;
+                }
             };
             let response = match claimed {
                 Ok(response) => response,
-                Err(e @ CallError::Unreachable { .. }) => return Err(e.into()),
+                Err(e @ (CallError::Unreachable { .. } | CallError::Tls(_))) => {
+                    return Err(e.into());
+                }
                 Err(e) => return Err(anyhow!(e).context("the coordinator refused the claim")),
             };
             match response.batch {
@@ -386,16 +482,20 @@ async fn run_batch_inner(shared: &Arc<Shared>, batch: &Batch) -> Result<(), Fata
         return Ok(());
     };
     let (stop_tx, stop_rx) = watch::channel(false);
+    let (done_tx, done_rx) = watch::channel(false);
     let heartbeat = tokio::spawn(heartbeat_loop(
         shared.clone(),
         batch.batch_id,
         batch.attempt,
         batch.heartbeat_ms,
         stop_tx,
+        done_rx,
     ));
     let started_at = Instant::now();
     let ran = run_tasks(shared, batch, &job, &stop_rx).await?;
-    heartbeat.abort();
+    // Ended between beats, not aborted: a heartbeat or a release in flight gets its
+    // answer, so the coordinator's view of the lease and the worker's agree.
+    done_tx.send_replace(true);
     if let Ok(Err(fatal)) = heartbeat.await {
         return Err(fatal);
     }
@@ -638,14 +738,19 @@ async fn heartbeat_loop(
     attempt: i64,
     period_ms: u64,
     stop: watch::Sender<bool>,
+    mut done: watch::Receiver<bool>,
 ) -> Result<(), Fatal> {
     let period = Duration::from_millis(period_ms.max(100));
     let mut drain = shared.drain.subscribe();
     loop {
+        if *done.borrow_and_update() {
+            return Ok(());
+        }
         if !*drain.borrow_and_update() {
             tokio::select! {
                 _ = tokio::time::sleep(period) => {}
                 _ = drain.changed() => {}
+                _ = done.changed() => return Ok(()),
             }
         }
         if *drain.borrow() {
@@ -714,5 +819,33 @@ impl Signals {
         let _ = tokio::signal::ctrl_c().await;
         self.count += 1;
         self.count
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    use crate::cli::Cli;
+
+    /// A token given on the command line (or by DRILLID_WORKER_TOKEN) reaches the client
+    /// but never a print of the arguments.
+    #[test]
+    fn the_token_is_hidden_from_debug() {
+        let cli = Cli::try_parse_from([
+            "worker",
+            "--coordinator",
+            "http://127.0.0.1:9",
+            "--token",
+            "w-5e1f-secret",
+        ])
+        .unwrap();
+        let shown = format!("{cli:?}");
+        assert!(shown.contains("Secret(<hidden>)"), "{shown}");
+        assert!(!shown.contains("w-5e1f-secret"), "{shown}");
+        assert_eq!(
+            super::worker_token(&cli.run).unwrap().as_deref(),
+            Some("w-5e1f-secret")
+        );
     }
 }

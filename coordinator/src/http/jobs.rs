@@ -1,26 +1,41 @@
 //! The client API (docs/api.md): submit, list, status, result, cancel; and the workers seen.
 
-use axum::Json;
 use axum::body::Bytes;
 use axum::extract::rejection::QueryRejection;
 use axum::extract::{Path, Query, State};
 use axum::http::{StatusCode, header};
 use axum::response::{IntoResponse, Response};
+use axum::{Extension, Json};
 use serde_json::{Value, json};
 
+use super::detached;
 use super::error::ApiError;
+use crate::access::User;
 use crate::service::SubmitError;
 use crate::state::AppState;
 use crate::store::{CancelOutcome, ResultLookup};
 
-/// `POST /v1/jobs`: validate, store, expand into batches. An invalid body is refused
-/// with the field at fault, and nothing is stored.
-pub async fn submit(State(state): State<AppState>, body: Bytes) -> Result<Response, ApiError> {
-    let text = std::str::from_utf8(&body).map_err(|e| {
-        ApiError::bad_request(format!("body: the body is not UTF-8: {e}"))
-            .with_detail(json!({"field": "body"}))
-    })?;
-    match state.service.jobs().submit(text).await {
+/// `POST /v1/jobs`: validate, store, expand into batches; the job is the caller's. An
+/// invalid body is refused with the field at fault, and nothing is stored.
+pub async fn submit(
+    State(state): State<AppState>,
+    Extension(user): Extension<User>,
+    body: Bytes,
+) -> Result<Response, ApiError> {
+    if let Err(e) = std::str::from_utf8(&body) {
+        return Err(
+            ApiError::bad_request(format!("body: the body is not UTF-8: {e}"))
+                .with_detail(json!({"field": "body"})),
+        );
+    }
+    // The body moves into the write's task (no copy); it was checked above.
+    let (service, owner) = (state.service.clone(), user.clone());
+    match detached(async move {
+        let text = std::str::from_utf8(&body).unwrap_or_default();
+        service.jobs().submit(text, &owner).await
+    })
+    .await
+    {
         Ok(job) => {
             let url = format!("/v1/jobs/{}", job.uid);
             Ok((
@@ -74,7 +89,7 @@ pub async fn list(
     let jobs: Vec<Value> = page
         .jobs
         .iter()
-        .map(|j| json!({"id": j.uid, "name": j.name, "state": j.state.as_str(), "created_at": j.created_at}))
+        .map(|j| json!({"id": j.uid, "name": j.name, "owner": j.owner, "state": j.state.as_str(), "created_at": j.created_at}))
         .collect();
     let next_after = page
         .more
@@ -165,6 +180,7 @@ pub async fn status(
     Ok(Json(json!({
         "id": j.uid,
         "name": j.name,
+        "owner": j.owner,
         "state": j.state.as_str(),
         "created_at": j.created_at,
         "updated_at": j.updated_at,
@@ -200,13 +216,24 @@ pub async fn result(
     }
 }
 
-/// `DELETE /v1/jobs/{id}`: cancel; the holders of its batches are told to stop.
+/// `DELETE /v1/jobs/{id}`: cancel, by the job's owner only (403 for another user,
+/// docs/api.md); the holders of its batches are told to stop.
 pub async fn cancel(
     State(state): State<AppState>,
+    Extension(user): Extension<User>,
     Path(id): Path<String>,
 ) -> Result<Json<Value>, ApiError> {
-    match state.service.jobs().cancel(&id).await? {
+    let (service, job, by) = (state.service.clone(), id.clone(), user.clone());
+    match detached(async move { service.jobs().cancel(&job, &by).await }).await? {
         CancelOutcome::Cancelled { .. } => Ok(Json(json!({"id": id, "state": "cancelled"}))),
+        CancelOutcome::NotOwner { owner } => Err(ApiError::new(
+            StatusCode::FORBIDDEN,
+            format!(
+                "authorization: job {id} belongs to {owner}; only its owner may cancel it (you \
+                 are {user})"
+            ),
+        )
+        .with_detail(json!({"field": "authorization", "owner": owner, "user": user.as_str()}))),
         CancelOutcome::NotActive(s) => Err(ApiError::new(
             StatusCode::CONFLICT,
             format!("job {id} is already {}", s.as_str()),

@@ -29,6 +29,7 @@ use tower_http::limit::RequestBodyLimitLayer;
 use tower_http::timeout::TimeoutLayer;
 use tower_http::trace::{DefaultMakeSpan, TraceLayer};
 
+use crate::access;
 use crate::metrics::{CONTENT_TYPE, RequestLabels};
 use crate::state::AppState;
 use error::ApiError;
@@ -72,6 +73,7 @@ pub fn app(state: AppState) -> Router {
         .merge(work)
         .merge(pages)
         .route("/healthz", get(|| async { "ok" }))
+        .route("/readyz", get(readyz))
         .route("/metrics", get(metrics))
         .fallback(|| async {
             ApiError::not_found("path: no such endpoint").with_detail(json!({"field": "path"}))
@@ -99,6 +101,23 @@ pub fn app(state: AppState) -> Router {
         .with_state(state)
 }
 
+/// Runs a write of the service to its end on a task of its own. A client that hangs up,
+/// or the request timeout, drops the handler's future; dropped halfway, a write would
+/// have committed in SQLite while the steps after it were skipped: the store's row
+/// counts in memory (`/metrics`, [`crate::store::Tally`]), the batches enqueued after an
+/// upload, the job's next state. The answer of a detached write still goes to the
+/// client if it is there.
+pub(crate) async fn detached<T: Send + 'static>(
+    write: impl std::future::Future<Output = T> + Send + 'static,
+) -> T {
+    match tokio::spawn(write).await {
+        Ok(value) => value,
+        Err(e) if e.is_panic() => std::panic::resume_unwind(e.into_panic()),
+        // Only when the runtime shuts down under it.
+        Err(e) => panic!("a write of the service was cancelled: {e}"),
+    }
+}
+
 /// `GET /metrics`: from memory, no query.
 async fn metrics(State(state): State<AppState>) -> Response {
     (
@@ -107,6 +126,28 @@ async fn metrics(State(state): State<AppState>) -> Response {
     )
         .into_response()
 }
+
+/// `GET /readyz`: `200 ok` when the database answers a trivial query within
+/// [`READY_TIMEOUT`], else `503` naming the database (docs/api.md). `/healthz` stays
+/// the liveness answer: a busy or closed database makes the coordinator unready, not
+/// dead (docs/deploy.md, probes).
+async fn readyz(State(state): State<AppState>) -> Response {
+    let error = match tokio::time::timeout(READY_TIMEOUT, state.store().ping()).await {
+        Ok(Ok(())) => return "ok".into_response(),
+        Ok(Err(e)) => e.to_string(),
+        Err(_) => format!("no answer within {} s", READY_TIMEOUT.as_secs()),
+    };
+    tracing::warn!(%error, "not ready");
+    ApiError::new(
+        StatusCode::SERVICE_UNAVAILABLE,
+        format!("database: not ready ({error})"),
+    )
+    .with_detail(json!({"field": "database"}))
+    .into_response()
+}
+
+/// How long `/readyz` waits for the database (below a probe's usual 5 s timeout).
+const READY_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(2);
 
 /// Count the answer by method, matched route (its template: `/v1/jobs/{id}`) and status.
 async fn count_requests(State(state): State<AppState>, req: Request, next: Next) -> Response {
@@ -207,13 +248,40 @@ enum Kind {
 /// Comparison of a presented token with a configured one whose time depends on the
 /// configured token's length only (`subtle`'s constant-time equality): the presented
 /// bytes are cut or zero-padded to that length, and their own length is compared apart.
-fn token_matches(presented: &[u8], expected: &[u8]) -> bool {
+fn token_choice(presented: &[u8], expected: &[u8]) -> subtle::Choice {
     use subtle::ConstantTimeEq;
     let fitted: Vec<u8> = (0..expected.len())
         .map(|k| presented.get(k).copied().unwrap_or(0))
         .collect();
     let same_length = (presented.len() as u64).ct_eq(&(expected.len() as u64));
-    (fitted.as_slice().ct_eq(expected) & same_length).into()
+    fitted.as_slice().ct_eq(expected) & same_length
+}
+
+#[cfg(test)]
+fn token_matches(presented: &[u8], expected: &[u8]) -> bool {
+    token_choice(presented, expected).into()
+}
+
+/// Which configured client user a presented token is, if any. Every client token is
+/// compared, with no early exit once one matched, and the match is picked without a
+/// branch (`subtle`'s conditional assignment), so the time tells neither which user
+/// matched nor whether any did.
+fn client_user(presented: &[u8], settings: &crate::Settings) -> Option<access::User> {
+    use subtle::ConditionallySelectable;
+    let mut found = subtle::Choice::from(0);
+    let mut index = 0u64;
+    for (k, (_, token)) in settings.client_users().enumerate() {
+        let hit = token_choice(presented, token.as_bytes());
+        index.conditional_assign(&(k as u64), hit);
+        found |= hit;
+    }
+    bool::from(found).then(|| {
+        let (name, _) = settings
+            .client_users()
+            .nth(index as usize)
+            .expect("the matched index is one of the users");
+        access::User(name.to_string())
+    })
 }
 
 /// The bearer token of a request, if it has an `Authorization: Bearer …` header.
@@ -227,26 +295,21 @@ fn bearer(req: &Request) -> Option<&str> {
 }
 
 /// 401 without a valid token (with `WWW-Authenticate: Bearer`), 403 for a valid token
-/// of the other kind. The token is never echoed or logged.
-fn check_bearer(req: &Request, kind: Kind, state: &AppState) -> Result<(), Response> {
+/// of the other kind. The token is never echoed or logged. A client request's answer is
+/// its user: the one its token names, or `default` while the client API is open.
+fn check_bearer(req: &Request, kind: Kind, state: &AppState) -> Result<access::User, Response> {
     let s = &state.settings;
-    let (expected, other, this, that) = match kind {
-        Kind::Client => (
-            s.client_token.as_deref(),
-            s.worker_token.as_deref(),
-            "the client token",
-            "the worker token",
-        ),
+    let (configured, this, that) = match kind {
+        Kind::Client => (s.has_client_tokens(), "a client token", "the worker token"),
         Kind::Worker => (
-            s.worker_token.as_deref(),
-            s.client_token.as_deref(),
+            s.worker_token.is_some(),
             "the worker token",
-            "the client token",
+            "a client token",
         ),
     };
-    let Some(expected) = expected else {
-        return Ok(());
-    };
+    if !configured {
+        return Ok(access::User::default());
+    }
     let unauthorized = |message: String| {
         let mut r = ApiError::new(StatusCode::UNAUTHORIZED, message)
             .with_detail(json!({"field": "authorization"}))
@@ -260,35 +323,43 @@ fn check_bearer(req: &Request, kind: Kind, state: &AppState) -> Result<(), Respo
             "authorization: missing bearer token (send `Authorization: Bearer TOKEN` with {this})"
         )));
     };
-    // Both comparisons always run.
-    let is_this = token_matches(presented.as_bytes(), expected.as_bytes());
-    let is_other = other.is_some_and(|o| token_matches(presented.as_bytes(), o.as_bytes()));
-    if is_this {
-        Ok(())
-    } else if is_other {
-        Err(ApiError::new(
+    let presented = presented.as_bytes();
+    // Both kinds are always compared.
+    let client = client_user(presented, s);
+    let worker = s
+        .worker_token
+        .as_deref()
+        .is_some_and(|w| bool::from(token_choice(presented, w.as_bytes())));
+    match (kind, client, worker) {
+        (Kind::Client, Some(user), _) => Ok(user),
+        (Kind::Worker, _, true) => Ok(access::User::default()),
+        (Kind::Client, None, true) | (Kind::Worker, Some(_), _) => Err(ApiError::new(
             StatusCode::FORBIDDEN,
             format!("authorization: {that} is not valid on this endpoint; it needs {this}"),
         )
         .with_detail(json!({"field": "authorization"}))
-        .into_response())
-    } else {
-        Err(unauthorized(
+        .into_response()),
+        _ => Err(unauthorized(
             "authorization: the bearer token is not valid".into(),
-        ))
+        )),
     }
 }
 
-async fn client_auth(State(state): State<AppState>, req: Request, next: Next) -> Response {
+/// The client API's authentication; the user goes to the handlers as a request
+/// extension (`Extension<User>`), the owner of what it submits.
+async fn client_auth(State(state): State<AppState>, mut req: Request, next: Next) -> Response {
     match check_bearer(&req, Kind::Client, &state) {
-        Ok(()) => next.run(req).await,
+        Ok(user) => {
+            req.extensions_mut().insert(user);
+            next.run(req).await
+        }
         Err(r) => r,
     }
 }
 
 async fn worker_auth(State(state): State<AppState>, req: Request, next: Next) -> Response {
     match check_bearer(&req, Kind::Worker, &state) {
-        Ok(()) => next.run(req).await,
+        Ok(_) => next.run(req).await,
         Err(r) => r,
     }
 }

@@ -10,6 +10,7 @@ use axum::extract::{Path, State};
 use axum::http::StatusCode;
 use serde_json::json;
 
+use super::detached;
 use super::error::{ApiError, parse_json};
 use crate::service::{ClaimError, UploadError};
 use crate::state::AppState;
@@ -42,7 +43,8 @@ pub async fn claim(
 ) -> Result<Json<ClaimResponse>, ApiError> {
     let started = Instant::now();
     let req: ClaimRequest = parse_json(&body)?;
-    let response = match state.service.work().claim(&req).await {
+    let service = state.service.clone();
+    let response = match detached(async move { service.work().claim(&req).await }).await {
         Ok(response) => response,
         Err(e @ ClaimError::Protocol(_)) => {
             return Err(ApiError::new(StatusCode::CONFLICT, e.to_string())
@@ -65,7 +67,9 @@ pub async fn heartbeat(
     body: Bytes,
 ) -> Result<Json<HeartbeatResponse>, ApiError> {
     let req: LeaseRequest = parse_json(&body)?;
-    match state.service.work().heartbeat(batch_id, &req).await? {
+    let attempt = req.attempt;
+    let service = state.service.clone();
+    match detached(async move { service.work().heartbeat(batch_id, &req).await }).await? {
         HeartbeatOutcome::Continue { lease_expires_at } => Ok(Json(HeartbeatResponse {
             action: Action::Continue,
             lease_expires_at_ms: lease_expires_at,
@@ -74,7 +78,7 @@ pub async fn heartbeat(
             action: Action::Stop,
             lease_expires_at_ms: 0,
         })),
-        HeartbeatOutcome::Stale => Err(stale(batch_id, req.attempt)),
+        HeartbeatOutcome::Stale => Err(stale(batch_id, attempt)),
         HeartbeatOutcome::NotFound => Err(no_batch(batch_id)),
     }
 }
@@ -110,12 +114,16 @@ async fn upload_inner(
     let req = match decode_upload(body).await? {
         Ok(req) => req,
         Err((message, header)) => {
-            let fencing = header.as_ref().map(|h| (h.attempt, h.worker_id.as_str()));
-            let then = state
-                .service
-                .work()
-                .upload_unreadable(batch_id, fencing, &message)
-                .await?;
+            let service = state.service.clone();
+            let reason = message.clone();
+            let then = detached(async move {
+                let fencing = header.as_ref().map(|h| (h.attempt, h.worker_id.as_str()));
+                service
+                    .work()
+                    .upload_unreadable(batch_id, fencing, &reason)
+                    .await
+            })
+            .await?;
             let mut detail = json!({"reason": "unreadable", "field": "body", "batch": batch_id});
             if let Some(then) = then {
                 detail["batch_is"] = json!(then.as_str());
@@ -126,7 +134,8 @@ async fn upload_inner(
             );
         }
     };
-    match state.service.work().upload(batch_id, &req).await {
+    let service = state.service.clone();
+    match detached(async move { service.work().upload(batch_id, &req).await }).await {
         Ok(report) => Ok(Json(UploadResponse {
             stored: report.stored,
             duplicates: report.duplicates,
@@ -201,7 +210,8 @@ pub async fn release(
     body: Bytes,
 ) -> Result<Json<ReleaseResponse>, ApiError> {
     let req: LeaseRequest = parse_json(&body)?;
-    let released = state.service.work().release(batch_id, &req).await?;
+    let service = state.service.clone();
+    let released = detached(async move { service.work().release(batch_id, &req).await }).await?;
     Ok(Json(ReleaseResponse { released }))
 }
 
@@ -212,11 +222,13 @@ pub async fn fail(
     body: Bytes,
 ) -> Result<Json<ReleaseResponse>, ApiError> {
     let req: FailRequest = parse_json(&body)?;
-    match state.service.work().fail(batch_id, &req).await? {
+    let attempt = req.attempt;
+    let service = state.service.clone();
+    match detached(async move { service.work().fail(batch_id, &req).await }).await? {
         FailOutcome::Requeued { .. } | FailOutcome::JobFailed { .. } => {
             Ok(Json(ReleaseResponse { released: true }))
         }
-        FailOutcome::Stale => Err(stale(batch_id, req.attempt)),
+        FailOutcome::Stale => Err(stale(batch_id, attempt)),
         FailOutcome::NotFound => Err(no_batch(batch_id)),
     }
 }

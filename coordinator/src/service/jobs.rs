@@ -6,6 +6,7 @@ use std::sync::Arc;
 use shared::job::JobError;
 
 use super::Service;
+use crate::access::User;
 use crate::scheduler::{Scheduler, SpecError};
 use crate::store::{
     CancelOutcome, JobPage, JobRow, JobView, NewJob, ResultLookup, StoreError, WorkerRow,
@@ -44,8 +45,9 @@ pub fn new_job_id() -> String {
 pub struct Jobs<'a>(pub(super) &'a Service);
 
 impl Jobs<'_> {
-    /// Validate and store a job with its first batches. An invalid body stores nothing.
-    pub async fn submit(&self, body: &str) -> Result<JobRow, SubmitError> {
+    /// Validate and store a job with its first batches, owned by `owner`. An invalid
+    /// body stores nothing.
+    pub async fn submit(&self, body: &str, owner: &User) -> Result<JobRow, SubmitError> {
         let body = body.to_string();
         // Parsing a long series and building the model are CPU work: off the async threads.
         let job = tokio::task::spawn_blocking(move || Scheduler::prepare(&body))
@@ -64,6 +66,7 @@ impl Jobs<'_> {
             .create_job(&NewJob {
                 uid: new_job_id(),
                 name: job.spec.name.clone(),
+                owner: owner.as_str().to_string(),
                 spec_json,
                 deltas: job.deltas.iter().map(|d| d.value()).collect(),
                 planned,
@@ -71,7 +74,7 @@ impl Jobs<'_> {
             })
             .await?;
         self.0.scheduler().remember(row.id, Arc::new(job));
-        tracing::info!(job = row.id, id = %row.uid, name = %row.name, "job submitted");
+        tracing::info!(job = row.id, id = %row.uid, name = %row.name, owner = %row.owner, "job submitted");
         Ok(row)
     }
 
@@ -95,12 +98,23 @@ impl Jobs<'_> {
         self.0.store().result(id).await
     }
 
-    /// Cancel a job that is still active: its open batches are cancelled (their holders
-    /// are told to stop at their next heartbeat) and its prepared form dropped.
-    pub async fn cancel(&self, id: &str) -> Result<CancelOutcome, StoreError> {
+    /// Cancel a job that is still active, if `by` owns it (docs/api.md: anyone may read
+    /// a job, only its owner may cancel it; another user's request changes nothing):
+    /// its open batches are cancelled (their holders are told to stop at their next
+    /// heartbeat) and its prepared form dropped.
+    pub async fn cancel(&self, id: &str, by: &User) -> Result<CancelOutcome, StoreError> {
+        // A job's owner is written once, with the job, and never changes: reading it
+        // before the cancelling transaction leaves no window for another outcome.
+        let Some(job) = self.0.store().job_by_uid(id).await? else {
+            return Ok(CancelOutcome::NotFound);
+        };
+        if job.owner != by.as_str() {
+            tracing::info!(job = job.id, id = %id, owner = %job.owner, by = %by, "cancel refused: not the owner");
+            return Ok(CancelOutcome::NotOwner { owner: job.owner });
+        }
         let outcome = self.0.store().cancel_job(id).await?;
         if let CancelOutcome::Cancelled { id: job_id } = outcome {
-            tracing::info!(job = job_id, id = %id, "job cancelled");
+            tracing::info!(job = job_id, id = %id, by = %by, "job cancelled");
             self.0.job_ended(job_id);
         }
         Ok(outcome)

@@ -17,6 +17,8 @@ use super::{BatchState, JobState, Result, Store, StoreError, now_ms};
 pub struct NewJob {
     pub uid: String,
     pub name: String,
+    /// The client user who submitted it (docs/api.md: only it may cancel the job).
+    pub owner: String,
     pub spec_json: String,
     pub deltas: Vec<f64>,
     /// Per δ: realizations 0 … planned−1 get batches now.
@@ -38,6 +40,9 @@ pub struct JobRow {
     pub id: i64,
     pub uid: String,
     pub name: String,
+    /// Who submitted it; `default` for the jobs stored before jobs had owners
+    /// (migrations/0004_job_owner.sql).
+    pub owner: String,
     pub state: JobState,
     pub error: Option<String>,
     pub created_at: String,
@@ -85,7 +90,14 @@ pub struct JobView {
 
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub enum CancelOutcome {
-    Cancelled { id: i64 },
+    Cancelled {
+        id: i64,
+    },
+    /// The caller is not the job's owner, who alone may cancel it (docs/api.md). Made by
+    /// the service layer's owner check, before the store is asked to change anything.
+    NotOwner {
+        owner: String,
+    },
     NotActive(JobState),
     NotFound,
 }
@@ -112,6 +124,7 @@ fn job_row(row: &sqlx::sqlite::SqliteRow) -> Result<JobRow> {
         id: row.try_get("id")?,
         uid: row.try_get("uid")?,
         name: row.try_get("name")?,
+        owner: row.try_get("owner")?,
         state: row.try_get::<String, _>("state")?.parse()?,
         error: row.try_get("error")?,
         created_at: row.try_get("created_at")?,
@@ -138,11 +151,12 @@ impl Store {
         let now = now_ms();
         let mut tx = self.write.begin_with("BEGIN IMMEDIATE").await?;
         let row = sqlx::query(
-            "INSERT INTO jobs (uid, name, spec, state) VALUES (?, ?, ?, 'queued')
-             RETURNING id, uid, name, state, error, created_at, updated_at",
+            "INSERT INTO jobs (uid, name, owner, spec, state) VALUES (?, ?, ?, ?, 'queued')
+             RETURNING id, uid, name, owner, state, error, created_at, updated_at",
         )
         .bind(&job.uid)
         .bind(&job.name)
+        .bind(&job.owner)
         .bind(&job.spec_json)
         .fetch_one(&mut *tx)
         .await?;
@@ -172,7 +186,7 @@ impl Store {
     /// Every job, oldest first.
     pub async fn list_jobs(&self) -> Result<Vec<JobRow>> {
         let rows = sqlx::query(
-            "SELECT id, uid, name, state, error, created_at, updated_at FROM jobs ORDER BY id",
+            "SELECT id, uid, name, owner, state, error, created_at, updated_at FROM jobs ORDER BY id",
         )
         .fetch_all(&self.read)
         .await?;
@@ -194,7 +208,7 @@ impl Store {
             },
         };
         let rows = sqlx::query(
-            "SELECT id, uid, name, state, error, created_at, updated_at FROM jobs
+            "SELECT id, uid, name, owner, state, error, created_at, updated_at FROM jobs
              WHERE id > ? ORDER BY id LIMIT ?",
         )
         .bind(after_id)
@@ -209,7 +223,7 @@ impl Store {
 
     pub async fn job_by_uid(&self, uid: &str) -> Result<Option<JobRow>> {
         let row = sqlx::query(
-            "SELECT id, uid, name, state, error, created_at, updated_at FROM jobs WHERE uid = ?",
+            "SELECT id, uid, name, owner, state, error, created_at, updated_at FROM jobs WHERE uid = ?",
         )
         .bind(uid)
         .fetch_optional(&self.read)

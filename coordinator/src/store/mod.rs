@@ -222,6 +222,16 @@ impl Store {
         Ok(())
     }
 
+    /// A trivial query (`SELECT 1`) on a read connection: the database answers. For
+    /// `GET /readyz` (docs/api.md); a read connection, so that it never queues behind
+    /// the single writer's upload. Fails once the pools are closed.
+    pub async fn ping(&self) -> Result<()> {
+        sqlx::query_scalar::<_, i64>("SELECT 1")
+            .fetch_one(&self.read)
+            .await?;
+        Ok(())
+    }
+
     /// Close both pools (checkpoints the WAL on the last connection).
     pub async fn close(&self) {
         self.read.close().await;

@@ -602,7 +602,8 @@ fn the_pages_follow_a_job_to_done_with_its_figures() {
 
 /// With tokens: the pages ask for the client token, refuse a wrong one with an error
 /// and no data, open with the right one (asked once per tab), and the token is in no
-/// URL, no page and not in the coordinator's log. The cancel button cancels.
+/// URL, no page and not in the coordinator's log. The cancel button cancels the user's
+/// own job; on another user's job it shows the owner rule's 403 and keeps the token.
 #[test]
 fn the_pages_ask_for_the_token_once_and_show_no_data_for_a_wrong_one() {
     let Some(chromium) = chromium() else { return };
@@ -610,29 +611,37 @@ fn the_pages_ask_for_the_token_once_and_show_no_data_for_a_wrong_one() {
     let bins = bins();
     let dir = TempDir::new("browser-token");
     let client = "client-secret-5f1c2a";
+    let other = "other-user-secret-77d0e3";
+    let tokens = dir.path().join("client-tokens");
+    std::fs::write(&tokens, format!("alice {client}\nbob {other}\n")).unwrap();
+    std::fs::set_permissions(&tokens, std::os::unix::fs::PermissionsExt::from_mode(0o600)).unwrap();
     let c = Coordinator::start(
         &bins.coordinator,
         &dir.path().join("db.sqlite"),
         "127.0.0.1:0",
         &[
-            "--client-token",
-            client,
+            "--client-tokens",
+            tokens.to_str().unwrap(),
             "--worker-token",
             "worker-secret-9b7e4d",
         ],
     );
-    let submitted = reqwest::blocking::Client::new()
-        .post(format!("{}/v1/jobs", c.url))
-        .bearer_auth(client)
-        .header("content-type", "application/json")
-        .body(JOB)
-        .send()
-        .expect("submit");
-    assert_eq!(submitted.status().as_u16(), 201);
-    let id = submitted.json::<Value>().unwrap()["id"]
-        .as_str()
-        .unwrap()
-        .to_string();
+    let submit_as = |token: &str| {
+        let submitted = reqwest::blocking::Client::new()
+            .post(format!("{}/v1/jobs", c.url))
+            .bearer_auth(token)
+            .header("content-type", "application/json")
+            .body(JOB)
+            .send()
+            .expect("submit");
+        assert_eq!(submitted.status().as_u16(), 201);
+        submitted.json::<Value>().unwrap()["id"]
+            .as_str()
+            .unwrap()
+            .to_string()
+    };
+    let id = submit_as(client);
+    let bobs = submit_as(other);
     assert_eq!(get_with_token(&format!("{}/v1/jobs", c.url), None).0, 401);
 
     let s = Session::start(chromium);
@@ -697,13 +706,52 @@ fn the_pages_ask_for_the_token_once_and_show_no_data_for_a_wrong_one() {
     );
     assert_eq!(s.eval("document.getElementById('auth').hidden"), true);
 
-    // Cancel (two clicks): the page shows the cancelled state and its message.
-    for _ in 0..2 {
-        s.tab
-            .wait_for_element("#cancel")
-            .and_then(|e| e.click().map(|_| ()))
-            .expect("the cancel button");
-    }
+    // Another user's job: cancel (two clicks) is refused with the owner named; the token
+    // stays (no token form) and the job stays queued.
+    // Open a queued job's page and click its cancel button twice (arm, then confirm).
+    let cancel_on_page = |job: &str| {
+        s.open(&format!("{}/jobs/{job}", c.url));
+        s.wait(
+            "the job page",
+            "document.body.dataset.state === 'queued'",
+            Duration::from_secs(20),
+        );
+        for _ in 0..2 {
+            s.tab
+                .wait_for_element("#cancel")
+                .and_then(|e| e.click().map(|_| ()))
+                .expect("the cancel button");
+        }
+    };
+    cancel_on_page(&bobs);
+    let refusal = s.wait(
+        "the owner rule's message",
+        "document.body.innerText.includes('belongs to bob') && document.body.innerText",
+        Duration::from_secs(20),
+    );
+    assert!(
+        refusal.as_str().unwrap_or_default().contains("403")
+            || refusal
+                .as_str()
+                .unwrap_or_default()
+                .contains("only its owner"),
+        "{refusal}"
+    );
+    assert_eq!(s.eval("document.getElementById('auth').hidden"), true);
+    assert_eq!(s.eval("sessionStorage.length"), 1, "the token was dropped");
+    // The answer stays on the page across the next polls of the job.
+    std::thread::sleep(Duration::from_millis(2500));
+    assert_eq!(
+        s.eval("!document.getElementById('message').hidden && document.getElementById('message').textContent.includes('belongs to bob')"),
+        true,
+        "the refusal went away"
+    );
+    let (status, view) = get_with_token(&format!("{}/v1/jobs/{bobs}", c.url), Some(client));
+    assert_eq!((status, view["state"].as_str()), (200, Some("queued")));
+    s.screenshots("cancel-refused-owner");
+
+    // The user's own job: cancel (two clicks) shows the cancelled state and its message.
+    cancel_on_page(&id);
     s.wait(
         "the cancelled job",
         "document.body.dataset.state === 'cancelled' && !document.getElementById('job-error').hidden",
@@ -720,14 +768,16 @@ fn the_pages_ask_for_the_token_once_and_show_no_data_for_a_wrong_one() {
     }
     let log = c.log();
     assert!(
-        !log.contains(client) && !log.contains("not-the-token"),
+        !log.contains(client) && !log.contains(other) && !log.contains("not-the-token"),
         "a token in the log"
     );
 
-    // The only errors are the two refusals of the API (a 401 is logged by the browser).
+    // The only errors are the refusals of the API (the browser logs a 401 or 403).
     let errors = s.errors();
     assert!(
-        errors.iter().all(|e| e.contains("401")),
+        errors
+            .iter()
+            .all(|e| e.contains("401") || e.contains("403")),
         "console errors: {errors:?}"
     );
     s.assert_only_origin(&c.url);
