@@ -94,6 +94,12 @@ pub struct ServeArgs {
     /// `/metrics` (`drillid_workers_active`): the workers' own `--death-timeout`.
     #[arg(long, default_value_t = 60.0)]
     pub worker_death_timeout_seconds: f64,
+    /// Refuse at submit a job whose analysis may take more memory than this, MiB (the
+    /// estimate of docs/deploy.md, "Memory of the coordinator", for the job at its
+    /// largest). Set it below the memory the coordinator may use (a container's limit):
+    /// a job analysed beyond it would be killed, and analysed again at each restart.
+    #[arg(long, value_name = "MIB", value_parser = clap::value_parser!(u64).range(1..))]
+    pub max_analysis_memory_mib: Option<u64>,
     /// Test hook: wait this long before each analysis, so that a test can watch a job
     /// in the `analyzing` state.
     #[arg(long, default_value_t = 0, hide = true)]
@@ -156,6 +162,10 @@ pub struct Settings {
     /// How long after its last request a worker counts as active (the workers'
     /// `--death-timeout`, 60 s by default).
     pub worker_death_timeout: Duration,
+    /// The most memory the analysis of one job may take (bytes, by the model of
+    /// docs/deploy.md, "Memory of the coordinator"); a larger job is refused at submit.
+    /// None: no bound.
+    pub max_analysis_memory: Option<u64>,
 }
 
 impl std::fmt::Debug for Settings {
@@ -171,6 +181,7 @@ impl std::fmt::Debug for Settings {
             .field("request_timeout", &self.request_timeout)
             .field("analysis_delay", &self.analysis_delay)
             .field("worker_death_timeout", &self.worker_death_timeout)
+            .field("max_analysis_memory", &self.max_analysis_memory)
             .finish()
     }
 }
@@ -207,6 +218,7 @@ impl Default for Settings {
             request_timeout: Duration::from_secs(120),
             analysis_delay: Duration::ZERO,
             worker_death_timeout: Duration::from_secs(60),
+            max_analysis_memory: None,
         }
     }
 }

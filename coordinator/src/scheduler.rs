@@ -12,7 +12,7 @@ use std::collections::{HashMap, HashSet};
 use std::sync::{Arc, Mutex};
 
 use shared::identification::{Drawn, FIGURE_DECIMATION, Plan, Task, max_drawn, plan};
-use shared::job::{JobError, JobSpec, PreparedJob};
+use shared::job::{JobError, JobSpec, PreparedJob, Reject};
 use shared::protocol::{TaskKind, TaskOutput, WireOutput};
 
 use crate::store::codec::{batch_tasks, task_key};
@@ -45,14 +45,46 @@ pub struct Scheduler {
     prepared: Mutex<HashMap<i64, Arc<PreparedJob>>>,
     /// Extra batches enqueued beyond what the rule needs now (0: none).
     lookahead_batches: usize,
+    /// The most memory one job's analysis may take, bytes (None: no bound).
+    max_analysis_memory: Option<u64>,
 }
 
 impl Scheduler {
-    pub fn new(lookahead_batches: usize) -> Scheduler {
+    pub fn new(lookahead_batches: usize, max_analysis_memory: Option<u64>) -> Scheduler {
         Scheduler {
             prepared: Mutex::new(HashMap::new()),
             lookahead_batches,
+            max_analysis_memory,
         }
+    }
+
+    /// Whether this coordinator can analyse `job` at its largest within its memory
+    /// bound (`--max-analysis-memory-mib`). The error names the fields that size it.
+    pub fn admit(&self, job: &PreparedJob) -> Result<(), JobError> {
+        let Some(budget) = self.max_analysis_memory else {
+            return Ok(());
+        };
+        let need = analysis_peak_bytes(job);
+        if need <= budget {
+            return Ok(());
+        }
+        let s = &job.spec;
+        Err(JobError {
+            field: "sampling.max_realizations".into(),
+            message: format!(
+                "the analysis of this job may need {} MiB ({} realizations at most, each a \
+                 spectrum of analysis.n_freq = {} and ω_bit at n_t/{} = {} samples; \
+                 docs/deploy.md, \"Memory of the coordinator\"), more than this coordinator's \
+                 --max-analysis-memory-mib {}: lower sampling.max_realizations, analysis.n_freq \
+                 or analysis.n_t, or run it on a coordinator with more memory",
+                need.div_ceil(1 << 20),
+                job_realizations(job),
+                s.analysis.n_freq,
+                FIGURE_DECIMATION,
+                s.analysis.n_t.div_ceil(FIGURE_DECIMATION),
+                budget >> 20,
+            ),
+        })
     }
 
     /// Parse and validate a submitted body, and build its model. CPU work (a long series,
@@ -151,6 +183,32 @@ const MAX_FAILURE_BYTES: usize = 4096;
 /// Why uploaded outputs do not fit their batch: the field at fault (e.g.
 /// `outputs[2].output.spectrum`) and a message.
 pub type Misfit = (String, String);
+
+/// The most realizations a job stores: every δ at `max_realizations` (twice that with
+/// `sampling.reject = "stick"`, whose rejected realizations are replaced by the next
+/// germs and stay stored), its experiments and the deterministic run.
+pub fn job_realizations(job: &PreparedJob) -> u64 {
+    let s = &job.spec.sampling;
+    let per_delta = s.max_realizations as u64 * if s.reject == Reject::Stick { 2 } else { 1 };
+    job.deltas.len() as u64 * per_delta + job.experiments.len() as u64 + 1
+}
+
+/// The coordinator's peak memory while it analyses `job` at its largest, bytes: the
+/// model measured in docs/deploy.md ("Memory of the coordinator"),
+/// 35 MB + R × 8 B × (7.5 n_freq + 2 n_t/10), rounded up so as to lie at or above each
+/// measured peak (it holds the spectra twice and their PCA, and the decimated ω_bit).
+pub fn analysis_peak_bytes(job: &PreparedJob) -> u64 {
+    let a = &job.spec.analysis;
+    peak_bytes(job_realizations(job), a.n_freq, a.n_t)
+}
+
+/// [`analysis_peak_bytes`] of `realizations` with spectra of `n_freq` and windows of
+/// `n_t` samples.
+pub fn peak_bytes(realizations: u64, n_freq: usize, n_t: usize) -> u64 {
+    let per_realization =
+        8.0 * (7.5 * n_freq as f64 + 2.0 * n_t.div_ceil(FIGURE_DECIMATION) as f64);
+    (35e6 + realizations as f64 * per_realization).ceil() as u64
+}
 
 /// The outputs must be exactly the batch's tasks, each with the sizes of the job (none
 /// for a failed sample) and finite values.
@@ -318,5 +376,30 @@ fn check_finite(task: Task, out: &WireOutput) -> Result<(), Misfit> {
                 format!("{task:?}: non-finite values in {field}")
             },
         )),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::peak_bytes;
+
+    /// The estimate against the peaks measured in docs/deploy.md ("Memory of the
+    /// coordinator": `VmHWM` of `coordinator local`, 10 δ, 10 experiments): never
+    /// below a measured peak, at most 5 % above it.
+    #[test]
+    fn the_memory_estimate_bounds_the_measured_peaks_closely() {
+        for (realizations, n_freq, n_t, measured_mb) in [
+            (211, 256, 10_000, 40.1),
+            (2_011, 256, 2_000, 69.1),
+            (2_011, 256, 10_000, 93.4),
+            (2_011, 4_096, 10_000, 552.8),
+        ] {
+            let estimate = peak_bytes(realizations, n_freq, n_t) as f64 / 1e6;
+            assert!(
+                estimate >= measured_mb && estimate <= 1.05 * measured_mb,
+                "R = {realizations}, n_freq = {n_freq}, n_t = {n_t}: estimate {estimate:.1} MB, \
+                 measured {measured_mb} MB"
+            );
+        }
     }
 }

@@ -89,6 +89,9 @@ pub fn settings(args: &ServeArgs) -> anyhow::Result<Settings> {
             args.worker_death_timeout_seconds,
             "--worker-death-timeout-seconds",
         )?,
+        max_analysis_memory: args
+            .max_analysis_memory_mib
+            .map(|mib| mib.saturating_mul(1 << 20)),
     })
 }
 

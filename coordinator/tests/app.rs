@@ -160,6 +160,38 @@ async fn an_invalid_job_names_its_field_and_stores_nothing() {
     assert_tally_matches_rows(s).await;
 }
 
+/// `--max-analysis-memory-mib`: a job whose analysis may need more is refused at submit
+/// (422 naming `sampling.max_realizations`, with the estimate and the bound), and
+/// nothing is stored; a job within it is accepted. TINY at max_realizations 4 needs
+/// 35 MB + 6 × 8 B × (7.5 × 8 + 2 × 200) ≈ 35.02 MB; at 200 000 … it needs ≈ 4.4 GB.
+#[tokio::test]
+async fn a_job_beyond_the_analysis_memory_bound_is_refused_and_nothing_is_stored() {
+    let f = fixture(Settings {
+        max_analysis_memory: Some(64 << 20),
+        ..Settings::default()
+    })
+    .await;
+    let s = &f.state;
+    let big = TINY
+        .replace("\"max_realizations\": 4", "\"max_realizations\": 100000")
+        .replace("\"deltas\": [0.05]", "\"deltas\": [0.05, 0.06]");
+    let (status, body) = call(s, "POST", "/v1/jobs", None, Some(big)).await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{body}");
+    assert_eq!(body["detail"]["field"], "sampling.max_realizations");
+    let message = body["error"].as_str().unwrap();
+    assert!(
+        message.contains("--max-analysis-memory-mib 64") && message.contains("200002 realizations"),
+        "{message}"
+    );
+    assert_eq!(
+        s.store().count_rows().await.unwrap(),
+        coordinator::store::Counts::default()
+    );
+    let (status, body) = call(s, "POST", "/v1/jobs", None, Some(TINY.into())).await;
+    assert_eq!(status, StatusCode::CREATED, "{body}");
+    assert_tally_matches_rows(s).await;
+}
+
 /// `GET /v1/jobs` in pages: `limit`, `after`, `next_after`; the fields of docs/api.md kept.
 #[tokio::test]
 async fn job_lists_come_in_pages() {

@@ -77,7 +77,8 @@ spec:
                  "--client-tokens", "/etc/drillid/tokens/client-tokens",
                  "--worker-token-file", "/etc/drillid/tokens/worker-token",
                  "--tls-cert", "/etc/drillid/tls/tls.crt", "--tls-key", "/etc/drillid/tls/tls.key",
-                 "--lease-seconds", "120", "--log-format", "json"]
+                 "--lease-seconds", "120", "--log-format", "json",
+                 "--max-analysis-memory-mib", "7168"]
           ports:
             - {name: https, containerPort: 8080}
           securityContext:
@@ -117,7 +118,10 @@ spec:
           # would need ≈ 1.8 TB, which no pod has; this limit is a budget instead:
           # 8 GiB holds R × (7.5 n_freq + 0.2 n_t) ≤ 1.0 × 10⁹, e.g. 10 δ × 10 000
           # realizations at n_freq = 1 024, n_t = 10 000 (peak ≈ 7.8 GB + 0.5 GB), or the
-          # README's example (10 δ × 300, n_freq = 250: ≈ 130 MB). Raise it with the job.
+          # README's example (10 δ × 300, n_freq = 250: ≈ 130 MB). The coordinator refuses
+          # at submit (422) a job whose estimate is above --max-analysis-memory-mib (7 GiB:
+          # the limit less the uploads in flight), so no job can OOM-kill it during its
+          # analysis and crash-loop it at each restart. Raise both together.
           resources:
             requests: {cpu: "1", memory: 2Gi}
             limits: {memory: 8Gi}

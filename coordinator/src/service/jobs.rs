@@ -59,6 +59,10 @@ impl Jobs<'_> {
                 message: e.to_string(),
             })
         })?;
+        self.0
+            .scheduler()
+            .admit(&job)
+            .map_err(SubmitError::Invalid)?;
         let (batches, planned) = self.0.scheduler().first_batches(&job);
         let row = self
             .0

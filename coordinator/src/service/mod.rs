@@ -82,7 +82,7 @@ impl Service {
     ) -> Service {
         let metrics = Metrics::new(store.tally().clone(), settings.worker_death_timeout);
         Service(Arc::new(Inner {
-            scheduler: Scheduler::new(settings.lookahead_batches),
+            scheduler: Scheduler::new(settings.lookahead_batches, settings.max_analysis_memory),
             metrics,
             analysis,
             lease: settings.lease,
