@@ -413,19 +413,12 @@ fn seed_forces(
     let (ny, nz) = (lat.y.n_modes(), lat.z.n_modes());
     let y0 = na + nt;
     let plane = |b: &FamilyBasis, fam: &FamilyMatrices, modes: std::ops::Range<usize>| {
-        let (c, k) = if fluid_on {
+        let fluid = fluid_on.then(|| {
             let (c, k) = assembly::lateral_fluid_operators(mesh, p, fam.family);
             let project = |a: &DMatrix<f64>| b.shapes.transpose() * a * &b.shapes;
-            (Some(project(&c)), Some(project(&k)))
-        } else {
-            (None, None)
-        };
-        PlaneExpansion {
-            modes,
-            shapes: full_rows(b, nn),
-            fluid_damping: c,
-            fluid_follower: k,
-        }
+            (project(&c), project(&k))
+        });
+        PlaneExpansion::new(modes, full_rows(b, nn), fluid)
     };
     let section_of_node = |i: usize| mesh.sections[i.min(ne - 1)];
     let g = p.shear_modulus();

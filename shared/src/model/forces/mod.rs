@@ -32,12 +32,13 @@
 //! accumulate and the result stays a function of the modal state alone.
 
 pub mod contact;
+pub mod dense;
 pub mod finite_strain;
 pub mod gyroscopic;
 
 use std::ops::Range;
 
-use nalgebra::{DMatrix, DVector, DVectorView, DVectorViewMut};
+use nalgebra::{DMatrix, DVector};
 
 use super::newmark::{ExplicitForce, State, Trial};
 use contact::Wall;
@@ -50,9 +51,36 @@ use gyroscopic::{GyroPoint, PlaneState, SpinState};
 pub struct PlaneExpansion {
     pub modes: Range<usize>,
     pub shapes: DMatrix<f64>,
+    /// `shapes` stored row-major, for the projection Φᵀf ([`dense::project_add`]).
+    pub shapes_t: Vec<f64>,
     /// Φᵀ C_f Φ and Φᵀ K_f,fol Φ (None: fluid off).
     pub fluid_damping: Option<DMatrix<f64>>,
     pub fluid_follower: Option<DMatrix<f64>>,
+    /// [−Φᵀ C_f Φ | −Φᵀ K_f,fol Φ] column-major, applied to [q̇; q] in one pass.
+    pub fluid: Option<Vec<f64>>,
+}
+
+impl PlaneExpansion {
+    /// A plane from its expansion and, with the fluid on, its modal fluid operators.
+    pub fn new(
+        modes: Range<usize>,
+        shapes: DMatrix<f64>,
+        fluid: Option<(DMatrix<f64>, DMatrix<f64>)>,
+    ) -> Self {
+        let shapes_t = dense::row_major(shapes.as_slice(), shapes.nrows(), shapes.ncols());
+        let stacked = fluid
+            .as_ref()
+            .map(|(c, k)| c.iter().chain(k.iter()).map(|v| -v).collect::<Vec<f64>>());
+        let (fluid_damping, fluid_follower) = fluid.unzip();
+        PlaneExpansion {
+            modes,
+            shapes,
+            shapes_t,
+            fluid_damping,
+            fluid_follower,
+            fluid: stacked,
+        }
+    }
 }
 
 /// Which explicit forces are on.
@@ -109,6 +137,7 @@ impl SeedForceModel {
             accepted: DMatrix::zeros(2 * nn, 4),
             predicted: DMatrix::zeros(2 * nn, 2),
             trial_acc: DVector::zeros(2 * nn),
+            fluid_x: vec![0.0; 2 * p.modes.len()],
         };
         SeedForces {
             model: self,
@@ -144,6 +173,8 @@ struct PlaneWork {
     predicted: DMatrix<f64>,
     /// ü of the current trial.
     trial_acc: DVector<f64>,
+    /// [q̇; q] of the plane, the right-hand side of the fluid operators.
+    fluid_x: Vec<f64>,
 }
 
 impl PlaneWork {
@@ -272,8 +303,8 @@ impl SeedForces<'_> {
     }
 }
 
-/// dst = shapes · state, column by column (a zero coefficient is skipped, so the z
-/// plane's unused acceleration column costs nothing).
+/// dst = shapes · state, column by column (an all-zero column is not multiplied, so
+/// the z plane's unused acceleration column costs nothing).
 fn expand(dst: &mut DMatrix<f64>, shapes: &DMatrix<f64>, state: &DMatrix<f64>) {
     for c in 0..state.ncols() {
         expand_column(
@@ -284,18 +315,12 @@ fn expand(dst: &mut DMatrix<f64>, shapes: &DMatrix<f64>, state: &DMatrix<f64>) {
     }
 }
 
-/// dst = shapes · coeffs, one column (contiguous columns of `shapes`, vectorizable).
+/// dst = shapes · coeffs, one column ([`dense::expand`]).
 fn expand_column(dst: &mut [f64], shapes: &DMatrix<f64>, coeffs: &[f64]) {
-    let rows = shapes.nrows();
-    dst.fill(0.0);
-    let sh = shapes.as_slice();
-    for (j, a) in coeffs.iter().enumerate() {
-        if *a != 0.0 {
-            let col = &sh[j * rows..(j + 1) * rows];
-            for (o, s) in dst.iter_mut().zip(col) {
-                *o += s * a;
-            }
-        }
+    if coeffs.iter().all(|a| *a == 0.0) {
+        dst.fill(0.0);
+    } else {
+        dense::expand(dst, shapes.as_slice(), coeffs);
     }
 }
 
@@ -506,19 +531,14 @@ impl SeedForces<'_> {
             );
         }
         // Projection Φᵀ f, and the non-diagonal fluid terms in modal coordinates.
-        for (p, w) in [(&m.y, &self.y), (&m.z, &self.z)] {
+        for (p, w) in [(&m.y, &mut self.y), (&m.z, &mut self.z)] {
             let n = p.modes.len();
-            project(&mut out[p.modes.clone()], &p.shapes, &w.force);
-            let mut o = DVectorViewMut::from_slice(&mut out[p.modes.clone()], n);
-            if sw.fluid {
-                let qv = DVectorView::from_slice(&q[p.modes.clone()], n);
-                let qdv = DVectorView::from_slice(&qd[p.modes.clone()], n);
-                if let Some(c) = &p.fluid_damping {
-                    o.gemv(-1.0, c, &qdv, 1.0);
-                }
-                if let Some(k) = &p.fluid_follower {
-                    o.gemv(-1.0, k, &qv, 1.0);
-                }
+            let o = &mut out[p.modes.clone()];
+            dense::project_add(o, &p.shapes_t, w.force.as_slice());
+            if let (true, Some(fl)) = (sw.fluid, &p.fluid) {
+                w.fluid_x[..n].copy_from_slice(&qd[p.modes.clone()]);
+                w.fluid_x[n..].copy_from_slice(&q[p.modes.clone()]);
+                dense::gemv_add(o, fl, &w.fluid_x);
             }
         }
         project(
