@@ -72,14 +72,22 @@ fn print_step_and_dense_work(m: &Model, window: &Window) {
     let n = f.y.modes.len();
     let q: Vec<f64> = (0..n).map(|j| (j as f64 * 0.37).sin() * 1e-3).collect();
     let force: Vec<f64> = (0..rows).map(|r| (r as f64 * 0.11).cos() * 1e2).collect();
-    let (mut u, mut out) = (vec![0.0; rows], vec![0.0; n]);
+    let (mut u, mut w, mut out, mut out_z) =
+        (vec![0.0; rows], vec![0.0; rows], vec![0.0; n], vec![0.0; n]);
+    // As a step does it (forces/mod.rs): both planes in one pass over the y plane's
+    // matrix, which the z plane mirrors.
     let dense_s = min_time(50, 2000, || {
-        for p in [&f.y, &f.z] {
-            dense::expand(&mut u, p.shapes.as_slice(), black_box(&q));
-            out.fill(0.0);
-            dense::project_add(&mut out, &p.shapes_t, black_box(&force));
-            black_box((&u, &out));
-        }
+        u.fill(0.0);
+        w.fill(0.0);
+        dense::gemv2_add([&mut u, &mut w], f.y.shapes.as_slice(), [black_box(&q), &q]);
+        out.fill(0.0);
+        out_z.fill(0.0);
+        dense::project2_add(
+            [&mut out, &mut out_z],
+            &f.y.shapes_t,
+            [black_box(&force), &force],
+        );
+        black_box((&u, &w, &out, &out_z));
     });
     let dense_us = 1e6 * dense_s;
     println!(

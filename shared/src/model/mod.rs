@@ -280,9 +280,13 @@ fn lateral_planes(
     let n_lat = mode_count(params.n_lateral_modes);
     let fam = |family| assembly::lateral(mesh, params, family, &prestress.element_force, terms);
     let (y, z) = (fam(Family::LateralY), fam(Family::LateralZ));
+    // The z plane is the y plane's mirror (§2.1): its basis is the y basis mirrored,
+    // the same numbers its own eigenproblem gives (tested) at half the cost, and one
+    // expansion matrix then serves both planes (forces/mod.rs).
+    let basis_y = modes::family_basis(&y, 0, n_lat)?;
     let bases = LateralBases {
-        y: modes::family_basis(&y, 0, n_lat)?,
-        z: modes::family_basis(&z, 0, n_lat)?,
+        z: basis_y.mirrored(Family::LateralZ),
+        y: basis_y,
     };
     Ok(LateralPlanes { bases, y, z })
 }
@@ -572,22 +576,33 @@ mod tests {
         assert_eq!(r.lateral.len(), 79);
         close("lateral 1st", &r.lateral, &[0.0223], 0.03);
         close("lateral 79th", &r.lateral[78..], &[2.34], 0.01);
-        // The two planes are mirror images: same frequencies, shapes T-conjugate.
+        // The two planes are mirror images: the z basis is the y basis mirrored, and
+        // that is exactly what the z plane's own eigenproblem gives (bit for bit: the
+        // Cholesky factor and the eigensolver only carry the signs of T through).
         let lat = m.lateral.as_ref().unwrap();
         assert_eq!(lat.y.n_available, 2 * 161 - 3);
-        for (a, b) in lat.y.omega2.iter().zip(&lat.z.omega2) {
-            assert!((a - b).abs() <= 1e-9 * a, "{a} vs {b}");
-        }
-        for j in [0, 5, 40] {
-            let (y, z) = (lat.y.shapes.column(j), lat.z.shapes.column(j));
-            let sign = |r: usize| if lat.y.components[r] == 1 { -1.0 } else { 1.0 };
-            let err_same: f64 = (0..y.len())
-                .map(|r| (y[r] - sign(r) * z[r]).abs())
-                .fold(0.0, f64::max);
-            let err_flip: f64 = (0..y.len())
-                .map(|r| (y[r] + sign(r) * z[r]).abs())
-                .fold(0.0, f64::max);
-            assert!(err_same.min(err_flip) < 1e-6 * y.amax(), "mode {j}");
+        let terms = LateralTerms {
+            fluid_mass: true,
+            fluid_stiffness: true,
+        };
+        let own = assembly::lateral(
+            &m.mesh,
+            &m.params,
+            Family::LateralZ,
+            &m.prestress.element_force,
+            terms,
+        );
+        let own = modes::family_basis(&own, 0, Some(79)).unwrap();
+        assert_eq!(own.omega2, lat.z.omega2);
+        assert_eq!(own.shapes, lat.z.shapes);
+        assert_eq!(
+            (&own.nodes, &own.components),
+            (&lat.z.nodes, &lat.z.components)
+        );
+        assert_eq!(lat.z.family, Family::LateralZ);
+        for (r, &c) in lat.y.components.iter().enumerate() {
+            let sign = if c == 1 { -1.0 } else { 1.0 };
+            assert_eq!(lat.z.shapes.row(r), lat.y.shapes.row(r) * sign);
         }
     }
 

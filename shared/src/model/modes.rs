@@ -58,6 +58,24 @@ impl FamilyBasis {
             .zip(&self.components)
             .position(|(&n, &c)| n == node && c == component)
     }
+
+    /// The basis of the mirror bending plane: the (u_z, θ_y) plane is the (u_y, θ_z)
+    /// plane conjugated by T = diag(1, −1, 1, −1) (docs/model.md §2.1), so its modes
+    /// are these with the rotation rows negated and the same frequencies — exactly,
+    /// since negation rounds nothing.
+    pub fn mirrored(&self, family: Family) -> FamilyBasis {
+        let mut shapes = self.shapes.clone();
+        for (r, &c) in self.components.iter().enumerate() {
+            if c == 1 {
+                shapes.row_mut(r).neg_mut();
+            }
+        }
+        FamilyBasis {
+            family,
+            shapes,
+            ..self.clone()
+        }
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

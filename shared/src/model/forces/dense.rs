@@ -77,6 +77,85 @@ pub fn project_add(out: &mut [f64], at: &[f64], f: &[f64]) {
     }
 }
 
+/// The two bending planes in one pass over their common matrix (the z plane is the y
+/// plane mirrored, docs/model.md §2.1): dst_y += A x_y and dst_z += A x_z, each exactly
+/// as [`gemv_add`] computes it, the matrix read once for both.
+#[multiversion(targets("x86_64+avx512f+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
+pub fn gemv2_add(dst: [&mut [f64]; 2], a: &[f64], x: [&[f64]; 2]) {
+    let [dy, dz] = dst;
+    let rows = dy.len();
+    let cols = x[0].len();
+    assert!(dz.len() == rows && x[1].len() == cols && a.len() == rows * cols);
+    let blocks = a
+        .chunks_exact(BLOCK * rows)
+        .zip(x[0].chunks_exact(BLOCK).zip(x[1].chunks_exact(BLOCK)));
+    for (cols4, (cy, cz)) in blocks {
+        let (c0, rest) = cols4.split_at(rows);
+        let (c1, rest) = rest.split_at(rows);
+        let (c2, c3) = rest.split_at(rows);
+        let (y0, y1, y2, y3) = (cy[0], cy[1], cy[2], cy[3]);
+        let (z0, z1, z2, z3) = (cz[0], cz[1], cz[2], cz[3]);
+        let it = dy
+            .iter_mut()
+            .zip(dz.iter_mut())
+            .zip(c0)
+            .zip(c1)
+            .zip(c2)
+            .zip(c3);
+        for (((((oy, oz), a0), a1), a2), a3) in it {
+            *oy = (((*oy + a0 * y0) + a1 * y1) + a2 * y2) + a3 * y3;
+            *oz = (((*oz + a0 * z0) + a1 * z1) + a2 * z2) + a3 * z3;
+        }
+    }
+    let done = cols / BLOCK * BLOCK;
+    for (j, col) in a[done * rows..].chunks_exact(rows).enumerate() {
+        let (xy, xz) = (x[0][done + j], x[1][done + j]);
+        for ((oy, oz), aj) in dy.iter_mut().zip(dz.iter_mut()).zip(col) {
+            *oy += aj * xy;
+            *oz += aj * xz;
+        }
+    }
+}
+
+/// out_y += Aᵀ f_y and out_z += Aᵀ f_z, each exactly as [`project_add`] computes it,
+/// the matrix read once for both planes.
+#[multiversion(targets("x86_64+avx512f+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
+pub fn project2_add(out: [&mut [f64]; 2], at: &[f64], f: [&[f64]; 2]) {
+    let [oy, oz] = out;
+    let k = oy.len();
+    let rows = f[0].len();
+    assert!(oz.len() == k && f[1].len() == rows && at.len() == k * rows);
+    let blocks = at
+        .chunks_exact(BLOCK * k)
+        .zip(f[0].chunks_exact(BLOCK).zip(f[1].chunks_exact(BLOCK)));
+    for (rows4, (fy, fz)) in blocks {
+        let (r0, rest) = rows4.split_at(k);
+        let (r1, rest) = rest.split_at(k);
+        let (r2, r3) = rest.split_at(k);
+        let (y0, y1, y2, y3) = (fy[0], fy[1], fy[2], fy[3]);
+        let (z0, z1, z2, z3) = (fz[0], fz[1], fz[2], fz[3]);
+        let it = oy
+            .iter_mut()
+            .zip(oz.iter_mut())
+            .zip(r0)
+            .zip(r1)
+            .zip(r2)
+            .zip(r3);
+        for (((((py, pz), a0), a1), a2), a3) in it {
+            *py = (((*py + a0 * y0) + a1 * y1) + a2 * y2) + a3 * y3;
+            *pz = (((*pz + a0 * z0) + a1 * z1) + a2 * z2) + a3 * z3;
+        }
+    }
+    let done = rows / BLOCK * BLOCK;
+    for (i, row) in at[done * k..].chunks_exact(k).enumerate() {
+        let (fy, fz) = (f[0][done + i], f[1][done + i]);
+        for ((py, pz), a) in oy.iter_mut().zip(oz.iter_mut()).zip(row) {
+            *py += a * fy;
+            *pz += a * fz;
+        }
+    }
+}
+
 /// A column-major matrix (`rows` × `cols`) stored row-major, for [`project_add`].
 pub fn row_major(a: &[f64], rows: usize, cols: usize) -> Vec<f64> {
     assert_eq!(a.len(), rows * cols, "matrix size");
@@ -126,6 +205,29 @@ mod tests {
                 }
                 assert_eq!(*o, want, "column {j} of {rows} x {cols}");
             }
+        }
+    }
+
+    /// The two-plane products are the one-plane products of each plane, bit for bit.
+    #[test]
+    fn both_planes_in_one_pass_are_each_plane_alone() {
+        for (rows, cols) in [(322, 79), (7, 3)] {
+            let (a, x, f) = data(rows, cols);
+            let x2: Vec<f64> = x.iter().map(|v| v * -1.7 + 0.1).collect();
+            let f2: Vec<f64> = f.iter().map(|v| v * 3.1 - 0.2).collect();
+            let (mut u, mut w) = (vec![0.1; rows], vec![-0.3; rows]);
+            gemv2_add([&mut u, &mut w], &a, [&x, &x2]);
+            let (mut u1, mut w1) = (vec![0.1; rows], vec![-0.3; rows]);
+            gemv_add(&mut u1, &a, &x);
+            gemv_add(&mut w1, &a, &x2);
+            assert_eq!((u, w), (u1, w1));
+            let at = row_major(&a, rows, cols);
+            let (mut p, mut q) = (vec![0.2; cols], vec![0.0; cols]);
+            project2_add([&mut p, &mut q], &at, [&f, &f2]);
+            let (mut p1, mut q1) = (vec![0.2; cols], vec![0.0; cols]);
+            project_add(&mut p1, &at, &f);
+            project_add(&mut q1, &at, &f2);
+            assert_eq!((p, q), (p1, q1));
         }
     }
 

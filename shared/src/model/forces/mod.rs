@@ -178,17 +178,6 @@ struct PlaneWork {
 }
 
 impl PlaneWork {
-    /// `accepted` from the modal state of `s`.
-    fn resync(&mut self, p: &PlaneExpansion, s: &State) {
-        for (c, src) in [&s.q, &s.qd, &s.qdd, &s.qdd_prev].into_iter().enumerate() {
-            expand_column(
-                self.accepted.column_mut(c).as_mut_slice(),
-                &p.shapes,
-                &src[p.modes.clone()],
-            );
-        }
-    }
-
     /// The predictor's fields, and the first trial's ü = 2ü − ü_prev, from `accepted`.
     fn predict(&mut self, tr: &Trial<'_>) {
         let rows = self.accepted.nrows();
@@ -218,13 +207,9 @@ impl PlaneWork {
         }
     }
 
-    /// `accepted` after the step ended with modal q̈ `qdd` (βh², γh of the step).
-    fn accept(&mut self, p: &PlaneExpansion, qdd: &[f64], (bh2, gh): (f64, f64)) {
-        expand_column(
-            self.trial_acc.as_mut_slice(),
-            &p.shapes,
-            &qdd[p.modes.clone()],
-        );
+    /// `accepted` after the step ended with the physical ü in `trial_acc` (βh², γh of
+    /// the step).
+    fn accept(&mut self, (bh2, gh): (f64, f64)) {
         for r in 0..self.accepted.nrows() {
             let a = self.trial_acc[r];
             self.accepted[(r, 3)] = self.accepted[(r, 2)];
@@ -312,6 +297,26 @@ fn expand(dst: &mut DMatrix<f64>, shapes: &DMatrix<f64>, state: &DMatrix<f64>) {
             shapes,
             state.column(c).as_slice(),
         );
+    }
+}
+
+/// The planes' fields from modal columns, both planes in one pass over the y plane's
+/// matrix: the z plane is its mirror (docs/model.md §2.1; `Model` builds Φ_z = TΦ_y),
+/// so Φ_z q_z is Φ_y q_z with the rotation rows (odd rows) negated — the same numbers
+/// as with Φ_z, negation rounding nothing.
+fn expand_planes(m: &SeedForceModel, dst: [&mut [f64]; 2], coeffs: [&[f64]; 2]) {
+    let [dy, dz] = dst;
+    dy.fill(0.0);
+    dz.fill(0.0);
+    dense::gemv2_add([&mut *dy, &mut *dz], m.y.shapes.as_slice(), coeffs);
+    mirror(dz);
+}
+
+/// Negate the rotation rows (odd rows: node·2 + 1) of a plane's column: T applied to
+/// every node.
+fn mirror(col: &mut [f64]) {
+    for v in col.iter_mut().skip(1).step_by(2) {
+        *v = -*v;
     }
 }
 
@@ -425,23 +430,29 @@ impl ExplicitForce for SeedForces<'_> {
         if tr.first {
             let s = tr.from;
             if self.accepted_serial != Some(s.serial) || s.serial.is_multiple_of(RESYNC_STEPS) {
-                self.y.resync(&m.y, s);
-                self.z.resync(&m.z, s);
+                for (c, src) in [&s.q, &s.qd, &s.qdd, &s.qdd_prev].into_iter().enumerate() {
+                    expand_planes(
+                        m,
+                        [
+                            self.y.accepted.column_mut(c).as_mut_slice(),
+                            self.z.accepted.column_mut(c).as_mut_slice(),
+                        ],
+                        [&src[m.y.modes.clone()], &src[m.z.modes.clone()]],
+                    );
+                }
                 self.accepted_serial = Some(s.serial);
             }
             self.y.predict(tr);
             self.z.predict(tr);
             self.step = (tr.bh2, tr.gh);
         } else {
-            expand_column(
-                self.y.trial_acc.as_mut_slice(),
-                &m.y.shapes,
-                &tr.qdd[m.y.modes.clone()],
-            );
-            expand_column(
-                self.z.trial_acc.as_mut_slice(),
-                &m.z.shapes,
-                &tr.qdd[m.z.modes.clone()],
+            expand_planes(
+                m,
+                [
+                    self.y.trial_acc.as_mut_slice(),
+                    self.z.trial_acc.as_mut_slice(),
+                ],
+                [&tr.qdd[m.y.modes.clone()], &tr.qdd[m.z.modes.clone()]],
             );
         }
         self.y.trial_fields(tr, true);
@@ -454,8 +465,16 @@ impl ExplicitForce for SeedForces<'_> {
         if !m.is_active() || self.accepted_serial.is_none() {
             return;
         }
-        self.y.accept(&m.y, &state.qdd, self.step);
-        self.z.accept(&m.z, &state.qdd, self.step);
+        expand_planes(
+            m,
+            [
+                self.y.trial_acc.as_mut_slice(),
+                self.z.trial_acc.as_mut_slice(),
+            ],
+            [&state.qdd[m.y.modes.clone()], &state.qdd[m.z.modes.clone()]],
+        );
+        self.y.accept(self.step);
+        self.z.accept(self.step);
         self.accepted_serial = Some(state.serial);
     }
 }
@@ -531,10 +550,19 @@ impl SeedForces<'_> {
             );
         }
         // Projection Φᵀ f, and the non-diagonal fluid terms in modal coordinates.
+        // Φ_zᵀ f_z = Φ_yᵀ(T f_z) (see `expand_planes`): both planes in one pass.
+        mirror(self.z.force.as_mut_slice());
+        {
+            let (lo, hi) = out.split_at_mut(m.z.modes.start);
+            dense::project2_add(
+                [&mut lo[m.y.modes.clone()], &mut hi[..m.z.modes.len()]],
+                &m.y.shapes_t,
+                [self.y.force.as_slice(), self.z.force.as_slice()],
+            );
+        }
         for (p, w) in [(&m.y, &mut self.y), (&m.z, &mut self.z)] {
             let n = p.modes.len();
             let o = &mut out[p.modes.clone()];
-            dense::project_add(o, &p.shapes_t, w.force.as_slice());
             if let (true, Some(fl)) = (sw.fluid, &p.fluid) {
                 w.fluid_x[..n].copy_from_slice(&qd[p.modes.clone()]);
                 w.fluid_x[n..].copy_from_slice(&q[p.modes.clone()]);
