@@ -426,6 +426,31 @@ fn seed_forces(
     };
     let section_of_node = |i: usize| mesh.sections[i.min(ne - 1)];
     let g = p.shear_modulus();
+    let gyro: Vec<[GyroPoint; 3]> = (0..ne)
+        .map(|e| {
+            let s = mesh.sections[e];
+            let l = mesh.element_length(e);
+            let phi = element::shear_parameter(p.young * s.inertia, p.k_s * g * s.area, l);
+            GyroPoint::element(p.rho * s.polar, l, phi)
+        })
+        .collect();
+    let strain: Vec<StrainElement> = (0..ne)
+        .map(|e| {
+            let s = mesh.sections[e];
+            let l = mesh.element_length(e);
+            let phi = element::shear_parameter(p.young * s.inertia, p.k_s * g * s.area, l);
+            let (ro, ri) = (0.5 * s.d_o, 0.5 * s.d_i);
+            let j6 = std::f64::consts::PI / 3.0 * (ro.powi(6) - ri.powi(6));
+            let section = StrainSection {
+                ea: p.young * s.area,
+                ei: p.young * s.inertia,
+                ej: p.young * s.polar,
+                ej6: p.young * j6,
+                ksga: p.k_s * g * s.area,
+            };
+            StrainElement::new(section, l, phi)
+        })
+        .collect();
     SeedForceModel {
         n_nodes: nn,
         y: plane(&lat.y, fy, y0..y0 + ny),
@@ -444,31 +469,9 @@ fn seed_forces(
             .map(|i| 0.5 * (p.d_ch - section_of_node(i).d_o))
             .collect(),
         d_o: (0..nn).map(|i| section_of_node(i).d_o).collect(),
-        gyro: (0..ne)
-            .map(|e| {
-                let s = mesh.sections[e];
-                let l = mesh.element_length(e);
-                let phi = element::shear_parameter(p.young * s.inertia, p.k_s * g * s.area, l);
-                GyroPoint::element(p.rho * s.polar, l, phi)
-            })
-            .collect(),
-        strain: (0..ne)
-            .map(|e| {
-                let s = mesh.sections[e];
-                let l = mesh.element_length(e);
-                let phi = element::shear_parameter(p.young * s.inertia, p.k_s * g * s.area, l);
-                let (ro, ri) = (0.5 * s.d_o, 0.5 * s.d_i);
-                let j6 = std::f64::consts::PI / 3.0 * (ro.powi(6) - ri.powi(6));
-                let section = StrainSection {
-                    ea: p.young * s.area,
-                    ei: p.young * s.inertia,
-                    ej: p.young * s.polar,
-                    ej6: p.young * j6,
-                    ksga: p.k_s * g * s.area,
-                };
-                StrainElement::new(section, l, phi)
-            })
-            .collect(),
+        batch: forces::batch::ElementBatch::new(&gyro, &strain),
+        gyro,
+        strain,
         switches: ForceSwitches {
             impacts: p.impacts == 1.0,
             gyroscopic: p.gyroscopic == 1.0,

@@ -31,6 +31,7 @@
 //! last accepted here (a new integration, a failed step), so rounding cannot
 //! accumulate and the result stays a function of the modal state alone.
 
+pub mod batch;
 pub mod contact;
 pub mod dense;
 pub mod finite_strain;
@@ -43,7 +44,7 @@ use nalgebra::{DMatrix, DVector};
 use super::newmark::{ExplicitForce, State, Trial};
 use contact::Wall;
 use finite_strain::{StrainDofs, StrainElement, StrainGroups};
-use gyroscopic::{GyroPoint, PlaneState, SpinState};
+use gyroscopic::GyroPoint;
 
 /// One bending plane in the reduced model: its modal coordinates and the expansion of
 /// all nodes' (u, θ) (rows node·2 + component; zero rows for constrained DOFs).
@@ -114,6 +115,8 @@ pub struct SeedForceModel {
     pub gyro: Vec<[GyroPoint; 3]>,
     /// Gauss points and rigidities of f_SE per element.
     pub strain: Vec<StrainElement>,
+    /// The same data, one array per value (see [`batch`]).
+    pub batch: batch::ElementBatch,
     pub switches: ForceSwitches,
 }
 
@@ -149,6 +152,8 @@ impl SeedForceModel {
             a_state: DVector::zeros(self.axial_modes.len()),
             a_fields: DVector::zeros(nn),
             a_force: DVector::zeros(nn),
+            nodal: batch::NodalFields::new(nn),
+            element_forces: batch::ElementForces::new(self.gyro.len()),
             contacts: 0,
             accepted_serial: None,
             step: (0.0, 0.0),
@@ -233,6 +238,9 @@ pub struct SeedForces<'a> {
     a_state: DVector<f64>,
     a_fields: DVector<f64>,
     a_force: DVector<f64>,
+    /// The nodal fields and element forces of the batched f_KE and f_SE.
+    nodal: batch::NodalFields,
+    element_forces: batch::ElementForces,
     /// Nodes in contact at the last evaluation.
     contacts: usize,
     /// The serial of the state the planes' `accepted` fields belong to.
@@ -383,22 +391,6 @@ fn load_state_vec(dst: &mut DVector<f64>, range: &Range<usize>, src: &[f64]) {
     }
 }
 
-fn plane_state(f: &DMatrix<f64>, a: usize) -> PlaneState {
-    let g = |c: usize| {
-        [
-            f[(2 * a, c)],
-            f[(2 * a + 1, c)],
-            f[(2 * a + 2, c)],
-            f[(2 * a + 3, c)],
-        ]
-    };
-    PlaneState {
-        d: g(0),
-        v: g(1),
-        a: g(2),
-    }
-}
-
 impl ExplicitForce for SeedForces<'_> {
     fn is_active(&self) -> bool {
         self.model.is_active()
@@ -480,6 +472,51 @@ impl ExplicitForce for SeedForces<'_> {
 }
 
 impl SeedForces<'_> {
+    /// The nodal arrays of the batched element forces from the fields.
+    fn gather(&mut self) {
+        let m = self.model;
+        let nd = &mut self.nodal;
+        let split = |f: &DMatrix<f64>, c: usize, out: &mut [Vec<f64>; 2]| {
+            let col = f.column(c);
+            let [u, th] = out;
+            for (n, (u, th)) in u.iter_mut().zip(th.iter_mut()).enumerate() {
+                *u = col[2 * n];
+                *th = col[2 * n + 1];
+            }
+        };
+        for (c, out) in nd.y.iter_mut().enumerate() {
+            split(&self.y.fields, c, out);
+        }
+        for (c, out) in nd.z.iter_mut().enumerate() {
+            split(&self.z.fields, c, out);
+        }
+        for n in 0..m.n_nodes {
+            nd.spin_v[n] = m.omega + self.t_fields[(n, 1)];
+            nd.spin_a[n] = self.t_fields[(n, 2)];
+            nd.tx[n] = self.t_fields[(n, 0)];
+            nd.ux[n] = self.a_fields[n];
+        }
+    }
+
+    /// Add the element forces of the last batch to the nodes, element by element in
+    /// ascending order (the order of the element-by-element loop); `axial`: f_SE,
+    /// which also acts on u_x.
+    fn scatter(&mut self, axial: bool) {
+        let f = &self.element_forces;
+        for e in 0..f.y[0].len() {
+            for i in 0..4 {
+                self.y.force[2 * e + i] += f.y[i][e];
+                self.z.force[2 * e + i] += f.z[i][e];
+            }
+            if axial {
+                self.a_force[e] += f.ux[0][e];
+                self.a_force[e + 1] += f.ux[1][e];
+            }
+            self.t_force[e] += f.tx[0][e];
+            self.t_force[e + 1] += f.tx[1][e];
+        }
+    }
+
     /// The modal force from the planes' `fields` (already set) and the modal state
     /// of the other families, added into `out`.
     fn evaluate(&mut self, t: f64, q: &[f64], qd: &[f64], qdd: &[f64], out: &mut [f64]) {
@@ -505,43 +542,38 @@ impl SeedForces<'_> {
                 }
             }
         }
-        // f_KE at the Gauss points.
-        if sw.gyroscopic {
-            for (e, pts) in m.gyro.iter().enumerate() {
-                let ys = plane_state(&self.y.fields, e);
-                let zs = plane_state(&self.z.fields, e);
-                let spin = SpinState {
-                    v: [
-                        m.omega + self.t_fields[(e, 1)],
-                        m.omega + self.t_fields[(e + 1, 1)],
-                    ],
-                    a: [self.t_fields[(e, 2)], self.t_fields[(e + 1, 2)]],
-                };
-                let f = gyroscopic::element_force(pts, &ys, &zs, &spin);
-                for i in 0..4 {
-                    self.y.force[2 * e + i] += f.y[i];
-                    self.z.force[2 * e + i] += f.z[i];
-                }
-                self.t_force[e] += f.x[0];
-                self.t_force[e + 1] += f.x[1];
-            }
-        }
-        // f_SE at the Gauss points.
+        // f_KE and f_SE at the Gauss points, all elements at once (`batch`); the cos/sin
+        // form of f_SE element by element.
+        let strain_batched = !(sw.strain.rotated && sw.strain.torsion_bending);
         if sw.strain.any() {
             load_state_vec(&mut self.a_state, &m.axial_modes, q);
             self.a_fields.gemv(1.0, &m.axial_shapes, &self.a_state, 0.0);
             self.a_force.fill(0.0);
-            for (e, el) in m.strain.iter().enumerate() {
-                let d = self.strain_dofs(e);
-                let f = finite_strain::element_force(el, sw.strain, &d, m.omega * t);
-                for i in 0..4 {
-                    self.y.force[2 * e + i] += f.y[i];
-                    self.z.force[2 * e + i] += f.z[i];
+        }
+        if sw.gyroscopic || (sw.strain.any() && strain_batched) {
+            self.gather();
+        }
+        if sw.gyroscopic {
+            batch::gyroscopic(&m.batch, &self.nodal, &mut self.element_forces);
+            self.scatter(false);
+        }
+        if sw.strain.any() {
+            if strain_batched {
+                batch::finite_strain(&m.batch, sw.strain, &self.nodal, &mut self.element_forces);
+                self.scatter(true);
+            } else {
+                for (e, el) in m.strain.iter().enumerate() {
+                    let d = self.strain_dofs(e);
+                    let f = finite_strain::element_force(el, sw.strain, &d, m.omega * t);
+                    for i in 0..4 {
+                        self.y.force[2 * e + i] += f.y[i];
+                        self.z.force[2 * e + i] += f.z[i];
+                    }
+                    self.a_force[e] += f.ux[0];
+                    self.a_force[e + 1] += f.ux[1];
+                    self.t_force[e] += f.tx[0];
+                    self.t_force[e + 1] += f.tx[1];
                 }
-                self.a_force[e] += f.ux[0];
-                self.a_force[e + 1] += f.ux[1];
-                self.t_force[e] += f.tx[0];
-                self.t_force[e + 1] += f.tx[1];
             }
             project(
                 &mut out[m.axial_modes.clone()],
@@ -549,7 +581,6 @@ impl SeedForces<'_> {
                 &self.a_force,
             );
         }
-        // Projection Φᵀ f, and the non-diagonal fluid terms in modal coordinates.
         // Φ_zᵀ f_z = Φ_yᵀ(T f_z) (see `expand_planes`): both planes in one pass.
         mirror(self.z.force.as_mut_slice());
         {
