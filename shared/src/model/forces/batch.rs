@@ -133,7 +133,12 @@ const CHUNK: usize = 8;
 #[inline(always)]
 fn load(s: &[f64], at: usize, len: usize) -> [f64; CHUNK] {
     let mut a = [0.0; CHUNK];
-    a[..len].copy_from_slice(&s[at..at + len]);
+    if len == CHUNK {
+        // A copy of known length, which compiles to vector moves (not a memcpy call).
+        a.copy_from_slice(&s[at..at + CHUNK]);
+    } else {
+        a[..len].copy_from_slice(&s[at..at + len]);
+    }
     a
 }
 
@@ -155,7 +160,11 @@ fn load4(f: &[Vec<f64>; 4], at: usize, len: usize) -> [[f64; CHUNK]; 4] {
 
 #[inline(always)]
 fn store(dst: &mut [f64], at: usize, len: usize, a: &[f64; CHUNK]) {
-    dst[at..at + len].copy_from_slice(&a[..len]);
+    if len == CHUNK {
+        dst[at..at + CHUNK].copy_from_slice(a);
+    } else {
+        dst[at..at + len].copy_from_slice(&a[..len]);
+    }
 }
 
 /// a·x over the 4 DOFs, left to right (as `dot4` of the element functions).

@@ -23,6 +23,10 @@ use multiversion::multiversion;
 /// traffic of the inner loop.
 const BLOCK: usize = 4;
 
+/// The block of the two-plane products: with two accumulators per matrix entry the
+/// accumulators' traffic matters more, so twice as many columns (rows) share it.
+const BLOCK2: usize = 8;
+
 /// dst += A x, A column-major with `dst.len()` rows and `x.len()` columns. Each dst[r]
 /// adds the products A[r, j] x[j] in ascending j.
 #[multiversion(targets("x86_64+avx512f+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
@@ -79,79 +83,111 @@ pub fn project_add(out: &mut [f64], at: &[f64], f: &[f64]) {
 
 /// The two bending planes in one pass over their common matrix (the z plane is the y
 /// plane mirrored, docs/model.md §2.1): dst_y += A x_y and dst_z += A x_z, each exactly
-/// as [`gemv_add`] computes it, the matrix read once for both.
+/// as [`gemv_add`] computes it (the same ascending order; blocks of eight columns, as
+/// two accumulators share each matrix load), the matrix read once for both.
 #[multiversion(targets("x86_64+avx512f+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
 pub fn gemv2_add(dst: [&mut [f64]; 2], a: &[f64], x: [&[f64]; 2]) {
     let [dy, dz] = dst;
-    let rows = dy.len();
-    let cols = x[0].len();
-    assert!(dz.len() == rows && x[1].len() == cols && a.len() == rows * cols);
+    let len = dy.len();
+    let n = x[0].len();
+    assert!(dz.len() == len && x[1].len() == n && a.len() == len * n);
     let blocks = a
-        .chunks_exact(BLOCK * rows)
-        .zip(x[0].chunks_exact(BLOCK).zip(x[1].chunks_exact(BLOCK)));
-    for (cols4, (cy, cz)) in blocks {
-        let (c0, rest) = cols4.split_at(rows);
-        let (c1, rest) = rest.split_at(rows);
-        let (c2, c3) = rest.split_at(rows);
-        let (y0, y1, y2, y3) = (cy[0], cy[1], cy[2], cy[3]);
-        let (z0, z1, z2, z3) = (cz[0], cz[1], cz[2], cz[3]);
+        .chunks_exact(BLOCK2 * len)
+        .zip(x[0].chunks_exact(BLOCK2).zip(x[1].chunks_exact(BLOCK2)));
+    for (blk, (cy, cz)) in blocks {
+        let (c0, rest) = blk.split_at(len);
+        let (c1, rest) = rest.split_at(len);
+        let (c2, rest) = rest.split_at(len);
+        let (c3, rest) = rest.split_at(len);
+        let (c4, rest) = rest.split_at(len);
+        let (c5, rest) = rest.split_at(len);
+        let (c6, rest) = rest.split_at(len);
+        let c7 = rest;
         let it = dy
             .iter_mut()
             .zip(dz.iter_mut())
             .zip(c0)
             .zip(c1)
             .zip(c2)
-            .zip(c3);
-        for (((((oy, oz), a0), a1), a2), a3) in it {
-            *oy = (((*oy + a0 * y0) + a1 * y1) + a2 * y2) + a3 * y3;
-            *oz = (((*oz + a0 * z0) + a1 * z1) + a2 * z2) + a3 * z3;
+            .zip(c3)
+            .zip(c4)
+            .zip(c5)
+            .zip(c6)
+            .zip(c7);
+        for (((((((((py, pz), a0), a1), a2), a3), a4), a5), a6), a7) in it {
+            *py = (((((((*py + a0 * cy[0]) + a1 * cy[1]) + a2 * cy[2]) + a3 * cy[3])
+                + a4 * cy[4])
+                + a5 * cy[5])
+                + a6 * cy[6])
+                + a7 * cy[7];
+            *pz = (((((((*pz + a0 * cz[0]) + a1 * cz[1]) + a2 * cz[2]) + a3 * cz[3])
+                + a4 * cz[4])
+                + a5 * cz[5])
+                + a6 * cz[6])
+                + a7 * cz[7];
         }
     }
-    let done = cols / BLOCK * BLOCK;
-    for (j, col) in a[done * rows..].chunks_exact(rows).enumerate() {
+    let done = n / BLOCK2 * BLOCK2;
+    for (j, line) in a[done * len..].chunks_exact(len).enumerate() {
         let (xy, xz) = (x[0][done + j], x[1][done + j]);
-        for ((oy, oz), aj) in dy.iter_mut().zip(dz.iter_mut()).zip(col) {
-            *oy += aj * xy;
-            *oz += aj * xz;
+        for ((py, pz), a) in dy.iter_mut().zip(dz.iter_mut()).zip(line) {
+            *py += a * xy;
+            *pz += a * xz;
         }
     }
 }
 
-/// out_y += Aᵀ f_y and out_z += Aᵀ f_z, each exactly as [`project_add`] computes it,
-/// the matrix read once for both planes.
+/// out_y += Aᵀ f_y and out_z += Aᵀ f_z (`at` row-major, as [`project_add`]), each
+/// exactly as [`project_add`] computes it (blocks of eight rows), the matrix read once
+/// for both planes.
 #[multiversion(targets("x86_64+avx512f+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
-pub fn project2_add(out: [&mut [f64]; 2], at: &[f64], f: [&[f64]; 2]) {
-    let [oy, oz] = out;
-    let k = oy.len();
-    let rows = f[0].len();
-    assert!(oz.len() == k && f[1].len() == rows && at.len() == k * rows);
+pub fn project2_add(dst: [&mut [f64]; 2], at: &[f64], x: [&[f64]; 2]) {
+    let [dy, dz] = dst;
+    let len = dy.len();
+    let n = x[0].len();
+    assert!(dz.len() == len && x[1].len() == n && at.len() == len * n);
     let blocks = at
-        .chunks_exact(BLOCK * k)
-        .zip(f[0].chunks_exact(BLOCK).zip(f[1].chunks_exact(BLOCK)));
-    for (rows4, (fy, fz)) in blocks {
-        let (r0, rest) = rows4.split_at(k);
-        let (r1, rest) = rest.split_at(k);
-        let (r2, r3) = rest.split_at(k);
-        let (y0, y1, y2, y3) = (fy[0], fy[1], fy[2], fy[3]);
-        let (z0, z1, z2, z3) = (fz[0], fz[1], fz[2], fz[3]);
-        let it = oy
+        .chunks_exact(BLOCK2 * len)
+        .zip(x[0].chunks_exact(BLOCK2).zip(x[1].chunks_exact(BLOCK2)));
+    for (blk, (cy, cz)) in blocks {
+        let (c0, rest) = blk.split_at(len);
+        let (c1, rest) = rest.split_at(len);
+        let (c2, rest) = rest.split_at(len);
+        let (c3, rest) = rest.split_at(len);
+        let (c4, rest) = rest.split_at(len);
+        let (c5, rest) = rest.split_at(len);
+        let (c6, rest) = rest.split_at(len);
+        let c7 = rest;
+        let it = dy
             .iter_mut()
-            .zip(oz.iter_mut())
-            .zip(r0)
-            .zip(r1)
-            .zip(r2)
-            .zip(r3);
-        for (((((py, pz), a0), a1), a2), a3) in it {
-            *py = (((*py + a0 * y0) + a1 * y1) + a2 * y2) + a3 * y3;
-            *pz = (((*pz + a0 * z0) + a1 * z1) + a2 * z2) + a3 * z3;
+            .zip(dz.iter_mut())
+            .zip(c0)
+            .zip(c1)
+            .zip(c2)
+            .zip(c3)
+            .zip(c4)
+            .zip(c5)
+            .zip(c6)
+            .zip(c7);
+        for (((((((((py, pz), a0), a1), a2), a3), a4), a5), a6), a7) in it {
+            *py = (((((((*py + a0 * cy[0]) + a1 * cy[1]) + a2 * cy[2]) + a3 * cy[3])
+                + a4 * cy[4])
+                + a5 * cy[5])
+                + a6 * cy[6])
+                + a7 * cy[7];
+            *pz = (((((((*pz + a0 * cz[0]) + a1 * cz[1]) + a2 * cz[2]) + a3 * cz[3])
+                + a4 * cz[4])
+                + a5 * cz[5])
+                + a6 * cz[6])
+                + a7 * cz[7];
         }
     }
-    let done = rows / BLOCK * BLOCK;
-    for (i, row) in at[done * k..].chunks_exact(k).enumerate() {
-        let (fy, fz) = (f[0][done + i], f[1][done + i]);
-        for ((py, pz), a) in oy.iter_mut().zip(oz.iter_mut()).zip(row) {
-            *py += a * fy;
-            *pz += a * fz;
+    let done = n / BLOCK2 * BLOCK2;
+    for (j, line) in at[done * len..].chunks_exact(len).enumerate() {
+        let (xy, xz) = (x[0][done + j], x[1][done + j]);
+        for ((py, pz), a) in dy.iter_mut().zip(dz.iter_mut()).zip(line) {
+            *py += a * xy;
+            *pz += a * xz;
         }
     }
 }
