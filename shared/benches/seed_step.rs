@@ -1,6 +1,6 @@
-//! Cost of one time step of the `seed` preset: 0.2 s at Δt = 5e-5 s
-//! (4 000 steps, all explicit forces on, fixed point of §3.6), on one core; divide the
-//! reported time by 4 000 for µs/step. The first 0.2 s are the dearest stretch of a
+//! Cost of one time step of the `seed` preset: 0.19 s at Δt = 5e-5 s
+//! (3 800 steps, all explicit forces on, fixed point of §3.6), on one core; divide the
+//! reported time by 3 800 for µs/step. The first 0.2 s are the dearest stretch of a
 //! realization: the D9 transient needs 1.34 fixed-point iterations a step over the first
 //! second, against 1.005 averaged over 0–250 s, so this is an upper bound of the cost
 //! per step.
