@@ -27,8 +27,8 @@ const BLOCK: usize = 4;
 /// accumulators' traffic matters more, so twice as many columns (rows) share it.
 const BLOCK2: usize = 8;
 
-/// dst += A x, A column-major with `dst.len()` rows and `x.len()` columns. Each dst[r]
-/// adds the products A[r, j] x[j] in ascending j.
+/// dst += A x, A column-major with `dst.len()` rows and `x.len()` columns. Each `dst[r]`
+/// adds the products `A[r, j] x[j]` in ascending j.
 #[multiversion(targets("x86_64+avx512f+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
 pub fn gemv_add(dst: &mut [f64], a: &[f64], x: &[f64]) {
     let rows = dst.len();
@@ -58,7 +58,7 @@ pub fn expand(dst: &mut [f64], a: &[f64], x: &[f64]) {
 }
 
 /// out += Aᵀ f with A stored row-major (`at` = A's rows one after the other, each of
-/// `out.len()` entries): each out[j] adds the products A[r, j] f[r] in ascending r.
+/// `out.len()` entries): each `out[j]` adds the products `A[r, j] f[r]` in ascending r.
 #[multiversion(targets("x86_64+avx512f+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
 pub fn project_add(out: &mut [f64], at: &[f64], f: &[f64]) {
     let k = out.len();
