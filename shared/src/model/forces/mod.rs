@@ -31,18 +31,20 @@
 //! last accepted here (a new integration, a failed step), so rounding cannot
 //! accumulate and the result stays a function of the modal state alone.
 
+pub mod batch;
 pub mod contact;
+pub mod dense;
 pub mod finite_strain;
 pub mod gyroscopic;
 
 use std::ops::Range;
 
-use nalgebra::{DMatrix, DVector, DVectorView, DVectorViewMut};
+use nalgebra::{DMatrix, DVector};
 
 use super::newmark::{ExplicitForce, State, Trial};
 use contact::Wall;
 use finite_strain::{StrainDofs, StrainElement, StrainGroups};
-use gyroscopic::{GyroPoint, PlaneState, SpinState};
+use gyroscopic::GyroPoint;
 
 /// One bending plane in the reduced model: its modal coordinates and the expansion of
 /// all nodes' (u, θ) (rows node·2 + component; zero rows for constrained DOFs).
@@ -50,9 +52,36 @@ use gyroscopic::{GyroPoint, PlaneState, SpinState};
 pub struct PlaneExpansion {
     pub modes: Range<usize>,
     pub shapes: DMatrix<f64>,
+    /// `shapes` stored row-major, for the projection Φᵀf ([`dense::project_add`]).
+    pub shapes_t: Vec<f64>,
     /// Φᵀ C_f Φ and Φᵀ K_f,fol Φ (None: fluid off).
     pub fluid_damping: Option<DMatrix<f64>>,
     pub fluid_follower: Option<DMatrix<f64>>,
+    /// [−Φᵀ C_f Φ | −Φᵀ K_f,fol Φ] column-major, applied to [q̇; q] in one pass.
+    pub fluid: Option<Vec<f64>>,
+}
+
+impl PlaneExpansion {
+    /// A plane from its expansion and, with the fluid on, its modal fluid operators.
+    pub fn new(
+        modes: Range<usize>,
+        shapes: DMatrix<f64>,
+        fluid: Option<(DMatrix<f64>, DMatrix<f64>)>,
+    ) -> Self {
+        let shapes_t = dense::row_major(shapes.as_slice(), shapes.nrows(), shapes.ncols());
+        let stacked = fluid
+            .as_ref()
+            .map(|(c, k)| c.iter().chain(k.iter()).map(|v| -v).collect::<Vec<f64>>());
+        let (fluid_damping, fluid_follower) = fluid.unzip();
+        PlaneExpansion {
+            modes,
+            shapes,
+            shapes_t,
+            fluid_damping,
+            fluid_follower,
+            fluid: stacked,
+        }
+    }
 }
 
 /// Which explicit forces are on.
@@ -86,6 +115,8 @@ pub struct SeedForceModel {
     pub gyro: Vec<[GyroPoint; 3]>,
     /// Gauss points and rigidities of f_SE per element.
     pub strain: Vec<StrainElement>,
+    /// The same data, one array per value (see [`batch`]).
+    pub batch: batch::ElementBatch,
     pub switches: ForceSwitches,
 }
 
@@ -109,6 +140,7 @@ impl SeedForceModel {
             accepted: DMatrix::zeros(2 * nn, 4),
             predicted: DMatrix::zeros(2 * nn, 2),
             trial_acc: DVector::zeros(2 * nn),
+            fluid_x: vec![0.0; 2 * p.modes.len()],
         };
         SeedForces {
             model: self,
@@ -120,6 +152,8 @@ impl SeedForceModel {
             a_state: DVector::zeros(self.axial_modes.len()),
             a_fields: DVector::zeros(nn),
             a_force: DVector::zeros(nn),
+            nodal: batch::NodalFields::new(nn),
+            element_forces: batch::ElementForces::new(self.gyro.len()),
             contacts: 0,
             accepted_serial: None,
             step: (0.0, 0.0),
@@ -144,20 +178,11 @@ struct PlaneWork {
     predicted: DMatrix<f64>,
     /// ü of the current trial.
     trial_acc: DVector<f64>,
+    /// [q̇; q] of the plane, the right-hand side of the fluid operators.
+    fluid_x: Vec<f64>,
 }
 
 impl PlaneWork {
-    /// `accepted` from the modal state of `s`.
-    fn resync(&mut self, p: &PlaneExpansion, s: &State) {
-        for (c, src) in [&s.q, &s.qd, &s.qdd, &s.qdd_prev].into_iter().enumerate() {
-            expand_column(
-                self.accepted.column_mut(c).as_mut_slice(),
-                &p.shapes,
-                &src[p.modes.clone()],
-            );
-        }
-    }
-
     /// The predictor's fields, and the first trial's ü = 2ü − ü_prev, from `accepted`.
     fn predict(&mut self, tr: &Trial<'_>) {
         let rows = self.accepted.nrows();
@@ -187,13 +212,9 @@ impl PlaneWork {
         }
     }
 
-    /// `accepted` after the step ended with modal q̈ `qdd` (βh², γh of the step).
-    fn accept(&mut self, p: &PlaneExpansion, qdd: &[f64], (bh2, gh): (f64, f64)) {
-        expand_column(
-            self.trial_acc.as_mut_slice(),
-            &p.shapes,
-            &qdd[p.modes.clone()],
-        );
+    /// `accepted` after the step ended with the physical ü in `trial_acc` (βh², γh of
+    /// the step).
+    fn accept(&mut self, (bh2, gh): (f64, f64)) {
         for r in 0..self.accepted.nrows() {
             let a = self.trial_acc[r];
             self.accepted[(r, 3)] = self.accepted[(r, 2)];
@@ -217,6 +238,9 @@ pub struct SeedForces<'a> {
     a_state: DVector<f64>,
     a_fields: DVector<f64>,
     a_force: DVector<f64>,
+    /// The nodal fields and element forces of the batched f_KE and f_SE.
+    nodal: batch::NodalFields,
+    element_forces: batch::ElementForces,
     /// Nodes in contact at the last evaluation.
     contacts: usize,
     /// The serial of the state the planes' `accepted` fields belong to.
@@ -272,8 +296,8 @@ impl SeedForces<'_> {
     }
 }
 
-/// dst = shapes · state, column by column (a zero coefficient is skipped, so the z
-/// plane's unused acceleration column costs nothing).
+/// dst = shapes · state, column by column (an all-zero column is not multiplied, so
+/// the z plane's unused acceleration column costs nothing).
 fn expand(dst: &mut DMatrix<f64>, shapes: &DMatrix<f64>, state: &DMatrix<f64>) {
     for c in 0..state.ncols() {
         expand_column(
@@ -284,18 +308,32 @@ fn expand(dst: &mut DMatrix<f64>, shapes: &DMatrix<f64>, state: &DMatrix<f64>) {
     }
 }
 
-/// dst = shapes · coeffs, one column (contiguous columns of `shapes`, vectorizable).
+/// The planes' fields from modal columns, both planes in one pass over the y plane's
+/// matrix: the z plane is its mirror (docs/model.md §2.1; `Model` builds Φ_z = TΦ_y),
+/// so Φ_z q_z is Φ_y q_z with the rotation rows (odd rows) negated — the same numbers
+/// as with Φ_z, negation rounding nothing.
+fn expand_planes(m: &SeedForceModel, dst: [&mut [f64]; 2], coeffs: [&[f64]; 2]) {
+    let [dy, dz] = dst;
+    dy.fill(0.0);
+    dz.fill(0.0);
+    dense::gemv2_add([&mut *dy, &mut *dz], m.y.shapes.as_slice(), coeffs);
+    mirror(dz);
+}
+
+/// Negate the rotation rows (odd rows: node·2 + 1) of a plane's column: T applied to
+/// every node.
+fn mirror(col: &mut [f64]) {
+    for v in col.iter_mut().skip(1).step_by(2) {
+        *v = -*v;
+    }
+}
+
+/// dst = shapes · coeffs, one column ([`dense::expand`]).
 fn expand_column(dst: &mut [f64], shapes: &DMatrix<f64>, coeffs: &[f64]) {
-    let rows = shapes.nrows();
-    dst.fill(0.0);
-    let sh = shapes.as_slice();
-    for (j, a) in coeffs.iter().enumerate() {
-        if *a != 0.0 {
-            let col = &sh[j * rows..(j + 1) * rows];
-            for (o, s) in dst.iter_mut().zip(col) {
-                *o += s * a;
-            }
-        }
+    if coeffs.iter().all(|a| *a == 0.0) {
+        dst.fill(0.0);
+    } else {
+        dense::expand(dst, shapes.as_slice(), coeffs);
     }
 }
 
@@ -353,22 +391,6 @@ fn load_state_vec(dst: &mut DVector<f64>, range: &Range<usize>, src: &[f64]) {
     }
 }
 
-fn plane_state(f: &DMatrix<f64>, a: usize) -> PlaneState {
-    let g = |c: usize| {
-        [
-            f[(2 * a, c)],
-            f[(2 * a + 1, c)],
-            f[(2 * a + 2, c)],
-            f[(2 * a + 3, c)],
-        ]
-    };
-    PlaneState {
-        d: g(0),
-        v: g(1),
-        a: g(2),
-    }
-}
-
 impl ExplicitForce for SeedForces<'_> {
     fn is_active(&self) -> bool {
         self.model.is_active()
@@ -400,23 +422,29 @@ impl ExplicitForce for SeedForces<'_> {
         if tr.first {
             let s = tr.from;
             if self.accepted_serial != Some(s.serial) || s.serial.is_multiple_of(RESYNC_STEPS) {
-                self.y.resync(&m.y, s);
-                self.z.resync(&m.z, s);
+                for (c, src) in [&s.q, &s.qd, &s.qdd, &s.qdd_prev].into_iter().enumerate() {
+                    expand_planes(
+                        m,
+                        [
+                            self.y.accepted.column_mut(c).as_mut_slice(),
+                            self.z.accepted.column_mut(c).as_mut_slice(),
+                        ],
+                        [&src[m.y.modes.clone()], &src[m.z.modes.clone()]],
+                    );
+                }
                 self.accepted_serial = Some(s.serial);
             }
             self.y.predict(tr);
             self.z.predict(tr);
             self.step = (tr.bh2, tr.gh);
         } else {
-            expand_column(
-                self.y.trial_acc.as_mut_slice(),
-                &m.y.shapes,
-                &tr.qdd[m.y.modes.clone()],
-            );
-            expand_column(
-                self.z.trial_acc.as_mut_slice(),
-                &m.z.shapes,
-                &tr.qdd[m.z.modes.clone()],
+            expand_planes(
+                m,
+                [
+                    self.y.trial_acc.as_mut_slice(),
+                    self.z.trial_acc.as_mut_slice(),
+                ],
+                [&tr.qdd[m.y.modes.clone()], &tr.qdd[m.z.modes.clone()]],
             );
         }
         self.y.trial_fields(tr, true);
@@ -429,13 +457,66 @@ impl ExplicitForce for SeedForces<'_> {
         if !m.is_active() || self.accepted_serial.is_none() {
             return;
         }
-        self.y.accept(&m.y, &state.qdd, self.step);
-        self.z.accept(&m.z, &state.qdd, self.step);
+        expand_planes(
+            m,
+            [
+                self.y.trial_acc.as_mut_slice(),
+                self.z.trial_acc.as_mut_slice(),
+            ],
+            [&state.qdd[m.y.modes.clone()], &state.qdd[m.z.modes.clone()]],
+        );
+        self.y.accept(self.step);
+        self.z.accept(self.step);
         self.accepted_serial = Some(state.serial);
     }
 }
 
 impl SeedForces<'_> {
+    /// The nodal arrays of the batched element forces from the fields.
+    fn gather(&mut self) {
+        let m = self.model;
+        let nd = &mut self.nodal;
+        let split = |f: &DMatrix<f64>, c: usize, out: &mut [Vec<f64>; 2]| {
+            let col = f.column(c);
+            let [u, th] = out;
+            for (n, (u, th)) in u.iter_mut().zip(th.iter_mut()).enumerate() {
+                *u = col[2 * n];
+                *th = col[2 * n + 1];
+            }
+        };
+        for (c, out) in nd.y.iter_mut().enumerate() {
+            split(&self.y.fields, c, out);
+        }
+        for (c, out) in nd.z.iter_mut().enumerate() {
+            split(&self.z.fields, c, out);
+        }
+        for n in 0..m.n_nodes {
+            nd.spin_v[n] = m.omega + self.t_fields[(n, 1)];
+            nd.spin_a[n] = self.t_fields[(n, 2)];
+            nd.tx[n] = self.t_fields[(n, 0)];
+            nd.ux[n] = self.a_fields[n];
+        }
+    }
+
+    /// Add the element forces of the last batch to the nodes, element by element in
+    /// ascending order (the order of the element-by-element loop); `axial`: f_SE,
+    /// which also acts on u_x.
+    fn scatter(&mut self, axial: bool) {
+        let f = &self.element_forces;
+        for e in 0..f.y[0].len() {
+            for i in 0..4 {
+                self.y.force[2 * e + i] += f.y[i][e];
+                self.z.force[2 * e + i] += f.z[i][e];
+            }
+            if axial {
+                self.a_force[e] += f.ux[0][e];
+                self.a_force[e + 1] += f.ux[1][e];
+            }
+            self.t_force[e] += f.tx[0][e];
+            self.t_force[e + 1] += f.tx[1][e];
+        }
+    }
+
     /// The modal force from the planes' `fields` (already set) and the modal state
     /// of the other families, added into `out`.
     fn evaluate(&mut self, t: f64, q: &[f64], qd: &[f64], qdd: &[f64], out: &mut [f64]) {
@@ -461,43 +542,38 @@ impl SeedForces<'_> {
                 }
             }
         }
-        // f_KE at the Gauss points.
-        if sw.gyroscopic {
-            for (e, pts) in m.gyro.iter().enumerate() {
-                let ys = plane_state(&self.y.fields, e);
-                let zs = plane_state(&self.z.fields, e);
-                let spin = SpinState {
-                    v: [
-                        m.omega + self.t_fields[(e, 1)],
-                        m.omega + self.t_fields[(e + 1, 1)],
-                    ],
-                    a: [self.t_fields[(e, 2)], self.t_fields[(e + 1, 2)]],
-                };
-                let f = gyroscopic::element_force(pts, &ys, &zs, &spin);
-                for i in 0..4 {
-                    self.y.force[2 * e + i] += f.y[i];
-                    self.z.force[2 * e + i] += f.z[i];
-                }
-                self.t_force[e] += f.x[0];
-                self.t_force[e + 1] += f.x[1];
-            }
-        }
-        // f_SE at the Gauss points.
+        // f_KE and f_SE at the Gauss points, all elements at once (`batch`); the cos/sin
+        // form of f_SE element by element.
+        let strain_batched = !(sw.strain.rotated && sw.strain.torsion_bending);
         if sw.strain.any() {
             load_state_vec(&mut self.a_state, &m.axial_modes, q);
             self.a_fields.gemv(1.0, &m.axial_shapes, &self.a_state, 0.0);
             self.a_force.fill(0.0);
-            for (e, el) in m.strain.iter().enumerate() {
-                let d = self.strain_dofs(e);
-                let f = finite_strain::element_force(el, sw.strain, &d, m.omega * t);
-                for i in 0..4 {
-                    self.y.force[2 * e + i] += f.y[i];
-                    self.z.force[2 * e + i] += f.z[i];
+        }
+        if sw.gyroscopic || (sw.strain.any() && strain_batched) {
+            self.gather();
+        }
+        if sw.gyroscopic {
+            batch::gyroscopic(&m.batch, &self.nodal, &mut self.element_forces);
+            self.scatter(false);
+        }
+        if sw.strain.any() {
+            if strain_batched {
+                batch::finite_strain(&m.batch, sw.strain, &self.nodal, &mut self.element_forces);
+                self.scatter(true);
+            } else {
+                for (e, el) in m.strain.iter().enumerate() {
+                    let d = self.strain_dofs(e);
+                    let f = finite_strain::element_force(el, sw.strain, &d, m.omega * t);
+                    for i in 0..4 {
+                        self.y.force[2 * e + i] += f.y[i];
+                        self.z.force[2 * e + i] += f.z[i];
+                    }
+                    self.a_force[e] += f.ux[0];
+                    self.a_force[e + 1] += f.ux[1];
+                    self.t_force[e] += f.tx[0];
+                    self.t_force[e + 1] += f.tx[1];
                 }
-                self.a_force[e] += f.ux[0];
-                self.a_force[e + 1] += f.ux[1];
-                self.t_force[e] += f.tx[0];
-                self.t_force[e + 1] += f.tx[1];
             }
             project(
                 &mut out[m.axial_modes.clone()],
@@ -505,20 +581,23 @@ impl SeedForces<'_> {
                 &self.a_force,
             );
         }
-        // Projection Φᵀ f, and the non-diagonal fluid terms in modal coordinates.
-        for (p, w) in [(&m.y, &self.y), (&m.z, &self.z)] {
+        // Φ_zᵀ f_z = Φ_yᵀ(T f_z) (see `expand_planes`): both planes in one pass.
+        mirror(self.z.force.as_mut_slice());
+        {
+            let (lo, hi) = out.split_at_mut(m.z.modes.start);
+            dense::project2_add(
+                [&mut lo[m.y.modes.clone()], &mut hi[..m.z.modes.len()]],
+                &m.y.shapes_t,
+                [self.y.force.as_slice(), self.z.force.as_slice()],
+            );
+        }
+        for (p, w) in [(&m.y, &mut self.y), (&m.z, &mut self.z)] {
             let n = p.modes.len();
-            project(&mut out[p.modes.clone()], &p.shapes, &w.force);
-            let mut o = DVectorViewMut::from_slice(&mut out[p.modes.clone()], n);
-            if sw.fluid {
-                let qv = DVectorView::from_slice(&q[p.modes.clone()], n);
-                let qdv = DVectorView::from_slice(&qd[p.modes.clone()], n);
-                if let Some(c) = &p.fluid_damping {
-                    o.gemv(-1.0, c, &qdv, 1.0);
-                }
-                if let Some(k) = &p.fluid_follower {
-                    o.gemv(-1.0, k, &qv, 1.0);
-                }
+            let o = &mut out[p.modes.clone()];
+            if let (true, Some(fl)) = (sw.fluid, &p.fluid) {
+                w.fluid_x[..n].copy_from_slice(&qd[p.modes.clone()]);
+                w.fluid_x[n..].copy_from_slice(&q[p.modes.clone()]);
+                dense::gemv_add(o, fl, &w.fluid_x);
             }
         }
         project(
