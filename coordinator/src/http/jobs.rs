@@ -22,20 +22,13 @@ pub async fn submit(
     Extension(user): Extension<User>,
     body: Bytes,
 ) -> Result<Response, ApiError> {
-    if let Err(e) = std::str::from_utf8(&body) {
-        return Err(
-            ApiError::bad_request(format!("body: the body is not UTF-8: {e}"))
-                .with_detail(json!({"field": "body"})),
-        );
-    }
-    // The body moves into the write's task (no copy); it was checked above.
+    // One check of the body, and no copy: the text moves into the write's task.
+    let text = String::from_utf8(Vec::from(body)).map_err(|e| {
+        ApiError::bad_request(format!("body: the body is not UTF-8: {}", e.utf8_error()))
+            .with_detail(json!({"field": "body"}))
+    })?;
     let (service, owner) = (state.service.clone(), user.clone());
-    match detached(async move {
-        let text = std::str::from_utf8(&body).unwrap_or_default();
-        service.jobs().submit(text, &owner).await
-    })
-    .await
-    {
+    match detached(async move { service.jobs().submit(&text, &owner).await }).await {
         Ok(job) => {
             let url = format!("/v1/jobs/{}", job.uid);
             Ok((

@@ -59,26 +59,11 @@ pub fn expand(dst: &mut [f64], a: &[f64], x: &[f64]) {
 
 /// out += Aᵀ f with A stored row-major (`at` = A's rows one after the other, each of
 /// `out.len()` entries): each `out[j]` adds the products `A[r, j] f[r]` in ascending r.
-#[multiversion(targets("x86_64+avx512f+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
+/// A stored row-major is Aᵀ stored column-major, so this is [`gemv_add`] on it: the same
+/// walk, the same order, the same bytes.
+#[inline]
 pub fn project_add(out: &mut [f64], at: &[f64], f: &[f64]) {
-    let k = out.len();
-    assert_eq!(at.len(), k * f.len(), "matrix size");
-    let mut blocks = at.chunks_exact(BLOCK * k).zip(f.chunks_exact(BLOCK));
-    for (rows, fr) in &mut blocks {
-        let (r0, rest) = rows.split_at(k);
-        let (r1, rest) = rest.split_at(k);
-        let (r2, r3) = rest.split_at(k);
-        let (f0, f1, f2, f3) = (fr[0], fr[1], fr[2], fr[3]);
-        for ((((o, a0), a1), a2), a3) in out.iter_mut().zip(r0).zip(r1).zip(r2).zip(r3) {
-            *o = (((*o + a0 * f0) + a1 * f1) + a2 * f2) + a3 * f3;
-        }
-    }
-    let done = f.len() / BLOCK * BLOCK;
-    for (row, fr) in at[done * k..].chunks_exact(k).zip(&f[done..]) {
-        for (o, a) in out.iter_mut().zip(row) {
-            *o += a * fr;
-        }
-    }
+    gemv_add(out, at, f);
 }
 
 /// The two bending planes in one pass over their common matrix (the z plane is the y
@@ -138,58 +123,11 @@ pub fn gemv2_add(dst: [&mut [f64]; 2], a: &[f64], x: [&[f64]; 2]) {
 }
 
 /// out_y += Aᵀ f_y and out_z += Aᵀ f_z (`at` row-major, as [`project_add`]), each
-/// exactly as [`project_add`] computes it (blocks of eight rows), the matrix read once
-/// for both planes.
-#[multiversion(targets("x86_64+avx512f+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
+/// exactly as [`project_add`] computes it, the matrix read once for both planes: as for
+/// one plane, [`gemv2_add`] on the row-major A (which is Aᵀ column-major).
+#[inline]
 pub fn project2_add(dst: [&mut [f64]; 2], at: &[f64], x: [&[f64]; 2]) {
-    let [dy, dz] = dst;
-    let len = dy.len();
-    let n = x[0].len();
-    assert!(dz.len() == len && x[1].len() == n && at.len() == len * n);
-    let blocks = at
-        .chunks_exact(BLOCK2 * len)
-        .zip(x[0].chunks_exact(BLOCK2).zip(x[1].chunks_exact(BLOCK2)));
-    for (blk, (cy, cz)) in blocks {
-        let (c0, rest) = blk.split_at(len);
-        let (c1, rest) = rest.split_at(len);
-        let (c2, rest) = rest.split_at(len);
-        let (c3, rest) = rest.split_at(len);
-        let (c4, rest) = rest.split_at(len);
-        let (c5, rest) = rest.split_at(len);
-        let (c6, rest) = rest.split_at(len);
-        let c7 = rest;
-        let it = dy
-            .iter_mut()
-            .zip(dz.iter_mut())
-            .zip(c0)
-            .zip(c1)
-            .zip(c2)
-            .zip(c3)
-            .zip(c4)
-            .zip(c5)
-            .zip(c6)
-            .zip(c7);
-        for (((((((((py, pz), a0), a1), a2), a3), a4), a5), a6), a7) in it {
-            *py = (((((((*py + a0 * cy[0]) + a1 * cy[1]) + a2 * cy[2]) + a3 * cy[3])
-                + a4 * cy[4])
-                + a5 * cy[5])
-                + a6 * cy[6])
-                + a7 * cy[7];
-            *pz = (((((((*pz + a0 * cz[0]) + a1 * cz[1]) + a2 * cz[2]) + a3 * cz[3])
-                + a4 * cz[4])
-                + a5 * cz[5])
-                + a6 * cz[6])
-                + a7 * cz[7];
-        }
-    }
-    let done = n / BLOCK2 * BLOCK2;
-    for (j, line) in at[done * len..].chunks_exact(len).enumerate() {
-        let (xy, xz) = (x[0][done + j], x[1][done + j]);
-        for ((py, pz), a) in dy.iter_mut().zip(dz.iter_mut()).zip(line) {
-            *py += a * xy;
-            *pz += a * xz;
-        }
-    }
+    gemv2_add(dst, at, x);
 }
 
 /// A column-major matrix (`rows` × `cols`) stored row-major, for [`project_add`].
