@@ -100,6 +100,11 @@ pub struct ServeArgs {
     /// a job analysed beyond it would be killed, and analysed again at each restart.
     #[arg(long, value_name = "MIB", value_parser = clap::value_parser!(u64).range(1..))]
     pub max_analysis_memory_mib: Option<u64>,
+    /// The largest fraction of the last minute's claimed realizations one owner gets
+    /// while an owner under it has work waiting (docs/api.md, "Fair shares"); 1 leaves
+    /// the shares to the priorities alone.
+    #[arg(long, value_name = "FRACTION", default_value_t = 1.0, value_parser = share_fraction)]
+    pub max_share_per_owner: f64,
     /// Test hook: wait this long before each analysis, so that a test can watch a job
     /// in the `analyzing` state.
     #[arg(long, default_value_t = 0, hide = true)]
@@ -166,6 +171,9 @@ pub struct Settings {
     /// docs/deploy.md, "Memory of the coordinator"); a larger job is refused at submit.
     /// None: no bound.
     pub max_analysis_memory: Option<u64>,
+    /// The largest share of the last minute's claims one owner gets while another
+    /// owner has work waiting (`--max-share-per-owner`), in (0, 1].
+    pub max_share_per_owner: f64,
 }
 
 impl std::fmt::Debug for Settings {
@@ -182,6 +190,7 @@ impl std::fmt::Debug for Settings {
             .field("analysis_delay", &self.analysis_delay)
             .field("worker_death_timeout", &self.worker_death_timeout)
             .field("max_analysis_memory", &self.max_analysis_memory)
+            .field("max_share_per_owner", &self.max_share_per_owner)
             .finish()
     }
 }
@@ -219,7 +228,16 @@ impl Default for Settings {
             analysis_delay: Duration::ZERO,
             worker_death_timeout: Duration::from_secs(60),
             max_analysis_memory: None,
+            max_share_per_owner: 1.0,
         }
+    }
+}
+
+/// `--max-share-per-owner`: a fraction in (0, 1].
+fn share_fraction(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(f) if f > 0.0 && f <= 1.0 => Ok(f),
+        _ => Err(format!("expected a fraction in (0, 1], got '{text}'")),
     }
 }
 

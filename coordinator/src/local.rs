@@ -385,12 +385,17 @@ impl Progress {
         let rate = done as f64 / self.started.elapsed().as_secs_f64().max(1e-3);
         let state = job["state"].as_str().unwrap_or("?");
         let deltas = job["deltas"].as_array().cloned().unwrap_or_default();
+        // The coordinator's estimate (docs/api.md, "Fair shares"): the planned work left
+        // at this job's rate of the last minute; the prefix rule may plan more.
+        let eta = job["queue"]["eta_seconds"]
+            .as_f64()
+            .map_or(String::new(), |s| format!(", about {} left", eta_text(s)));
         if !self.terminal {
             if self.last_line.elapsed() >= Duration::from_secs(5) {
                 self.last_line = Instant::now();
                 let converged = deltas.iter().filter(|d| d["converged"] == true).count();
                 eprintln!(
-                    "{state}: {done}/{planned} realizations, {rate:.1}/s, {converged}/{} deltas converged",
+                    "{state}: {done}/{planned} realizations, {rate:.1}/s, {converged}/{} deltas converged{eta}",
                     deltas.len()
                 );
             }
@@ -414,7 +419,7 @@ impl Progress {
         if let Some(total) = &self.total {
             total.set_length(planned.max(1));
             total.set_position(done);
-            total.set_message(format!("{state}, {rate:.1} realizations/s"));
+            total.set_message(format!("{state}, {rate:.1} realizations/s{eta}"));
         }
         for (bar, d) in self.bars.iter().zip(&deltas) {
             let n = d["realizations"].as_u64().unwrap_or(0);
@@ -445,9 +450,27 @@ impl Progress {
     }
 }
 
+/// A duration for a person: "45 s", "12 min", "3.2 h".
+fn eta_text(seconds: f64) -> String {
+    if seconds < 90.0 {
+        format!("{seconds:.0} s")
+    } else if seconds < 5400.0 {
+        format!("{:.0} min", seconds / 60.0)
+    } else {
+        format!("{:.1} h", seconds / 3600.0)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn eta_reads_in_the_unit_a_person_would_use() {
+        assert_eq!(eta_text(44.6), "45 s");
+        assert_eq!(eta_text(720.0), "12 min");
+        assert_eq!(eta_text(11_520.0), "3.2 h");
+    }
     use shared::identify::calibration::Method;
 
     #[test]

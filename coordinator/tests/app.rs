@@ -707,6 +707,7 @@ async fn ids_of_earlier_versions_still_work() {
             uid: old.into(),
             name: "old".into(),
             owner: "default".into(),
+            priority: 1,
             spec_json: serde_json::to_string(&job.spec).unwrap(),
             deltas: job.deltas.iter().map(|d| d.value()).collect(),
             planned: vec![0],

@@ -13,7 +13,7 @@ use super::error::ApiError;
 use crate::access::User;
 use crate::service::SubmitError;
 use crate::state::AppState;
-use crate::store::{CancelOutcome, ResultLookup};
+use crate::store::{CancelOutcome, PriorityOutcome, QueueStanding, ResultLookup};
 
 /// `POST /v1/jobs`: validate, store, expand into batches; the job is the caller's. An
 /// invalid body is refused with the field at fault, and nothing is stored.
@@ -79,10 +79,20 @@ pub async fn list(
             ))
             .with_detail(json!({"field": "after"}))
         })?;
+    let ids: Vec<i64> = page.jobs.iter().map(|j| j.id).collect();
+    let standings = state.service.jobs().standings(&ids).await?;
     let jobs: Vec<Value> = page
         .jobs
         .iter()
-        .map(|j| json!({"id": j.uid, "name": j.name, "owner": j.owner, "state": j.state.as_str(), "created_at": j.created_at}))
+        .map(|j| {
+            let standing = standings.get(&j.id);
+            json!({
+                "id": j.uid, "name": j.name, "owner": j.owner, "state": j.state.as_str(),
+                "created_at": j.created_at,
+                "priority": standing.map(|q| q.priority),
+                "queue": standing.map(queue_json),
+            })
+        })
         .collect();
     let next_after = page
         .more
@@ -130,6 +140,17 @@ fn page_params(pairs: Vec<(String, String)>) -> Result<(usize, Option<String>), 
     Ok((limit.unwrap_or(DEFAULT_PAGE), after))
 }
 
+/// The `queue` of a job in the view and the list (docs/api.md, "Fair shares").
+fn queue_json(q: &QueueStanding) -> Value {
+    json!({
+        "position": q.position,
+        "share": q.share(),
+        "realizations_per_second": q.rate,
+        "remaining": q.remaining,
+        "eta_seconds": q.eta_seconds(),
+    })
+}
+
 fn no_job(id: &str) -> ApiError {
     ApiError::not_found(format!("id: no job {id}")).with_detail(json!({"field": "id"}))
 }
@@ -170,10 +191,13 @@ pub async fn status(
         None => Value::Null,
     };
     let j = &view.job;
+    let standing = state.service.jobs().standings(&[j.id]).await?.remove(&j.id);
     Ok(Json(json!({
         "id": j.uid,
         "name": j.name,
         "owner": j.owner,
+        "priority": standing.as_ref().map(|q| q.priority),
+        "queue": standing.as_ref().map(queue_json),
         "state": j.state.as_str(),
         "created_at": j.created_at,
         "updated_at": j.updated_at,
@@ -254,4 +278,87 @@ pub async fn workers(State(state): State<AppState>) -> Result<Json<Value>, ApiEr
         })
         .collect();
     Ok(Json(json!({"workers": workers})))
+}
+
+/// The body of `PATCH /v1/jobs/{id}`: what may change of a job (its priority).
+#[derive(Debug, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct JobPatch {
+    priority: i64,
+}
+
+/// `PATCH /v1/jobs/{id}` with `{"priority": N}`: the job's weight in the fair share,
+/// by its owner only (403 for another user), while it is active (409 after).
+pub async fn patch(
+    State(state): State<AppState>,
+    Extension(user): Extension<User>,
+    Path(id): Path<String>,
+    body: Bytes,
+) -> Result<Json<Value>, ApiError> {
+    let patch: JobPatch = shared::job::parse_json(std::str::from_utf8(&body).map_err(|e| {
+        ApiError::bad_request(format!("body: the body is not UTF-8: {e}"))
+            .with_detail(json!({"field": "body"}))
+    })?)
+    .map_err(|e| ApiError::bad_request(e.to_string()).with_detail(json!({"field": e.field})))?;
+    let range = shared::job::limits::PRIORITIES;
+    if !range.contains(&patch.priority) {
+        return Err(ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            format!(
+                "priority: must be a whole number from {} to {}, got {}",
+                range.start(),
+                range.end(),
+                patch.priority
+            ),
+        )
+        .with_detail(json!({"field": "priority"})));
+    }
+    let (service, job, by) = (state.service.clone(), id.clone(), user.clone());
+    let priority = patch.priority;
+    match detached(async move { service.jobs().set_priority(&job, &by, priority).await }).await? {
+        PriorityOutcome::Changed { previous } => Ok(Json(
+            json!({"id": id, "priority": priority, "previous_priority": previous}),
+        )),
+        PriorityOutcome::NotOwner { owner } => Err(ApiError::new(
+            StatusCode::FORBIDDEN,
+            format!(
+                "authorization: job {id} belongs to {owner}; only its owner may change its \
+                 priority (you are {user})"
+            ),
+        )
+        .with_detail(json!({"field": "authorization", "owner": owner, "user": user.as_str()}))),
+        PriorityOutcome::NotActive(s) => Err(ApiError::new(
+            StatusCode::CONFLICT,
+            format!(
+                "job {id} is already {}: its priority no longer matters",
+                s.as_str()
+            ),
+        )
+        .with_detail(json!({"state": s.as_str()}))),
+        PriorityOutcome::NotFound => Err(no_job(&id)),
+    }
+}
+
+/// `GET /v1/queue`: per owner, its active jobs, the realizations claimed for it per
+/// second over the last minute and its share of them.
+pub async fn queue(State(state): State<AppState>) -> Result<Json<Value>, ApiError> {
+    let (owners, total) = state.service.jobs().queue().await?;
+    let window = crate::store::share::SHARE_WINDOW_MS as f64 / 1000.0;
+    let owners: Vec<Value> = owners
+        .iter()
+        .map(|o| {
+            json!({
+                "owner": o.owner,
+                "active_jobs": o.active_jobs,
+                "realizations_per_second": o.claimed_last_minute as f64 / window,
+                "share": (total > 0).then(|| o.claimed_last_minute as f64 / total as f64),
+            })
+        })
+        .collect();
+    Ok(Json(json!({
+        "window_seconds": window,
+        "realizations_per_second": total as f64 / window,
+        "max_share_per_owner": state.service.max_share_per_owner(),
+        "owners": owners,
+    })))
 }

@@ -44,11 +44,15 @@ pub fn app(state: AppState) -> Router {
     // at the path or the body.
     let client = Router::new()
         .route("/v1/jobs", post(jobs::submit).get(jobs::list))
-        .route("/v1/jobs/{id}", get(jobs::status).delete(jobs::cancel))
+        .route(
+            "/v1/jobs/{id}",
+            get(jobs::status).delete(jobs::cancel).patch(jobs::patch),
+        )
         .route("/v1/jobs/{id}/result", get(jobs::result))
         .route("/v1/jobs/{id}/figures", get(figures::list))
         .route("/v1/jobs/{id}/figures/{file}", get(figures::svg))
         .route("/v1/workers", get(jobs::workers))
+        .route("/v1/queue", get(jobs::queue))
         .route_layer(middleware::from_fn(client_request))
         .route_layer(middleware::from_fn_with_state(state.clone(), client_auth));
     let work = Router::new()

@@ -9,7 +9,8 @@ use super::Service;
 use crate::access::User;
 use crate::scheduler::{Scheduler, SpecError};
 use crate::store::{
-    CancelOutcome, JobPage, JobRow, JobView, NewJob, ResultLookup, StoreError, WorkerRow,
+    CancelOutcome, JobPage, JobRow, JobView, NewJob, OwnerStanding, PriorityOutcome, QueueStanding,
+    ResultLookup, StoreError, WorkerRow,
 };
 
 /// Why a submitted job was refused.
@@ -71,6 +72,7 @@ impl Jobs<'_> {
                 uid: new_job_id(),
                 name: job.spec.name.clone(),
                 owner: owner.as_str().to_string(),
+                priority: job.spec.priority.unwrap_or(1),
                 spec_json,
                 deltas: job.deltas.iter().map(|d| d.value()).collect(),
                 planned,
@@ -120,6 +122,45 @@ impl Jobs<'_> {
         if let CancelOutcome::Cancelled { id: job_id } = outcome {
             tracing::info!(job = job_id, id = %id, by = %by, "job cancelled");
             self.0.job_ended(job_id);
+        }
+        Ok(outcome)
+    }
+
+    /// Where jobs stand in the queue (position, share, rate, what is left, priority).
+    pub async fn standings(
+        &self,
+        job_ids: &[i64],
+    ) -> Result<std::collections::BTreeMap<i64, QueueStanding>, StoreError> {
+        self.0.store().queue_standings(job_ids).await
+    }
+
+    /// Per owner: active jobs and realizations claimed over the last minute; and the
+    /// total claimed.
+    pub async fn queue(&self) -> Result<(Vec<OwnerStanding>, i64), StoreError> {
+        self.0.store().owner_standings().await
+    }
+
+    /// Set the priority of an active job, by its owner only (docs/api.md, "Fair
+    /// shares"); `priority` is checked by the caller against `PRIORITIES`.
+    pub async fn set_priority(
+        &self,
+        id: &str,
+        by: &User,
+        priority: i64,
+    ) -> Result<PriorityOutcome, StoreError> {
+        let outcome = self
+            .0
+            .store()
+            .set_priority(id, by.as_str(), priority)
+            .await?;
+        match &outcome {
+            PriorityOutcome::Changed { previous } => {
+                tracing::info!(id = %id, by = %by, previous, priority, "priority changed")
+            }
+            PriorityOutcome::NotOwner { owner } => {
+                tracing::info!(id = %id, owner = %owner, by = %by, "priority change refused: not the owner")
+            }
+            _ => {}
         }
         Ok(outcome)
     }

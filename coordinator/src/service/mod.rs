@@ -39,6 +39,10 @@ struct Inner {
     /// Job ids ready for analysis.
     analysis: tokio::sync::mpsc::UnboundedSender<i64>,
     lease: Duration,
+    /// `--max-share-per-owner`.
+    max_share_per_owner: f64,
+    /// When the upkeep last dropped old claims (unix ms).
+    last_prune_ms: std::sync::atomic::AtomicI64,
 }
 
 /// A finished analysis, ready to store: the whole result and its summary (JSON), and
@@ -86,6 +90,8 @@ impl Service {
             metrics,
             analysis,
             lease: settings.lease,
+            max_share_per_owner: settings.max_share_per_owner,
+            last_prune_ms: Default::default(),
             store,
         }))
     }
@@ -156,6 +162,20 @@ impl Service {
             }
             Err(e) => tracing::warn!(error = %e, "lease upkeep failed"),
         }
+        // The claims behind the shares and rates: kept ten minutes, pruned once a minute.
+        let now = crate::store::now_ms();
+        let last = &self.0.last_prune_ms;
+        if now - last.load(std::sync::atomic::Ordering::Relaxed) >= 60_000 {
+            last.store(now, std::sync::atomic::Ordering::Relaxed);
+            if let Err(e) = self.store().prune_claims().await {
+                tracing::warn!(error = %e, "dropping old claims failed");
+            }
+        }
+    }
+
+    /// `--max-share-per-owner`.
+    pub fn max_share_per_owner(&self) -> f64 {
+        self.0.max_share_per_owner
     }
 
     /// What the analysis of a job needs: its prepared form and its stored outputs.

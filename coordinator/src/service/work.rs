@@ -130,7 +130,10 @@ impl Work<'_> {
             threads: req.threads as i64,
         };
         let lease_ms = s.0.lease.as_millis() as i64;
-        let (claimed, expired) = s.store().claim(&worker, &req.known_jobs, lease_ms).await?;
+        let (claimed, expired) = s
+            .store()
+            .claim(&worker, &req.known_jobs, lease_ms, s.max_share_per_owner())
+            .await?;
         if expired > 0 {
             tracing::info!(expired, "leases expired; their batches are offered again");
             s.metrics().lease_expiries.inc_by(expired);

@@ -19,6 +19,8 @@ pub struct NewJob {
     pub name: String,
     /// The client user who submitted it (docs/api.md: only it may cancel the job).
     pub owner: String,
+    /// Its weight in the fair share (docs/api.md, "Fair shares"); not part of the spec.
+    pub priority: i64,
     pub spec_json: String,
     pub deltas: Vec<f64>,
     /// Per δ: realizations 0 … planned−1 get batches now.
@@ -150,14 +152,29 @@ impl Store {
     pub async fn create_job(&self, job: &NewJob) -> Result<JobRow> {
         let now = now_ms();
         let mut tx = self.write.begin_with("BEGIN IMMEDIATE").await?;
+        // An owner coming back after a pause starts at the least pass of the owners still
+        // competing, and a job at the least pass of its owner's active jobs: neither
+        // banks the time it was away (store/share.rs).
+        sqlx::query(
+            "INSERT INTO owners (owner, pass) VALUES (?, COALESCE(
+                 (SELECT MIN(o.pass) FROM owners o WHERE EXISTS (SELECT 1 FROM jobs j
+                      WHERE j.owner = o.owner AND j.state IN ('queued', 'running'))), 0))
+             ON CONFLICT (owner) DO UPDATE SET pass = MAX(pass, excluded.pass)",
+        )
+        .bind(&job.owner)
+        .execute(&mut *tx)
+        .await?;
         let row = sqlx::query(
-            "INSERT INTO jobs (uid, name, owner, spec, state) VALUES (?, ?, ?, ?, 'queued')
+            "INSERT INTO jobs (uid, name, owner, spec, state, priority, pass) VALUES (?, ?, ?, ?, 'queued', ?,
+                 COALESCE((SELECT MIN(pass) FROM jobs WHERE owner = ? AND state IN ('queued', 'running')), 0))
              RETURNING id, uid, name, owner, state, error, created_at, updated_at",
         )
         .bind(&job.uid)
         .bind(&job.name)
         .bind(&job.owner)
         .bind(&job.spec_json)
+        .bind(job.priority)
+        .bind(&job.owner)
         .fetch_one(&mut *tx)
         .await?;
         let created = job_row(&row)?;

@@ -8,6 +8,8 @@
 //! - [`jobs`]: submit, list, status, cancel, results;
 //! - [`work`]: the batch queue — claim, heartbeat, upload (with the per-δ prefix
 //!   bookkeeping), release, fail, lease expiry;
+//! - [`share`]: fair shares between owners and jobs (the claim's order), priorities,
+//!   where a job stands in the queue;
 //! - [`codec`]: outputs to and from rows (spectra as little-endian f64 blobs);
 //! - [`tally`]: jobs and batches by state and the realizations stored, kept in memory
 //!   beside the rows (counted once at open, then updated by every committed write), so
@@ -17,6 +19,7 @@
 
 pub mod codec;
 pub mod jobs;
+pub mod share;
 pub mod tally;
 pub mod work;
 
@@ -33,6 +36,7 @@ pub use jobs::{
     AnalysisInputs, CancelOutcome, DeltaRow, JobPage, JobRow, JobView, NewBatch, NewJob,
     ResultLookup,
 };
+pub use share::{OwnerStanding, PriorityOutcome, QueueStanding};
 pub use tally::{Counts, Tally};
 pub use work::{
     BatchRow, Claimed, FailOutcome, HeartbeatOutcome, UploadOutcome, WorkerInfo, WorkerRow,
@@ -157,6 +161,8 @@ pub struct Store {
     bulk: std::sync::Arc<tokio::sync::Semaphore>,
     housekeeping: std::sync::Arc<std::sync::Mutex<Housekeeping>>,
     tally: std::sync::Arc<Tally>,
+    /// The last minute's claims by owner, for `--max-share-per-owner`.
+    recent: std::sync::Arc<std::sync::Mutex<share::RecentClaims>>,
 }
 
 /// When claims last swept expired leases, and when each worker was last recorded.
@@ -199,6 +205,7 @@ impl Store {
             bulk: std::sync::Arc::new(tokio::sync::Semaphore::new(1)),
             housekeeping: Default::default(),
             tally,
+            recent: Default::default(),
         })
     }
 

@@ -171,16 +171,27 @@ impl Store {
 
     /// Lease the next batch to `worker` for `lease_ms`: expired leases are first put back
     /// in the queue (their count is returned), then one `UPDATE … RETURNING` takes the
-    /// first pending batch in claim order and increments its attempt.
+    /// next pending batch by fair share ([`share`](super::share): the owner, then its
+    /// job, with the least pass; an owner over `max_share` of the last minute's claims
+    /// only when every other owner with work is over it too), increments its attempt,
+    /// and the job's and owner's passes advance by the batch's realizations over the
+    /// job's priority.
     pub async fn claim(
         &self,
         worker: &WorkerInfo,
         known_jobs: &[String],
         lease_ms: i64,
+        max_share: f64,
     ) -> Result<(Option<Claimed>, u64)> {
         let now = now_ms();
         let expires = now + lease_ms;
         let (sweep, upsert_worker) = self.housekeeping(now, &worker.id);
+        let capped = self
+            .recent
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .over(now, max_share);
+        let capped = serde_json::to_string(&capped).unwrap_or_else(|_| "[]".into());
         let mut tx = self.write.begin_with("BEGIN IMMEDIATE").await?;
         let mut changes = Changes::default();
         let expired = if sweep {
@@ -204,12 +215,22 @@ impl Store {
             .await?;
         }
         let row = sqlx::query(
-            "UPDATE batches SET state = 'leased', attempt = attempt + 1, lease_owner = ?, lease_expires_at = ?,
+            "WITH runnable AS (
+                 SELECT j.id, j.owner, j.pass FROM jobs j
+                 WHERE j.state IN ('queued', 'running')
+                   AND EXISTS (SELECT 1 FROM batches b WHERE b.state = 'pending' AND b.job_id = j.id)),
+             chosen AS (
+                 SELECT r.id FROM runnable r LEFT JOIN owners o ON o.owner = r.owner
+                 ORDER BY r.owner IN (SELECT value FROM json_each(?)), COALESCE(o.pass, 0), r.owner,
+                          r.pass, r.id
+                 LIMIT 1)
+             UPDATE batches SET state = 'leased', attempt = attempt + 1, lease_owner = ?, lease_expires_at = ?,
                  updated_at = ?
-             WHERE id = (SELECT id FROM batches WHERE state = 'pending'
-                         ORDER BY job_id, first_index, delta_index, id LIMIT 1)
+             WHERE id = (SELECT id FROM batches WHERE state = 'pending' AND job_id = (SELECT id FROM chosen)
+                         ORDER BY first_index, delta_index, id LIMIT 1)
              RETURNING id, job_id, kind, delta_index, first_index, count, state, attempt",
         )
+        .bind(&capped)
         .bind(&worker.id)
         .bind(expires)
         .bind(now)
@@ -231,6 +252,31 @@ impl Store {
         .await?
         .rows_affected();
         changes.jobs(Some(JobState::Queued), JobState::Running, started);
+        // The passes advance by the realizations claimed over the job's priority.
+        let (owner, step): (String, f64) = sqlx::query_as(
+            "UPDATE jobs SET pass = pass + CAST(? AS REAL) / priority WHERE id = ?
+             RETURNING owner, CAST(? AS REAL) / priority",
+        )
+        .bind(batch.count)
+        .bind(batch.job_id)
+        .bind(batch.count)
+        .fetch_one(&mut *tx)
+        .await?;
+        sqlx::query(
+            "INSERT INTO owners (owner, pass) VALUES (?, ?)
+             ON CONFLICT (owner) DO UPDATE SET pass = pass + excluded.pass",
+        )
+        .bind(&owner)
+        .bind(step)
+        .execute(&mut *tx)
+        .await?;
+        sqlx::query("INSERT INTO claims (at, job_id, owner, realizations) VALUES (?, ?, ?, ?)")
+            .bind(now)
+            .bind(batch.job_id)
+            .bind(&owner)
+            .bind(batch.count)
+            .execute(&mut *tx)
+            .await?;
         // The spec only if the worker does not hold it already.
         let known = serde_json::to_string(known_jobs).unwrap_or_else(|_| "[]".into());
         let row = sqlx::query(
@@ -245,6 +291,10 @@ impl Store {
         let spec: Option<String> = row.try_get("spec")?;
         tx.commit().await?;
         self.tally.apply(&changes);
+        self.recent
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .add(now, &owner, batch.count);
         Ok((
             Some(Claimed {
                 batch,

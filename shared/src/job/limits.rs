@@ -27,3 +27,5 @@ pub const MAX_EXPERIMENTS: usize = 1_000;
 pub const MAX_ELEMENTS: usize = 2_000;
 /// Time steps of one realization, t_end / dt (the default is 5 000 000).
 pub const MAX_STEPS: f64 = 1e8;
+/// Priorities of a job in the coordinator's fair share (`priority`; docs/api.md).
+pub const PRIORITIES: std::ops::RangeInclusive<i64> = 1..=100;

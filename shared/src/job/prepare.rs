@@ -52,6 +52,7 @@ impl JobSpec {
     /// Validate every field and build the model.
     pub fn prepare(&self) -> Result<PreparedJob, JobError> {
         self.check_name()?;
+        self.check_priority()?;
         let (preset, params) = self.model_params()?;
         check_model_size(&params)?;
         let deltas = self.delta_grid()?;
@@ -73,6 +74,21 @@ impl JobSpec {
             plan,
             rule,
         })
+    }
+
+    /// `priority`: a whole number in `limits::PRIORITIES`.
+    fn check_priority(&self) -> Result<(), JobError> {
+        match self.priority {
+            Some(p) if !limits::PRIORITIES.contains(&p) => err(
+                "priority",
+                format!(
+                    "must be a whole number from {} to {}, got {p}",
+                    limits::PRIORITIES.start(),
+                    limits::PRIORITIES.end()
+                ),
+            ),
+            _ => Ok(()),
+        }
     }
 
     /// `name`: at most `limits::MAX_NAME` bytes.

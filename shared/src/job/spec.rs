@@ -32,6 +32,12 @@ pub struct JobSpec {
     pub sampling: SamplingSpec,
     #[serde(default)]
     pub analysis: AnalysisSpec,
+    /// The job's weight in the coordinator's fair share (docs/api.md, "Fair shares"),
+    /// 1 when absent. A scheduling hint, not part of what is computed: it is never
+    /// written back (not in the stored spec, not in the result), so the result of a
+    /// spec is the same at any priority.
+    #[serde(default, skip_serializing)]
+    pub priority: Option<i64>,
 }
 
 fn default_name() -> String {

@@ -1,0 +1,304 @@
+//! Fair shares of the cluster between owners and their jobs (docs/api.md, "Fair
+//! shares"): what the claim needs besides its statement, and what the job view and
+//! `GET /v1/queue` show of it.
+//!
+//! The claim itself is one statement in [`Store::claim`](super::Store::claim): among the
+//! jobs with a pending batch, the owner with the least virtual time `pass`, then that
+//! owner's job with the least `pass`, then the job's first batch in index order. A claim
+//! of c realizations advances both passes by c / the job's priority — stride scheduling,
+//! so that over any stretch in which two jobs both have work, their claims are in the
+//! ratio of their priorities, and a new job starts at once instead of after every batch
+//! of the older ones. An owner (and a job) that comes back after a pause starts at the
+//! least pass of those still competing, so it cannot bank the time it was away and
+//! then hold the others back.
+//!
+//! `--max-share-per-owner` needs the shares of the last minute at every claim; they
+//! are kept here in memory ([`RecentClaims`]), by the second, so that the claim reads
+//! no rows for them.
+
+use std::collections::{BTreeMap, HashMap, VecDeque};
+
+use sqlx::Row;
+
+use super::{Result, Store, now_ms};
+
+/// Priorities a job may have (`priority` in the submission, `PATCH /v1/jobs/{id}`).
+pub use shared::job::limits::PRIORITIES;
+
+/// The window of the shares and rates shown: the last minute.
+pub const SHARE_WINDOW_MS: i64 = 60_000;
+
+/// Claims older than this are dropped by the upkeep.
+pub const CLAIMS_KEPT_MS: i64 = 600_000;
+
+/// Realizations claimed per owner over the last [`SHARE_WINDOW_MS`], by the second.
+#[derive(Debug, Default)]
+pub struct RecentClaims {
+    /// (second, owner, realizations), oldest first.
+    seconds: VecDeque<(i64, String, i64)>,
+    by_owner: HashMap<String, i64>,
+    total: i64,
+}
+
+impl RecentClaims {
+    fn forget_before(&mut self, now_ms: i64) {
+        let oldest = (now_ms - SHARE_WINDOW_MS) / 1000;
+        while let Some((s, _, _)) = self.seconds.front() {
+            if *s > oldest {
+                break;
+            }
+            let (_, owner, n) = self.seconds.pop_front().expect("front exists");
+            self.total -= n;
+            if let Some(v) = self.by_owner.get_mut(&owner) {
+                *v -= n;
+                if *v <= 0 {
+                    self.by_owner.remove(&owner);
+                }
+            }
+        }
+    }
+
+    /// Count a claim of `n` realizations by `owner` at `now_ms`.
+    pub fn add(&mut self, now_ms: i64, owner: &str, n: i64) {
+        self.forget_before(now_ms);
+        let second = now_ms / 1000;
+        match self.seconds.back_mut() {
+            Some((s, o, v)) if *s == second && o == owner => *v += n,
+            _ => self.seconds.push_back((second, owner.to_string(), n)),
+        }
+        *self.by_owner.entry(owner.to_string()).or_default() += n;
+        self.total += n;
+    }
+
+    /// The owners whose share of the last minute's claims exceeds `max_share`.
+    pub fn over(&mut self, now_ms: i64, max_share: f64) -> Vec<String> {
+        self.forget_before(now_ms);
+        if max_share >= 1.0 || self.total == 0 {
+            return Vec::new();
+        }
+        let total = self.total as f64;
+        self.by_owner
+            .iter()
+            .filter(|(_, n)| **n as f64 / total > max_share)
+            .map(|(o, _)| o.clone())
+            .collect()
+    }
+}
+
+/// Where one job stands in the queue.
+#[derive(Clone, Debug, PartialEq)]
+pub struct QueueStanding {
+    /// 1-based rank among the queued and running jobs in the order the claims favour
+    /// them now (least owner pass, then least job pass); None for a job past running.
+    pub position: Option<i64>,
+    /// Realizations claimed for it over the last minute, and by everyone.
+    pub claimed_last_minute: i64,
+    pub claimed_all_last_minute: i64,
+    /// Realizations claimed for it per second, over the part of the last minute since
+    /// its first claim in it (None before a claim 5 s old).
+    pub rate: Option<f64>,
+    /// Realizations in its open batches (pending or leased): the work planned and not
+    /// done. The prefix rule may plan more.
+    pub remaining: i64,
+    pub priority: i64,
+}
+
+impl QueueStanding {
+    /// The fraction of the last minute's claims it got (None when nobody claimed).
+    pub fn share(&self) -> Option<f64> {
+        (self.claimed_all_last_minute > 0)
+            .then(|| self.claimed_last_minute as f64 / self.claimed_all_last_minute as f64)
+    }
+
+    /// Seconds until its planned work is done at its rate of the last minute (None
+    /// past running or before the rate is known).
+    pub fn eta_seconds(&self) -> Option<f64> {
+        self.position?;
+        let rate = self.rate.filter(|r| *r > 0.0)?;
+        Some(self.remaining as f64 / rate)
+    }
+}
+
+/// One owner in `GET /v1/queue`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct OwnerStanding {
+    pub owner: String,
+    /// Jobs queued or running.
+    pub active_jobs: i64,
+    /// Realizations claimed over the last minute.
+    pub claimed_last_minute: i64,
+}
+
+/// Why a priority was not changed.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum PriorityOutcome {
+    Changed { previous: i64 },
+    NotOwner { owner: String },
+    NotActive(super::JobState),
+    NotFound,
+}
+
+impl Store {
+    /// Where the jobs `job_ids` stand (those that exist).
+    pub async fn queue_standings(&self, job_ids: &[i64]) -> Result<BTreeMap<i64, QueueStanding>> {
+        let now = now_ms();
+        let since = now - SHARE_WINDOW_MS;
+        let ids = serde_json::to_string(job_ids).unwrap_or_else(|_| "[]".into());
+        // The claim order of every job that can still claim (few: the active ones).
+        let order: Vec<i64> = sqlx::query_scalar(
+            "SELECT j.id FROM jobs j LEFT JOIN owners o ON o.owner = j.owner
+             WHERE j.state IN ('queued', 'running')
+             ORDER BY COALESCE(o.pass, 0), j.owner, j.pass, j.id",
+        )
+        .fetch_all(&self.read)
+        .await?;
+        let position: BTreeMap<i64, i64> = order
+            .iter()
+            .enumerate()
+            .map(|(k, id)| (*id, k as i64 + 1))
+            .collect();
+        let claimed: BTreeMap<i64, (i64, i64)> = sqlx::query_as::<_, (i64, i64, i64)>(
+            "SELECT job_id, SUM(realizations), MIN(at) FROM claims
+             WHERE at > ? AND job_id IN (SELECT value FROM json_each(?)) GROUP BY job_id",
+        )
+        .bind(since)
+        .bind(&ids)
+        .fetch_all(&self.read)
+        .await?
+        .into_iter()
+        .map(|(id, n, first)| (id, (n, first)))
+        .collect();
+        let all: i64 =
+            sqlx::query_scalar("SELECT COALESCE(SUM(realizations), 0) FROM claims WHERE at > ?")
+                .bind(since)
+                .fetch_one(&self.read)
+                .await?;
+        let open: BTreeMap<i64, i64> = sqlx::query_as::<_, (i64, i64)>(
+            "SELECT job_id, SUM(count) FROM batches
+             WHERE job_id IN (SELECT value FROM json_each(?)) AND state IN ('pending', 'leased')
+             GROUP BY job_id",
+        )
+        .bind(&ids)
+        .fetch_all(&self.read)
+        .await?
+        .into_iter()
+        .collect();
+        let priorities: Vec<(i64, i64)> = sqlx::query_as(
+            "SELECT id, priority FROM jobs WHERE id IN (SELECT value FROM json_each(?))",
+        )
+        .bind(&ids)
+        .fetch_all(&self.read)
+        .await?;
+        Ok(priorities
+            .into_iter()
+            .map(|(id, priority)| {
+                let (mine, first) = claimed.get(&id).copied().unwrap_or((0, now));
+                let seconds = (now - first) as f64 / 1000.0;
+                let standing = QueueStanding {
+                    position: position.get(&id).copied(),
+                    claimed_last_minute: mine,
+                    claimed_all_last_minute: all,
+                    rate: (mine > 0 && seconds >= 5.0).then(|| mine as f64 / seconds),
+                    remaining: open.get(&id).copied().unwrap_or(0),
+                    priority,
+                };
+                (id, standing)
+            })
+            .collect())
+    }
+
+    /// Per owner with an active job or a claim in the last minute: its active jobs and
+    /// the realizations claimed for it; and the total claimed.
+    pub async fn owner_standings(&self) -> Result<(Vec<OwnerStanding>, i64)> {
+        let since = now_ms() - SHARE_WINDOW_MS;
+        let mut owners: BTreeMap<String, OwnerStanding> = BTreeMap::new();
+        let active: Vec<(String, i64)> = sqlx::query_as(
+            "SELECT owner, COUNT(*) FROM jobs WHERE state IN ('queued', 'running') GROUP BY owner",
+        )
+        .fetch_all(&self.read)
+        .await?;
+        for (owner, n) in active {
+            owners
+                .entry(owner.clone())
+                .or_insert_with(|| OwnerStanding {
+                    owner,
+                    active_jobs: 0,
+                    claimed_last_minute: 0,
+                })
+                .active_jobs = n;
+        }
+        let claimed: Vec<(String, i64)> = sqlx::query_as(
+            "SELECT owner, SUM(realizations) FROM claims WHERE at > ? GROUP BY owner",
+        )
+        .bind(since)
+        .fetch_all(&self.read)
+        .await?;
+        let mut total = 0;
+        for (owner, n) in claimed {
+            total += n;
+            owners
+                .entry(owner.clone())
+                .or_insert_with(|| OwnerStanding {
+                    owner,
+                    active_jobs: 0,
+                    claimed_last_minute: 0,
+                })
+                .claimed_last_minute = n;
+        }
+        Ok((owners.into_values().collect(), total))
+    }
+
+    /// Set the priority of an active job, if `by` owns it.
+    pub async fn set_priority(
+        &self,
+        uid: &str,
+        by: &str,
+        priority: i64,
+    ) -> Result<PriorityOutcome> {
+        let mut tx = self.write.begin_with("BEGIN IMMEDIATE").await?;
+        let Some(row) = sqlx::query("SELECT id, owner, state, priority FROM jobs WHERE uid = ?")
+            .bind(uid)
+            .fetch_optional(&mut *tx)
+            .await?
+        else {
+            return Ok(PriorityOutcome::NotFound);
+        };
+        let owner: String = row.try_get("owner")?;
+        if owner != by {
+            return Ok(PriorityOutcome::NotOwner { owner });
+        }
+        let state: super::JobState = row.try_get::<String, _>("state")?.parse()?;
+        if !state.is_active() {
+            return Ok(PriorityOutcome::NotActive(state));
+        }
+        let previous: i64 = row.try_get("priority")?;
+        sqlx::query("UPDATE jobs SET priority = ? WHERE id = ?")
+            .bind(priority)
+            .bind(row.try_get::<i64, _>("id")?)
+            .execute(&mut *tx)
+            .await?;
+        tx.commit().await?;
+        Ok(PriorityOutcome::Changed { previous })
+    }
+
+    /// Drop the claims older than [`CLAIMS_KEPT_MS`] (the upkeep); how many.
+    pub async fn prune_claims(&self) -> Result<u64> {
+        let mut conn = self.write.acquire().await?;
+        Ok(sqlx::query("DELETE FROM claims WHERE at < ?")
+            .bind(now_ms() - CLAIMS_KEPT_MS)
+            .execute(&mut *conn)
+            .await?
+            .rows_affected())
+    }
+
+    /// The realizations claimed per job since `since_ms` (unix ms), from the claims kept.
+    pub async fn claimed_since(&self, since_ms: i64) -> Result<BTreeMap<i64, i64>> {
+        let rows: Vec<(i64, i64)> = sqlx::query_as(
+            "SELECT job_id, SUM(realizations) FROM claims WHERE at >= ? GROUP BY job_id",
+        )
+        .bind(since_ms)
+        .fetch_all(&self.read)
+        .await?;
+        Ok(rows.into_iter().collect())
+    }
+}

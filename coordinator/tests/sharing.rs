@@ -1,0 +1,360 @@
+//! Fair shares without a socket (docs/api.md, "Fair shares"): the order of claims
+//! between owners and their jobs, priorities at submission and by `PATCH`, the queue
+//! standing of the job view and `GET /v1/queue`; and that the priority stays out of
+//! the stored spec.
+
+mod common;
+
+use std::collections::BTreeMap;
+
+use axum::http::StatusCode;
+use serde_json::json;
+
+use common::{call, fixture, snapshot};
+use coordinator::Settings;
+
+const ALICE: &str = "alice-sharing-token-7f3a";
+const BOB: &str = "bob-sharing-token-1c9e";
+const CAROL: &str = "carol-sharing-token-5d2b";
+
+/// A job with plenty of pending batches of one realization (they are claimed and
+/// never uploaded here: only the order of the claims is looked at).
+fn plenty(name: &str, priority: Option<i64>) -> String {
+    let mut spec = json!({
+        "name": name,
+        "model": {"preset": "axial-torsional", "params": {"dt": 0.001, "t_end": 40}},
+        "deltas": [0.03, 0.06],
+        "experiment": {"spectrum": {"values": [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]}},
+        "sampling": {"batch_size": 1, "min_realizations": 200, "max_realizations": 200},
+        "analysis": {"t_window": [20.0, 40.0], "n_t": 2000, "n_freq": 8}
+    });
+    if let Some(p) = priority {
+        spec["priority"] = json!(p);
+    }
+    spec.to_string()
+}
+
+async fn users() -> common::Fixture {
+    let dir = common::TempDir::new("sharing-tokens");
+    let file = dir.0.join("tokens");
+    std::fs::write(&file, format!("alice {ALICE}\nbob {BOB}\ncarol {CAROL}\n")).unwrap();
+    let client_tokens = coordinator::access::read_client_tokens(
+        &file,
+        coordinator::access::Reserved {
+            default_token: None,
+            worker_token: Some("worker-secret"),
+        },
+    )
+    .unwrap();
+    fixture(Settings {
+        client_tokens,
+        worker_token: Some("worker-secret".into()),
+        ..Settings::default()
+    })
+    .await
+}
+
+async fn submit(s: &coordinator::AppState, token: &str, spec: &str) -> String {
+    let (status, created) = call(s, "POST", "/v1/jobs", Some(token), Some(spec.into())).await;
+    assert_eq!(status, StatusCode::CREATED, "{created}");
+    created["id"].as_str().unwrap().to_string()
+}
+
+/// The job id of each of `n` claims.
+async fn claims(s: &coordinator::AppState, n: usize) -> Vec<String> {
+    let body = json!({"worker_id": "w", "host": "test", "build": "test", "threads": 1,
+                      "protocol": coordinator::protocol::PROTOCOL_VERSION})
+    .to_string();
+    let mut jobs = Vec::with_capacity(n);
+    for _ in 0..n {
+        let (status, c) = call(
+            s,
+            "POST",
+            "/v1/work/claim",
+            Some("worker-secret"),
+            Some(body.clone()),
+        )
+        .await;
+        assert_eq!(status, StatusCode::OK, "{c}");
+        jobs.push(c["batch"]["job_id"].as_str().expect("a batch").to_string());
+    }
+    jobs
+}
+
+fn counts(jobs: &[String]) -> BTreeMap<&str, usize> {
+    let mut c = BTreeMap::new();
+    for j in jobs {
+        *c.entry(j.as_str()).or_default() += 1;
+    }
+    c
+}
+
+#[tokio::test]
+async fn owners_share_by_priority_and_a_later_job_starts_at_once() {
+    let f = users().await;
+    let s = &f.state;
+    // Alice's big job alone takes every claim.
+    let big = submit(s, ALICE, &plenty("big", None)).await;
+    assert!(claims(s, 20).await.iter().all(|j| *j == big));
+    // Bob's job, submitted after, starts at its next claim and gets every other one
+    // (it starts level with alice: no credit for the time before it came).
+    let small = submit(s, BOB, &plenty("small", None)).await;
+    let next = claims(s, 40).await;
+    let c = counts(&next);
+    assert_eq!((c[big.as_str()], c[small.as_str()]), (20, 20), "{next:?}");
+    assert_eq!(next[0], big, "a tie goes to the first owner by name");
+    assert!(
+        next.windows(2).all(|w| w[0] != w[1]),
+        "equal shares alternate: {next:?}"
+    );
+
+    // Priority 3 against 1: three claims to one.
+    let (status, patched) = call(
+        s,
+        "PATCH",
+        &format!("/v1/jobs/{small}"),
+        Some(BOB),
+        Some(r#"{"priority": 3}"#.into()),
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK, "{patched}");
+    assert_eq!(patched["previous_priority"], 1);
+    let next = claims(s, 80).await;
+    let c = counts(&next);
+    // 1/3 is not exact in binary: a tie may fall either way once.
+    assert!(c[small.as_str()].abs_diff(60) <= 1, "{c:?}");
+    let mut small_claims = 20 + c[small.as_str()];
+
+    // A second job of alice's shares alice's part; it does not add to it.
+    let (status, _) = call(
+        s,
+        "PATCH",
+        &format!("/v1/jobs/{small}"),
+        Some(BOB),
+        Some(r#"{"priority": 1}"#.into()),
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK);
+    let other = submit(s, ALICE, &plenty("other", None)).await;
+    let next = claims(s, 80).await;
+    let c = counts(&next);
+    assert_eq!(
+        (c[big.as_str()] + c[other.as_str()], c[small.as_str()]),
+        (40, 40),
+        "{next:?}"
+    );
+    assert!(
+        c[big.as_str()].abs_diff(c[other.as_str()]) <= 1,
+        "alice's jobs share her part: {next:?}"
+    );
+    small_claims += c[small.as_str()];
+
+    // Where each stands: every job is queued or running, so has a position; the
+    // shares of the last minute are the claims above.
+    let (_, view) = call(s, "GET", &format!("/v1/jobs/{small}"), Some(CAROL), None).await;
+    assert_eq!(view["priority"], 1);
+    let q = &view["queue"];
+    assert!(q["position"].as_i64().unwrap() >= 1, "{view}");
+    let total = 20 + 40 + 80 + 80;
+    assert!(
+        (q["share"].as_f64().unwrap() - small_claims as f64 / total as f64).abs() < 1e-12,
+        "{q}"
+    );
+    // Leased batches are work not done: nothing was uploaded, so all 2 × 200 samples and
+    // the deterministic run remain.
+    assert_eq!(q["remaining"], 2 * 200 + 1, "{q}");
+    assert!(
+        q["eta_seconds"].is_null(),
+        "no rate before a claim 5 s old: {q}"
+    );
+    let (status, queue) = call(s, "GET", "/v1/queue", Some(CAROL), None).await;
+    assert_eq!(status, StatusCode::OK, "{queue}");
+    let owners: BTreeMap<String, (i64, f64)> = queue["owners"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|o| {
+            (
+                o["owner"].as_str().unwrap().to_string(),
+                (
+                    o["active_jobs"].as_i64().unwrap(),
+                    o["share"].as_f64().unwrap(),
+                ),
+            )
+        })
+        .collect();
+    assert_eq!(owners["alice"].0, 2);
+    assert_eq!(owners["bob"].0, 1);
+    assert!((owners["bob"].1 - small_claims as f64 / total as f64).abs() < 1e-12);
+    let (_, list) = call(s, "GET", "/v1/jobs", Some(CAROL), None).await;
+    let positions: Vec<i64> = list["jobs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|j| j["queue"]["position"].as_i64().unwrap())
+        .collect();
+    let mut sorted = positions.clone();
+    sorted.sort();
+    assert_eq!(sorted, vec![1, 2, 3], "{list}");
+}
+
+#[tokio::test]
+async fn a_capped_owner_waits_while_another_has_work() {
+    let dir = common::TempDir::new("sharing-cap");
+    let file = dir.0.join("tokens");
+    std::fs::write(&file, format!("alice {ALICE}\nbob {BOB}\n")).unwrap();
+    let client_tokens = coordinator::access::read_client_tokens(
+        &file,
+        coordinator::access::Reserved {
+            default_token: None,
+            worker_token: Some("worker-secret"),
+        },
+    )
+    .unwrap();
+    let f = fixture(Settings {
+        client_tokens,
+        worker_token: Some("worker-secret".into()),
+        max_share_per_owner: 0.6,
+        ..Settings::default()
+    })
+    .await;
+    let s = &f.state;
+    // Alone, alice gets everything: the cap holds only while another owner has work.
+    let a = submit(s, ALICE, &plenty("a", Some(100))).await;
+    assert!(claims(s, 30).await.iter().all(|j| *j == a));
+    // Bob then gets every claim until alice's share of the minute is down to the cap
+    // (30 of 50), although alice's priority is 100 times his; then alice stays at it.
+    let b = submit(s, BOB, &plenty("b", None)).await;
+    let next = claims(s, 20).await;
+    assert!(next.iter().all(|j| *j == b), "{next:?}");
+    let next = claims(s, 40).await;
+    let alice = next.iter().filter(|j| **j == a).count();
+    assert!(
+        (22..=26).contains(&alice),
+        "alice near 0.6 of all 90 claims: {} of 90",
+        30 + alice
+    );
+    // Without the cap her priority would take 100 claims to his one: the control.
+    let f = users().await;
+    let s = &f.state;
+    let a = submit(s, ALICE, &plenty("a", Some(100))).await;
+    claims(s, 30).await;
+    submit(s, BOB, &plenty("b", None)).await;
+    let next = claims(s, 60).await;
+    assert!(
+        next.iter().filter(|j| **j == a).count() >= 58,
+        "uncapped, alice takes nearly all: {next:?}"
+    );
+}
+
+#[tokio::test]
+async fn priorities_out_of_range_or_of_another_user_change_nothing() {
+    let f = users().await;
+    let s = &f.state;
+    // At submission: 422 naming the field, nothing stored.
+    let before = snapshot(&f.db).await;
+    for bad in [0, 101, -3] {
+        let (status, body) = call(
+            s,
+            "POST",
+            "/v1/jobs",
+            Some(ALICE),
+            Some(plenty("bad", Some(bad))),
+        )
+        .await;
+        assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{bad}: {body}");
+        assert_eq!(body["detail"]["field"], "priority", "{body}");
+    }
+    let (status, body) = call(
+        s,
+        "POST",
+        "/v1/jobs",
+        Some(ALICE),
+        Some(plenty("bad", None).replace(r#""name""#, r#""priority": "high", "name""#)),
+    )
+    .await;
+    assert_eq!(status, StatusCode::BAD_REQUEST, "{body}");
+    assert_eq!(snapshot(&f.db).await, before, "nothing is stored");
+
+    let id = submit(s, ALICE, &plenty("p", Some(7))).await;
+    // The priority is the job's, not its spec's: the stored spec has none.
+    let spec: Vec<String> = sqlx_spec(&f.db).await;
+    assert!(spec.iter().all(|t| !t.contains("priority")), "{spec:?}");
+    let (_, view) = call(s, "GET", &format!("/v1/jobs/{id}"), Some(BOB), None).await;
+    assert_eq!(view["priority"], 7);
+
+    let before = snapshot(&f.db).await;
+    let patch = |token: &'static str, body: &'static str| {
+        let path = format!("/v1/jobs/{id}");
+        async move { call(s, "PATCH", &path, Some(token), Some(body.into())).await }
+    };
+    let (status, body) = patch(BOB, r#"{"priority": 2}"#).await;
+    assert_eq!(status, StatusCode::FORBIDDEN, "{body}");
+    assert_eq!(body["detail"]["owner"], "alice");
+    assert_eq!(body["detail"]["user"], "bob");
+    for (body, expected, field) in [
+        (
+            r#"{"priority": 0}"#,
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "priority",
+        ),
+        (
+            r#"{"priority": 1000}"#,
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "priority",
+        ),
+        (
+            r#"{"priority": 2, "name": "x"}"#,
+            StatusCode::BAD_REQUEST,
+            "name",
+        ),
+        (r#"{"priority": 2.5}"#, StatusCode::BAD_REQUEST, "priority"),
+        (r#"{}"#, StatusCode::BAD_REQUEST, "priority"),
+        (r#"not json"#, StatusCode::BAD_REQUEST, ""),
+    ] {
+        let (status, answer) = patch(ALICE, body).await;
+        assert_eq!(status, expected, "{body}: {answer}");
+        assert!(answer["error"].is_string(), "{answer}");
+        if !field.is_empty() {
+            assert!(
+                answer["error"].as_str().unwrap().contains(field),
+                "{body}: {answer}"
+            );
+        }
+    }
+    let (status, body) = call(
+        s,
+        "PATCH",
+        "/v1/jobs/no-such-job",
+        Some(ALICE),
+        Some(r#"{"priority": 2}"#.into()),
+    )
+    .await;
+    assert_eq!(status, StatusCode::NOT_FOUND, "{body}");
+    assert_eq!(snapshot(&f.db).await, before, "nothing changed");
+
+    // An ended job's priority is 409.
+    let (status, _) = call(s, "DELETE", &format!("/v1/jobs/{id}"), Some(ALICE), None).await;
+    assert_eq!(status, StatusCode::OK);
+    let (status, body) = patch(ALICE, r#"{"priority": 2}"#).await;
+    assert_eq!(status, StatusCode::CONFLICT, "{body}");
+    assert_eq!(body["detail"]["state"], "cancelled");
+    let (_, view) = call(s, "GET", &format!("/v1/jobs/{id}"), Some(ALICE), None).await;
+    assert!(view["queue"]["position"].is_null(), "{view}");
+    assert!(view["queue"]["eta_seconds"].is_null(), "{view}");
+}
+
+/// The stored specs (text).
+async fn sqlx_spec(db: &std::path::Path) -> Vec<String> {
+    use sqlx::ConnectOptions;
+    let mut conn = sqlx::sqlite::SqliteConnectOptions::new()
+        .filename(db)
+        .read_only(true)
+        .connect()
+        .await
+        .unwrap();
+    sqlx::query_scalar("SELECT spec FROM jobs")
+        .fetch_all(&mut conn)
+        .await
+        .unwrap()
+}
