@@ -186,10 +186,23 @@ fn cases(batch: i64) -> Vec<Case> {
             "name",
         ),
         // Unknown fields and kinds.
+        // (The owner comes from the token, never from the body.)
         job(
             "unknown top-level field",
-            tiny_with("priority", json!(1)),
+            tiny_with("owner", json!("mallory")),
             400,
+            "owner",
+        ),
+        job(
+            "priority a string",
+            tiny_with("priority", json!("high")),
+            400,
+            "priority",
+        ),
+        job(
+            "priority zero",
+            tiny_with("priority", json!(0)),
+            422,
             "priority",
         ),
         job(

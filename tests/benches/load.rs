@@ -10,7 +10,8 @@
 //! It measures; it does not assert.
 //!
 //! `cargo bench -p drillid-tests --bench load` (env: BENCH_WORKERS, BENCH_DELTAS,
-//! BENCH_REALIZATIONS per δ, BENCH_BATCH).
+//! BENCH_REALIZATIONS per δ, BENCH_BATCH, BENCH_JOBS: the same work split among that
+//! many active jobs, each with its own owner's fair share to keep).
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -62,6 +63,8 @@ fn main() -> anyhow::Result<()> {
     let n_deltas = env_usize("BENCH_DELTAS", 20);
     let per_delta = env_usize("BENCH_REALIZATIONS", 1000);
     let batch = env_usize("BENCH_BATCH", 10);
+    let n_jobs = env_usize("BENCH_JOBS", 1).max(1);
+    let per_delta = (per_delta / n_jobs).max(1);
     let deltas: Vec<String> = (1..=n_deltas)
         .map(|k| format!("{}", k as f64 * 0.1 / n_deltas as f64))
         .collect();
@@ -77,7 +80,7 @@ fn main() -> anyhow::Result<()> {
     let job = spec.prepare().map_err(|e| anyhow::anyhow!("{e}"))?;
     eprintln!("precomputing one output of each kind …");
     let outputs = Arc::new(CannedOutputs::of(&job)?);
-    let target = (n_deltas * per_delta + 2) as u64;
+    let target = (n_jobs * (n_deltas * per_delta + 2)) as u64;
 
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
@@ -92,11 +95,13 @@ fn main() -> anyhow::Result<()> {
         let server = tokio::spawn(async move { axum::serve(listener, app(state)).await });
 
         let http = reqwest::Client::new();
-        let submitted = http.post(format!("{url}/v1/jobs")).body(spec_text.clone()).send().await?;
-        anyhow::ensure!(submitted.status().as_u16() == 201, "submit: {}", submitted.text().await?);
+        for _ in 0..n_jobs {
+            let submitted = http.post(format!("{url}/v1/jobs")).body(spec_text.clone()).send().await?;
+            anyhow::ensure!(submitted.status().as_u16() == 201, "submit: {}", submitted.text().await?);
+        }
         eprintln!(
-            "{n_workers} fake workers, {n_deltas} deltas × {per_delta} realizations in batches of {batch} \
-             ({target} realizations)"
+            "{n_workers} fake workers, {n_jobs} job(s) of {n_deltas} deltas × {per_delta} realizations in batches \
+             of {batch} ({target} realizations)"
         );
 
         let stored = Arc::new(AtomicU64::new(0));

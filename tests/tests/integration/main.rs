@@ -15,6 +15,7 @@ mod load;
 mod local;
 mod poison;
 mod service;
+mod sharing;
 mod slurm;
 mod stop;
 mod tls;
