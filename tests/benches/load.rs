@@ -10,8 +10,9 @@
 //! It measures; it does not assert.
 //!
 //! `cargo bench -p drillid-tests --bench load` (env: BENCH_WORKERS, BENCH_DELTAS,
-//! BENCH_REALIZATIONS per δ, BENCH_BATCH, BENCH_JOBS: the same work split among that
-//! many active jobs, each with its own owner's fair share to keep).
+//! BENCH_REALIZATIONS per δ, BENCH_BATCH, BENCH_JOBS: that many such jobs active at once,
+//! the run stopping after one job's worth of realizations, so that none finishes and
+//! the claims choose among all of them throughout).
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -64,7 +65,6 @@ fn main() -> anyhow::Result<()> {
     let per_delta = env_usize("BENCH_REALIZATIONS", 1000);
     let batch = env_usize("BENCH_BATCH", 10);
     let n_jobs = env_usize("BENCH_JOBS", 1).max(1);
-    let per_delta = (per_delta / n_jobs).max(1);
     let deltas: Vec<String> = (1..=n_deltas)
         .map(|k| format!("{}", k as f64 * 0.1 / n_deltas as f64))
         .collect();
@@ -80,7 +80,7 @@ fn main() -> anyhow::Result<()> {
     let job = spec.prepare().map_err(|e| anyhow::anyhow!("{e}"))?;
     eprintln!("precomputing one output of each kind …");
     let outputs = Arc::new(CannedOutputs::of(&job)?);
-    let target = (n_jobs * (n_deltas * per_delta + 2)) as u64;
+    let target = (n_deltas * per_delta + 2) as u64;
 
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
@@ -101,7 +101,7 @@ fn main() -> anyhow::Result<()> {
         }
         eprintln!(
             "{n_workers} fake workers, {n_jobs} job(s) of {n_deltas} deltas × {per_delta} realizations in batches \
-             of {batch} ({target} realizations)"
+             of {batch} (until {target} realizations are stored)"
         );
 
         let stored = Arc::new(AtomicU64::new(0));

@@ -6,8 +6,9 @@
 //! been answered 5xx (or any other error). The p50/p99/max latencies of claims and
 //! uploads seen by the workers are printed (`--nocapture`); nothing is timed.
 //!
-//! `DRILLID_LOAD_SECONDS` (default 60) and `DRILLID_LOAD_WORKERS` (default 64) change
-//! the run; `cargo bench -p drillid-tests --bench load` is the in-process benchmark.
+//! `DRILLID_LOAD_SECONDS` (default 60), `DRILLID_LOAD_WORKERS` (default 64) and
+//! `DRILLID_LOAD_JOBS` (active jobs, default 2: the claims choose among them by fair
+//! share) change the run; `cargo bench -p drillid-tests --bench load` is the in-process benchmark.
 
 use std::collections::BTreeSet;
 use std::sync::Arc;
@@ -137,6 +138,7 @@ fn sixty_four_workers_for_a_minute_lose_and_double_nothing() {
     let _heavy = HEAVY.lock().unwrap_or_else(|p| p.into_inner());
     let seconds = env_number("DRILLID_LOAD_SECONDS", 60);
     let n_workers = env_number("DRILLID_LOAD_WORKERS", 64) as usize;
+    let n_jobs = env_number("DRILLID_LOAD_JOBS", 2).max(1);
     let b = bins();
     let dir = TempDir::new("load");
     let db = dir.path().join("db.sqlite");
@@ -148,7 +150,9 @@ fn sixty_four_workers_for_a_minute_lose_and_double_nothing() {
     let job = JobSpec::from_json(&spec).unwrap().prepare().unwrap();
     let outputs = Arc::new(CannedOutputs::of(&job).unwrap());
     http.submit(&spec);
-    http.submit(&load_spec("load-2"));
+    for k in 2..=n_jobs {
+        http.submit(&load_spec(&format!("load-{k}")));
+    }
 
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
