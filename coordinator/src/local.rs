@@ -385,11 +385,12 @@ impl Progress {
         let rate = done as f64 / self.started.elapsed().as_secs_f64().max(1e-3);
         let state = job["state"].as_str().unwrap_or("?");
         let deltas = job["deltas"].as_array().cloned().unwrap_or_default();
-        // The coordinator's estimate (docs/api.md, "Fair shares"): the planned work left
-        // at this job's rate of the last minute; the prefix rule may plan more.
+        // The coordinator's estimate (docs/api.md, "Fair shares"): the most that is left
+        // (every δ not converged sampled to its cap) at this job's rate of the last
+        // minute; the prefix rule usually stops sooner.
         let eta = job["queue"]["eta_seconds"]
             .as_f64()
-            .map_or(String::new(), |s| format!(", about {} left", eta_text(s)));
+            .map_or(String::new(), |s| format!(", at most {} left", eta_text(s)));
         if !self.terminal {
             if self.last_line.elapsed() >= Duration::from_secs(5) {
                 self.last_line = Instant::now();

@@ -163,6 +163,7 @@ async fn owners_share_by_priority_and_a_later_job_starts_at_once() {
     // Leased batches are work not done: nothing was uploaded, so all 2 × 200 samples and
     // the deterministic run remain.
     assert_eq!(q["remaining"], 2 * 200 + 1, "{q}");
+    assert_eq!(q["remaining_at_most"], 2 * 200 + 1, "min = max: {q}");
     assert!(
         q["eta_seconds"].is_null(),
         "no rate before a claim 5 s old: {q}"

@@ -147,6 +147,7 @@ fn queue_json(q: &QueueStanding) -> Value {
         "share": q.share(),
         "realizations_per_second": q.rate,
         "remaining": q.remaining,
+        "remaining_at_most": q.remaining_at_most,
         "eta_seconds": q.eta_seconds(),
     })
 }

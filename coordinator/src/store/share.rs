@@ -98,8 +98,11 @@ pub struct QueueStanding {
     /// its first claim in it (None before a claim 5 s old).
     pub rate: Option<f64>,
     /// Realizations in its open batches (pending or leased): the work planned and not
-    /// done. The prefix rule may plan more.
+    /// done. The prefix rule may plan more,
     pub remaining: i64,
+    /// … up to every δ not converged yet sampled to `max_realizations`: the most that
+    /// is left.
+    pub remaining_at_most: i64,
     pub priority: i64,
 }
 
@@ -110,12 +113,13 @@ impl QueueStanding {
             .then(|| self.claimed_last_minute as f64 / self.claimed_all_last_minute as f64)
     }
 
-    /// Seconds until its planned work is done at its rate of the last minute (None
-    /// past running or before the rate is known).
+    /// Seconds until the most that is left is done at its rate of the last minute: an
+    /// upper bound, since the prefix rule usually stops before the cap (None past
+    /// running or before the rate is known).
     pub fn eta_seconds(&self) -> Option<f64> {
         self.position?;
         let rate = self.rate.filter(|r| *r > 0.0)?;
-        Some(self.remaining as f64 / rate)
+        Some(self.remaining.max(self.remaining_at_most) as f64 / rate)
     }
 }
 
@@ -183,6 +187,22 @@ impl Store {
         .await?
         .into_iter()
         .collect();
+        // Per job: every δ not converged (nor failed) up to its cap, the others' open
+        // batches, and the open fixed tasks.
+        let at_most: BTreeMap<i64, i64> = sqlx::query_as::<_, (i64, i64)>(
+            "SELECT d.job_id, SUM(CASE WHEN d.n_s IS NULL AND d.error IS NULL
+                 THEN MAX(d.planned, CAST(json_extract(j.spec, '$.sampling.max_realizations') AS INTEGER)) - d.stored
+                 ELSE MAX(d.planned - d.stored, 0) END)
+                 + (SELECT COUNT(*) FROM batches b WHERE b.job_id = d.job_id AND b.delta_index < 0
+                        AND b.state IN ('pending', 'leased'))
+             FROM job_deltas d JOIN jobs j ON j.id = d.job_id
+             WHERE d.job_id IN (SELECT value FROM json_each(?)) GROUP BY d.job_id",
+        )
+        .bind(&ids)
+        .fetch_all(&self.read)
+        .await?
+        .into_iter()
+        .collect();
         let priorities: Vec<(i64, i64)> = sqlx::query_as(
             "SELECT id, priority FROM jobs WHERE id IN (SELECT value FROM json_each(?))",
         )
@@ -200,6 +220,7 @@ impl Store {
                     claimed_all_last_minute: all,
                     rate: (mine > 0 && seconds >= 5.0).then(|| mine as f64 / seconds),
                     remaining: open.get(&id).copied().unwrap_or(0),
+                    remaining_at_most: at_most.get(&id).copied().unwrap_or(0).max(0),
                     priority,
                 };
                 (id, standing)
