@@ -34,7 +34,8 @@ fn plenty(name: &str, priority: Option<i64>) -> String {
     spec.to_string()
 }
 
-async fn users() -> common::Fixture {
+/// A coordinator whose client users are alice, bob and carol, with `settings` besides.
+async fn users_with(settings: Settings) -> common::Fixture {
     let dir = common::TempDir::new("sharing-tokens");
     let file = dir.0.join("tokens");
     std::fs::write(&file, format!("alice {ALICE}\nbob {BOB}\ncarol {CAROL}\n")).unwrap();
@@ -49,9 +50,13 @@ async fn users() -> common::Fixture {
     fixture(Settings {
         client_tokens,
         worker_token: Some("worker-secret".into()),
-        ..Settings::default()
+        ..settings
     })
     .await
+}
+
+async fn users() -> common::Fixture {
+    users_with(Settings::default()).await
 }
 
 async fn submit(s: &coordinator::AppState, token: &str, spec: &str) -> String {
@@ -201,20 +206,7 @@ async fn owners_share_by_priority_and_a_later_job_starts_at_once() {
 
 #[tokio::test]
 async fn a_capped_owner_waits_while_another_has_work() {
-    let dir = common::TempDir::new("sharing-cap");
-    let file = dir.0.join("tokens");
-    std::fs::write(&file, format!("alice {ALICE}\nbob {BOB}\n")).unwrap();
-    let client_tokens = coordinator::access::read_client_tokens(
-        &file,
-        coordinator::access::Reserved {
-            default_token: None,
-            worker_token: Some("worker-secret"),
-        },
-    )
-    .unwrap();
-    let f = fixture(Settings {
-        client_tokens,
-        worker_token: Some("worker-secret".into()),
+    let f = users_with(Settings {
         max_share_per_owner: 0.6,
         ..Settings::default()
     })
@@ -279,8 +271,12 @@ async fn priorities_out_of_range_or_of_another_user_change_nothing() {
 
     let id = submit(s, ALICE, &plenty("p", Some(7))).await;
     // The priority is the job's, not its spec's: the stored spec has none.
-    let spec: Vec<String> = sqlx_spec(&f.db).await;
-    assert!(spec.iter().all(|t| !t.contains("priority")), "{spec:?}");
+    let jobs = snapshot(&f.db).await;
+    let (_, rows) = jobs.iter().find(|(t, _)| t == "jobs").unwrap();
+    assert!(
+        rows.iter().all(|r| !r.contains(r#""priority""#)),
+        "{rows:?}"
+    );
     let (_, view) = call(s, "GET", &format!("/v1/jobs/{id}"), Some(BOB), None).await;
     assert_eq!(view["priority"], 7);
 
@@ -343,19 +339,4 @@ async fn priorities_out_of_range_or_of_another_user_change_nothing() {
     let (_, view) = call(s, "GET", &format!("/v1/jobs/{id}"), Some(ALICE), None).await;
     assert!(view["queue"]["position"].is_null(), "{view}");
     assert!(view["queue"]["eta_seconds"].is_null(), "{view}");
-}
-
-/// The stored specs (text).
-async fn sqlx_spec(db: &std::path::Path) -> Vec<String> {
-    use sqlx::ConnectOptions;
-    let mut conn = sqlx::sqlite::SqliteConnectOptions::new()
-        .filename(db)
-        .read_only(true)
-        .connect()
-        .await
-        .unwrap();
-    sqlx::query_scalar("SELECT spec FROM jobs")
-        .fetch_all(&mut conn)
-        .await
-        .unwrap()
 }

@@ -133,6 +133,17 @@ pub struct OwnerStanding {
     pub claimed_last_minute: i64,
 }
 
+/// The entry of `owner`, made empty if missing.
+fn standing_of(owners: &mut BTreeMap<String, OwnerStanding>, owner: String) -> &mut OwnerStanding {
+    owners
+        .entry(owner.clone())
+        .or_insert_with(|| OwnerStanding {
+            owner,
+            active_jobs: 0,
+            claimed_last_minute: 0,
+        })
+}
+
 /// Why a priority was not changed.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub enum PriorityOutcome {
@@ -239,14 +250,7 @@ impl Store {
         .fetch_all(&self.read)
         .await?;
         for (owner, n) in active {
-            owners
-                .entry(owner.clone())
-                .or_insert_with(|| OwnerStanding {
-                    owner,
-                    active_jobs: 0,
-                    claimed_last_minute: 0,
-                })
-                .active_jobs = n;
+            standing_of(&mut owners, owner).active_jobs = n;
         }
         let claimed: Vec<(String, i64)> = sqlx::query_as(
             "SELECT owner, SUM(realizations) FROM claims WHERE at > ? GROUP BY owner",
@@ -257,14 +261,7 @@ impl Store {
         let mut total = 0;
         for (owner, n) in claimed {
             total += n;
-            owners
-                .entry(owner.clone())
-                .or_insert_with(|| OwnerStanding {
-                    owner,
-                    active_jobs: 0,
-                    claimed_last_minute: 0,
-                })
-                .claimed_last_minute = n;
+            standing_of(&mut owners, owner).claimed_last_minute = n;
         }
         Ok((owners.into_values().collect(), total))
     }

@@ -518,7 +518,7 @@ mod tests {
         assert_eq!(job.model.params.strain_form, 0.0);
     }
 
-    /// The example jobs of the repository (README) are valid specs.
+    /// The example jobs of the repository (README, docs/validation/) are valid specs.
     #[test]
     fn the_example_jobs_are_valid() {
         for (name, text) in [
@@ -533,6 +533,14 @@ mod tests {
             (
                 "axial-torsional-10-records",
                 include_str!("../../../examples/axial-torsional.json"),
+            ),
+            (
+                "seed-dt-study",
+                include_str!("../../../examples/seed-dt-study.json"),
+            ),
+            (
+                "validation-seed-delta-0.06",
+                include_str!("../../../docs/validation/seed-delta-0.06.json"),
             ),
         ] {
             let job = JobSpec::from_json(text)
