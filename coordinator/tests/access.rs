@@ -240,18 +240,7 @@ async fn tokens_on_a_socket_401_403_and_never_in_the_log() {
         }
 
         // SIGTERM (a graceful stop flushes the log), to the process this test started.
-        let _ = Command::new("kill")
-            .args(["-TERM", &child.id().to_string()])
-            .status();
-        let deadline = Instant::now() + Duration::from_secs(30);
-        while child.try_wait().unwrap().is_none() {
-            if Instant::now() > deadline {
-                let _ = child.kill();
-                break;
-            }
-            tokio::time::sleep(Duration::from_millis(50)).await;
-        }
-        let _ = child.wait();
+        stop_gracefully(&mut child).await;
 
         let text = std::fs::read_to_string(&log).unwrap();
         // The log did record the requests (so the test can see a leak)…
@@ -555,18 +544,7 @@ async fn users_of_a_tokens_file_on_a_socket() {
     let (status, _) = http(&requests, addr, "POST", "/v1/work/claim", Some(bob), &claim).await;
     assert_eq!(status, 403);
 
-    let _ = Command::new("kill")
-        .args(["-TERM", &child.id().to_string()])
-        .status();
-    let deadline = Instant::now() + Duration::from_secs(30);
-    while child.try_wait().unwrap().is_none() {
-        if Instant::now() > deadline {
-            let _ = child.kill();
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
-    let _ = child.wait();
+    stop_gracefully(&mut child).await;
     let text = std::fs::read_to_string(&log).unwrap();
     assert!(
         text.contains("accessible to group or others")
@@ -581,4 +559,21 @@ async fn users_of_a_tokens_file_on_a_socket() {
     for secret in [alice, bob, legacy, worker] {
         assert!(!text.contains(secret), "a token is in the log");
     }
+}
+
+/// SIGTERM to the coordinator this test started (a graceful stop flushes its log), then
+/// wait for it, at most 30 s before a kill.
+async fn stop_gracefully(child: &mut std::process::Child) {
+    let _ = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status();
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while child.try_wait().unwrap().is_none() {
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    let _ = child.wait();
 }

@@ -291,10 +291,13 @@ impl Store {
         let spec: Option<String> = row.try_get("spec")?;
         tx.commit().await?;
         self.tally.apply(&changes);
-        self.recent
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .add(now, &owner, batch.count);
+        // Only a cap reads the last minute's shares: without one, nothing to keep.
+        if max_share < 1.0 {
+            self.recent
+                .lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .add(now, &owner, batch.count);
+        }
         Ok((
             Some(Claimed {
                 batch,
