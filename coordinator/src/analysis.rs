@@ -9,7 +9,7 @@
 
 use std::time::{Duration, Instant};
 
-use shared::identification::analyze;
+use shared::identification::{NumericsRecord, analyze};
 
 use crate::service::{Computed, Service};
 
@@ -33,6 +33,10 @@ pub async fn run_queue(
 /// The result of a job, computed from its stored outputs.
 async fn compute(service: &Service, job_id: i64) -> anyhow::Result<Computed> {
     let (job, inputs) = service.analysis_inputs(job_id).await?;
+    let numerics = NumericsRecord {
+        fingerprint: service.numerics().own.clone(),
+        contributors: inputs.contributors.clone(),
+    };
     tokio::task::spawn_blocking(move || -> anyhow::Result<Computed> {
         let (det_out, det_rec) = &inputs.deterministic;
         let result = analyze(
@@ -40,6 +44,7 @@ async fn compute(service: &Service, job_id: i64) -> anyhow::Result<Computed> {
             &inputs.samples,
             (det_out, det_rec),
             &inputs.experiments,
+            numerics,
         )?;
         Ok(Computed::new(&result)?)
     })

@@ -105,6 +105,11 @@ pub struct ServeArgs {
     /// the shares to the priorities alone.
     #[arg(long, value_name = "FRACTION", default_value_t = 1.0, value_parser = share_fraction)]
     pub max_share_per_owner: f64,
+    /// Admit workers with this numerics fingerprint besides the coordinator's own
+    /// (docs/api.md, "Numerics"): their realizations may differ from this build's in the
+    /// last bits, and every result records the fingerprints that contributed to it.
+    #[arg(long, value_name = "HEX", value_parser = fingerprint)]
+    pub accept_numerics: Option<String>,
     /// Test hook: wait this long before each analysis, so that a test can watch a job
     /// in the `analyzing` state.
     #[arg(long, default_value_t = 0, hide = true)]
@@ -174,6 +179,9 @@ pub struct Settings {
     /// The largest share of the last minute's claims one owner gets while another
     /// owner has work waiting (`--max-share-per-owner`), in (0, 1].
     pub max_share_per_owner: f64,
+    /// A numerics fingerprint admitted besides the coordinator's own
+    /// (`--accept-numerics`).
+    pub accept_numerics: Option<String>,
 }
 
 impl std::fmt::Debug for Settings {
@@ -191,6 +199,7 @@ impl std::fmt::Debug for Settings {
             .field("worker_death_timeout", &self.worker_death_timeout)
             .field("max_analysis_memory", &self.max_analysis_memory)
             .field("max_share_per_owner", &self.max_share_per_owner)
+            .field("accept_numerics", &self.accept_numerics)
             .finish()
     }
 }
@@ -229,7 +238,22 @@ impl Default for Settings {
             worker_death_timeout: Duration::from_secs(60),
             max_analysis_memory: None,
             max_share_per_owner: 1.0,
+            accept_numerics: None,
         }
+    }
+}
+
+/// `--accept-numerics`: a fingerprint as `worker --print-numerics` prints it.
+fn fingerprint(text: &str) -> Result<String, String> {
+    let text = text.trim();
+    if shared::numerics::is_fingerprint(text) {
+        Ok(text.to_string())
+    } else {
+        Err(format!(
+            "expected a numerics fingerprint ({} lowercase hex digits, as `worker --print-numerics` \
+             prints it), got '{text}'",
+            shared::numerics::FINGERPRINT_LEN
+        ))
     }
 }
 

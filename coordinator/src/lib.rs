@@ -31,5 +31,10 @@ pub mod store;
 pub mod tls;
 
 pub use config::Settings;
+
+/// This coordinator's build: version, commit and the numerical crates.
+pub fn build() -> String {
+    shared::identification::build_string("coordinator", env!("CARGO_PKG_VERSION"))
+}
 pub use http::app;
 pub use state::AppState;

@@ -128,10 +128,12 @@ impl Metrics {
         let r = &mut self.registry;
         r.register(
             "drillid_build",
-            "The coordinator's version and worker protocol",
+            "The coordinator's version, commit, worker protocol and numerics fingerprint",
             Info::new(vec![
                 ("version", env!("CARGO_PKG_VERSION").to_string()),
                 ("protocol", shared::protocol::PROTOCOL_VERSION.to_string()),
+                ("commit", shared::identification::build_commit().to_string()),
+                ("numerics", shared::numerics::fingerprint().to_string()),
             ]),
         );
         let counters = [
@@ -432,9 +434,11 @@ mod tests {
             assert!(out.contains(line), "{line} not in\n{out}");
         }
         let build = format!(
-            "drillid_build_info{{version=\"{}\",protocol=\"{}\"}} 1\n",
+            "drillid_build_info{{version=\"{}\",protocol=\"{}\",commit=\"{}\",numerics=\"{}\"}} 1\n",
             env!("CARGO_PKG_VERSION"),
-            shared::protocol::PROTOCOL_VERSION
+            shared::protocol::PROTOCOL_VERSION,
+            shared::identification::build_commit(),
+            shared::numerics::fingerprint(),
         );
         assert!(out.contains(&build), "{out}");
         // Each TYPE line names a family whose samples follow it.

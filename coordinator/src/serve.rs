@@ -93,6 +93,7 @@ pub fn settings(args: &ServeArgs) -> anyhow::Result<Settings> {
             .max_analysis_memory_mib
             .map(|mib| mib.saturating_mul(1 << 20)),
         max_share_per_owner: args.max_share_per_owner,
+        accept_numerics: args.accept_numerics.clone(),
     })
 }
 

@@ -194,8 +194,9 @@ async fn tokens_on_a_socket_401_403_and_never_in_the_log() {
         let addr = tokio::task::block_in_place(|| listening_address(&log));
 
         let claim = format!(
-            r#"{{"worker_id": "w", "host": "h", "build": "b", "threads": 1, "protocol": {}}}"#,
-            coordinator::protocol::PROTOCOL_VERSION
+            r#"{{"worker_id": "w", "host": "h", "build": "b", "threads": 1, "protocol": {}, "numerics": "{}"}}"#,
+            coordinator::protocol::PROTOCOL_VERSION,
+            shared::numerics::fingerprint()
         );
         let checks = [
             ("GET", "/v1/jobs", None, "", 401),
@@ -525,8 +526,9 @@ async fn users_of_a_tokens_file_on_a_socket() {
     let (status, body) = http(&requests, addr, "DELETE", &path, Some(alice), "").await;
     assert_eq!(status, 200, "{body}");
     let claim = format!(
-        r#"{{"worker_id": "w", "host": "h", "build": "b", "threads": 1, "protocol": {}}}"#,
-        coordinator::protocol::PROTOCOL_VERSION
+        r#"{{"worker_id": "w", "host": "h", "build": "b", "threads": 1, "protocol": {}, "numerics": "{}"}}"#,
+        coordinator::protocol::PROTOCOL_VERSION,
+        shared::numerics::fingerprint()
     );
     let (status, body) = http(
         &requests,

@@ -19,7 +19,8 @@ use shared::job::JobSpec;
 
 fn claim_body(worker: &str) -> String {
     json!({"worker_id": worker, "host": "test", "build": "test", "threads": 1,
-           "protocol": coordinator::protocol::PROTOCOL_VERSION})
+           "protocol": coordinator::protocol::PROTOCOL_VERSION,
+           "numerics": shared::numerics::fingerprint()})
     .to_string()
 }
 
@@ -550,9 +551,14 @@ async fn a_failed_sample_is_stored_skipped_by_the_rule_and_reported_in_the_resul
             }
         })
         .collect();
-    let expected =
-        shared::identification::analyze(&job, &[samples], (&det, &record), &Default::default())
-            .unwrap();
+    let expected = shared::identification::analyze(
+        &job,
+        &[samples],
+        (&det, &record),
+        &Default::default(),
+        shared::identification::NumericsRecord::this_process(),
+    )
+    .unwrap();
     assert_eq!(result, serde_json::to_value(&expected).unwrap());
     assert_tally_matches_rows(s).await;
 }
@@ -668,9 +674,11 @@ async fn metrics_name_routes_build_and_active_workers() {
     }
     assert!(
         text.contains(&format!(
-            "drillid_build_info{{version=\"{}\",protocol=\"{}\"}} 1\n",
+            "drillid_build_info{{version=\"{}\",protocol=\"{}\",commit=\"{}\",numerics=\"{}\"}} 1\n",
             env!("CARGO_PKG_VERSION"),
-            coordinator::protocol::PROTOCOL_VERSION
+            coordinator::protocol::PROTOCOL_VERSION,
+            shared::identification::build_commit(),
+            shared::numerics::fingerprint(),
         )),
         "{text}"
     );
@@ -708,6 +716,7 @@ async fn ids_of_earlier_versions_still_work() {
             name: "old".into(),
             owner: "default".into(),
             priority: 1,
+            numerics: shared::numerics::fingerprint().into(),
             spec_json: serde_json::to_string(&job.spec).unwrap(),
             deltas: job.deltas.iter().map(|d| d.value()).collect(),
             planned: vec![0],

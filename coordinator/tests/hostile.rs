@@ -690,7 +690,8 @@ async fn malformed_requests_get_a_4xx_naming_the_field_and_change_nothing() {
     assert_eq!(status, StatusCode::CREATED, "{created}");
     let id = created["id"].as_str().unwrap().to_string();
     let claim = json!({"worker_id": "w", "host": "h", "build": "b", "threads": 1,
-                       "protocol": coordinator::protocol::PROTOCOL_VERSION})
+                       "protocol": coordinator::protocol::PROTOCOL_VERSION,
+           "numerics": shared::numerics::fingerprint()})
     .to_string();
     let (status, claimed) = call(s, "POST", "/v1/work/claim", Some(WORKER), Some(claim)).await;
     assert_eq!(status, StatusCode::OK, "{claimed}");

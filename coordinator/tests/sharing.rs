@@ -68,7 +68,8 @@ async fn submit(s: &coordinator::AppState, token: &str, spec: &str) -> String {
 /// The job id of each of `n` claims.
 async fn claims(s: &coordinator::AppState, n: usize) -> Vec<String> {
     let body = json!({"worker_id": "w", "host": "test", "build": "test", "threads": 1,
-                      "protocol": coordinator::protocol::PROTOCOL_VERSION})
+                      "protocol": coordinator::protocol::PROTOCOL_VERSION,
+           "numerics": shared::numerics::fingerprint()})
     .to_string();
     let mut jobs = Vec::with_capacity(n);
     for _ in 0..n {

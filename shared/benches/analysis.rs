@@ -11,6 +11,9 @@
 //! The synthetic spectra have a full-rank covariance with eigenvalues decaying like e^{−j/5}, so that
 //! ε = 1e-4 keeps about as many components (≈ 45) as the seed's N_red = 40.
 
+// The inputs are made with the platform's functions: they are never stored.
+#![allow(clippy::disallowed_methods)]
+
 use std::f64::consts::PI;
 use std::hint::black_box;
 

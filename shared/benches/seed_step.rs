@@ -12,6 +12,9 @@
 //! planes, 322 × 79 each, with the model's own matrices and kernels
 //! (`forces::dense`) — and their ratio (docs/performance.md).
 
+// The inputs are made with the platform's functions: they are never stored.
+#![allow(clippy::disallowed_methods)]
+
 use criterion::{Criterion, criterion_group, criterion_main};
 use std::collections::BTreeMap;
 use std::hint::black_box;

@@ -215,7 +215,51 @@ pub struct IdentificationResult {
     pub model_params: BTreeMap<String, f64>,
     pub n_modes: usize,
     pub versions: BTreeMap<String, String>,
+    /// The numerics fingerprints behind the numbers (empty when read from a result
+    /// written before the field).
+    #[serde(default)]
+    pub numerics: NumericsRecord,
     pub figures: Figures,
+}
+
+/// Which arithmetic computed a result (docs/method.md §1, "The same bits on every node"): the fingerprint of the
+/// process that ran the analysis, and of every process whose realizations it used.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct NumericsRecord {
+    /// [`crate::numerics::fingerprint`] of the analysing process.
+    pub fingerprint: String,
+    /// Every fingerprint whose realizations were stored for the job, sorted. The
+    /// analysing one alone, unless a coordinator admitted another knowingly
+    /// (`--accept-numerics`).
+    pub contributors: Vec<String>,
+}
+
+impl NumericsRecord {
+    /// This process alone: the in-process run, which computes everything itself.
+    pub fn this_process() -> Self {
+        let own = crate::numerics::fingerprint().to_string();
+        NumericsRecord {
+            fingerprint: own.clone(),
+            contributors: vec![own],
+        }
+    }
+}
+
+/// The git commit this build was made from (`unknown` without git; `-dirty` when tracked
+/// files differed from it). Not part of a result, whose bytes must not depend on the
+/// commit: the numerics fingerprint says whether two builds compute the same bits.
+pub fn build_commit() -> &'static str {
+    env!("DRILLID_COMMIT")
+}
+
+/// The build string a program reports (the worker with each claim, the coordinator in
+/// `GET /v1/workers`): `PROGRAM=VERSION commit=COMMIT` and the numerical crates.
+pub fn build_string(program: &str, version: &str) -> String {
+    let mut s = format!("{program}={version} commit={}", build_commit());
+    for (k, v) in versions() {
+        s.push_str(&format!(" {k}={v}"));
+    }
+    s
 }
 
 /// The versions of the code that computed a result.
@@ -261,6 +305,7 @@ pub fn analyze(
     samples: &[Vec<RealizationOutput>],
     deterministic: (&RealizationOutput, &Record),
     experiments: &BTreeMap<usize, RealizationOutput>,
+    numerics: NumericsRecord,
 ) -> Result<IdentificationResult, AnalysisError> {
     let a = &job.spec.analysis;
     let experiment_spectra = job.experiment_spectra(experiments)?;
@@ -329,6 +374,7 @@ pub fn analyze(
         model_params: job.model.params.to_map(),
         n_modes: job.model.n_modes(),
         versions: versions(),
+        numerics,
         figures,
     })
 }
@@ -645,6 +691,7 @@ pub fn identify(
         &samples,
         (&deterministic.0, &deterministic.1),
         &experiments,
+        NumericsRecord::this_process(),
     )?)
 }
 
@@ -774,6 +821,7 @@ mod tests {
             model_params: BTreeMap::new(),
             n_modes: 8,
             versions: versions(),
+            numerics: NumericsRecord::default(),
             figures: Figures {
                 deterministic: Record::default(),
                 deterministic_spectrum: Vec::new(),

@@ -3,6 +3,9 @@
 //! Everything that decides a number lives here, so that the command-line tools, the
 //! coordinator service and its workers compute exactly the same thing:
 //!
+//! - [`math`]: the transcendental functions of every stored number and the quantiles
+//!   of the SG+ germs, in pure Rust, so that they give the same bits on every node
+//!   (docs/method.md §1, "The same bits on every node");
 //! - [`random`]: per-realization random streams, the SG+ generator and the random matrix
 //!   G_b of the bit–rock law (docs/method.md §1, docs/model.md §8);
 //! - [`model`]: the drill-string model, from named parameters to one simulated
@@ -10,6 +13,8 @@
 //! - [`identify`]: the pieces of the statistical method: spectra, Monte Carlo
 //!   convergence, PCA, kernel densities, the likelihood L(δ), δ_opt and its
 //!   calibration (docs/method.md);
+//! - [`numerics`]: the fingerprint of this build's arithmetic, the hash of a fixed
+//!   self-test that the coordinator compares with each worker's (docs/method.md §1, "The same bits on every node");
 //! - [`job`]: the job spec, its defaults and validation, and the tasks a job simulates;
 //! - [`protocol`]: the wire messages of the coordinator and its workers;
 //! - [`identification`]: one whole identification: which realizations each δ needs
@@ -24,6 +29,8 @@ pub mod codec;
 pub mod identification;
 pub mod identify;
 pub mod job;
+pub mod math;
 pub mod model;
+pub mod numerics;
 pub mod protocol;
 pub mod random;

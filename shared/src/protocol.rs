@@ -24,7 +24,7 @@ use crate::model::realization::Record;
 use crate::random::GMatrix;
 
 /// Bumped when a message changes incompatibly; sent with every claim.
-pub const PROTOCOL_VERSION: u32 = 2;
+pub const PROTOCOL_VERSION: u32 = 3;
 
 /// The longest duration a timing flag accepts (`--lease-seconds`,
 /// `--request-timeout-seconds`, `--worker-death-timeout-seconds`, the worker's
@@ -112,8 +112,11 @@ impl std::str::FromStr for TaskKind {
 pub struct ClaimRequest {
     pub worker_id: String,
     pub host: String,
-    /// The worker's build (crate versions); recorded with the worker.
+    /// The worker's build (commit and crate versions); recorded with the worker.
     pub build: String,
+    /// The worker's numerics fingerprint ([`crate::numerics`]): a claim whose fingerprint
+    /// the coordinator does not admit is refused (409, reason `numerics`).
+    pub numerics: String,
     /// Realizations the worker runs at once.
     pub threads: usize,
     pub protocol: u32,

@@ -120,6 +120,7 @@ fn main() -> anyhow::Result<()> {
                         worker_id: worker_id.clone(),
                         host: "bench".into(),
                         build: "bench".into(),
+                        numerics: shared::numerics::fingerprint().into(),
                         threads: 1,
                         protocol: PROTOCOL_VERSION,
                         known_jobs: Vec::new(),

@@ -407,6 +407,7 @@ impl FakeWorker {
         let body = serde_json::json!({
             "worker_id": self.id, "host": "test", "build": "test", "threads": 1,
             "protocol": shared::protocol::PROTOCOL_VERSION,
+            "numerics": shared::numerics::fingerprint(),
         });
         self.http
             .post("/v1/work/claim", body.to_string().as_bytes())

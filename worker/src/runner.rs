@@ -28,6 +28,7 @@ use tokio::task::JoinSet;
 use shared::identification::{RealizationOutput, Task};
 use shared::job::{JobSpec, PreparedJob};
 use shared::model::realization::{Record, SimulationError};
+use shared::numerics::{SelfTest, self_test};
 
 use crate::client::protocol::WireOutput;
 use crate::client::protocol::{
@@ -69,6 +70,13 @@ pub struct RunArgs {
     /// Logs on stderr as JSON lines.
     #[arg(long)]
     pub log_json: bool,
+    /// Print this build's numerics fingerprint (docs/api.md, "Numerics") and exit.
+    #[arg(long)]
+    pub print_numerics: bool,
+    /// For the tests of the refusal only: run the self-test one ulp off, so that this
+    /// worker's fingerprint differs from its build's (its simulations are unchanged).
+    #[arg(long, hide = true)]
+    pub test_perturb_numerics: bool,
 }
 
 /// A token from the command line or the environment. Its `Debug` form hides it, so that
@@ -113,6 +121,15 @@ const HAND_BACK_WAIT: Duration = Duration::from_secs(10);
 const JOB_CACHE: usize = 16;
 
 pub fn run(args: RunArgs) -> Result<()> {
+    let mode = if args.test_perturb_numerics {
+        SelfTest::OneUlpOff
+    } else {
+        SelfTest::Exact
+    };
+    if args.print_numerics {
+        println!("{}", self_test(mode));
+        return Ok(());
+    }
     let url = args.coordinator.clone().ok_or_else(|| {
         anyhow!("--coordinator URL is required (or use `worker simulate` / `worker modes`)")
     })?;
@@ -131,6 +148,7 @@ pub fn run(args: RunArgs) -> Result<()> {
             rand::rng().random::<u16>()
         )
     });
+    let numerics = self_test(mode);
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .max_blocking_threads(threads + 4)
@@ -140,6 +158,7 @@ pub fn run(args: RunArgs) -> Result<()> {
         client,
         worker_id,
         host,
+        numerics,
         threads,
         permits: Arc::new(Semaphore::new(threads)),
         queued: AtomicUsize::new(0),
@@ -225,21 +244,15 @@ fn hostname() -> String {
 }
 
 fn build() -> String {
-    let versions: Vec<String> = shared::identification::versions()
-        .into_iter()
-        .map(|(k, v)| format!("{k}={v}"))
-        .collect();
-    format!(
-        "worker={} {}",
-        env!("CARGO_PKG_VERSION"),
-        versions.join(" ")
-    )
+    shared::identification::build_string("worker", env!("CARGO_PKG_VERSION"))
 }
 
 struct Shared {
     client: Client,
     worker_id: String,
     host: String,
+    /// The fingerprint of this process's self-test, sent with every claim.
+    numerics: String,
     threads: usize,
     /// One permit per thread: a task runs while it holds one.
     permits: Arc<Semaphore>,
@@ -278,6 +291,8 @@ async fn main_loop(shared: Arc<Shared>, exit_when_idle: bool) -> Result<()> {
         coordinator = shared.client.base(),
         worker = %shared.worker_id,
         threads = shared.threads,
+        numerics = %shared.numerics,
+        build = %build(),
         "worker started"
     );
     loop {
@@ -310,6 +325,15 @@ async fn main_loop(shared: Arc<Shared>, exit_when_idle: bool) -> Result<()> {
                 Ok(response) => response,
                 Err(e @ (CallError::Unreachable { .. } | CallError::Tls(_))) => {
                     return Err(e.into());
+                }
+                // A refused claim (another protocol, numerics the coordinator does not
+                // admit) says why in its JSON body: show its message, not the JSON.
+                Err(CallError::Conflict(body)) => {
+                    let message = serde_json::from_str::<serde_json::Value>(&body)
+                        .ok()
+                        .and_then(|v| v["error"].as_str().map(str::to_string))
+                        .unwrap_or(body);
+                    return Err(anyhow!("the coordinator refused the claim: {message}"));
                 }
                 Err(e) => return Err(anyhow!(e).context("the coordinator refused the claim")),
             };
@@ -367,6 +391,7 @@ fn claim_request(shared: &Shared) -> ClaimRequest {
         worker_id: shared.worker_id.clone(),
         host: shared.host.clone(),
         build: build(),
+        numerics: shared.numerics.clone(),
         threads: shared.threads,
         protocol: PROTOCOL_VERSION,
         known_jobs: shared

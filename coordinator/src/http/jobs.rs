@@ -272,13 +272,19 @@ pub async fn workers(State(state): State<AppState>) -> Result<Json<Value>, ApiEr
         .into_iter()
         .map(|w| {
             json!({
-                "id": w.id, "host": w.host, "build": w.build, "threads": w.threads,
+                "id": w.id, "host": w.host, "build": w.build, "numerics": w.numerics,
+                "threads": w.threads,
                 "first_seen_ms": w.first_seen, "last_seen_ms": w.last_seen,
                 "seconds_since_seen": (now - w.last_seen) as f64 / 1000.0,
             })
         })
         .collect();
-    Ok(Json(json!({"workers": workers})))
+    let admitted = state.service.numerics();
+    Ok(Json(json!({
+        "workers": workers,
+        "numerics": {"coordinator": admitted.own, "accepted": admitted.accepted},
+        "build": crate::build(),
+    })))
 }
 
 /// The body of `PATCH /v1/jobs/{id}`: what may change of a job (its priority).

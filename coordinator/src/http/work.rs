@@ -50,6 +50,26 @@ pub async fn claim(
             return Err(ApiError::new(StatusCode::CONFLICT, e.to_string())
                 .with_detail(json!({"reason": "protocol"})));
         }
+        Err(e @ ClaimError::Numerics { .. }) => {
+            let ClaimError::Numerics {
+                worker_numerics,
+                coordinator_numerics,
+                accepted,
+                build,
+                ..
+            } = &e
+            else {
+                unreachable!("matched above")
+            };
+            let detail = json!({
+                "reason": "numerics",
+                "worker_numerics": worker_numerics,
+                "coordinator_numerics": coordinator_numerics,
+                "accepted_numerics": accepted,
+                "build": build,
+            });
+            return Err(ApiError::new(StatusCode::CONFLICT, e.to_string()).with_detail(detail));
+        }
         Err(e) => return Err(ApiError::internal(e)),
     };
     state

@@ -73,6 +73,7 @@ impl Jobs<'_> {
                 name: job.spec.name.clone(),
                 owner: owner.as_str().to_string(),
                 priority: job.spec.priority.unwrap_or(1),
+                numerics: self.0.numerics().own.clone(),
                 spec_json,
                 deltas: job.deltas.iter().map(|d| d.value()).collect(),
                 planned,

@@ -41,8 +41,31 @@ struct Inner {
     lease: Duration,
     /// `--max-share-per-owner`.
     max_share_per_owner: f64,
+    numerics: Admitted,
     /// When the upkeep last dropped old claims (unix ms).
     last_prune_ms: std::sync::atomic::AtomicI64,
+}
+
+/// The numerics fingerprints a coordinator admits (docs/api.md, "Numerics"): its own,
+/// which every job submitted to it is pinned to, and at most one other, admitted
+/// knowingly (`--accept-numerics`).
+#[derive(Clone, Debug)]
+pub struct Admitted {
+    pub own: String,
+    pub accepted: Option<String>,
+}
+
+impl Admitted {
+    pub fn admits(&self, fingerprint: &str) -> bool {
+        fingerprint == self.own || self.accepted.as_deref() == Some(fingerprint)
+    }
+
+    /// Own first.
+    pub fn list(&self) -> Vec<String> {
+        std::iter::once(self.own.clone())
+            .chain(self.accepted.clone())
+            .collect()
+    }
 }
 
 /// A finished analysis, ready to store: the whole result and its summary (JSON), and
@@ -91,6 +114,10 @@ impl Service {
             analysis,
             lease: settings.lease,
             max_share_per_owner: settings.max_share_per_owner,
+            numerics: Admitted {
+                own: shared::numerics::fingerprint().to_string(),
+                accepted: settings.accept_numerics.clone(),
+            },
             last_prune_ms: Default::default(),
             store,
         }))
@@ -99,6 +126,14 @@ impl Service {
     /// Pick up where a previous run stopped: the workers it saw recently count as
     /// active, and the jobs it left `analyzing` are analysed again.
     pub async fn resume(&self) -> Result<(), StoreError> {
+        let pinned = self.store().pin_unpinned_jobs(&self.numerics().own).await?;
+        if pinned > 0 {
+            tracing::warn!(
+                jobs = pinned,
+                numerics = %self.numerics().own,
+                "jobs stored before numerics pins are pinned to this coordinator's fingerprint"
+            );
+        }
         for w in self.store().workers().await? {
             self.metrics().saw_worker_at(&w.id, w.last_seen);
         }
@@ -176,6 +211,11 @@ impl Service {
     /// `--max-share-per-owner`.
     pub fn max_share_per_owner(&self) -> f64 {
         self.0.max_share_per_owner
+    }
+
+    /// The numerics fingerprints this coordinator admits.
+    pub fn numerics(&self) -> &Admitted {
+        &self.0.numerics
     }
 
     /// What the analysis of a job needs: its prepared form and its stored outputs.

@@ -25,6 +25,23 @@ const IDLE_RETRY_MS: u64 = 1000;
 pub enum ClaimError {
     #[error("worker protocol {0} but this coordinator speaks {PROTOCOL_VERSION}")]
     Protocol(u32),
+    /// The worker's numerics fingerprint is not one the coordinator admits: its
+    /// realizations would not have the bits of this coordinator's results.
+    #[error(
+        "worker {worker} (build '{build}') computes with numerics fingerprint {worker_numerics}, \
+         this coordinator with {coordinator_numerics}{accepted}: its realizations would not have \
+         the bits of this coordinator's results, so it gets no work. Run the worker from the \
+         coordinator's build, or admit its fingerprint knowingly with `coordinator serve \
+         --accept-numerics {worker_numerics}`",
+        accepted = accepted.as_ref().map(|a| format!(" (and admits {a})")).unwrap_or_default()
+    )]
+    Numerics {
+        worker: String,
+        build: String,
+        worker_numerics: String,
+        coordinator_numerics: String,
+        accepted: Option<String>,
+    },
     #[error("the stored spec of job {job} is not JSON: {message}")]
     Spec { job: String, message: String },
     #[error(transparent)]
@@ -122,17 +139,38 @@ impl Work<'_> {
             return Err(ClaimError::Protocol(req.protocol));
         }
         let s = self.0;
+        let admitted = s.numerics();
+        if !admitted.admits(&req.numerics) {
+            tracing::warn!(
+                worker = %req.worker_id, build = %req.build, numerics = %req.numerics,
+                own = %admitted.own, "claim refused: numerics fingerprint not admitted"
+            );
+            return Err(ClaimError::Numerics {
+                worker: req.worker_id.clone(),
+                build: req.build.clone(),
+                worker_numerics: req.numerics.clone(),
+                coordinator_numerics: admitted.own.clone(),
+                accepted: admitted.accepted.clone(),
+            });
+        }
         s.metrics().saw_worker(&req.worker_id);
         let worker = WorkerInfo {
             id: req.worker_id.clone(),
             host: req.host.clone(),
             build: req.build.clone(),
+            numerics: req.numerics.clone(),
             threads: req.threads as i64,
         };
         let lease_ms = s.0.lease.as_millis() as i64;
         let (claimed, expired) = s
             .store()
-            .claim(&worker, &req.known_jobs, lease_ms, s.max_share_per_owner())
+            .claim(
+                &worker,
+                &req.known_jobs,
+                lease_ms,
+                s.max_share_per_owner(),
+                &admitted.list(),
+            )
             .await?;
         if expired > 0 {
             tracing::info!(expired, "leases expired; their batches are offered again");

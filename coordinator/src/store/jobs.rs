@@ -21,6 +21,8 @@ pub struct NewJob {
     pub owner: String,
     /// Its weight in the fair share (docs/api.md, "Fair shares"); not part of the spec.
     pub priority: i64,
+    /// The numerics fingerprint the job is pinned to: the coordinator's own.
+    pub numerics: String,
     pub spec_json: String,
     pub deltas: Vec<f64>,
     /// Per δ: realizations 0 … planned−1 get batches now.
@@ -119,6 +121,9 @@ pub struct AnalysisInputs {
     pub deterministic: (RealizationOutput, Record),
     /// The synthetic experiments' outputs by experiment index.
     pub experiments: BTreeMap<usize, RealizationOutput>,
+    /// The numerics fingerprints of the workers whose uploads completed the job's
+    /// batches, sorted.
+    pub contributors: Vec<String>,
 }
 
 fn job_row(row: &sqlx::sqlite::SqliteRow) -> Result<JobRow> {
@@ -165,7 +170,7 @@ impl Store {
         .execute(&mut *tx)
         .await?;
         let row = sqlx::query(
-            "INSERT INTO jobs (uid, name, owner, spec, state, priority, pass) VALUES (?, ?, ?, ?, 'queued', ?,
+            "INSERT INTO jobs (uid, name, owner, spec, state, priority, numerics, pass) VALUES (?, ?, ?, ?, 'queued', ?, ?,
                  COALESCE((SELECT MIN(pass) FROM jobs WHERE owner = ? AND state IN ('queued', 'running')), 0))
              RETURNING id, uid, name, owner, state, error, created_at, updated_at",
         )
@@ -174,6 +179,7 @@ impl Store {
         .bind(&job.owner)
         .bind(&job.spec_json)
         .bind(job.priority)
+        .bind(&job.numerics)
         .bind(&job.owner)
         .fetch_one(&mut *tx)
         .await?;
@@ -324,6 +330,18 @@ impl Store {
             .await?;
         row.map(|r| Ok((r.try_get("uid")?, r.try_get("spec")?)))
             .transpose()
+    }
+
+    /// Pin the jobs stored before jobs had a numerics pin (migration 0006) to `numerics`;
+    /// returns how many.
+    pub async fn pin_unpinned_jobs(&self, numerics: &str) -> Result<u64> {
+        Ok(
+            sqlx::query("UPDATE jobs SET numerics = ? WHERE numerics = ''")
+                .bind(numerics)
+                .execute(&self.write)
+                .await?
+                .rows_affected(),
+        )
     }
 
     pub async fn jobs_in_state(&self, state: JobState) -> Result<Vec<i64>> {
@@ -515,10 +533,18 @@ impl Store {
         let deterministic = deterministic.ok_or_else(|| {
             StoreError::Corrupt(format!("job {job_id}: no deterministic run stored"))
         })?;
+        let contributors: Vec<String> = sqlx::query_scalar(
+            "SELECT DISTINCT numerics FROM batches
+             WHERE job_id = ? AND state = 'done' AND numerics IS NOT NULL ORDER BY numerics",
+        )
+        .bind(job_id)
+        .fetch_all(&self.read)
+        .await?;
         Ok(AnalysisInputs {
             samples,
             deterministic,
             experiments,
+            contributors,
         })
     }
 }

@@ -27,6 +27,8 @@ pub struct WorkerInfo {
     pub id: String,
     pub host: String,
     pub build: String,
+    /// Its numerics fingerprint (admitted: a refused worker is never stored).
+    pub numerics: String,
     pub threads: i64,
 }
 
@@ -48,6 +50,7 @@ pub struct WorkerRow {
     pub id: String,
     pub host: String,
     pub build: String,
+    pub numerics: String,
     pub threads: i64,
     /// Unix ms.
     pub first_seen: i64,
@@ -182,6 +185,7 @@ impl Store {
         known_jobs: &[String],
         lease_ms: i64,
         max_share: f64,
+        admitted: &[String],
     ) -> Result<(Option<Claimed>, u64)> {
         let now = now_ms();
         let expires = now + lease_ms;
@@ -201,13 +205,16 @@ impl Store {
         };
         if upsert_worker {
             sqlx::query(
-                "INSERT INTO workers (id, host, build, threads, first_seen, last_seen) VALUES (?, ?, ?, ?, ?, ?)
+                "INSERT INTO workers (id, host, build, numerics, threads, first_seen, last_seen)
+                 VALUES (?, ?, ?, ?, ?, ?, ?)
                  ON CONFLICT (id) DO UPDATE SET host = excluded.host, build = excluded.build,
-                     threads = excluded.threads, last_seen = excluded.last_seen",
+                     numerics = excluded.numerics, threads = excluded.threads,
+                     last_seen = excluded.last_seen",
             )
             .bind(&worker.id)
             .bind(&worker.host)
             .bind(&worker.build)
+            .bind(&worker.numerics)
             .bind(worker.threads)
             .bind(now)
             .bind(now)
@@ -218,6 +225,7 @@ impl Store {
             "WITH runnable AS (
                  SELECT j.id, j.owner, j.pass FROM jobs j
                  WHERE j.state IN ('queued', 'running')
+                   AND j.numerics IN (SELECT value FROM json_each(?))
                    AND EXISTS (SELECT 1 FROM batches b WHERE b.state = 'pending' AND b.job_id = j.id)),
              chosen AS (
                  SELECT r.id FROM runnable r LEFT JOIN owners o ON o.owner = r.owner
@@ -225,15 +233,17 @@ impl Store {
                           r.pass, r.id
                  LIMIT 1)
              UPDATE batches SET state = 'leased', attempt = attempt + 1, lease_owner = ?, lease_expires_at = ?,
-                 updated_at = ?
+                 updated_at = ?, numerics = ?
              WHERE id = (SELECT id FROM batches WHERE state = 'pending' AND job_id = (SELECT id FROM chosen)
                          ORDER BY first_index, delta_index, id LIMIT 1)
              RETURNING id, job_id, kind, delta_index, first_index, count, state, attempt",
         )
+        .bind(serde_json::to_string(admitted).unwrap_or_else(|_| "[]".into()))
         .bind(&capped)
         .bind(&worker.id)
         .bind(expires)
         .bind(now)
+        .bind(&worker.numerics)
         .fetch_optional(&mut *tx)
         .await?;
         let Some(row) = row else {
@@ -596,18 +606,20 @@ impl Store {
 
     /// The workers seen, most recent first.
     pub async fn workers(&self) -> Result<Vec<WorkerRow>> {
-        let rows: Vec<(String, String, String, i64, i64, i64)> = sqlx::query_as(
-            "SELECT id, host, build, threads, first_seen, last_seen FROM workers ORDER BY last_seen DESC",
+        let rows: Vec<(String, String, String, String, i64, i64, i64)> = sqlx::query_as(
+            "SELECT id, host, build, numerics, threads, first_seen, last_seen FROM workers
+             ORDER BY last_seen DESC",
         )
         .fetch_all(&self.read)
         .await?;
         Ok(rows
             .into_iter()
             .map(
-                |(id, host, build, threads, first_seen, last_seen)| WorkerRow {
+                |(id, host, build, numerics, threads, first_seen, last_seen)| WorkerRow {
                     id,
                     host,
                     build,
+                    numerics,
                     threads,
                     first_seen,
                     last_seen,

@@ -29,6 +29,7 @@ use std::f64::consts::PI;
 use serde::{Deserialize, Serialize};
 
 use super::error::AnalysisError;
+use crate::math;
 
 /// Bandwidth rule of the kernel density estimate (docs/method.md §3.5).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -42,7 +43,7 @@ pub enum Bandwidth {
 
 /// Silverman's factor s = (4/(3n))^{1/5} for one dimension.
 pub fn silverman_factor(n: usize) -> f64 {
-    (4.0 / (3.0 * n as f64)).powf(0.2)
+    math::powf(4.0 / (3.0 * n as f64), 0.2)
 }
 
 /// A one-dimensional Gaussian KDE, prepared once and evaluated many times.
@@ -104,7 +105,7 @@ impl Kde {
             }
         };
         Ok(Kde {
-            log_norm: -(nf * bandwidth * (2.0 * PI).sqrt()).ln(),
+            log_norm: -math::ln(nf * bandwidth * (2.0 * PI).sqrt()),
             inv_bandwidth: 1.0 / bandwidth,
             centers,
             bandwidth,
@@ -158,9 +159,9 @@ impl Kde {
         let sum: f64 = self
             .centers
             .iter()
-            .map(|&c| (exponent(c) - top).exp())
+            .map(|&c| math::exp(exponent(c) - top))
             .sum();
-        self.log_norm + top + sum.ln()
+        self.log_norm + top + math::ln(sum)
     }
 
     /// ln p(y) of the same KDE with the kernels at positions `excluded` (sorted, distinct,
@@ -193,22 +194,31 @@ impl Kde {
                 run
             })
         };
-        let top = runs()
-            .flat_map(|r| r.iter())
-            .map(|&c| exponent(c))
-            .fold(f64::NEG_INFINITY, f64::max);
+        // Plain loops over the runs: the iterator chains of the same sums compiled into
+        // closure calls per kernel (docs/performance.md, "Portable math").
+        let mut top = f64::NEG_INFINITY;
+        for run in runs() {
+            for &c in run {
+                top = top.max(exponent(c));
+            }
+        }
         if top == f64::NEG_INFINITY {
             return f64::NEG_INFINITY;
         }
-        let sum: f64 = runs()
-            .map(|r| r.iter().map(|&c| (exponent(c) - top).exp()).sum::<f64>())
-            .sum();
-        self.log_norm + (n as f64 / kept as f64).ln() + top + sum.ln()
+        let mut sum = 0.0;
+        for run in runs() {
+            let mut part = -0.0;
+            for &c in run {
+                part += math::exp(exponent(c) - top);
+            }
+            sum += part;
+        }
+        self.log_norm + math::ln(n as f64 / kept as f64) + top + math::ln(sum)
     }
 
     /// The density itself (may underflow to 0 far from the data; use `log_density` for likelihoods).
     pub fn density(&self, y: f64) -> f64 {
-        self.log_density(y).exp()
+        math::exp(self.log_density(y))
     }
 }
 
@@ -221,6 +231,8 @@ pub fn log_density(samples: &[f64], y: f64, rule: Bandwidth) -> f64 {
 }
 
 #[cfg(test)]
+// Test data and closed forms may use the platform's functions: independent values, never stored.
+#[allow(clippy::disallowed_methods)]
 mod tests {
     use super::*;
     use crate::identify::test_rng::TestRng;

@@ -116,6 +116,8 @@ pub fn optimum(analyses: &[DeltaAnalysis]) -> Result<Optimum, AnalysisError> {
 }
 
 #[cfg(test)]
+// Test data and closed forms may use the platform's functions: independent values, never stored.
+#[allow(clippy::disallowed_methods)]
 mod tests {
     use super::*;
     use crate::identify::kde;

@@ -361,6 +361,8 @@ impl Pca {
 }
 
 #[cfg(test)]
+// Test data and closed forms may use the platform's functions: independent values, never stored.
+#[allow(clippy::disallowed_methods)]
 mod tests {
     use super::*;
     use crate::identify::test_rng::TestRng;

@@ -8,38 +8,46 @@
 //! The phase factor e^{−i2πf_k t_i} of the window start has modulus one, so the sum is taken with the
 //! local time t_j = j/f_s and the start time never enters.
 //!
-//! Why an FFT and why this length: the direct sum costs n_t·n_ω complex exponentials per realization
-//! (2.5·10⁶ for the seed grid). A length-N DFT puts its bins at m·f_s/N, so with N = f_s/Δf the bins are
-//! spaced exactly Δf apart and, when f_lo is a whole number of bins m₀, bin m₀ + k *is* f_k: no
-//! interpolation, no approximation beyond rounding. For the seed (f_s = 100 Hz, Δf = 1.5/249 Hz) N = 16 600
-//! ≥ n_t = 10 000, so the samples are zero-padded. When N < n_t the samples are folded modulo N
+//! Why a table of exact twiddles, and why this length: a length-N DFT puts its bins at m·f_s/N, so with
+//! N = f_s/Δf the bins are spaced exactly Δf apart and, when f_lo is a whole number of bins m₀, bin m₀ + k
+//! *is* f_k. Its twiddle for sample j is e^{−i2π·((m·j) mod N)/N}: one entry of a table of N values, the
+//! index found in integer arithmetic, so no phase accumulates rounding over a long window. For the seed
+//! (f_s = 100 Hz, Δf = 1.5/249 Hz) N = 16 600 ≥ n_t = 10 000. When N < n_t the samples are folded modulo N
 //! (x_j added into slot j mod N), which is exact because e^{−i2πmj/N} has period N in j. When f_s/Δf is not
-//! an integer (to 1e-9 relative) or f_lo is not on a bin, [`SpectrumPlan`] falls back to the direct sum,
-//! which is also exported as [`direct_modulus`], the independent check used by the tests.
+//! an integer (to 1e-9 relative) or f_lo is not on a bin, [`SpectrumPlan`] falls back to the direct sum with
+//! a sine and cosine per term, which is also exported as [`direct_modulus`], the independent check used by
+//! the tests.
+//!
+//! Why not an FFT: only the n_ω = 250 bins of the band are needed, so the table sum costs n_ω·n_t
+//! multiply-adds (2.5·10⁶ for the seed grid, about 1 ms; docs/performance.md). An FFT computes all N bins
+//! in less, but rustfft makes its twiddles with the platform's `sin` and `cos`, whose last bits depend on
+//! the node's C library, and a stored spectrum must not (docs/method.md §1, "The same bits on every node"). The table is made with
+//! [`crate::math::sin_cos`]. rustfft stays as a second method in the tests.
 
 use std::f64::consts::PI;
 use std::fmt;
 use std::sync::Arc;
 
-use rustfft::num_complex::Complex;
-use rustfft::{Fft, FftPlanner};
+use multiversion::multiversion;
 
 use super::error::AnalysisError;
+use crate::math;
 
 /// Relative tolerance for "f_s/Δf is an integer" and "f_lo is a whole number of bins".
 const INTEGER_TOL: f64 = 1e-9;
 
-/// Largest FFT the plan will allocate (16 M complex values = 256 MiB); beyond it the direct sum is used.
-const MAX_FFT_LEN: usize = 1 << 24;
+/// Longest DFT whose twiddle table the plan will allocate (16 M values = 256 MiB); beyond it the direct sum
+/// is used.
+const MAX_DFT_LEN: usize = 1 << 24;
 
 #[derive(Clone)]
 enum Method {
-    /// Bins `first_bin + k (mod len)` of a length-`len` DFT are exactly the requested frequencies.
-    Fft {
-        fft: Arc<dyn Fft<f64>>,
+    /// Bins `first_bin + k (mod len)` of a length-`len` DFT are exactly the requested frequencies;
+    /// `twiddles[r]` = (cos, −sin)(2πr/len).
+    Bins {
         len: usize,
         first_bin: usize,
-        scratch_len: usize,
+        twiddles: Arc<[[f64; 2]]>,
     },
     /// O(n_t·n_ω) rectangle-rule sum, see [`direct_modulus`].
     Direct,
@@ -63,9 +71,9 @@ impl fmt::Debug for SpectrumPlan {
             .field("sample_rate_hz", &self.sample_rate_hz)
             .field("n_freq", &self.freqs.len());
         match &self.method {
-            Method::Fft { len, first_bin, .. } => d
-                .field("method", &"fft")
-                .field("fft_len", len)
+            Method::Bins { len, first_bin, .. } => d
+                .field("method", &"bins")
+                .field("dft_len", len)
                 .field("first_bin", first_bin),
             Method::Direct => d.field("method", &"direct"),
         };
@@ -79,7 +87,7 @@ fn near_integer(x: f64) -> Option<usize> {
         return None;
     }
     let r = x.round();
-    if (x - r).abs() <= INTEGER_TOL * r.max(1.0) && r <= MAX_FFT_LEN as f64 {
+    if (x - r).abs() <= INTEGER_TOL * r.max(1.0) && r <= MAX_DFT_LEN as f64 {
         Some(r as usize)
     } else {
         None
@@ -121,16 +129,11 @@ impl SpectrumPlan {
         let freqs: Vec<f64> = (0..n_freq).map(|k| f_lo + k as f64 * df).collect();
 
         let method = match (near_integer(sample_rate_hz / df), near_integer(f_lo / df)) {
-            (Some(len), Some(first_bin)) if len >= 1 => {
-                let fft = FftPlanner::<f64>::new().plan_fft_forward(len);
-                let scratch_len = fft.get_inplace_scratch_len();
-                Method::Fft {
-                    fft,
-                    len,
-                    first_bin,
-                    scratch_len,
-                }
-            }
+            (Some(len), Some(first_bin)) if len >= 1 => Method::Bins {
+                len,
+                first_bin,
+                twiddles: twiddles(len),
+            },
             _ => Method::Direct,
         };
         Ok(Self {
@@ -156,15 +159,15 @@ impl SpectrumPlan {
         self.sample_rate_hz
     }
 
-    /// Whether the FFT path is used (false: direct sum fallback).
-    pub fn uses_fft(&self) -> bool {
-        matches!(self.method, Method::Fft { .. })
+    /// Whether the grid lies on the bins of a DFT (false: direct sum fallback).
+    pub fn on_bins(&self) -> bool {
+        matches!(self.method, Method::Bins { .. })
     }
 
-    /// The FFT length N = f_s/Δf when the FFT path is used.
-    pub fn fft_len(&self) -> Option<usize> {
+    /// The DFT length N = f_s/Δf when the grid lies on its bins.
+    pub fn dft_len(&self) -> Option<usize> {
         match self.method {
-            Method::Fft { len, .. } => Some(len),
+            Method::Bins { len, .. } => Some(len),
             Method::Direct => None,
         }
     }
@@ -185,31 +188,112 @@ impl SpectrumPlan {
             });
         }
         match &self.method {
-            Method::Fft {
-                fft,
+            Method::Bins {
                 len,
                 first_bin,
-                scratch_len,
+                twiddles,
             } => {
                 let (len, first_bin) = (*len, *first_bin);
-                // One allocation per spectrum (buffer + FFT scratch), none per sample.
-                let mut work = vec![Complex::new(0.0, 0.0); len + *scratch_len];
-                let (buf, scratch) = work.split_at_mut(len);
-                // Zero-pad (len ≥ n_t) or fold modulo len (len < n_t): both exact, see module doc.
-                for chunk in samples.chunks(len) {
-                    for (b, &x) in buf.iter_mut().zip(chunk) {
-                        b.re += x;
+                // Fold modulo len when len < n_t (exact, see module doc): one allocation per spectrum.
+                let folded;
+                let x = if samples.len() > len {
+                    let mut buf = vec![0.0; len];
+                    for chunk in samples.chunks(len) {
+                        for (b, &v) in buf.iter_mut().zip(chunk) {
+                            *b += v;
+                        }
                     }
-                }
-                fft.process_with_scratch(buf, scratch);
+                    folded = buf;
+                    &folded[..]
+                } else {
+                    samples
+                };
                 let fs = self.sample_rate_hz;
                 Ok((0..self.freqs.len())
-                    .map(|k| buf[(first_bin + k) % len].norm() / fs)
+                    .map(|k| {
+                        let (re, im) = bin_sum(x, twiddles, (first_bin + k) % len);
+                        math::hypot(re, im) / fs
+                    })
                     .collect())
             }
             Method::Direct => Ok(direct_modulus(samples, self.sample_rate_hz, &self.freqs)),
         }
     }
+}
+
+/// (cos, −sin)(2πr/n) for r < n: the twiddles e^{−i2πr/n} of a length-n DFT.
+fn twiddles(n: usize) -> Arc<[[f64; 2]]> {
+    (0..n)
+        .map(|r| {
+            let (s, c) = math::sin_cos(2.0 * PI * (r as f64 / n as f64));
+            [c, -s]
+        })
+        .collect()
+}
+
+/// Samples per block of [`bin_sum`].
+const BLOCK: usize = 64;
+
+/// Lanes of the block sums.
+const LANES: usize = 8;
+
+/// Σ_j x_j e^{−i2π·m·j/n} as (re, im), with n = `twiddles.len()` and m < n, in blocks of [`BLOCK`]
+/// samples: with j = bB + t, e^{−i2πmj/n} = e^{−i2πm·bB/n}·e^{−i2πmt/n}, so each block is two dot products
+/// of its samples with the same B twiddles `twiddles[(m·t) mod n]` (contiguous, in lanes the compiler
+/// vectorizes), turned by the block's twiddle `twiddles[(m·bB) mod n]`. Every index is integer
+/// arithmetic, so no phase accumulates rounding; the order of every sum is fixed, so the result is the
+/// same on every machine. Compiled for the widest vector unit the CPU has, chosen at run time (as the
+/// seed step's dense products, docs/performance.md): the lanes are the source's, so the bytes are the
+/// same at every width.
+#[multiversion(targets("x86_64+avx512f+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
+fn bin_sum(x: &[f64], twiddles: &[[f64; 2]], m: usize) -> (f64, f64) {
+    let n = twiddles.len();
+    let mut cos = [0.0f64; BLOCK];
+    let mut sin = [0.0f64; BLOCK];
+    let mut idx = 0usize;
+    for t in 0..BLOCK {
+        [cos[t], sin[t]] = twiddles[idx];
+        idx = (idx + m) % n;
+    }
+    // (m·B) mod n, the step of the block twiddle's index.
+    let block_step = (m * BLOCK) % n;
+    let (mut re, mut im) = (0.0f64, 0.0f64);
+    let mut block_idx = 0usize;
+    for chunk in x.chunks(BLOCK) {
+        let (a, b) = block_dot(chunk, &cos, &sin);
+        let [c, d] = twiddles[block_idx];
+        re += a * c - b * d;
+        im += a * d + b * c;
+        block_idx += block_step;
+        if block_idx >= n {
+            block_idx -= n;
+        }
+    }
+    (re, im)
+}
+
+/// (Σ_t x_t cos_t, Σ_t x_t sin_t) over the block, in [`LANES`] lanes summed in a fixed order.
+#[inline(always)]
+fn block_dot(x: &[f64], cos: &[f64; BLOCK], sin: &[f64; BLOCK]) -> (f64, f64) {
+    let mut a = [0.0f64; LANES];
+    let mut b = [0.0f64; LANES];
+    let whole = x.len() / LANES * LANES;
+    for ((xs, cs), ss) in x[..whole]
+        .chunks_exact(LANES)
+        .zip(cos.chunks_exact(LANES))
+        .zip(sin.chunks_exact(LANES))
+    {
+        for l in 0..LANES {
+            a[l] += xs[l] * cs[l];
+            b[l] += xs[l] * ss[l];
+        }
+    }
+    for t in whole..x.len() {
+        a[0] += x[t] * cos[t];
+        b[0] += x[t] * sin[t];
+    }
+    let fold = |v: [f64; LANES]| ((v[0] + v[1]) + (v[2] + v[3])) + ((v[4] + v[5]) + (v[6] + v[7]));
+    (fold(a), fold(b))
 }
 
 /// The O(n_t·n_ω) rectangle-rule sum W(f) = |Σ_j e^{−i2πf j/f_s} x_j|/f_s at each `freqs` value.
@@ -225,19 +309,23 @@ pub fn direct_modulus(samples: &[f64], sample_rate_hz: f64, freqs: &[f64]) -> Ve
             let (mut re, mut im) = (0.0_f64, 0.0_f64);
             for (j, &x) in samples.iter().enumerate() {
                 let turns = (cycles_per_sample * j as f64).fract();
-                let (s, c) = (2.0 * PI * turns).sin_cos();
+                let (s, c) = math::sin_cos(2.0 * PI * turns);
                 re += x * c;
                 im -= x * s;
             }
-            re.hypot(im) / sample_rate_hz
+            math::hypot(re, im) / sample_rate_hz
         })
         .collect()
 }
 
 #[cfg(test)]
+// The test signals and closed forms are computed with the platform's functions: they are
+// independent values, never stored.
+#[allow(clippy::disallowed_methods)]
 mod tests {
     use super::*;
     use crate::identify::test_rng::TestRng;
+    use rustfft::num_complex::Complex;
 
     const N_T: usize = 10_000;
     const FS: f64 = 100.0;
@@ -287,10 +375,10 @@ mod tests {
     }
 
     #[test]
-    fn seed_grid_uses_fft_of_length_16600() {
+    fn seed_grid_lies_on_the_bins_of_a_dft_of_length_16600() {
         let plan = seed_plan();
-        assert!(plan.uses_fft());
-        assert_eq!(plan.fft_len(), Some(16_600));
+        assert!(plan.on_bins());
+        assert_eq!(plan.dft_len(), Some(16_600));
         let f = plan.frequencies();
         assert_eq!(f.len(), 250);
         assert_eq!(f[0], 0.0);
@@ -298,8 +386,29 @@ mod tests {
         assert!((f[83] - 0.5).abs() < 1e-14);
     }
 
+    /// The table sum against rustfft's FFT of the zero-padded samples (a second method,
+    /// with its own twiddles): the same bins to 1e-12 of the largest.
     #[test]
-    fn fft_matches_direct_sum_on_random_data() {
+    fn bin_sums_match_rustfft() {
+        let plan = seed_plan();
+        let mut rng = TestRng::new(0xff7);
+        let x: Vec<f64> = (0..N_T).map(|_| 5.0 + rng.normal()).collect();
+        let n = plan.dft_len().unwrap();
+        let mut buf: Vec<Complex<f64>> = (0..n)
+            .map(|j| Complex::new(x.get(j).copied().unwrap_or(0.0), 0.0))
+            .collect();
+        rustfft::FftPlanner::new()
+            .plan_fft_forward(n)
+            .process(&mut buf);
+        let fft: Vec<f64> = (0..plan.frequencies().len())
+            .map(|k| buf[k].norm() / FS)
+            .collect();
+        let e = rel_err(&plan.modulus(&x).unwrap(), &fft);
+        assert!(e < 1e-12, "relative error {e}");
+    }
+
+    #[test]
+    fn bin_sums_match_direct_sum_on_random_data() {
         let plan = seed_plan();
         let mut rng = TestRng::new(0x5eed);
         let x: Vec<f64> = (0..N_T)
@@ -310,9 +419,9 @@ mod tests {
                     + 0.5 * rng.normal()
             })
             .collect();
-        let fft = plan.modulus(&x).unwrap();
+        let bins = plan.modulus(&x).unwrap();
         let direct = direct_modulus(&x, FS, plan.frequencies());
-        let e = rel_err(&fft, &direct);
+        let e = rel_err(&bins, &direct);
         assert!(e < 1e-9, "relative error {e}");
     }
 
@@ -355,10 +464,10 @@ mod tests {
     }
 
     #[test]
-    fn nonzero_f_lo_on_a_bin_uses_fft() {
+    fn nonzero_f_lo_on_a_bin_uses_the_bins() {
         // Δf = 0.05 Hz, N = 50/0.05 = 1000, f_lo = 10 bins.
         let plan = SpectrumPlan::new(1500, 50.0, (0.5, 2.0), 31).unwrap();
-        assert_eq!(plan.fft_len(), Some(1000));
+        assert_eq!(plan.dft_len(), Some(1000));
         let mut rng = TestRng::new(7);
         let x: Vec<f64> = (0..1500).map(|_| rng.normal() + 1.0).collect();
         let e = rel_err(
@@ -369,10 +478,10 @@ mod tests {
     }
 
     #[test]
-    fn short_fft_folds_samples_exactly() {
+    fn short_dft_folds_samples_exactly() {
         // Δf = 1 Hz ⇒ N = 100 < n_t = 1000: folding modulo N.
         let plan = SpectrumPlan::new(1000, 100.0, (0.0, 10.0), 11).unwrap();
-        assert_eq!(plan.fft_len(), Some(100));
+        assert_eq!(plan.dft_len(), Some(100));
         let mut rng = TestRng::new(11);
         let x: Vec<f64> = (0..1000).map(|_| rng.normal()).collect();
         let e = rel_err(
@@ -391,7 +500,7 @@ mod tests {
         // N = 100/0.01 = 10 000 is an integer, but f_lo = 0.5 bin.
         let p2 = SpectrumPlan::new(2000, 100.0, (0.005, 0.995), 100).unwrap();
         for p in [p1, p2] {
-            assert!(!p.uses_fft(), "{p:?}");
+            assert!(!p.on_bins(), "{p:?}");
             assert_eq!(
                 p.modulus(&x).unwrap(),
                 direct_modulus(&x, 100.0, p.frequencies())

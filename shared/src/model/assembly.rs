@@ -281,6 +281,8 @@ pub fn fluid_axial_loads(mesh: &Mesh, p: &ModelParams) -> DVector<f64> {
 }
 
 #[cfg(test)]
+// Test data and closed forms may use the platform's functions: independent values, never stored.
+#[allow(clippy::disallowed_methods)]
 mod tests {
     use super::*;
 

@@ -643,6 +643,8 @@ fn solve_bit(
 }
 
 #[cfg(test)]
+// Test data and closed forms may use the platform's functions: independent values, never stored.
+#[allow(clippy::disallowed_methods)]
 mod tests {
     use super::*;
 

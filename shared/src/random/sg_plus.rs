@@ -12,8 +12,8 @@
 
 use super::g_matrix::GMatrix;
 use super::streams::{Domain, open_uniform, stream};
+use crate::math::quantile::{gamma_quantile, normal_quantile};
 use rand::Rng;
-use statrs::distribution::{ContinuousCDF, Gamma, Normal};
 
 /// The admissible upper bound of δ for n = 2: √((n+1)/(n+5)) = √(3/7).
 pub fn delta_max() -> f64 {
@@ -59,8 +59,7 @@ impl Germs {
     /// Draw the germs: first the normal (by inverse CDF of one uniform), then two
     /// uniforms. Always exactly three draws, whatever δ.
     pub fn draw(rng: &mut impl Rng) -> Self {
-        let standard = Normal::standard();
-        let normal = standard.inverse_cdf(open_uniform(rng));
+        let normal = normal_quantile(open_uniform(rng));
         let uniforms = [open_uniform(rng), open_uniform(rng)];
         Germs { normal, uniforms }
     }
@@ -72,8 +71,8 @@ impl Germs {
         let diag = |j: usize, u: f64| {
             // One-based j: α_j = 3/(2δ²) + (1 − j)/2.
             let shape = 3.0 / (2.0 * d * d) + (1.0 - j as f64) / 2.0;
-            let gamma = Gamma::new(shape, 1.0).expect("shape > 0 for delta < sqrt(3/7)");
-            sigma * (2.0 * gamma.inverse_cdf(u)).sqrt()
+            // shape > 3 for δ < √(3/7), and u is in (0, 1): the quantile is finite.
+            sigma * (2.0 * gamma_quantile(shape, u)).sqrt()
         };
         let l11 = diag(1, self.uniforms[0]);
         let l22 = diag(2, self.uniforms[1]);

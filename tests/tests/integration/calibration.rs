@@ -11,7 +11,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::OnceLock;
 
-use shared::identification::{RealizationOutput, Task, analyze, run_tasks};
+use shared::identification::{NumericsRecord, RealizationOutput, Task, analyze, run_tasks};
 use shared::identify::calibration::{
     DeltaSamples, LikelihoodSettings, Method, argmax, pseudo_optima, summarize,
 };
@@ -397,7 +397,14 @@ fn fresh_experiments_follow_their_calibration_row() {
             .map(|w| Experiment::Spectrum { values: w.clone() })
             .collect();
         let deterministic = (&s.deterministic.0, &s.deterministic.1);
-        analyze(&j, &s.samples, deterministic, &BTreeMap::new()).expect("analysis")
+        analyze(
+            &j,
+            &s.samples,
+            deterministic,
+            &BTreeMap::new(),
+            NumericsRecord::this_process(),
+        )
+        .expect("analysis")
     };
     let calibrated = run(&job, &fresh[..1]);
     let rows = calibrated.calibration.expect("calibrated by default");

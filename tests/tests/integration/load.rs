@@ -75,6 +75,7 @@ async fn worker(
         worker_id: name.clone(),
         host: "load".into(),
         build: "load".into(),
+        numerics: shared::numerics::fingerprint().into(),
         threads: 1,
         protocol: PROTOCOL_VERSION,
         known_jobs: Vec::new(),

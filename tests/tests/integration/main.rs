@@ -13,6 +13,7 @@ mod hangup;
 mod identification;
 mod load;
 mod local;
+mod numerics;
 mod poison;
 mod service;
 mod sharing;

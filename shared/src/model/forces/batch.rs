@@ -305,6 +305,8 @@ pub fn finite_strain(b: &ElementBatch, g: StrainGroups, n: &NodalFields, out: &m
 }
 
 #[cfg(test)]
+// Test data and closed forms may use the platform's functions: independent values, never stored.
+#[allow(clippy::disallowed_methods)]
 mod tests {
     use super::*;
     use crate::model::forces::finite_strain::{self, StrainDofs, StrainSection};

@@ -48,12 +48,14 @@ impl Wall {
             f_n,
             f_y: -f_n * u_y / r,
             f_z: -f_n * u_z / r,
-            t_x: -self.mu_ip * f_n * 0.5 * d_o * (omega_x / self.eps).tanh(),
+            t_x: -self.mu_ip * f_n * 0.5 * d_o * crate::math::tanh(omega_x / self.eps),
         })
     }
 }
 
 #[cfg(test)]
+// Test data and closed forms may use the platform's functions: independent values, never stored.
+#[allow(clippy::disallowed_methods)]
 mod tests {
     use super::*;
 

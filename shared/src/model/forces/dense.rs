@@ -139,6 +139,8 @@ pub fn row_major(a: &[f64], rows: usize, cols: usize) -> Vec<f64> {
 }
 
 #[cfg(test)]
+// Test data and closed forms may use the platform's functions: independent values, never stored.
+#[allow(clippy::disallowed_methods)]
 mod tests {
     use super::*;
 

@@ -175,7 +175,7 @@ fn density(c: &StrainSection, g: StrainGroups, ps: &PointStrains) -> f64 {
     }
     if g.torsion_bending && g.rotated {
         let [ry, rz, angle] = ps.r;
-        let (sn, cs) = angle.sin_cos();
+        let (sn, cs) = crate::math::sin_cos(angle);
         let (v, w) = (cs * uy + sn * uz, -sn * uy + cs * uz);
         w2 += -2.0 * c.ei * t * (thy * v + thz * w)
             + c.ei * t * t * b2
@@ -208,7 +208,7 @@ fn gradient(c: &StrainSection, g: StrainGroups, ps: &PointStrains) -> ([f64; 6],
     if g.torsion_bending && g.rotated {
         // ṽ′ = c u_y′ + s u_z′, w̃′ = −s u_y′ + c u_z′; ∂ṽ′/∂θ_x = w̃′, ∂w̃′/∂θ_x = −ṽ′.
         let [ry, rz, angle] = ps.r;
-        let (sn, cs) = angle.sin_cos();
+        let (sn, cs) = crate::math::sin_cos(angle);
         let (v, w) = (cs * uy + sn * uz, -sn * uy + cs * uz);
         let k = c.ksga;
         d[1] += -c.ei * t * (thy * cs - thz * sn)
