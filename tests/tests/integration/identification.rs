@@ -45,18 +45,20 @@ fn identification_is_bit_identical_across_runs_and_threads() {
 }
 
 /// A realization the solver cannot finish at the job's Δt no longer fails the job: with
-/// Δt = 1e-3 s and sampling seed 99, realization 239 at δ = 0.08 does not converge at
-/// t = 218.69 s even with 10 step halvings (its bit turns backwards). It is re-run from
-/// t = 0 at Δt/2 and finishes (min ω_bit −0.41 rad/s: it sticks); the job completes with
-/// every δ analysed and reports the re-run and the stick counts.
+/// Δt = 1e-3 s and sampling seed 106, realization 185 at δ = 0.09 does not converge at
+/// t = 238.875 s even with 10 step halvings (its bit turns backwards). It is re-run from
+/// t = 0 at Δt/2 and finishes (min ω_bit −0.031 rad/s: it sticks); the job completes with
+/// every δ analysed and reports the re-run and the stick counts. (Such a realization is
+/// rare: none among 720 of seed 99, one among ~3 000 searched; any change of the last
+/// bits of G_b moves which one it is.)
 #[test]
 fn a_realization_that_fails_at_the_jobs_step_is_refined_and_the_job_completes() {
     let spec = JobSpec::from_json(
-        r#"{"name": "seed-99",
+        r#"{"name": "seed-106",
             "model": {"preset": "axial-torsional", "params": {"dt": 0.001}},
-            "deltas": [0.07, 0.08, 0.09],
+            "deltas": [0.08, 0.09, 0.10],
             "experiment": {"synthetic": {"delta": 0.06, "seed": 2024}},
-            "sampling": {"seed": 99, "min_realizations": 240, "max_realizations": 240}}"#,
+            "sampling": {"seed": 106, "min_realizations": 240, "max_realizations": 240}}"#,
     )
     .expect("valid spec");
     let job = spec.prepare().expect("valid");
@@ -64,7 +66,7 @@ fn a_realization_that_fails_at_the_jobs_step_is_refined_and_the_job_completes() 
     at_job_step.model.params.max_refinements = 0.0;
     let task = Task::Sample {
         delta_index: 1,
-        index: 239,
+        index: 185,
     };
     let (unrefined, _) = at_job_step.run(task).expect("a sample never errs");
     let reason = unrefined.failure.expect("fails at the job's step");
@@ -80,7 +82,7 @@ fn a_realization_that_fails_at_the_jobs_step_is_refined_and_the_job_completes() 
         .iter()
         .copied()
         .fold(f64::INFINITY, f64::min);
-    assert!(min < -0.3, "min omega_bit {min}");
+    assert!(min < 0.0, "min omega_bit {min}");
 
     let result = identify(&spec, 2, &mut |_| {}).expect("the job completes");
     assert!(
@@ -89,17 +91,17 @@ fn a_realization_that_fails_at_the_jobs_step_is_refined_and_the_job_completes() 
             .iter()
             .all(|p| p.log_likelihood.is_finite() && p.n_s == 240)
     );
-    let d08 = &result.deltas[1];
+    let d09 = &result.deltas[1];
     assert!(
-        d08.refined_dt
+        d09.refined_dt
             .iter()
-            .any(|r| r.index == 239 && r.dt == 5e-4),
+            .any(|r| r.index == 185 && r.dt == 5e-4),
         "{:?}",
-        d08.refined_dt
+        d09.refined_dt
     );
-    assert!(d08.failed.is_empty());
-    assert!(d08.stick >= 1);
-    assert_eq!(d08.rejected, 0, "sampling.reject is none by default");
+    assert!(d09.failed.is_empty());
+    assert!(d09.stick >= 1);
+    assert_eq!(d09.rejected, 0, "sampling.reject is none by default");
     assert!(result.confidence_set.is_some());
 }
 
