@@ -50,17 +50,15 @@ pub async fn claim(
             return Err(ApiError::new(StatusCode::CONFLICT, e.to_string())
                 .with_detail(json!({"reason": "protocol"})));
         }
-        Err(e @ ClaimError::Numerics { .. }) => {
-            let ClaimError::Numerics {
-                worker_numerics,
-                coordinator_numerics,
-                accepted,
-                build,
+        Err(
+            ref e @ ClaimError::Numerics {
+                ref worker_numerics,
+                ref coordinator_numerics,
+                ref accepted,
+                ref build,
                 ..
-            } = &e
-            else {
-                unreachable!("matched above")
-            };
+            },
+        ) => {
             let detail = json!({
                 "reason": "numerics",
                 "worker_numerics": worker_numerics,

@@ -53,18 +53,28 @@ struct Inner {
 pub struct Admitted {
     pub own: String,
     pub accepted: Option<String>,
+    /// Both as a JSON array, own first, made once: the claim statement's parameter.
+    json: String,
 }
 
 impl Admitted {
+    pub fn new(own: String, accepted: Option<String>) -> Admitted {
+        let list: Vec<&String> = std::iter::once(&own).chain(&accepted).collect();
+        let json = serde_json::to_string(&list).expect("strings serialize");
+        Admitted {
+            own,
+            accepted,
+            json,
+        }
+    }
+
     pub fn admits(&self, fingerprint: &str) -> bool {
         fingerprint == self.own || self.accepted.as_deref() == Some(fingerprint)
     }
 
-    /// Own first.
-    pub fn list(&self) -> Vec<String> {
-        std::iter::once(self.own.clone())
-            .chain(self.accepted.clone())
-            .collect()
+    /// The admitted fingerprints as a JSON array, own first.
+    pub fn json(&self) -> &str {
+        &self.json
     }
 }
 
@@ -114,10 +124,10 @@ impl Service {
             analysis,
             lease: settings.lease,
             max_share_per_owner: settings.max_share_per_owner,
-            numerics: Admitted {
-                own: shared::numerics::fingerprint().to_string(),
-                accepted: settings.accept_numerics.clone(),
-            },
+            numerics: Admitted::new(
+                shared::numerics::fingerprint().to_string(),
+                settings.accept_numerics.clone(),
+            ),
             last_prune_ms: Default::default(),
             store,
         }))

@@ -169,7 +169,7 @@ impl Work<'_> {
                 &req.known_jobs,
                 lease_ms,
                 s.max_share_per_owner(),
-                &admitted.list(),
+                admitted.json(),
             )
             .await?;
         if expired > 0 {

@@ -178,14 +178,15 @@ impl Store {
     /// job, with the least pass; an owner over `max_share` of the last minute's claims
     /// only when every other owner with work is over it too), increments its attempt,
     /// and the job's and owner's passes advance by the batch's realizations over the
-    /// job's priority.
+    /// job's priority. Only jobs pinned to a fingerprint of `admitted_json` (a JSON array,
+    /// docs/api.md "Numerics") are considered.
     pub async fn claim(
         &self,
         worker: &WorkerInfo,
         known_jobs: &[String],
         lease_ms: i64,
         max_share: f64,
-        admitted: &[String],
+        admitted_json: &str,
     ) -> Result<(Option<Claimed>, u64)> {
         let now = now_ms();
         let expires = now + lease_ms;
@@ -238,7 +239,7 @@ impl Store {
                          ORDER BY first_index, delta_index, id LIMIT 1)
              RETURNING id, job_id, kind, delta_index, first_index, count, state, attempt",
         )
-        .bind(serde_json::to_string(admitted).unwrap_or_else(|_| "[]".into()))
+        .bind(admitted_json)
         .bind(&capped)
         .bind(&worker.id)
         .bind(expires)

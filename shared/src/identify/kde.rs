@@ -194,25 +194,16 @@ impl Kde {
                 run
             })
         };
-        // Plain loops over the runs: the iterator chains of the same sums compiled into
-        // closure calls per kernel (docs/performance.md, "Portable math").
-        let mut top = f64::NEG_INFINITY;
-        for run in runs() {
-            for &c in run {
-                top = top.max(exponent(c));
-            }
-        }
+        let top = runs()
+            .flat_map(|r| r.iter())
+            .map(|&c| exponent(c))
+            .fold(f64::NEG_INFINITY, f64::max);
         if top == f64::NEG_INFINITY {
             return f64::NEG_INFINITY;
         }
-        let mut sum = 0.0;
-        for run in runs() {
-            let mut part = -0.0;
-            for &c in run {
-                part += math::exp(exponent(c) - top);
-            }
-            sum += part;
-        }
+        let sum: f64 = runs()
+            .map(|r| r.iter().map(|&c| math::exp(exponent(c) - top)).sum::<f64>())
+            .sum();
         self.log_norm + math::ln(n as f64 / kept as f64) + top + math::ln(sum)
     }
 
