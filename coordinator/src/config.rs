@@ -25,7 +25,9 @@ pub enum Command {
     /// processes, progress on stderr, the curve and δ_opt at the end.
     Local(LocalArgs),
     /// Write the figures of a saved result (`result.json`, as `GET /v1/jobs/{id}/result`
-    /// gives it) as SVG files: the same files as `local` writes.
+    /// gives it) as SVG files: the same files as `local` writes. Also draws one run of
+    /// `worker simulate --out` (its record's figures and, with lateral modes, the whirl,
+    /// envelope and contact figures).
     Figures(FiguresArgs),
     /// Run the worker's pull loop (`worker --coordinator URL …`) from this binary: what
     /// `coordinator local` starts when no `worker` binary sits next to it.
@@ -142,7 +144,7 @@ pub struct LocalArgs {
 
 #[derive(Args, Debug, Clone)]
 pub struct FiguresArgs {
-    /// The result (JSON, docs/result.md).
+    /// The result (JSON, docs/result.md), or a run of `worker simulate --out`.
     pub result: PathBuf,
     /// Directory for the SVG files, created if needed (default: the result's directory).
     #[arg(long)]

@@ -26,6 +26,7 @@ use crate::identify::likelihood::{DeltaAnalysis, optimum};
 /// where the analysis reads them.
 pub use crate::job::{FIGURE_DECIMATION, RealizationOutput, Task, TaskOutcome, run_tasks};
 use crate::job::{JobError, JobSpec, PreparedJob, Reject};
+use crate::model::lateral::LateralSummary;
 use crate::model::newmark::SolverStats;
 use crate::model::realization::{Record, SimulationError};
 use crate::random::GMatrix;
@@ -185,6 +186,10 @@ pub struct Figures {
     pub spectrum_q05: Vec<f64>,
     pub spectrum_q95: Vec<f64>,
     pub spectrum_mean: Vec<f64>,
+    /// The lateral summary of the deterministic run, from its whole record (the
+    /// `seed` preset; absent without lateral modes).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lateral_summary: Option<LateralSummary>,
 }
 
 /// The whole result of a job (docs/method.md §5). A pure function of the spec.
@@ -516,24 +521,12 @@ fn figures(
     det: (&RealizationOutput, &Record),
 ) -> Figures {
     let (det_out, det_rec) = det;
-    let dec = |v: &Vec<f64>| {
-        v.iter()
-            .step_by(FIGURE_DECIMATION)
-            .copied()
-            .collect::<Vec<f64>>()
-    };
     let r = det_rec;
-    let deterministic = Record {
-        time: dec(&r.time),
-        omega_bit: dec(&r.omega_bit),
-        theta_bit: dec(&r.theta_bit),
-        bit_displacement: dec(&r.bit_displacement),
-        bit_speed: dec(&r.bit_speed),
-        speed_at_observe: dec(&r.speed_at_observe),
-        wob: dec(&r.wob),
-        tob: dec(&r.tob),
-        rop: dec(&r.rop),
-    };
+    let deterministic = r.decimated(FIGURE_DECIMATION);
+    let lateral_summary = r
+        .lateral
+        .as_ref()
+        .map(|l| l.summary(job.window.sample_interval(), job.model.params.omega));
     let n_time = at_opt.first().map_or(0, |o| o.omega_decimated.len());
     let n = at_opt.len() as f64;
     let coefficient_of_variation = (0..n_time)
@@ -577,6 +570,7 @@ fn figures(
         spectrum_q05: q05,
         spectrum_q95: q95,
         spectrum_mean: mean,
+        lateral_summary,
     }
 }
 
@@ -831,6 +825,7 @@ mod tests {
                 spectrum_q05: Vec::new(),
                 spectrum_q95: Vec::new(),
                 spectrum_mean: Vec::new(),
+                lateral_summary: None,
             },
         };
         let text = serde_json::to_string(&result).unwrap();

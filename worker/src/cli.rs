@@ -8,8 +8,9 @@ use std::time::Instant;
 
 use shared::identify::spectrum::SpectrumPlan;
 use shared::model::Model;
+use shared::model::lateral::LateralSummary;
 use shared::model::params::{ModelParams, ParamValue, Preset};
-use shared::model::realization::Window;
+use shared::model::realization::{RunFile, Window};
 use shared::random::realization_matrix;
 use shared::random::sg_plus::Dispersion;
 use shared::random::streams::Domain;
@@ -192,7 +193,7 @@ pub fn simulate(args: &SimulateArgs) -> Result<()> {
         .filter(|(f, _)| **f > 0.05)
         .max_by(|a, b| a.1.total_cmp(b.1))
         .map(|(f, _)| *f);
-    let summary = serde_json::json!({
+    let mut summary = serde_json::json!({
         "preset": model.preset.name(),
         "delta": args.delta,
         "seed": args.seed,
@@ -217,19 +218,48 @@ pub fn simulate(args: &SimulateArgs) -> Result<()> {
         "wall_s": wall_s,
         "us_per_step": 1e6 * wall_s / sim.stats.n_steps.max(1) as f64,
     });
+    if let Some(lateral) = &r.lateral {
+        add_lateral_summary(
+            &mut summary,
+            &lateral.summary(window.sample_interval(), model.params.omega),
+        );
+    }
     println!("{summary}");
     if let Some(path) = &args.out {
-        let full = serde_json::json!({
-            "summary": summary,
-            "params": model.params.to_map(),
-            "record": r,
-            "frequencies_hz": freqs,
-            "spectrum": spectrum,
-        });
-        std::fs::write(path, serde_json::to_vec(&full)?)
+        let full = RunFile {
+            summary,
+            params: model.params.to_map(),
+            record: sim.record,
+            frequencies_hz: freqs.to_vec(),
+            spectrum,
+        };
+        // Through a `Value`, whose objects keep their keys sorted: the file's bytes are
+        // what they were before `RunFile` named its layout.
+        std::fs::write(path, serde_json::to_vec(&serde_json::to_value(&full)?)?)
             .with_context(|| format!("--out {}", path.display()))?;
     }
     Ok(())
+}
+
+/// The lateral fields of the summary (docs/result.md, "lateral"), flat beside the
+/// others: where the string comes nearest the wall, how often and how hard it touches
+/// it, and the whirl near the bit (then every station's, in `whirl_by_station`).
+fn add_lateral_summary(summary: &mut serde_json::Value, l: &LateralSummary) {
+    let near_bit = l.whirl.first();
+    let fields = serde_json::json!({
+        "max_r_over_gap": l.max_r_over_gap,
+        "max_r_over_gap_x": l.max_r_over_gap_x,
+        "contact_fraction": l.contact_fraction,
+        "impacts": l.impacts,
+        "max_contact_force": l.max_contact_force,
+        "whirl": near_bit.map(|w| w.direction),
+        "whirl_rate_over_omega": near_bit.map(|w| w.rate_over_omega),
+        "whirl_circularity": near_bit.map(|w| w.circularity),
+        "whirl_by_station": l.whirl,
+    });
+    if let (Some(out), serde_json::Value::Object(add)) = (summary.as_object_mut(), fields) {
+        out.extend(add);
+    }
 }
 
 /// `worker params`: the parameter table, the defaults resolved for the preset.

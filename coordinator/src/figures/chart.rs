@@ -105,6 +105,9 @@ pub struct Chart {
     pub bands: Option<Bands>,
     /// A dashed vertical line at x, with its legend label.
     pub x_line: Option<(f64, String)>,
+    /// One unit is as long on both axes (an orbit, whose circle must look round): the
+    /// shorter range widens about its middle.
+    pub equal_aspect: bool,
 }
 
 impl Chart {
@@ -122,6 +125,7 @@ impl Chart {
             clip_below: None,
             bands: None,
             x_line: None,
+            equal_aspect: false,
         }
     }
 
@@ -462,6 +466,15 @@ impl Frame {
         if !legend.outside && !legend.rows.is_empty() {
             let legend_h = ROW * legend.rows.len() as f64 + 14.0;
             y1 += (y1 - y0) * legend_h / (ph - legend_h);
+        }
+        if chart.equal_aspect && !chart.log_y {
+            let scale = ((x1 - x0) / pw).max((y1 - y0) / ph);
+            let widen = |lo: f64, hi: f64, px: f64| {
+                let (mid, half) = (0.5 * (lo + hi), 0.5 * scale * px);
+                (mid - half, mid + half)
+            };
+            (x0, x1) = widen(x0, x1, pw);
+            (y0, y1) = widen(y0, y1, ph);
         }
         Frame {
             x0,

@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use shared::identification::{IdentificationResult, RESULT_SCHEMA_VERSION};
+use shared::model::realization::RunFile;
 
 use crate::config::FiguresArgs;
 
@@ -30,10 +31,37 @@ pub fn read_result(path: &Path) -> Result<IdentificationResult> {
     Ok(result)
 }
 
-/// Write every figure of the result under `--out` (default: the result's directory),
-/// creating it if needed; prints where they went.
+/// What `coordinator figures FILE` reads: a job's result, or one run of `worker
+/// simulate --out`.
+pub enum Drawn {
+    Result(Box<IdentificationResult>),
+    Run(Box<RunFile>),
+}
+
+/// Read FILE as a result (docs/result.md) or, when it has the keys of one, as a run of
+/// `worker simulate --out` (docs/api.md, "One run on the command line"), naming the file and what is wrong with it.
+pub fn read_drawn(path: &Path) -> Result<Drawn> {
+    let bytes =
+        std::fs::read(path).with_context(|| format!("reading the result {}", path.display()))?;
+    let is_run = serde_json::from_slice::<serde_json::Value>(&bytes).is_ok_and(|v| {
+        v.get("record").is_some() && v.get("summary").is_some() && v.get("deltas").is_none()
+    });
+    if is_run {
+        let run: RunFile = serde_json::from_slice(&bytes).with_context(|| {
+            format!(
+                "{} looks like a run of worker simulate --out but is not one (docs/api.md)",
+                path.display()
+            )
+        })?;
+        return Ok(Drawn::Run(Box::new(run)));
+    }
+    read_result(path).map(|r| Drawn::Result(Box::new(r)))
+}
+
+/// Write every figure of the result (or of the run) under `--out` (default: the file's
+/// directory), creating it if needed; prints where they went.
 pub fn run(args: FiguresArgs) -> Result<()> {
-    let result = read_result(&args.result)?;
+    let drawn = read_drawn(&args.result)?;
     let out: PathBuf = match args.out {
         Some(dir) => dir,
         None => match args.result.parent() {
@@ -42,7 +70,11 @@ pub fn run(args: FiguresArgs) -> Result<()> {
         },
     };
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
-    let written = super::write_all(&result, &out)
+    let figures = match &drawn {
+        Drawn::Result(result) => super::figures(result),
+        Drawn::Run(run) => super::run_figures(run),
+    };
+    let written = super::write_figures(&figures, &out)
         .with_context(|| format!("writing the figures under {}", out.display()))?;
     println!("figures: {} SVG files in {}", written.len(), out.display());
     Ok(())

@@ -15,11 +15,13 @@
 pub mod calibration;
 pub mod chart;
 pub mod command;
+pub mod lateral;
 
 use std::path::{Path, PathBuf};
 
-use shared::identification::IdentificationResult;
+use shared::identification::{FIGURE_DECIMATION, IdentificationResult};
 use shared::identify::calibration::{CalibrationRow, ConfidenceSet};
+use shared::model::realization::{Record, RunFile};
 
 pub use calibration::render_calibration;
 use chart::label;
@@ -100,8 +102,13 @@ pub fn figures(result: &IdentificationResult) -> Vec<Figure<'_>> {
 
 /// Write every figure of a result as `dir/NAME.svg`; returns the files written.
 pub fn write_all(result: &IdentificationResult, dir: &Path) -> std::io::Result<Vec<PathBuf>> {
+    write_figures(&figures(result), dir)
+}
+
+/// Write figures as `dir/NAME.svg`; returns the files written.
+pub fn write_figures(list: &[Figure<'_>], dir: &Path) -> std::io::Result<Vec<PathBuf>> {
     let mut written = Vec::new();
-    for figure in figures(result) {
+    for figure in list {
         let path = dir.join(figure.file_name());
         std::fs::write(&path, figure.svg())?;
         written.push(path);
@@ -247,15 +254,67 @@ fn terms_chart(per_delta: &[(f64, f64, &[f64])], opt: usize) -> Option<Chart> {
     })
 }
 
-/// The seed's figures 1 and 2: the deterministic run.
+/// The seed's figures 1 and 2: the deterministic run; then, with bending planes, the
+/// lateral figures ([`lateral`]).
 fn deterministic_charts(result: &IdentificationResult) -> Vec<(&'static str, Chart)> {
     let f = &result.figures;
-    let d = &f.deterministic;
+    let mut charts = record_charts(
+        &f.deterministic,
+        &result.frequencies_hz,
+        &f.deterministic_spectrum,
+        "Deterministic",
+    );
+    if let (Some(l), Some(summary)) = (&f.deterministic.lateral, &f.lateral_summary) {
+        charts.extend(lateral::charts(l, summary, &f.deterministic.time));
+    }
+    charts
+}
+
+/// The figures of one run written by `worker simulate --out` (docs/api.md, "One run on the command line"): those of
+/// the result's deterministic run, drawn from its record kept as a result keeps it
+/// (every [`FIGURE_DECIMATION`]-th sample), with the lateral summary of the whole record.
+pub fn run_figures(run: &RunFile) -> Vec<Figure<'static>> {
+    let kept = run.record.decimated(FIGURE_DECIMATION);
+    let delta = run.summary["delta"].as_f64().unwrap_or(0.0);
+    let what = if delta == 0.0 {
+        "Deterministic".to_string()
+    } else {
+        format!(
+            "δ = {}, realization {}",
+            label(delta),
+            run.summary["realization"].as_u64().unwrap_or(0)
+        )
+    };
+    let mut charts = record_charts(&kept, &run.frequencies_hz, &run.spectrum, &what);
+    if let Some(l) = &run.record.lateral {
+        let dt = match run.record.time.as_slice() {
+            [a, b, ..] => b - a,
+            _ => 1.0,
+        };
+        let omega = run.params.get("omega").copied().unwrap_or(0.0);
+        let summary = l.summary(dt, omega);
+        if let Some(kept_lateral) = &kept.lateral {
+            charts.extend(lateral::charts(kept_lateral, &summary, &kept.time));
+        }
+    }
+    charts
+        .into_iter()
+        .map(|(name, c)| chart_figure(name, c))
+        .collect()
+}
+
+/// Figures 1 and 2 of one record: `what` heads their titles ("Deterministic").
+fn record_charts(
+    d: &Record,
+    frequencies_hz: &[f64],
+    spectrum: &[f64],
+    what: &str,
+) -> Vec<(&'static str, Chart)> {
     vec![
         (
             "fig1a-bit-displacement",
             Chart::new(
-                "Deterministic: axial displacement of the bit",
+                &format!("{what}: axial displacement of the bit"),
                 "t (s)",
                 "u_bit (m)",
                 vec![Series::new("", &d.time, &d.bit_displacement)],
@@ -264,7 +323,7 @@ fn deterministic_charts(result: &IdentificationResult) -> Vec<(&'static str, Cha
         (
             "fig1b-axial-speed",
             Chart::new(
-                "Deterministic: axial speed",
+                &format!("{what}: axial speed"),
                 "t (s)",
                 "speed (m/s)",
                 vec![
@@ -276,7 +335,7 @@ fn deterministic_charts(result: &IdentificationResult) -> Vec<(&'static str, Cha
         (
             "fig2a-bit-rotation-speed",
             Chart::new(
-                "Deterministic: bit speed against bit rotation",
+                &format!("{what}: bit speed against bit rotation"),
                 "θ_bit (rad)",
                 "ω_bit (rad/s)",
                 vec![Series::new("", &d.theta_bit, &d.omega_bit)],
@@ -287,14 +346,10 @@ fn deterministic_charts(result: &IdentificationResult) -> Vec<(&'static str, Cha
             Chart {
                 log_y: true,
                 ..Chart::new(
-                    "Deterministic: spectrum of the bit speed",
+                    &format!("{what}: spectrum of the bit speed"),
                     "f (Hz)",
                     "|ω̂_bit|",
-                    vec![Series::new(
-                        "",
-                        &result.frequencies_hz,
-                        &f.deterministic_spectrum,
-                    )],
+                    vec![Series::new("", frequencies_hz, spectrum)],
                 )
             },
         ),

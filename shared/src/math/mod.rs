@@ -151,6 +151,12 @@ pub fn tanh(x: f64) -> f64 {
     libm::tanh(x)
 }
 
+/// The angle of (x, y) from the x axis, in (−π, π]: atan2(y, x).
+#[inline]
+pub fn atan2(y: f64, x: f64) -> f64 {
+    libm::atan2(y, x)
+}
+
 /// √(x² + y²) without overflow or underflow in the squares.
 #[inline]
 pub fn hypot(x: f64, y: f64) -> f64 {

@@ -23,11 +23,14 @@ pub mod element;
 pub mod fluid;
 pub mod forces;
 pub mod geometry;
+pub mod lateral;
 pub mod modes;
 pub mod newmark;
 pub mod params;
 pub mod prestress;
 pub mod realization;
+#[cfg(test)]
+pub(crate) mod testing;
 
 use nalgebra::{DMatrix, DVector};
 use serde::Serialize;

@@ -79,6 +79,11 @@ pub trait ExplicitForce {
     /// `state` (its q̈ is the fixed point's output, not the last trial's). Default:
     /// nothing.
     fn accepted(&mut self, _state: &State) {}
+    /// How the last accepted state touches the borehole wall (None: no wall in the
+    /// model). Observation only; the integration never asks.
+    fn wall_contact(&self) -> Option<super::lateral::WallContact> {
+        None
+    }
 }
 
 /// A trial state of the fixed point in a (sub)step of size h from the accepted state

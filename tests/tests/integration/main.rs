@@ -11,6 +11,7 @@ mod fencing;
 mod figures;
 mod hangup;
 mod identification;
+mod lateral;
 mod load;
 mod local;
 mod numerics;

@@ -41,6 +41,7 @@ use std::ops::Range;
 
 use nalgebra::{DMatrix, DVector};
 
+use super::lateral::WallContact;
 use super::newmark::{ExplicitForce, State, Trial};
 use contact::Wall;
 use finite_strain::{StrainDofs, StrainElement, StrainGroups};
@@ -155,6 +156,7 @@ impl SeedForceModel {
             nodal: batch::NodalFields::new(nn),
             element_forces: batch::ElementForces::new(self.gyro.len()),
             contacts: 0,
+            wall_contact: None,
             accepted_serial: None,
             step: (0.0, 0.0),
         }
@@ -243,6 +245,8 @@ pub struct SeedForces<'a> {
     element_forces: batch::ElementForces,
     /// Nodes in contact at the last evaluation.
     contacts: usize,
+    /// The wall's contact at the last accepted state (None: impacts off).
+    wall_contact: Option<WallContact>,
     /// The serial of the state the planes' `accepted` fields belong to.
     accepted_serial: Option<u64>,
     /// (βh², γh) of the current step.
@@ -293,6 +297,18 @@ impl SeedForces<'_> {
             z: g4(&self.z.fields),
             tx: [self.t_fields[(e, 0)], self.t_fields[(e + 1, 0)]],
         }
+    }
+}
+
+impl SeedForceModel {
+    /// u_y and u_z of every physical DOF of the planes (rows node·2 + component) at the
+    /// modal displacement `q`, as the forces expand them.
+    pub fn plane_displacements(&self, q: &[f64], y: &mut [f64], z: &mut [f64]) {
+        expand_planes(
+            self,
+            [y, z],
+            [&q[self.y.modes.clone()], &q[self.z.modes.clone()]],
+        );
     }
 }
 
@@ -468,6 +484,26 @@ impl ExplicitForce for SeedForces<'_> {
         self.y.accept(self.step);
         self.z.accept(self.step);
         self.accepted_serial = Some(state.serial);
+        if m.switches.impacts {
+            let (mut nodes, mut force) = (0, 0.0);
+            for node in 0..m.n_nodes {
+                let (uy, uz) = (
+                    self.y.accepted[(2 * node, 0)],
+                    self.z.accepted[(2 * node, 0)],
+                );
+                let r2 = uy * uy + uz * uz;
+                let gap = m.gap[node];
+                if r2 > gap * gap {
+                    nodes += 1;
+                    force += m.wall.k_ip * (r2.sqrt() - gap);
+                }
+            }
+            self.wall_contact = Some(WallContact { nodes, force });
+        }
+    }
+
+    fn wall_contact(&self) -> Option<WallContact> {
+        self.wall_contact
     }
 }
 
@@ -616,33 +652,9 @@ mod tests {
     use crate::model::newmark::{FixedPoint, Newmark, PointLaw};
     use crate::model::params::{ModelParams, ParamValue, Preset};
     use crate::model::realization::Window;
+    use crate::model::testing::{Free, seed};
     use crate::random::GMatrix;
     use std::collections::BTreeMap;
-
-    fn seed(overrides: &[(&str, f64)]) -> Model {
-        let o: BTreeMap<String, ParamValue> = overrides
-            .iter()
-            .map(|(k, v)| (k.to_string(), ParamValue::Number(*v)))
-            .collect();
-        Model::new(
-            Preset::Seed,
-            ModelParams::for_preset(Preset::Seed, &o).unwrap(),
-        )
-        .unwrap()
-    }
-
-    /// No bit.
-    struct Free;
-    impl PointLaw for Free {
-        fn load(&self, _v: [f64; 2]) -> BitLoad {
-            BitLoad {
-                f_x: 0.0,
-                t_x: 0.0,
-                jacobian: [[0.0; 2]; 2],
-                on_bottom: false,
-            }
-        }
-    }
 
     /// The reduced seed system: 1 + 3 axial, 4 torsional, 79 + 79 lateral modes; a
     /// y-plane mode touches only (u_y, θ_z), and the D9 perturbation starts only y-plane
