@@ -29,6 +29,10 @@ pub enum Command {
     /// `worker simulate --out` (its record's figures and, with lateral modes, the whirl,
     /// envelope and contact figures).
     Figures(FiguresArgs),
+    /// Copy the database while the service runs (`VACUUM INTO`: one consistent instant,
+    /// compacted) and check the copy with `PRAGMA integrity_check`. A coordinator started
+    /// on the copy resumes its running jobs.
+    Backup(BackupArgs),
     /// Run the worker's pull loop (`worker --coordinator URL …`) from this binary: what
     /// `coordinator local` starts when no `worker` binary sits next to it.
     #[command(hide = true)]
@@ -112,10 +116,29 @@ pub struct ServeArgs {
     /// last bits, and every result records the fingerprints that contributed to it.
     #[arg(long, value_name = "HEX", value_parser = fingerprint)]
     pub accept_numerics: Option<String>,
+    /// Purge the jobs finished (done, failed, cancelled) more than this many days ago,
+    /// in the upkeep loop, each purge logged (docs/deploy.md, "The database"). A
+    /// fraction of a day is allowed.
+    #[arg(long, value_name = "DAYS", value_parser = retain_days)]
+    pub retain_days: Option<f64>,
+    /// With `--retain-days`: keep each purged job's result (status, result, figures),
+    /// drop only its realizations and batches.
+    #[arg(long, requires = "retain_days")]
+    pub keep_results: bool,
     /// Test hook: wait this long before each analysis, so that a test can watch a job
     /// in the `analyzing` state.
     #[arg(long, default_value_t = 0, hide = true)]
     pub analysis_delay_ms: u64,
+}
+
+/// `--retain-days`: a finite number of days ≥ 0.
+fn retain_days(text: &str) -> Result<f64, String> {
+    match text.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() && v >= 0.0 => Ok(v),
+        _ => Err(format!(
+            "expected a number of days >= 0 (e.g. 90 or 0.5), got '{text}'"
+        )),
+    }
 }
 
 #[derive(Args, Debug, Clone)]
@@ -151,6 +174,16 @@ pub struct FiguresArgs {
     pub out: Option<PathBuf>,
 }
 
+#[derive(Args, Debug, Clone)]
+pub struct BackupArgs {
+    /// The coordinator's database (its `--db`).
+    #[arg(long)]
+    pub db: PathBuf,
+    /// The copy to write; it must not exist.
+    #[arg(long)]
+    pub to: PathBuf,
+}
+
 /// What the service is run with. Its `Debug` form hides the tokens.
 #[derive(Clone)]
 pub struct Settings {
@@ -184,6 +217,10 @@ pub struct Settings {
     /// A numerics fingerprint admitted besides the coordinator's own
     /// (`--accept-numerics`).
     pub accept_numerics: Option<String>,
+    /// Purge finished jobs older than this (`--retain-days`); None: keep every job.
+    pub retention: Option<Duration>,
+    /// Retention keeps the results (`--keep-results`).
+    pub keep_results: bool,
 }
 
 impl std::fmt::Debug for Settings {
@@ -241,6 +278,8 @@ impl Default for Settings {
             max_analysis_memory: None,
             max_share_per_owner: 1.0,
             accept_numerics: None,
+            retention: None,
+            keep_results: false,
         }
     }
 }

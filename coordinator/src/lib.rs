@@ -17,6 +17,7 @@
 
 pub mod access;
 pub mod analysis;
+pub mod backup;
 pub mod config;
 pub mod figures;
 pub mod http;

@@ -1,5 +1,5 @@
 //! `coordinator serve` (the HTTP service), `coordinator local JOB.json` (the embedded
-//! default) and `coordinator figures RESULT.json`: a thin shell over the `coordinator`
+//! default), `coordinator figures RESULT.json` and `coordinator backup`: a thin shell over the `coordinator`
 //! library.
 
 use clap::Parser;
@@ -15,6 +15,7 @@ fn main() -> std::process::ExitCode {
             .and_then(|rt| rt.block_on(coordinator::serve::run(args))),
         Command::Local(args) => coordinator::local::run(args),
         Command::Figures(args) => coordinator::figures::command::run(args),
+        Command::Backup(args) => coordinator::backup::run(args),
         Command::Worker(args) => worker::runner::run(args),
     };
     match outcome {

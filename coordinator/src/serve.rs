@@ -94,6 +94,10 @@ pub fn settings(args: &ServeArgs) -> anyhow::Result<Settings> {
             .map(|mib| mib.saturating_mul(1 << 20)),
         max_share_per_owner: args.max_share_per_owner,
         accept_numerics: args.accept_numerics.clone(),
+        retention: args
+            .retain_days
+            .map(|d| std::time::Duration::from_secs_f64(d * 86_400.0)),
+        keep_results: args.keep_results,
     })
 }
 

@@ -11,39 +11,14 @@ use std::time::Duration;
 use serde_json::{Value, json};
 
 use axum::http::StatusCode;
-use common::{TINY, assert_tally_matches_rows, call, fixture};
+use common::{
+    TINY, assert_tally_matches_rows, call, claim, claim_body, fixture, get_bytes, upload,
+    upload_body,
+};
 use coordinator::Settings;
 use coordinator::protocol::{TaskOutput, UploadRequest, WireOutput};
 use shared::identification::Task;
 use shared::job::JobSpec;
-
-fn claim_body(worker: &str) -> String {
-    json!({"worker_id": worker, "host": "test", "build": "test", "threads": 1,
-           "protocol": coordinator::protocol::PROTOCOL_VERSION,
-           "numerics": shared::numerics::fingerprint()})
-    .to_string()
-}
-
-fn upload_body(worker: &str, attempt: i64, tasks: &[Task]) -> String {
-    let job = JobSpec::from_json(TINY).unwrap().prepare().unwrap();
-    let outputs = tasks
-        .iter()
-        .map(|&task| {
-            let (output, record) = job.run(task).unwrap();
-            TaskOutput {
-                task,
-                output: WireOutput::from_output(&output),
-                record: (task == Task::Deterministic).then_some(record),
-            }
-        })
-        .collect();
-    serde_json::to_string(&UploadRequest {
-        worker_id: worker.into(),
-        attempt,
-        outputs,
-    })
-    .unwrap()
-}
 
 #[tokio::test]
 async fn tokens_guard_their_own_endpoints() {
@@ -432,32 +407,6 @@ fn body_of(worker: &str, attempt: i64, outputs: Vec<TaskOutput>) -> String {
     .unwrap()
 }
 
-/// Claim one batch as `worker`: (id, attempt, tasks), None when the queue is empty.
-async fn claim(s: &coordinator::AppState, worker: &str) -> Option<(i64, i64, Vec<Task>)> {
-    let (status, c) = call(s, "POST", "/v1/work/claim", None, Some(claim_body(worker))).await;
-    assert_eq!(status, StatusCode::OK, "{c}");
-    let b = &c["batch"];
-    if b.is_null() {
-        return None;
-    }
-    Some((
-        b["batch_id"].as_i64().unwrap(),
-        b["attempt"].as_i64().unwrap(),
-        serde_json::from_value(b["tasks"].clone()).unwrap(),
-    ))
-}
-
-async fn upload(s: &coordinator::AppState, batch: i64, body: String) -> (StatusCode, Value) {
-    call(
-        s,
-        "POST",
-        &format!("/v1/work/batches/{batch}/result"),
-        None,
-        Some(body),
-    )
-    .await
-}
-
 #[tokio::test]
 async fn a_failed_sample_is_stored_skipped_by_the_rule_and_reported_in_the_result() {
     let f = fixture(Settings::default()).await;
@@ -732,26 +681,6 @@ async fn ids_of_earlier_versions_still_work() {
     let (status, body) = call(s, "DELETE", &format!("/v1/jobs/{old}"), None, None).await;
     assert_eq!(status, StatusCode::OK, "{body}");
     assert_tally_matches_rows(s).await;
-}
-
-/// `GET path`: status, content type and the body's bytes.
-async fn get_bytes(s: &coordinator::AppState, path: &str) -> (StatusCode, String, Vec<u8>) {
-    use tower::ServiceExt;
-    let req = axum::http::Request::builder()
-        .uri(path)
-        .body(axum::body::Body::empty())
-        .unwrap();
-    let response = coordinator::app(s.clone()).oneshot(req).await.unwrap();
-    let status = response.status();
-    let content_type = response
-        .headers()
-        .get("content-type")
-        .map(|v| v.to_str().unwrap().to_string())
-        .unwrap_or_default();
-    let body = axum::body::to_bytes(response.into_body(), usize::MAX)
-        .await
-        .unwrap();
-    (status, content_type, body.to_vec())
 }
 
 #[tokio::test]

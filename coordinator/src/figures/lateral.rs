@@ -148,7 +148,7 @@ fn contact_force(l: &LateralRecord, summary: &LateralSummary, time: &[f64]) -> C
         "Wall contact force: the string never touches the wall".to_string()
     } else {
         format!(
-            "Wall contact force: {} impacts, contact at {} % of the samples, max {} kN",
+            "Wall contact force: {} impacts, contact at {} % of the samples, max {} kN over the steps",
             summary.impacts,
             label(100.0 * summary.contact_fraction),
             label(1e-3 * summary.max_contact_force)

@@ -13,7 +13,7 @@ use super::error::ApiError;
 use crate::access::User;
 use crate::service::SubmitError;
 use crate::state::AppState;
-use crate::store::{CancelOutcome, PriorityOutcome, QueueStanding, ResultLookup};
+use crate::store::{CancelOutcome, PriorityOutcome, PurgeOutcome, QueueStanding, ResultLookup};
 
 /// `POST /v1/jobs`: validate, store, expand into batches; the job is the caller's. An
 /// invalid body is refused with the field at fault, and nothing is stored.
@@ -193,7 +193,7 @@ pub async fn status(
     };
     let j = &view.job;
     let standing = state.service.jobs().standings(&[j.id]).await?.remove(&j.id);
-    Ok(Json(json!({
+    let mut body = json!({
         "id": j.uid,
         "name": j.name,
         "owner": j.owner,
@@ -209,7 +209,11 @@ pub async fn status(
         "deltas": deltas,
         "result": result,
         "error": j.error,
-    })))
+    });
+    if j.realizations_purged {
+        body["realizations"] = json!("purged");
+    }
+    Ok(Json(body))
 }
 
 /// `GET /v1/jobs/{id}/result`: the whole result (docs/method.md §5), 409 until done.
@@ -235,23 +239,87 @@ pub async fn result(
 }
 
 /// `DELETE /v1/jobs/{id}`: cancel, by the job's owner only (403 for another user,
-/// docs/api.md); the holders of its batches are told to stop.
+/// docs/api.md); the holders of its batches are told to stop. With `?purge=true`:
+/// remove a finished job and everything of it (`&keep_results=true`: all but its
+/// result), 409 while it is active.
 pub async fn cancel(
     State(state): State<AppState>,
     Extension(user): Extension<User>,
     Path(id): Path<String>,
+    query: Result<Query<Vec<(String, String)>>, QueryRejection>,
 ) -> Result<Json<Value>, ApiError> {
-    let (service, job, by) = (state.service.clone(), id.clone(), user.clone());
-    match detached(async move { service.jobs().cancel(&job, &by).await }).await? {
-        CancelOutcome::Cancelled { .. } => Ok(Json(json!({"id": id, "state": "cancelled"}))),
-        CancelOutcome::NotOwner { owner } => Err(ApiError::new(
+    let pairs = query
+        .map_err(|e| {
+            ApiError::bad_request(format!("query: not a query string: {}", e.body_text()))
+                .with_detail(json!({"field": "query"}))
+        })?
+        .0;
+    let (mut purge, mut keep_results) = (false, false);
+    for (key, value) in pairs {
+        let flag = match key.as_str() {
+            "purge" => &mut purge,
+            "keep_results" => &mut keep_results,
+            _ => {
+                return Err(ApiError::bad_request(format!(
+                    "{key}: unknown parameter (DELETE takes purge and keep_results)"
+                ))
+                .with_detail(json!({"field": key})));
+            }
+        };
+        *flag = match value.as_str() {
+            "true" => true,
+            "false" => false,
+            _ => {
+                return Err(ApiError::bad_request(format!(
+                    "{key}: expected true or false, got '{value}'"
+                ))
+                .with_detail(json!({"field": key})));
+            }
+        };
+    }
+    if keep_results && !purge {
+        return Err(
+            ApiError::bad_request("keep_results: only with purge=true".to_string())
+                .with_detail(json!({"field": "keep_results"})),
+        );
+    }
+    let not_owner = |owner: String, what: &str| {
+        ApiError::new(
             StatusCode::FORBIDDEN,
             format!(
-                "authorization: job {id} belongs to {owner}; only its owner may cancel it (you \
+                "authorization: job {id} belongs to {owner}; only its owner may {what} it (you \
                  are {user})"
             ),
         )
-        .with_detail(json!({"field": "authorization", "owner": owner, "user": user.as_str()}))),
+        .with_detail(json!({"field": "authorization", "owner": owner, "user": user.as_str()}))
+    };
+    let (service, job, by) = (state.service.clone(), id.clone(), user.clone());
+    if purge {
+        return match detached(async move { service.jobs().purge(&job, &by, keep_results).await })
+            .await?
+        {
+            PurgeOutcome::Purged {
+                kept_result,
+                realizations,
+                ..
+            } => Ok(Json(json!({
+                "id": id,
+                "purged": true,
+                "kept_result": kept_result,
+                "realizations_removed": realizations,
+            }))),
+            PurgeOutcome::NotOwner { owner } => Err(not_owner(owner, "purge")),
+            PurgeOutcome::Active(s) => Err(ApiError::new(
+                StatusCode::CONFLICT,
+                format!("job {id} is {}; cancel it first, then purge it", s.as_str()),
+            )
+            .with_detail(json!({"state": s.as_str()}))),
+            PurgeOutcome::NotFound => Err(no_job(&id)),
+        };
+    }
+    match detached(async move { service.jobs().cancel(&job, &by).await }).await? {
+        CancelOutcome::Cancelled { .. } => Ok(Json(json!({"id": id, "state": "cancelled"}))),
+        CancelOutcome::NotOwner { owner } => Err(not_owner(owner, "cancel")),
         CancelOutcome::NotActive(s) => Err(ApiError::new(
             StatusCode::CONFLICT,
             format!("job {id} is already {}", s.as_str()),

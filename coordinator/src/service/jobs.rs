@@ -9,8 +9,8 @@ use super::Service;
 use crate::access::User;
 use crate::scheduler::{Scheduler, SpecError};
 use crate::store::{
-    CancelOutcome, JobPage, JobRow, JobView, NewJob, OwnerStanding, PriorityOutcome, QueueStanding,
-    ResultLookup, StoreError, WorkerRow,
+    CancelOutcome, JobPage, JobRow, JobView, NewJob, OwnerStanding, PriorityOutcome, PurgeOutcome,
+    QueueStanding, ResultLookup, StoreError, WorkerRow,
 };
 
 /// Why a submitted job was refused.
@@ -123,6 +123,38 @@ impl Jobs<'_> {
         if let CancelOutcome::Cancelled { id: job_id } = outcome {
             tracing::info!(job = job_id, id = %id, by = %by, "job cancelled");
             self.0.job_ended(job_id);
+        }
+        Ok(outcome)
+    }
+
+    /// Purge a finished job (`DELETE /v1/jobs/{id}?purge=true`), by its owner only; with
+    /// `keep_result` its result stays. The freed pages go back to the file system at once.
+    pub async fn purge(
+        &self,
+        id: &str,
+        by: &User,
+        keep_result: bool,
+    ) -> Result<PurgeOutcome, StoreError> {
+        let Some(job) = self.0.store().job_by_uid(id).await? else {
+            return Ok(PurgeOutcome::NotFound);
+        };
+        if job.owner != by.as_str() {
+            tracing::info!(job = job.id, id = %id, owner = %job.owner, by = %by, "purge refused: not the owner");
+            return Ok(PurgeOutcome::NotOwner { owner: job.owner });
+        }
+        let outcome = self.0.store().purge_job(id, keep_result).await?;
+        if let PurgeOutcome::Purged {
+            id: job_id,
+            kept_result,
+            realizations,
+        } = outcome
+        {
+            tracing::info!(job = job_id, id = %id, by = %by, realizations, kept_result, "job purged");
+            self.0.job_ended(job_id);
+            match self.0.store().reclaim().await {
+                Ok(pages) => tracing::info!(pages, "freed pages returned"),
+                Err(e) => tracing::warn!(error = %e, "reclaiming pages after a purge failed"),
+            }
         }
         Ok(outcome)
     }

@@ -22,7 +22,7 @@ use shared::job::PreparedJob;
 use crate::config::Settings;
 use crate::metrics::Metrics;
 use crate::scheduler::{PrepareError, Scheduler};
-use crate::store::{AnalysisInputs, JobState, Store, StoreError};
+use crate::store::{AnalysisInputs, JobState, PurgeOutcome, Store, StoreError};
 
 pub use figures::{FigureEntry, FigureLookup, Figures};
 pub use jobs::{Jobs, SubmitError};
@@ -41,6 +41,8 @@ struct Inner {
     lease: Duration,
     /// `--max-share-per-owner`.
     max_share_per_owner: f64,
+    /// `--retain-days` as an age, and `--keep-results`.
+    retention: Option<(Duration, bool)>,
     numerics: Admitted,
     /// When the upkeep last dropped old claims (unix ms).
     last_prune_ms: std::sync::atomic::AtomicI64,
@@ -117,13 +119,15 @@ impl Service {
         settings: &Settings,
         analysis: tokio::sync::mpsc::UnboundedSender<i64>,
     ) -> Service {
-        let metrics = Metrics::new(store.tally().clone(), settings.worker_death_timeout);
+        let metrics = Metrics::new(store.tally().clone(), settings.worker_death_timeout)
+            .with_database(store.path().to_path_buf());
         Service(Arc::new(Inner {
             scheduler: Scheduler::new(settings.lookahead_batches, settings.max_analysis_memory),
             metrics,
             analysis,
             lease: settings.lease,
             max_share_per_owner: settings.max_share_per_owner,
+            retention: settings.retention.map(|age| (age, settings.keep_results)),
             numerics: Admitted::new(
                 shared::numerics::fingerprint().to_string(),
                 settings.accept_numerics.clone(),
@@ -207,6 +211,9 @@ impl Service {
             }
             Err(e) => tracing::warn!(error = %e, "lease upkeep failed"),
         }
+        if let Some((age, keep_results)) = self.0.retention {
+            self.retain(age, keep_results).await;
+        }
         // The claims behind the shares and rates: kept ten minutes, pruned once a minute.
         let now = crate::store::now_ms();
         let last = &self.0.last_prune_ms;
@@ -214,6 +221,40 @@ impl Service {
             last.store(now, std::sync::atomic::Ordering::Relaxed);
             if let Err(e) = self.store().prune_claims().await {
                 tracing::warn!(error = %e, "dropping old claims failed");
+            }
+        }
+    }
+
+    /// `--retain-days`: purge the finished jobs older than `age`, each logged, then give
+    /// the freed pages back.
+    async fn retain(&self, age: Duration, keep_results: bool) {
+        let expired = match self.store().expired_jobs(age, keep_results).await {
+            Ok(ids) => ids,
+            Err(e) => {
+                tracing::warn!(error = %e, "retention: listing the expired jobs failed");
+                return;
+            }
+        };
+        let mut purged = 0;
+        for uid in expired {
+            match self.store().purge_job(&uid, keep_results).await {
+                Ok(PurgeOutcome::Purged {
+                    id,
+                    kept_result,
+                    realizations,
+                }) => {
+                    purged += 1;
+                    tracing::info!(job = id, id = %uid, realizations, kept_result, "retention: job purged");
+                    self.job_ended(id);
+                }
+                Ok(_) => {}
+                Err(e) => tracing::warn!(id = %uid, error = %e, "retention: purge failed"),
+            }
+        }
+        if purged > 0 {
+            match self.store().reclaim().await {
+                Ok(pages) => tracing::info!(pages, "retention: freed pages returned"),
+                Err(e) => tracing::warn!(error = %e, "retention: reclaiming pages failed"),
             }
         }
     }

@@ -51,6 +51,9 @@ pub struct JobRow {
     pub error: Option<String>,
     pub created_at: String,
     pub updated_at: String,
+    /// Its realizations and batches were purged, its result kept
+    /// (migrations/0007_retention.sql).
+    pub realizations_purged: bool,
 }
 
 /// One page of `GET /v1/jobs`.
@@ -92,6 +95,25 @@ pub struct JobView {
     pub summary: Option<String>,
 }
 
+/// What `DELETE /v1/jobs/{id}?purge=true` did.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum PurgeOutcome {
+    /// The job and everything of it removed, or (`kept_result`) its realizations and
+    /// batches only.
+    Purged {
+        id: i64,
+        kept_result: bool,
+        realizations: u64,
+    },
+    /// The caller is not the job's owner (the service layer's check, as for cancel).
+    NotOwner {
+        owner: String,
+    },
+    /// Still queued, running or analyzing: cancel it first.
+    Active(JobState),
+    NotFound,
+}
+
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub enum CancelOutcome {
     Cancelled {
@@ -126,6 +148,25 @@ pub struct AnalysisInputs {
     pub contributors: Vec<String>,
 }
 
+/// The row id and state of job `uid`, read inside the write transaction `tx` that will
+/// change it (None: no such job).
+async fn job_state(
+    tx: &mut sqlx::Transaction<'_, sqlx::Sqlite>,
+    uid: &str,
+) -> Result<Option<(i64, JobState)>> {
+    let Some(row) = sqlx::query("SELECT id, state FROM jobs WHERE uid = ?")
+        .bind(uid)
+        .fetch_optional(&mut **tx)
+        .await?
+    else {
+        return Ok(None);
+    };
+    Ok(Some((
+        row.try_get("id")?,
+        row.try_get::<String, _>("state")?.parse()?,
+    )))
+}
+
 fn job_row(row: &sqlx::sqlite::SqliteRow) -> Result<JobRow> {
     Ok(JobRow {
         id: row.try_get("id")?,
@@ -136,6 +177,7 @@ fn job_row(row: &sqlx::sqlite::SqliteRow) -> Result<JobRow> {
         error: row.try_get("error")?,
         created_at: row.try_get("created_at")?,
         updated_at: row.try_get("updated_at")?,
+        realizations_purged: row.try_get::<i64, _>("realizations_purged")? != 0,
     })
 }
 
@@ -172,7 +214,7 @@ impl Store {
         let row = sqlx::query(
             "INSERT INTO jobs (uid, name, owner, spec, state, priority, numerics, pass) VALUES (?, ?, ?, ?, 'queued', ?, ?,
                  COALESCE((SELECT MIN(pass) FROM jobs WHERE owner = ? AND state IN ('queued', 'running')), 0))
-             RETURNING id, uid, name, owner, state, error, created_at, updated_at",
+             RETURNING id, uid, name, owner, state, error, created_at, updated_at, realizations_purged",
         )
         .bind(&job.uid)
         .bind(&job.name)
@@ -209,7 +251,7 @@ impl Store {
     /// Every job, oldest first.
     pub async fn list_jobs(&self) -> Result<Vec<JobRow>> {
         let rows = sqlx::query(
-            "SELECT id, uid, name, owner, state, error, created_at, updated_at FROM jobs ORDER BY id",
+            "SELECT id, uid, name, owner, state, error, created_at, updated_at, realizations_purged FROM jobs ORDER BY id",
         )
         .fetch_all(&self.read)
         .await?;
@@ -231,7 +273,7 @@ impl Store {
             },
         };
         let rows = sqlx::query(
-            "SELECT id, uid, name, owner, state, error, created_at, updated_at FROM jobs
+            "SELECT id, uid, name, owner, state, error, created_at, updated_at, realizations_purged FROM jobs
              WHERE id > ? ORDER BY id LIMIT ?",
         )
         .bind(after_id)
@@ -246,7 +288,7 @@ impl Store {
 
     pub async fn job_by_uid(&self, uid: &str) -> Result<Option<JobRow>> {
         let row = sqlx::query(
-            "SELECT id, uid, name, owner, state, error, created_at, updated_at FROM jobs WHERE uid = ?",
+            "SELECT id, uid, name, owner, state, error, created_at, updated_at, realizations_purged FROM jobs WHERE uid = ?",
         )
         .bind(uid)
         .fetch_optional(&self.read)
@@ -357,15 +399,9 @@ impl Store {
     /// their holders are told to stop at their next heartbeat.
     pub async fn cancel_job(&self, uid: &str) -> Result<CancelOutcome> {
         let mut tx = self.write.begin_with("BEGIN IMMEDIATE").await?;
-        let Some(row) = sqlx::query("SELECT id, state FROM jobs WHERE uid = ?")
-            .bind(uid)
-            .fetch_optional(&mut *tx)
-            .await?
-        else {
+        let Some((id, state)) = job_state(&mut tx, uid).await? else {
             return Ok(CancelOutcome::NotFound);
         };
-        let id: i64 = row.try_get("id")?;
-        let state: JobState = row.try_get::<String, _>("state")?.parse()?;
         if !state.is_active() {
             return Ok(CancelOutcome::NotActive(state));
         }
@@ -381,6 +417,79 @@ impl Store {
         tx.commit().await?;
         self.tally.apply(&changes);
         Ok(CancelOutcome::Cancelled { id })
+    }
+
+    /// Remove a finished job (done, failed or cancelled) and its δ candidates, batches,
+    /// realizations, claims and result; with `keep_result`, only its realizations and
+    /// batches, the job then marked `realizations_purged` (its status, result and
+    /// figures still served). The counts in memory are read afresh after the commit
+    /// (a purge is rare; every other write moves them by its changes). The freed pages
+    /// go back to the file system with [`Store::reclaim`].
+    pub async fn purge_job(&self, uid: &str, keep_result: bool) -> Result<PurgeOutcome> {
+        let mut tx = self.write.begin_with("BEGIN IMMEDIATE").await?;
+        let Some((id, state)) = job_state(&mut tx, uid).await? else {
+            return Ok(PurgeOutcome::NotFound);
+        };
+        if state.is_active() {
+            return Ok(PurgeOutcome::Active(state));
+        }
+        let realizations = sqlx::query("DELETE FROM realizations WHERE job_id = ?")
+            .bind(id)
+            .execute(&mut *tx)
+            .await?
+            .rows_affected();
+        if keep_result {
+            sqlx::query("DELETE FROM batches WHERE job_id = ?")
+                .bind(id)
+                .execute(&mut *tx)
+                .await?;
+            sqlx::query("DELETE FROM claims WHERE job_id = ?")
+                .bind(id)
+                .execute(&mut *tx)
+                .await?;
+            sqlx::query(
+                "UPDATE jobs SET realizations_purged = 1, updated_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now') WHERE id = ?",
+            )
+            .bind(id)
+            .execute(&mut *tx)
+            .await?;
+        } else {
+            // job_deltas, batches, claims and results go with it (ON DELETE CASCADE).
+            sqlx::query("DELETE FROM jobs WHERE id = ?")
+                .bind(id)
+                .execute(&mut *tx)
+                .await?;
+        }
+        tx.commit().await?;
+        self.tally.set(super::count_rows(&self.write).await?);
+        Ok(PurgeOutcome::Purged {
+            id,
+            kept_result: keep_result,
+            realizations,
+        })
+    }
+
+    /// The finished jobs last changed more than `age` ago, not yet purged (with
+    /// `keep_result`, the jobs already purged that way are not listed again): the
+    /// retention of `serve --retain-days`.
+    pub async fn expired_jobs(
+        &self,
+        age: std::time::Duration,
+        keep_result: bool,
+    ) -> Result<Vec<String>> {
+        // The times are the text SQLite writes (strftime), so they compare as text.
+        let rows = sqlx::query_scalar::<_, String>(
+            "SELECT uid FROM jobs
+             WHERE state IN ('done', 'failed', 'cancelled')
+               AND updated_at < strftime('%Y-%m-%dT%H:%M:%fZ', 'now', ?)
+               AND (? = 0 OR realizations_purged = 0)
+             ORDER BY id",
+        )
+        .bind(format!("-{:.3} seconds", age.as_secs_f64()))
+        .bind(i64::from(keep_result))
+        .fetch_all(&self.read)
+        .await?;
+        Ok(rows)
     }
 
     /// A job fails (a poison batch, an analysis error): its open batches are cancelled.

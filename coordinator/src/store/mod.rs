@@ -34,7 +34,7 @@ use sqlx::sqlite::{
 pub use codec::EncodedOutput;
 pub use jobs::{
     AnalysisInputs, CancelOutcome, DeltaRow, JobPage, JobRow, JobView, NewBatch, NewJob,
-    ResultLookup,
+    PurgeOutcome, ResultLookup,
 };
 pub use share::{OwnerStanding, PriorityOutcome, QueueStanding};
 pub use tally::{Counts, Tally};
@@ -154,6 +154,8 @@ impl FromStr for BatchState {
 /// The SQLite database of a coordinator.
 #[derive(Clone, Debug)]
 pub struct Store {
+    /// The database file (its size and its WAL's for `/metrics`).
+    path: std::path::PathBuf,
     write: SqlitePool,
     read: SqlitePool,
     /// Bulk writes (uploads) pass one at a time, so that at most one waits for the
@@ -200,6 +202,7 @@ impl Store {
         let tally = std::sync::Arc::new(Tally::default());
         tally.set(count_rows(&write).await?);
         Ok(Store {
+            path: path.to_path_buf(),
             write,
             read,
             bulk: std::sync::Arc::new(tokio::sync::Semaphore::new(1)),
@@ -229,6 +232,26 @@ impl Store {
         Ok(())
     }
 
+    /// Give the free pages back to the file system (`PRAGMA incremental_vacuum`, the
+    /// database being in auto_vacuum = INCREMENTAL: migrations/0008), then checkpoint
+    /// the WAL so that the database file itself shrinks. Returns the pages freed.
+    pub async fn reclaim(&self) -> Result<i64> {
+        let free = || sqlx::query_scalar::<_, i64>("PRAGMA freelist_count").fetch_one(&self.write);
+        let before = free().await?;
+        sqlx::query("PRAGMA incremental_vacuum")
+            .execute(&self.write)
+            .await?;
+        sqlx::query("PRAGMA wal_checkpoint(TRUNCATE)")
+            .execute(&self.write)
+            .await?;
+        Ok(before - free().await?)
+    }
+
+    /// The database file.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
     /// A trivial query (`SELECT 1`) on a read connection: the database answers. For
     /// `GET /readyz` (docs/api.md); a read connection, so that it never queues behind
     /// the single writer's upload. Fails once the pools are closed.
@@ -244,6 +267,15 @@ impl Store {
         self.read.close().await;
         self.write.close().await;
     }
+}
+
+/// The sizes in bytes of the database file at `path` and of its WAL (0 when absent),
+/// for `/metrics`.
+pub fn file_sizes(path: &Path) -> (u64, u64) {
+    let size = |p: &Path| std::fs::metadata(p).map_or(0, |m| m.len());
+    let mut wal = path.to_path_buf().into_os_string();
+    wal.push("-wal");
+    (size(path), size(Path::new(&wal)))
 }
 
 /// Jobs and batches by state, and the realizations stored.

@@ -11,8 +11,12 @@ use serde_json::Value;
 use sqlx::Row;
 use tower::ServiceExt;
 
+use coordinator::protocol::{TaskOutput, UploadRequest, WireOutput};
 use coordinator::store::Store;
 use coordinator::{AppState, Settings, app};
+use serde_json::json;
+use shared::identification::Task;
+use shared::job::JobSpec;
 
 /// A job that runs in seconds: one δ, Δt = 1 ms, 40 s simulated, 8 frequencies.
 pub const TINY: &str = r#"{"name": "tiny",
@@ -151,4 +155,81 @@ pub async fn assert_tally_matches_rows(state: &AppState) {
         counted,
         "the in-memory tally drifted from the rows"
     );
+}
+
+/// The claim of a worker named `worker` with this build's numerics.
+pub fn claim_body(worker: &str) -> String {
+    json!({"worker_id": worker, "host": "test", "build": "test", "threads": 1,
+           "protocol": coordinator::protocol::PROTOCOL_VERSION,
+           "numerics": shared::numerics::fingerprint()})
+    .to_string()
+}
+
+/// The upload of `tasks` as the library computes them for [`TINY`].
+pub fn upload_body(worker: &str, attempt: i64, tasks: &[Task]) -> String {
+    let job = JobSpec::from_json(TINY).unwrap().prepare().unwrap();
+    let outputs = tasks
+        .iter()
+        .map(|&task| {
+            let (output, record) = job.run(task).unwrap();
+            TaskOutput {
+                task,
+                output: WireOutput::from_output(&output),
+                record: (task == Task::Deterministic).then_some(record),
+            }
+        })
+        .collect();
+    serde_json::to_string(&UploadRequest {
+        worker_id: worker.into(),
+        attempt,
+        outputs,
+    })
+    .unwrap()
+}
+
+/// Claim one batch as `worker`: (id, attempt, tasks), None when the queue is empty.
+pub async fn claim(s: &coordinator::AppState, worker: &str) -> Option<(i64, i64, Vec<Task>)> {
+    let (status, c) = call(s, "POST", "/v1/work/claim", None, Some(claim_body(worker))).await;
+    assert_eq!(status, StatusCode::OK, "{c}");
+    let b = &c["batch"];
+    if b.is_null() {
+        return None;
+    }
+    Some((
+        b["batch_id"].as_i64().unwrap(),
+        b["attempt"].as_i64().unwrap(),
+        serde_json::from_value(b["tasks"].clone()).unwrap(),
+    ))
+}
+
+/// Upload `body` for `batch`.
+pub async fn upload(s: &coordinator::AppState, batch: i64, body: String) -> (StatusCode, Value) {
+    call(
+        s,
+        "POST",
+        &format!("/v1/work/batches/{batch}/result"),
+        None,
+        Some(body),
+    )
+    .await
+}
+
+/// `GET path`: status, content type and the body's bytes.
+pub async fn get_bytes(s: &coordinator::AppState, path: &str) -> (StatusCode, String, Vec<u8>) {
+    use tower::ServiceExt;
+    let req = axum::http::Request::builder()
+        .uri(path)
+        .body(axum::body::Body::empty())
+        .unwrap();
+    let response = coordinator::app(s.clone()).oneshot(req).await.unwrap();
+    let status = response.status();
+    let content_type = response
+        .headers()
+        .get("content-type")
+        .map(|v| v.to_str().unwrap().to_string())
+        .unwrap_or_default();
+    let body = axum::body::to_bytes(response.into_body(), usize::MAX)
+        .await
+        .unwrap();
+    (status, content_type, body.to_vec())
 }

@@ -3,6 +3,7 @@
 //! processes on loopback.
 
 mod allocation;
+mod backup;
 mod browser;
 mod calibration;
 mod chaos;

@@ -59,7 +59,7 @@ const MULTI: &str = r#"{
 }"#;
 
 /// The same shape, five times slower per realization (for restarts and lost workers).
-const MEDIUM: &str = r#"{
+pub(crate) const MEDIUM: &str = r#"{
   "name": "medium",
   "model": {"preset": "axial-torsional", "params": {"dt": 0.0002, "t_end": 60}},
   "deltas": [0.04, 0.08],
