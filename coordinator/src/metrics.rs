@@ -89,8 +89,6 @@ pub struct Metrics {
     labelled_workers: Mutex<HashSet<String>>,
     requests: Family<RequestLabels, Counter>,
     workers: Arc<WorkersSeen>,
-    /// The database file, once known ([`Metrics::with_database`]).
-    database: Arc<std::sync::OnceLock<std::path::PathBuf>>,
 }
 
 fn histogram() -> Histogram {
@@ -122,15 +120,15 @@ impl Metrics {
             labelled_workers: Mutex::new(HashSet::new()),
             requests: Family::default(),
             workers: workers.clone(),
-            database: Default::default(),
         };
         m.register(tally, workers)
     }
 
     /// Report the sizes of the database at `path` and of its WAL
     /// (`drillid_database_bytes`).
-    pub fn with_database(self, path: std::path::PathBuf) -> Metrics {
-        let _ = self.database.set(path);
+    pub fn with_database(mut self, path: std::path::PathBuf) -> Metrics {
+        self.registry
+            .register_collector(Box::new(DatabaseFiles { path }));
         self
     }
 
@@ -233,11 +231,7 @@ impl Metrics {
         for (name, help, h) in histograms {
             r.register(name, help, h.clone());
         }
-        r.register_collector(Box::new(Gauges {
-            tally,
-            workers,
-            database: self.database.clone(),
-        }));
+        r.register_collector(Box::new(Gauges { tally, workers }));
         self
     }
 
@@ -337,8 +331,6 @@ impl WorkersSeen {
 struct Gauges {
     tally: Arc<Tally>,
     workers: Arc<WorkersSeen>,
-    /// The database file, whose size and WAL's size are read at scrape time.
-    database: Arc<std::sync::OnceLock<std::path::PathBuf>>,
 }
 
 impl Collector for Gauges {
@@ -377,18 +369,29 @@ impl Collector for Gauges {
             let gauge = encoder.encode_descriptor(name, help, None, MetricType::Gauge)?;
             ConstGauge::new(value).encode(gauge)?;
         }
-        if let Some(path) = self.database.get() {
-            let (db, wal) = crate::store::file_sizes(path);
-            let mut files = encoder.encode_descriptor(
-                "drillid_database_bytes",
-                "Size of the SQLite database file and of its write-ahead log.",
-                None,
-                MetricType::Gauge,
-            )?;
-            for (file, bytes) in [("database", db), ("wal", wal)] {
-                let labels = [("file", file)];
-                ConstGauge::new(bytes as i64).encode(files.encode_family(&labels)?)?;
-            }
+        Ok(())
+    }
+}
+
+/// The sizes of the database file and of its WAL, read from the file system at scrape
+/// time (`drillid_database_bytes`).
+#[derive(Debug)]
+struct DatabaseFiles {
+    path: std::path::PathBuf,
+}
+
+impl Collector for DatabaseFiles {
+    fn encode(&self, mut encoder: DescriptorEncoder) -> Result<(), std::fmt::Error> {
+        let (db, wal) = crate::store::file_sizes(&self.path);
+        let mut files = encoder.encode_descriptor(
+            "drillid_database_bytes",
+            "Size of the SQLite database file and of its write-ahead log.",
+            None,
+            MetricType::Gauge,
+        )?;
+        for (file, bytes) in [("database", db), ("wal", wal)] {
+            let labels = [("file", file)];
+            ConstGauge::new(bytes as i64).encode(files.encode_family(&labels)?)?;
         }
         Ok(())
     }

@@ -336,7 +336,7 @@ impl<'a> LateralObserver<'a> {
                 continue;
             }
             // The spin of the node only matters where it touches.
-            if r * r > f.gap[n] * f.gap[n] {
+            if f.wall.normal_force(f.gap[n], uy, uz).is_some() {
                 let twist_rate: f64 = f
                     .torsion_shapes
                     .row(n)
@@ -363,11 +363,12 @@ impl<'a> LateralObserver<'a> {
             s.u_y.push(uy);
             s.u_z.push(uz);
             s.r.push(r);
-            s.contact_force.push(if f.switches.impacts && r > s.gap {
-                f.wall.k_ip * (r - s.gap)
-            } else {
-                0.0
-            });
+            let wall = f
+                .switches
+                .impacts
+                .then(|| f.wall.normal_force(s.gap, uy, uz));
+            s.contact_force
+                .push(wall.flatten().map_or(0.0, |(f_n, _)| f_n));
         }
     }
 

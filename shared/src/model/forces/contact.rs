@@ -27,6 +27,18 @@ pub struct NodeContact {
 }
 
 impl Wall {
+    /// The normal force magnitude k_ip (r − r_g) on a node of gap `gap` at lateral
+    /// position (u_y, u_z), and r; None when it does not touch the wall (r ≤ r_g).
+    #[inline]
+    pub fn normal_force(&self, gap: f64, u_y: f64, u_z: f64) -> Option<(f64, f64)> {
+        let r2 = u_y * u_y + u_z * u_z;
+        if r2 <= gap * gap {
+            return None;
+        }
+        let r = r2.sqrt();
+        Some((self.k_ip * (r - gap), r))
+    }
+
     /// The force on a node of outer diameter `d_o` and gap `gap` at lateral position
     /// (u_y, u_z) spinning at θ̇_x = `omega_x`; None when it does not touch the wall.
     #[inline]
@@ -38,12 +50,7 @@ impl Wall {
         u_z: f64,
         omega_x: f64,
     ) -> Option<NodeContact> {
-        let r2 = u_y * u_y + u_z * u_z;
-        if r2 <= gap * gap {
-            return None;
-        }
-        let r = r2.sqrt();
-        let f_n = self.k_ip * (r - gap);
+        let (f_n, r) = self.normal_force(gap, u_y, u_z)?;
         Some(NodeContact {
             f_n,
             f_y: -f_n * u_y / r,

@@ -491,11 +491,9 @@ impl ExplicitForce for SeedForces<'_> {
                     self.y.accepted[(2 * node, 0)],
                     self.z.accepted[(2 * node, 0)],
                 );
-                let r2 = uy * uy + uz * uz;
-                let gap = m.gap[node];
-                if r2 > gap * gap {
+                if let Some((f_n, _)) = m.wall.normal_force(m.gap[node], uy, uz) {
                     nodes += 1;
-                    force += m.wall.k_ip * (r2.sqrt() - gap);
+                    force += f_n;
                 }
             }
             self.wall_contact = Some(WallContact { nodes, force });
