@@ -30,8 +30,9 @@ pub async fn run_queue(
     }
 }
 
-/// The result of a job, computed from its stored outputs.
-async fn compute(service: &Service, job_id: i64) -> anyhow::Result<Computed> {
+/// The result of a job, computed from its stored outputs (also how a test checks that
+/// the stored rows still give a done job's result).
+pub async fn compute(service: &Service, job_id: i64) -> anyhow::Result<Computed> {
     let (job, inputs) = service.analysis_inputs(job_id).await?;
     let numerics = NumericsRecord {
         fingerprint: service.numerics().own.clone(),

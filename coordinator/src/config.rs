@@ -125,6 +125,12 @@ pub struct ServeArgs {
     /// drop only its realizations and batches.
     #[arg(long, requires = "retain_days")]
     pub keep_results: bool,
+    /// Let the database file grow to at most this size, e.g. `200GiB` (bytes, or with a
+    /// suffix KiB, MiB, GiB, TiB, KB, MB, GB, TB). Beyond it uploads are answered 503
+    /// as on a full disk, until a purge frees pages (docs/deploy.md, "The database").
+    /// Default: as far as the disk allows.
+    #[arg(long, value_name = "SIZE", value_parser = byte_size)]
+    pub max_database_size: Option<u64>,
     /// Test hook: wait this long before each analysis, so that a test can watch a job
     /// in the `analyzing` state.
     #[arg(long, default_value_t = 0, hide = true)]
@@ -139,6 +145,40 @@ fn retain_days(text: &str) -> Result<f64, String> {
             "expected a number of days >= 0 (e.g. 90 or 0.5), got '{text}'"
         )),
     }
+}
+
+/// `--max-database-size`: bytes, or a number with a binary (KiB…) or decimal (KB…)
+/// suffix; at least 1 MiB (a database smaller than that could not hold one job).
+fn byte_size(text: &str) -> Result<u64, String> {
+    let t = text.trim();
+    let split = t
+        .find(|c: char| !(c.is_ascii_digit() || c == '.'))
+        .unwrap_or(t.len());
+    let (number, unit) = t.split_at(split);
+    let scale: u64 = match unit.trim().to_ascii_lowercase().as_str() {
+        "" | "b" => 1,
+        "kib" => 1 << 10,
+        "mib" => 1 << 20,
+        "gib" => 1 << 30,
+        "tib" => 1 << 40,
+        "kb" => 1_000,
+        "mb" => 1_000_000,
+        "gb" => 1_000_000_000,
+        "tb" => 1_000_000_000_000,
+        _ => {
+            return Err(format!(
+                "unknown unit in '{text}': use bytes or KiB, MiB, GiB, TiB (KB, MB, GB, TB)"
+            ));
+        }
+    };
+    let bytes = match number.parse::<f64>() {
+        Ok(v) if v.is_finite() && v >= 0.0 => v * scale as f64,
+        _ => return Err(format!("expected a size such as 200GiB, got '{text}'")),
+    };
+    if bytes < (1u64 << 20) as f64 {
+        return Err(format!("'{text}' is below the smallest size, 1MiB"));
+    }
+    Ok(bytes.min(u64::MAX as f64) as u64)
 }
 
 #[derive(Args, Debug, Clone)]
@@ -180,8 +220,17 @@ pub struct BackupArgs {
     #[arg(long)]
     pub db: PathBuf,
     /// The copy to write; it must not exist.
-    #[arg(long)]
-    pub to: PathBuf,
+    #[arg(long, required_unless_present = "into", conflicts_with = "into")]
+    pub to: Option<PathBuf>,
+    /// Write the copy into this directory (made if missing) as
+    /// `drillid-YYYYMMDDTHHMMSS.sssZ.sqlite`, the time of the backup in UTC: what a
+    /// timer or a CronJob runs.
+    #[arg(long, value_name = "DIR")]
+    pub into: Option<PathBuf>,
+    /// With `--into`: once the new copy has passed its check, remove the oldest
+    /// `drillid-*.sqlite` of DIR beyond the newest N.
+    #[arg(long, value_name = "N", requires = "into", value_parser = clap::value_parser!(u64).range(1..))]
+    pub keep: Option<u64>,
 }
 
 /// What the service is run with. Its `Debug` form hides the tokens.
@@ -371,6 +420,19 @@ mod tests {
         };
         assert_eq!(token(&args.client_token).as_deref(), Some("c-7f3a-secret"));
         assert_eq!(token(&Some(Secret("  ".into()))), None);
+    }
+
+    #[test]
+    fn database_sizes_read_with_their_units() {
+        assert_eq!(byte_size("1048576"), Ok(1 << 20));
+        assert_eq!(byte_size("200GiB"), Ok(200 << 30));
+        assert_eq!(byte_size(" 1.5 MiB "), Ok(3 << 19));
+        assert_eq!(byte_size("2gb"), Ok(2_000_000_000));
+        assert_eq!(byte_size("3TB"), Ok(3_000_000_000_000));
+        for bad in ["", "GiB", "12 parsecs", "-1GiB", "1e3MiB", "1000", "1KiB"] {
+            let e = byte_size(bad).unwrap_err();
+            assert!(e.contains(bad.trim()), "{bad}: {e}");
+        }
     }
 
     /// A huge or non-finite duration is an error naming its flag, never a panic.

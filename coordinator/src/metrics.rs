@@ -83,6 +83,8 @@ pub struct Metrics {
     pub uploads_rejected: Counter,
     /// Uploads refused as invalid (sizes, non-finite values, unreadable outputs).
     pub uploads_invalid: Counter,
+    /// Writes refused because the database is full (SQLITE_FULL).
+    pub writes_refused_full: Counter,
     pub batch_failures: Counter,
     pub analyses: Counter,
     mismatches_by_worker: Family<WorkerLabel, Counter>,
@@ -114,6 +116,7 @@ impl Metrics {
             duplicate_mismatches: Counter::default(),
             uploads_rejected: Counter::default(),
             uploads_invalid: Counter::default(),
+            writes_refused_full: Counter::default(),
             batch_failures: Counter::default(),
             analyses: Counter::default(),
             mismatches_by_worker: Family::default(),
@@ -185,6 +188,12 @@ impl Metrics {
                 "Uploads refused as invalid (wrong sizes, non-finite values, unreadable outputs); \
                  each counts as a failed attempt of its batch",
                 &self.uploads_invalid,
+            ),
+            (
+                "drillid_writes_refused_full",
+                "Uploads and results refused because the database is full (SQLITE_FULL: the \
+                 disk or --max-database-size); the uploads were answered 503 and are retried",
+                &self.writes_refused_full,
             ),
             (
                 "drillid_batch_failures",

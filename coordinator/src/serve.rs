@@ -166,6 +166,16 @@ pub async fn run(args: ServeArgs) -> anyhow::Result<()> {
     let store = Store::open(&args.db)
         .await
         .with_context(|| format!("opening the database {}", args.db.display()))?;
+    if let Some(bytes) = args.max_database_size {
+        let limit = store
+            .limit_size(Some(bytes))
+            .await
+            .context("setting --max-database-size")?;
+        tracing::info!(
+            max_database_bytes = limit,
+            "the database grows to at most this size"
+        );
+    }
     let state = AppState::start(store.clone(), settings).await?;
     let listener = tokio::net::TcpListener::bind(addr)
         .await

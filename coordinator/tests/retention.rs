@@ -8,32 +8,16 @@ mod common;
 use std::time::Duration;
 
 use axum::http::StatusCode;
-use common::{
-    TINY, assert_tally_matches_rows, call, claim, fixture, get_bytes, snapshot, upload, upload_body,
-};
+use common::{TINY, assert_tally_matches_rows, call, fixture, get_bytes, snapshot};
 use coordinator::Settings;
 use serde_json::Value;
 
-/// Claim and upload every batch as one worker would, then wait for `done`.
 async fn finish(s: &coordinator::AppState, id: &str) {
-    while let Some((batch, attempt, tasks)) = claim(s, "w").await {
-        let (status, body) = upload(s, batch, upload_body("w", attempt, &tasks)).await;
-        assert_eq!(status, StatusCode::OK, "{body}");
-    }
-    for _ in 0..600 {
-        let (_, job) = call(s, "GET", &format!("/v1/jobs/{id}"), None, None).await;
-        if job["state"] == "done" {
-            return;
-        }
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
-    panic!("job {id} did not finish");
+    common::finish(s, id, TINY).await
 }
 
 async fn submit(s: &coordinator::AppState) -> String {
-    let (status, created) = call(s, "POST", "/v1/jobs", None, Some(TINY.into())).await;
-    assert_eq!(status, StatusCode::CREATED, "{created}");
-    created["id"].as_str().unwrap().to_string()
+    common::submit(s, TINY).await
 }
 
 /// Rows per table.

@@ -78,7 +78,15 @@ spec:
                  "--worker-token-file", "/etc/drillid/tokens/worker-token",
                  "--tls-cert", "/etc/drillid/tls/tls.crt", "--tls-key", "/etc/drillid/tls/tls.key",
                  "--lease-seconds", "120", "--log-format", "json",
-                 "--max-analysis-memory-mib", "7168"]
+                 "--max-analysis-memory-mib", "7168", "--max-database-size", "18GiB"]
+          # The database stops growing (uploads answered 503, the workers retrying) at
+          # 18 GiB of the 20 Gi volume, before the volume is full: the rest is for its
+          # WAL (at most 64 MiB kept) and journal. Purging finished jobs frees room
+          # (docs/deploy.md, "The database"). Raise both together.
+          # SQLite's temporary files (a migration's one-time VACUUM copies the whole
+          # database) on the volume, not in the small /tmp emptyDir.
+          env:
+            - {name: SQLITE_TMPDIR, value: /data}
           ports:
             - {name: https, containerPort: 8080}
           securityContext:

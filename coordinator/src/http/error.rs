@@ -9,6 +9,8 @@ pub struct ApiError {
     pub status: StatusCode,
     pub error: String,
     pub detail: Value,
+    /// Seconds for a `Retry-After` header: the refusal is temporary.
+    pub retry_after: Option<u64>,
 }
 
 impl ApiError {
@@ -17,6 +19,7 @@ impl ApiError {
             status,
             error: error.into(),
             detail: Value::Null,
+            retry_after: None,
         }
     }
 
@@ -33,6 +36,22 @@ impl ApiError {
         ApiError::new(StatusCode::BAD_REQUEST, message)
     }
 
+    /// A write refused because the database cannot grow (SQLITE_FULL: its disk is full,
+    /// or it reached `serve --max-database-size`): 503, as the condition passes when
+    /// space is freed. Nothing of the request was stored.
+    pub fn database_full(e: &crate::store::StoreError) -> ApiError {
+        tracing::warn!(error = %e, "database full: a write was refused with 503");
+        let mut refused = ApiError::new(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "the coordinator's database is full (SQLITE_FULL: its disk, or the --max-database-size \
+             of `coordinator serve`, is exhausted): nothing of this request was stored; retry once \
+             space is freed (purge finished jobs, grow the disk or the limit)",
+        )
+        .with_detail(json!({"reason": "database_full"}));
+        refused.retry_after = Some(DATABASE_FULL_RETRY_SECONDS);
+        refused
+    }
+
     pub fn internal(e: impl std::fmt::Display) -> ApiError {
         tracing::error!(error = %e, "internal error");
         ApiError::new(
@@ -42,19 +61,33 @@ impl ApiError {
     }
 }
 
+/// The `Retry-After` of a refusal for a full database: space comes back by a purge or
+/// an operator, not within a second.
+const DATABASE_FULL_RETRY_SECONDS: u64 = 30;
+
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
-        (
+        let mut response = (
             self.status,
             axum::Json(json!({"error": self.error, "detail": self.detail})),
         )
-            .into_response()
+            .into_response();
+        if let Some(seconds) = self.retry_after {
+            response
+                .headers_mut()
+                .insert(axum::http::header::RETRY_AFTER, seconds.into());
+        }
+        response
     }
 }
 
 impl From<crate::store::StoreError> for ApiError {
     fn from(e: crate::store::StoreError) -> ApiError {
-        ApiError::internal(e)
+        if e.is_full() {
+            ApiError::database_full(&e)
+        } else {
+            ApiError::internal(e)
+        }
     }
 }
 

@@ -68,6 +68,7 @@ pub async fn claim(
             });
             return Err(ApiError::new(StatusCode::CONFLICT, e.to_string()).with_detail(detail));
         }
+        Err(ClaimError::Store(e)) => return Err(e.into()),
         Err(e) => return Err(ApiError::internal(e)),
     };
     state
@@ -217,7 +218,8 @@ fn upload_error(batch_id: i64, e: UploadError) -> ApiError {
             });
             ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, e.to_string()).with_detail(detail)
         }
-        UploadError::Job { .. } | UploadError::Store(_) => ApiError::internal(e),
+        UploadError::Store(e) => e.into(),
+        UploadError::Job { .. } => ApiError::internal(e),
     }
 }
 

@@ -80,12 +80,13 @@ impl Admitted {
     }
 }
 
-/// A finished analysis, ready to store: the whole result and its summary (JSON), and
-/// (N_red, L) per δ.
+/// A finished analysis, ready to store: the whole result and its summary (JSON),
+/// (N_red, L) per δ, and the index of δ_opt on the grid.
 pub struct Computed {
     pub result: String,
     pub summary: String,
     pub per_delta: Vec<(i64, f64)>,
+    pub opt_index: usize,
 }
 
 impl Computed {
@@ -98,6 +99,12 @@ impl Computed {
                 .iter()
                 .map(|p| (p.n_red as i64, p.log_likelihood))
                 .collect(),
+            // δ_opt is one of the grid's values (the curve's argmax), bit for bit.
+            opt_index: result
+                .curve
+                .iter()
+                .position(|p| p.delta.to_bits() == result.delta_opt.to_bits())
+                .unwrap_or(0),
         })
     }
 }
@@ -288,19 +295,22 @@ impl Service {
     ) {
         let stored = match outcome {
             Ok(c) => self
-                .store()
-                .finish_job(job_id, &c.summary, &c.result, &c.per_delta)
+                .store_result(job_id, &c)
                 .await
+                .map(|done| done.then_some(c.opt_index))
                 .map_err(anyhow::Error::from),
             Err(e) => Err(e),
         };
         match stored {
-            Ok(true) => tracing::info!(
-                job = job_id,
-                seconds = started.elapsed().as_secs_f64(),
-                "job done"
-            ),
-            Ok(false) => tracing::info!(
+            Ok(Some(opt_index)) => {
+                tracing::info!(
+                    job = job_id,
+                    seconds = started.elapsed().as_secs_f64(),
+                    "job done"
+                );
+                self.trim_series(job_id, opt_index).await;
+            }
+            Ok(None) => tracing::info!(
                 job = job_id,
                 "analysis finished after the job was cancelled; dropped"
             ),
@@ -320,6 +330,44 @@ impl Service {
             .observe(started.elapsed().as_secs_f64());
         self.metrics().analyses.inc();
         self.job_ended(job_id);
+    }
+
+    /// Store a job's result and mark it done (false: it was cancelled meanwhile). While
+    /// the database is full the result waits here, in memory, and the job stays
+    /// `analyzing`: the write is tried again, more and more slowly, until space is
+    /// freed. (A coordinator stopped meanwhile analyses the job again at its start.)
+    async fn store_result(&self, job_id: i64, c: &Computed) -> Result<bool, StoreError> {
+        let mut pause = Duration::from_millis(500);
+        loop {
+            match self
+                .store()
+                .finish_job(job_id, &c.summary, &c.result, &c.per_delta)
+                .await
+            {
+                Err(e) if e.is_full() => {
+                    self.metrics().writes_refused_full.inc();
+                    tracing::warn!(job = job_id, error = %e, retry_in_ms = pause.as_millis() as u64,
+                        "database full: the result waits in memory, the job stays analyzing");
+                    tokio::time::sleep(pause).await;
+                    pause = (pause * 2).min(Duration::from_secs(10));
+                }
+                stored => return stored,
+            }
+        }
+    }
+
+    /// After a job is done, drop the decimated ω_bit of every δ but δ_opt
+    /// ([`Store::trim_series`]) and give the pages back. A failure costs only space.
+    async fn trim_series(&self, job_id: i64, opt_index: usize) {
+        match self.store().trim_series(job_id, opt_index as i64).await {
+            Ok(0) => {}
+            Ok(rows) => {
+                let pages = self.store().reclaim().await;
+                tracing::info!(job = job_id, rows, pages_freed = ?pages.ok(),
+                    "kept the decimated ω_bit of δ_opt only");
+            }
+            Err(e) => tracing::warn!(job = job_id, error = %e, "trimming the stored ω_bit failed"),
+        }
     }
 
     /// The prepared job of a row id.

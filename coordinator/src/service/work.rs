@@ -277,6 +277,9 @@ impl Work<'_> {
                 m.realizations_stored.inc_by(report.stored as u64);
                 m.duplicates.inc_by(report.duplicates as u64);
             }
+            Err(UploadError::Store(e)) if e.is_full() => {
+                m.writes_refused_full.inc();
+            }
             Err(e) => {
                 m.uploads_rejected.inc();
                 if let UploadError::Invalid {

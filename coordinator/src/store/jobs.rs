@@ -419,6 +419,50 @@ impl Store {
         Ok(CancelOutcome::Cancelled { id })
     }
 
+    /// Drop the decimated ω_bit of a done job's sample realizations, except those of δ
+    /// #`keep` (δ_opt): after the analysis nothing reads the others. The figures are
+    /// drawn from the result, which holds fig. 4's series, and δ_opt's are kept so that
+    /// the stored rows still give the whole result again (docs/deploy.md, "The
+    /// database"). Written `idx` range by range, each its own short transaction, so that
+    /// claims and uploads pass between them. The freed pages go back to the file system
+    /// with [`Store::reclaim`]. Returns the rows trimmed.
+    pub async fn trim_series(&self, job_id: i64, keep: i64) -> Result<u64> {
+        const CHUNK: i64 = 1000;
+        let ranges: Vec<(i64, i64)> = sqlx::query_as(
+            "SELECT delta_index, max(idx) FROM realizations
+             WHERE job_id = ? AND kind = ? AND delta_index <> ? GROUP BY delta_index",
+        )
+        .bind(job_id)
+        .bind(TaskKind::Sample.as_str())
+        .bind(keep)
+        .fetch_all(&self.read)
+        .await?;
+        let mut trimmed = 0;
+        for (d, last) in ranges {
+            for from in (0..=last).step_by(CHUNK as usize) {
+                let _bulk = self
+                    .bulk
+                    .acquire()
+                    .await
+                    .expect("the bulk semaphore is never closed");
+                trimmed += sqlx::query(
+                    "UPDATE realizations SET omega_decimated = x''
+                     WHERE job_id = ? AND kind = ? AND delta_index = ? AND idx >= ? AND idx < ?
+                       AND length(omega_decimated) > 0",
+                )
+                .bind(job_id)
+                .bind(TaskKind::Sample.as_str())
+                .bind(d)
+                .bind(from)
+                .bind(from + CHUNK)
+                .execute(&self.write)
+                .await?
+                .rows_affected();
+            }
+        }
+        Ok(trimmed)
+    }
+
     /// Remove a finished job (done, failed or cancelled) and its δ candidates, batches,
     /// realizations, claims and result; with `keep_result`, only its realizations and
     /// batches, the job then marked `realizations_purged` (its status, result and

@@ -25,10 +25,12 @@ pub mod work;
 
 use std::path::Path;
 use std::str::FromStr;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
 use sqlx::sqlite::{
-    SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions, SqliteSynchronous,
+    SqliteAutoVacuum, SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions,
+    SqliteSynchronous,
 };
 
 pub use codec::EncodedOutput;
@@ -55,7 +57,21 @@ pub enum StoreError {
     Corrupt(String),
 }
 
+impl StoreError {
+    /// Whether SQLite refused a write because the database cannot grow: SQLITE_FULL,
+    /// from a full disk or from the size limit of [`Store::limit_size`]. Nothing of the
+    /// refused transaction is stored (it is rolled back whole), and the same write
+    /// succeeds once pages are free again.
+    pub fn is_full(&self) -> bool {
+        const SQLITE_FULL: &str = "13";
+        matches!(self, StoreError::Db(sqlx::Error::Database(e)) if e.code().as_deref() == Some(SQLITE_FULL))
+    }
+}
+
 pub type Result<T, E = StoreError> = std::result::Result<T, E>;
+
+/// The database's page size (migrations/0009_page_size.sql says why 8 KiB).
+pub const PAGE_SIZE: u32 = 8192;
 
 /// The states of a job (docs/api.md).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -161,6 +177,8 @@ pub struct Store {
     /// Bulk writes (uploads) pass one at a time, so that at most one waits for the
     /// writer: short writes (claims, heartbeats) queue behind one upload, not behind all.
     bulk: std::sync::Arc<tokio::sync::Semaphore>,
+    /// The largest the database may grow, in bytes ([`Store::limit_size`]); 0: no limit.
+    size_limit: std::sync::Arc<AtomicU64>,
     housekeeping: std::sync::Arc<std::sync::Mutex<Housekeeping>>,
     tally: std::sync::Arc<Tally>,
     /// The last minute's claims by owner, for `--max-share-per-owner`.
@@ -180,6 +198,10 @@ impl Store {
         let options = SqliteConnectOptions::new()
             .filename(path)
             .create_if_missing(true)
+            // Only a new database takes these two (an existing one got them from
+            // migrations 0008 and 0009); they come before the WAL, which fixes them.
+            .page_size(PAGE_SIZE)
+            .auto_vacuum(SqliteAutoVacuum::Incremental)
             .journal_mode(SqliteJournalMode::Wal)
             .synchronous(SqliteSynchronous::Normal)
             .busy_timeout(Duration::from_secs(10))
@@ -187,10 +209,23 @@ impl Store {
             .pragma("journal_size_limit", (64 << 20).to_string());
         // The writer never checkpoints (a checkpoint fsyncs): `checkpoint` does it from
         // a read connection, beside the writer, on the upkeep loop.
+        // The size limit is a setting of the connection: the writer gets it again
+        // whenever the pool opens its connection anew.
+        let size_limit = std::sync::Arc::new(AtomicU64::new(0));
+        let limit = size_limit.clone();
         let write = SqlitePoolOptions::new()
             .max_connections(1)
             .min_connections(1)
             .acquire_timeout(Duration::from_secs(30))
+            .after_connect(move |conn, _| {
+                let bytes = limit.load(Ordering::Relaxed);
+                Box::pin(async move {
+                    if bytes > 0 {
+                        max_page_count(conn, bytes).await?;
+                    }
+                    Ok(())
+                })
+            })
             .connect_with(options.clone().pragma("wal_autocheckpoint", "0"))
             .await?;
         MIGRATOR.run(&write).await?;
@@ -206,6 +241,7 @@ impl Store {
             write,
             read,
             bulk: std::sync::Arc::new(tokio::sync::Semaphore::new(1)),
+            size_limit,
             housekeeping: Default::default(),
             tally,
             recent: Default::default(),
@@ -247,6 +283,20 @@ impl Store {
         Ok(before - free().await?)
     }
 
+    /// Let the database grow to at most `bytes` (`serve --max-database-size`; None: as
+    /// far as the disk allows). A write that would grow it further fails as a full disk
+    /// does ([`StoreError::is_full`]), so a coordinator can be kept from filling a disk
+    /// it shares, and the handling of a full disk can be tested. Pages freed by a purge
+    /// are reused first, so a purge makes room under the limit. The limit cannot be
+    /// below the database's present size: SQLite raises it to that. Returns the
+    /// limit in effect, in bytes.
+    pub async fn limit_size(&self, bytes: Option<u64>) -> Result<u64> {
+        let bytes = bytes.unwrap_or(0);
+        self.size_limit.store(bytes, Ordering::Relaxed);
+        let mut conn = self.write.acquire().await?;
+        Ok(max_page_count(&mut conn, if bytes == 0 { u64::MAX } else { bytes }).await?)
+    }
+
     /// The database file.
     pub fn path(&self) -> &Path {
         &self.path
@@ -279,6 +329,23 @@ pub fn file_sizes(path: &Path) -> (u64, u64) {
 }
 
 /// Jobs and batches by state, and the realizations stored.
+/// `PRAGMA max_page_count` for at most `bytes` on `conn`; returns the limit in effect,
+/// in bytes (SQLite keeps it at or above the pages in use, and at or below its own
+/// largest page count).
+async fn max_page_count(conn: &mut sqlx::SqliteConnection, bytes: u64) -> sqlx::Result<u64> {
+    let page_size: i64 = sqlx::query_scalar("PRAGMA page_size")
+        .fetch_one(&mut *conn)
+        .await?;
+    let page_size = page_size.max(512) as u64;
+    let pages = (bytes / page_size).clamp(1, u32::MAX as u64 - 1);
+    // A pragma takes no bound parameter; `pages` is a number.
+    let sql = format!("PRAGMA max_page_count = {pages}");
+    let set: i64 = sqlx::query_scalar(sqlx::AssertSqlSafe(sql))
+        .fetch_one(&mut *conn)
+        .await?;
+    Ok(set as u64 * page_size)
+}
+
 async fn count_rows(pool: &SqlitePool) -> Result<Counts> {
     let mut counts = Counts::default();
     let jobs: Vec<(String, i64)> =

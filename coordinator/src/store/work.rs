@@ -630,9 +630,17 @@ impl Store {
     }
 }
 
+/// Whether a stored decimated ω_bit and an uploaded one agree. An empty stored series
+/// next to a full one was trimmed after the job was done ([`Store::trim_series`]) and is
+/// not compared: the spectrum, made from the same ω_bit, still is, bit for bit. (A
+/// realization that failed has no series, but then its failure text differs too.)
+fn series_same(stored: &[u8], uploaded: &[u8]) -> bool {
+    stored == uploaded || stored.is_empty()
+}
+
 /// How many of `outputs` differ from their stored copies (conv, G_b, solver counts,
-/// spectrum, decimated ω_bit, refined Δt, stick, failure text, the record if both have
-/// one); `own`: rows stored by this
+/// spectrum, decimated ω_bit unless trimmed, refined Δt, stick, failure text, the
+/// record if both have one); `own`: rows stored by this
 /// (batch, attempt) are skipped (they are these very outputs).
 async fn differing(
     conn: &mut sqlx::SqliteConnection,
@@ -672,7 +680,10 @@ async fn differing(
             && existing.try_get::<String, _>("g")? == o.g
             && existing.try_get::<String, _>("stats")? == o.stats
             && existing.try_get::<Vec<u8>, _>("spectrum")? == o.spectrum
-            && existing.try_get::<Vec<u8>, _>("omega_decimated")? == o.omega_decimated
+            && series_same(
+                &existing.try_get::<Vec<u8>, _>("omega_decimated")?,
+                &o.omega_decimated,
+            )
             && existing
                 .try_get::<Option<f64>, _>("refined_dt")?
                 .map(f64::to_bits)

@@ -167,7 +167,46 @@ pub fn claim_body(worker: &str) -> String {
 
 /// The upload of `tasks` as the library computes them for [`TINY`].
 pub fn upload_body(worker: &str, attempt: i64, tasks: &[Task]) -> String {
-    let job = JobSpec::from_json(TINY).unwrap().prepare().unwrap();
+    upload_body_of(TINY, worker, attempt, tasks)
+}
+
+/// Submit `spec` (JSON); the job's id.
+#[allow(dead_code)] // not every test binary submits this way
+pub async fn submit(s: &AppState, spec: &str) -> String {
+    let (status, created) = call(s, "POST", "/v1/jobs", None, Some(spec.into())).await;
+    assert_eq!(status, StatusCode::CREATED, "{created}");
+    created["id"].as_str().unwrap().to_string()
+}
+
+/// Claim and upload every batch of the job `id` of `spec` as one worker would (the
+/// only job in the queue), then wait for `done`.
+#[allow(dead_code)] // not every test binary finishes jobs this way
+pub async fn finish(s: &AppState, id: &str, spec: &str) {
+    while let Some((batch, attempt, tasks)) = claim(s, "w").await {
+        let (status, body) = upload(s, batch, upload_body_of(spec, "w", attempt, &tasks)).await;
+        assert_eq!(status, StatusCode::OK, "{body}");
+    }
+    wait_for_state(s, id, "done").await;
+}
+
+/// Wait until the job `id` is in `state` (30 s at most).
+#[allow(dead_code)] // not every test binary waits this way
+pub async fn wait_for_state(s: &AppState, id: &str, state: &str) {
+    let mut last = Value::Null;
+    for _ in 0..600 {
+        let (_, job) = call(s, "GET", &format!("/v1/jobs/{id}"), None, None).await;
+        if job["state"] == state {
+            return;
+        }
+        last = job;
+        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+    }
+    panic!("job {id} did not reach {state}: {last}");
+}
+
+/// The upload of `tasks` as the library computes them for the job `spec`.
+pub fn upload_body_of(spec: &str, worker: &str, attempt: i64, tasks: &[Task]) -> String {
+    let job = JobSpec::from_json(spec).unwrap().prepare().unwrap();
     let outputs = tasks
         .iter()
         .map(|&task| {

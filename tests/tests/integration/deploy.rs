@@ -61,13 +61,40 @@ fn manifests() -> Vec<PathBuf> {
     files
 }
 
+/// Every unit of deploy/systemd: the services and the backup's timer.
 fn units() -> Vec<PathBuf> {
     let dir = repo().join("deploy/systemd");
-    let files = vec![dir.join("coordinator.service"), dir.join("worker@.service")];
+    let files = [
+        "coordinator.service",
+        "worker@.service",
+        "drillid-backup.service",
+        "drillid-backup.timer",
+    ]
+    .map(|name| dir.join(name))
+    .to_vec();
     for f in &files {
         assert!(f.is_file(), "{} is missing", f.display());
     }
+    let mut present: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    present.sort();
+    let mut listed = files.clone();
+    listed.sort();
+    assert_eq!(
+        present, listed,
+        "a unit of deploy/systemd this test does not lint"
+    );
     files
+}
+
+/// The service units (what `systemd-analyze security` rates).
+fn services() -> Vec<PathBuf> {
+    units()
+        .into_iter()
+        .filter(|u| u.extension().is_some_and(|e| e == "service"))
+        .collect()
 }
 
 #[test]
@@ -204,6 +231,10 @@ fn systemd_root(dir: &Path) -> PathBuf {
     let etc = root.join("etc/systemd/system");
     std::fs::create_dir_all(&etc).unwrap();
     for unit in units() {
+        std::fs::copy(&unit, etc.join(unit.file_name().unwrap())).unwrap();
+        if !services().contains(&unit) {
+            continue;
+        }
         let body = read(&unit);
         let exec = body
             .lines()
@@ -225,7 +256,6 @@ fn systemd_root(dir: &Path) -> PathBuf {
         if !target.exists() && std::fs::hard_link(built, &target).is_err() {
             std::fs::copy(built, &target).unwrap();
         }
-        std::fs::copy(&unit, etc.join(unit.file_name().unwrap())).unwrap();
     }
     root
 }
@@ -281,9 +311,29 @@ fn systemd_units_verify() {
     );
     std::fs::remove_file(etc.join("broken.service")).unwrap();
     std::fs::remove_file(etc.join("nobinary.service")).unwrap();
+    // A timer with a calendar systemd cannot read, and no service to start.
+    std::fs::write(
+        etc.join("broken.timer"),
+        "[Unit]\nDescription=control\n\n[Timer]\nOnCalendar=every day at three\n",
+    )
+    .unwrap();
+    let out = verify(&tool, &root, "broken.timer");
+    let said = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && said.contains("every day at three"),
+        "systemd-analyze verify missed a bad calendar and a missing service:\n{}",
+        text(&out)
+    );
+    std::fs::remove_file(etc.join("broken.timer")).unwrap();
 
     // The template as an instance, so that its specifiers (%i, %H) are expanded too.
-    for unit in ["coordinator.service", "worker@.service", "worker@1.service"] {
+    for unit in [
+        "coordinator.service",
+        "worker@.service",
+        "worker@1.service",
+        "drillid-backup.service",
+        "drillid-backup.timer",
+    ] {
         let out = verify(&tool, &root, unit);
         eprintln!("systemd-analyze verify {unit}:\n{}", text(&out));
         assert!(
@@ -342,7 +392,7 @@ fn systemd_units_are_hardened() {
         "a bare unit rated {score} {level}"
     );
 
-    for unit in units() {
+    for unit in services() {
         let (score, level, report) = exposure(&tool, &unit);
         eprintln!(
             "systemd-analyze security {}: {score} {level}",
@@ -353,6 +403,112 @@ fn systemd_units_are_hardened() {
             "{}: exposure {score} {level}, not \"OK\" or better:\n{report}",
             unit.display()
         );
+    }
+}
+
+/// The words of a unit's `ExecStart=`, or of a manifest's `args: [...]` (which may
+/// span lines), for the checks below.
+fn exec_start(unit: &Path) -> Vec<String> {
+    read(unit)
+        .lines()
+        .find_map(|l| l.strip_prefix("ExecStart="))
+        .unwrap_or_else(|| panic!("{}: no ExecStart=", unit.display()))
+        .split_whitespace()
+        .map(str::to_string)
+        .collect()
+}
+
+fn manifest_args(file: &Path, container: &str) -> Vec<String> {
+    let yaml = read(file);
+    let at = yaml
+        .find(&format!("- name: {container}"))
+        .unwrap_or_else(|| panic!("{}: no container {container}", file.display()));
+    let rest = &yaml[at..];
+    let start = rest.find("args: [").expect("args: [") + "args: [".len();
+    let end = start + rest[start..].find(']').expect("]");
+    rest[start..end]
+        .split(',')
+        .map(|w| w.trim().trim_matches('"').to_string())
+        .filter(|w| !w.is_empty())
+        .collect()
+}
+
+/// The value after `flag` in `words`.
+fn flag<'a>(words: &'a [String], flag: &str) -> &'a str {
+    let i = words
+        .iter()
+        .position(|w| w == flag)
+        .unwrap_or_else(|| panic!("no {flag} in {words:?}"));
+    &words[i + 1]
+}
+
+/// The scheduled backups read the database the coordinator writes (the same `--db` in
+/// the unit and the Deployment, the same volume claim), and their command lines are
+/// ones the built coordinator runs: each is run here against a database of its own.
+#[test]
+fn scheduled_backups_copy_the_coordinators_database() {
+    let dir = TempDir::new("deploy-backup");
+    let db = dir.path().join("db.sqlite");
+    // A database as the coordinator makes it.
+    {
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap();
+        rt.block_on(async {
+            coordinator::store::Store::open(&db)
+                .await
+                .unwrap()
+                .close()
+                .await;
+        });
+    }
+    let systemd = repo().join("deploy/systemd");
+    let serve = exec_start(&systemd.join("coordinator.service"));
+    let backup = exec_start(&systemd.join("drillid-backup.service"));
+    assert_eq!(
+        flag(&backup, "--db"),
+        flag(&serve, "--db"),
+        "systemd: the backup's --db"
+    );
+    let kube = repo().join("deploy/kubernetes");
+    let deployment = manifest_args(&kube.join("drillid.yaml"), "coordinator");
+    let cronjob = manifest_args(&kube.join("backup-cronjob.yaml"), "backup");
+    assert_eq!(
+        flag(&cronjob, "--db"),
+        flag(&deployment, "--db"),
+        "Kubernetes: the backup's --db"
+    );
+    assert!(
+        read(&kube.join("backup-cronjob.yaml")).contains("claimName: drillid-db"),
+        "the CronJob mounts the coordinator's volume"
+    );
+    for (name, words) in [
+        ("drillid-backup.service", &backup[1..]),
+        ("backup-cronjob.yaml", &cronjob[1..]),
+    ] {
+        let into = dir.path().join(name);
+        let db_flag = flag(words, "--db").to_string();
+        let into_flag = flag(words, "--into").to_string();
+        let args: Vec<std::ffi::OsString> = words
+            .iter()
+            .map(|w| {
+                if *w == db_flag {
+                    db.clone().into_os_string()
+                } else if *w == into_flag {
+                    into.clone().into_os_string()
+                } else {
+                    w.into()
+                }
+            })
+            .collect();
+        for _ in 0..2 {
+            let out = run(Command::new(env!("CARGO_BIN_EXE_drillid-test-coordinator")).args(&args));
+            assert!(out.status.success(), "{name}: {words:?}:\n{}", text(&out));
+            assert!(String::from_utf8_lossy(&out.stdout).contains("integrity_check ok"));
+        }
+        let copies = files_ending(&into, ".sqlite");
+        assert_eq!(copies.len(), 2, "{name}: {copies:?}");
     }
 }
 

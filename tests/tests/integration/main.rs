@@ -8,6 +8,7 @@ mod browser;
 mod calibration;
 mod chaos;
 mod deploy;
+mod disk_full;
 mod fencing;
 mod figures;
 mod hangup;

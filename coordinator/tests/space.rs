@@ -1,0 +1,390 @@
+//! The database's space (docs/deploy.md, "The database"): after the analysis only δ_opt
+//! keeps its decimated ω_bit, and the rows still give the result again; a database that
+//! cannot grow (SQLITE_FULL: a full disk, here `Store::limit_size`) answers uploads
+//! with 503, stores nothing of them, and carries on once space is freed.
+
+mod common;
+
+use std::time::Duration;
+
+use axum::http::StatusCode;
+use common::{
+    TINY, assert_tally_matches_rows, call, claim, claim_body, fixture, get_bytes, snapshot, upload,
+    upload_body_of, wait_for_state,
+};
+use coordinator::Settings;
+use serde_json::Value;
+use shared::identification::Task;
+use sqlx::ConnectOptions;
+
+/// Two δ with the example job's stored sizes (docs/result.md): 250 frequencies, and
+/// n_t = 10 000 samples, so 1 000 of ω_bit decimated; a short window keeps it quick.
+fn space_job() -> String {
+    let ones = vec!["1.0"; 250].join(", ");
+    format!(
+        r#"{{"name": "space",
+  "model": {{"preset": "axial-torsional", "params": {{"dt": 0.001, "t_end": 12}}}},
+  "deltas": [0.05, 0.1],
+  "experiment": {{"spectrum": {{"values": [{ones}]}}}},
+  "sampling": {{"batch_size": 5, "min_realizations": 10, "max_realizations": 10, "window": 1, "tol": 0.5}},
+  "analysis": {{"t_window": [2.0, 12.0], "n_t": 10000, "n_freq": 250}}}}"#
+    )
+}
+
+async fn read_only(db: &std::path::Path) -> sqlx::SqliteConnection {
+    sqlx::sqlite::SqliteConnectOptions::new()
+        .filename(db)
+        .read_only(true)
+        .connect()
+        .await
+        .unwrap()
+}
+
+/// The pages of the realizations table and its indexes, in bytes (SQLite's dbstat).
+async fn realization_bytes(db: &std::path::Path) -> i64 {
+    sqlx::query_scalar(
+        "SELECT sum(pgsize) FROM dbstat WHERE name = 'realizations' OR name IN
+            (SELECT name FROM sqlite_master WHERE type = 'index' AND tbl_name = 'realizations')",
+    )
+    .fetch_one(&mut read_only(db).await)
+    .await
+    .unwrap()
+}
+
+/// (δ index, decimated ω_bit bytes) of every sample realization.
+async fn series(db: &std::path::Path) -> Vec<(i64, i64)> {
+    sqlx::query_as(
+        "SELECT delta_index, length(omega_decimated) FROM realizations WHERE kind = 'sample'
+         ORDER BY delta_index, idx",
+    )
+    .fetch_all(&mut read_only(db).await)
+    .await
+    .unwrap()
+}
+
+#[tokio::test]
+async fn only_delta_opt_keeps_its_series_and_the_rows_still_give_the_result() {
+    let spec = space_job();
+    let f = fixture(Settings {
+        analysis_delay: Duration::from_millis(1500),
+        ..Settings::default()
+    })
+    .await;
+    let s = &f.state;
+    let id = common::submit(s, &spec).await;
+    // The deterministic run first (its row holds the whole record, ~MB): the pages it
+    // takes are the base the samples' pages are counted from.
+    let mut claimed = Vec::new();
+    while let Some(c) = claim(s, "w").await {
+        claimed.push(c);
+    }
+    claimed.sort_by_key(|(_, _, tasks)| !tasks.contains(&Task::Deterministic));
+    assert_eq!(claimed[0].2, [Task::Deterministic]);
+    let mut accepted = Vec::new();
+    let mut base = None;
+    loop {
+        for (batch, attempt, tasks) in claimed.drain(..) {
+            let body = upload_body_of(&spec, "w", attempt, &tasks);
+            let (status, answer) = upload(s, batch, body.clone()).await;
+            assert_eq!(status, StatusCode::OK, "{answer}");
+            if tasks == [Task::Deterministic] {
+                base = Some(realization_bytes(&f.db).await);
+            }
+            accepted.push((batch, tasks, body));
+        }
+        match claim(s, "w").await {
+            Some(c) => claimed.push(c),
+            None => break,
+        }
+    }
+    let base = base.unwrap();
+    // Before the analysis: every realization holds its series.
+    wait_for_state(s, &id, "analyzing").await;
+    let stored = series(&f.db).await;
+    assert_eq!(stored.len(), 20);
+    assert!(
+        stored.iter().all(|&(_, bytes)| bytes == 8_000),
+        "{stored:?}"
+    );
+    let before = realization_bytes(&f.db).await - base;
+
+    wait_for_state(s, &id, "done").await;
+    let (_, job) = call(s, "GET", &format!("/v1/jobs/{id}"), None, None).await;
+    let opt = [0.05, 0.1]
+        .iter()
+        .position(|&d| job["result"]["delta_opt"] == d)
+        .unwrap_or_else(|| panic!("{job}")) as i64;
+    // The trim follows the commit of the result: wait for it.
+    let mut trimmed = Vec::new();
+    for _ in 0..100 {
+        trimmed = series(&f.db).await;
+        if trimmed.iter().all(|&(d, bytes)| (d == opt) == (bytes > 0)) {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    for &(d, bytes) in &trimmed {
+        assert_eq!(
+            bytes,
+            if d == opt { 8_000 } else { 0 },
+            "δ #{d}: {trimmed:?}"
+        );
+    }
+    s.store().reclaim().await.unwrap();
+    let after = realization_bytes(&f.db).await - base;
+    let n = stored.len() as f64;
+    eprintln!(
+        "the 20 sample realizations' pages: {before} B before the trim ({:.0} B per \
+         realization), {after} B after ({:.0} B per realization; δ_opt's 10 keep their \
+         8 000 B series); the deterministic run's {base} B not counted",
+        before as f64 / n,
+        after as f64 / n
+    );
+    // 10 of the 20 series (80 000 B) are gone; the pages follow them.
+    assert!(
+        before - after >= 60_000,
+        "the trim gave back {} B",
+        before - after
+    );
+
+    // The rows as they are now still give the stored result, byte for byte.
+    let (status, _, result) = get_bytes(s, &format!("/v1/jobs/{id}/result")).await;
+    assert_eq!(status, StatusCode::OK);
+    let row = s.store().job_by_uid(&id).await.unwrap().unwrap();
+    let again = coordinator::analysis::compute(&s.service, row.id)
+        .await
+        .unwrap();
+    assert!(
+        again.result.as_bytes() == result.as_slice(),
+        "the trimmed rows give another result"
+    );
+
+    // A late duplicate of a trimmed δ is still checked (its spectrum, bit for bit) and
+    // agrees: no mismatch is counted against its worker.
+    let (batch, _, body) = accepted
+        .iter()
+        .find(|(_, tasks, _)| matches!(tasks[0], Task::Sample { delta_index, .. } if delta_index as i64 != opt))
+        .expect("a batch of the other δ");
+    let (status, answer) = upload(s, *batch, body.clone()).await;
+    assert_eq!(status, StatusCode::OK, "{answer}");
+    assert_eq!(answer["already_accepted"], true, "{answer}");
+    let (_, _, metrics) = get_bytes(s, "/metrics").await;
+    let metrics = String::from_utf8(metrics).unwrap();
+    assert!(
+        metrics.contains("drillid_duplicate_mismatches_total 0"),
+        "{metrics}"
+    );
+}
+
+/// An upload answered 503 for a full database: status, the cause named, Retry-After.
+async fn refused_full(s: &coordinator::AppState, batch: i64, body: String) {
+    use tower::ServiceExt;
+    let req = axum::http::Request::builder()
+        .method("POST")
+        .uri(format!("/v1/work/batches/{batch}/result"))
+        .body(axum::body::Body::from(body))
+        .unwrap();
+    let response = coordinator::app(s.clone()).oneshot(req).await.unwrap();
+    assert_eq!(response.status(), StatusCode::SERVICE_UNAVAILABLE);
+    assert_eq!(response.headers()["retry-after"], "30");
+    let bytes = axum::body::to_bytes(response.into_body(), usize::MAX)
+        .await
+        .unwrap();
+    let answer: Value = serde_json::from_slice(&bytes).unwrap();
+    assert_eq!(answer["detail"]["reason"], "database_full", "{answer}");
+    assert!(
+        answer["error"]
+            .as_str()
+            .unwrap()
+            .contains("database is full (SQLITE_FULL"),
+        "{answer}"
+    );
+}
+
+fn refusals(metrics: &str) -> u64 {
+    metrics
+        .lines()
+        .find_map(|l| l.strip_prefix("drillid_writes_refused_full_total "))
+        .unwrap_or_else(|| panic!("{metrics}"))
+        .parse()
+        .unwrap()
+}
+
+#[tokio::test]
+async fn a_full_database_refuses_uploads_with_503_loses_nothing_and_recovers() {
+    let f = fixture(Settings {
+        analysis_delay: Duration::from_millis(500),
+        ..Settings::default()
+    })
+    .await;
+    let s = &f.state;
+    // A finished job, the reference result; purging it later is the space that returns.
+    let first = common::submit(s, TINY).await;
+    common::finish(s, &first, TINY).await;
+    let (_, _, reference) = get_bytes(s, &format!("/v1/jobs/{first}/result")).await;
+
+    let id = common::submit(s, TINY).await;
+    let mut held = Vec::new();
+    while let Some(claimed) = claim(s, "w").await {
+        held.push(claimed);
+    }
+    assert!(!held.is_empty());
+    // No free page left to reuse, and the file may not grow: the disk is full.
+    s.store().reclaim().await.unwrap();
+    let (size, _) = coordinator::store::file_sizes(&f.db);
+    let limit = s.store().limit_size(Some(1)).await.unwrap();
+    eprintln!("database {size} B, limited to {limit} B");
+    let rows = snapshot(&f.db).await;
+    for _ in 0..2 {
+        for (batch, attempt, tasks) in &held {
+            refused_full(s, *batch, upload_body_of(TINY, "w", *attempt, tasks)).await;
+        }
+    }
+    assert_eq!(snapshot(&f.db).await, rows, "a refused upload changed rows");
+    assert_tally_matches_rows(s).await;
+    // Reads go on.
+    let (status, job) = call(s, "GET", &format!("/v1/jobs/{id}"), None, None).await;
+    assert_eq!(
+        (status, job["state"].as_str()),
+        (StatusCode::OK, Some("running"))
+    );
+    let (_, _, metrics) = get_bytes(s, "/metrics").await;
+    assert_eq!(
+        refusals(&String::from_utf8(metrics).unwrap()),
+        2 * held.len() as u64
+    );
+
+    // Space returns: a purge frees the first job's pages under the limit, and the
+    // workers' retries of the same uploads go in.
+    let (status, body) = call(
+        s,
+        "DELETE",
+        &format!("/v1/jobs/{first}?purge=true"),
+        None,
+        None,
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK, "{body}");
+    for (batch, attempt, tasks) in &held {
+        let (status, answer) = upload(s, *batch, upload_body_of(TINY, "w", *attempt, tasks)).await;
+        assert_eq!(status, StatusCode::OK, "{answer}");
+    }
+    // The rest of the job, up to its analysis, then a full disk again at the result:
+    // the job waits in `analyzing` (it does not fail), and is done once the limit goes.
+    while let Some((batch, attempt, tasks)) = claim(s, "w").await {
+        let (status, answer) = upload(s, batch, upload_body_of(TINY, "w", attempt, &tasks)).await;
+        assert_eq!(status, StatusCode::OK, "{answer}");
+    }
+    s.store().reclaim().await.unwrap();
+    s.store().limit_size(Some(1)).await.unwrap();
+    let (_, job) = call(s, "GET", &format!("/v1/jobs/{id}"), None, None).await;
+    assert_eq!(job["state"], "analyzing", "{job}");
+    let waited = std::time::Instant::now();
+    let mut refused = 0;
+    while waited.elapsed() < Duration::from_secs(3) {
+        let (_, _, metrics) = get_bytes(s, "/metrics").await;
+        refused = refusals(&String::from_utf8(metrics).unwrap());
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    let (_, job) = call(s, "GET", &format!("/v1/jobs/{id}"), None, None).await;
+    assert_eq!(job["state"], "analyzing", "{job}");
+    assert!(
+        refused > 2 * held.len() as u64,
+        "the result's write was not refused: {refused}"
+    );
+    // A claim while full and nothing to do: answered, nothing to claim.
+    let (status, answer) = call(s, "POST", "/v1/work/claim", None, Some(claim_body("w"))).await;
+    assert!(
+        status == StatusCode::OK || status == StatusCode::SERVICE_UNAVAILABLE,
+        "{status} {answer}"
+    );
+    s.store().limit_size(None).await.unwrap();
+    wait_for_state(s, &id, "done").await;
+    let (_, _, result) = get_bytes(s, &format!("/v1/jobs/{id}/result")).await;
+    assert!(
+        result == reference,
+        "the job finished after the full disk with other bytes"
+    );
+    assert_tally_matches_rows(s).await;
+}
+
+/// A database made with 4 KiB pages (migrated up to 0008, in WAL, with rows) opened by
+/// this build: 8 KiB pages (0009), still in WAL and auto_vacuum = INCREMENTAL, every
+/// row as it was, and the file whole.
+#[tokio::test]
+async fn an_older_database_moves_to_8_kib_pages_and_keeps_its_rows() {
+    let dir = common::TempDir::new("page-size");
+    let db = dir.0.join("db.sqlite");
+    {
+        let mut conn = sqlx::sqlite::SqliteConnectOptions::new()
+            .filename(&db)
+            .create_if_missing(true)
+            .page_size(4096)
+            .journal_mode(sqlx::sqlite::SqliteJournalMode::Wal)
+            .connect()
+            .await
+            .unwrap();
+        coordinator::store::MIGRATOR
+            .run_to(8, &mut conn)
+            .await
+            .unwrap();
+        let spec = shared::job::JobSpec::from_json(TINY)
+            .unwrap()
+            .prepare()
+            .unwrap()
+            .spec;
+        sqlx::query("INSERT INTO jobs (uid, name, spec, state) VALUES ('0199a1b2c3d4e5f6071', 'old', ?, 'running')")
+            .bind(serde_json::to_string(&spec).unwrap())
+            .execute(&mut conn)
+            .await
+            .unwrap();
+        for idx in 0..40i64 {
+            sqlx::query(
+                "INSERT INTO realizations (job_id, kind, delta_index, idx, conv, g, stats, batch_id,
+                     attempt, worker_id, stored_at, spectrum, omega_decimated)
+                 VALUES (1, 'sample', 0, ?, 1.5, '{}', '{}', 1, 1, 'w', 0, ?, ?)",
+            )
+            .bind(idx)
+            .bind(vec![idx as u8; 2_000])
+            .bind(vec![7u8; 8_000])
+            .execute(&mut conn)
+            .await
+            .unwrap();
+        }
+        let size: i64 = sqlx::query_scalar("PRAGMA page_size")
+            .fetch_one(&mut conn)
+            .await
+            .unwrap();
+        assert_eq!(size, 4096);
+    }
+    let rows = snapshot(&db).await;
+    let store = coordinator::store::Store::open(&db).await.unwrap();
+    let mut conn = read_only(&db).await;
+    let page_size = coordinator::store::PAGE_SIZE.to_string();
+    for (pragma, expected) in [
+        ("page_size", page_size.as_str()),
+        ("journal_mode", "wal"),
+        ("auto_vacuum", "2"),
+        ("integrity_check", "ok"),
+    ] {
+        let value: String = sqlx::query_scalar(sqlx::AssertSqlSafe(format!(
+            "SELECT CAST(\"{pragma}\" AS TEXT) FROM pragma_{pragma}"
+        )))
+        .fetch_one(&mut conn)
+        .await
+        .unwrap();
+        assert_eq!(value, expected, "{pragma}");
+    }
+    assert_eq!(snapshot(&db).await, rows, "the rows changed");
+    store.close().await;
+
+    // A new database is made with them.
+    let fresh = dir.0.join("fresh.sqlite");
+    let store = coordinator::store::Store::open(&fresh).await.unwrap();
+    let size: i64 = sqlx::query_scalar("PRAGMA page_size")
+        .fetch_one(&mut read_only(&fresh).await)
+        .await
+        .unwrap();
+    assert_eq!(size, coordinator::store::PAGE_SIZE as i64);
+    store.close().await;
+}
