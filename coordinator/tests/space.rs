@@ -192,6 +192,7 @@ async fn refused_full(s: &coordinator::AppState, batch: i64, body: String) {
         .unwrap();
     let answer: Value = serde_json::from_slice(&bytes).unwrap();
     assert_eq!(answer["detail"]["reason"], "database_full", "{answer}");
+    assert_eq!(answer["detail"]["field"], "database", "{answer}");
     assert!(
         answer["error"]
             .as_str()

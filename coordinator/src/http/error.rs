@@ -47,7 +47,7 @@ impl ApiError {
              of `coordinator serve`, is exhausted): nothing of this request was stored; retry once \
              space is freed (purge finished jobs, grow the disk or the limit)",
         )
-        .with_detail(json!({"reason": "database_full"}));
+        .with_detail(json!({"reason": "database_full", "field": "database"}));
         refused.retry_after = Some(DATABASE_FULL_RETRY_SECONDS);
         refused
     }

@@ -207,12 +207,12 @@ impl Store {
             .busy_timeout(Duration::from_secs(10))
             .foreign_keys(true)
             .pragma("journal_size_limit", (64 << 20).to_string());
-        // The writer never checkpoints (a checkpoint fsyncs): `checkpoint` does it from
-        // a read connection, beside the writer, on the upkeep loop.
         // The size limit is a setting of the connection: the writer gets it again
         // whenever the pool opens its connection anew.
         let size_limit = std::sync::Arc::new(AtomicU64::new(0));
         let limit = size_limit.clone();
+        // The writer never checkpoints (a checkpoint fsyncs): `checkpoint` does it from
+        // a read connection, beside the writer, on the upkeep loop.
         let write = SqlitePoolOptions::new()
             .max_connections(1)
             .min_connections(1)
@@ -328,7 +328,6 @@ pub fn file_sizes(path: &Path) -> (u64, u64) {
     (size(path), size(Path::new(&wal)))
 }
 
-/// Jobs and batches by state, and the realizations stored.
 /// `PRAGMA max_page_count` for at most `bytes` on `conn`; returns the limit in effect,
 /// in bytes (SQLite keeps it at or above the pages in use, and at or below its own
 /// largest page count).
@@ -346,6 +345,7 @@ async fn max_page_count(conn: &mut sqlx::SqliteConnection, bytes: u64) -> sqlx::
     Ok(set as u64 * page_size)
 }
 
+/// Jobs and batches by state, and the realizations stored.
 async fn count_rows(pool: &SqlitePool) -> Result<Counts> {
     let mut counts = Counts::default();
     let jobs: Vec<(String, i64)> =
