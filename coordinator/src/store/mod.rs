@@ -277,9 +277,18 @@ impl Store {
         sqlx::query("PRAGMA incremental_vacuum")
             .execute(&self.write)
             .await?;
-        sqlx::query("PRAGMA wal_checkpoint(TRUNCATE)")
-            .execute(&self.write)
-            .await?;
+        // A checkpoint running elsewhere (the upkeep's PASSIVE one, a backup's reader)
+        // makes this one answer busy (its first column) instead of waiting: try again
+        // for a while, or the freed pages stay in the file until the next checkpoint.
+        for _ in 0..50 {
+            let (busy, _, _): (i64, i64, i64) = sqlx::query_as("PRAGMA wal_checkpoint(TRUNCATE)")
+                .fetch_one(&self.write)
+                .await?;
+            if busy == 0 {
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
         Ok(before - free().await?)
     }
 
