@@ -37,28 +37,14 @@ async fn a_purged_job_leaves_no_row_and_the_file_shrinks() {
     // the worker seen. Purged, it leaves only those.
     let first = submit(s).await;
     finish(s, &first).await;
-    let (status, body) = call(
-        s,
-        "DELETE",
-        &format!("/v1/jobs/{first}?purge=true"),
-        None,
-        None,
-    )
-    .await;
+    let (status, body) = common::delete_job(s, &first, "purge=true").await;
     assert_eq!(status, StatusCode::OK, "{body}");
     let before = counts(&f.db).await;
     eprintln!("rows before: {before:?}");
 
     let id = submit(s).await;
     // Active: refused, nothing changed.
-    let (status, body) = call(
-        s,
-        "DELETE",
-        &format!("/v1/jobs/{id}?purge=true"),
-        None,
-        None,
-    )
-    .await;
+    let (status, body) = common::delete_job(s, &id, "purge=true").await;
     assert_eq!(status, StatusCode::CONFLICT, "{body}");
     assert!(
         body["error"].as_str().unwrap().contains("cancel it first"),
@@ -77,18 +63,11 @@ async fn a_purged_job_leaves_no_row_and_the_file_shrinks() {
         ("keep_results=true", "keep_results"),
         ("wipe=true", "wipe"),
     ] {
-        let (status, body) = call(s, "DELETE", &format!("/v1/jobs/{id}?{query}"), None, None).await;
+        let (status, body) = common::delete_job(s, &id, query).await;
         assert_eq!(status, StatusCode::BAD_REQUEST, "{query}: {body}");
         assert_eq!(body["detail"]["field"], field, "{body}");
     }
-    let (status, body) = call(
-        s,
-        "DELETE",
-        &format!("/v1/jobs/{id}?purge=true"),
-        None,
-        None,
-    )
-    .await;
+    let (status, body) = common::delete_job(s, &id, "purge=true").await;
     assert_eq!(status, StatusCode::OK, "{body}");
     assert_eq!(body["kept_result"], false);
     assert!(body["realizations_removed"].as_u64().unwrap() > 0);
@@ -121,14 +100,7 @@ async fn keep_results_drops_the_realizations_and_serves_the_result() {
     let id = submit(s).await;
     finish(s, &id).await;
     let (_, _, result) = get_bytes(s, &format!("/v1/jobs/{id}/result")).await;
-    let (status, body) = call(
-        s,
-        "DELETE",
-        &format!("/v1/jobs/{id}?purge=true&keep_results=true"),
-        None,
-        None,
-    )
-    .await;
+    let (status, body) = common::delete_job(s, &id, "purge=true&keep_results=true").await;
     assert_eq!(status, StatusCode::OK, "{body}");
     let (_, job) = call(s, "GET", &format!("/v1/jobs/{id}"), None, None).await;
     assert_eq!(job["realizations"], "purged", "{job}");

@@ -9,16 +9,17 @@ use std::time::Duration;
 
 use axum::http::StatusCode;
 use common::{
-    TINY, assert_tally_matches_rows, call, claim, claim_body, fixture, get_bytes, snapshot, upload,
-    upload_body_of, wait_for_state,
+    TINY, assert_tally_matches_rows, call, claim, claim_body, fixture, get_bytes, read_only,
+    snapshot, upload, upload_body_of, wait_for_state,
 };
 use coordinator::Settings;
 use serde_json::Value;
 use shared::identification::Task;
 use sqlx::ConnectOptions;
 
-/// Two δ with the example job's stored sizes (docs/result.md): 250 frequencies, and
-/// n_t = 10 000 samples, so 1 000 of ω_bit decimated; a short window keeps it quick.
+/// Two δ with the example job's stored sizes (docs/deploy.md, "The database"): 250
+/// frequencies, and n_t = 10 000 samples, so 1 000 of ω_bit decimated; a short window
+/// keeps it quick.
 fn space_job() -> String {
     let ones = vec!["1.0"; 250].join(", ");
     format!(
@@ -29,15 +30,6 @@ fn space_job() -> String {
   "sampling": {{"batch_size": 5, "min_realizations": 10, "max_realizations": 10, "window": 1, "tol": 0.5}},
   "analysis": {{"t_window": [2.0, 12.0], "n_t": 10000, "n_freq": 250}}}}"#
     )
-}
-
-async fn read_only(db: &std::path::Path) -> sqlx::SqliteConnection {
-    sqlx::sqlite::SqliteConnectOptions::new()
-        .filename(db)
-        .read_only(true)
-        .connect()
-        .await
-        .unwrap()
 }
 
 /// The pages of the realizations table and its indexes, in bytes (SQLite's dbstat).
@@ -178,13 +170,12 @@ async fn only_delta_opt_keeps_its_series_and_the_rows_still_give_the_result() {
 
 /// An upload answered 503 for a full database: status, the cause named, Retry-After.
 async fn refused_full(s: &coordinator::AppState, batch: i64, body: String) {
-    use tower::ServiceExt;
     let req = axum::http::Request::builder()
         .method("POST")
         .uri(format!("/v1/work/batches/{batch}/result"))
         .body(axum::body::Body::from(body))
         .unwrap();
-    let response = coordinator::app(s.clone()).oneshot(req).await.unwrap();
+    let response = common::respond(s, req).await;
     assert_eq!(response.status(), StatusCode::SERVICE_UNAVAILABLE);
     assert_eq!(response.headers()["retry-after"], "30");
     let bytes = axum::body::to_bytes(response.into_body(), usize::MAX)
@@ -257,14 +248,7 @@ async fn a_full_database_refuses_uploads_with_503_loses_nothing_and_recovers() {
 
     // Space returns: a purge frees the first job's pages under the limit, and the
     // workers' retries of the same uploads go in.
-    let (status, body) = call(
-        s,
-        "DELETE",
-        &format!("/v1/jobs/{first}?purge=true"),
-        None,
-        None,
-    )
-    .await;
+    let (status, body) = common::delete_job(s, &first, "purge=true").await;
     assert_eq!(status, StatusCode::OK, "{body}");
     for (batch, attempt, tasks) in &held {
         let (status, answer) = upload(s, *batch, upload_body_of(TINY, "w", *attempt, tasks)).await;

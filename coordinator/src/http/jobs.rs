@@ -248,10 +248,15 @@ pub async fn cancel(
     Path(id): Path<String>,
     query: Result<Query<Vec<(String, String)>>, QueryRejection>,
 ) -> Result<Json<Value>, ApiError> {
+    let refuse = |field: &str, message: String| {
+        ApiError::bad_request(message).with_detail(json!({"field": field}))
+    };
     let pairs = query
         .map_err(|e| {
-            ApiError::bad_request(format!("query: not a query string: {}", e.body_text()))
-                .with_detail(json!({"field": "query"}))
+            refuse(
+                "query",
+                format!("query: not a query string: {}", e.body_text()),
+            )
         })?
         .0;
     let (mut purge, mut keep_results) = (false, false);
@@ -260,28 +265,25 @@ pub async fn cancel(
             "purge" => &mut purge,
             "keep_results" => &mut keep_results,
             _ => {
-                return Err(ApiError::bad_request(format!(
-                    "{key}: unknown parameter (DELETE takes purge and keep_results)"
-                ))
-                .with_detail(json!({"field": key})));
+                let message =
+                    format!("{key}: unknown parameter (DELETE takes purge and keep_results)");
+                return Err(refuse(&key, message));
             }
         };
         *flag = match value.as_str() {
             "true" => true,
             "false" => false,
             _ => {
-                return Err(ApiError::bad_request(format!(
-                    "{key}: expected true or false, got '{value}'"
-                ))
-                .with_detail(json!({"field": key})));
+                let message = format!("{key}: expected true or false, got '{value}'");
+                return Err(refuse(&key, message));
             }
         };
     }
     if keep_results && !purge {
-        return Err(
-            ApiError::bad_request("keep_results: only with purge=true".to_string())
-                .with_detail(json!({"field": "keep_results"})),
-        );
+        return Err(refuse(
+            "keep_results",
+            "keep_results: only with purge=true".into(),
+        ));
     }
     let not_owner = |owner: String, what: &str| {
         ApiError::new(

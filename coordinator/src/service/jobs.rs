@@ -143,18 +143,8 @@ impl Jobs<'_> {
             return Ok(PurgeOutcome::NotOwner { owner: job.owner });
         }
         let outcome = self.0.store().purge_job(id, keep_result).await?;
-        if let PurgeOutcome::Purged {
-            id: job_id,
-            kept_result,
-            realizations,
-        } = outcome
-        {
-            tracing::info!(job = job_id, id = %id, by = %by, realizations, kept_result, "job purged");
-            self.0.job_ended(job_id);
-            match self.0.store().reclaim().await {
-                Ok(pages) => tracing::info!(pages, "freed pages returned"),
-                Err(e) => tracing::warn!(error = %e, "reclaiming pages after a purge failed"),
-            }
+        if self.0.purged(id, &outcome, by.as_str()) {
+            self.0.reclaim("a purge").await;
         }
         Ok(outcome)
     }

@@ -245,24 +245,41 @@ impl Service {
         let mut purged = 0;
         for uid in expired {
             match self.store().purge_job(&uid, keep_results).await {
-                Ok(PurgeOutcome::Purged {
-                    id,
-                    kept_result,
-                    realizations,
-                }) => {
-                    purged += 1;
-                    tracing::info!(job = id, id = %uid, realizations, kept_result, "retention: job purged");
-                    self.job_ended(id);
+                Ok(outcome) => {
+                    if self.purged(&uid, &outcome, "retention") {
+                        purged += 1;
+                    }
                 }
-                Ok(_) => {}
                 Err(e) => tracing::warn!(id = %uid, error = %e, "retention: purge failed"),
             }
         }
         if purged > 0 {
-            match self.store().reclaim().await {
-                Ok(pages) => tracing::info!(pages, "retention: freed pages returned"),
-                Err(e) => tracing::warn!(error = %e, "retention: reclaiming pages failed"),
-            }
+            self.reclaim("retention").await;
+        }
+    }
+
+    /// After a purge of job `uid` by `by` (a user, or the retention): log it and forget
+    /// the job's prepared form. Whether the job was purged.
+    fn purged(&self, uid: &str, outcome: &PurgeOutcome, by: &str) -> bool {
+        let &PurgeOutcome::Purged {
+            id,
+            kept_result,
+            realizations,
+        } = outcome
+        else {
+            return false;
+        };
+        tracing::info!(job = id, id = %uid, by, realizations, kept_result, "job purged");
+        self.job_ended(id);
+        true
+    }
+
+    /// Give the freed pages back to the file system after `what` (a purge, the
+    /// retention, a trim); a failure costs only space.
+    async fn reclaim(&self, what: &str) {
+        match self.store().reclaim().await {
+            Ok(pages) => tracing::info!(pages, after = what, "freed pages returned"),
+            Err(e) => tracing::warn!(after = what, error = %e, "reclaiming freed pages failed"),
         }
     }
 
@@ -362,9 +379,8 @@ impl Service {
         match self.store().trim_series(job_id, opt_index as i64).await {
             Ok(0) => {}
             Ok(rows) => {
-                let pages = self.store().reclaim().await;
-                tracing::info!(job = job_id, rows, pages_freed = ?pages.ok(),
-                    "kept the decimated ω_bit of δ_opt only");
+                tracing::info!(job = job_id, rows, "kept the decimated ω_bit of δ_opt only");
+                self.reclaim("trimming the series").await;
             }
             Err(e) => tracing::warn!(job = job_id, error = %e, "trimming the stored ω_bit failed"),
         }

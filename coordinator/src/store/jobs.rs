@@ -167,6 +167,13 @@ async fn job_state(
     )))
 }
 
+/// The columns [`job_row`] reads, for every statement that returns jobs.
+macro_rules! job_columns {
+    () => {
+        "id, uid, name, owner, state, error, created_at, updated_at, realizations_purged"
+    };
+}
+
 fn job_row(row: &sqlx::sqlite::SqliteRow) -> Result<JobRow> {
     Ok(JobRow {
         id: row.try_get("id")?,
@@ -211,11 +218,11 @@ impl Store {
         .bind(&job.owner)
         .execute(&mut *tx)
         .await?;
-        let row = sqlx::query(
+        let row = sqlx::query(concat!(
             "INSERT INTO jobs (uid, name, owner, spec, state, priority, numerics, pass) VALUES (?, ?, ?, ?, 'queued', ?, ?,
                  COALESCE((SELECT MIN(pass) FROM jobs WHERE owner = ? AND state IN ('queued', 'running')), 0))
-             RETURNING id, uid, name, owner, state, error, created_at, updated_at, realizations_purged",
-        )
+             RETURNING ", job_columns!()
+        ))
         .bind(&job.uid)
         .bind(&job.name)
         .bind(&job.owner)
@@ -250,11 +257,9 @@ impl Store {
 
     /// Every job, oldest first.
     pub async fn list_jobs(&self) -> Result<Vec<JobRow>> {
-        let rows = sqlx::query(
-            "SELECT id, uid, name, owner, state, error, created_at, updated_at, realizations_purged FROM jobs ORDER BY id",
-        )
-        .fetch_all(&self.read)
-        .await?;
+        let rows = sqlx::query(concat!("SELECT ", job_columns!(), " FROM jobs ORDER BY id"))
+            .fetch_all(&self.read)
+            .await?;
         rows.iter().map(job_row).collect()
     }
 
@@ -272,10 +277,11 @@ impl Store {
                 None => return Ok(None),
             },
         };
-        let rows = sqlx::query(
-            "SELECT id, uid, name, owner, state, error, created_at, updated_at, realizations_purged FROM jobs
-             WHERE id > ? ORDER BY id LIMIT ?",
-        )
+        let rows = sqlx::query(concat!(
+            "SELECT ",
+            job_columns!(),
+            " FROM jobs WHERE id > ? ORDER BY id LIMIT ?"
+        ))
         .bind(after_id)
         .bind(limit.saturating_add(1).min(i64::MAX as usize) as i64)
         .fetch_all(&self.read)
@@ -287,9 +293,11 @@ impl Store {
     }
 
     pub async fn job_by_uid(&self, uid: &str) -> Result<Option<JobRow>> {
-        let row = sqlx::query(
-            "SELECT id, uid, name, owner, state, error, created_at, updated_at, realizations_purged FROM jobs WHERE uid = ?",
-        )
+        let row = sqlx::query(concat!(
+            "SELECT ",
+            job_columns!(),
+            " FROM jobs WHERE uid = ?"
+        ))
         .bind(uid)
         .fetch_optional(&self.read)
         .await?;
@@ -466,9 +474,9 @@ impl Store {
     /// Remove a finished job (done, failed or cancelled) and its δ candidates, batches,
     /// realizations, claims and result; with `keep_result`, only its realizations and
     /// batches, the job then marked `realizations_purged` (its status, result and
-    /// figures still served). The counts in memory are read afresh after the commit
-    /// (a purge is rare; every other write moves them by its changes). The freed pages
-    /// go back to the file system with [`Store::reclaim`].
+    /// figures still served). The counts in memory move by the rows deleted, as for
+    /// every other write. The freed pages go back to the file system with
+    /// [`Store::reclaim`].
     pub async fn purge_job(&self, uid: &str, keep_result: bool) -> Result<PurgeOutcome> {
         let mut tx = self.write.begin_with("BEGIN IMMEDIATE").await?;
         let Some((id, state)) = job_state(&mut tx, uid).await? else {
@@ -477,11 +485,21 @@ impl Store {
         if state.is_active() {
             return Ok(PurgeOutcome::Active(state));
         }
+        let mut changes = Changes::default();
+        let batches: Vec<(String, i64)> =
+            sqlx::query_as("SELECT state, COUNT(*) FROM batches WHERE job_id = ? GROUP BY state")
+                .bind(id)
+                .fetch_all(&mut *tx)
+                .await?;
+        for (batch_state, n) in batches {
+            changes.batches_deleted(batch_state.parse()?, n as u64);
+        }
         let realizations = sqlx::query("DELETE FROM realizations WHERE job_id = ?")
             .bind(id)
             .execute(&mut *tx)
             .await?
             .rows_affected();
+        changes.realizations_deleted(realizations);
         if keep_result {
             sqlx::query("DELETE FROM batches WHERE job_id = ?")
                 .bind(id)
@@ -503,9 +521,10 @@ impl Store {
                 .bind(id)
                 .execute(&mut *tx)
                 .await?;
+            changes.jobs_deleted(state, 1);
         }
         tx.commit().await?;
-        self.tally.set(super::count_rows(&self.write).await?);
+        self.tally.apply(&changes);
         Ok(PurgeOutcome::Purged {
             id,
             kept_result: keep_result,

@@ -125,6 +125,21 @@ impl Changes {
     pub fn realizations(&mut self, n: u64) {
         self.0.realizations += n as i64;
     }
+
+    /// `n` jobs in `state` were deleted.
+    pub fn jobs_deleted(&mut self, state: JobState, n: u64) {
+        self.0.jobs[job_slot(state)] -= n as i64;
+    }
+
+    /// `n` batches in `state` were deleted.
+    pub fn batches_deleted(&mut self, state: BatchState, n: u64) {
+        self.0.batches[batch_slot(state)] -= n as i64;
+    }
+
+    /// `n` realizations were deleted.
+    pub fn realizations_deleted(&mut self, n: u64) {
+        self.0.realizations -= n as i64;
+    }
 }
 
 #[cfg(test)]

@@ -65,9 +65,14 @@ pub async fn fixture(settings: Settings) -> Fixture {
     }
 }
 
+/// Send one request to the router (no socket); the whole response.
+pub async fn respond(state: &AppState, req: Request<Body>) -> axum::response::Response {
+    app(state.clone()).oneshot(req).await.unwrap()
+}
+
 /// Send one request; the answer's status and body (JSON, or the text as a JSON string).
 pub async fn send(state: &AppState, req: Request<Body>) -> (StatusCode, Value) {
-    let response = app(state.clone()).oneshot(req).await.unwrap();
+    let response = respond(state, req).await;
     let status = response.status();
     let bytes = axum::body::to_bytes(response.into_body(), usize::MAX)
         .await
@@ -92,16 +97,21 @@ pub async fn call(
     send(state, req).await
 }
 
-/// Every row of every table, as text, table by table: equal snapshots mean the
-/// database did not change.
-pub async fn snapshot(db: &std::path::Path) -> Vec<(String, Vec<String>)> {
+/// A read-only connection to the database at `db`, beside the service's own.
+pub async fn read_only(db: &std::path::Path) -> sqlx::SqliteConnection {
     use sqlx::ConnectOptions;
-    let mut conn = sqlx::sqlite::SqliteConnectOptions::new()
+    sqlx::sqlite::SqliteConnectOptions::new()
         .filename(db)
         .read_only(true)
         .connect()
         .await
-        .unwrap();
+        .unwrap()
+}
+
+/// Every row of every table, as text, table by table: equal snapshots mean the
+/// database did not change.
+pub async fn snapshot(db: &std::path::Path) -> Vec<(String, Vec<String>)> {
+    let mut conn = read_only(db).await;
     let tables: Vec<String> = sqlx::query_scalar(
         "SELECT name FROM sqlite_master WHERE type = 'table' AND name NOT LIKE 'sqlite_%'
          AND name NOT LIKE '_sqlx%' ORDER BY name",
@@ -189,6 +199,12 @@ pub async fn finish(s: &AppState, id: &str, spec: &str) {
     wait_for_state(s, id, "done").await;
 }
 
+/// `DELETE /v1/jobs/{id}?{query}` (a purge: `purge=true`, `purge=true&keep_results=true`).
+#[allow(dead_code)] // not every test binary purges
+pub async fn delete_job(s: &AppState, id: &str, query: &str) -> (StatusCode, Value) {
+    call(s, "DELETE", &format!("/v1/jobs/{id}?{query}"), None, None).await
+}
+
 /// Wait until the job `id` is in `state` (30 s at most).
 #[allow(dead_code)] // not every test binary waits this way
 pub async fn wait_for_state(s: &AppState, id: &str, state: &str) {
@@ -255,12 +271,8 @@ pub async fn upload(s: &coordinator::AppState, batch: i64, body: String) -> (Sta
 
 /// `GET path`: status, content type and the body's bytes.
 pub async fn get_bytes(s: &coordinator::AppState, path: &str) -> (StatusCode, String, Vec<u8>) {
-    use tower::ServiceExt;
-    let req = axum::http::Request::builder()
-        .uri(path)
-        .body(axum::body::Body::empty())
-        .unwrap();
-    let response = coordinator::app(s.clone()).oneshot(req).await.unwrap();
+    let req = Request::builder().uri(path).body(Body::empty()).unwrap();
+    let response = respond(s, req).await;
     let status = response.status();
     let content_type = response
         .headers()

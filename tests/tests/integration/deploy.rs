@@ -61,40 +61,36 @@ fn manifests() -> Vec<PathBuf> {
     files
 }
 
-/// Every unit of deploy/systemd: the services and the backup's timer.
+/// Every unit of deploy/systemd (each file there is one), so that a new unit is linted
+/// too: the services and the backup's timer.
 fn units() -> Vec<PathBuf> {
     let dir = repo().join("deploy/systemd");
-    let files = [
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .unwrap_or_else(|e| panic!("read {}: {e}", dir.display()))
+        .map(|e| e.expect("a directory entry").path())
+        .collect();
+    files.sort();
+    for name in [
         "coordinator.service",
         "worker@.service",
         "drillid-backup.service",
         "drillid-backup.timer",
-    ]
-    .map(|name| dir.join(name))
-    .to_vec();
-    for f in &files {
-        assert!(f.is_file(), "{} is missing", f.display());
+    ] {
+        assert!(
+            files.contains(&dir.join(name)),
+            "deploy/systemd/{name} is missing"
+        );
     }
-    let mut present: Vec<PathBuf> = std::fs::read_dir(&dir)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .collect();
-    present.sort();
-    let mut listed = files.clone();
-    listed.sort();
-    assert_eq!(
-        present, listed,
-        "a unit of deploy/systemd this test does not lint"
-    );
     files
+}
+
+fn is_service(unit: &Path) -> bool {
+    unit.extension().is_some_and(|e| e == "service")
 }
 
 /// The service units (what `systemd-analyze security` rates).
 fn services() -> Vec<PathBuf> {
-    units()
-        .into_iter()
-        .filter(|u| u.extension().is_some_and(|e| e == "service"))
-        .collect()
+    units().into_iter().filter(|u| is_service(u)).collect()
 }
 
 #[test]
@@ -232,7 +228,7 @@ fn systemd_root(dir: &Path) -> PathBuf {
     std::fs::create_dir_all(&etc).unwrap();
     for unit in units() {
         std::fs::copy(&unit, etc.join(unit.file_name().unwrap())).unwrap();
-        if !services().contains(&unit) {
+        if !is_service(&unit) {
             continue;
         }
         let body = read(&unit);
@@ -327,13 +323,12 @@ fn systemd_units_verify() {
     std::fs::remove_file(etc.join("broken.timer")).unwrap();
 
     // The template as an instance, so that its specifiers (%i, %H) are expanded too.
-    for unit in [
-        "coordinator.service",
-        "worker@.service",
-        "worker@1.service",
-        "drillid-backup.service",
-        "drillid-backup.timer",
-    ] {
+    let names: Vec<String> = units()
+        .iter()
+        .map(|u| u.file_name().unwrap().to_string_lossy().into_owned())
+        .chain(["worker@1.service".to_string()])
+        .collect();
+    for unit in &names {
         let out = verify(&tool, &root, unit);
         eprintln!("systemd-analyze verify {unit}:\n{}", text(&out));
         assert!(
