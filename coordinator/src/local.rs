@@ -294,7 +294,63 @@ fn print_curve(result: &IdentificationResult) {
     if let Some(set) = &result.confidence_set {
         let grid: Vec<f64> = result.curve.iter().map(|p| p.delta).collect();
         println!("{}", confidence_line(result.delta_opt, set, &grid));
+        if let Some(note) = &set.note {
+            println!("  the set is {note}");
+        }
     }
+    if let Some(line) = estimate_line(result) {
+        println!("{line}");
+    }
+    if let Some(line) = floor_line(result) {
+        println!("{line}");
+    }
+}
+
+/// "delta_hat = 0.0583, 90 % interval 0.041 … 0.079 (coverage 0.91 of the
+/// pseudo-experiments); the oracle that saw G_b: 0.0612".
+fn estimate_line(result: &IdentificationResult) -> Option<String> {
+    let hat = result.delta_hat?;
+    let mut line = format!("delta_hat = {hat:.4}");
+    if let Some(set) = &result.confidence_set {
+        match set.delta_hat_interval {
+            Some([a, b]) => line.push_str(&format!(
+                ", {} % interval {a:.4} … {b:.4}",
+                crate::figures::percent(set.level)
+            )),
+            None if set.delta_hat_coverage.is_some() => {
+                line.push_str(", interval empty (no delta's belt holds it)")
+            }
+            None => {}
+        }
+        if let Some(c) = set.delta_hat_coverage {
+            line.push_str(&format!(" (coverage {c:.2} of the pseudo-experiments)"));
+        }
+    }
+    if let Some(o) = result.oracle_delta {
+        line.push_str(&format!(
+            "; an oracle that saw the experiments' G_b: {o:.4}"
+        ));
+    }
+    Some(line)
+}
+
+/// "information floor at delta_hat (m = 10): sd >= 0.0077 seeing all of G_b, 0.0134
+/// seeing G12 alone (what omega_bit reveals)" — the floor of the grid δ nearest δ̂.
+fn floor_line(result: &IdentificationResult) -> Option<String> {
+    let at = result.delta_hat.unwrap_or(result.delta_opt);
+    let f = result
+        .floors
+        .iter()
+        .min_by(|a, b| (a.delta - at).abs().total_cmp(&(b.delta - at).abs()))?;
+    Some(format!(
+        "information floor at delta = {} ({} record{}): sd >= {:.4} seeing all of G_b, \
+         {:.4} seeing G12 alone (what omega_bit reveals)",
+        f.delta,
+        f.records,
+        if f.records == 1 { "" } else { "s" },
+        f.all_g,
+        f.g12
+    ))
 }
 
 /// "delta_opt = 0.06, 90 % confidence set 0.03 … 0.09 (calibrated on 2 400
@@ -485,6 +541,12 @@ mod tests {
             pseudo_experiments: 2400,
             group_size: 1,
             method: Method::KeepBasis,
+            ordering: Default::default(),
+            folds: None,
+            contiguous: true,
+            note: None,
+            delta_hat_interval: None,
+            delta_hat_coverage: None,
         };
         assert_eq!(
             confidence_line(0.06, &set, &grid),

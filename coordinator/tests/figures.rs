@@ -161,6 +161,7 @@ fn every_figure_is_written_well_formed_and_the_same_twice() {
         "fig4b-coefficient-of-variation.svg",
         "fig5-spectrum-envelope.svg",
         "fig6-calibration.svg",
+        "fig6b-spread-and-floor.svg",
         "fig7-likelihood-terms.svg",
     ]
     .into_iter()

@@ -7,6 +7,9 @@
 //! - `calibration_10x300`: the leave-one-germ-out calibration of the default likelihood
 //!   (`shared::identify::calibration`, keep-basis) on 10 δ × 300 spectra — 3 000
 //!   pseudo-experiments, each scored against every δ — on one thread.
+//! - `cross_fit_seed_10x400_m10`, `cross_fit_learned_summary_10x400_m10`: the default
+//!   calibration (10-fold cross-fit, 400 random groups of 10 germs per δ) of a ten-record
+//!   job on 10 δ × 400 spectra, on every core.
 //!
 //! The synthetic spectra have a full-rank covariance with eigenvalues decaying like e^{−j/5}, so that
 //! ε = 1e-4 keeps about as many components (≈ 45) as the seed's N_red = 40.
@@ -120,6 +123,7 @@ fn bench_calibration(c: &mut Criterion) {
         eps: 1e-4,
         n_red: None,
         bandwidth: Bandwidth::Silverman,
+        summary: Default::default(),
     };
     c.bench_function("calibration_10x300", |b| {
         b.iter(|| {
@@ -138,6 +142,7 @@ fn bench_calibration(c: &mut Criterion) {
                 .map(|s| DeltaSamples {
                     spectra: s,
                     germs: &germs,
+                    gs: &[],
                 })
                 .collect();
             pseudo_optima(
@@ -154,6 +159,79 @@ fn bench_calibration(c: &mut Criterion) {
     });
 }
 
+/// The default calibration of a 10-record job: the 10-fold cross-fit of the seed's
+/// likelihood and of the learned summary on 10 δ × 400 spectra, 400 random groups of 10
+/// germs per δ (4 000 pseudo-experiments), on every core the machine has.
+fn bench_cross_fit(c: &mut Criterion) {
+    use shared::identify::calibration::{CrossFitSettings, FittedLikelihood, Groups, cross_fit};
+    use shared::identify::grid::GridModel;
+    use shared::identify::likelihood::LikelihoodSettings;
+    use shared::random::GMatrix;
+    let grid: Vec<f64> = (1..=10).map(|i| 0.01 * i as f64).collect();
+    let sets: Vec<Vec<Vec<f64>>> = grid
+        .iter()
+        .map(|&d| (0..400).map(|i| spectrum(d, &mut Rng(1000 + i))).collect())
+        .collect();
+    // G_b of the learned summary: any matrices the spectra do not determine will do for
+    // the cost.
+    let gs: Vec<GMatrix> = (0..400)
+        .map(|i| {
+            let mut r = Rng(77 + i);
+            GMatrix {
+                g11: 1.0 + 0.05 * r.normal(),
+                g12: 0.03 * r.normal(),
+                g22: 1.0 + 0.05 * r.normal(),
+            }
+        })
+        .collect();
+    let germs: Vec<u64> = (0..400).collect();
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    for (name, likelihood) in [
+        ("cross_fit_seed_10x400_m10", Likelihood::Seed),
+        (
+            "cross_fit_learned_summary_10x400_m10",
+            Likelihood::LearnedSummary,
+        ),
+    ] {
+        let settings = LikelihoodSettings {
+            likelihood,
+            eps: 1e-4,
+            n_red: None,
+            bandwidth: Bandwidth::Silverman,
+            summary: Default::default(),
+        };
+        c.bench_function(name, |b| {
+            b.iter(|| {
+                let samples: Vec<DeltaSamples> = sets
+                    .iter()
+                    .map(|s| DeltaSamples {
+                        spectra: s,
+                        germs: &germs,
+                        gs: &gs,
+                    })
+                    .collect();
+                let fit = |kept: &[DeltaSamples]| -> Result<FittedLikelihood, _> {
+                    Ok(Box::new(GridModel::fit(&grid, kept, &settings)?) as FittedLikelihood)
+                };
+                cross_fit(
+                    &grid,
+                    &samples,
+                    10,
+                    &CrossFitSettings {
+                        folds: 10,
+                        groups: Groups::Random,
+                        per_delta: None,
+                        seed: 1,
+                        threads,
+                    },
+                    &fit,
+                )
+                .expect("calibrates")
+            })
+        });
+    }
+}
+
 criterion_group!(spectrum_benches, bench_spectrum);
 criterion_group! {
     name = calibration_benches;
@@ -161,7 +239,7 @@ criterion_group! {
     config = Criterion::default()
         .sample_size(10)
         .measurement_time(std::time::Duration::from_secs(60));
-    targets = bench_calibration
+    targets = bench_calibration, bench_cross_fit
 }
 criterion_group! {
     name = analysis_benches;

@@ -16,12 +16,16 @@ use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
 use crate::identify::calibration::{
-    CalibrationRow, ConfidenceSet, DeltaSamples, LikelihoodSettings, pseudo_optima, summarize,
+    CalibrationRow, ConfidenceSet, CrossFitSettings, DeltaSamples, FittedLikelihood,
+    LikelihoodSettings, Method, Observed, Provenance, Pseudo, SetSettings, cross_fit,
+    pseudo_optima, summarize_pseudo,
 };
 use crate::identify::convergence::{Verdict, conv_history, verdict};
-use crate::identify::density::{DeltaDensity, densities};
 use crate::identify::error::AnalysisError;
-use crate::identify::likelihood::{DeltaAnalysis, optimum};
+use crate::identify::floor::{Floor, floors, oracle_delta};
+use crate::identify::grid::GridModel;
+use crate::identify::likelihood::{DeltaAnalysis, optimum, refine};
+use crate::identify::summary::SummaryReport;
 /// The tasks and their outputs, defined with the job that runs them and named here too,
 /// where the analysis reads them.
 pub use crate::job::{FIGURE_DECIMATION, RealizationOutput, Task, TaskOutcome, run_tasks};
@@ -201,6 +205,22 @@ pub struct IdentificationResult {
     pub name: String,
     pub delta_opt: f64,
     pub on_grid_edge: bool,
+    /// The continuous δ̂: the vertex of L through δ_opt and its grid neighbours
+    /// (`likelihood::refine`; absent from results written before the field).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub delta_hat: Option<f64>,
+    /// For each grid δ and the job's number of records m, the least sd an unbiased
+    /// estimator can reach: seeing all of G_b, and seeing G₁₂ alone (docs/method.md §7).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub floors: Vec<Floor>,
+    /// The maximum-likelihood δ of the synthetic experiments' own G_b: what an oracle
+    /// that saw the random matrices would answer (absent unless every experiment is
+    /// synthetic).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub oracle_delta: Option<f64>,
+    /// The regression of the learned-summary likelihood (absent for the others).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub summary: Option<SummaryReport>,
     pub curve: Vec<CurvePoint>,
     pub deltas: Vec<DeltaResult>,
     pub frequencies_hz: Vec<f64>,
@@ -312,7 +332,6 @@ pub fn analyze(
     experiments: &BTreeMap<usize, RealizationOutput>,
     numerics: NumericsRecord,
 ) -> Result<IdentificationResult, AnalysisError> {
-    let a = &job.spec.analysis;
     let experiment_spectra = job.experiment_spectra(experiments)?;
     let experiment_gs: Vec<Option<GMatrix>> = (0..job.experiments.len())
         .map(|e| experiments.get(&e).map(|o| o.g))
@@ -329,31 +348,45 @@ pub fn analyze(
         .iter()
         .map(|u| u.outputs.iter().map(|o| o.spectrum.clone()).collect())
         .collect();
-    let refs: Vec<&[Vec<f64>]> = spectra.iter().map(Vec::as_slice).collect();
-    let grid: Vec<f64> = job.deltas.iter().map(|d| d.value()).collect();
-    let dens = densities(&grid, &refs, a.likelihood, a.pca_eps, a.n_red, a.bandwidth)?;
-    let analyses: Vec<DeltaAnalysis> = dens
+    let gs: Vec<Vec<GMatrix>> = usable
         .iter()
-        .map(|d| d.analysis(&experiment_spectra))
-        .collect::<Result<_, _>>()?;
-    let opt = optimum(&analyses)?;
-
-    let delta_samples: Vec<DeltaSamples> = refs
+        .map(|u| u.outputs.iter().map(|o| o.g).collect())
+        .collect();
+    let delta_samples: Vec<DeltaSamples> = spectra
         .iter()
         .zip(&usable)
-        .map(|(spectra, u)| DeltaSamples {
+        .zip(&gs)
+        .map(|((spectra, u), gs)| DeltaSamples {
             spectra,
             germs: &u.germs,
+            gs,
         })
         .collect();
+    let grid: Vec<f64> = job.deltas.iter().map(|d| d.value()).collect();
+    let settings = likelihood_settings(job);
+    let model = GridModel::fit(&grid, &delta_samples, &settings)?;
+    let analyses: Vec<DeltaAnalysis> = model.analyses(&experiment_spectra)?;
+    let opt = optimum(&analyses)?;
+    let l: Vec<f64> = analyses.iter().map(|a| a.log_likelihood).collect();
+    let delta_hat = refine(&grid, &l);
+
+    let m = experiment_spectra.len();
     let (calibration, confidence_set) = calibrate(
         job,
         &grid,
         &delta_samples,
-        &dens,
-        experiment_spectra.len(),
-        opt.index,
+        &model,
+        m,
+        Observed {
+            index: opt.index,
+            delta_hat: Some(delta_hat),
+        },
     )?;
+    let oracle = experiment_gs
+        .iter()
+        .copied()
+        .collect::<Option<Vec<GMatrix>>>()
+        .and_then(|g| oracle_delta(&g));
 
     let figures = figures(job, &usable[opt.index].outputs, deterministic);
     let deltas: Vec<DeltaResult> = analyses
@@ -366,6 +399,10 @@ pub fn analyze(
         name: job.spec.name.clone(),
         delta_opt: opt.delta_opt,
         on_grid_edge: opt.on_grid_edge,
+        delta_hat: Some(delta_hat),
+        floors: floors(&grid, m),
+        oracle_delta: oracle,
+        summary: model.summary_report().cloned(),
         curve: curve(&deltas),
         deltas,
         frequencies_hz: job.plan.frequencies().to_vec(),
@@ -450,41 +487,109 @@ fn usable_realizations<'a>(
 }
 
 /// The calibration of δ_opt (docs/method.md §6), if the job asks for it: the
-/// pseudo-optima of every δ from `samples` (each δ's usable spectra and their germs) and
-/// `dens` (the densities of the whole samples), groups of `m` germs left out together
-/// (the job's number of experiments); the rows of the confusion matrix and the confidence
-/// set of the observed optimum `observed`.
-fn calibrate(
+/// pseudo-experiments of every δ from `samples` (each δ's usable spectra, their germs and
+/// G_b) with groups of `m` germs left out together (the job's number of experiments),
+/// by the job's method (`dens`, the densities of the whole samples, serve keep-basis);
+/// the rows of the confusion matrix and the confidence sets of the `observed` answer.
+pub fn calibrate(
     job: &PreparedJob,
     grid: &[f64],
     samples: &[DeltaSamples],
-    dens: &[DeltaDensity],
+    model: &GridModel,
     m: usize,
-    observed: usize,
+    observed: Observed,
 ) -> Result<(Option<Vec<CalibrationRow>>, Option<ConfidenceSet>), AnalysisError> {
     let a = &job.spec.analysis;
     let Some(c) = &a.calibration else {
         return Ok((None, None));
     };
-    let cap = c
-        .pseudo_experiments
-        .map_or(usize::MAX, |n| n.div_ceil(grid.len()));
-    let optima = pseudo_optima(
+    let per_delta = c.pseudo_experiments.map(|n| n.div_ceil(grid.len()));
+    let settings = likelihood_settings(job);
+    let (pseudo, germs, folds, observed) = match c.method {
+        Method::KeepBasis | Method::Refit => {
+            let dens = model.densities().ok_or(AnalysisError::InvalidParameter(
+                "keep_basis and refit calibrate the KDE likelihoods only".into(),
+            ))?;
+            let optima = pseudo_optima(
+                grid,
+                samples,
+                dens,
+                m,
+                per_delta.unwrap_or(usize::MAX),
+                c.method,
+                settings,
+            )?;
+            let germs = optima.iter().map(|r| r.len() * m).collect();
+            let pseudo = optima
+                .iter()
+                .map(|r| {
+                    r.iter()
+                        .map(|&index| Pseudo {
+                            index,
+                            delta_hat: grid[index],
+                        })
+                        .collect()
+                })
+                .collect();
+            // Their answers are grid indices only: no continuous belt.
+            let observed = Observed {
+                delta_hat: None,
+                ..observed
+            };
+            (pseudo, germs, None, observed)
+        }
+        Method::CrossFit => {
+            let n_min = samples.iter().map(|s| s.germs.len()).min().unwrap_or(0);
+            // Every fold must hold m germs of every δ.
+            let folds = c.folds.min(n_min / m.max(1)).max(2);
+            let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+            let fit = |kept: &[DeltaSamples]| -> Result<FittedLikelihood, AnalysisError> {
+                Ok(Box::new(GridModel::fit(grid, kept, &settings)?))
+            };
+            let (pseudo, germs) = cross_fit(
+                grid,
+                samples,
+                m,
+                &CrossFitSettings {
+                    folds,
+                    groups: c.groups,
+                    per_delta,
+                    seed: job.spec.sampling.seed,
+                    threads,
+                },
+                &fit,
+            )?;
+            (pseudo, germs, Some(folds), observed)
+        }
+    };
+    let (rows, set) = summarize_pseudo(
         grid,
-        samples,
-        dens,
-        m,
-        cap,
-        c.method,
-        LikelihoodSettings {
-            likelihood: a.likelihood,
-            eps: a.pca_eps,
-            n_red: a.n_red,
-            bandwidth: a.bandwidth,
+        &pseudo,
+        &observed,
+        SetSettings {
+            level: c.level,
+            ordering: c.ordering,
         },
-    )?;
-    let (rows, set) = summarize(grid, &optima, observed, c.level, m, c.method);
+        Provenance {
+            group_size: m,
+            method: c.method,
+            folds,
+            germs,
+        },
+    );
     Ok((Some(rows), Some(set)))
+}
+
+/// The likelihood settings of a job's analysis.
+pub fn likelihood_settings(job: &PreparedJob) -> LikelihoodSettings {
+    let a = &job.spec.analysis;
+    LikelihoodSettings {
+        likelihood: a.likelihood,
+        eps: a.pca_eps,
+        n_red: a.n_red,
+        bandwidth: a.bandwidth,
+        summary: a.summary,
+    }
 }
 
 /// The result of one δ: its analysis and what its sampling left.
@@ -802,6 +907,10 @@ mod tests {
             name: job.spec.name.clone(),
             delta_opt: 0.06,
             on_grid_edge: false,
+            delta_hat: None,
+            floors: Vec::new(),
+            oracle_delta: None,
+            summary: None,
             curve: Vec::new(),
             deltas: Vec::new(),
             frequencies_hz: Vec::new(),

@@ -167,15 +167,17 @@ impl Heat<'_> {
             let _ = write!(sub, ", {} pseudo-experiments per true δ", grouped(k));
         }
         if let Some(s) = self.set {
+            let method = match (s.method, s.folds) {
+                (Method::KeepBasis, _) => "bases kept".to_string(),
+                (Method::Refit, _) => "densities refitted".to_string(),
+                (Method::CrossFit, Some(k)) => format!("{k}-fold cross-fit"),
+                (Method::CrossFit, None) => "cross-fit".to_string(),
+            };
             let _ = write!(
                 sub,
-                "; {} germ{} left out each, {}",
+                "; {} germ{} per pseudo-experiment, {method}",
                 s.group_size,
                 if s.group_size == 1 { "" } else { "s" },
-                match s.method {
-                    Method::KeepBasis => "bases kept",
-                    Method::Refit => "densities refitted",
-                }
             );
         }
         let _ = writeln!(

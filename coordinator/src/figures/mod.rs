@@ -94,10 +94,67 @@ pub fn figures(result: &IdentificationResult) -> Vec<Figure<'_>> {
             },
         });
     }
+    if let Some(c) = spread_and_floor(result) {
+        list.push(chart_figure("fig6b-spread-and-floor", c));
+    }
     if let Some(c) = likelihood_terms(result) {
         list.push(chart_figure("fig7-likelihood-terms", c));
     }
     list
+}
+
+/// How far the estimator is from what a record can say: per grid δ, the sd of the
+/// calibration's δ_opt (and of its continuous δ̂) beside the two information floors of
+/// the job's number of records (docs/method.md §7). None without a calibration or
+/// floors.
+fn spread_and_floor(result: &IdentificationResult) -> Option<Chart> {
+    let rows = result.calibration.as_ref()?;
+    if result.floors.is_empty() || rows.is_empty() {
+        return None;
+    }
+    let x: Vec<f64> = rows.iter().map(|r| r.delta).collect();
+    let mut series = vec![Series::new(
+        "sd of δ_opt (calibration)",
+        &x,
+        &rows.iter().map(|r| r.sd).collect::<Vec<_>>(),
+    )];
+    if rows.iter().all(|r| r.delta_hat.is_some()) {
+        let sd: Vec<f64> = rows
+            .iter()
+            .filter_map(|r| r.delta_hat.map(|c| c.sd))
+            .collect();
+        series.push(Series::new("sd of δ̂ (calibration)", &x, &sd));
+    }
+    let fx: Vec<f64> = result.floors.iter().map(|f| f.delta).collect();
+    let m = result.floors[0].records;
+    series.push(
+        Series::new(
+            "floor seeing G₁₂ alone (what ω_bit reveals)",
+            &fx,
+            &result.floors.iter().map(|f| f.g12).collect::<Vec<_>>(),
+        )
+        .dashed(),
+    );
+    series.push(
+        Series::new(
+            "floor seeing all of G_b",
+            &fx,
+            &result.floors.iter().map(|f| f.all_g).collect::<Vec<_>>(),
+        )
+        .dashed(),
+    );
+    Some(Chart {
+        markers: true,
+        ..Chart::new(
+            &format!(
+                "Spread of the estimate beside the Cramér–Rao floors ({m} record{})",
+                if m == 1 { "" } else { "s" }
+            ),
+            "true δ",
+            "standard deviation of the estimate",
+            series,
+        )
+    })
 }
 
 /// Write every figure of a result as `dir/NAME.svg`; returns the files written.
@@ -122,7 +179,7 @@ fn grid_of(result: &IdentificationResult) -> Vec<f64> {
 }
 
 /// A level as a percentage: 0.9 → "90", 0.683 → "68.3".
-fn percent(level: f64) -> String {
+pub fn percent(level: f64) -> String {
     label(level * 100.0)
 }
 
@@ -542,6 +599,12 @@ mod tests {
             pseudo_experiments: 2400,
             group_size: 1,
             method: Method::KeepBasis,
+            ordering: Default::default(),
+            folds: None,
+            contiguous: true,
+            note: None,
+            delta_hat_interval: None,
+            delta_hat_coverage: None,
         };
         assert_eq!(
             confidence_phrase(&set, &grid),

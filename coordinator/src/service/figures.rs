@@ -4,7 +4,7 @@
 //!
 //! Nothing is cached: a request reads the stored result, parses it and draws what it
 //! asks for, on a blocking thread. The result of the README's example job (10 δ × 300
-//! realizations) is 0.5 MB of JSON; parsing it and drawing its 11 figures takes about
+//! realizations) is 0.5 MB of JSON; parsing it and drawing its 12 figures takes about
 //! 10 ms (`coordinator figures` on it, process start included), which an async worker
 //! thread should not spend, and a grid of 200 δ costs proportionally more.
 

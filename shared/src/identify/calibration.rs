@@ -29,19 +29,52 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::density::{DeltaDensity, Likelihood, densities};
+use super::density::GridLikelihood;
+use super::density::{DeltaDensity, densities};
 use super::error::AnalysisError;
-use super::kde::Bandwidth;
+pub use super::likelihood::{LikelihoodSettings, argmax};
+use crate::random::GMatrix;
 
 /// How a group of germs is left out of the densities.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Method {
-    /// Keep each δ's basis, drop the group's kernels.
-    #[default]
+    /// Keep each δ's basis, drop the group's kernels. The basis was fitted *with* the
+    /// left-out germs, so a pseudo-experiment looks in-sample at its own δ: its
+    /// calibration is over-confident (docs/method.md §6.1).
     KeepBasis,
-    /// Rebuild each δ's density without the group.
+    /// Rebuild each δ's density without the group (a PCA per group and δ).
     Refit,
+    /// Split the germs into folds; every density (basis, KDE, regression) is fitted
+    /// without one fold, and the pseudo-experiments are drawn from that fold alone:
+    /// no germ of a pseudo-experiment ever entered the densities it is judged by.
+    #[default]
+    CrossFit,
+}
+
+/// How the acceptance region of a grid δ is chosen from its row of the confusion matrix.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Ordering {
+    /// The central interval of the row: the α/2 tails of δ_opt cut off on each side. A
+    /// belt whose quantiles increase with δ gives confidence sets that are intervals.
+    #[default]
+    Central,
+    /// The largest counts first (ties by nearness to the row's δ): the smallest region,
+    /// which may leave holes.
+    HighestCounts,
+}
+
+/// How the m germs of a pseudo-experiment are chosen among the germs left out.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Groups {
+    /// Random m-subsets (a ChaCha8 stream of the job's sampling seed): many more
+    /// pseudo-experiments than n_s/m when m > 1.
+    #[default]
+    Random,
+    /// Consecutive runs of m germs, in index order: n_s/m pseudo-experiments per δ.
+    Consecutive,
 }
 
 /// One row of the confusion matrix: where δ_opt falls when the truth is `delta`.
@@ -59,6 +92,27 @@ pub struct CalibrationRow {
     pub edge_fraction: f64,
     /// The acceptance region A_i at the job's level (grid δ, increasing).
     pub acceptance: Vec<f64>,
+    /// Distinct germs behind the row's pseudo-experiments (0 when read from a result
+    /// written before the field).
+    #[serde(default)]
+    pub germs: usize,
+    /// The continuous δ̂ of the same pseudo-experiments (absent before the field).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub delta_hat: Option<ContinuousRow>,
+}
+
+/// Where the continuous δ̂ falls when the truth is a row's δ.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ContinuousRow {
+    pub mean: f64,
+    /// Standard deviation (1/(n − 1)); 0 when n < 2.
+    pub sd: f64,
+    /// Root mean square error about the row's δ.
+    pub rmse: f64,
+    /// The central belt at the level: at most ⌊n α/2⌋ pseudo-experiments below `lo`,
+    /// as many above `hi`.
+    pub lo: f64,
+    pub hi: f64,
 }
 
 /// The Neyman confidence set of the observed δ_opt.
@@ -76,22 +130,47 @@ pub struct ConfidenceSet {
     /// Germs left out together per pseudo-experiment (the job's number of experiments).
     pub group_size: usize,
     pub method: Method,
+    /// How the acceptance regions were chosen (`highest_counts` when read from a result
+    /// written before the field).
+    #[serde(default = "Ordering::before_the_field")]
+    pub ordering: Ordering,
+    /// Folds of the cross-fit (None for the other methods).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub folds: Option<usize>,
+    /// Whether `deltas` are consecutive grid values; when not, `note` says which are
+    /// missing and why the set has holes.
+    #[serde(default = "yes")]
+    pub contiguous: bool,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub note: Option<String>,
+    /// The set of δ whose interpolated belt holds the observed continuous δ̂, as its
+    /// [min, max] (absent when the calibration has no continuous δ̂, or the set is empty).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub delta_hat_interval: Option<[f64; 2]>,
+    /// Fraction of the pseudo-experiments whose continuous δ̂ lies inside their own row's
+    /// belt [lo, hi] (at least the level by construction).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub delta_hat_coverage: Option<f64>,
 }
 
-/// What the calibration needs of one δ: its samples in index order and their germs.
+fn yes() -> bool {
+    true
+}
+
+impl Ordering {
+    fn before_the_field() -> Ordering {
+        Ordering::HighestCounts
+    }
+}
+
+/// What the calibration needs of one δ: its samples in index order, their germs and
+/// their G_b (which the learned-summary likelihood is trained on).
 pub struct DeltaSamples<'a> {
     pub spectra: &'a [Vec<f64>],
     /// Realization indices of `spectra`, strictly increasing.
     pub germs: &'a [u64],
-}
-
-/// The likelihood settings, for [`Method::Refit`].
-#[derive(Clone, Copy, Debug)]
-pub struct LikelihoodSettings {
-    pub likelihood: Likelihood,
-    pub eps: f64,
-    pub n_red: Option<usize>,
-    pub bandwidth: Bandwidth,
+    /// G_b of each sample (empty when the likelihood does not need them).
+    pub gs: &'a [GMatrix],
 }
 
 /// The groups of germs of δ_i used as pseudo-experiments: consecutive runs of `m` of its
@@ -111,17 +190,6 @@ fn positions(germs: &[u64], left_out: &[u64]) -> Vec<usize> {
         .collect();
     p.sort_unstable();
     p
-}
-
-/// Argmax with ties to the smaller δ (as the analysis's optimum).
-pub fn argmax(l: &[f64]) -> usize {
-    let mut best = 0;
-    for (k, &v) in l.iter().enumerate().skip(1) {
-        if v > l[best] {
-            best = k;
-        }
-    }
-    best
 }
 
 /// δ_opt (grid index) of every pseudo-experiment of every δ_i: `result[i]` lists them.
@@ -144,6 +212,9 @@ pub fn pseudo_optima(
         ));
     }
     match method {
+        Method::CrossFit => Err(AnalysisError::InvalidParameter(
+            "the cross-fit calibration is `cross_fit`, not `pseudo_optima`".into(),
+        )),
         Method::KeepBasis => {
             // coords[k][i]: the coordinates of δ_i's spectra in δ_k's density, row-major.
             let mut coords: Vec<Vec<Vec<f64>>> = Vec::with_capacity(n_delta);
@@ -252,7 +323,8 @@ pub fn acceptance(deltas: &[f64], i: usize, counts: &[usize], level: f64) -> Vec
 }
 
 /// The rows of the confusion matrix and the confidence set of the observed optimum
-/// (grid index `observed`), from the δ_opt of every pseudo-experiment.
+/// (grid index `observed`), from the δ_opt of every pseudo-experiment, with the
+/// regions of [`acceptance`] (largest counts first) and no continuous δ̂.
 pub fn summarize(
     deltas: &[f64],
     optima: &[Vec<usize>],
@@ -261,42 +333,230 @@ pub fn summarize(
     group_size: usize,
     method: Method,
 ) -> (Vec<CalibrationRow>, ConfidenceSet) {
+    let pseudo: Vec<Vec<Pseudo>> = optima
+        .iter()
+        .map(|r| {
+            r.iter()
+                .map(|&index| Pseudo {
+                    index,
+                    delta_hat: deltas[index],
+                })
+                .collect()
+        })
+        .collect();
+    summarize_pseudo(
+        deltas,
+        &pseudo,
+        &Observed {
+            index: observed,
+            delta_hat: None,
+        },
+        SetSettings {
+            level,
+            ordering: Ordering::HighestCounts,
+        },
+        Provenance {
+            group_size,
+            method,
+            folds: None,
+            germs: optima.iter().map(|r| r.len() * group_size).collect(),
+        },
+    )
+}
+
+/// One pseudo-experiment's answer: the grid δ_opt (its index) and the continuous δ̂
+/// ([`super::likelihood::refine`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Pseudo {
+    pub index: usize,
+    pub delta_hat: f64,
+}
+
+/// The observed experiments' answer, as [`Pseudo`]; `delta_hat` None: no continuous set.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Observed {
+    pub index: usize,
+    pub delta_hat: Option<f64>,
+}
+
+/// The level of the set and the order of its acceptance regions.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SetSettings {
+    pub level: f64,
+    pub ordering: Ordering,
+}
+
+/// What stands behind the rows, for the result to say.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Provenance {
+    pub group_size: usize,
+    pub method: Method,
+    pub folds: Option<usize>,
+    /// Distinct germs behind each row.
+    pub germs: Vec<usize>,
+}
+
+/// The acceptance region of a row under `ordering` (grid indices, increasing).
+pub fn region(
+    deltas: &[f64],
+    i: usize,
+    counts: &[usize],
+    level: f64,
+    ordering: Ordering,
+) -> Vec<usize> {
+    match ordering {
+        Ordering::HighestCounts => acceptance(deltas, i, counts, level),
+        Ordering::Central => central_acceptance(counts, level),
+    }
+}
+
+/// The central acceptance region of a row: the grid values left once at most
+/// ⌊n (1 − level)/2⌋ pseudo-experiments are cut off from each end. It holds at least
+/// the level of the row, and it is an interval of the grid.
+pub fn central_acceptance(counts: &[usize], level: f64) -> Vec<usize> {
+    let n: usize = counts.iter().sum();
+    if n == 0 {
+        return (0..counts.len()).collect();
+    }
+    let tail = tail_count(n, level);
+    let (mut a, mut below) = (0, 0);
+    while a + 1 < counts.len() && below + counts[a] <= tail {
+        below += counts[a];
+        a += 1;
+    }
+    let (mut b, mut above) = (counts.len() - 1, 0);
+    while b > a && above + counts[b] <= tail {
+        above += counts[b];
+        b -= 1;
+    }
+    (a..=b).collect()
+}
+
+/// How many of n pseudo-experiments each tail of a central region may leave out.
+fn tail_count(n: usize, level: f64) -> usize {
+    // The small slack keeps 0.05 · 200 = 10 from rounding down to 9.
+    ((1.0 - level) / 2.0 * n as f64 + 1e-9).floor() as usize
+}
+
+/// The central belt of one row's continuous δ̂ (see [`ContinuousRow`]).
+fn continuous_row(delta: f64, hats: &[f64], level: f64) -> Option<ContinuousRow> {
+    let n = hats.len();
+    if n == 0 {
+        return None;
+    }
+    let mut sorted = hats.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    let k = tail_count(n, level).min((n - 1) / 2);
+    let mean = hats.iter().sum::<f64>() / n as f64;
+    let sd = if n > 1 {
+        (hats.iter().map(|h| (h - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt()
+    } else {
+        0.0
+    };
+    let rmse = (hats.iter().map(|h| (h - delta).powi(2)).sum::<f64>() / n as f64).sqrt();
+    Some(ContinuousRow {
+        mean,
+        sd,
+        rmse,
+        lo: sorted[k],
+        hi: sorted[n - 1 - k],
+    })
+}
+
+/// The δ whose belt, interpolated linearly between the grid rows, holds `x`: the hull
+/// [min, max] of {δ : lo(δ) ≤ x ≤ hi(δ)} (None when empty). On each segment between
+/// two rows lo and hi are linear in δ, so the segment's part of the set is one interval,
+/// found exactly.
+pub fn belt_interval(rows: &[(f64, ContinuousRow)], x: f64) -> Option<[f64; 2]> {
+    let accepts = |r: &ContinuousRow| r.lo <= x && x <= r.hi;
+    let mut hull: Option<[f64; 2]> = None;
+    let mut add = |a: f64, b: f64| {
+        hull = Some(match hull {
+            None => [a, b],
+            Some([lo, hi]) => [lo.min(a), hi.max(b)],
+        });
+    };
+    for (d, r) in rows {
+        if accepts(r) {
+            add(*d, *d);
+        }
+    }
+    for w in rows.windows(2) {
+        let ((d0, r0), (d1, r1)) = (w[0], w[1]);
+        // t ∈ [0, 1] with lo(t) ≤ x and hi(t) ≥ x, lo(t) = r0.lo + t (r1.lo − r0.lo).
+        let (mut t0, mut t1) = (0.0_f64, 1.0_f64);
+        for (a, b, below) in [(r0.lo, r1.lo - r0.lo, true), (r0.hi, r1.hi - r0.hi, false)] {
+            // below: a + b t ≤ x; otherwise a + b t ≥ x.
+            let (a, b, x) = if below { (a, b, x) } else { (-a, -b, -x) };
+            if b == 0.0 {
+                if a > x {
+                    t1 = -1.0;
+                }
+            } else if b > 0.0 {
+                t1 = t1.min((x - a) / b);
+            } else {
+                t0 = t0.max((x - a) / b);
+            }
+        }
+        if t0 <= t1 {
+            add(d0 + t0 * (d1 - d0), d0 + t1 * (d1 - d0));
+        }
+    }
+    hull
+}
+
+/// The rows of the confusion matrix and the confidence sets of the observed answer,
+/// from every pseudo-experiment's answer (`pseudo[i]`: those whose truth is δ_i).
+pub fn summarize_pseudo(
+    deltas: &[f64],
+    pseudo: &[Vec<Pseudo>],
+    observed: &Observed,
+    settings: SetSettings,
+    provenance: Provenance,
+) -> (Vec<CalibrationRow>, ConfidenceSet) {
+    let level = settings.level;
     let n_delta = deltas.len();
     let last = n_delta - 1;
     let mut rows = Vec::with_capacity(n_delta);
-    let mut covered = 0usize;
-    let mut total = 0usize;
+    let (mut covered, mut total, mut covered_hat) = (0usize, 0usize, 0usize);
     let mut set = Vec::new();
-    for (i, opts) in optima.iter().enumerate() {
+    let mut set_indices = Vec::new();
+    let mut belt = Vec::new();
+    for (i, row) in pseudo.iter().enumerate() {
         let mut counts = vec![0usize; n_delta];
-        for &o in opts {
-            counts[o] += 1;
+        for p in row {
+            counts[p.index] += 1;
         }
-        let n = opts.len();
+        let n = row.len();
+        let opts: Vec<f64> = row.iter().map(|p| deltas[p.index]).collect();
         let mean = if n > 0 {
-            opts.iter().map(|&o| deltas[o]).sum::<f64>() / n as f64
+            opts.iter().sum::<f64>() / n as f64
         } else {
             0.0
         };
         let sd = if n > 1 {
-            (opts
-                .iter()
-                .map(|&o| (deltas[o] - mean).powi(2))
-                .sum::<f64>()
-                / (n - 1) as f64)
-                .sqrt()
+            (opts.iter().map(|o| (o - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt()
         } else {
             0.0
         };
-        let edge = opts
+        let edge = row
             .iter()
-            .filter(|&&o| n_delta > 1 && (o == 0 || o == last))
+            .filter(|p| n_delta > 1 && (p.index == 0 || p.index == last))
             .count();
-        let region = acceptance(deltas, i, &counts, level);
-        covered += region.iter().map(|&c| counts[c]).sum::<usize>();
+        let reg = region(deltas, i, &counts, level, settings.ordering);
+        covered += reg.iter().map(|&c| counts[c]).sum::<usize>();
         total += n;
-        if region.contains(&observed) {
+        if reg.contains(&observed.index) {
             set.push(deltas[i]);
+            set_indices.push(i);
+        }
+        let hats: Vec<f64> = row.iter().map(|p| p.delta_hat).collect();
+        let delta_hat = observed
+            .delta_hat
+            .and_then(|_| continuous_row(deltas[i], &hats, level));
+        if let Some(c) = delta_hat {
+            covered_hat += hats.iter().filter(|&&h| c.lo <= h && h <= c.hi).count();
+            belt.push((deltas[i], c));
         }
         rows.push(CalibrationRow {
             delta: deltas[i],
@@ -305,13 +565,31 @@ pub fn summarize(
             mean,
             sd,
             edge_fraction: if n > 0 { edge as f64 / n as f64 } else { 0.0 },
-            acceptance: region.iter().map(|&c| deltas[c]).collect(),
+            acceptance: reg.iter().map(|&c| deltas[c]).collect(),
+            germs: provenance.germs.get(i).copied().unwrap_or(0),
+            delta_hat,
         });
     }
     let interval = match (set.first(), set.last()) {
         (Some(&a), Some(&b)) => Some([a, b]),
         _ => None,
     };
+    let contiguous = set_indices.windows(2).all(|w| w[1] == w[0] + 1);
+    let note = (!contiguous).then(|| {
+        let missing: Vec<String> = (set_indices[0]..=set_indices[set_indices.len() - 1])
+            .filter(|i| !set_indices.contains(i))
+            .map(|i| format!("{}", deltas[i]))
+            .collect();
+        format!(
+            "not an interval: {} left out inside it, because their acceptance regions do \
+             not hold delta_opt = {} while their neighbours' do (the belt is not monotone \
+             there, usually Monte Carlo noise of the calibration rows; more realizations \
+             or pseudo-experiments smooth it)",
+            missing.join(", "),
+            deltas[observed.index]
+        )
+    });
+    let delta_hat_interval = observed.delta_hat.and_then(|x| belt_interval(&belt, x));
     (
         rows,
         ConfidenceSet {
@@ -324,10 +602,200 @@ pub fn summarize(
                 0.0
             },
             pseudo_experiments: total,
-            group_size,
-            method,
+            group_size: provenance.group_size,
+            method: provenance.method,
+            ordering: settings.ordering,
+            folds: provenance.folds,
+            contiguous,
+            note,
+            delta_hat_interval,
+            delta_hat_coverage: (observed.delta_hat.is_some() && total > 0)
+                .then(|| covered_hat as f64 / total as f64),
         },
     )
+}
+
+/// The settings of a cross-fit calibration.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CrossFitSettings {
+    /// Folds K: germ g belongs to fold g mod K.
+    pub folds: usize,
+    pub groups: Groups,
+    /// At most this many pseudo-experiments per δ (spread evenly over the folds); None:
+    /// every germ when m = 1, every consecutive group, or n_s random subsets.
+    pub per_delta: Option<usize>,
+    /// The seed of the random subsets' streams (the job's sampling seed).
+    pub seed: u64,
+    /// Threads over the folds; the answer does not depend on it.
+    pub threads: usize,
+}
+
+/// The likelihood fitted on some samples of every δ: what the cross-fit needs of it.
+pub type FittedLikelihood = Box<dyn GridLikelihood + Send + Sync>;
+
+/// The pseudo-experiments of a cross-fit (see [`Method::CrossFit`]): for each fold, the
+/// likelihood `fit` on the samples of every δ without the fold's germs, and each δ_i's
+/// pseudo-experiments made of m germs of that fold, judged by it. `result[i]` lists the
+/// answers of δ_i's pseudo-experiments, fold by fold; the distinct germs of each row
+/// come back beside them.
+pub fn cross_fit(
+    deltas: &[f64],
+    samples: &[DeltaSamples],
+    m: usize,
+    settings: &CrossFitSettings,
+    fit: &(dyn Fn(&[DeltaSamples]) -> Result<FittedLikelihood, AnalysisError> + Sync),
+) -> Result<(Vec<Vec<Pseudo>>, Vec<usize>), AnalysisError> {
+    let k = settings.folds;
+    if m == 0 || k < 2 {
+        return Err(AnalysisError::InvalidParameter(format!(
+            "a cross-fit needs groups of at least one germ and at least 2 folds (m = {m}, \
+             folds = {k})"
+        )));
+    }
+    let n_delta = deltas.len();
+    let one_fold = |f: usize| -> Result<Vec<(Vec<Pseudo>, usize)>, AnalysisError> {
+        let kept: Vec<(Vec<Vec<f64>>, Vec<u64>, Vec<GMatrix>)> = samples
+            .iter()
+            .map(|s| {
+                let keep: Vec<usize> = (0..s.germs.len())
+                    .filter(|&p| s.germs[p] % k as u64 != f as u64)
+                    .collect();
+                (
+                    keep.iter().map(|&p| s.spectra[p].clone()).collect(),
+                    keep.iter().map(|&p| s.germs[p]).collect(),
+                    if s.gs.is_empty() {
+                        Vec::new()
+                    } else {
+                        keep.iter().map(|&p| s.gs[p]).collect()
+                    },
+                )
+            })
+            .collect();
+        let kept_samples: Vec<DeltaSamples> = kept
+            .iter()
+            .map(|(spectra, germs, gs)| DeltaSamples { spectra, germs, gs })
+            .collect();
+        let model = fit(&kept_samples)?;
+        let mut out = Vec::with_capacity(n_delta);
+        let mut l = vec![0.0; n_delta];
+        for (i, s) in samples.iter().enumerate() {
+            let members: Vec<usize> = (0..s.germs.len())
+                .filter(|&p| s.germs[p] % k as u64 == f as u64)
+                .collect();
+            let mut rows = vec![0.0; members.len() * n_delta];
+            for (r, &p) in members.iter().enumerate() {
+                model.log10_record(&s.spectra[p], &mut rows[r * n_delta..(r + 1) * n_delta])?;
+            }
+            let groups = fold_groups(members.len(), m, settings, samples[i].germs.len(), i, f);
+            let mut used = vec![false; members.len()];
+            let mut answers = Vec::with_capacity(groups.len());
+            for g in &groups {
+                l.iter_mut().for_each(|x| *x = 0.0);
+                for &r in g {
+                    used[r] = true;
+                    for (x, y) in l.iter_mut().zip(&rows[r * n_delta..(r + 1) * n_delta]) {
+                        *x += y;
+                    }
+                }
+                answers.push(Pseudo {
+                    index: argmax(&l),
+                    delta_hat: super::likelihood::refine(deltas, &l),
+                });
+            }
+            out.push((answers, used.iter().filter(|&&u| u).count()));
+        }
+        Ok(out)
+    };
+    let per_fold = in_threads(k, settings.threads, &one_fold)?;
+    let mut pseudo = vec![Vec::new(); n_delta];
+    let mut germs = vec![0usize; n_delta];
+    for fold in per_fold {
+        for (i, (answers, used)) in fold.into_iter().enumerate() {
+            pseudo[i].extend(answers);
+            germs[i] += used;
+        }
+    }
+    Ok((pseudo, germs))
+}
+
+/// The groups of fold f of δ_i (positions among the fold's `members` of them): one germ
+/// each when m = 1, consecutive runs, or random m-subsets drawn from a stream of their
+/// own (the calibration domain, stream (i, f)), so the answer is a function of the job.
+fn fold_groups(
+    members: usize,
+    m: usize,
+    settings: &CrossFitSettings,
+    n_s: usize,
+    i: usize,
+    f: usize,
+) -> Vec<Vec<usize>> {
+    if members < m {
+        return Vec::new();
+    }
+    let quota = settings
+        .per_delta
+        .map_or(usize::MAX, |p| p.div_ceil(settings.folds));
+    if m == 1 || settings.groups == Groups::Consecutive {
+        return (0..members / m)
+            .take(quota)
+            .map(|g| (g * m..(g + 1) * m).collect())
+            .collect();
+    }
+    let count = quota.min(n_s.div_ceil(settings.folds));
+    let mut rng = crate::random::streams::stream(
+        crate::random::streams::Domain::Calibration,
+        settings.seed,
+        ((i as u64) << 32) | f as u64,
+    );
+    let mut order: Vec<usize> = (0..members).collect();
+    (0..count)
+        .map(|_| {
+            // A partial Fisher–Yates shuffle: the first m of `order` are the subset.
+            for a in 0..m {
+                let span = (members - a) as u128;
+                let b = a + ((rand::Rng::next_u64(&mut rng) as u128 * span) >> 64) as usize;
+                order.swap(a, b);
+            }
+            let mut g = order[..m].to_vec();
+            g.sort_unstable();
+            g
+        })
+        .collect()
+}
+
+/// `work(0)`, …, `work(n − 1)` on up to `threads` threads, answers in index order.
+fn in_threads<T: Send>(
+    n: usize,
+    threads: usize,
+    work: &(dyn Fn(usize) -> Result<T, AnalysisError> + Sync),
+) -> Result<Vec<T>, AnalysisError> {
+    use std::sync::Mutex;
+    use std::sync::atomic::{AtomicUsize, Ordering as Atomic};
+    let next = AtomicUsize::new(0);
+    let slots: Vec<Mutex<Option<Result<T, AnalysisError>>>> =
+        (0..n).map(|_| Mutex::new(None)).collect();
+    std::thread::scope(|scope| {
+        for _ in 0..threads.clamp(1, n.max(1)) {
+            scope.spawn(|| {
+                loop {
+                    let f = next.fetch_add(1, Atomic::Relaxed);
+                    if f >= n {
+                        break;
+                    }
+                    let answer = work(f);
+                    *slots[f].lock().unwrap_or_else(|p| p.into_inner()) = Some(answer);
+                }
+            });
+        }
+    });
+    slots
+        .into_iter()
+        .map(|m| {
+            m.into_inner()
+                .unwrap_or_else(|p| p.into_inner())
+                .expect("every slot is filled by the scope above")
+        })
+        .collect()
 }
 
 #[cfg(test)]
@@ -383,5 +851,156 @@ mod tests {
         assert_eq!(groups(&germs, 3, 10), vec![0..3, 3..6]);
         assert_eq!(groups(&germs, 1, 2), vec![0..1, 1..2]);
         assert_eq!(positions(&germs, &[7, 1, 2]), vec![1, 5]);
+    }
+
+    /// The central region cuts at most ⌊n α/2⌋ from each end, holds the level, and is an
+    /// interval even where the largest counts would leave a hole.
+    #[test]
+    fn central_regions_are_intervals_that_hold_the_level() {
+        // 100 pseudo-experiments: 30 at 0.02, 5 at 0.04, 50 at 0.06, 15 at 0.10.
+        let counts = [30, 5, 50, 0, 15];
+        // α/2 = 0.05 → at most 5 cut from each end: 0.02 (30) cannot go, 0.10 (15) neither.
+        assert_eq!(central_acceptance(&counts, 0.9), vec![0, 1, 2, 3, 4]);
+        // Highest counts: {0.06, 0.02, 0.10} = 95 ≥ 90, with holes at 0.04 and 0.08.
+        assert_eq!(acceptance(&GRID, 2, &counts, 0.9), vec![0, 2, 4]);
+        // α/2 = 0.25 → 25 from each end: 0.10 (15) goes, and the 0 at 0.08.
+        assert_eq!(central_acceptance(&counts, 0.5), vec![0, 1, 2]);
+        assert_eq!(central_acceptance(&[0, 0, 7, 0, 0], 0.9), vec![2]);
+        assert_eq!(central_acceptance(&[0; 5], 0.9), vec![0, 1, 2, 3, 4]);
+        for (counts, level) in [([3, 9, 1, 4, 8], 0.9), ([1, 1, 1, 1, 96], 0.8)] {
+            let r = central_acceptance(&counts, level);
+            let held: usize = r.iter().map(|&c| counts[c]).sum();
+            let n: usize = counts.iter().sum();
+            assert!(held as f64 >= level * n as f64, "{counts:?} {r:?}");
+            assert!(r.windows(2).all(|w| w[1] == w[0] + 1));
+        }
+    }
+
+    /// The interpolated belt: where lo and hi are linear in δ the accepted δ of an
+    /// observed x are found exactly (here lo = δ − 0.02, hi = δ + 0.02, so x is accepted
+    /// for δ ∈ [x − 0.02, x + 0.02] within the grid).
+    #[test]
+    fn the_belt_is_inverted_exactly_between_grid_rows() {
+        let rows: Vec<(f64, ContinuousRow)> = GRID
+            .iter()
+            .map(|&d| {
+                (
+                    d,
+                    ContinuousRow {
+                        mean: d,
+                        sd: 0.01,
+                        rmse: 0.01,
+                        lo: d - 0.02,
+                        hi: d + 0.02,
+                    },
+                )
+            })
+            .collect();
+        let [a, b] = belt_interval(&rows, 0.05).unwrap();
+        assert!(
+            (a - 0.03).abs() < 1e-12 && (b - 0.07).abs() < 1e-12,
+            "{a} {b}"
+        );
+        let [a, b] = belt_interval(&rows, 0.013).unwrap();
+        assert!(
+            (a - 0.02).abs() < 1e-12 && (b - 0.033).abs() < 1e-12,
+            "{a} {b}"
+        );
+        // Below every row's lo: nothing accepts it.
+        assert_eq!(belt_interval(&rows, -0.5), None);
+    }
+
+    /// Random groups are m distinct members, a pure function of (seed, δ, fold), and
+    /// cover the fold's germs.
+    #[test]
+    fn random_groups_are_reproducible_subsets() {
+        let settings = CrossFitSettings {
+            folds: 5,
+            groups: Groups::Random,
+            per_delta: None,
+            seed: 7,
+            threads: 1,
+        };
+        let a = fold_groups(40, 10, &settings, 200, 3, 1);
+        assert_eq!(a, fold_groups(40, 10, &settings, 200, 3, 1));
+        assert_ne!(a, fold_groups(40, 10, &settings, 200, 3, 2));
+        assert_eq!(a.len(), 40);
+        for g in &a {
+            assert_eq!(g.len(), 10);
+            assert!(g.windows(2).all(|w| w[0] < w[1]) && g[9] < 40);
+        }
+        let mut seen = [false; 40];
+        a.iter().flatten().for_each(|&r| seen[r] = true);
+        assert!(seen.iter().all(|&s| s));
+        // m = 1: one germ each; too few members: none.
+        assert_eq!(
+            fold_groups(3, 1, &settings, 200, 0, 0),
+            vec![vec![0], vec![1], vec![2]]
+        );
+        assert!(fold_groups(3, 4, &settings, 200, 0, 0).is_empty());
+    }
+
+    /// A likelihood that remembers what it was fitted on: the cross-fit never judges a
+    /// pseudo-experiment by a fit that saw one of its germs, every germ of a row is used,
+    /// and the answer does not depend on the threads.
+    #[test]
+    fn no_germ_of_a_pseudo_experiment_enters_its_fit() {
+        struct Seen(std::collections::BTreeSet<u64>);
+        impl GridLikelihood for Seen {
+            fn n_delta(&self) -> usize {
+                GRID.len()
+            }
+            fn log10_record(&self, spectrum: &[f64], out: &mut [f64]) -> Result<(), AnalysisError> {
+                // The "spectrum" carries its germ; a fit that saw it says so loudly.
+                let germ = spectrum[0] as u64;
+                assert!(!self.0.contains(&germ), "germ {germ} was in the fit");
+                for (k, o) in out.iter_mut().enumerate() {
+                    *o = -((spectrum[1] - GRID[k]).powi(2));
+                }
+                Ok(())
+            }
+        }
+        let germs: Vec<u64> = (0..60).collect();
+        let spectra: Vec<Vec<Vec<f64>>> = GRID
+            .iter()
+            .map(|&d| {
+                germs
+                    .iter()
+                    .map(|&g| vec![g as f64, d + 0.001 * (g % 7) as f64])
+                    .collect()
+            })
+            .collect();
+        let samples: Vec<DeltaSamples> = spectra
+            .iter()
+            .map(|s| DeltaSamples {
+                spectra: s,
+                germs: &germs,
+                gs: &[],
+            })
+            .collect();
+        let fit = |kept: &[DeltaSamples]| -> Result<FittedLikelihood, AnalysisError> {
+            Ok(Box::new(Seen(
+                kept.iter().flat_map(|s| s.germs.iter().copied()).collect(),
+            )))
+        };
+        let run = |threads| {
+            let settings = CrossFitSettings {
+                folds: 6,
+                groups: Groups::Random,
+                per_delta: None,
+                seed: 1,
+                threads,
+            };
+            cross_fit(&GRID, &samples, 3, &settings, &fit).unwrap()
+        };
+        let (pseudo, used) = run(1);
+        assert_eq!((pseudo.clone(), used.clone()), run(3));
+        // Random subsets of each fold need not use every germ of it.
+        assert!(used.iter().all(|&u| (50..=60).contains(&u)), "{used:?}");
+        for (i, row) in pseudo.iter().enumerate() {
+            assert_eq!(row.len(), 60);
+            // Each record's answer is its own δ: the argmax is the row's.
+            assert!(row.iter().all(|p| p.index == i), "row {i}: {row:?}");
+        }
     }
 }

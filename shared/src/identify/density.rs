@@ -38,6 +38,10 @@ pub enum Likelihood {
     /// One PCA basis of the pooled spectra of every δ, one N for the grid, densities of the
     /// unstandardized coordinates: L(δ) values of the same space at every δ.
     CommonBasis,
+    /// What the record says of G_b, learned on the job's realizations (ridge regression
+    /// of G_b on the log spectrum's scores), and per δ a Gaussian of that prediction
+    /// (`super::summary`).
+    LearnedSummary,
 }
 
 /// The analysis of one candidate δ (docs/method.md §5: what a result holds for each δ).
@@ -281,6 +285,39 @@ impl DeltaDensity {
     }
 }
 
+/// A likelihood over the whole δ grid, record by record: what the analysis and the
+/// calibration need of it. Several records add their log-likelihoods (docs/method.md
+/// §6.3), so a group of records is judged by the sum of their rows.
+pub trait GridLikelihood {
+    /// Number of grid δ.
+    fn n_delta(&self) -> usize;
+    /// log10 L_e(δ_k) of one record (its spectrum) for every grid δ_k, into `out`.
+    fn log10_record(&self, spectrum: &[f64], out: &mut [f64]) -> Result<(), AnalysisError>;
+}
+
+impl GridLikelihood for Vec<DeltaDensity> {
+    fn n_delta(&self) -> usize {
+        self.len()
+    }
+
+    fn log10_record(&self, spectrum: &[f64], out: &mut [f64]) -> Result<(), AnalysisError> {
+        let n = self
+            .iter()
+            .map(DeltaDensity::n_components)
+            .max()
+            .unwrap_or(0);
+        let mut coords = vec![0.0; n];
+        let mut terms = vec![0.0; n];
+        for (o, d) in out.iter_mut().zip(self) {
+            let k = d.n_components();
+            d.coords_into(spectrum, &mut coords[..k])?;
+            d.log10_terms(&coords[..k], &mut terms[..k]);
+            *o = terms[..k].iter().sum();
+        }
+        Ok(())
+    }
+}
+
 /// The densities of every δ of a grid under `likelihood`.
 pub fn densities(
     deltas: &[f64],
@@ -296,6 +333,9 @@ pub fn densities(
             .zip(spectra)
             .map(|(&d, s)| DeltaDensity::seed(d, s, eps, bandwidth))
             .collect(),
+        Likelihood::LearnedSummary => Err(AnalysisError::InvalidParameter(
+            "the learned-summary likelihood has no per-delta KDE density".into(),
+        )),
         Likelihood::CommonBasis => {
             let basis = Arc::new(pooled_basis(spectra, eps, n_red)?);
             deltas

@@ -28,9 +28,10 @@ use serde::{Deserialize, Serialize};
 
 /// What [`analyze_delta`] yields and [`optimum`] reads; built by the density of a δ.
 pub use super::density::DeltaAnalysis;
-use super::density::{DeltaDensity, check_spectra};
+use super::density::{DeltaDensity, Likelihood, check_spectra};
 use super::error::AnalysisError;
 use super::kde::Bandwidth;
+use super::summary::SummarySettings;
 
 /// L(δ) of the experimental spectrum given the simulated spectra at δ (seed eqs. 13–16).
 ///
@@ -113,6 +114,56 @@ pub fn optimum(analyses: &[DeltaAnalysis]) -> Result<Optimum, AnalysisError> {
         index,
         on_grid_edge: n > 1 && (index == 0 || index == n - 1),
     })
+}
+
+/// Argmax with ties to the smaller δ (as [`optimum`]).
+pub fn argmax(l: &[f64]) -> usize {
+    let mut best = 0;
+    for (k, &v) in l.iter().enumerate().skip(1) {
+        if v > l[best] {
+            best = k;
+        }
+    }
+    best
+}
+
+/// The settings of a likelihood over the grid: which one, and its parameters.
+#[derive(Clone, Copy, Debug)]
+pub struct LikelihoodSettings {
+    pub likelihood: Likelihood,
+    pub eps: f64,
+    pub n_red: Option<usize>,
+    pub bandwidth: Bandwidth,
+    pub summary: SummarySettings,
+}
+
+/// The continuous δ̂ of a curve L over the grid: the vertex of the parabola through the
+/// grid argmax and its two neighbours (Lagrange form, so an uneven grid is fine),
+/// which lies between those neighbours. At the grid's edge (or where a value is not
+/// finite) δ̂ is the grid argmax itself. Common random
+/// numbers make L(δ) vary smoothly between neighbouring δ (every δ sees the same
+/// germs), which is what a vertex needs.
+pub fn refine(deltas: &[f64], l: &[f64]) -> f64 {
+    let k = argmax(l);
+    if k == 0 || k + 1 >= l.len() {
+        return deltas[k];
+    }
+    let (x0, x1, x2) = (deltas[k - 1], deltas[k], deltas[k + 1]);
+    let (y0, y1, y2) = (l[k - 1], l[k], l[k + 1]);
+    if !(y0.is_finite() && y1.is_finite() && y2.is_finite()) {
+        return x1;
+    }
+    // The parabola through the three points: y = a x² + b x + c.
+    let d0 = y0 / ((x0 - x1) * (x0 - x2));
+    let d1 = y1 / ((x1 - x0) * (x1 - x2));
+    let d2 = y2 / ((x2 - x0) * (x2 - x1));
+    let a = d0 + d1 + d2;
+    let b = -(d0 * (x1 + x2) + d1 * (x0 + x2) + d2 * (x0 + x1));
+    if a >= 0.0 {
+        // Not concave: y1 ties a neighbour.
+        return x1;
+    }
+    (-b / (2.0 * a)).clamp(x0, x2)
 }
 
 #[cfg(test)]
@@ -433,5 +484,25 @@ mod tests {
                 what: "analyses[0].delta".into()
             })
         );
+    }
+
+    /// On a curve that is a parabola the vertex is found exactly, on an even or an uneven
+    /// grid; at the grid's edge, δ̂ is the edge.
+    #[test]
+    fn refine_finds_the_vertex_of_a_parabola() {
+        let l: Vec<f64> = GRID
+            .iter()
+            .map(|d| -3.0 * (d - 0.0537).powi(2) + 7.0)
+            .collect();
+        assert!((refine(&GRID, &l) - 0.0537).abs() < 1e-12);
+        let uneven: [f64; 6] = [0.01, 0.015, 0.03, 0.06, 0.065, 0.1];
+        let l: Vec<f64> = uneven.iter().map(|d| -(d - 0.04).powi(2)).collect();
+        assert!((refine(&uneven, &l) - 0.04).abs() < 1e-12);
+        let rising: Vec<f64> = GRID.iter().map(|d| *d).collect();
+        assert_eq!(refine(&GRID, &rising), 0.10);
+        // A tie between two grid values: the vertex lies midway.
+        let tie = [0.0, 1.0, 1.0, 0.0, -1.0, -2.0, -3.0, -4.0, -5.0, -6.0];
+        assert_eq!(argmax(&tie), 1);
+        assert!((refine(&GRID, &tie) - 0.025).abs() < 1e-12);
     }
 }

@@ -16,10 +16,13 @@ pub mod calibration;
 pub mod convergence;
 pub mod density;
 pub mod error;
+pub mod floor;
+pub mod grid;
 pub mod kde;
 pub mod likelihood;
 pub mod pca;
 pub mod spectrum;
+pub mod summary;
 #[cfg(test)]
 mod test_rng;
 

@@ -9,6 +9,7 @@
 use super::error::{JobError, err};
 use super::limits;
 use super::spec::{ExperimentSpec, Experiments, JobSpec};
+use crate::identify::calibration::Method as CalibrationMethod;
 use crate::identify::convergence::{ConvergenceRule, RuleViolation};
 use crate::identify::density::Likelihood;
 use crate::identify::spectrum::SpectrumPlan;
@@ -60,6 +61,7 @@ impl JobSpec {
         let (window, plan) = self.window_and_spectrum(&params)?;
         let experiments = self.experiments(&window)?;
         self.check_n_red()?;
+        self.check_summary()?;
         self.check_calibration(experiments.len())?;
         let model = Model::new(preset, params).map_err(|e| JobError {
             field: "model".into(),
@@ -348,6 +350,12 @@ impl JobSpec {
     fn check_n_red(&self) -> Result<(), JobError> {
         let a = &self.analysis;
         match (a.likelihood, a.n_red) {
+            (Likelihood::LearnedSummary, Some(_)) => {
+                return err(
+                    "analysis.n_red",
+                    "a fixed n_red needs \"likelihood\": \"common_basis\" (the learned summary takes its components from analysis.summary.components)",
+                );
+            }
             (Likelihood::Seed, Some(_)) => {
                 return err(
                     "analysis.n_red",
@@ -365,6 +373,19 @@ impl JobSpec {
         Ok(())
     }
 
+    /// `analysis.summary`: a positive number of components (at most what the data
+    /// hold is used), a finite ridge ≥ 0.
+    fn check_summary(&self) -> Result<(), JobError> {
+        let s = &self.analysis.summary;
+        if s.components == 0 {
+            return err("analysis.summary.components", "must be >= 1");
+        }
+        if !(s.ridge.is_finite() && s.ridge >= 0.0) {
+            return err("analysis.summary.ridge", "must be a finite number >= 0");
+        }
+        Ok(())
+    }
+
     /// `analysis.calibration`: its level and count, and room in every δ's sample for the
     /// `m` germs (one per experiment) each pseudo-experiment leaves out.
     fn check_calibration(&self, m: usize) -> Result<(), JobError> {
@@ -378,6 +399,21 @@ impl JobSpec {
             return err(
                 "analysis.calibration.pseudo_experiments",
                 "must be >= 1, or null for every usable realization",
+            );
+        }
+        if self.analysis.likelihood == Likelihood::LearnedSummary
+            && c.method != CalibrationMethod::CrossFit
+        {
+            return err(
+                "analysis.calibration.method",
+                "the learned_summary likelihood is calibrated by \"cross_fit\" only (keep_basis \
+                 and refit need per-delta KDE densities)",
+            );
+        }
+        if !(2..=1000).contains(&c.folds) {
+            return err(
+                "analysis.calibration.folds",
+                "must lie in 2..=1000 (10 by default)",
             );
         }
         // The calibration leaves m germs out together: each δ must keep enough samples.

@@ -8,9 +8,10 @@ use std::collections::BTreeMap;
 
 use super::Likelihood;
 use super::error::{JobError, err, parse_json};
-use crate::identify::calibration::Method as CalibrationMethod;
+use crate::identify::calibration::{Groups, Method as CalibrationMethod, Ordering};
 use crate::identify::convergence::ConvergenceRule;
 use crate::identify::kde::Bandwidth;
+use crate::identify::summary::SummarySettings;
 use crate::model::params::ParamValue;
 
 /// The seed's trial grid δ ∈ {0.01, …, 0.10}.
@@ -226,6 +227,8 @@ pub struct AnalysisSpec {
     /// The calibration of δ_opt by leaving germs out; None (`false` in JSON): off.
     #[serde(with = "calibration_field")]
     pub calibration: Option<CalibrationSpec>,
+    /// The regression of the `learned_summary` likelihood (ignored by the others).
+    pub summary: SummarySettings,
 }
 
 /// Settings of the calibration (leave-germs-out pseudo-experiments, Neyman confidence set).
@@ -237,10 +240,19 @@ pub struct CalibrationSpec {
     /// At most this many pseudo-experiments in all, spread evenly over the grid; None:
     /// every usable group of germs of every δ.
     pub pseudo_experiments: Option<usize>,
-    /// How a group of germs is left out: `keep_basis` (each δ's basis kept, the group's
-    /// kernels dropped; seconds) or `refit` (every density rebuilt without the group;
-    /// exact, a PCA per group and δ).
+    /// How a group of germs is left out: `cross_fit` (every density fitted without a
+    /// fold of the germs, pseudo-experiments from that fold), `keep_basis` (each δ's basis
+    /// kept, the group's kernels dropped; over-confident, kept for comparison) or `refit`
+    /// (every density rebuilt without the group; a PCA per group and δ).
     pub method: CalibrationMethod,
+    /// Folds of `cross_fit` (at most; fewer when a δ has fewer than folds × m germs).
+    pub folds: usize,
+    /// How the m germs of a pseudo-experiment are chosen in `cross_fit`: `random`
+    /// subsets or `consecutive` runs.
+    pub groups: Groups,
+    /// How acceptance regions are chosen: `central` (intervals of δ_opt) or
+    /// `highest_counts`.
+    pub ordering: Ordering,
 }
 
 impl Default for CalibrationSpec {
@@ -248,7 +260,10 @@ impl Default for CalibrationSpec {
         CalibrationSpec {
             level: 0.9,
             pseudo_experiments: None,
-            method: CalibrationMethod::KeepBasis,
+            method: CalibrationMethod::CrossFit,
+            folds: 10,
+            groups: Groups::Random,
+            ordering: Ordering::Central,
         }
     }
 }
@@ -301,6 +316,7 @@ impl Default for AnalysisSpec {
             likelihood: Likelihood::Seed,
             n_red: None,
             calibration: Some(CalibrationSpec::default()),
+            summary: SummarySettings::default(),
         }
     }
 }

@@ -175,6 +175,113 @@ pub fn erfc(x: f64) -> f64 {
     libm::erfc(x)
 }
 
+// ---------------------------------------------------------------------------------------
+// The digamma and trigamma functions (the Fisher information of the SG+ dispersion,
+// `identify::floor`, docs/method.md §7).
+//
+// Both by the recurrence ψ(x) = ψ(x + 1) − 1/x, ψ₁(x) = ψ₁(x + 1) + 1/x² up to
+// x ≥ POLYGAMMA_ASYMPTOTIC, then the asymptotic (Stirling) series in 1/x, whose first
+// omitted term there is below 1e-17 of the value. The differences ln x − ψ(x) and
+// ψ₁(x) − 1/x, which both vanish as x → ∞, are public too: written from the series they
+// keep their relative precision at large x, where the subtraction of the two functions
+// would cancel.
+
+/// Where the asymptotic series take over from the recurrence.
+const POLYGAMMA_ASYMPTOTIC: f64 = 10.0;
+
+/// ln x − ψ(x) for x ≥ [`POLYGAMMA_ASYMPTOTIC`]: 1/(2x) + Σ_{k=1}^{8} B_{2k}/(2k x^{2k}),
+/// in Horner form in 1/x². The first omitted term is 43867/(14364 x¹⁸) < 4e-18 at x = 10.
+fn ln_minus_digamma_series(x: f64) -> f64 {
+    let r = 1.0 / (x * x);
+    0.5 / x
+        + r * (1.0 / 12.0
+            - r * (1.0 / 120.0
+                - r * (1.0 / 252.0
+                    - r * (1.0 / 240.0
+                        - r * (1.0 / 132.0
+                            - r * (691.0 / 32760.0 - r * (1.0 / 12.0 - r * (3617.0 / 8160.0))))))))
+}
+
+/// ψ₁(x) − 1/x for x ≥ [`POLYGAMMA_ASYMPTOTIC`]: 1/(2x²) + Σ_{k=1}^{8} B_{2k}/x^{2k+1}, in
+/// Horner form in 1/x². The first omitted term is 43867/(798 x¹⁹) < 6e-18 at x = 10.
+fn trigamma_minus_reciprocal_series(x: f64) -> f64 {
+    let r = 1.0 / (x * x);
+    0.5 * r
+        + r / x
+            * (1.0 / 6.0
+                - r * (1.0 / 30.0
+                    - r * (1.0 / 42.0
+                        - r * (1.0 / 30.0
+                            - r * (5.0 / 66.0
+                                - r * (691.0 / 2730.0 - r * (7.0 / 6.0 - r * (3617.0 / 510.0))))))))
+}
+
+/// The digamma function ψ(x) = d ln Γ(x)/dx, for x > 0; NaN for x ≤ 0 or NaN.
+///
+/// ψ(x) = ψ(x + n) − Σ_{k<n} 1/(x + k) with the smallest n that brings x + n to 10 or
+/// more, then ψ(z) = ln z − (ln z − ψ(z)) by the series. Within a few ulps of mpmath
+/// (tested to 2e-15 relative away from the zero at x ≈ 1.4616, where the error is
+/// absolute, about 1e-16).
+pub fn digamma(x: f64) -> f64 {
+    if x.is_nan() || x <= 0.0 {
+        return f64::NAN;
+    }
+    let mut z = x;
+    let mut shift = 0.0;
+    while z < POLYGAMMA_ASYMPTOTIC {
+        shift += 1.0 / z;
+        z += 1.0;
+    }
+    (ln(z) - ln_minus_digamma_series(z)) - shift
+}
+
+/// The trigamma function ψ₁(x) = d²ln Γ(x)/dx², for x > 0; NaN for x ≤ 0 or NaN.
+///
+/// ψ₁(x) = Σ_{k<n} 1/(x + k)² + ψ₁(x + n) with x + n ≥ 10, then the series. Every term is
+/// positive: no cancellation (tested to 2e-15 relative against mpmath).
+pub fn trigamma(x: f64) -> f64 {
+    if x.is_nan() || x <= 0.0 {
+        return f64::NAN;
+    }
+    let mut z = x;
+    let mut sum = 0.0;
+    while z < POLYGAMMA_ASYMPTOTIC {
+        sum += 1.0 / (z * z);
+        z += 1.0;
+    }
+    sum + (1.0 / z + trigamma_minus_reciprocal_series(z))
+}
+
+/// ln x − ψ(x) for x > 0 (positive, ≈ 1/(2x) for large x), without the cancellation of
+/// the difference at large x; NaN for x ≤ 0 or NaN.
+pub fn ln_minus_digamma(x: f64) -> f64 {
+    if x.is_nan() || x <= 0.0 {
+        return f64::NAN;
+    }
+    if x >= POLYGAMMA_ASYMPTOTIC {
+        ln_minus_digamma_series(x)
+    } else {
+        // Below 10 the two differ by more than 1/(2x) > 0.05 and are at most ln 10: at
+        // most a few ulps are lost.
+        ln(x) - digamma(x)
+    }
+}
+
+/// ψ₁(x) − 1/x for x > 0 (positive, ≈ 1/(2x²) for large x), without the cancellation of
+/// the difference at large x; NaN for x ≤ 0 or NaN.
+pub fn trigamma_minus_reciprocal(x: f64) -> f64 {
+    if x.is_nan() || x <= 0.0 {
+        return f64::NAN;
+    }
+    if x >= POLYGAMMA_ASYMPTOTIC {
+        trigamma_minus_reciprocal_series(x)
+    } else {
+        // Below 10 the difference is more than 1/(2x²) ≥ 0.005 and at least a twentieth
+        // of ψ₁(x): at most a few ulps ×20 are lost.
+        trigamma(x) - 1.0 / x
+    }
+}
+
 #[cfg(test)]
 #[allow(clippy::disallowed_methods)]
 mod tests {
@@ -277,6 +384,137 @@ mod tests {
                 "ln_gamma",
                 y,
             );
+        }
+    }
+
+    /// ψ and ψ₁ against mpmath (40 digits, at the f64 value of each x) to 2e-15
+    /// relative, on both sides of the switch to the series at x = 10 and far beyond.
+    #[test]
+    #[allow(clippy::excessive_precision)]
+    fn polygamma_matches_mpmath() {
+        for (x, psi, psi1) in [
+            (1e-8, -1.0000000057721564636e+8, 10000000000000001.226),
+            (0.001, -1000.5755719318102797, 1000001.6425331958273),
+            (0.1, -10.423754940411076232, 101.4332991507927477),
+            (0.5, -1.9635100260214234794, 4.9348022005446793094),
+            (1.0, -0.57721566490153286061, 1.6449340668482264365),
+            (2.5, 0.70315664064524318723, 0.49035775610023486497),
+            (7.3, 1.9178203356379860723, 0.14679576813142710199),
+            (9.99, 2.250700372831201122, 0.10527695014824178439),
+            (10.0, 2.2517525890667211076, 0.10516633568168574612),
+            (33.25, 3.4889418035209386936, 0.030531979535421604308),
+            (416.5, 6.0306855010308669494, 0.002403844996301152917),
+            (1e4, 9.2102903711428494036, 0.00010000500016666666633),
+            (1e8, 18.420680738952365464, 1.0000000050000000167e-8),
+            (1e12, 27.631021115928048208, 1.0000000000005e-12),
+        ] {
+            let (d, t) = (digamma(x), trigamma(x));
+            assert!(
+                (d / psi - 1.0).abs() < 2e-15,
+                "digamma({x}) = {d:e}, mpmath {psi:e}"
+            );
+            assert!(
+                (t / psi1 - 1.0).abs() < 2e-15,
+                "trigamma({x}) = {t:e}, mpmath {psi1:e}"
+            );
+        }
+        // At the zero x₀ of ψ the error can only be absolute: ψ(x₀) = −1.367e-16 (mpmath).
+        assert!(digamma(1.461_632_144_968_362_2).abs() < 5e-16);
+    }
+
+    /// The closed forms: ψ(1) = −γ, ψ(½) = −γ − 2 ln 2, ψ₁(1) = π²/6, ψ₁(½) = π²/2 (to 8
+    /// ulps); the recurrences ψ(x + 1) = ψ(x) + 1/x and ψ₁(x + 1) = ψ₁(x) − 1/x² (to 4e-15
+    /// relative); NaN outside x > 0.
+    #[test]
+    fn polygamma_closed_forms_and_recurrence() {
+        use std::f64::consts::{LN_2, PI};
+        const EULER_GAMMA: f64 = 0.577_215_664_901_532_9;
+        let ulps = |a: f64, b: f64| (a - b).abs() / (b.abs() * f64::EPSILON);
+        let closed = [
+            ulps(digamma(1.0), -EULER_GAMMA),
+            ulps(digamma(0.5), -EULER_GAMMA - 2.0 * LN_2),
+            ulps(trigamma(1.0), PI * PI / 6.0),
+            ulps(trigamma(0.5), PI * PI / 2.0),
+        ];
+        eprintln!("closed forms: {closed:?} ulps");
+        // ψ(1) = ln 10 − (ln − ψ)(10) − H₉ loses ≈ log₂(2.8/0.58) bits to the cancellation.
+        assert!(closed.iter().all(|&u| u <= 8.0), "{closed:?}");
+        for x in [
+            0.013, 0.37, 1.0, 2.9, 8.5, 9.5, 9.999, 10.0, 17.25, 480.0, 3e5,
+        ] {
+            let (d0, d1) = (digamma(x), digamma(x + 1.0));
+            assert!(
+                ((d1 - d0) - 1.0 / x).abs() <= 4e-15 * d0.abs().max(d1.abs()),
+                "digamma recurrence at {x}: {d0} → {d1}"
+            );
+            let (t0, t1) = (trigamma(x), trigamma(x + 1.0));
+            assert!(
+                (t0 - (t1 + 1.0 / (x * x))).abs() <= 4e-15 * t0,
+                "trigamma recurrence at {x}: {t0} → {t1}"
+            );
+        }
+        for bad in [0.0, -0.5, -3.0, f64::NAN, f64::NEG_INFINITY] {
+            assert!(digamma(bad).is_nan() && trigamma(bad).is_nan());
+            assert!(ln_minus_digamma(bad).is_nan() && trigamma_minus_reciprocal(bad).is_nan());
+        }
+        assert_eq!(trigamma(f64::INFINITY), 0.0);
+    }
+
+    /// ψ against statrs (Algorithm AS 103, a second implementation, about 1e-15), to
+    /// 1e-12 relative (absolute below |ψ| = 1, across the zero near 1.46), on 3000
+    /// points of (1e-5, 3000) (measured 2.9e-15); ψ₁ against the eighth-order central
+    /// difference of ψ with the step h = x/100, to 1e-12 relative (measured 1.6e-13; the difference is
+    /// good to a few 1e-13: rounding ≈ 2·ulp(ψ)/h, truncation h⁸|ψ⁽⁹⁾|/630, at most
+    /// 9!/(630·100⁸) = 6e-14 relative where ψ ≈ −1/x).
+    #[test]
+    fn digamma_matches_statrs_and_trigamma_its_derivative() {
+        let mut worst_statrs = 0.0f64;
+        let mut worst_derivative = 0.0f64;
+        for i in 0..3000 {
+            let x = 1e-5 * (3e8f64).powf(i as f64 / 2999.0);
+            let (d, want) = (digamma(x), statrs::function::gamma::digamma(x));
+            worst_statrs = worst_statrs.max((d - want).abs() / want.abs().max(1.0));
+            let h = x / 100.0;
+            let f = |k: f64| digamma(x + k * h);
+            // The eighth-order central difference.
+            let derivative = ((4.0 / 5.0) * (f(1.0) - f(-1.0)) - (1.0 / 5.0) * (f(2.0) - f(-2.0))
+                + (4.0 / 105.0) * (f(3.0) - f(-3.0))
+                - (1.0 / 280.0) * (f(4.0) - f(-4.0)))
+                / h;
+            let t = trigamma(x);
+            worst_derivative = worst_derivative.max((t / derivative - 1.0).abs());
+        }
+        eprintln!(
+            "digamma vs statrs: worst {worst_statrs:.1e}; trigamma vs dψ/dx: worst {worst_derivative:.1e}"
+        );
+        assert!(worst_statrs <= 1e-12, "digamma vs statrs {worst_statrs:e}");
+        assert!(
+            worst_derivative <= 1e-12,
+            "trigamma vs the derivative of digamma {worst_derivative:e}"
+        );
+    }
+
+    /// ln x − ψ(x) and ψ₁(x) − 1/x: equal to the plain differences where those do not
+    /// cancel (to 1e-14 relative below 10, 1e-12 up to 100), and to the leading terms
+    /// 1/(2x) + 1/(12x²) and 1/(2x²) + 1/(6x³) at large x, where the plain differences
+    /// have lost every digit.
+    #[test]
+    fn differences_without_cancellation() {
+        for x in [0.02, 0.7, 3.0, 9.9, 10.0, 12.5, 40.0, 99.0] {
+            let tol = if x < 10.0 { 1e-14 } else { 1e-12 };
+            let a = ln_minus_digamma(x);
+            assert!((a / (ln(x) - digamma(x)) - 1.0).abs() < tol, "x = {x}: {a}");
+            let b = trigamma_minus_reciprocal(x);
+            assert!(
+                (b / (trigamma(x) - 1.0 / x) - 1.0).abs() < tol,
+                "x = {x}: {b}"
+            );
+        }
+        for x in [1e6, 1e9, 1e13] {
+            let a = ln_minus_digamma(x);
+            assert!((a / (0.5 / x + 1.0 / (12.0 * x * x)) - 1.0).abs() < 1e-15);
+            let b = trigamma_minus_reciprocal(x);
+            assert!((b / (0.5 / (x * x) + 1.0 / (6.0 * x * x * x)) - 1.0).abs() < 1e-15);
         }
     }
 }

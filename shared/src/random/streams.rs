@@ -17,6 +17,9 @@ pub enum Domain {
     Simulation = 1,
     /// The synthetic experiment (seed = `experiment.synthetic.seed`).
     Experiment = 2,
+    /// The random groups of germs of the calibration (seed = `sampling.seed`, stream
+    /// (δ index, fold)): no G_b is ever drawn from it.
+    Calibration = 3,
 }
 
 /// The generator of realization `index` in `domain` for `seed`.

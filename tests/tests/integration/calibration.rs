@@ -135,6 +135,7 @@ fn settings() -> LikelihoodSettings {
         eps: 1e-4,
         n_red: None,
         bandwidth: Bandwidth::Silverman,
+        summary: Default::default(),
     }
 }
 
@@ -155,6 +156,7 @@ fn calibrate(
         .map(|(sp, g)| DeltaSamples {
             spectra: sp,
             germs: g,
+            gs: &[],
         })
         .collect();
     pseudo_optima(&s.grid, &samples, dens, m, cap, method, settings()).expect("calibrates")
@@ -559,4 +561,244 @@ fn ten_experiments_give_a_confidence_set_twice_narrower() {
         "median set size {m1} with one experiment, {m10} with ten"
     );
     assert!(m1 < 2.0 * ms, "the control narrowed too: {m1} vs {ms}");
+}
+
+/// Fresh records for the coverage tests: 100 per grid δ from the experiment stream of
+/// seed 8100 + the grid index (germs 0 … 99), which no realization of the shared
+/// simulations uses; made once per build, with their G_b.
+fn fresh_pool() -> &'static Vec<Vec<(Vec<f64>, shared::random::GMatrix)>> {
+    static POOL: OnceLock<Vec<Vec<(Vec<f64>, shared::random::GMatrix)>>> = OnceLock::new();
+    POOL.get_or_init(|| {
+        let s = sims();
+        drillid_tests::made_once(
+            Path::new(env!("CARGO_TARGET_TMPDIR")),
+            "calibration-fresh-pool",
+            || {
+                let mut j = s.job.clone();
+                j.experiments = s
+                    .grid
+                    .iter()
+                    .enumerate()
+                    .flat_map(|(d, &delta)| {
+                        (0..FRESH).map(move |germ| Experiment::Synthetic {
+                            delta: Some(Dispersion::new(delta).expect("valid")),
+                            seed: 8100 + d as u64,
+                            germ,
+                        })
+                    })
+                    .collect();
+                let tasks: Vec<Task> = (0..j.experiments.len())
+                    .map(|index| Task::Experiment { index })
+                    .collect();
+                let outs: Vec<(Vec<f64>, shared::random::GMatrix)> = run_tasks(&j, &tasks, 2)
+                    .into_iter()
+                    .map(|r| {
+                        let o = r.expect("simulates").0;
+                        (o.spectrum, o.g)
+                    })
+                    .collect();
+                outs.chunks(FRESH as usize).map(<[_]>::to_vec).collect()
+            },
+        )
+    })
+}
+
+/// Fresh records per grid δ in [`fresh_pool`].
+const FRESH: u64 = 100;
+
+/// What the fresh experiments of m records gave against a job's calibration.
+struct Fresh {
+    /// Experiments in all, and how many of them had their truth in the set at 0.9, at
+    /// 0.5 (the control), and inside the δ̂ belt at 0.9.
+    total: usize,
+    covered: usize,
+    covered_half: usize,
+    covered_belt: usize,
+    claimed: f64,
+    /// Errors of the grid δ_opt and of δ̂ (answer − truth), experiment by experiment.
+    err_grid: Vec<f64>,
+    err_hat: Vec<f64>,
+    mean_set: f64,
+}
+
+/// The shared simulations analysed by `likelihood` with the default calibration
+/// (cross-fit, random groups, central regions, level 0.9) for m records, then judged on
+/// the fresh pool cut into groups of m records of each grid δ.
+fn judge_fresh(likelihood: Likelihood, m: usize) -> Fresh {
+    judge_fresh_with(likelihood, Method::CrossFit, m)
+}
+
+/// As [`judge_fresh`], with the calibration `method`.
+fn judge_fresh_with(likelihood: Likelihood, method: Method, m: usize) -> Fresh {
+    use shared::identification::{calibrate, likelihood_settings};
+    use shared::identify::calibration::{Observed, central_acceptance};
+    use shared::identify::grid::GridModel;
+    use shared::identify::likelihood::refine;
+    let s = sims();
+    let pool = fresh_pool();
+    let mut job = s.job.clone();
+    job.spec.analysis.likelihood = likelihood;
+    if let Some(c) = job.spec.analysis.calibration.as_mut() {
+        c.method = method;
+    }
+    job.experiments = vec![Experiment::Spectrum { values: Vec::new() }; m];
+    let spectra = s.spectra();
+    let gs: Vec<Vec<shared::random::GMatrix>> = s
+        .samples
+        .iter()
+        .map(|v| v.iter().map(|o| o.g).collect())
+        .collect();
+    let germs: Vec<u64> = (0..N as u64).collect();
+    let samples: Vec<DeltaSamples> = (0..s.grid.len())
+        .map(|d| DeltaSamples {
+            spectra: &spectra[d],
+            germs: &germs,
+            gs: &gs[d],
+        })
+        .collect();
+    let model = GridModel::fit(&s.grid, &samples, &likelihood_settings(&job)).expect("fits");
+    let observed = Observed {
+        index: 0,
+        delta_hat: Some(s.grid[0]),
+    };
+    let (rows, set) = calibrate(&job, &s.grid, &samples, &model, m, observed).expect("calibrates");
+    let (rows, set) = (rows.expect("rows"), set.expect("set"));
+    let mut f = Fresh {
+        total: 0,
+        covered: 0,
+        covered_half: 0,
+        covered_belt: 0,
+        claimed: set.coverage,
+        err_grid: Vec::new(),
+        err_hat: Vec::new(),
+        mean_set: 0.0,
+    };
+    let half: Vec<Vec<usize>> = rows
+        .iter()
+        .map(|r| central_acceptance(&r.counts, 0.5))
+        .collect();
+    let mut sizes = 0usize;
+    for (d, &delta) in s.grid.iter().enumerate() {
+        for group in pool[d].chunks_exact(m) {
+            let e: Vec<Vec<f64>> = group.iter().map(|(w, _)| w.clone()).collect();
+            let analyses = model.analyses(&e).expect("analyses");
+            let opt = optimum(&analyses).expect("optimum").index;
+            let l: Vec<f64> = analyses.iter().map(|a| a.log_likelihood).collect();
+            let hat = refine(&s.grid, &l);
+            f.total += 1;
+            f.covered += usize::from(rows[d].acceptance.contains(&s.grid[opt]));
+            f.covered_half += usize::from(half[d].contains(&opt));
+            if let Some(belt) = rows[d].delta_hat {
+                f.covered_belt += usize::from(belt.lo <= hat && hat <= belt.hi);
+            }
+            f.err_grid.push(s.grid[opt] - delta);
+            f.err_hat.push(hat - delta);
+            sizes += rows
+                .iter()
+                .filter(|r| r.acceptance.contains(&s.grid[opt]))
+                .count();
+        }
+    }
+    f.mean_set = sizes as f64 / f.total as f64;
+    f
+}
+
+/// (d) The confidence set keeps its promise for experiments of one, three and ten
+/// records, for the seed's likelihood and the learned summary: fresh experiments (groups
+/// of m of the fresh pool, 100 records per grid δ: 1 000, 330 and 100 experiments) are
+/// covered at least at the level 0.9 by the grid set and by the δ̂ belt (one-sided exact
+/// binomial, false alarm 1 % each). Control: the central sets at level 0.5 of the same
+/// calibration are rejected by the same test. The calibration is the default one
+/// (cross-fit); keep-basis, the earlier default, is shown to fail at ten records in
+/// [`keeping_the_basis_under_covers_ten_records`].
+#[test]
+fn fresh_experiments_of_one_three_and_ten_records_are_covered_at_the_level() {
+    let mut failures = Vec::new();
+    for likelihood in [Likelihood::Seed, Likelihood::LearnedSummary] {
+        for m in [1, 3, 10] {
+            let f = judge_fresh(likelihood, m);
+            let p = binomial_lower_tail(f.covered, f.total, 0.9);
+            let p_belt = binomial_lower_tail(f.covered_belt, f.total, 0.9);
+            let p_control = binomial_lower_tail(f.covered_half, f.total, 0.9);
+            eprintln!(
+                "{likelihood:?}, m = {m}: claimed {:.3}; fresh {}/{} (p = {p:.3}), belt {}/{} \
+                 (p = {p_belt:.3}); level-0.5 sets {}/{} (p = {p_control:.1e}); mean set {:.1}",
+                f.claimed,
+                f.covered,
+                f.total,
+                f.covered_belt,
+                f.total,
+                f.covered_half,
+                f.total,
+                f.mean_set
+            );
+            if p <= 0.01 || p_belt <= 0.01 {
+                failures.push(format!(
+                    "{likelihood:?} m = {m}: p = {p}, belt p = {p_belt}"
+                ));
+            }
+            if p_control > 0.01 {
+                failures.push(format!("{likelihood:?} m = {m}: control not rejected"));
+            }
+        }
+    }
+    assert!(failures.is_empty(), "{failures:?}");
+}
+
+/// (e) The continuous δ̂ is at least as accurate as the grid δ_opt on fresh
+/// experiments, for one and ten records: the mean of the paired differences of squared
+/// errors (δ̂ − δ)² − (δ_opt − δ)² is not above 0 (one-sided z-test on the paired
+/// differences, false alarm 1 %). Control: a δ̂ blurred by ±0.02 (alternating, a
+/// deterministic noise) is rejected. (A shift would not do: δ̂ of one record is biased
+/// low, and moving it up makes it better.)
+#[test]
+fn the_continuous_delta_hat_is_at_least_as_accurate_as_the_grid_optimum() {
+    for m in [1, 10] {
+        let f = judge_fresh(Likelihood::LearnedSummary, m);
+        let paired = |blur: f64| -> (f64, f64) {
+            let d: Vec<f64> = f
+                .err_hat
+                .iter()
+                .zip(&f.err_grid)
+                .enumerate()
+                .map(|(j, (h, g))| {
+                    let noise = if j % 2 == 0 { blur } else { -blur };
+                    (h + noise).powi(2) - g * g
+                })
+                .collect();
+            let n = d.len() as f64;
+            let mean = d.iter().sum::<f64>() / n;
+            let sd = (d.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
+            (mean, mean / (sd / n.sqrt()))
+        };
+        let (mean, z) = paired(0.0);
+        let (mean_c, z_c) = paired(0.02);
+        let rmse = |v: &[f64]| (v.iter().map(|e| e * e).sum::<f64>() / v.len() as f64).sqrt();
+        eprintln!(
+            "m = {m}: RMSE delta_hat {:.4}, grid delta_opt {:.4} (paired mean {mean:.2e}, z = {z:.2}); \
+             control ±0.02: mean {mean_c:.2e}, z = {z_c:.2}",
+            rmse(&f.err_hat),
+            rmse(&f.err_grid)
+        );
+        assert!(
+            z < 2.326,
+            "delta_hat less accurate than the grid optimum: z = {z}"
+        );
+        assert!(z_c >= 2.326, "the control was not rejected: z = {z_c}");
+    }
+}
+
+/// (f) The finding behind the default: keeping each δ's basis, fitted with the germs a
+/// pseudo-experiment leaves out, makes the pseudo-experiment look in-sample at its own δ,
+/// and with ten records its sets cover fresh experiments clearly less than the level
+/// (one-sided exact binomial, p ≤ 1 %), where the cross-fit's do not (the test above).
+#[test]
+fn keeping_the_basis_under_covers_ten_records() {
+    let f = judge_fresh_with(Likelihood::Seed, Method::KeepBasis, 10);
+    let p = binomial_lower_tail(f.covered, f.total, 0.9);
+    eprintln!(
+        "keep-basis, 10 records: claimed {:.3}, fresh {}/{} (p = {p:.2e})",
+        f.claimed, f.covered, f.total
+    );
+    assert!(p <= 0.01, "keep-basis covered {}/{}", f.covered, f.total);
 }

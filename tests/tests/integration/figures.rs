@@ -58,7 +58,7 @@ fn the_service_the_offline_command_and_local_write_the_same_figures() {
         .iter()
         .map(|f| f["name"].as_str().expect("name").to_string())
         .collect();
-    assert_eq!(names.len(), 11, "{names:?}");
+    assert_eq!(names.len(), 12, "{names:?}");
     assert!(names.iter().any(|n| n == "fig6-calibration"), "{names:?}");
     let served: Vec<(String, Vec<u8>)> = names
         .iter()
@@ -87,7 +87,7 @@ fn the_service_the_offline_command_and_local_write_the_same_figures() {
         "coordinator figures: {}",
         String::from_utf8_lossy(&run.stderr)
     );
-    assert!(String::from_utf8_lossy(&run.stdout).contains("figures: 11 SVG files in"));
+    assert!(String::from_utf8_lossy(&run.stdout).contains("figures: 12 SVG files in"));
 
     // `coordinator local` on the same spec.
     let job = dir.path().join("job.json");

@@ -26,7 +26,7 @@ pub(crate) const LOCAL: &str = r#"{
 
 /// The figures `coordinator local` writes besides `result.json` (the names of
 /// `coordinator::figures::write_all`).
-const FIGURES: [&str; 11] = [
+const FIGURES: [&str; 12] = [
     "fig1a-bit-displacement.svg",
     "fig1b-axial-speed.svg",
     "fig2a-bit-rotation-speed.svg",
@@ -37,6 +37,7 @@ const FIGURES: [&str; 11] = [
     "fig4b-coefficient-of-variation.svg",
     "fig5-spectrum-envelope.svg",
     "fig6-calibration.svg",
+    "fig6b-spread-and-floor.svg",
     "fig7-likelihood-terms.svg",
 ];
 
@@ -113,9 +114,19 @@ fn coordinator_local_writes_the_librarys_result_and_every_figure() {
 
     // The output ends with δ_opt and its confidence set, then where the files are.
     let lines: Vec<&str> = stdout.lines().collect();
-    let [.., verdict, result_line, figures_line] = lines[..] else {
+    let [.., verdict, hat_line, floor_line, result_line, figures_line] = lines[..] else {
         panic!("too short an output:\n{stdout}");
     };
+    // Then δ̂ with its interval, and the information floor near it.
+    assert!(
+        hat_line.starts_with("delta_hat = ") && hat_line.contains("% interval"),
+        "{hat_line}\n(stdout:\n{stdout})"
+    );
+    assert!(
+        floor_line.starts_with("information floor at delta = ")
+            && floor_line.contains("seeing all of G_b"),
+        "{floor_line}"
+    );
     let opt = if result.delta_opt == 0.04 {
         "0.04"
     } else {
