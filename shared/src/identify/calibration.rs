@@ -630,6 +630,9 @@ pub struct CrossFitSettings {
     pub threads: usize,
 }
 
+/// One δ's spectra, germs and G_b kept for a fold's fit.
+type KeptSamples = (Vec<Vec<f64>>, Vec<u64>, Vec<GMatrix>);
+
 /// The likelihood fitted on some samples of every δ: what the cross-fit needs of it.
 pub type FittedLikelihood = Box<dyn GridLikelihood + Send + Sync>;
 
@@ -654,7 +657,7 @@ pub fn cross_fit(
     }
     let n_delta = deltas.len();
     let one_fold = |f: usize| -> Result<Vec<(Vec<Pseudo>, usize)>, AnalysisError> {
-        let kept: Vec<(Vec<Vec<f64>>, Vec<u64>, Vec<GMatrix>)> = samples
+        let kept: Vec<KeptSamples> = samples
             .iter()
             .map(|s| {
                 let keep: Vec<usize> = (0..s.germs.len())

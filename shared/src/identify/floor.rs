@@ -153,7 +153,7 @@ pub fn floor_g12(delta: f64, m: usize) -> f64 {
 /// the bracket, the root lies at an end and that end's δ is returned: δ = √3·10⁻⁶ when
 /// the G's are (almost) all the identity (the score is still positive at ν = 10¹²), and
 /// δ = √(3/(1 + 1e-9)) ≈ √3 — outside the SG+ range (0, √(3/7)): this is the
-/// unconstrained Wishart estimate — when they are so far from E[G] = I (entries of order
+/// unconstrained Wishart estimate — when they are so far from E\[G\] = I (entries of order
 /// 10⁹) that the score is negative already at ν = 1 + 1e-9.
 ///
 /// None for an empty slice, or if one G has an entry that is not finite or is not

@@ -16,8 +16,8 @@ use super::summary::{SummaryModel, SummaryReport};
 pub enum GridModel {
     /// One KDE density per δ (`seed`, `common_basis`).
     Kde(Vec<DeltaDensity>),
-    /// The learned summary (`learned_summary`).
-    Summary(SummaryModel),
+    /// The learned summary (`learned_summary`); boxed, as it holds its basis inline.
+    Summary(Box<SummaryModel>),
 }
 
 impl GridModel {
@@ -32,12 +32,12 @@ impl GridModel {
         match settings.likelihood {
             Likelihood::LearnedSummary => {
                 let gs: Vec<_> = samples.iter().map(|s| s.gs).collect();
-                Ok(GridModel::Summary(SummaryModel::fit(
+                Ok(GridModel::Summary(Box::new(SummaryModel::fit(
                     deltas,
                     &spectra,
                     &gs,
                     settings.summary,
-                )?))
+                )?)))
             }
             _ => Ok(GridModel::Kde(densities(
                 deltas,

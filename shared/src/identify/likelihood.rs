@@ -498,7 +498,7 @@ mod tests {
         let uneven: [f64; 6] = [0.01, 0.015, 0.03, 0.06, 0.065, 0.1];
         let l: Vec<f64> = uneven.iter().map(|d| -(d - 0.04).powi(2)).collect();
         assert!((refine(&uneven, &l) - 0.04).abs() < 1e-12);
-        let rising: Vec<f64> = GRID.iter().map(|d| *d).collect();
+        let rising: Vec<f64> = GRID.to_vec();
         assert_eq!(refine(&GRID, &rising), 0.10);
         // A tie between two grid values: the vertex lies midway.
         let tie = [0.0, 1.0, 1.0, 0.0, -1.0, -2.0, -3.0, -4.0, -5.0, -6.0];

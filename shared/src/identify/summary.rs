@@ -143,8 +143,8 @@ impl Gaussian {
         let half_ln_2pi = 0.5 * math::ln(2.0 * std::f64::consts::PI);
         for a in 0..self.d {
             let mut r = x[a] - self.mean[a];
-            for b in 0..a {
-                r -= self.chol[a][b] * z[b];
+            for (l, zb) in self.chol[a][..a].iter().zip(&z[..a]) {
+                r -= l * zb;
             }
             z[a] = r / self.chol[a][a];
             out[a] = (-0.5 * z[a] * z[a] - math::ln(self.chol[a][a]) - half_ln_2pi)
@@ -397,8 +397,8 @@ fn project(directions: &[[f64; 3]], x: &[f64; 3]) -> [f64; 3] {
 fn spread_directions(fitted: &DMatrix<f64>) -> Result<Vec<[f64; 3]>, AnalysisError> {
     let n = fitted.nrows();
     let mut mean = [0.0; 3];
-    for j in 0..3 {
-        mean[j] = fitted.column(j).sum() / n as f64;
+    for (j, m) in mean.iter_mut().enumerate() {
+        *m = fitted.column(j).sum() / n as f64;
     }
     let mut cov = DMatrix::<f64>::zeros(3, 3);
     for i in 0..n {
@@ -417,7 +417,7 @@ fn spread_directions(fitted: &DMatrix<f64>) -> Result<Vec<[f64; 3]>, AnalysisErr
             .then(a.cmp(&b))
     });
     let top = eig.eigenvalues[order[0]];
-    if !(top > 0.0) {
+    if top.is_nan() || top <= 0.0 {
         return Err(AnalysisError::ZeroVariance {
             what: "the learned summary: the records predict none of G_b".into(),
         });

@@ -563,11 +563,14 @@ fn ten_experiments_give_a_confidence_set_twice_narrower() {
     assert!(m1 < 2.0 * ms, "the control narrowed too: {m1} vs {ms}");
 }
 
+/// A fresh record: its spectrum and its G_b.
+type FreshRecord = (Vec<f64>, shared::random::GMatrix);
+
 /// Fresh records for the coverage tests: 100 per grid δ from the experiment stream of
 /// seed 8100 + the grid index (germs 0 … 99), which no realization of the shared
 /// simulations uses; made once per build, with their G_b.
-fn fresh_pool() -> &'static Vec<Vec<(Vec<f64>, shared::random::GMatrix)>> {
-    static POOL: OnceLock<Vec<Vec<(Vec<f64>, shared::random::GMatrix)>>> = OnceLock::new();
+fn fresh_pool() -> &'static Vec<Vec<FreshRecord>> {
+    static POOL: OnceLock<Vec<Vec<FreshRecord>>> = OnceLock::new();
     POOL.get_or_init(|| {
         let s = sims();
         drillid_tests::made_once(
@@ -590,7 +593,7 @@ fn fresh_pool() -> &'static Vec<Vec<(Vec<f64>, shared::random::GMatrix)>> {
                 let tasks: Vec<Task> = (0..j.experiments.len())
                     .map(|index| Task::Experiment { index })
                     .collect();
-                let outs: Vec<(Vec<f64>, shared::random::GMatrix)> = run_tasks(&j, &tasks, 2)
+                let outs: Vec<FreshRecord> = run_tasks(&j, &tasks, 2)
                     .into_iter()
                     .map(|r| {
                         let o = r.expect("simulates").0;
