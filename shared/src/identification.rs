@@ -489,7 +489,8 @@ fn usable_realizations<'a>(
 /// The calibration of δ_opt (docs/method.md §6), if the job asks for it: the
 /// pseudo-experiments of every δ from `samples` (each δ's usable spectra, their germs and
 /// G_b) with groups of `m` germs left out together (the job's number of experiments),
-/// by the job's method (`dens`, the densities of the whole samples, serve keep-basis);
+/// by the job's method (`model`, the likelihood fitted on the whole samples, serves
+/// keep-basis and refit, which need its per-δ densities);
 /// the rows of the confusion matrix and the confidence sets of the `observed` answer.
 pub fn calibrate(
     job: &PreparedJob,
