@@ -17,7 +17,7 @@ use std::collections::BTreeMap;
 
 use crate::identify::calibration::{
     CalibrationRow, ConfidenceSet, CrossFitSettings, DeltaSamples, FittedLikelihood,
-    LikelihoodSettings, Method, Observed, Provenance, Pseudo, SetSettings, cross_fit,
+    LikelihoodSettings, Method, Observed, Provenance, SetSettings, cross_fit, on_the_grid,
     pseudo_optima, summarize_pseudo,
 };
 use crate::identify::convergence::{Verdict, conv_history, verdict};
@@ -521,17 +521,7 @@ pub fn calibrate(
                 settings,
             )?;
             let germs = optima.iter().map(|r| r.len() * m).collect();
-            let pseudo = optima
-                .iter()
-                .map(|r| {
-                    r.iter()
-                        .map(|&index| Pseudo {
-                            index,
-                            delta_hat: grid[index],
-                        })
-                        .collect()
-                })
-                .collect();
+            let pseudo = on_the_grid(grid, &optima);
             // Their answers are grid indices only: no continuous belt.
             let observed = Observed {
                 delta_hat: None,

@@ -333,20 +333,9 @@ pub fn summarize(
     group_size: usize,
     method: Method,
 ) -> (Vec<CalibrationRow>, ConfidenceSet) {
-    let pseudo: Vec<Vec<Pseudo>> = optima
-        .iter()
-        .map(|r| {
-            r.iter()
-                .map(|&index| Pseudo {
-                    index,
-                    delta_hat: deltas[index],
-                })
-                .collect()
-        })
-        .collect();
     summarize_pseudo(
         deltas,
-        &pseudo,
+        &on_the_grid(deltas, optima),
         &Observed {
             index: observed,
             delta_hat: None,
@@ -362,6 +351,22 @@ pub fn summarize(
             germs: optima.iter().map(|r| r.len() * group_size).collect(),
         },
     )
+}
+
+/// The answers of methods that give a grid δ_opt only (keep-basis, refit): δ̂ is the
+/// grid value itself.
+pub fn on_the_grid(deltas: &[f64], optima: &[Vec<usize>]) -> Vec<Vec<Pseudo>> {
+    optima
+        .iter()
+        .map(|r| {
+            r.iter()
+                .map(|&index| Pseudo {
+                    index,
+                    delta_hat: deltas[index],
+                })
+                .collect()
+        })
+        .collect()
 }
 
 /// One pseudo-experiment's answer: the grid δ_opt (its index) and the continuous δ̂

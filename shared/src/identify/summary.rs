@@ -436,11 +436,6 @@ fn spread_directions(fitted: &DMatrix<f64>) -> Result<Vec<[f64; 3]>, AnalysisErr
         .collect())
 }
 
-/// (G₁₁, G₁₂, G₂₂) of a matrix, for tests and studies.
-pub fn triple(g: &GMatrix) -> [f64; 3] {
-    [g.g11, g.g12, g.g22]
-}
-
 #[cfg(test)]
 // Test data may use the platform's functions: never stored.
 #[allow(clippy::disallowed_methods)]
@@ -451,6 +446,10 @@ mod tests {
     use nalgebra::DVector;
 
     const GRID: [f64; 10] = [0.01, 0.02, 0.03, 0.04, 0.05, 0.06, 0.07, 0.08, 0.09, 0.10];
+
+    fn triple(g: &GMatrix) -> [f64; 3] {
+        [g.g11, g.g12, g.g22]
+    }
 
     /// A "record" that is an exact function of G_b: ln w_k = a_k (G₁₁ − 1) + b_k G₁₂ +
     /// c_k (G₂₂ − 1) + a fixed shape, so that the log spectrum is linear in G and the
