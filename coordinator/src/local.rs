@@ -304,6 +304,34 @@ fn print_curve(result: &IdentificationResult) {
     if let Some(line) = floor_line(result) {
         println!("{line}");
     }
+    if let Some(line) = choice_line(result) {
+        println!("{line}");
+    }
+}
+
+/// "likelihood auto: learned_summary (mean set on folds 0-4: seed 6.00, common_basis
+/// 5.89, learned_summary 5.34; calibrated on folds 5-9)".
+fn choice_line(result: &IdentificationResult) -> Option<String> {
+    let c = result.likelihood_choice.as_ref()?;
+    let name = |l: &shared::identify::density::Likelihood| {
+        serde_json::to_value(l)
+            .ok()
+            .and_then(|v| v.as_str().map(str::to_string))
+            .unwrap_or_default()
+    };
+    let sizes: Vec<String> = c
+        .candidates
+        .iter()
+        .map(|k| format!("{} {:.2}", name(&k.likelihood), k.mean_set_size))
+        .collect();
+    Some(format!(
+        "likelihood auto: {} (mean set on folds 0-{}: {}; calibrated on folds {}-{})",
+        name(&c.chosen),
+        c.selection_folds.saturating_sub(1),
+        sizes.join(", "),
+        c.selection_folds,
+        c.folds.saturating_sub(1)
+    ))
 }
 
 /// "delta_hat = 0.0583, 90 % interval 0.041 … 0.079 (coverage 0.91 of the
@@ -342,9 +370,22 @@ fn floor_line(result: &IdentificationResult) -> Option<String> {
         .floors
         .iter()
         .min_by(|a, b| (a.delta - at).abs().total_cmp(&(b.delta - at).abs()))?;
+    let channels = result
+        .summary
+        .as_ref()
+        .map(|s| s.channels.iter().map(|c| c.name()).collect::<Vec<_>>())
+        .unwrap_or_default();
+    let applies = if channels.is_empty() {
+        String::new()
+    } else {
+        format!(
+            "; the records' channels ({}) carry G11 and G22: the first applies",
+            channels.join(", ")
+        )
+    };
     Some(format!(
         "information floor at delta = {} ({} record{}): sd >= {:.4} seeing all of G_b, \
-         {:.4} seeing G12 alone (what omega_bit reveals)",
+         {:.4} seeing G12 alone (what omega_bit reveals){applies}",
         f.delta,
         f.records,
         if f.records == 1 { "" } else { "s" },

@@ -390,6 +390,7 @@ fn failed_output(job: &shared::job::PreparedJob, task: Task, reason: &str) -> Ta
         refined_dt: Some(job.model.params.dt / 32.0),
         stick: false,
         failure: Some(reason.to_string()),
+        channels: None,
     };
     TaskOutput {
         task,

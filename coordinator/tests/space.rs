@@ -360,6 +360,15 @@ async fn an_older_database_moves_to_8_kib_pages_and_keeps_its_rows() {
         .unwrap();
         assert_eq!(value, expected, "{pragma}");
     }
+    // The same rows, each realization with the empty channels of migrations/0010 after
+    // its columns.
+    let rows: Vec<(String, Vec<String>)> = rows
+        .into_iter()
+        .map(|(table, r)| match table.as_str() {
+            "realizations" => (table, r.into_iter().map(|x| x + "|X''").collect()),
+            _ => (table, r),
+        })
+        .collect();
     assert_eq!(snapshot(&db).await, rows, "the rows changed");
     store.close().await;
 

@@ -124,6 +124,7 @@ fn bench_calibration(c: &mut Criterion) {
         n_red: None,
         bandwidth: Bandwidth::Silverman,
         summary: Default::default(),
+        channels: Vec::new(),
     };
     c.bench_function("calibration_10x300", |b| {
         b.iter(|| {
@@ -152,7 +153,7 @@ fn bench_calibration(c: &mut Criterion) {
                 1,
                 usize::MAX,
                 Method::KeepBasis,
-                settings,
+                settings.clone(),
             )
             .expect("calibrates")
         })
@@ -199,6 +200,7 @@ fn bench_cross_fit(c: &mut Criterion) {
             n_red: None,
             bandwidth: Bandwidth::Silverman,
             summary: Default::default(),
+            channels: Vec::new(),
         };
         c.bench_function(name, |b| {
             b.iter(|| {
@@ -218,6 +220,7 @@ fn bench_cross_fit(c: &mut Criterion) {
                     &samples,
                     10,
                     &CrossFitSettings {
+                        from_fold: 0,
                         folds: 10,
                         groups: Groups::Random,
                         per_delta: None,

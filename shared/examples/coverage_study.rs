@@ -29,6 +29,7 @@ use clap::Parser;
 use serde::{Deserialize, Serialize};
 
 use shared::identification::{Task, run_tasks};
+use shared::identify::channels::{Channel, Channels};
 use shared::job::{Experiment, JobSpec, PreparedJob};
 use shared::random::GMatrix;
 
@@ -72,6 +73,9 @@ struct Line {
     g: GMatrix,
     failed: bool,
     stick: bool,
+    /// The window moments of ROP, TOB and WOB (absent from caches made before them).
+    #[serde(default)]
+    channels: Option<Channels>,
 }
 
 fn job(args: &Args) -> PreparedJob {
@@ -175,6 +179,7 @@ fn simulate(args: &Args) {
                 g: o.g,
                 failed: o.failure.is_some(),
                 stick: o.stick,
+                channels: o.channels,
             };
             serde_json::to_writer(&mut out, &line).expect("write");
             out.write_all(b"\n").expect("write");
@@ -194,33 +199,58 @@ struct Config {
     name: &'static str,
     likelihood: &'static str,
     method: &'static str,
+    /// The channels each record carries besides ω_bit.
+    channels: &'static [Channel],
 }
 
-const CONFIGS: [Config; 5] = [
+const CONFIGS: [Config; 8] = [
     Config {
         name: "seed/keep_basis",
         likelihood: "seed",
         method: "keep_basis",
+        channels: &[],
     },
     Config {
         name: "seed",
         likelihood: "seed",
         method: "cross_fit",
+        channels: &[],
     },
     Config {
         name: "common_basis",
         likelihood: "common_basis",
         method: "cross_fit",
+        channels: &[],
     },
     Config {
         name: "learned_summary",
         likelihood: "learned_summary",
         method: "cross_fit",
+        channels: &[],
     },
     Config {
         name: "common/keep_basis",
         likelihood: "common_basis",
         method: "keep_basis",
+        channels: &[],
+    },
+    Config {
+        name: "auto",
+        likelihood: "auto",
+        method: "cross_fit",
+        channels: &[],
+    },
+    Config {
+        name: "learned_summary + rop, tob",
+        likelihood: "learned_summary",
+        method: "cross_fit",
+        channels: &[Channel::Rop, Channel::Tob],
+    },
+    Config {
+        name: "learned_summary + rop, tob, wob",
+        likelihood: "learned_summary",
+        method: "cross_fit",
+        channels: &[Channel::Rop, Channel::Tob, Channel::Wob],
     },
 ];
 
@@ -247,7 +277,7 @@ fn rmse(v: &[f64], truth: f64) -> f64 {
 }
 
 fn judge(args: &Args, lines: &[Line]) {
-    use shared::identification::{calibrate, likelihood_settings};
+    use shared::identification::{calibrate, choose_likelihood, likelihood_settings};
     use shared::identify::calibration::{DeltaSamples, Observed, belt_interval};
     use shared::identify::floor::{floor_all_g, floor_g12, oracle_delta};
     use shared::identify::grid::GridModel;
@@ -273,10 +303,7 @@ fn judge(args: &Args, lines: &[Line]) {
         .iter()
         .map(|v| v.iter().copied().filter(|l| !l.failed).collect())
         .collect();
-    let spectra: Vec<Vec<Vec<f64>>> = usable
-        .iter()
-        .map(|v| v.iter().map(|l| l.spectrum.clone()).collect())
-        .collect();
+    let have_channels = lines.iter().all(|l| l.failed || l.channels.is_some());
     let germs: Vec<Vec<u64>> = usable
         .iter()
         .map(|v| v.iter().map(|l| l.index).collect())
@@ -284,13 +311,6 @@ fn judge(args: &Args, lines: &[Line]) {
     let gs: Vec<Vec<GMatrix>> = usable
         .iter()
         .map(|v| v.iter().map(|l| l.g).collect())
-        .collect();
-    let delta_samples: Vec<DeltaSamples> = (0..n_delta)
-        .map(|d| DeltaSamples {
-            spectra: &spectra[d],
-            germs: &germs[d],
-            gs: &gs[d],
-        })
         .collect();
     println!(
         "job: {} realizations per delta (usable: {:?}), fresh records per delta: {:?}",
@@ -300,6 +320,29 @@ fn judge(args: &Args, lines: &[Line]) {
     );
     for &m in &args.records {
         for c in &CONFIGS {
+            if !c.channels.is_empty() && !have_channels {
+                println!("{} m={m}: the cache holds no channels", c.name);
+                continue;
+            }
+            // A record as the likelihood reads it: the spectrum, then the channel features.
+            let record = |l: &Line| -> Vec<f64> {
+                let mut r = l.spectrum.clone();
+                if let Some(ch) = l.channels {
+                    ch.features_into(c.channels, &mut r);
+                }
+                r
+            };
+            let spectra: Vec<Vec<Vec<f64>>> = usable
+                .iter()
+                .map(|v| v.iter().map(|l| record(l)).collect())
+                .collect();
+            let delta_samples: Vec<DeltaSamples> = (0..n_delta)
+                .map(|d| DeltaSamples {
+                    spectra: &spectra[d],
+                    germs: &germs[d],
+                    gs: &gs[d],
+                })
+                .collect();
             let mut spec = base.spec.clone();
             spec.analysis.likelihood =
                 serde_json::from_value(serde_json::json!(c.likelihood)).expect("likelihood");
@@ -311,6 +354,7 @@ fn judge(args: &Args, lines: &[Line]) {
                     delta: 0.06,
                     seed: 2024,
                     count: m as u64,
+                    channels: c.channels.to_vec(),
                 });
             let job = match spec.prepare() {
                 Ok(j) => j,
@@ -320,7 +364,12 @@ fn judge(args: &Args, lines: &[Line]) {
                 }
             };
             let t0 = Instant::now();
-            let settings = likelihood_settings(&job);
+            let choice = choose_likelihood(&job, &grid, &delta_samples, m).expect("chooses");
+            let mut settings = likelihood_settings(&job);
+            if let Some(ch) = &choice {
+                settings.likelihood = ch.chosen;
+                println!("\n{} m = {m}: {ch:?}", c.name);
+            }
             let model = GridModel::fit(&grid, &delta_samples, &settings).expect("fits");
             let (rows, set) = calibrate(
                 &job,
@@ -332,6 +381,7 @@ fn judge(args: &Args, lines: &[Line]) {
                     index: 0,
                     delta_hat: Some(grid[0]),
                 },
+                choice.as_ref(),
             )
             .expect("calibrates");
             let calib_s = t0.elapsed().as_secs_f64();
@@ -343,7 +393,7 @@ fn judge(args: &Args, lines: &[Line]) {
             let mut tally = vec![Tally::default(); n_delta];
             for d in 0..n_delta {
                 for group in fresh[d].chunks_exact(m) {
-                    let e: Vec<Vec<f64>> = group.iter().map(|l| l.spectrum.clone()).collect();
+                    let e: Vec<Vec<f64>> = group.iter().map(|l| record(l)).collect();
                     let analyses = model.analyses(&e).expect("analyses");
                     let opt = optimum(&analyses).expect("optimum");
                     let l: Vec<f64> = analyses.iter().map(|a| a.log_likelihood).collect();

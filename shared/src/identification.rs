@@ -16,11 +16,13 @@ use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
 use crate::identify::calibration::{
-    CalibrationRow, ConfidenceSet, CrossFitSettings, DeltaSamples, FittedLikelihood,
-    LikelihoodSettings, Method, Observed, Provenance, SetSettings, cross_fit, on_the_grid,
-    pseudo_optima, summarize_pseudo,
+    CalibrationRow, Candidate, ConfidenceSet, CrossFitSettings, DeltaSamples, FittedLikelihood,
+    LikelihoodChoice, LikelihoodSettings, Method, Observed, Provenance, Pseudo, SetSettings,
+    cross_fit, kept_samples, mean_set_size, on_the_grid, pseudo_optima, summarize_pseudo,
 };
+use crate::identify::channels::Channels;
 use crate::identify::convergence::{Verdict, conv_history, verdict};
+use crate::identify::density::Likelihood;
 use crate::identify::error::AnalysisError;
 use crate::identify::floor::{Floor, floors, oracle_delta};
 use crate::identify::grid::GridModel;
@@ -221,6 +223,10 @@ pub struct IdentificationResult {
     /// The regression of the learned-summary likelihood (absent for the others).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub summary: Option<SummaryReport>,
+    /// What `"likelihood": "auto"` chose and why (absent for a likelihood named in the
+    /// spec).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub likelihood_choice: Option<LikelihoodChoice>,
     pub curve: Vec<CurvePoint>,
     pub deltas: Vec<DeltaResult>,
     pub frequencies_hz: Vec<f64>,
@@ -344,10 +350,19 @@ pub fn analyze(
         .map(|(d, outputs)| usable_realizations(job, d, outputs))
         .collect::<Result<_, _>>()?;
 
+    // The records the likelihood reads: the spectrum, followed by the channel features
+    // when the experiments carry channels (the learned summary's, docs/method.md §6.7).
     let spectra: Vec<Vec<Vec<f64>>> = usable
         .iter()
-        .map(|u| u.outputs.iter().map(|o| o.spectrum.clone()).collect())
-        .collect();
+        .enumerate()
+        .map(|(d, u)| {
+            u.outputs
+                .iter()
+                .zip(&u.germs)
+                .map(|(o, &germ)| record_of(job, &o.spectrum, o.channels.as_ref(), d, germ))
+                .collect()
+        })
+        .collect::<Result<_, _>>()?;
     let gs: Vec<Vec<GMatrix>> = usable
         .iter()
         .map(|u| u.outputs.iter().map(|o| o.g).collect())
@@ -363,14 +378,23 @@ pub fn analyze(
         })
         .collect();
     let grid: Vec<f64> = job.deltas.iter().map(|d| d.value()).collect();
-    let settings = likelihood_settings(job);
+    let m = experiment_spectra.len();
+    let choice = choose_likelihood(job, &grid, &delta_samples, m)?;
+    let mut settings = likelihood_settings(job);
+    if let Some(c) = &choice {
+        settings.likelihood = c.chosen;
+    }
     let model = GridModel::fit(&grid, &delta_samples, &settings)?;
-    let analyses: Vec<DeltaAnalysis> = model.analyses(&experiment_spectra)?;
+    let experiment_records: Vec<Vec<f64>> = experiment_spectra
+        .iter()
+        .zip(job.experiment_features(experiments)?)
+        .map(|(w, f)| w.iter().copied().chain(f).collect())
+        .collect();
+    let analyses: Vec<DeltaAnalysis> = model.analyses(&experiment_records)?;
     let opt = optimum(&analyses)?;
     let l: Vec<f64> = analyses.iter().map(|a| a.log_likelihood).collect();
     let delta_hat = refine(&grid, &l);
 
-    let m = experiment_spectra.len();
     let (calibration, confidence_set) = calibrate(
         job,
         &grid,
@@ -381,6 +405,7 @@ pub fn analyze(
             index: opt.index,
             delta_hat: Some(delta_hat),
         },
+        choice.as_ref(),
     )?;
     let oracle = experiment_gs
         .iter()
@@ -403,6 +428,7 @@ pub fn analyze(
         floors: floors(&grid, m),
         oracle_delta: oracle,
         summary: model.summary_report().cloned(),
+        likelihood_choice: choice,
         curve: curve(&deltas),
         deltas,
         frequencies_hz: job.plan.frequencies().to_vec(),
@@ -419,6 +445,30 @@ pub fn analyze(
         numerics,
         figures,
     })
+}
+
+/// The record of a realization as the likelihood reads it: its spectrum, then the
+/// features of the job's channels (none with ω_bit alone).
+fn record_of(
+    job: &PreparedJob,
+    spectrum: &[f64],
+    channels: Option<&Channels>,
+    d: usize,
+    germ: u64,
+) -> Result<Vec<f64>, AnalysisError> {
+    let mut record = spectrum.to_vec();
+    if job.channels.is_empty() {
+        return Ok(record);
+    }
+    let channels = channels.ok_or_else(|| {
+        AnalysisError::InvalidParameter(format!(
+            "delta {}: realization {germ} has no channels stored (simulated by a worker \
+             that predates them); the experiments' channels need them",
+            job.deltas[d].value()
+        ))
+    })?;
+    channels.features_into(&job.channels, &mut record);
+    Ok(record)
 }
 
 /// The usable realizations of δ_d among `outputs` (realizations 0, 1, … of it), up to
@@ -492,6 +542,8 @@ fn usable_realizations<'a>(
 /// by the job's method (`model`, the likelihood fitted on the whole samples, serves
 /// keep-basis and refit, which need its per-δ densities);
 /// the rows of the confusion matrix and the confidence sets of the `observed` answer.
+/// With `"likelihood": "auto"`, `choice` (from [`choose_likelihood`]) names the
+/// likelihood, which is calibrated on the folds its choice did not see.
 pub fn calibrate(
     job: &PreparedJob,
     grid: &[f64],
@@ -499,18 +551,31 @@ pub fn calibrate(
     model: &GridModel,
     m: usize,
     observed: Observed,
+    choice: Option<&LikelihoodChoice>,
 ) -> Result<(Option<Vec<CalibrationRow>>, Option<ConfidenceSet>), AnalysisError> {
     let a = &job.spec.analysis;
     let Some(c) = &a.calibration else {
         return Ok((None, None));
     };
-    let per_delta = c.pseudo_experiments.map(|n| n.div_ceil(grid.len()));
-    let settings = likelihood_settings(job);
+    let mut settings = likelihood_settings(job);
+    let from_fold = match (a.likelihood, choice) {
+        (Likelihood::Auto, Some(ch)) => {
+            settings.likelihood = ch.chosen;
+            ch.selection_folds
+        }
+        (Likelihood::Auto, None) => {
+            return Err(AnalysisError::InvalidParameter(
+                "\"auto\" calibrates the likelihood it chose: no choice was made".into(),
+            ));
+        }
+        _ => 0,
+    };
     let (pseudo, germs, folds, observed) = match c.method {
         Method::KeepBasis | Method::Refit => {
             let dens = model.densities().ok_or(AnalysisError::InvalidParameter(
                 "keep_basis and refit calibrate the KDE likelihoods only".into(),
             ))?;
+            let per_delta = c.pseudo_experiments.map(|n| n.div_ceil(grid.len()));
             let optima = pseudo_optima(
                 grid,
                 samples,
@@ -530,26 +595,9 @@ pub fn calibrate(
             (pseudo, germs, None, observed)
         }
         Method::CrossFit => {
-            let n_min = samples.iter().map(|s| s.germs.len()).min().unwrap_or(0);
-            // Every fold must hold m germs of every δ.
-            let folds = c.folds.min(n_min / m.max(1)).max(2);
-            let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
-            let fit = |kept: &[DeltaSamples]| -> Result<FittedLikelihood, AnalysisError> {
-                Ok(Box::new(GridModel::fit(grid, kept, &settings)?))
-            };
-            let (pseudo, germs) = cross_fit(
-                grid,
-                samples,
-                m,
-                &CrossFitSettings {
-                    folds,
-                    groups: c.groups,
-                    per_delta,
-                    seed: job.spec.sampling.seed,
-                    threads,
-                },
-                &fit,
-            )?;
+            let folds = cross_fit_folds(job, samples, m);
+            let (pseudo, germs) =
+                job_cross_fit(job, grid, samples, m, &settings, folds, from_fold)?;
             (pseudo, germs, Some(folds), observed)
         }
     };
@@ -557,10 +605,7 @@ pub fn calibrate(
         grid,
         &pseudo,
         &observed,
-        SetSettings {
-            level: c.level,
-            ordering: c.ordering,
-        },
+        set_settings(job),
         Provenance {
             group_size: m,
             method: c.method,
@@ -569,6 +614,142 @@ pub fn calibrate(
         },
     );
     Ok((Some(rows), Some(set)))
+}
+
+/// How the job's confidence sets are drawn (level 0.9 and central ordering when the
+/// calibration is off, for `auto`'s sizes only).
+fn set_settings(job: &PreparedJob) -> SetSettings {
+    let c = job.spec.analysis.calibration.clone().unwrap_or_default();
+    SetSettings {
+        level: c.level,
+        ordering: c.ordering,
+    }
+}
+
+/// The folds K of the job's cross-fit: its `folds`, fewer when a δ has too few germs for
+/// every fold to hold m of them, at least 2.
+fn cross_fit_folds(job: &PreparedJob, samples: &[DeltaSamples], m: usize) -> usize {
+    let asked = job
+        .spec
+        .analysis
+        .calibration
+        .as_ref()
+        .map_or(10, |c| c.folds);
+    let n_min = samples.iter().map(|s| s.germs.len()).min().unwrap_or(0);
+    asked.min(n_min / m.max(1)).max(2)
+}
+
+/// The job's cross-fit with the likelihood of `settings` over `folds` folds, its
+/// pseudo-experiments from folds `from_fold` on.
+fn job_cross_fit(
+    job: &PreparedJob,
+    grid: &[f64],
+    samples: &[DeltaSamples],
+    m: usize,
+    settings: &LikelihoodSettings,
+    folds: usize,
+    from_fold: usize,
+) -> Result<(Vec<Vec<Pseudo>>, Vec<usize>), AnalysisError> {
+    let c = job.spec.analysis.calibration.clone().unwrap_or_default();
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let fit = |kept: &[DeltaSamples]| -> Result<FittedLikelihood, AnalysisError> {
+        Ok(Box::new(GridModel::fit(grid, kept, settings)?))
+    };
+    cross_fit(
+        grid,
+        samples,
+        m,
+        &CrossFitSettings {
+            from_fold,
+            folds,
+            groups: c.groups,
+            per_delta: c.pseudo_experiments.map(|n| n.div_ceil(grid.len())),
+            seed: job.spec.sampling.seed,
+            threads,
+        },
+        &fit,
+    )
+}
+
+/// `"likelihood": "auto"` (docs/method.md §6.8): the germs of the first half of the
+/// cross-fit's folds (germ g with g mod K < ⌊K/2⌋) are cross-fitted alone, over ⌊K/2⌋
+/// folds, with each candidate likelihood; the one whose pseudo-experiments get the
+/// smallest mean confidence set wins (the first listed on a tie). [`calibrate`] then
+/// draws the pseudo-experiments of the chosen likelihood from the other folds only: the
+/// choice saw none of their germs, so it does not spend the coverage (as in split
+/// conformal prediction). The candidates are the seed's, the common basis and the
+/// learned summary, or the learned summary alone when the experiments carry channels
+/// (the others read ω_bit only). None unless the job asks for `auto`.
+pub fn choose_likelihood(
+    job: &PreparedJob,
+    grid: &[f64],
+    samples: &[DeltaSamples],
+    m: usize,
+) -> Result<Option<LikelihoodChoice>, AnalysisError> {
+    if job.spec.analysis.likelihood != Likelihood::Auto {
+        return Ok(None);
+    }
+    let folds = cross_fit_folds(job, samples, m);
+    let half = folds / 2;
+    if half < 2 {
+        let n_min = samples.iter().map(|s| s.germs.len()).min().unwrap_or(0);
+        return Err(AnalysisError::InvalidParameter(format!(
+            "\"auto\" needs 4 folds of {m} germs (one per experiment) in every delta, and a \
+             delta has {n_min} usable realizations: raise sampling.min_realizations to {} or \
+             name the likelihood",
+            4 * m
+        )));
+    }
+    let first = kept_samples(samples, |g| g % (folds as u64) < half as u64);
+    let first = DeltaSamples::of_kept(&first);
+    let names: &[Likelihood] = if job.channels.is_empty() {
+        &[
+            Likelihood::Seed,
+            Likelihood::CommonBasis,
+            Likelihood::LearnedSummary,
+        ]
+    } else {
+        &[Likelihood::LearnedSummary]
+    };
+    let mut candidates = Vec::with_capacity(names.len());
+    for &likelihood in names {
+        let settings = LikelihoodSettings {
+            likelihood,
+            ..likelihood_settings(job)
+        };
+        let (pseudo, germs) = job_cross_fit(job, grid, &first, m, &settings, half, 0)?;
+        let (rows, set) = summarize_pseudo(
+            grid,
+            &pseudo,
+            &Observed {
+                index: 0,
+                delta_hat: None,
+            },
+            set_settings(job),
+            Provenance {
+                group_size: m,
+                method: Method::CrossFit,
+                folds: Some(half),
+                germs,
+            },
+        );
+        candidates.push(Candidate {
+            likelihood,
+            mean_set_size: mean_set_size(grid, &rows, &pseudo),
+            coverage: set.coverage,
+            pseudo_experiments: set.pseudo_experiments,
+        });
+    }
+    let chosen = candidates
+        .iter()
+        .min_by(|a, b| a.mean_set_size.total_cmp(&b.mean_set_size))
+        .map_or(Likelihood::Seed, |c| c.likelihood);
+    Ok(Some(LikelihoodChoice {
+        chosen,
+        candidates,
+        folds,
+        selection_folds: half,
+    }))
 }
 
 /// The likelihood settings of a job's analysis.
@@ -580,6 +761,7 @@ pub fn likelihood_settings(job: &PreparedJob) -> LikelihoodSettings {
         n_red: a.n_red,
         bandwidth: a.bandwidth,
         summary: a.summary,
+        channels: job.channels.clone(),
     }
 }
 
@@ -902,6 +1084,7 @@ mod tests {
             floors: Vec::new(),
             oracle_delta: None,
             summary: None,
+            likelihood_choice: None,
             curve: Vec::new(),
             deltas: Vec::new(),
             frequencies_hz: Vec::new(),

@@ -18,6 +18,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::value::RawValue;
 
 use crate::codec;
+use crate::identify::channels::Channels;
 use crate::job::{RealizationOutput, Task};
 use crate::model::newmark::SolverStats;
 use crate::model::realization::Record;
@@ -222,6 +223,10 @@ pub struct WireOutput {
     /// The solver could not finish the history at any step; spectrum and ω_bit are empty.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub failure: Option<String>,
+    /// The window moments of ROP, TOB and WOB ([`Channels::to_values`]); empty for a
+    /// failed realization (and from a worker that predates them).
+    #[serde(default)]
+    pub channels: F64s,
 }
 
 impl WireOutput {
@@ -235,9 +240,11 @@ impl WireOutput {
             refined_dt: o.refined_dt,
             stick: o.stick,
             failure: o.failure.clone(),
+            channels: F64s::from_values(&o.channels.map_or(Vec::new(), |c| c.to_values().to_vec())),
         }
     }
 
+    /// Channels of any length other than [`Channels::LEN`] read as none.
     pub fn to_output(&self) -> RealizationOutput {
         RealizationOutput {
             spectrum: self.spectrum.values(),
@@ -248,13 +255,14 @@ impl WireOutput {
             refined_dt: self.refined_dt,
             stick: self.stick,
             failure: self.failure.clone(),
+            channels: Channels::from_values(&self.channels.values()),
         }
     }
 }
 
 /// f64 values as their little-endian bytes ([`crate::codec`]); serialized as a base64
 /// string.
-#[derive(Clone, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct F64s(Vec<u8>);
 
 impl F64s {
@@ -337,6 +345,7 @@ pub const MAX_FAILURES: i64 = 3;
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::identify::channels::Moments;
 
     /// Huge, tiny, negative and non-finite values are errors, never a panic of
     /// `Duration::from_secs_f64`; the bounds themselves are accepted.
@@ -431,6 +440,13 @@ mod tests {
             refined_dt: Some(2.5e-4),
             stick: true,
             failure: None,
+            channels: Some(Channels {
+                rop: Moments {
+                    mean: 0.001,
+                    sd: 1e-4,
+                },
+                ..Channels::default()
+            }),
         };
         let text = serde_json::to_string(&WireOutput::from_output(&o)).unwrap();
         let back: WireOutput = serde_json::from_str(&text).unwrap();

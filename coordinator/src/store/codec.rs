@@ -6,6 +6,7 @@
 
 use shared::codec::bytes_to_f64s;
 use shared::identification::{RealizationOutput, Task};
+use shared::identify::channels::Channels;
 use shared::model::newmark::SolverStats;
 use shared::model::realization::Record;
 use shared::protocol::{TaskKind, WireOutput};
@@ -33,6 +34,8 @@ pub struct EncodedOutput {
     pub stick: bool,
     /// Why the solver failed at every step tried (a sample only; its blobs are empty).
     pub failure: Option<String>,
+    /// The channels' moments (`Channels::to_values`), empty for none.
+    pub channels: Vec<u8>,
 }
 
 /// The row key of a task: (kind, delta_index, idx), delta_index −1 for the fixed tasks;
@@ -99,6 +102,7 @@ pub fn encode(task: Task, output: &WireOutput, record: Option<&Record>) -> Resul
         refined_dt: output.refined_dt,
         stick: output.stick,
         failure: output.failure.clone(),
+        channels: output.channels.bytes().to_vec(),
     })
 }
 
@@ -116,6 +120,7 @@ pub struct OutputColumns {
     pub refined_dt: Option<f64>,
     pub stick: bool,
     pub failure: Option<String>,
+    pub channels: Vec<u8>,
 }
 
 pub fn decode(c: OutputColumns) -> Result<RealizationOutput> {
@@ -132,6 +137,22 @@ pub fn decode(c: OutputColumns) -> Result<RealizationOutput> {
         refined_dt: c.refined_dt,
         stick: c.stick,
         failure: c.failure,
+        channels: decode_channels(&c.channels)?,
+    })
+}
+
+/// An empty blob is no channels; one of any length but `Channels::LEN` values is corrupt.
+fn decode_channels(blob: &[u8]) -> Result<Option<Channels>> {
+    if blob.is_empty() {
+        return Ok(None);
+    }
+    let values = blob_to_f64s(blob)?;
+    Channels::from_values(&values).map(Some).ok_or_else(|| {
+        StoreError::Corrupt(format!(
+            "channels: {} values, not {}",
+            values.len(),
+            Channels::LEN
+        ))
     })
 }
 
@@ -153,6 +174,13 @@ mod tests {
             back.iter().map(|x| x.to_bits()).collect::<Vec<_>>()
         );
         assert!(blob_to_f64s(&[0u8; 7]).is_err());
+        assert_eq!(decode_channels(&[]).unwrap(), None);
+        let c = shared::protocol::F64s::from_values(&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
+        assert_eq!(
+            decode_channels(c.bytes()).unwrap().map(|c| c.to_values()),
+            Some([1.0, 2.0, 3.0, 4.0, 5.0, 6.0])
+        );
+        assert!(decode_channels(&c.bytes()[..40]).is_err());
     }
 
     #[test]

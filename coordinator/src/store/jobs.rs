@@ -198,6 +198,7 @@ fn output_columns(row: &sqlx::sqlite::SqliteRow) -> Result<OutputColumns> {
         refined_dt: row.try_get("refined_dt")?,
         stick: row.try_get("stick")?,
         failure: row.try_get("failure")?,
+        channels: row.try_get("channels")?,
     })
 }
 
@@ -643,7 +644,7 @@ impl Store {
                 )));
             }
             let rows = sqlx::query(
-                "SELECT idx, conv, g, stats, spectrum, omega_decimated, refined_dt, stick, failure
+                "SELECT idx, conv, g, stats, spectrum, omega_decimated, refined_dt, stick, failure, channels
                  FROM realizations WHERE job_id = ? AND kind = ? AND delta_index = ? AND idx < ?
                  ORDER BY idx",
             )
@@ -671,7 +672,7 @@ impl Store {
             samples.push(outputs);
         }
         let fixed = sqlx::query(
-            "SELECT kind, idx, conv, g, stats, spectrum, omega_decimated, refined_dt, stick, failure, record
+            "SELECT kind, idx, conv, g, stats, spectrum, omega_decimated, refined_dt, stick, failure, channels, record
              FROM realizations WHERE job_id = ? AND kind IN (?, ?)",
         )
         .bind(job_id)

@@ -652,7 +652,7 @@ async fn differing(
     for o in outputs {
         let existing = sqlx::query(
             "SELECT conv, g, stats, spectrum, omega_decimated, record, refined_dt, stick, failure,
-                    batch_id, attempt FROM realizations
+                    channels, batch_id, attempt FROM realizations
              WHERE job_id = ? AND kind = ? AND delta_index = ? AND idx = ?",
         )
         .bind(job_id)
@@ -690,6 +690,7 @@ async fn differing(
                 == o.refined_dt.map(f64::to_bits)
             && existing.try_get::<bool, _>("stick")? == o.stick
             && existing.try_get::<Option<String>, _>("failure")? == o.failure
+            && existing.try_get::<Vec<u8>, _>("channels")? == o.channels
             && record_same;
         if !same {
             differing += 1;
@@ -768,10 +769,11 @@ impl Upload<'_> {
         let mut stored = 0usize;
         for chunk in outputs.chunks(INSERT_ROWS) {
             let values =
-                vec!["(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)"; chunk.len()].join(", ");
+                vec!["(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)"; chunk.len()]
+                    .join(", ");
             let sql = format!(
                 "INSERT INTO realizations (job_id, kind, delta_index, idx, conv, g, stats, batch_id, attempt,
-                     worker_id, stored_at, spectrum, omega_decimated, record, refined_dt, stick, failure)
+                     worker_id, stored_at, spectrum, omega_decimated, record, refined_dt, stick, failure, channels)
                  VALUES {values}
                  ON CONFLICT (job_id, kind, delta_index, idx) DO NOTHING"
             );
@@ -795,7 +797,8 @@ impl Upload<'_> {
                     .bind(o.record.clone())
                     .bind(o.refined_dt)
                     .bind(o.stick)
-                    .bind(o.failure.clone());
+                    .bind(o.failure.clone())
+                    .bind(o.channels.clone());
             }
             stored += insert.execute(&mut *tx).await?.rows_affected() as usize;
         }

@@ -30,7 +30,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::density::GridLikelihood;
-use super::density::{DeltaDensity, densities};
+use super::density::{DeltaDensity, Likelihood, densities};
 use super::error::AnalysisError;
 pub use super::likelihood::{LikelihoodSettings, argmax};
 use crate::random::GMatrix;
@@ -401,6 +401,46 @@ pub struct Provenance {
     pub germs: Vec<usize>,
 }
 
+/// What `"likelihood": "auto"` chose (`crate::identification::choose_likelihood`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LikelihoodChoice {
+    /// The likelihood of the analysis and of its calibration.
+    pub chosen: Likelihood,
+    /// Every candidate judged on the first `selection_folds` folds, in the order tried.
+    pub candidates: Vec<Candidate>,
+    /// Folds K of the cross-fit: the choice saw the germs of folds 0 … selection_folds − 1,
+    /// the calibration's pseudo-experiments come from the others.
+    pub folds: usize,
+    pub selection_folds: usize,
+}
+
+/// One likelihood as `auto` judged it, on the selection half of the germs.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Candidate {
+    pub likelihood: Likelihood,
+    /// The mean number of grid δ in a pseudo-experiment's confidence set.
+    pub mean_set_size: f64,
+    /// The coverage its calibration claimed on that half.
+    pub coverage: f64,
+    pub pseudo_experiments: usize,
+}
+
+/// The mean size of the confidence set a pseudo-experiment gets (the number of grid δ
+/// whose acceptance region holds its δ_opt), over every pseudo-experiment of `pseudo`:
+/// what `auto` minimizes.
+pub fn mean_set_size(deltas: &[f64], rows: &[CalibrationRow], pseudo: &[Vec<Pseudo>]) -> f64 {
+    let accepted: Vec<Vec<bool>> = rows
+        .iter()
+        .map(|r| deltas.iter().map(|d| r.acceptance.contains(d)).collect())
+        .collect();
+    let (mut sum, mut n) = (0usize, 0usize);
+    for p in pseudo.iter().flatten() {
+        sum += accepted.iter().filter(|a| a[p.index]).count();
+        n += 1;
+    }
+    if n == 0 { 0.0 } else { sum as f64 / n as f64 }
+}
+
 /// The acceptance region of a row under `ordering` (grid indices, increasing).
 pub fn region(
     deltas: &[f64],
@@ -633,10 +673,42 @@ pub struct CrossFitSettings {
     pub seed: u64,
     /// Threads over the folds; the answer does not depend on it.
     pub threads: usize,
+    /// Pseudo-experiments come from folds `from_fold … folds − 1` only (0: every fold).
+    /// The likelihood chosen by `auto` on the first half of the folds is calibrated on
+    /// the other half (`crate::identification::choose_likelihood`).
+    pub from_fold: usize,
 }
 
-/// One δ's spectra, germs and G_b kept for a fold's fit.
-type KeptSamples = (Vec<Vec<f64>>, Vec<u64>, Vec<GMatrix>);
+/// One δ's spectra, germs and G_b kept for a fit ([`kept_samples`]).
+pub type KeptSamples = (Vec<Vec<f64>>, Vec<u64>, Vec<GMatrix>);
+
+/// The samples of every δ whose germ passes `keep`, copied out (a fold's fit, or the
+/// half of the germs `auto` chooses on); [`DeltaSamples::of_kept`] views them.
+pub fn kept_samples(samples: &[DeltaSamples], keep: impl Fn(u64) -> bool) -> Vec<KeptSamples> {
+    samples
+        .iter()
+        .map(|s| {
+            let positions: Vec<usize> = (0..s.germs.len()).filter(|&p| keep(s.germs[p])).collect();
+            (
+                positions.iter().map(|&p| s.spectra[p].clone()).collect(),
+                positions.iter().map(|&p| s.germs[p]).collect(),
+                positions
+                    .iter()
+                    .filter_map(|&p| s.gs.get(p).copied())
+                    .collect(),
+            )
+        })
+        .collect()
+}
+
+impl<'a> DeltaSamples<'a> {
+    /// Views of [`kept_samples`].
+    pub fn of_kept(kept: &'a [KeptSamples]) -> Vec<DeltaSamples<'a>> {
+        kept.iter()
+            .map(|(spectra, germs, gs)| DeltaSamples { spectra, germs, gs })
+            .collect()
+    }
+}
 
 /// The likelihood fitted on some samples of every δ: what the cross-fit needs of it.
 pub type FittedLikelihood = Box<dyn GridLikelihood + Send + Sync>;
@@ -662,28 +734,11 @@ pub fn cross_fit(
     }
     let n_delta = deltas.len();
     let one_fold = |f: usize| -> Result<Vec<(Vec<Pseudo>, usize)>, AnalysisError> {
-        let kept: Vec<KeptSamples> = samples
-            .iter()
-            .map(|s| {
-                let keep: Vec<usize> = (0..s.germs.len())
-                    .filter(|&p| s.germs[p] % k as u64 != f as u64)
-                    .collect();
-                (
-                    keep.iter().map(|&p| s.spectra[p].clone()).collect(),
-                    keep.iter().map(|&p| s.germs[p]).collect(),
-                    if s.gs.is_empty() {
-                        Vec::new()
-                    } else {
-                        keep.iter().map(|&p| s.gs[p]).collect()
-                    },
-                )
-            })
-            .collect();
-        let kept_samples: Vec<DeltaSamples> = kept
-            .iter()
-            .map(|(spectra, germs, gs)| DeltaSamples { spectra, germs, gs })
-            .collect();
-        let model = fit(&kept_samples)?;
+        if f < settings.from_fold {
+            return Ok(vec![(Vec::new(), 0); n_delta]);
+        }
+        let kept = kept_samples(samples, |g| g % k as u64 != f as u64);
+        let model = fit(&DeltaSamples::of_kept(&kept))?;
         let mut out = Vec::with_capacity(n_delta);
         let mut l = vec![0.0; n_delta];
         for (i, s) in samples.iter().enumerate() {
@@ -923,6 +978,7 @@ mod tests {
     #[test]
     fn random_groups_are_reproducible_subsets() {
         let settings = CrossFitSettings {
+            from_fold: 0,
             folds: 5,
             groups: Groups::Random,
             per_delta: None,
@@ -993,6 +1049,7 @@ mod tests {
         };
         let run = |threads| {
             let settings = CrossFitSettings {
+                from_fold: 0,
                 folds: 6,
                 groups: Groups::Random,
                 per_delta: None,

@@ -42,6 +42,10 @@ pub enum Likelihood {
     /// of G_b on the log spectrum's scores), and per δ a Gaussian of that prediction
     /// (`super::summary`).
     LearnedSummary,
+    /// The one of the three above whose calibration gives the smallest mean confidence
+    /// set on the first half of the folds of germs; it is then calibrated on the other
+    /// half, so that the choice does not spend the coverage (docs/method.md §6.8).
+    Auto,
 }
 
 /// The analysis of one candidate δ (docs/method.md §5: what a result holds for each δ).
@@ -335,6 +339,9 @@ pub fn densities(
             .collect(),
         Likelihood::LearnedSummary => Err(AnalysisError::InvalidParameter(
             "the learned-summary likelihood has no per-delta KDE density".into(),
+        )),
+        Likelihood::Auto => Err(AnalysisError::InvalidParameter(
+            "\"auto\" is resolved to a likelihood before any density is fitted".into(),
         )),
         Likelihood::CommonBasis => {
             let basis = Arc::new(pooled_basis(spectra, eps, n_red)?);

@@ -37,6 +37,7 @@ impl GridModel {
                     &spectra,
                     &gs,
                     settings.summary,
+                    &settings.channels,
                 )?)))
             }
             _ => Ok(GridModel::Kde(densities(

@@ -26,6 +26,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::channels::Channel;
 /// What [`analyze_delta`] yields and [`optimum`] reads; built by the density of a δ.
 pub use super::density::DeltaAnalysis;
 use super::density::{DeltaDensity, Likelihood, check_spectra};
@@ -128,13 +129,16 @@ pub fn argmax(l: &[f64]) -> usize {
 }
 
 /// The settings of a likelihood over the grid: which one, and its parameters.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Debug)]
 pub struct LikelihoodSettings {
     pub likelihood: Likelihood,
     pub eps: f64,
     pub n_red: Option<usize>,
     pub bandwidth: Bandwidth,
     pub summary: SummarySettings,
+    /// The channels whose features follow each record's spectrum (the learned summary
+    /// only; empty: ω_bit alone).
+    pub channels: Vec<Channel>,
 }
 
 /// The continuous δ̂ of a curve L over the grid: the vertex of the parabola through the

@@ -13,6 +13,7 @@
 //! eq. N" is an equation of the paper (Ritto, Soize & Sampaio).
 
 pub mod calibration;
+pub mod channels;
 pub mod convergence;
 pub mod density;
 pub mod error;

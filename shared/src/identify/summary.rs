@@ -7,7 +7,11 @@
 //! the spectrum says about G_b and compare only that:
 //!
 //! 1. **Features**: the log spectrum ln W (positive, its spread closer to normal), reduced
-//!    by one PCA of the pooled realizations of every δ to its first P standardized scores.
+//!    by one PCA of the pooled realizations of every δ to its first P standardized scores;
+//!    and when the records carry channels besides ω_bit (`super::channels`: the window
+//!    mean and sd of ROP, TOB, WOB), those features standardized over the pooled
+//!    realizations. A record is then one vector: its spectrum, followed by its channel
+//!    features.
 //! 2. **Regression**: ridge regression of (G₁₁, G₁₂, G₂₂) on those scores (intercept not
 //!    penalized), fitted on the job's realizations of every δ together: Ĝ = f(W).
 //! 3. **Per-δ density**: at each grid δ, a Gaussian N(μ_δ, Σ_δ) of the predicted triple Ĝ
@@ -31,6 +35,7 @@
 use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 
+use super::channels::{Channel, Moments};
 use super::density::{DeltaAnalysis, GridLikelihood, check_spectra};
 use super::error::AnalysisError;
 use super::pca::Pca;
@@ -62,6 +67,10 @@ impl Default for SummarySettings {
 pub struct SummaryReport {
     /// P actually used.
     pub components: usize,
+    /// The channel features the regression saw besides the scores (mean and sd of each
+    /// channel of the experiments); none with ω_bit alone.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub channels: Vec<Channel>,
     pub ridge: f64,
     /// In-sample R² of Ĝ₁₁, Ĝ₁₂, Ĝ₂₂ over the realizations of every δ.
     pub r2: [f64; 3],
@@ -159,7 +168,11 @@ impl Gaussian {
 pub struct SummaryModel {
     deltas: Vec<f64>,
     basis: Pca,
-    /// 3 × (P + 1): intercept first, then one coefficient per score.
+    /// The pooled (mean, sd) of each channel feature trailing a record's spectrum, which
+    /// standardize it (sd 1 for a feature that does not vary).
+    feature_scale: Vec<(f64, f64)>,
+    /// 3 × (1 + P + F): intercept first, then one coefficient per score, then one per
+    /// channel feature.
     coef: Vec<[f64; 3]>,
     /// The directions of the predicted triple with some spread over the realizations
     /// (unit vectors, decreasing spread): where the records do not determine an entry, or
@@ -182,17 +195,19 @@ fn log_spectrum(w: &[f64], out: &mut [f64]) {
 }
 
 impl SummaryModel {
-    /// Fit on the realizations of every δ: `spectra[d]` and `gs[d]` are δ_d's samples and
-    /// their G_b, in index order.
+    /// Fit on the realizations of every δ: `records[d]` and `gs[d]` are δ_d's samples and
+    /// their G_b, in index order; each record is a spectrum followed by the features of
+    /// `channels` (mean and sd of each, [`super::channels::Channels::features_into`]).
     ///
     /// Errors: those of [`check_spectra`] and of the PCA; `LengthMismatch` when a δ's
     /// G_b do not match its spectra; `InvalidParameter` for P = 0 or a negative ridge;
     /// `TooFewSamples` for a δ of fewer than 4 realizations.
     pub fn fit(
         deltas: &[f64],
-        spectra: &[&[Vec<f64>]],
+        records: &[&[Vec<f64>]],
         gs: &[&[GMatrix]],
         settings: SummarySettings,
+        channels: &[Channel],
     ) -> Result<SummaryModel, AnalysisError> {
         if settings.components == 0 || !(settings.ridge >= 0.0 && settings.ridge.is_finite()) {
             return Err(AnalysisError::InvalidParameter(format!(
@@ -200,6 +215,8 @@ impl SummaryModel {
                 settings.components, settings.ridge
             )));
         }
+        let n_f = 2 * channels.len();
+        let spectra = records;
         for (s, g) in spectra.iter().zip(gs) {
             check_spectra(s, "spectra")?;
             if s.len() != g.len() {
@@ -209,15 +226,23 @@ impl SummaryModel {
                 });
             }
         }
-        let n_w = spectra.first().and_then(|s| s.first()).map_or(0, Vec::len);
+        let n_record = spectra.first().and_then(|s| s.first()).map_or(0, Vec::len);
+        if n_record <= n_f {
+            return Err(AnalysisError::InvalidParameter(format!(
+                "learned summary: records of {n_record} values cannot hold a spectrum and \
+                 {n_f} channel features"
+            )));
+        }
+        let n_w = n_record - n_f;
         let mut logs: Vec<Vec<f64>> = Vec::new();
         for s in spectra {
             for w in s.iter() {
                 let mut l = vec![0.0; n_w];
-                log_spectrum(w, &mut l);
+                log_spectrum(&w[..n_w], &mut l);
                 logs.push(l);
             }
         }
+        let feature_scale = feature_scale(spectra, n_w, n_f);
         let mut basis = Pca::fit(&logs, 0.0)?;
         // Components of rounding size (λ below 1e-12 of the first) would enter the
         // regression as standardized noise of unit variance, for it to fit.
@@ -228,18 +253,21 @@ impl SummaryModel {
             .count();
         basis.n_red = settings.components.min(resolved).max(1);
         let p = basis.n_red;
-        // The design: [1, y_1 … y_P] per realization, every δ in grid order.
+        // The design: [1, y_1 … y_P, z_1 … z_F] per realization, every δ in grid order.
         let n = logs.len();
-        let mut x = DMatrix::<f64>::zeros(n, p + 1);
+        let mut x = DMatrix::<f64>::zeros(n, 1 + p + n_f);
         let mut y = DMatrix::<f64>::zeros(n, 3);
         let mut scores = vec![0.0; p];
         let mut r = 0;
-        for g in gs {
-            for gm in g.iter() {
+        for (g, recs) in gs.iter().zip(spectra) {
+            for (gm, rec) in g.iter().zip(recs.iter()) {
                 basis.scores_into(&logs[r], &mut scores)?;
                 x[(r, 0)] = 1.0;
                 for (k, &s) in scores.iter().enumerate() {
                     x[(r, k + 1)] = s;
+                }
+                for (j, (&v, &(mean, sd))) in rec[n_w..].iter().zip(&feature_scale).enumerate() {
+                    x[(r, 1 + p + j)] = (v - mean) / sd;
                 }
                 y[(r, 0)] = gm.g11;
                 y[(r, 1)] = gm.g12;
@@ -248,7 +276,7 @@ impl SummaryModel {
             }
         }
         let mut normal = x.transpose() * &x;
-        for k in 1..=p {
+        for k in 1..=p + n_f {
             normal[(k, k)] += settings.ridge;
         }
         let rhs = x.transpose() * &y;
@@ -257,7 +285,7 @@ impl SummaryModel {
                 what: "the scores of the learned summary".into(),
             })?
             .solve(&rhs);
-        let coef: Vec<[f64; 3]> = (0..=p)
+        let coef: Vec<[f64; 3]> = (0..=p + n_f)
             .map(|k| [beta[(k, 0)], beta[(k, 1)], beta[(k, 2)]])
             .collect();
         let fitted = &x * &beta;
@@ -286,11 +314,13 @@ impl SummaryModel {
         Ok(SummaryModel {
             deltas: deltas.to_vec(),
             basis,
+            feature_scale,
             coef,
             directions,
             per_delta,
             report: SummaryReport {
                 components: p,
+                channels: channels.to_vec(),
                 ridge: settings.ridge,
                 r2,
                 n,
@@ -302,25 +332,30 @@ impl SummaryModel {
         &self.report
     }
 
-    /// Ĝ = (Ĝ₁₁, Ĝ₁₂, Ĝ₂₂) of a spectrum.
-    pub fn predict(&self, spectrum: &[f64]) -> Result<[f64; 3], AnalysisError> {
-        if spectrum.len() != self.basis.dim() {
+    /// Ĝ = (Ĝ₁₁, Ĝ₁₂, Ĝ₂₂) of a record (its spectrum, then its channel features).
+    pub fn predict(&self, record: &[f64]) -> Result<[f64; 3], AnalysisError> {
+        let n_w = self.basis.dim();
+        if record.len() != n_w + self.feature_scale.len() {
             return Err(AnalysisError::LengthMismatch {
-                expected: self.basis.dim(),
-                got: spectrum.len(),
+                expected: n_w + self.feature_scale.len(),
+                got: record.len(),
             });
         }
-        if let Some(k) = spectrum.iter().position(|x| !x.is_finite()) {
+        if let Some(k) = record.iter().position(|x| !x.is_finite()) {
             return Err(AnalysisError::NonFinite {
                 what: format!("experiment[{k}]"),
             });
         }
-        let mut l = vec![0.0; spectrum.len()];
-        log_spectrum(spectrum, &mut l);
+        let mut l = vec![0.0; n_w];
+        log_spectrum(&record[..n_w], &mut l);
         let mut scores = vec![0.0; self.basis.n_red];
         self.basis.scores_into(&l, &mut scores)?;
+        let z = record[n_w..]
+            .iter()
+            .zip(&self.feature_scale)
+            .map(|(&v, &(mean, sd))| (v - mean) / sd);
         let mut out = self.coef[0];
-        for (c, &s) in self.coef[1..].iter().zip(&scores) {
+        for (c, s) in self.coef[1..].iter().zip(scores.iter().copied().chain(z)) {
             for j in 0..3 {
                 out[j] += c[j] * s;
             }
@@ -381,6 +416,21 @@ impl GridLikelihood for SummaryModel {
         }
         Ok(())
     }
+}
+
+/// The pooled (mean, sd) of the `n_f` features after the first `n_w` values of every
+/// record; a feature with no spread gets sd 1 (it then only shifts the intercept).
+fn feature_scale(records: &[&[Vec<f64>]], n_w: usize, n_f: usize) -> Vec<(f64, f64)> {
+    (0..n_f)
+        .map(|j| {
+            let values: Vec<f64> = records
+                .iter()
+                .flat_map(|s| s.iter().map(|r| r[n_w + j]))
+                .collect();
+            let m = Moments::of(&values);
+            (m.mean, if m.sd > 0.0 { m.sd } else { 1.0 })
+        })
+        .collect()
 }
 
 /// The coordinates of a triple along `directions` (the rest 0).
@@ -494,6 +544,7 @@ mod tests {
                 components: 10,
                 ridge: 1e-9,
             },
+            &[],
         )
         .unwrap();
         assert!(
@@ -553,7 +604,7 @@ mod tests {
     fn bad_settings_and_inputs_are_named() {
         let s = vec![vec![1.0, 2.0]; 5];
         let g = vec![GMatrix::IDENTITY; 4];
-        let e = SummaryModel::fit(&[0.05], &[&s], &[&g], SummarySettings::default());
+        let e = SummaryModel::fit(&[0.05], &[&s], &[&g], SummarySettings::default(), &[]);
         assert!(
             matches!(e, Err(AnalysisError::LengthMismatch { .. })),
             "{e:?}"
@@ -566,6 +617,7 @@ mod tests {
                 components: 0,
                 ridge: 1.0,
             },
+            &[],
         );
         assert!(
             matches!(e, Err(AnalysisError::InvalidParameter(_))),
@@ -580,7 +632,10 @@ mod tests {
     /// maximum-likelihood δ of the experiments' own G_b, which reaches the Cramér–Rao
     /// floor — within 15 %: the sd of an sd from 200 draws is about 5 %, and the two are
     /// computed on the same experiments, so 15 % is three of those. Control: records that
-    /// show only G₁₂ give an sd at least 1.4× the oracle's (√3 ≈ 1.73 expected).
+    /// show only G₁₂ give an sd at least 1.4× the oracle's (√3 ≈ 1.73 expected). And the
+    /// channel path: a spectrum that shows G₁₂ only, with channel features (a mean and an
+    /// sd, on the scales of a torque in N m) that are linear in G₁₁ and G₂₂, is back
+    /// within 15 % of the oracle.
     #[test]
     fn exact_records_reach_the_oracle_and_g12_alone_does_not() {
         use crate::identify::floor::{floor_all_g, oracle_delta};
@@ -597,12 +652,21 @@ mod tests {
                 g22: 1.0,
             })
         };
-        let sd_of = |make: &dyn Fn(&GMatrix) -> Vec<f64>| -> (f64, f64) {
+        let with_channels = |g: &GMatrix| {
+            let mut r = only_g12(g);
+            r.extend([
+                3000.0 + 800.0 * (g.g11 - 1.0),
+                40.0 + 15.0 * g.g22 - 2.0 * g.g11,
+            ]);
+            r
+        };
+        let sd_of = |make: &dyn Fn(&GMatrix) -> Vec<f64>, channels: &[Channel]| -> (f64, f64) {
             let spectra: Vec<Vec<Vec<f64>>> =
                 gs.iter().map(|g| g.iter().map(make).collect()).collect();
             let sp: Vec<&[Vec<f64>]> = spectra.iter().map(Vec::as_slice).collect();
             let gr: Vec<&[GMatrix]> = gs.iter().map(Vec::as_slice).collect();
-            let model = SummaryModel::fit(&GRID, &sp, &gr, SummarySettings::default()).unwrap();
+            let model =
+                SummaryModel::fit(&GRID, &sp, &gr, SummarySettings::default(), channels).unwrap();
             let (mut hats, mut oracle) = (Vec::new(), Vec::new());
             for e in 0..200u64 {
                 let g: Vec<GMatrix> = (0..10)
@@ -623,11 +687,12 @@ mod tests {
             };
             (sd(&hats), sd(&oracle))
         };
-        let (all, oracle) = sd_of(&record);
-        let (g12, _) = sd_of(&only_g12);
+        let (all, oracle) = sd_of(&record, &[]);
+        let (g12, _) = sd_of(&only_g12, &[]);
+        let (channels, _) = sd_of(&with_channels, &[Channel::Tob]);
         eprintln!(
-            "sd of delta_hat: all of G_b {all:.5}, G12 alone {g12:.5}; oracle {oracle:.5}; \
-             floor {:.5}",
+            "sd of delta_hat: all of G_b {all:.5}, G12 alone {g12:.5}, G12 + channels \
+             {channels:.5}; oracle {oracle:.5}; floor {:.5}",
             floor_all_g(0.06, 10)
         );
         assert!(
@@ -635,5 +700,9 @@ mod tests {
             "{all} vs the oracle's {oracle}"
         );
         assert!(g12 > 1.4 * oracle, "the control: {g12} vs {oracle}");
+        assert!(
+            (channels / oracle - 1.0).abs() < 0.15,
+            "with channels {channels} vs the oracle's {oracle}"
+        );
     }
 }

@@ -10,6 +10,7 @@ use super::error::{JobError, err};
 use super::limits;
 use super::spec::{ExperimentSpec, Experiments, JobSpec};
 use crate::identify::calibration::Method as CalibrationMethod;
+use crate::identify::channels::{Channel, Channels, Moments};
 use crate::identify::convergence::{ConvergenceRule, RuleViolation};
 use crate::identify::density::Likelihood;
 use crate::identify::spectrum::SpectrumPlan;
@@ -27,9 +28,12 @@ pub enum Experiment {
         seed: u64,
         germ: u64,
     },
-    /// ω_bit already resampled onto the window grid.
+    /// ω_bit already resampled onto the window grid, and the window moments of the
+    /// channels logged with it (those it did not log are zero: `PreparedJob::channels`
+    /// says which are read).
     Series {
         omega_bit: Vec<f64>,
+        channels: Channels,
     },
     Spectrum {
         values: Vec<f64>,
@@ -44,6 +48,9 @@ pub struct PreparedJob {
     pub deltas: Vec<Dispersion>,
     /// Every experiment, a synthetic entry of `count` m expanded into its m germs.
     pub experiments: Vec<Experiment>,
+    /// The channels every experiment carries besides ω_bit, in [`Channel::ALL`] order
+    /// (empty: ω_bit only).
+    pub channels: Vec<Channel>,
     pub window: Window,
     pub plan: SpectrumPlan,
     pub rule: ConvergenceRule,
@@ -59,7 +66,8 @@ impl JobSpec {
         let deltas = self.delta_grid()?;
         let rule = self.sampling_rule()?;
         let (window, plan) = self.window_and_spectrum(&params)?;
-        let experiments = self.experiments(&window)?;
+        let (experiments, channels) = self.experiments(&window)?;
+        self.check_channels(&channels)?;
         self.check_n_red()?;
         self.check_summary()?;
         self.check_calibration(experiments.len())?;
@@ -72,6 +80,7 @@ impl JobSpec {
             model,
             deltas,
             experiments,
+            channels,
             window,
             plan,
             rule,
@@ -251,19 +260,37 @@ impl JobSpec {
     }
 
     /// `experiment`: one entry or a non-empty list, each checked and a synthetic entry of
-    /// `count` m expanded into its m germs; at most `limits::MAX_EXPERIMENTS` in all.
-    fn experiments(&self, window: &Window) -> Result<Vec<Experiment>, JobError> {
+    /// `count` m expanded into its m germs; at most `limits::MAX_EXPERIMENTS` in all. Every
+    /// entry carries the same channels, which come back beside the experiments.
+    fn experiments(&self, window: &Window) -> Result<(Vec<Experiment>, Vec<Channel>), JobError> {
         let many = matches!(self.experiment, Experiments::Many(_));
         if many && self.experiment.entries().is_empty() {
             return err("experiment", "the list of experiments is empty");
         }
         let mut experiments = Vec::new();
+        let mut channels: Option<Vec<Channel>> = None;
         for (e, entry) in self.experiment.entries().iter().enumerate() {
             let field = if many {
                 format!("experiment[{e}]")
             } else {
                 "experiment".to_string()
             };
+            let carried = entry_channels(entry);
+            match &channels {
+                Some(first) if *first != carried => {
+                    return err(
+                        field,
+                        format!(
+                            "carries the channels [{}] but experiment[0] carries [{}]: every \
+                             record of a job must carry the same channels",
+                            names(&carried),
+                            names(first)
+                        ),
+                    );
+                }
+                Some(_) => {}
+                None => channels = Some(carried),
+            }
             self.push_experiment(&field, entry, window, &mut experiments)?;
             if experiments.len() > limits::MAX_EXPERIMENTS {
                 return err(
@@ -272,7 +299,27 @@ impl JobSpec {
                 );
             }
         }
-        Ok(experiments)
+        Ok((experiments, channels.unwrap_or_default()))
+    }
+
+    /// Channels beyond ω_bit are read by the learned-summary likelihood only.
+    fn check_channels(&self, channels: &[Channel]) -> Result<(), JobError> {
+        if !channels.is_empty()
+            && !matches!(
+                self.analysis.likelihood,
+                Likelihood::LearnedSummary | Likelihood::Auto
+            )
+        {
+            return err(
+                "analysis.likelihood",
+                format!(
+                    "the experiments carry the channels [{}], which only \"learned_summary\" \
+                     reads (the seed's and the common basis' likelihoods see omega_bit alone)",
+                    names(channels)
+                ),
+            );
+        }
+        Ok(())
     }
 
     /// One entry of `experiment` (named `field`), checked, appended to `out`.
@@ -284,7 +331,9 @@ impl JobSpec {
         out: &mut Vec<Experiment>,
     ) -> Result<(), JobError> {
         match entry {
-            ExperimentSpec::Synthetic { delta, seed, count } => {
+            ExperimentSpec::Synthetic {
+                delta, seed, count, ..
+            } => {
                 let delta = if *delta == 0.0 {
                     None
                 } else {
@@ -311,15 +360,35 @@ impl JobSpec {
                 sample_rate_hz,
                 t0_s,
                 omega_bit,
-            } => out.push(Experiment::Series {
-                omega_bit: resample_series(
-                    &format!("{field}.series"),
-                    *sample_rate_hz,
-                    *t0_s,
+                rop,
+                tob,
+                wob,
+            } => {
+                let series = |name: &str, values: &[f64]| {
+                    resample_series(
+                        &format!("{field}.series"),
+                        name,
+                        *sample_rate_hz,
+                        *t0_s,
+                        values,
+                        window,
+                    )
+                };
+                let omega_bit = series("omega_bit", omega_bit)?;
+                let moments = |name: &str, values: &Option<Vec<f64>>| match values {
+                    Some(v) => series(name, v).map(|r| Moments::of(&r)),
+                    None => Ok(Moments::default()),
+                };
+                let channels = Channels {
+                    rop: moments("rop", rop)?,
+                    tob: moments("tob", tob)?,
+                    wob: moments("wob", wob)?,
+                };
+                out.push(Experiment::Series {
                     omega_bit,
-                    window,
-                )?,
-            }),
+                    channels,
+                });
+            }
             ExperimentSpec::Spectrum { values } => {
                 let n_freq = self.analysis.n_freq;
                 if values.len() != n_freq {
@@ -356,6 +425,12 @@ impl JobSpec {
                     "a fixed n_red needs \"likelihood\": \"common_basis\" (the learned summary takes its components from analysis.summary.components)",
                 );
             }
+            (Likelihood::Auto, Some(_)) => {
+                return err(
+                    "analysis.n_red",
+                    "a fixed n_red needs \"likelihood\": \"common_basis\" (\"auto\" tries the common basis with N_red from pca_eps)",
+                );
+            }
             (Likelihood::Seed, Some(_)) => {
                 return err(
                     "analysis.n_red",
@@ -390,6 +465,12 @@ impl JobSpec {
     /// `m` germs (one per experiment) each pseudo-experiment leaves out.
     fn check_calibration(&self, m: usize) -> Result<(), JobError> {
         let Some(c) = &self.analysis.calibration else {
+            if self.analysis.likelihood == Likelihood::Auto {
+                return err(
+                    "analysis.calibration",
+                    "\"likelihood\": \"auto\" chooses by the calibration, which is off",
+                );
+            }
             return Ok(());
         };
         if !(c.level.is_finite() && c.level > 0.0 && c.level < 1.0) {
@@ -399,6 +480,19 @@ impl JobSpec {
             return err(
                 "analysis.calibration.pseudo_experiments",
                 "must be >= 1, or null for every usable realization",
+            );
+        }
+        if self.analysis.likelihood == Likelihood::Auto && c.method != CalibrationMethod::CrossFit {
+            return err(
+                "analysis.calibration.method",
+                "\"auto\" chooses and calibrates by \"cross_fit\" only",
+            );
+        }
+        if self.analysis.likelihood == Likelihood::Auto && c.folds < 4 {
+            return err(
+                "analysis.calibration.folds",
+                "\"auto\" needs at least 4 folds: half of them choose the likelihood, the \
+                 other half calibrate it",
             );
         }
         if self.analysis.likelihood == Likelihood::LearnedSummary
@@ -458,10 +552,36 @@ fn check_model_size(params: &ModelParams) -> Result<(), JobError> {
     Ok(())
 }
 
-/// Resample a measured series onto the window's sample instants by linear
-/// interpolation; the series must cover every instant.
+/// The channels an entry of `experiment` carries, in [`Channel::ALL`] order.
+fn entry_channels(entry: &ExperimentSpec) -> Vec<Channel> {
+    match entry {
+        ExperimentSpec::Synthetic { channels, .. } => Channel::ALL
+            .into_iter()
+            .filter(|c| channels.contains(c))
+            .collect(),
+        ExperimentSpec::Series { rop, tob, wob, .. } => Channel::ALL
+            .into_iter()
+            .zip([rop, tob, wob])
+            .filter(|(_, v)| v.is_some())
+            .map(|(c, _)| c)
+            .collect(),
+        ExperimentSpec::Spectrum { .. } => Vec::new(),
+    }
+}
+
+fn names(channels: &[Channel]) -> String {
+    channels
+        .iter()
+        .map(|c| c.name())
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// Resample a measured series (`field`.`name`) onto the window's sample instants by
+/// linear interpolation; the series must cover every instant.
 fn resample_series(
     field: &str,
+    name: &str,
     rate: f64,
     t0: f64,
     values: &[f64],
@@ -478,15 +598,15 @@ fn resample_series(
     }
     if values.len() > limits::MAX_SERIES {
         return err(
-            format!("{field}.omega_bit"),
+            format!("{field}.{name}"),
             format!("more than {} samples", limits::MAX_SERIES),
         );
     }
     if values.len() < 2 {
-        return err(format!("{field}.omega_bit"), "needs at least 2 samples");
+        return err(format!("{field}.{name}"), "needs at least 2 samples");
     }
     if let Some(k) = values.iter().position(|v| !v.is_finite()) {
-        return err(format!("{field}.omega_bit[{k}]"), "must be finite");
+        return err(format!("{field}.{name}[{k}]"), "must be finite");
     }
     let dt = 1.0 / rate;
     let t_last = t0 + (values.len() - 1) as f64 * dt;
@@ -495,7 +615,7 @@ fn resample_series(
     let slack = 1e-9 * last.abs().max(1.0);
     if first < t0 - slack || last > t_last + slack {
         return err(
-            format!("{field}.omega_bit"),
+            format!("{field}.{name}"),
             format!(
                 "the series covers [{t0}, {t_last}] s, too short for the window [{first}, {last}] s"
             ),
@@ -573,6 +693,10 @@ mod tests {
             (
                 "seed-dt-study",
                 include_str!("../../../examples/seed-dt-study.json"),
+            ),
+            (
+                "axial-torsional-10-records-with-channels",
+                include_str!("../../../examples/axial-torsional-channels.json"),
             ),
             (
                 "validation-seed-delta-0.06",
@@ -807,6 +931,73 @@ mod tests {
         );
     }
 
+    /// Channels beyond ω_bit: a series carries them by name, a synthetic entry lists them;
+    /// every entry must carry the same ones, and only the learned summary reads them.
+    #[test]
+    fn channels_are_carried_checked_and_read_by_the_learned_summary_only() {
+        use crate::identify::channels::Channel;
+        let w = with("{}").unwrap().window;
+        let (rate, t0) = (1000.0, w.t_start - 1.0);
+        let n = ((w.t_start + w.n_t as f64 * w.sample_interval() - t0) * rate) as usize + 1000;
+        let t = |k: usize| t0 + k as f64 / rate;
+        let omega: Vec<f64> = (0..n).map(|k| 10.0 + crate::math::sin(t(k))).collect();
+        let rop = vec![0.002; n];
+        // TOB linear in t: its window mean is its value at the window's mid-sample.
+        let tob: Vec<f64> = (0..n).map(|k| 2000.0 + 10.0 * t(k)).collect();
+        let series = serde_json::json!({"series": {"sample_rate_hz": rate, "t0_s": t0,
+            "omega_bit": omega, "rop": rop, "tob": tob}});
+        let learned = serde_json::json!({"likelihood": "learned_summary"});
+        let job = with(&serde_json::json!({"analysis": learned, "experiment": series}).to_string())
+            .unwrap();
+        assert_eq!(job.channels, [Channel::Rop, Channel::Tob]);
+        let Experiment::Series { channels, .. } = &job.experiments[0] else {
+            panic!("a series");
+        };
+        assert!((channels.rop.mean - 0.002).abs() < 1e-15 && channels.rop.sd < 1e-15);
+        let mid = w.t_start + 0.5 * (w.n_t - 1) as f64 * w.sample_interval();
+        assert!(
+            (channels.tob.mean - (2000.0 + 10.0 * mid)).abs() < 1e-6,
+            "{channels:?}"
+        );
+        assert_eq!(channels.wob, Default::default());
+
+        let seed = with(&serde_json::json!({"experiment": series}).to_string()).unwrap_err();
+        assert_eq!(seed.field, "analysis.likelihood", "{seed}");
+        assert!(seed.message.contains("rop, tob"), "{seed}");
+        let mixed = with(
+            &serde_json::json!({"analysis": learned, "experiment": [
+                {"synthetic": {"delta": 0.06, "seed": 1, "channels": ["tob", "rop"]}},
+                {"synthetic": {"delta": 0.06, "seed": 2, "channels": ["rop"]}}]})
+            .to_string(),
+        )
+        .unwrap_err();
+        assert_eq!(mixed.field, "experiment[1]", "{mixed}");
+        let mut bad = series.clone();
+        bad["series"]["tob"][3] = serde_json::json!(null);
+        let e = with(&serde_json::json!({"analysis": learned, "experiment": bad}).to_string())
+            .unwrap_err();
+        assert!(e.field.starts_with("experiment.series.tob"), "{e}");
+        let mut short = series.clone();
+        short["series"]["rop"] = serde_json::json!([0.002, 0.002]);
+        let e = with(&serde_json::json!({"analysis": learned, "experiment": short}).to_string())
+            .unwrap_err();
+        assert_eq!(e.field, "experiment.series.rop", "{e}");
+        let unknown = with(
+            r#"{"experiment": {"synthetic": {"delta": 0.06, "seed": 1, "channels": ["torque"]}}}"#,
+        )
+        .unwrap_err();
+        assert!(unknown.field.contains("experiment"), "{unknown}");
+        // The order of a synthetic entry's list does not matter; it is written as given.
+        let synthetic = with(
+            r#"{"analysis": {"likelihood": "learned_summary"},
+                "experiment": {"synthetic": {"delta": 0.06, "seed": 1, "channels": ["wob", "rop"]}}}"#,
+        )
+        .unwrap();
+        assert_eq!(synthetic.channels, [Channel::Rop, Channel::Wob]);
+        let text = serde_json::to_string(&synthetic.spec).unwrap();
+        assert!(text.contains(r#""channels":["wob","rop"]"#), "{text}");
+    }
+
     /// A measured series is resampled onto the window grid by linear interpolation.
     #[test]
     fn series_is_resampled_onto_the_window() {
@@ -817,11 +1008,14 @@ mod tests {
         };
         // 1 kHz ramp from t0 = 9 s: ω(t) = 2t, linear, so interpolation is exact.
         let values: Vec<f64> = (0..3001).map(|k| 2.0 * (9.0 + k as f64 * 1e-3)).collect();
-        let r = resample_series("experiment.series", 1000.0, 9.0, &values, &w).unwrap();
+        let r =
+            resample_series("experiment.series", "omega_bit", 1000.0, 9.0, &values, &w).unwrap();
         for (k, v) in r.iter().enumerate() {
             let t = 10.0 + k as f64 * 0.01;
             assert!((v - 2.0 * t).abs() < 1e-9, "{k}: {v}");
         }
-        assert!(resample_series("experiment.series", 1000.0, 10.5, &values, &w).is_err());
+        assert!(
+            resample_series("experiment.series", "omega_bit", 1000.0, 10.5, &values, &w).is_err()
+        );
     }
 }

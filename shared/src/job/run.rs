@@ -14,6 +14,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use super::prepare::{Experiment, PreparedJob};
 use super::spec::Reject;
+use crate::identify::channels::Channels;
 use crate::identify::error::AnalysisError;
 use crate::model::newmark::SolverStats;
 use crate::model::realization::{Record, SimulationError};
@@ -61,6 +62,10 @@ pub struct RealizationOutput {
     /// Why the solver failed at every step tried; None for a finished realization.
     #[serde(default)]
     pub failure: Option<String>,
+    /// The window moments of ROP, TOB and WOB (None for a failed realization, and for one
+    /// stored before the channels were kept).
+    #[serde(default)]
+    pub channels: Option<Channels>,
 }
 
 impl RealizationOutput {
@@ -109,6 +114,7 @@ impl PreparedJob {
                         refined_dt: Some(dt),
                         stick: false,
                         failure: Some(reason),
+                        channels: None,
                     },
                     Record::default(),
                 ));
@@ -128,6 +134,7 @@ impl PreparedJob {
             .copied()
             .collect();
         let stick = sim.record.sticks();
+        let channels = Some(Channels::of(&sim.record));
         Ok((
             RealizationOutput {
                 spectrum,
@@ -138,6 +145,7 @@ impl PreparedJob {
                 refined_dt,
                 stick,
                 failure: None,
+                channels,
             },
             sim.record,
         ))
@@ -172,8 +180,46 @@ impl PreparedJob {
                     .ok_or(AnalysisError::BadGrid(format!(
                         "synthetic experiment {e} has not been simulated"
                     ))),
-                Experiment::Series { omega_bit } => self.plan.modulus(omega_bit),
+                Experiment::Series { omega_bit, .. } => self.plan.modulus(omega_bit),
                 Experiment::Spectrum { values } => Ok(values.clone()),
+            })
+            .collect()
+    }
+}
+
+impl PreparedJob {
+    /// The channel features of each experiment (mean and sd of each of
+    /// [`PreparedJob::channels`], [`Channels::features_into`]): from the simulation of a
+    /// synthetic one, from the logged series of a measured one; empty vectors when the
+    /// job reads ω_bit alone.
+    pub fn experiment_features(
+        &self,
+        simulated: &BTreeMap<usize, RealizationOutput>,
+    ) -> Result<Vec<Vec<f64>>, AnalysisError> {
+        self.experiments
+            .iter()
+            .enumerate()
+            .map(|(e, x)| {
+                let mut features = Vec::new();
+                if self.channels.is_empty() {
+                    return Ok(features);
+                }
+                let channels = match x {
+                    Experiment::Synthetic { .. } => simulated
+                        .get(&e)
+                        .and_then(|o| o.channels)
+                        .ok_or(AnalysisError::BadGrid(format!(
+                            "synthetic experiment {e} has no channels stored"
+                        )))?,
+                    Experiment::Series { channels, .. } => *channels,
+                    Experiment::Spectrum { .. } => {
+                        return Err(AnalysisError::BadGrid(format!(
+                            "experiment {e} is a spectrum and carries no channels"
+                        )));
+                    }
+                };
+                channels.features_into(&self.channels, &mut features);
+                Ok(features)
             })
             .collect()
     }

@@ -9,6 +9,7 @@ use std::collections::BTreeMap;
 use super::Likelihood;
 use super::error::{JobError, err, parse_json};
 use crate::identify::calibration::{Groups, Method as CalibrationMethod, Ordering};
+use crate::identify::channels::Channel;
 use crate::identify::convergence::ConvergenceRule;
 use crate::identify::kde::Bandwidth;
 use crate::identify::summary::SummarySettings;
@@ -127,12 +128,24 @@ pub enum ExperimentSpec {
         seed: u64,
         #[serde(default = "one")]
         count: u64,
+        /// The channels each record carries besides ω_bit, taken from its simulation
+        /// (docs/method.md §6.7); none by default.
+        #[serde(default, skip_serializing_if = "Vec::is_empty")]
+        channels: Vec<Channel>,
     },
-    /// A measured ω_bit(t), samples at `sample_rate_hz` from `t0_s`.
+    /// A measured ω_bit(t) (rad/s), samples at `sample_rate_hz` from `t0_s`, and the
+    /// channels logged with it on the same clock, each optional: ROP (m/s), TOB (N m),
+    /// WOB (N).
     Series {
         sample_rate_hz: f64,
         t0_s: f64,
         omega_bit: Vec<f64>,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        rop: Option<Vec<f64>>,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        tob: Option<Vec<f64>>,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        wob: Option<Vec<f64>>,
     },
     /// A spectrum on the job's frequency grid.
     Spectrum { values: Vec<f64> },

@@ -15,6 +15,7 @@ use shared::identification::{NumericsRecord, RealizationOutput, Task, analyze, r
 use shared::identify::calibration::{
     DeltaSamples, LikelihoodSettings, Method, argmax, pseudo_optima, summarize,
 };
+use shared::identify::channels::Channel;
 use shared::identify::density::{DeltaDensity, densities};
 use shared::identify::kde::Bandwidth;
 use shared::identify::likelihood::optimum;
@@ -136,6 +137,7 @@ fn settings() -> LikelihoodSettings {
         n_red: None,
         bandwidth: Bandwidth::Silverman,
         summary: Default::default(),
+        channels: Vec::new(),
     }
 }
 
@@ -563,8 +565,12 @@ fn ten_experiments_give_a_confidence_set_twice_narrower() {
     assert!(m1 < 2.0 * ms, "the control narrowed too: {m1} vs {ms}");
 }
 
-/// A fresh record: its spectrum and its G_b.
-type FreshRecord = (Vec<f64>, shared::random::GMatrix);
+/// A fresh record: its spectrum, its G_b and the moments of its channels.
+type FreshRecord = (
+    Vec<f64>,
+    shared::random::GMatrix,
+    Option<shared::identify::channels::Channels>,
+);
 
 /// Fresh records for the coverage tests: 100 per grid δ from the experiment stream of
 /// seed 8100 + the grid index (germs 0 … 99), which no realization of the shared
@@ -597,7 +603,7 @@ fn fresh_pool() -> &'static Vec<Vec<FreshRecord>> {
                     .into_iter()
                     .map(|r| {
                         let o = r.expect("simulates").0;
-                        (o.spectrum, o.g)
+                        (o.spectrum, o.g, o.channels)
                     })
                     .collect();
                 outs.chunks(FRESH as usize).map(<[_]>::to_vec).collect()
@@ -628,12 +634,18 @@ struct Fresh {
 /// (cross-fit, random groups, central regions, level 0.9) for m records, then judged on
 /// the fresh pool cut into groups of m records of each grid δ.
 fn judge_fresh(likelihood: Likelihood, m: usize) -> Fresh {
-    judge_fresh_with(likelihood, Method::CrossFit, m)
+    judge_fresh_with(likelihood, Method::CrossFit, m, &[])
 }
 
-/// As [`judge_fresh`], with the calibration `method`.
-fn judge_fresh_with(likelihood: Likelihood, method: Method, m: usize) -> Fresh {
-    use shared::identification::{calibrate, likelihood_settings};
+/// As [`judge_fresh`], with the calibration `method`, and records that carry `channels`
+/// besides ω_bit (their features after the spectrum, as the analysis reads them).
+fn judge_fresh_with(
+    likelihood: Likelihood,
+    method: Method,
+    m: usize,
+    channels: &[Channel],
+) -> Fresh {
+    use shared::identification::{calibrate, choose_likelihood, likelihood_settings};
     use shared::identify::calibration::{Observed, central_acceptance};
     use shared::identify::grid::GridModel;
     use shared::identify::likelihood::refine;
@@ -645,7 +657,19 @@ fn judge_fresh_with(likelihood: Likelihood, method: Method, m: usize) -> Fresh {
         c.method = method;
     }
     job.experiments = vec![Experiment::Spectrum { values: Vec::new() }; m];
-    let spectra = s.spectra();
+    job.channels = channels.to_vec();
+    let record = |spectrum: &[f64], c: Option<shared::identify::channels::Channels>| {
+        let mut r = spectrum.to_vec();
+        if !channels.is_empty() {
+            c.expect("channels stored").features_into(channels, &mut r);
+        }
+        r
+    };
+    let spectra: Vec<Vec<Vec<f64>>> = s
+        .samples
+        .iter()
+        .map(|v| v.iter().map(|o| record(&o.spectrum, o.channels)).collect())
+        .collect();
     let gs: Vec<Vec<shared::random::GMatrix>> = s
         .samples
         .iter()
@@ -659,12 +683,27 @@ fn judge_fresh_with(likelihood: Likelihood, method: Method, m: usize) -> Fresh {
             gs: &gs[d],
         })
         .collect();
-    let model = GridModel::fit(&s.grid, &samples, &likelihood_settings(&job)).expect("fits");
+    let choice = choose_likelihood(&job, &s.grid, &samples, m).expect("chooses");
+    let mut settings = likelihood_settings(&job);
+    if let Some(c) = &choice {
+        settings.likelihood = c.chosen;
+        eprintln!("auto, m = {m}: {c:?}");
+    }
+    let model = GridModel::fit(&s.grid, &samples, &settings).expect("fits");
     let observed = Observed {
         index: 0,
         delta_hat: Some(s.grid[0]),
     };
-    let (rows, set) = calibrate(&job, &s.grid, &samples, &model, m, observed).expect("calibrates");
+    let (rows, set) = calibrate(
+        &job,
+        &s.grid,
+        &samples,
+        &model,
+        m,
+        observed,
+        choice.as_ref(),
+    )
+    .expect("calibrates");
     let (rows, set) = (rows.expect("rows"), set.expect("set"));
     let mut f = Fresh {
         total: 0,
@@ -683,7 +722,7 @@ fn judge_fresh_with(likelihood: Likelihood, method: Method, m: usize) -> Fresh {
     let mut sizes = 0usize;
     for (d, &delta) in s.grid.iter().enumerate() {
         for group in pool[d].chunks_exact(m) {
-            let e: Vec<Vec<f64>> = group.iter().map(|(w, _)| w.clone()).collect();
+            let e: Vec<Vec<f64>> = group.iter().map(|(w, _, c)| record(w, *c)).collect();
             let analyses = model.analyses(&e).expect("analyses");
             let opt = optimum(&analyses).expect("optimum").index;
             let l: Vec<f64> = analyses.iter().map(|a| a.log_likelihood).collect();
@@ -707,19 +746,27 @@ fn judge_fresh_with(likelihood: Likelihood, method: Method, m: usize) -> Fresh {
 }
 
 /// (d) The confidence set keeps its promise for experiments of one, three and ten
-/// records, for the seed's likelihood and the learned summary: fresh experiments (groups
-/// of m of the fresh pool, 100 records per grid δ: 1 000, 330 and 100 experiments) are
-/// covered at least at the level 0.9 by the grid set and by the δ̂ belt (one-sided exact
-/// binomial, false alarm 1 % each). Control: the central sets at level 0.5 of the same
-/// calibration are rejected by the same test. The calibration is the default one
-/// (cross-fit); keep-basis, the earlier default, is shown to fail at ten records in
-/// [`keeping_the_basis_under_covers_ten_records`].
+/// records, for the seed's likelihood and the learned summary, and of one and ten for
+/// the learned summary with the channels ROP, TOB and WOB and for `auto`: fresh
+/// experiments (groups of m of the fresh pool, 100 records per grid δ: 1 000, 330 and
+/// 100 experiments) are covered at least at the level 0.9 by the grid set and by the δ̂
+/// belt (one-sided exact binomial, false alarm 1 % each). Control: the central sets at
+/// level 0.5 of the same calibration are rejected by the same test. The calibration is
+/// the default one (cross-fit); keep-basis, the earlier default, is shown to fail at ten
+/// records in [`keeping_the_basis_under_covers_ten_records`].
 #[test]
 fn fresh_experiments_of_one_three_and_ten_records_are_covered_at_the_level() {
     let mut failures = Vec::new();
-    for likelihood in [Likelihood::Seed, Likelihood::LearnedSummary] {
-        for m in [1, 3, 10] {
-            let f = judge_fresh(likelihood, m);
+    let cases: [(Likelihood, &[Channel], &[usize]); 4] = [
+        (Likelihood::Seed, &[], &[1, 3, 10]),
+        (Likelihood::LearnedSummary, &[], &[1, 3, 10]),
+        (Likelihood::LearnedSummary, &Channel::ALL, &[1, 10]),
+        (Likelihood::Auto, &[], &[1, 10]),
+    ];
+    for (likelihood, channels, ms) in cases {
+        for &m in ms {
+            let f = judge_fresh_with(likelihood, Method::CrossFit, m, channels);
+            let likelihood = format!("{likelihood:?} {channels:?}");
             let p = binomial_lower_tail(f.covered, f.total, 0.9);
             let p_belt = binomial_lower_tail(f.covered_belt, f.total, 0.9);
             let p_control = binomial_lower_tail(f.covered_half, f.total, 0.9);
@@ -797,7 +844,7 @@ fn the_continuous_delta_hat_is_at_least_as_accurate_as_the_grid_optimum() {
 /// (one-sided exact binomial, p ≤ 1 %), where the cross-fit's do not (the test above).
 #[test]
 fn keeping_the_basis_under_covers_ten_records() {
-    let f = judge_fresh_with(Likelihood::Seed, Method::KeepBasis, 10);
+    let f = judge_fresh_with(Likelihood::Seed, Method::KeepBasis, 10, &[]);
     let p = binomial_lower_tail(f.covered, f.total, 0.9);
     eprintln!(
         "keep-basis, 10 records: claimed {:.3}, fresh {}/{} (p = {p:.2e})",

@@ -58,6 +58,20 @@ const MULTI: &str = r#"{
   "analysis": {"t_window": [30.0, 60.0], "n_t": 3000, "likelihood": "common_basis"}
 }"#;
 
+/// SMALL with two synthetic records that carry ROP, TOB and WOB besides ω_bit, and the
+/// likelihood chosen by `auto` (the learned summary alone, with channels), calibrated
+/// on 10 folds of 2 germs: the channels travel the wire and the store.
+const CHANNELS: &str = r#"{
+  "name": "channels",
+  "model": {"preset": "axial-torsional", "params": {"dt": 0.001, "t_end": 60}},
+  "deltas": [0.03, 0.06, 0.09],
+  "experiment": {"synthetic": {"delta": 0.06, "seed": 2024, "count": 2,
+                               "channels": ["rop", "tob", "wob"]}},
+  "sampling": {"seed": 7, "batch_size": 5, "min_realizations": 20, "max_realizations": 40,
+               "window": 2, "tol": 0.02},
+  "analysis": {"t_window": [30.0, 60.0], "n_t": 3000, "likelihood": "auto"}
+}"#;
+
 /// The same shape, five times slower per realization (for restarts and lost workers).
 pub(crate) const MEDIUM: &str = r#"{
   "name": "medium",
@@ -317,6 +331,43 @@ fn several_experiments_rejection_and_calibration_give_the_librarys_bytes() {
         .sum();
     assert!(rejected > 0, "nothing was rejected: {}", job["deltas"]);
     drillid_tests::assert_prefixes_stored_once(&db, &id);
+}
+
+/// Channels beyond ω_bit and `auto` through the service: two workers, the result the
+/// library's bytes, every finished sample row holding its 6 channel moments (48 bytes),
+/// and the result naming the channels and the choice.
+#[test]
+fn channels_and_auto_give_the_librarys_bytes() {
+    let b = bins();
+    let dir = TempDir::new("channels");
+    let db = dir.path().join("db.sqlite");
+    let c = Coordinator::start(&b.coordinator, &db, "127.0.0.1:0", &[]);
+    let http = c.client();
+    let id = http.submit(CHANNELS);
+    let _workers: Vec<Worker> = (0..2)
+        .map(|k| Worker::start(&b.worker, &c.url, 1, dir.path(), &format!("w{k}"), &[]))
+        .collect();
+    follow(&http, &id);
+    assert_result_is_reference(&http, &id, CHANNELS);
+    let result = http.get(&format!("/v1/jobs/{id}/result")).json();
+    assert_eq!(
+        result["summary"]["channels"],
+        serde_json::json!(["rop", "tob", "wob"]),
+        "{}",
+        result["summary"]
+    );
+    assert_eq!(
+        result["likelihood_choice"]["chosen"], "learned_summary",
+        "{}",
+        result["likelihood_choice"]
+    );
+    assert_eq!(
+        query(
+            &db,
+            "SELECT DISTINCT length(channels) FROM realizations WHERE failure IS NULL"
+        ),
+        vec![vec![Cell::Int(48)]]
+    );
 }
 
 #[test]
