@@ -50,6 +50,9 @@ pub fn silverman_factor(n: usize) -> f64 {
 #[derive(Clone, Debug, PartialEq)]
 pub struct Kde {
     centers: Vec<f64>,
+    /// The centres in increasing order, for the largest exponent of an evaluation
+    /// ([`Kde::log_density`]).
+    sorted: Vec<f64>,
     bandwidth: f64,
     inv_bandwidth: f64,
     /// −ln(n h √(2π))
@@ -104,9 +107,12 @@ impl Kde {
                 )
             }
         };
+        let mut sorted = centers.clone();
+        sorted.sort_by(f64::total_cmp);
         Ok(Kde {
             log_norm: -math::ln(nf * bandwidth * (2.0 * PI).sqrt()),
             inv_bandwidth: 1.0 / bandwidth,
+            sorted,
             centers,
             bandwidth,
             sample_mean: mean,
@@ -146,10 +152,14 @@ impl Kde {
             let z = (y - c) * self.inv_bandwidth;
             -0.5 * z * z
         };
-        // Two passes instead of a buffer of exponents: no allocation per evaluation.
-        let top = self
-            .centers
-            .iter()
+        // The largest exponent is at one of the two centres around y: fl(y − c) is monotone
+        // in c, and so is |z| on each side of y, so bisection finds exactly the value a pass
+        // over every centre would (tested), and the one pass left is the sum's.
+        let i = self.sorted.partition_point(|&c| c < y);
+        let top = [i.checked_sub(1), Some(i)]
+            .into_iter()
+            .flatten()
+            .filter_map(|j| self.sorted.get(j))
             .map(|&c| exponent(c))
             .fold(f64::NEG_INFINITY, f64::max);
         if top == f64::NEG_INFINITY {
@@ -233,6 +243,43 @@ mod tests {
     fn normals(seed: u64, n: usize) -> Vec<f64> {
         let mut rng = TestRng::new(seed);
         (0..n).map(|_| 0.3 + 1.7 * rng.normal()).collect()
+    }
+
+    /// The bisection for the largest exponent gives the very bits of a pass over every
+    /// centre: ln p(y) equals, bit for bit, the two-pass logsumexp written out here, at
+    /// centres, between them, far outside, and at ties.
+    #[test]
+    fn the_bisected_maximum_is_the_full_passes() {
+        let reference = |k: &Kde, y: f64| {
+            let e = |c: f64| {
+                let z = (y - c) * k.inv_bandwidth;
+                -0.5 * z * z
+            };
+            let top = k
+                .centers
+                .iter()
+                .map(|&c| e(c))
+                .fold(f64::NEG_INFINITY, f64::max);
+            if top == f64::NEG_INFINITY {
+                return f64::NEG_INFINITY;
+            }
+            let sum: f64 = k.centers.iter().map(|&c| math::exp(e(c) - top)).sum();
+            k.log_norm + top + math::ln(sum)
+        };
+        let mut x = normals(5, 300);
+        x.extend([0.25, 0.25, -0.25, 1e-3, 4.0]);
+        for rule in RULES {
+            let k = Kde::new(&x, rule).unwrap();
+            let mut rng = TestRng::new(9);
+            let mut ys: Vec<f64> = (0..2000).map(|_| 8.0 * rng.normal()).collect();
+            ys.extend(k.centers().iter().copied());
+            ys.extend(k.centers().iter().map(|c| c + 1e-15));
+            ys.extend([0.0, 1e6, -1e6, 1e154, -1e300, f64::MAX, -f64::MAX]);
+            for y in ys {
+                let (a, b) = (k.log_density(y), reference(&k, y));
+                assert_eq!(a.to_bits(), b.to_bits(), "y = {y}: {a} vs {b}");
+            }
+        }
     }
 
     /// Leaving kernels out equals the KDE of the other centres with the same bandwidth.
