@@ -185,9 +185,7 @@ impl PreparedJob {
             })
             .collect()
     }
-}
 
-impl PreparedJob {
     /// The channel features of each experiment (mean and sd of each of
     /// [`PreparedJob::channels`], [`Channels::features_into`]): from the simulation of a
     /// synthetic one, from the logged series of a measured one; empty vectors when the
