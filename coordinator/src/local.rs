@@ -206,6 +206,7 @@ async fn drive(url: &str, text: &str, out: &Path, workers: &mut Workers) -> Resu
     let http = reqwest::Client::new();
     let response = http
         .post(format!("{url}/v1/jobs"))
+        .header(reqwest::header::CONTENT_TYPE, "application/json")
         .body(text.to_string())
         .send()
         .await?;

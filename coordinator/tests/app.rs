@@ -10,9 +10,11 @@ use std::time::Duration;
 
 use serde_json::{Value, json};
 
+use axum::body::Body;
+use axum::http::Request;
 use axum::http::StatusCode;
 use common::{
-    TINY, assert_tally_matches_rows, call, claim, claim_body, fixture, get_bytes, upload,
+    TINY, assert_tally_matches_rows, call, claim, claim_body, fixture, get_bytes, send, upload,
     upload_body,
 };
 use coordinator::Settings;
@@ -166,6 +168,34 @@ async fn a_job_beyond_the_analysis_memory_bound_is_refused_and_nothing_is_stored
     let (status, body) = call(s, "POST", "/v1/jobs", None, Some(TINY.into())).await;
     assert_eq!(status, StatusCode::CREATED, "{body}");
     assert_tally_matches_rows(s).await;
+}
+
+/// The browser's side of the cross-site rule: a submit whose `Origin` is the
+/// coordinator's own (the pages) is accepted; the same from another port is 403 and stores
+/// nothing (the hostile cases hold the rest).
+#[tokio::test]
+async fn a_same_origin_write_is_accepted_and_a_cross_origin_one_is_not() {
+    let f = fixture(Settings::default()).await;
+    let s = &f.state;
+    let submit = |origin: &'static str| {
+        Request::builder()
+            .method("POST")
+            .uri("/v1/jobs")
+            .header("host", "127.0.0.1:8080")
+            .header("origin", origin)
+            .header("content-type", "application/json")
+            .body(Body::from(TINY))
+            .unwrap()
+    };
+    let (status, body) = send(s, submit("http://127.0.0.1:9999")).await;
+    assert_eq!(status, StatusCode::FORBIDDEN, "{body}");
+    assert_eq!(body["detail"]["field"], "origin");
+    assert_eq!(
+        s.store().count_rows().await.unwrap(),
+        coordinator::store::Counts::default()
+    );
+    let (status, body) = send(s, submit("http://127.0.0.1:8080")).await;
+    assert_eq!(status, StatusCode::CREATED, "{body}");
 }
 
 /// `GET /v1/jobs` in pages: `limit`, `after`, `next_after`; the fields of docs/api.md kept.

@@ -65,6 +65,8 @@ struct Case {
     method: &'static str,
     path: String,
     content_type: Option<&'static str>,
+    /// An `Origin` header, as a browser sends on a cross-site write.
+    origin: Option<&'static str>,
     body: Vec<u8>,
     status: u16,
     /// Must appear in the error message (and is the field at fault).
@@ -77,6 +79,7 @@ fn job(name: &'static str, body: String, status: u16, field: &'static str) -> Ca
         method: "POST",
         path: "/v1/jobs".into(),
         content_type: Some("application/json"),
+        origin: None,
         body: body.into_bytes(),
         status,
         field,
@@ -95,6 +98,7 @@ fn get(
         method,
         path,
         content_type: None,
+        origin: None,
         body: Vec::new(),
         status,
         field,
@@ -107,6 +111,7 @@ fn work(name: &'static str, path: String, body: String, status: u16, field: &'st
         method: "POST",
         path,
         content_type: Some("application/json"),
+        origin: None,
         body: body.into_bytes(),
         status,
         field,
@@ -463,6 +468,44 @@ fn cases(batch: i64) -> Vec<Case> {
             content_type: Some("multipart/form-data; boundary=x"),
             ..job("multipart", TINY.into(), 415, "content-type")
         },
+        // What a page of another site can send without the browser asking first: a form
+        // type or none, with a JSON body (fetch in no-cors mode).
+        Case {
+            content_type: Some("application/x-www-form-urlencoded"),
+            ..job("form type, JSON body", TINY.into(), 415, "content-type")
+        },
+        Case {
+            content_type: None,
+            ..job("no type, JSON body", TINY.into(), 415, "content-type")
+        },
+        Case {
+            origin: Some("http://evil.example.net"),
+            ..job("a submit from another origin", TINY.into(), 403, "origin")
+        },
+        Case {
+            origin: Some("null"),
+            ..job("a submit from an opaque origin", TINY.into(), 403, "origin")
+        },
+        Case {
+            origin: Some("http://127.0.0.1:9999"),
+            ..work(
+                "a claim from another loopback port",
+                "/v1/work/claim".into(),
+                "{}".into(),
+                403,
+                "origin",
+            )
+        },
+        Case {
+            content_type: None,
+            ..work(
+                "a claim without a type",
+                "/v1/work/claim".into(),
+                "{}".into(),
+                415,
+                "content-type",
+            )
+        },
         get("PUT on /v1/jobs", "PUT", "/v1/jobs".into(), 405, "method"),
         // Ids in the path of the client API.
         get(
@@ -712,6 +755,11 @@ async fn malformed_requests_get_a_4xx_naming_the_field_and_change_nothing() {
             .header("authorization", format!("Bearer {}", token_for(&c.path)));
         if let Some(ct) = c.content_type {
             req = req.header("content-type", ct);
+        }
+        if let Some(origin) = c.origin {
+            req = req
+                .header("origin", origin)
+                .header("host", "127.0.0.1:8080");
         }
         let req = req.body(Body::from(c.body.clone())).unwrap();
         let (status, body) = send(s, req).await;

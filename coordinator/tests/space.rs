@@ -173,6 +173,7 @@ async fn refused_full(s: &coordinator::AppState, batch: i64, body: String) {
     let req = axum::http::Request::builder()
         .method("POST")
         .uri(format!("/v1/work/batches/{batch}/result"))
+        .header("content-type", "application/json")
         .body(axum::body::Body::from(body))
         .unwrap();
     let response = common::respond(s, req).await;

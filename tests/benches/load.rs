@@ -94,7 +94,13 @@ fn main() -> anyhow::Result<()> {
         let url = format!("http://{}", listener.local_addr()?);
         let server = tokio::spawn(async move { axum::serve(listener, app(state)).await });
 
-        let http = reqwest::Client::new();
+        // Every body is JSON, as the service requires of a body.
+        let mut json = reqwest::header::HeaderMap::new();
+        json.insert(
+            reqwest::header::CONTENT_TYPE,
+            reqwest::header::HeaderValue::from_static("application/json"),
+        );
+        let http = reqwest::Client::builder().default_headers(json).build()?;
         for _ in 0..n_jobs {
             let submitted = http.post(format!("{url}/v1/jobs")).body(spec_text.clone()).send().await?;
             anyhow::ensure!(submitted.status().as_u16() == 201, "submit: {}", submitted.text().await?);
@@ -111,7 +117,13 @@ fn main() -> anyhow::Result<()> {
         for w in 0..n_workers {
             let (url, outputs, stored) = (url.clone(), outputs.clone(), stored.clone());
             handles.push(tokio::spawn(async move {
-                let http = reqwest::Client::new();
+                // Every body is JSON, as the service requires of a body.
+        let mut json = reqwest::header::HeaderMap::new();
+        json.insert(
+            reqwest::header::CONTENT_TYPE,
+            reqwest::header::HeaderValue::from_static("application/json"),
+        );
+        let http = reqwest::Client::builder().default_headers(json).build()?;
                 let worker_id = format!("load-{w}");
                 let mut claims = Vec::new();
                 let mut uploads = Vec::new();

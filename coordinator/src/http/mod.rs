@@ -407,11 +407,24 @@ fn shown(value: &str) -> String {
     format!("{s:?}")
 }
 
-/// What every request with a body must send: JSON, or no content type. A form type is
-/// tolerated because `curl -d` sends one by default (the body must still be JSON).
+/// What every request with a body must send: `Content-Type: application/json` (or a
+/// `+json` type), nothing else. A page of another site may send a form type, or no type
+/// at all, without the browser asking first (a "simple" request, `fetch` in `no-cors`
+/// mode): refusing both keeps such a page from submitting a job or talking the worker
+/// protocol, since the JSON type makes the browser ask (CORS preflight), and this
+/// service never answers yes. A body known to be empty (Content-Length 0, or none and not
+/// chunked) needs no type.
 fn check_content_type(req: &Request) -> Result<(), ApiError> {
+    let empty = axum::body::HttpBody::size_hint(req.body()).exact() == Some(0);
     let Some(value) = req.headers().get(header::CONTENT_TYPE) else {
-        return Ok(());
+        if empty {
+            return Ok(());
+        }
+        return Err(ApiError::new(
+            StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            "content-type: a body must be sent with Content-Type: application/json",
+        )
+        .with_detail(json!({"field": "content-type"})));
     };
     let mime = value
         .to_str()
@@ -419,9 +432,8 @@ fn check_content_type(req: &Request) -> Result<(), ApiError> {
         .and_then(|v| v.split(';').next())
         .map(|v| v.trim().to_ascii_lowercase())
         .unwrap_or_default();
-    let json_like = mime == "application/json"
-        || (mime.starts_with("application/") && mime.ends_with("+json"))
-        || mime == "application/x-www-form-urlencoded";
+    let json_like =
+        mime == "application/json" || (mime.starts_with("application/") && mime.ends_with("+json"));
     if json_like {
         return Ok(());
     }
@@ -435,7 +447,40 @@ fn check_content_type(req: &Request) -> Result<(), ApiError> {
     .with_detail(json!({"field": "content-type"})))
 }
 
-/// The `{id}` of the path and the content type, checked before the handler.
+/// A request that changes state (any method but GET, HEAD, OPTIONS) and names an
+/// `Origin` must come from the coordinator's own: the origin's host and port must be the
+/// request's `Host`. A browser sends `Origin` on every cross-site write; the pages are
+/// same-origin, curl and the workers send none.
+fn check_origin(req: &Request) -> Result<(), ApiError> {
+    if matches!(*req.method(), Method::GET | Method::HEAD | Method::OPTIONS) {
+        return Ok(());
+    }
+    let Some(origin) = req.headers().get(header::ORIGIN) else {
+        return Ok(());
+    };
+    let host = req
+        .headers()
+        .get(header::HOST)
+        .and_then(|h| h.to_str().ok());
+    let authority = origin
+        .to_str()
+        .ok()
+        .and_then(|o| o.split_once("://"))
+        .map(|(_, rest)| rest.trim_end_matches('/'));
+    match (authority, host) {
+        (Some(a), Some(h)) if a.eq_ignore_ascii_case(h) => Ok(()),
+        _ => Err(ApiError::new(
+            StatusCode::FORBIDDEN,
+            format!(
+                "origin: a request from another site ({}) may not change anything here",
+                shown(&String::from_utf8_lossy(origin.as_bytes()))
+            ),
+        )
+        .with_detail(json!({"field": "origin"}))),
+    }
+}
+
+/// The `{id}` of the path, the origin and the content type, checked before the handler.
 async fn check_request(
     params: Result<RawPathParams, RawPathParamsRejection>,
     kind: Kind,
@@ -464,7 +509,8 @@ async fn check_request(
             // A route without parameters.
             Err(_) => {}
         }
-        if req.method() == Method::POST {
+        check_origin(&req)?;
+        if matches!(*req.method(), Method::POST | Method::PUT | Method::PATCH) {
             check_content_type(&req)?;
         }
         Ok::<(), ApiError>(())

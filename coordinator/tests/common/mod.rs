@@ -93,6 +93,10 @@ pub async fn call(
     if let Some(t) = token {
         req = req.header("authorization", format!("Bearer {t}"));
     }
+    // As every client must (curl -H 'Content-Type: application/json' -d …).
+    if body.is_some() {
+        req = req.header("content-type", "application/json");
+    }
     let req = req.body(body.map_or(Body::empty(), Body::from)).unwrap();
     send(state, req).await
 }

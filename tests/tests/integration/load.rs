@@ -84,6 +84,7 @@ async fn worker(
         let t0 = Instant::now();
         let r = http
             .post(format!("{url}/v1/work/claim"))
+            .header(reqwest::header::CONTENT_TYPE, "application/json")
             .body(claim.clone())
             .send()
             .await?;
@@ -106,6 +107,7 @@ async fn worker(
         let t1 = Instant::now();
         let r = http
             .post(format!("{url}/v1/work/batches/{}/result", b.batch_id))
+            .header(reqwest::header::CONTENT_TYPE, "application/json")
             .body(body)
             .send()
             .await?;
