@@ -216,8 +216,7 @@ impl SummaryModel {
             )));
         }
         let n_f = 2 * channels.len();
-        let spectra = records;
-        for (s, g) in spectra.iter().zip(gs) {
+        for (s, g) in records.iter().zip(gs) {
             check_spectra(s, "spectra")?;
             if s.len() != g.len() {
                 return Err(AnalysisError::LengthMismatch {
@@ -226,7 +225,7 @@ impl SummaryModel {
                 });
             }
         }
-        let n_record = spectra.first().and_then(|s| s.first()).map_or(0, Vec::len);
+        let n_record = records.first().and_then(|s| s.first()).map_or(0, Vec::len);
         if n_record <= n_f {
             return Err(AnalysisError::InvalidParameter(format!(
                 "learned summary: records of {n_record} values cannot hold a spectrum and \
@@ -235,14 +234,14 @@ impl SummaryModel {
         }
         let n_w = n_record - n_f;
         let mut logs: Vec<Vec<f64>> = Vec::new();
-        for s in spectra {
+        for s in records {
             for w in s.iter() {
                 let mut l = vec![0.0; n_w];
                 log_spectrum(&w[..n_w], &mut l);
                 logs.push(l);
             }
         }
-        let feature_scale = feature_scale(spectra, n_w, n_f);
+        let feature_scale = feature_scale(records, n_w, n_f);
         let mut basis = Pca::fit(&logs, 0.0)?;
         // Components of rounding size (λ below 1e-12 of the first) would enter the
         // regression as standardized noise of unit variance, for it to fit.
@@ -259,7 +258,7 @@ impl SummaryModel {
         let mut y = DMatrix::<f64>::zeros(n, 3);
         let mut scores = vec![0.0; p];
         let mut r = 0;
-        for (g, recs) in gs.iter().zip(spectra) {
+        for (g, recs) in gs.iter().zip(records) {
             for (gm, rec) in g.iter().zip(recs.iter()) {
                 basis.scores_into(&logs[r], &mut scores)?;
                 x[(r, 0)] = 1.0;
@@ -299,7 +298,7 @@ impl SummaryModel {
         let directions = spread_directions(&fitted)?;
         let mut per_delta = Vec::with_capacity(deltas.len());
         let mut start = 0;
-        for s in spectra {
+        for s in records {
             let points: Vec<[f64; 3]> = (start..start + s.len())
                 .map(|i| {
                     project(

@@ -174,12 +174,9 @@ impl PreparedJob {
             .iter()
             .enumerate()
             .map(|(e, x)| match x {
-                Experiment::Synthetic { .. } => simulated
-                    .get(&e)
-                    .map(|o| o.spectrum.clone())
-                    .ok_or(AnalysisError::BadGrid(format!(
-                        "synthetic experiment {e} has not been simulated"
-                    ))),
+                Experiment::Synthetic { .. } => {
+                    simulated_experiment(simulated, e).map(|o| o.spectrum.clone())
+                }
                 Experiment::Series { omega_bit, .. } => self.plan.modulus(omega_bit),
                 Experiment::Spectrum { values } => Ok(values.clone()),
             })
@@ -203,9 +200,8 @@ impl PreparedJob {
                     return Ok(features);
                 }
                 let channels = match x {
-                    Experiment::Synthetic { .. } => simulated
-                        .get(&e)
-                        .and_then(|o| o.channels)
+                    Experiment::Synthetic { .. } => simulated_experiment(simulated, e)?
+                        .channels
                         .ok_or(AnalysisError::BadGrid(format!(
                             "synthetic experiment {e} has no channels stored"
                         )))?,
@@ -221,6 +217,16 @@ impl PreparedJob {
             })
             .collect()
     }
+}
+
+/// The output of synthetic experiment `e` among the simulated ones.
+fn simulated_experiment(
+    simulated: &BTreeMap<usize, RealizationOutput>,
+    e: usize,
+) -> Result<&RealizationOutput, AnalysisError> {
+    simulated.get(&e).ok_or(AnalysisError::BadGrid(format!(
+        "synthetic experiment {e} has not been simulated"
+    )))
 }
 
 /// What simulating one task gives: its output and the full window record.
