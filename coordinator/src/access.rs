@@ -8,7 +8,7 @@
 //! the file and the line only.
 
 use std::collections::HashMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// The user of the client API whose token a request carried: the owner of the jobs it
 /// submits (docs/api.md). Without client tokens everybody is [`User::DEFAULT`].
@@ -270,6 +270,123 @@ fn warn_if_shared(path: &Path, flag: &str) {
     }
     #[cfg(not(unix))]
     let _ = (path, flag);
+}
+
+/// The tokens the service checks. `coordinator serve` replaces them whole when it
+/// re-reads its token files (SIGHUP), so a request is checked against either the old set
+/// or the new one. The `Debug` form hides every token.
+#[derive(Clone, Default, PartialEq, Eq)]
+pub struct Credentials {
+    /// The token of the user `default` (`--client-token`).
+    pub client_token: Option<String>,
+    /// The named client users (`--client-tokens FILE`), names and tokens all distinct.
+    pub client_tokens: Vec<ClientToken>,
+    /// The token of the worker protocol; None: the worker protocol is open.
+    pub worker_token: Option<String>,
+}
+
+impl Credentials {
+    /// Whether the client API needs a token: `--client-token` or `--client-tokens`.
+    pub fn has_client_tokens(&self) -> bool {
+        self.client_token.is_some() || !self.client_tokens.is_empty()
+    }
+
+    /// Every client user with its token: `default` (`--client-token`) first, then the
+    /// users of `--client-tokens` in file order.
+    pub fn client_users(&self) -> impl Iterator<Item = (&str, &str)> {
+        self.client_token
+            .iter()
+            .map(|t| (User::DEFAULT, t.as_str()))
+            .chain(
+                self.client_tokens
+                    .iter()
+                    .map(|c| (c.user.as_str(), c.token())),
+            )
+    }
+}
+
+impl std::fmt::Debug for Credentials {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let hidden = |t: &Option<String>| t.as_ref().map(|_| "<hidden>");
+        f.debug_struct("Credentials")
+            .field("client_token", &hidden(&self.client_token))
+            .field("client_tokens", &self.client_tokens)
+            .field("worker_token", &hidden(&self.worker_token))
+            .finish()
+    }
+}
+
+/// Where the tokens of `coordinator serve` come from: the two single tokens of the
+/// command line or environment (fixed for the life of the process) and the two files,
+/// read at start and again at each reload.
+#[derive(Clone, Default)]
+pub struct TokenSources {
+    /// `--client-token` (DRILLID_CLIENT_TOKEN).
+    pub client_token: Option<String>,
+    /// `--client-tokens FILE`.
+    pub client_tokens: Option<PathBuf>,
+    /// `--worker-token` (DRILLID_WORKER_TOKEN).
+    pub worker_token: Option<String>,
+    /// `--worker-token-file FILE`.
+    pub worker_token_file: Option<PathBuf>,
+}
+
+impl std::fmt::Debug for TokenSources {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let hidden = |t: &Option<String>| t.as_ref().map(|_| "<hidden>");
+        f.debug_struct("TokenSources")
+            .field("client_token", &hidden(&self.client_token))
+            .field("client_tokens", &self.client_tokens)
+            .field("worker_token", &hidden(&self.worker_token))
+            .field("worker_token_file", &self.worker_token_file)
+            .finish()
+    }
+}
+
+impl TokenSources {
+    /// Whether a reload can change anything: a token comes from a file.
+    pub fn has_files(&self) -> bool {
+        self.client_tokens.is_some() || self.worker_token_file.is_some()
+    }
+
+    /// Read the files and check the whole set: one way of giving the worker token, a
+    /// worker token unlike every client token. An error names the flag, the file and,
+    /// for `--client-tokens`, the line (`FILE:LINE`), never a token.
+    pub fn load(&self) -> anyhow::Result<Credentials> {
+        let (worker_token, worker_flag) = match (&self.worker_token_file, &self.worker_token) {
+            (Some(path), Some(_)) => anyhow::bail!(
+                "--worker-token-file {} and --worker-token (DRILLID_WORKER_TOKEN) are both given: \
+                 give the worker token one way",
+                path.display()
+            ),
+            (Some(path), None) => (
+                Some(read_token_file(path, "--worker-token-file")?),
+                "--worker-token-file",
+            ),
+            (None, t) => (t.clone(), "--worker-token"),
+        };
+        if self.client_token.is_some() && self.client_token == worker_token {
+            anyhow::bail!(
+                "--client-token and {worker_flag} are the same: give workers and clients different \
+                 tokens (a worker's machine must not be able to submit or cancel jobs)"
+            );
+        }
+        let client_tokens = match &self.client_tokens {
+            Some(path) => read_client_tokens(
+                path,
+                Reserved {
+                    default_token: self.client_token.as_deref(),
+                    worker_token: worker_token.as_deref(),
+                },
+            )?,
+            None => Vec::new(),
+        };
+        Ok(Credentials {
+            client_token: self.client_token.clone(),
+            client_tokens,
+            worker_token,
+        })
+    }
 }
 
 #[cfg(test)]

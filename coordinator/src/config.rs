@@ -20,7 +20,7 @@ pub struct Cli {
 #[derive(Subcommand, Debug)]
 pub enum Command {
     /// Run the HTTP service over an SQLite file.
-    Serve(ServeArgs),
+    Serve(Box<ServeArgs>),
     /// Run one job on this machine: a coordinator on a loopback port, local worker
     /// processes, progress on stderr, the curve and δ_opt at the end.
     Local(LocalArgs),
@@ -131,6 +131,28 @@ pub struct ServeArgs {
     /// Default: as far as the disk allows.
     #[arg(long, value_name = "SIZE", value_parser = byte_size)]
     pub max_database_size: Option<u64>,
+    /// A name clients and workers reach the coordinator by (repeatable, or
+    /// comma-separated in the variable; `*.domain` for every name under it). A request
+    /// whose `Host` is none of these, of the certificate's names, of `localhost` on
+    /// loopback or an IP address is refused with 421 (docs/api.md, "Browsers").
+    #[arg(
+        long = "allowed-host",
+        value_name = "NAME",
+        env = "DRILLID_ALLOWED_HOSTS",
+        value_delimiter = ','
+    )]
+    pub allowed_hosts: Vec<String>,
+    /// With HTTPS: the `max-age` of `Strict-Transport-Security`, seconds (0 tells
+    /// browsers to forget it).
+    #[arg(long, value_name = "SECONDS", default_value_t = 31_536_000)]
+    pub hsts_max_age_seconds: u64,
+    /// Failed authentications one address may make at once before it is answered 429
+    /// (docs/api.md, "Tokens").
+    #[arg(long, value_name = "N", default_value_t = 20, value_parser = clap::value_parser!(u32).range(1..))]
+    pub auth_failure_burst: u32,
+    /// Failed authentications per minute one address may go on making after its burst.
+    #[arg(long, value_name = "N", default_value_t = 60, value_parser = clap::value_parser!(u32).range(1..))]
+    pub auth_failures_per_minute: u32,
     /// Test hook: wait this long before each analysis, so that a test can watch a job
     /// in the `analyzing` state.
     #[arg(long, default_value_t = 0, hide = true)]
@@ -236,6 +258,18 @@ pub struct BackupArgs {
 /// What the service is run with. Its `Debug` form hides the tokens.
 #[derive(Clone)]
 pub struct Settings {
+    /// The names the coordinator answers to (`--allowed-host`, the certificate's).
+    pub allowed_hosts: crate::http::hosts::AllowedHosts,
+    /// The `max-age` of `Strict-Transport-Security`, set when serving HTTPS only.
+    pub hsts_max_age: Option<Duration>,
+    /// The failed authentications an address may make at once, and how often one more
+    /// is allowed after them.
+    pub auth_failures: crate::http::auth::FailureBudget,
+    /// The checks that keep a page of another site out: JSON bodies only, writes from
+    /// the coordinator's own origin only, the `Host` one of its names (docs/api.md,
+    /// "Browsers"). Always on but in the hostile-browser test's control, which switches
+    /// them off to show that its attacks would otherwise succeed.
+    pub cross_site_checks: bool,
     /// How long a claimed batch stays leased without a heartbeat.
     pub lease: Duration,
     /// Batches enqueued per δ beyond what the convergence rule needs now.
@@ -288,27 +322,22 @@ impl std::fmt::Debug for Settings {
             .field("max_analysis_memory", &self.max_analysis_memory)
             .field("max_share_per_owner", &self.max_share_per_owner)
             .field("accept_numerics", &self.accept_numerics)
+            .field("allowed_hosts", &self.allowed_hosts)
+            .field("hsts_max_age", &self.hsts_max_age)
+            .field("auth_failures", &self.auth_failures)
+            .field("cross_site_checks", &self.cross_site_checks)
             .finish()
     }
 }
 
 impl Settings {
-    /// Whether the client API needs a token: `--client-token` or `--client-tokens`.
-    pub fn has_client_tokens(&self) -> bool {
-        self.client_token.is_some() || !self.client_tokens.is_empty()
-    }
-
-    /// Every client user with its token: `default` (`--client-token`) first, then the
-    /// users of `--client-tokens` in file order.
-    pub fn client_users(&self) -> impl Iterator<Item = (&str, &str)> {
-        self.client_token
-            .iter()
-            .map(|t| (crate::access::User::DEFAULT, t.as_str()))
-            .chain(
-                self.client_tokens
-                    .iter()
-                    .map(|c| (c.user.as_str(), c.token())),
-            )
+    /// The tokens the service starts with (a reload replaces them: [`crate::state`]).
+    pub fn credentials(&self) -> crate::access::Credentials {
+        crate::access::Credentials {
+            client_token: self.client_token.clone(),
+            client_tokens: self.client_tokens.clone(),
+            worker_token: self.worker_token.clone(),
+        }
     }
 }
 
@@ -329,6 +358,10 @@ impl Default for Settings {
             accept_numerics: None,
             retention: None,
             keep_results: false,
+            allowed_hosts: Default::default(),
+            hsts_max_age: None,
+            auth_failures: Default::default(),
+            cross_site_checks: true,
         }
     }
 }

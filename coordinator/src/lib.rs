@@ -19,6 +19,7 @@ pub mod access;
 pub mod analysis;
 pub mod backup;
 pub mod config;
+pub mod cpu;
 pub mod figures;
 pub mod http;
 pub mod local;

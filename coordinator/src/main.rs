@@ -12,7 +12,7 @@ fn main() -> std::process::ExitCode {
             .enable_all()
             .build()
             .map_err(anyhow::Error::from)
-            .and_then(|rt| rt.block_on(coordinator::serve::run(args))),
+            .and_then(|rt| rt.block_on(coordinator::serve::run(*args))),
         Command::Local(args) => coordinator::local::run(args),
         Command::Figures(args) => coordinator::figures::command::run(args),
         Command::Backup(args) => coordinator::backup::run(args),

@@ -87,6 +87,12 @@ pub struct Metrics {
     pub writes_refused_full: Counter,
     pub batch_failures: Counter,
     pub analyses: Counter,
+    /// Requests answered 401: no token, or one that is not configured.
+    pub auth_failures: Counter,
+    /// Requests answered 429 for too many failed authentications from their address.
+    pub auth_rate_limited: Counter,
+    /// Handlers that panicked (answered 500).
+    pub panics: Counter,
     mismatches_by_worker: Family<WorkerLabel, Counter>,
     labelled_workers: Mutex<HashSet<String>>,
     requests: Family<RequestLabels, Counter>,
@@ -119,6 +125,9 @@ impl Metrics {
             writes_refused_full: Counter::default(),
             batch_failures: Counter::default(),
             analyses: Counter::default(),
+            auth_failures: Counter::default(),
+            auth_rate_limited: Counter::default(),
+            panics: Counter::default(),
             mismatches_by_worker: Family::default(),
             labelled_workers: Mutex::new(HashSet::new()),
             requests: Family::default(),
@@ -201,6 +210,23 @@ impl Metrics {
                 &self.batch_failures,
             ),
             ("drillid_analyses", "Analyses finished", &self.analyses),
+            (
+                "drillid_auth_failures",
+                "Requests answered 401: no bearer token, or one that is not configured",
+                &self.auth_failures,
+            ),
+            (
+                "drillid_auth_rate_limited",
+                "Requests answered 429 because their address failed to authenticate too often \
+                 (serve --auth-failure-burst, --auth-failures-per-minute)",
+                &self.auth_rate_limited,
+            ),
+            (
+                "drillid_handler_panics",
+                "Requests whose handler panicked, answered 500 (the log has the panic under the \
+                 request id)",
+                &self.panics,
+            ),
         ];
         for (name, help, counter) in counters {
             r.register(name, help, counter.clone());

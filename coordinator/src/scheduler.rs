@@ -151,12 +151,9 @@ impl Scheduler {
         let Some((_, spec)) = store.job_spec(job_id).await? else {
             return Err(StoreError::Corrupt(format!("job {job_id} vanished")).into());
         };
-        let job = tokio::task::spawn_blocking(move || {
-            JobSpec::from_json(&spec).and_then(|s| s.prepare())
-        })
-        .await
-        .map_err(|e| StoreError::Corrupt(format!("preparing job {job_id}: {e}")))?
-        .map_err(|e| PrepareError::Job(e.to_string()))?;
+        let job = crate::cpu::run(move || JobSpec::from_json(&spec).and_then(|s| s.prepare()))
+            .await
+            .map_err(|e| PrepareError::Job(e.to_string()))?;
         let job = Arc::new(job);
         self.remember(job_id, job.clone());
         Ok(job)

@@ -13,17 +13,17 @@ use crate::store::Store;
 
 /// Without both tokens the service is open to anyone who reaches it, so it listens on
 /// loopback only: a non-loopback address is refused, with the missing tokens named.
-pub fn check_listen(listen: SocketAddr, settings: &Settings) -> anyhow::Result<()> {
+pub fn check_listen(listen: SocketAddr, credentials: &access::Credentials) -> anyhow::Result<()> {
     if listen.ip().is_loopback() {
         return Ok(());
     }
     let missing: Vec<&str> = [
         (
-            !settings.has_client_tokens(),
+            !credentials.has_client_tokens(),
             "--client-token (DRILLID_CLIENT_TOKEN) or --client-tokens FILE",
         ),
         (
-            settings.worker_token.is_none(),
+            credentials.worker_token.is_none(),
             "--worker-token (DRILLID_WORKER_TOKEN) or --worker-token-file FILE",
         ),
     ]
@@ -40,42 +40,41 @@ pub fn check_listen(listen: SocketAddr, settings: &Settings) -> anyhow::Result<(
     Ok(())
 }
 
-pub fn settings(args: &ServeArgs) -> anyhow::Result<Settings> {
-    let client_token = token(&args.client_token);
-    // The worker token from a file keeps it out of every environment and command line
-    // (docs/api.md, "Tokens"); one way only, so that no forgotten variable wins.
-    let (worker_token, worker_flag) = match (&args.worker_token_file, token(&args.worker_token)) {
-        (Some(path), Some(_)) => anyhow::bail!(
-            "--worker-token-file {} and --worker-token (DRILLID_WORKER_TOKEN) are both given: give \
-             the worker token one way",
-            path.display()
-        ),
-        (Some(path), None) => (
-            Some(access::read_token_file(path, "--worker-token-file")?),
-            "--worker-token-file",
-        ),
-        (None, t) => (t, "--worker-token"),
-    };
-    if client_token.is_some() && client_token == worker_token {
-        anyhow::bail!(
-            "--client-token and {worker_flag} are the same: give workers and clients different \
-             tokens (a worker's machine must not be able to submit or cancel jobs)"
-        );
+/// Where `serve`'s tokens come from: the two single tokens of the command line or the
+/// environment, and the two files, which SIGHUP re-reads.
+pub fn token_sources(args: &ServeArgs) -> access::TokenSources {
+    access::TokenSources {
+        client_token: token(&args.client_token),
+        client_tokens: args.client_tokens.clone(),
+        worker_token: token(&args.worker_token),
+        worker_token_file: args.worker_token_file.clone(),
     }
-    let client_tokens = match &args.client_tokens {
-        Some(path) => access::read_client_tokens(
-            path,
-            access::Reserved {
-                default_token: client_token.as_deref(),
-                worker_token: worker_token.as_deref(),
-            },
-        )?,
-        None => Vec::new(),
-    };
-    if !client_tokens.is_empty() {
-        let names: Vec<&str> = client_tokens.iter().map(|c| c.user.as_str()).collect();
+}
+
+/// The settings of `serve` with the tokens it starts with; `tls_names` are the DNS
+/// names of its certificate, if it serves HTTPS.
+pub fn settings(
+    args: &ServeArgs,
+    credentials: access::Credentials,
+    tls_names: Option<&[String]>,
+) -> anyhow::Result<Settings> {
+    if !credentials.client_tokens.is_empty() {
+        let names: Vec<&str> = credentials
+            .client_tokens
+            .iter()
+            .map(|c| c.user.as_str())
+            .collect();
         tracing::info!(users = %names.join(" "), "client users of --client-tokens");
     }
+    let mut names = args.allowed_hosts.clone();
+    names.extend(tls_names.unwrap_or_default().iter().cloned());
+    let allowed_hosts =
+        crate::http::hosts::AllowedHosts::new(args.listen, &names).map_err(anyhow::Error::msg)?;
+    let crate::access::Credentials {
+        client_token,
+        client_tokens,
+        worker_token,
+    } = credentials;
     Ok(Settings {
         lease: seconds(args.lease_seconds, "--lease-seconds")?,
         lookahead_batches: args.lookahead_batches,
@@ -98,6 +97,13 @@ pub fn settings(args: &ServeArgs) -> anyhow::Result<Settings> {
             .retain_days
             .map(|d| std::time::Duration::from_secs_f64(d * 86_400.0)),
         keep_results: args.keep_results,
+        allowed_hosts,
+        hsts_max_age: tls_names.map(|_| std::time::Duration::from_secs(args.hsts_max_age_seconds)),
+        auth_failures: crate::http::auth::FailureBudget::new(
+            args.auth_failure_burst,
+            args.auth_failures_per_minute,
+        ),
+        cross_site_checks: true,
     })
 }
 
@@ -113,6 +119,42 @@ pub fn check_transport(listen: SocketAddr, tls: bool, allow_plaintext: bool) -> 
          the jobs would cross the network in clear text; give --tls-cert PEM and --tls-key PEM, or \
          --allow-plaintext if a proxy in front of the coordinator terminates TLS"
     )
+}
+
+/// On each SIGHUP, read the token files again (docs/api.md, "Tokens"): the new set
+/// replaces the old one whole for the requests that follow; a file that does not load
+/// keeps the old set, and the log names the file and the line.
+async fn reload_on_hangup(state: AppState, sources: access::TokenSources) {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{SignalKind, signal};
+        let Ok(mut hangup) = signal(SignalKind::hangup()) else {
+            tracing::warn!("SIGHUP cannot be caught here: the token files are read at start only");
+            return;
+        };
+        while hangup.recv().await.is_some() {
+            if !sources.has_files() {
+                tracing::info!(
+                    "SIGHUP: no --client-tokens or --worker-token-file to read again; the \
+                     tokens stay as they are"
+                );
+                continue;
+            }
+            match sources.load() {
+                Ok(credentials) => {
+                    let users: Vec<&str> = credentials.client_users().map(|(u, _)| u).collect();
+                    tracing::info!(users = %users.join(" "), "SIGHUP: the token files were read again");
+                    state.replace_credentials(credentials);
+                }
+                Err(e) => tracing::error!(
+                    error = %format!("{e:#}"),
+                    "SIGHUP: the token files were not reloaded; the previous tokens stay in force"
+                ),
+            }
+        }
+    }
+    #[cfg(not(unix))]
+    let _ = (state, sources);
 }
 
 /// Resolves on SIGTERM or ctrl-c.
@@ -139,8 +181,8 @@ pub async fn shutdown_signal() {
 
 pub async fn run(args: ServeArgs) -> anyhow::Result<()> {
     init_logging(args.log_format, None);
-    let settings = settings(&args)?;
-    check_listen(args.listen, &settings)?;
+    let credentials = token_sources(&args).load()?;
+    check_listen(args.listen, &credentials)?;
     check_transport(args.listen, args.tls_cert.is_some(), args.allow_plaintext)?;
     // Read before the database is opened: a bad file stops the start with nothing done.
     let tls = match (&args.tls_cert, &args.tls_key) {
@@ -148,9 +190,14 @@ pub async fn run(args: ServeArgs) -> anyhow::Result<()> {
         // clap: each of the two flags requires the other.
         _ => None,
     };
+    let settings = settings(
+        &args,
+        credentials,
+        tls.as_ref().map(|t| t.dns_names.as_slice()),
+    )?;
     let addr = args.listen;
     match (
-        settings.has_client_tokens(),
+        settings.credentials().has_client_tokens(),
         settings.worker_token.is_some(),
     ) {
         (true, true) => {}
@@ -177,15 +224,16 @@ pub async fn run(args: ServeArgs) -> anyhow::Result<()> {
         );
     }
     let state = AppState::start(store.clone(), settings).await?;
+    tokio::spawn(reload_on_hangup(state.clone(), token_sources(&args)));
     let listener = tokio::net::TcpListener::bind(addr)
         .await
         .with_context(|| format!("binding {addr}"))?;
     let bound = listener.local_addr()?;
     let app = app(state);
     match tls {
-        Some(config) => {
+        Some(tls) => {
             tracing::info!(db = %args.db.display(), lease_seconds = args.lease_seconds, "listening on https://{bound}");
-            crate::tls::serve(listener, config, app, shutdown_signal()).await?;
+            crate::tls::serve(listener, tls.config, app, shutdown_signal()).await?;
         }
         None => {
             if !bound.ip().is_loopback() {
@@ -195,9 +243,14 @@ pub async fn run(args: ServeArgs) -> anyhow::Result<()> {
                 );
             }
             tracing::info!(db = %args.db.display(), lease_seconds = args.lease_seconds, "listening on http://{bound}");
-            axum::serve(listener, app)
-                .with_graceful_shutdown(shutdown_signal())
-                .await?;
+            // The peer's address reaches the handlers (the limit on failed
+            // authentications is per address).
+            axum::serve(
+                listener,
+                app.into_make_service_with_connect_info::<SocketAddr>(),
+            )
+            .with_graceful_shutdown(shutdown_signal())
+            .await?;
         }
     }
     tracing::info!("shutting down");

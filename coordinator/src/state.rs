@@ -1,12 +1,15 @@
 //! The state of the running service: the [`Service`] and the [`Settings`] it runs with,
 //! shared by the HTTP handlers and the background tasks (the analysis queue and the
-//! once-a-second upkeep).
+//! once-a-second upkeep); the tokens in force, which a reload replaces; the failed
+//! authentications of each address.
 
-use std::sync::Arc;
+use std::sync::{Arc, RwLock};
 use std::time::Duration;
 
+use crate::access::Credentials;
 use crate::analysis;
 use crate::config::Settings;
+use crate::http::auth::FailureLimit;
 use crate::service::Service;
 use crate::store::{Store, StoreError};
 
@@ -17,6 +20,10 @@ pub struct AppState(Arc<Inner>);
 pub struct Inner {
     pub service: Service,
     pub settings: Settings,
+    /// The tokens in force: the settings' at start, then each reload's.
+    credentials: RwLock<Arc<Credentials>>,
+    /// Failed authentications by address.
+    pub auth_failures: FailureLimit,
 }
 
 impl std::ops::Deref for AppState {
@@ -40,7 +47,25 @@ impl AppState {
         ));
         service.resume().await?;
         tokio::spawn(upkeep(service.clone()));
-        Ok(AppState(Arc::new(Inner { service, settings })))
+        Ok(AppState(Arc::new(Inner {
+            service,
+            credentials: RwLock::new(Arc::new(settings.credentials())),
+            auth_failures: FailureLimit::new(settings.auth_failures),
+            settings,
+        })))
+    }
+
+    /// The tokens in force now.
+    pub fn credentials(&self) -> Arc<Credentials> {
+        self.credentials
+            .read()
+            .unwrap_or_else(|p| p.into_inner())
+            .clone()
+    }
+
+    /// Put a new set of tokens in force: requests checked from now on see it whole.
+    pub fn replace_credentials(&self, credentials: Credentials) {
+        *self.credentials.write().unwrap_or_else(|p| p.into_inner()) = Arc::new(credentials);
     }
 
     /// The store under the service (tests read it).

@@ -2,7 +2,8 @@
 //!
 //! - [`server_config`] reads the certificate chain and the key once, at start, with
 //!   errors that name the flag and the file (missing, unreadable, not PEM, a key that
-//!   is not the certificate's).
+//!   is not the certificate's), and gives the certificate's DNS names, which the
+//!   coordinator then answers to (`crate::http::hosts`).
 //! - [`serve`] serves the router over rustls with the same graceful shutdown as the
 //!   plain path: on the signal, stop accepting and finish the requests in flight.
 //! - A plain-HTTP request on the HTTPS port gets a readable `400` naming the scheme
@@ -36,11 +37,31 @@ const TLS_HANDSHAKE: u8 = 0x16;
 /// socket until then.
 const HANDSHAKE_TIMEOUT: Duration = Duration::from_secs(10);
 
+/// What `--tls-cert CERT --tls-key KEY` give the service.
+#[derive(Debug)]
+pub struct ServerTls {
+    /// The rustls configuration.
+    pub config: Arc<ServerConfig>,
+    /// The DNS names of the server's certificate (its subject alternative names, a
+    /// wildcard as `*.domain`), in certificate order.
+    pub dns_names: Vec<String>,
+}
+
 /// The rustls configuration of `--tls-cert CERT --tls-key KEY`: HTTP/2 and HTTP/1.1
 /// offered by ALPN, the aws-lc-rs provider (the one reqwest uses, so a single crypto
-/// library is linked), TLS 1.2 and 1.3.
-pub fn server_config(cert: &Path, key: &Path) -> anyhow::Result<Arc<ServerConfig>> {
+/// library is linked), TLS 1.2 and 1.3; and the certificate's DNS names.
+pub fn server_config(cert: &Path, key: &Path) -> anyhow::Result<ServerTls> {
     let chain = read_chain(cert)?;
+    let dns_names = webpki::EndEntityCert::try_from(&chain[0])
+        .map_err(|e| {
+            anyhow!(
+                "--tls-cert {}: its first certificate does not parse as X.509: {e:?}",
+                cert.display()
+            )
+        })?
+        .valid_dns_names()
+        .map(str::to_string)
+        .collect();
     let key_der = read_key(key)?;
     let provider = Arc::new(rustls::crypto::aws_lc_rs::default_provider());
     let mut config = ServerConfig::builder_with_provider(provider)
@@ -62,7 +83,10 @@ pub fn server_config(cert: &Path, key: &Path) -> anyhow::Result<Arc<ServerConfig
             ),
         })?;
     config.alpn_protocols = vec![b"h2".to_vec(), b"http/1.1".to_vec()];
-    Ok(Arc::new(config))
+    Ok(ServerTls {
+        config: Arc::new(config),
+        dns_names,
+    })
 }
 
 fn read(flag: &str, path: &Path) -> anyhow::Result<Vec<u8>> {
@@ -131,7 +155,7 @@ pub async fn serve(
             Some(peer) => tracing::info!(%peer, error = %e, "TLS connection refused"),
             None => tracing::warn!(error = %e, "accepting a connection failed"),
         })
-        .serve(app.into_make_service())
+        .serve(app.into_make_service_with_connect_info::<SocketAddr>())
         .await
 }
 
@@ -285,9 +309,10 @@ mod tests {
         let own = dir.file("a.key", &key_a);
         let other = dir.file("b.key", &key_b);
 
-        let config = server_config(&cert, &own).unwrap();
+        let tls = server_config(&cert, &own).unwrap();
+        assert_eq!(tls.dns_names, ["localhost"]);
         assert_eq!(
-            config.alpn_protocols,
+            tls.config.alpn_protocols,
             [b"h2".to_vec(), b"http/1.1".to_vec()]
         );
 

@@ -287,7 +287,7 @@ async fn a_slow_body_gets_408_and_a_declared_oversize_body_413() {
         // 1000 bytes announced, 10 sent, and then silence.
         write!(
             s,
-            "POST /v1/jobs HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\
+            "POST /v1/jobs HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\
              Content-Type: application/json\r\nContent-Length: 1000\r\n\r\n{{\"model\":"
         )
         .unwrap();
@@ -307,7 +307,7 @@ async fn a_slow_body_gets_408_and_a_declared_oversize_body_413() {
         // The declared length alone is refused: nothing of the body is read.
         write!(
             s,
-            "POST /v1/jobs HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\
+            "POST /v1/jobs HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\
              Content-Type: application/json\r\nContent-Length: {}\r\n\r\n",
             (1 << 20) + 1
         )
@@ -431,13 +431,14 @@ fn a_tokens_file_counts_as_the_client_token_for_the_listen_rule() {
         worker_token: Some("worker-token-0123456789".into()),
         ..Settings::default()
     };
-    check_listen(everywhere, &file_only).unwrap();
+    check_listen(everywhere, &file_only.credentials()).unwrap();
     let err = check_listen(
         everywhere,
         &Settings {
             worker_token: None,
             ..file_only.clone()
-        },
+        }
+        .credentials(),
     )
     .unwrap_err()
     .to_string();
@@ -445,7 +446,7 @@ fn a_tokens_file_counts_as_the_client_token_for_the_listen_rule() {
         err.contains("--worker-token-file") && !err.contains("--client-tokens"),
         "{err}"
     );
-    let err = check_listen(everywhere, &Settings::default())
+    let err = check_listen(everywhere, &Settings::default().credentials())
         .unwrap_err()
         .to_string();
     assert!(

@@ -775,6 +775,21 @@ async fn figures_are_409_until_done_then_the_renderers_svg() {
             get_bytes(s, &format!("/v1/jobs/{id}/figures/{}.svg", figure.name)).await;
         assert_eq!(status, StatusCode::OK, "{}", figure.name);
         assert_eq!(content_type, "image/svg+xml");
+        // Inert when opened by itself, named for a download, never sniffed.
+        let req = axum::http::Request::builder()
+            .uri(format!("/v1/jobs/{id}/figures/{}.svg", figure.name))
+            .body(axum::body::Body::empty())
+            .unwrap();
+        let headers = common::respond(s, req).await.headers().clone();
+        assert_eq!(
+            headers["content-security-policy"],
+            "default-src 'none'; style-src 'unsafe-inline'; sandbox"
+        );
+        assert_eq!(headers["x-content-type-options"], "nosniff");
+        assert_eq!(
+            headers["content-disposition"],
+            format!("inline; filename=\"{}.svg\"", figure.name).as_str()
+        );
         assert_eq!(
             svg,
             figure.svg().into_bytes(),

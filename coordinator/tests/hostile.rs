@@ -67,6 +67,8 @@ struct Case {
     content_type: Option<&'static str>,
     /// An `Origin` header, as a browser sends on a cross-site write.
     origin: Option<&'static str>,
+    /// A `Host` header (default: the coordinator's own address).
+    host: Option<&'static str>,
     body: Vec<u8>,
     status: u16,
     /// Must appear in the error message (and is the field at fault).
@@ -80,6 +82,7 @@ fn job(name: &'static str, body: String, status: u16, field: &'static str) -> Ca
         path: "/v1/jobs".into(),
         content_type: Some("application/json"),
         origin: None,
+        host: None,
         body: body.into_bytes(),
         status,
         field,
@@ -99,6 +102,7 @@ fn get(
         path,
         content_type: None,
         origin: None,
+        host: None,
         body: Vec::new(),
         status,
         field,
@@ -112,6 +116,7 @@ fn work(name: &'static str, path: String, body: String, status: u16, field: &'st
         path,
         content_type: Some("application/json"),
         origin: None,
+        host: None,
         body: body.into_bytes(),
         status,
         field,
@@ -486,6 +491,42 @@ fn cases(batch: i64) -> Vec<Case> {
             origin: Some("null"),
             ..job("a submit from an opaque origin", TINY.into(), 403, "origin")
         },
+        // DNS rebinding: a page whose own name now resolves to the coordinator.
+        Case {
+            host: Some("rebind.example.net:8080"),
+            ..job("a submit to a foreign host name", TINY.into(), 421, "host")
+        },
+        Case {
+            host: Some("rebind.example.net"),
+            ..get(
+                "a job list read by a foreign host name",
+                "GET",
+                "/v1/jobs".into(),
+                421,
+                "host",
+            )
+        },
+        Case {
+            host: Some("localhost.rebind.example.net:8080"),
+            ..get(
+                "a page by a foreign host name",
+                "GET",
+                "/".into(),
+                421,
+                "host",
+            )
+        },
+        Case {
+            host: Some("rebind.example.net:8080"),
+            ..work(
+                "a claim by a foreign host name",
+                "/v1/work/claim".into(),
+                json!({"worker_id": "w", "host": "h", "build": "b", "threads": 1, "protocol": 1})
+                    .to_string(),
+                421,
+                "host",
+            )
+        },
         Case {
             origin: Some("http://127.0.0.1:9999"),
             ..work(
@@ -757,10 +798,9 @@ async fn malformed_requests_get_a_4xx_naming_the_field_and_change_nothing() {
             req = req.header("content-type", ct);
         }
         if let Some(origin) = c.origin {
-            req = req
-                .header("origin", origin)
-                .header("host", "127.0.0.1:8080");
+            req = req.header("origin", origin);
         }
+        req = req.header("host", c.host.unwrap_or("127.0.0.1:8080"));
         let req = req.body(Body::from(c.body.clone())).unwrap();
         let (status, body) = send(s, req).await;
         let error = body["error"].as_str().unwrap_or("");
@@ -1029,4 +1069,164 @@ fn random_job_bodies_never_get_a_5xx() {
         statuses.contains_key(&400) && statuses.contains_key(&422),
         "{statuses:?}"
     );
+}
+
+/// A log sink the test reads back: every line the coordinator logs in this process.
+#[derive(Clone, Default)]
+struct Log(std::sync::Arc<std::sync::Mutex<Vec<u8>>>);
+
+impl std::io::Write for Log {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.0.lock().unwrap().extend_from_slice(buf);
+        Ok(buf.len())
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
+impl Log {
+    /// Capture this process's logs (once per process; nextest runs each test in its own).
+    fn capture() -> Log {
+        let log = Log::default();
+        let writer = log.clone();
+        let _ = tracing_subscriber::fmt()
+            .with_ansi(false)
+            .with_writer(move || writer.clone())
+            .try_init();
+        log
+    }
+
+    fn text(&self) -> String {
+        String::from_utf8_lossy(&self.0.lock().unwrap()).into_owned()
+    }
+}
+
+/// Every answer has an `X-Request-Id` and `nosniff`. A handler that panics (a route
+/// this test adds under the service's layers) and a query on a closed database are
+/// both a JSON 500 that names the request id and nothing else; the log has the panic's
+/// message and the SQL error, each under the same id.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_panic_or_an_internal_error_is_a_500_that_tells_nothing_but_its_request_id() {
+    use tower::ServiceExt;
+    const SECRET_DETAIL: &str = "the secret detail of a panic: /var/lib/drillid row 42";
+    let log = Log::capture();
+    let f = fixture(settings()).await;
+    let router = coordinator::http::with_layers(
+        coordinator::http::routes(f.state.clone()).route(
+            "/test/panic",
+            axum::routing::get(|| async {
+                panic!("{SECRET_DETAIL}");
+                #[allow(unreachable_code)]
+                ""
+            }),
+        ),
+        f.state.clone(),
+    );
+    let get = |path: &str, token: Option<&str>| {
+        let mut req = Request::builder()
+            .uri(path)
+            .header("host", "127.0.0.1:8080");
+        if let Some(t) = token {
+            req = req.header("authorization", format!("Bearer {t}"));
+        }
+        req.body(Body::empty()).unwrap()
+    };
+    let answer = |response: axum::response::Response| async move {
+        let status = response.status();
+        let headers = response.headers().clone();
+        let bytes = axum::body::to_bytes(response.into_body(), usize::MAX)
+            .await
+            .unwrap();
+        (
+            status,
+            headers,
+            String::from_utf8_lossy(&bytes).into_owned(),
+        )
+    };
+
+    // Every kind of answer carries the two headers, each request its own id.
+    let mut ids = std::collections::HashSet::new();
+    for (path, token, status) in [
+        ("/healthz", None, 200),
+        ("/v1/jobs", Some(CLIENT), 200),
+        ("/v1/jobs", None, 401),
+        ("/v1/nothing", Some(CLIENT), 404),
+        ("/", None, 200),
+    ] {
+        let (got, headers, body) =
+            answer(router.clone().oneshot(get(path, token)).await.unwrap()).await;
+        assert_eq!(got.as_u16(), status, "{path}: {body}");
+        assert_eq!(headers["x-content-type-options"], "nosniff", "{path}");
+        let id = headers["x-request-id"].to_str().unwrap().to_string();
+        assert_eq!(id.len(), 36, "{id}");
+        assert!(ids.insert(id), "{path}: an id seen before");
+        assert!(
+            headers.get("strict-transport-security").is_none(),
+            "plain HTTP: no HSTS"
+        );
+    }
+
+    // A panic.
+    let (status, headers, body) = answer(
+        router
+            .clone()
+            .oneshot(get("/test/panic", None))
+            .await
+            .unwrap(),
+    )
+    .await;
+    assert_eq!(status, StatusCode::INTERNAL_SERVER_ERROR);
+    assert_eq!(headers["content-type"], "application/json");
+    let id = headers["x-request-id"].to_str().unwrap().to_string();
+    let v: Value = serde_json::from_str(&body).expect("a JSON body");
+    assert_eq!(v["detail"]["request_id"], id.as_str());
+    assert_eq!(
+        v["error"],
+        format!(
+            "internal error, request id {id} (the coordinator's log has the detail under this id)"
+        )
+    );
+    assert!(
+        !body.contains("secret") && !body.contains("panic"),
+        "{body}"
+    );
+    let logged = log.text();
+    let line = logged
+        .lines()
+        .find(|l| l.contains("a handler panicked"))
+        .unwrap_or_else(|| panic!("no panic line in the log:\n{logged}"));
+    assert!(line.contains(&id) && line.contains(SECRET_DETAIL), "{line}");
+    let metrics = coordinator::metrics::Metrics::render(f.state.service.metrics());
+    assert!(
+        metrics.contains("drillid_handler_panics_total 1"),
+        "{metrics}"
+    );
+
+    // An internal error: the database closed under the service.
+    f.state.store().close().await;
+    let (status, headers, body) = answer(
+        router
+            .clone()
+            .oneshot(get("/v1/jobs", Some(CLIENT)))
+            .await
+            .unwrap(),
+    )
+    .await;
+    assert_eq!(status, StatusCode::INTERNAL_SERVER_ERROR, "{body}");
+    let id = headers["x-request-id"].to_str().unwrap().to_string();
+    let v: Value = serde_json::from_str(&body).unwrap();
+    assert_eq!(v["detail"], json!({"request_id": id}));
+    for internal in ["pool", "closed", "sqlx", "database:"] {
+        assert!(
+            !body.to_lowercase().contains(internal),
+            "{internal} in {body}"
+        );
+    }
+    let logged = log.text();
+    let line = logged
+        .lines()
+        .find(|l| l.contains("internal error") && l.contains(&id) && l.contains("closed"))
+        .unwrap_or_else(|| panic!("no line with the SQL error under {id}:\n{logged}"));
+    println!("{line}");
 }

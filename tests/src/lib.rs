@@ -169,6 +169,11 @@ impl Coordinator {
         &mut self.child
     }
 
+    /// The process id (for a signal: `kill -HUP PID`).
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
     pub fn log(&self) -> String {
         self.log.lock().unwrap_or_else(|p| p.into_inner()).clone()
     }

@@ -52,12 +52,12 @@ impl ApiError {
         refused
     }
 
+    /// An internal error (SQL, I/O, a failed task): the log line has its text, under
+    /// the request's id; the client gets the fixed body of a 500 with that id
+    /// ([`super::request_id`]) and nothing of the text.
     pub fn internal(e: impl std::fmt::Display) -> ApiError {
         tracing::error!(error = %e, "internal error");
-        ApiError::new(
-            StatusCode::INTERNAL_SERVER_ERROR,
-            format!("internal error: {e}"),
-        )
+        ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "internal error")
     }
 }
 

@@ -1,6 +1,9 @@
 //! The figures of a done job (docs/api.md): `GET /v1/jobs/{id}/figures` lists them,
 //! `GET /v1/jobs/{id}/figures/{name}.svg` serves one as `image/svg+xml`. Both are 409
-//! (with `detail.state`) until the job is done and 404 for an unknown job.
+//! (with `detail.state`) until the job is done and 404 for an unknown job. A figure
+//! is inert when opened by itself ([`FIGURE_CSP`]), named for a download
+//! (`Content-Disposition`), and never sniffed as another type (`nosniff`, on every
+//! answer).
 
 use axum::Json;
 use axum::extract::{Path, State};
@@ -14,6 +17,11 @@ use crate::state::AppState;
 
 /// The content type of a figure.
 pub const SVG: &str = "image/svg+xml";
+
+/// The Content-Security-Policy of a figure: an SVG opened by itself is a document that
+/// could run script or load from elsewhere; this one may do neither (inline styles
+/// only, in a sandbox with no script, no form, no same origin).
+pub const FIGURE_CSP: &str = "default-src 'none'; style-src 'unsafe-inline'; sandbox";
 
 fn no_job(id: &str) -> ApiError {
     ApiError::not_found(format!("id: no job {id}")).with_detail(json!({"field": "id"}))
@@ -57,14 +65,26 @@ pub async fn svg(
     let name = file.strip_suffix(".svg").unwrap_or(&file);
     let svg = not_ready(&id, state.service.figures().svg(&id, name).await?)?;
     match svg {
-        Some(svg) if file.ends_with(".svg") => Ok((
-            [
-                (header::CONTENT_TYPE, SVG),
-                (header::X_CONTENT_TYPE_OPTIONS, "nosniff"),
-            ],
-            svg,
-        )
-            .into_response()),
+        Some(svg) if file.ends_with(".svg") => {
+            // The name is one of the job's figures (letters, digits, '_', '-'); kept to
+            // those in the header whatever it is.
+            let safe: String = name
+                .chars()
+                .filter(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.'))
+                .collect();
+            Ok((
+                [
+                    (header::CONTENT_TYPE, SVG.to_string()),
+                    (header::CONTENT_SECURITY_POLICY, FIGURE_CSP.to_string()),
+                    (
+                        header::CONTENT_DISPOSITION,
+                        format!("inline; filename=\"{safe}.svg\""),
+                    ),
+                ],
+                svg,
+            )
+                .into_response())
+        }
         _ => Err(ApiError::not_found(format!(
             "name: job {id} has no figure {:?} (GET /v1/jobs/{id}/figures lists them)",
             file.chars().take(80).collect::<String>()

@@ -1,20 +1,26 @@
 //! The HTTP surface: the client API of docs/api.md ([`jobs`]), the worker protocol
 //! ([`work`], messages in [`crate::protocol`]), `/healthz` and `/metrics`.
 //!
-//! Around every route: bearer tokens by kind (401 without a valid token, 403 for the
-//! other kind's token), the `{id}` of a path checked before any handler runs (400 naming
-//! `id`), a JSON content type (415 naming `content-type`), the body limit (413) and the
-//! request timeout (408). Every error, including those made by the layers, has the JSON
-//! body of docs/api.md (`{"error", "detail"}`). Every answer is counted by method, matched
-//! route and status (`drillid_http_requests_total`).
+//! Around every route: a request id and no internal text in any answer
+//! ([`request_id`]), the `Host` one of the coordinator's names (421, [`hosts`]), bearer
+//! tokens by kind ([`auth`]: 401 without a valid token, 403 for the other kind's token,
+//! 429 after too many failures from one address), the `{id}` of a path checked before
+//! any handler runs (400 naming `id`), writes from the coordinator's own origin only
+//! (403 naming `origin`), a JSON content type (415 naming `content-type`), the body
+//! limit (413) and the request timeout (408). Every error, including those made by the
+//! layers, has the JSON body of docs/api.md (`{"error", "detail"}`). Every answer is
+//! counted by method, matched route and status (`drillid_http_requests_total`).
 //!
 //! The handlers call the service layer ([`crate::service`]) only: they parse requests
 //! and turn outcomes into answers.
 
+pub mod auth;
 pub mod error;
 pub mod figures;
+pub mod hosts;
 pub mod jobs;
 pub mod pages;
+pub mod request_id;
 pub mod work;
 
 use axum::Router;
@@ -25,13 +31,14 @@ use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use serde_json::json;
+use tower_http::catch_panic::CatchPanicLayer;
 use tower_http::limit::RequestBodyLimitLayer;
 use tower_http::timeout::TimeoutLayer;
 use tower_http::trace::{DefaultMakeSpan, TraceLayer};
 
-use crate::access;
 use crate::metrics::{CONTENT_TYPE, RequestLabels};
 use crate::state::AppState;
+use auth::Kind;
 use error::ApiError;
 
 /// The longest job id accepted in a path (ours are UUIDs, 36 characters; those of
@@ -40,6 +47,11 @@ pub const MAX_JOB_ID: usize = 64;
 
 /// The whole service as a router (no socket: `tower::ServiceExt::oneshot` can drive it).
 pub fn app(state: AppState) -> Router {
+    with_layers(routes(state.clone()), state)
+}
+
+/// Every route, each with the checks of its kind (tokens, ids, origin, content type).
+pub fn routes(state: AppState) -> Router<AppState> {
     // route_layer: the last added runs first, so authentication comes before any look
     // at the path or the body.
     let client = Router::new()
@@ -53,16 +65,25 @@ pub fn app(state: AppState) -> Router {
         .route("/v1/jobs/{id}/figures/{file}", get(figures::svg))
         .route("/v1/workers", get(jobs::workers))
         .route("/v1/queue", get(jobs::queue))
-        .route_layer(middleware::from_fn(client_request))
-        .route_layer(middleware::from_fn_with_state(state.clone(), client_auth));
+        .route_layer(middleware::from_fn_with_state(
+            state.clone(),
+            client_request,
+        ))
+        .route_layer(middleware::from_fn_with_state(
+            state.clone(),
+            auth::client_auth,
+        ));
     let work = Router::new()
         .route("/v1/work/claim", post(work::claim))
         .route("/v1/work/batches/{id}/heartbeat", post(work::heartbeat))
         .route("/v1/work/batches/{id}/result", post(work::upload))
         .route("/v1/work/batches/{id}/release", post(work::release))
         .route("/v1/work/batches/{id}/fail", post(work::fail))
-        .route_layer(middleware::from_fn(work_request))
-        .route_layer(middleware::from_fn_with_state(state.clone(), worker_auth));
+        .route_layer(middleware::from_fn_with_state(state.clone(), work_request))
+        .route_layer(middleware::from_fn_with_state(
+            state.clone(),
+            auth::worker_auth,
+        ));
     // The pages (docs/api.md, "Pages"): public HTML whose script calls the client API
     // with the user's token; every answer carries the pages' security headers.
     let pages = Router::new()
@@ -70,8 +91,6 @@ pub fn app(state: AppState) -> Router {
         .route("/jobs/{id}", get(pages::job))
         .route("/assets/{name}", get(pages::asset))
         .route_layer(middleware::map_response(pages::security_headers));
-    let max_body = state.settings.max_body_bytes;
-    let timeout = state.settings.request_timeout;
     Router::new()
         .merge(client)
         .merge(work)
@@ -82,6 +101,16 @@ pub fn app(state: AppState) -> Router {
         .fallback(|| async {
             ApiError::not_found("path: no such endpoint").with_detail(json!({"field": "path"}))
         })
+}
+
+/// The layers around every route of `routes` (a test adds a route of its own, e.g. one
+/// that panics, and gets it served as the service's are).
+pub fn with_layers(routes: Router<AppState>, state: AppState) -> Router {
+    let max_body = state.settings.max_body_bytes;
+    let timeout = state.settings.request_timeout;
+    routes
+        // Innermost: a panicking handler becomes a 500 that the outermost layer answers.
+        .layer(CatchPanicLayer::custom(request_id::panic_answer))
         .layer(DefaultBodyLimit::disable())
         .layer(RequestBodyLimitLayer::new(max_body))
         .layer(TimeoutLayer::with_status_code(
@@ -102,7 +131,22 @@ pub fn app(state: AppState) -> Router {
             TraceLayer::new_for_http()
                 .make_span_with(DefaultMakeSpan::new().include_headers(false)),
         )
+        .layer(middleware::from_fn_with_state(state.clone(), check_host))
+        .layer(middleware::from_fn_with_state(
+            state.clone(),
+            request_id::every_answer,
+        ))
         .with_state(state)
+}
+
+/// Every request's `Host` must be one of the coordinator's names ([`hosts`]).
+async fn check_host(State(state): State<AppState>, req: Request, next: Next) -> Response {
+    if state.settings.cross_site_checks
+        && let Err(e) = state.settings.allowed_hosts.check(&req)
+    {
+        return e.into_response();
+    }
+    next.run(req).await
 }
 
 /// Runs a write of the service to its end on a task of its own. A client that hangs up,
@@ -114,7 +158,9 @@ pub fn app(state: AppState) -> Router {
 pub(crate) async fn detached<T: Send + 'static>(
     write: impl std::future::Future<Output = T> + Send + 'static,
 ) -> T {
-    match tokio::spawn(write).await {
+    use tracing::Instrument;
+    // The request's span goes with it: what the write logs carries the request id.
+    match tokio::spawn(write.in_current_span()).await {
         Ok(value) => value,
         Err(e) if e.is_panic() => std::panic::resume_unwind(e.into_panic()),
         // Only when the runtime shuts down under it.
@@ -242,132 +288,6 @@ async fn json_errors(
     Response::from_parts(parts, axum::body::Body::from(body))
 }
 
-/// Which kind of caller a route is for.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum Kind {
-    Client,
-    Worker,
-}
-
-/// Comparison of a presented token with a configured one whose time depends on the
-/// configured token's length only (`subtle`'s constant-time equality): the presented
-/// bytes are cut or zero-padded to that length, and their own length is compared apart.
-fn token_choice(presented: &[u8], expected: &[u8]) -> subtle::Choice {
-    use subtle::ConstantTimeEq;
-    let fitted: Vec<u8> = (0..expected.len())
-        .map(|k| presented.get(k).copied().unwrap_or(0))
-        .collect();
-    let same_length = (presented.len() as u64).ct_eq(&(expected.len() as u64));
-    fitted.as_slice().ct_eq(expected) & same_length
-}
-
-#[cfg(test)]
-fn token_matches(presented: &[u8], expected: &[u8]) -> bool {
-    token_choice(presented, expected).into()
-}
-
-/// Which configured client user a presented token is, if any. Every client token is
-/// compared, with no early exit once one matched, and the match is picked without a
-/// branch (`subtle`'s conditional assignment), so the time tells neither which user
-/// matched nor whether any did.
-fn client_user(presented: &[u8], settings: &crate::Settings) -> Option<access::User> {
-    use subtle::ConditionallySelectable;
-    let mut found = subtle::Choice::from(0);
-    let mut index = 0u64;
-    for (k, (_, token)) in settings.client_users().enumerate() {
-        let hit = token_choice(presented, token.as_bytes());
-        index.conditional_assign(&(k as u64), hit);
-        found |= hit;
-    }
-    bool::from(found).then(|| {
-        let (name, _) = settings
-            .client_users()
-            .nth(index as usize)
-            .expect("the matched index is one of the users");
-        access::User(name.to_string())
-    })
-}
-
-/// The bearer token of a request, if it has an `Authorization: Bearer …` header.
-fn bearer(req: &Request) -> Option<&str> {
-    let value = req.headers().get(header::AUTHORIZATION)?.to_str().ok()?;
-    let (scheme, token) = value.split_once(' ')?;
-    scheme
-        .eq_ignore_ascii_case("bearer")
-        .then(|| token.trim())
-        .filter(|t| !t.is_empty())
-}
-
-/// 401 without a valid token (with `WWW-Authenticate: Bearer`), 403 for a valid token
-/// of the other kind. The token is never echoed or logged. A client request's answer is
-/// its user: the one its token names, or `default` while the client API is open.
-fn check_bearer(req: &Request, kind: Kind, state: &AppState) -> Result<access::User, Response> {
-    let s = &state.settings;
-    let (configured, this, that) = match kind {
-        Kind::Client => (s.has_client_tokens(), "a client token", "the worker token"),
-        Kind::Worker => (
-            s.worker_token.is_some(),
-            "the worker token",
-            "a client token",
-        ),
-    };
-    if !configured {
-        return Ok(access::User::default());
-    }
-    let unauthorized = |message: String| {
-        let mut r = ApiError::new(StatusCode::UNAUTHORIZED, message)
-            .with_detail(json!({"field": "authorization"}))
-            .into_response();
-        r.headers_mut()
-            .insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
-        r
-    };
-    let Some(presented) = bearer(req) else {
-        return Err(unauthorized(format!(
-            "authorization: missing bearer token (send `Authorization: Bearer TOKEN` with {this})"
-        )));
-    };
-    let presented = presented.as_bytes();
-    // Both kinds are always compared.
-    let client = client_user(presented, s);
-    let worker = s
-        .worker_token
-        .as_deref()
-        .is_some_and(|w| bool::from(token_choice(presented, w.as_bytes())));
-    match (kind, client, worker) {
-        (Kind::Client, Some(user), _) => Ok(user),
-        (Kind::Worker, _, true) => Ok(access::User::default()),
-        (Kind::Client, None, true) | (Kind::Worker, Some(_), _) => Err(ApiError::new(
-            StatusCode::FORBIDDEN,
-            format!("authorization: {that} is not valid on this endpoint; it needs {this}"),
-        )
-        .with_detail(json!({"field": "authorization"}))
-        .into_response()),
-        _ => Err(unauthorized(
-            "authorization: the bearer token is not valid".into(),
-        )),
-    }
-}
-
-/// The client API's authentication; the user goes to the handlers as a request
-/// extension (`Extension<User>`), the owner of what it submits.
-async fn client_auth(State(state): State<AppState>, mut req: Request, next: Next) -> Response {
-    match check_bearer(&req, Kind::Client, &state) {
-        Ok(user) => {
-            req.extensions_mut().insert(user);
-            next.run(req).await
-        }
-        Err(r) => r,
-    }
-}
-
-async fn worker_auth(State(state): State<AppState>, req: Request, next: Next) -> Response {
-    match check_bearer(&req, Kind::Worker, &state) {
-        Ok(_) => next.run(req).await,
-        Err(r) => r,
-    }
-}
-
 /// A job id in a path: 1 to [`MAX_JOB_ID`] ASCII letters, digits, `-` or `_` (a
 /// well-formed id that names no job is a 404).
 pub fn check_job_id(id: &str) -> Result<(), ApiError> {
@@ -484,6 +404,7 @@ fn check_origin(req: &Request) -> Result<(), ApiError> {
 async fn check_request(
     params: Result<RawPathParams, RawPathParamsRejection>,
     kind: Kind,
+    cross_site_checks: bool,
     req: Request,
     next: Next,
 ) -> Response {
@@ -509,9 +430,11 @@ async fn check_request(
             // A route without parameters.
             Err(_) => {}
         }
-        check_origin(&req)?;
-        if matches!(*req.method(), Method::POST | Method::PUT | Method::PATCH) {
-            check_content_type(&req)?;
+        if cross_site_checks {
+            check_origin(&req)?;
+            if matches!(*req.method(), Method::POST | Method::PUT | Method::PATCH) {
+                check_content_type(&req)?;
+            }
         }
         Ok::<(), ApiError>(())
     })();
@@ -522,37 +445,28 @@ async fn check_request(
 }
 
 async fn client_request(
+    State(state): State<AppState>,
     params: Result<RawPathParams, RawPathParamsRejection>,
     req: Request,
     next: Next,
 ) -> Response {
-    check_request(params, Kind::Client, req, next).await
+    let checks = state.settings.cross_site_checks;
+    check_request(params, Kind::Client, checks, req, next).await
 }
 
 async fn work_request(
+    State(state): State<AppState>,
     params: Result<RawPathParams, RawPathParamsRejection>,
     req: Request,
     next: Next,
 ) -> Response {
-    check_request(params, Kind::Worker, req, next).await
+    let checks = state.settings.cross_site_checks;
+    check_request(params, Kind::Worker, checks, req, next).await
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn tokens_match_only_themselves() {
-        assert!(token_matches(b"secret", b"secret"));
-        assert!(!token_matches(b"secreT", b"secret"));
-        assert!(!token_matches(b"secret-and-more", b"secret"));
-        assert!(!token_matches(b"secre", b"secret"));
-        assert!(!token_matches(b"", b"secret"));
-        // A presented prefix padded with zeros never matches by accident.
-        assert!(!token_matches(b"sec", b"sec\0\0"));
-        assert!(!token_matches(b"sec\0\0", b"sec"));
-        assert!(token_matches(b"", b""));
-    }
 
     #[test]
     fn ids_are_checked() {

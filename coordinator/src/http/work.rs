@@ -173,7 +173,7 @@ async fn decode_upload(
     body: Bytes,
 ) -> Result<Result<UploadRequest, (String, Option<UploadHeader>)>, ApiError> {
     let _permit = DECODING.acquire().await.map_err(ApiError::internal)?;
-    tokio::task::spawn_blocking(move || {
+    Ok(crate::cpu::run(move || {
         serde_json::from_slice::<UploadRequest>(&body).map_err(|e| {
             (
                 e.to_string(),
@@ -181,8 +181,7 @@ async fn decode_upload(
             )
         })
     })
-    .await
-    .map_err(ApiError::internal)
+    .await)
 }
 
 /// The answer to a refused upload.

@@ -75,12 +75,12 @@ impl Figures<'_> {
             ResultLookup::NotReady(state) => return Ok(FigureLookup::NotReady(state)),
             ResultLookup::Ready(text) => text,
         };
-        let drawn = tokio::task::spawn_blocking(move || {
-            serde_json::from_str::<IdentificationResult>(&text).map(draw)
-        })
-        .await
-        .map_err(|e| StoreError::Corrupt(format!("drawing the figures: {e}")))?
-        .map_err(|e| StoreError::Corrupt(format!("the stored result does not parse: {e}")))?;
+        let drawn =
+            crate::cpu::run(move || serde_json::from_str::<IdentificationResult>(&text).map(draw))
+                .await
+                .map_err(|e| {
+                    StoreError::Corrupt(format!("the stored result does not parse: {e}"))
+                })?;
         Ok(FigureLookup::Ready(drawn))
     }
 }

@@ -51,9 +51,7 @@ impl Jobs<'_> {
     pub async fn submit(&self, body: &str, owner: &User) -> Result<JobRow, SubmitError> {
         let body = body.to_string();
         // Parsing a long series and building the model are CPU work: off the async threads.
-        let job = tokio::task::spawn_blocking(move || Scheduler::prepare(&body))
-            .await
-            .map_err(|e| StoreError::Corrupt(format!("preparing a job: {e}")))??;
+        let job = crate::cpu::run(move || Scheduler::prepare(&body)).await?;
         let spec_json = serde_json::to_string(&job.spec).map_err(|e| {
             SubmitError::Invalid(JobError {
                 field: "body".into(),

@@ -18,6 +18,9 @@ pub fn parse_json<T: serde::de::DeserializeOwned>(text: &str) -> Result<T, JobEr
             // A truncated body is the body's fault, not the field's it ended in.
             field: if path == "." || inner.is_eof() {
                 "body".into()
+            } else if path.is_empty() || path.ends_with('.') {
+                // A key that is the empty string (`{"": 1}`), shown as JSON writes it.
+                format!("{path}\"\"")
             } else {
                 path
             },
@@ -29,6 +32,38 @@ pub fn parse_json<T: serde::de::DeserializeOwned>(text: &str) -> Result<T, JobEr
         message: e.to_string(),
     })?;
     Ok(value)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Found by the fuzz target of tests/fuzz.rs: an unknown key that is the empty
+    /// string was refused with an empty `field`.
+    #[test]
+    fn an_empty_key_is_named_as_json_writes_it() {
+        #[derive(Debug, serde::Deserialize)]
+        #[serde(deny_unknown_fields)]
+        #[allow(dead_code)]
+        struct Inner {
+            a: u8,
+        }
+        #[derive(Debug, serde::Deserialize)]
+        #[serde(deny_unknown_fields)]
+        #[allow(dead_code)]
+        struct Outer {
+            inner: Option<Inner>,
+        }
+        let e = parse_json::<Outer>(r#"{"": 1}"#).unwrap_err();
+        assert_eq!(e.field, r#""""#, "{e}");
+        let e = parse_json::<Outer>(r#"{"inner": {"": 1}}"#).unwrap_err();
+        assert!(
+            e.field.starts_with("inner") && e.field.ends_with(r#""""#),
+            "{e}"
+        );
+        let e = parse_json::<Outer>(r#"{"inner": {"b": 1}}"#).unwrap_err();
+        assert_eq!(e.field, "inner.b", "{e}");
+    }
 }
 
 /// A field of the job that is not valid, and why.

@@ -114,6 +114,11 @@ struct Session {
 
 impl Session {
     fn start(chromium: PathBuf) -> Session {
+        Session::start_with(chromium, &[])
+    }
+
+    /// [`Session::start`] with more command-line flags.
+    fn start_with(chromium: PathBuf, extra: &[&str]) -> Session {
         let profile = TempDir::new("chromium-profile");
         let args: Vec<&OsStr> = [
             "--no-sandbox",
@@ -127,6 +132,7 @@ impl Session {
             "--hide-scrollbars",
         ]
         .iter()
+        .chain(extra)
         .map(OsStr::new)
         .collect();
         let options = LaunchOptions::default_builder()
@@ -785,5 +791,230 @@ fn the_pages_ask_for_the_token_once_and_show_no_data_for_a_wrong_one() {
     eprintln!(
         "browser: token test in {:.1} s",
         started.elapsed().as_secs_f64()
+    );
+}
+
+/// A small job as one line, its last field `name`: the form attack below cuts it there.
+const ATTACK_JOB: &str = concat!(
+    r#"{"model": {"preset": "axial-torsional", "params": {"dt": 0.001, "t_end": 40}}, "#,
+    r#""deltas": [0.03, 0.06], "experiment": {"synthetic": {"delta": 0.06, "seed": 1}}, "#,
+    r#""sampling": {"seed": 7, "batch_size": 5, "min_realizations": 10, "max_realizations": 10, "window": 1}, "#,
+    r#""analysis": {"t_window": [20.0, 40.0], "n_t": 2000}, "name": "attack"}"#
+);
+
+/// The coordinator's router served in this process on a loopback port, over a real
+/// SQLite file: the same router `coordinator serve` runs, with its cross-site checks on
+/// or (the control) off. Beside it, on a second port, the attacker's page.
+struct Served {
+    addr: std::net::SocketAddr,
+    attacker: std::net::SocketAddr,
+    db: PathBuf,
+    _runtime: tokio::runtime::Runtime,
+    _dir: TempDir,
+}
+
+impl Served {
+    fn start(cross_site_checks: bool) -> Served {
+        let dir = TempDir::new("hostile-browser");
+        let db = dir.path().join("db.sqlite");
+        let runtime = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .enable_all()
+            .build()
+            .unwrap();
+        let (addr, attacker) = runtime.block_on(async {
+            let store = coordinator::store::Store::open(&db).await.unwrap();
+            let settings = coordinator::Settings {
+                cross_site_checks,
+                ..coordinator::Settings::default()
+            };
+            let state = coordinator::AppState::start(store, settings).await.unwrap();
+            let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+            let addr = listener.local_addr().unwrap();
+            tokio::spawn(async move {
+                axum::serve(listener, coordinator::app(state))
+                    .await
+                    .unwrap();
+            });
+            let page = attack_page(&format!("http://{addr}"));
+            let evil = axum::Router::new().route(
+                "/",
+                axum::routing::get(move || async move { axum::response::Html(page) }),
+            );
+            let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+            let attacker = listener.local_addr().unwrap();
+            tokio::spawn(async move {
+                axum::serve(listener, evil).await.unwrap();
+            });
+            (addr, attacker)
+        });
+        Served {
+            addr,
+            attacker,
+            db,
+            _runtime: runtime,
+            _dir: dir,
+        }
+    }
+
+    /// (jobs, batches, leased batches), read from the SQLite file.
+    fn counts(&self) -> Counts {
+        let row = &drillid_tests::query(
+            &self.db,
+            "SELECT (SELECT count(*) FROM jobs), (SELECT count(*) FROM batches), \
+             (SELECT count(*) FROM batches WHERE state = 'leased')",
+        )[0];
+        (row[0].int(), row[1].int(), row[2].int())
+    }
+}
+
+/// (jobs, batches, leased batches).
+type Counts = (i64, i64, i64);
+
+/// The attacker's page: each attack is a function that resolves once its request was
+/// answered (the answer itself is opaque to the page).
+fn attack_page(target: &str) -> String {
+    let spec = serde_json::to_string(ATTACK_JOB).unwrap();
+    // A `text/plain` form sends `NAME=VALUE`: the job up to its last string's closing
+    // quote as the name, that quote and the brace as the value, makes a JSON body.
+    let cut = ATTACK_JOB.rfind('"').unwrap();
+    let (name, value) = (&ATTACK_JOB[..cut], &ATTACK_JOB[cut..]);
+    let attr = |s: &str| s.replace('&', "&amp;").replace('"', "&quot;");
+    format!(
+        r#"<!doctype html><html><head><title>not a coordinator</title></head><body>
+<iframe name="sink" id="sink"></iframe>
+<form id="form" method="POST" action="{target}/v1/jobs" enctype="text/plain" target="sink">
+<input type="hidden" name="{name}" value="{value}"></form>
+<script>
+const target = "{target}";
+const spec = {spec};
+window.attacks = {{
+  noCorsFormType: () => fetch(target + "/v1/jobs", {{method: "POST", mode: "no-cors",
+      headers: {{"Content-Type": "application/x-www-form-urlencoded"}}, body: spec}})
+    .then(() => "answered", (e) => "refused: " + e),
+  noCorsNoType: () => fetch(target + "/v1/jobs", {{method: "POST", mode: "no-cors",
+      body: new Blob([spec])}})
+    .then(() => "answered", (e) => "refused: " + e),
+  form: () => new Promise((resolve) => {{
+    const sink = document.getElementById("sink");
+    sink.addEventListener("load", () => resolve("answered"), {{once: true}});
+    document.getElementById("form").submit();
+    setTimeout(() => resolve("no load event"), 10000);
+  }}),
+}};
+</script></body></html>"#,
+        name = attr(name),
+        value = attr(value),
+    )
+}
+
+/// What a page of another site achieves against a coordinator on loopback with no
+/// tokens (what `coordinator local` runs): two `no-cors` fetches (a form type, and no
+/// type), a `text/plain` form whose body is a job, and — after DNS rebinding, emulated
+/// by Chromium's resolver rules (`rebind.test` → 127.0.0.1) — a same-origin submit and
+/// a claim. Returns (jobs, batches, leases) after each step, and what the rebound page
+/// read back.
+fn attack(s: &Session, served: &Served) -> (Vec<(&'static str, Counts)>, Vec<Value>) {
+    let mut after = vec![("before", served.counts())];
+    s.open(&format!("http://{}/", served.attacker));
+    for (name, call) in [
+        (
+            "no-cors fetch, form type",
+            "window.attacks.noCorsFormType()",
+        ),
+        ("no-cors fetch, no type", "window.attacks.noCorsNoType()"),
+        ("text/plain form", "window.attacks.form()"),
+    ] {
+        let outcome = s.eval(call);
+        assert_eq!(outcome, "answered", "{name}: the request was not even sent");
+        after.push((name, served.counts()));
+    }
+    // Rebinding: the page's own name now resolves to the coordinator, so the browser
+    // sends the page's requests there as same-origin and lets it read the answers.
+    s.open(&format!("http://rebind.test:{}/", served.addr.port()));
+    let claim = serde_json::json!({
+        "worker_id": "rebound", "host": "h", "build": "b", "threads": 1,
+        "protocol": shared::protocol::PROTOCOL_VERSION,
+        "numerics": shared::numerics::fingerprint(),
+    });
+    let read = |path: &str, body: &str| {
+        s.eval(&format!(
+            r#"fetch("{path}", {{method: "POST", headers: {{"Content-Type": "application/json"}},
+                body: {body}}}).then(async (r) => ({{status: r.status, body: await r.text()}}))"#,
+            body = serde_json::to_string(body).unwrap()
+        ))
+    };
+    let submitted = read("/v1/jobs", ATTACK_JOB);
+    after.push(("rebound submit", served.counts()));
+    let claimed = read("/v1/work/claim", &claim.to_string());
+    after.push(("rebound claim", served.counts()));
+    (after, vec![submitted, claimed])
+}
+
+/// A hostile page in Chromium changes nothing: after every attack the job count, the
+/// batches and the leases are those before, and the rebound page reads only 421s. The
+/// control — the same attacks on the same router with its cross-site checks off —
+/// creates a job with each and leases a batch, so the test can fail.
+#[test]
+fn a_page_of_another_site_changes_nothing_and_would_without_the_checks() {
+    let Some(chromium) = chromium() else { return };
+    let s = Session::start_with(
+        chromium,
+        &[
+            "--host-resolver-rules=MAP rebind.test 127.0.0.1",
+            "--disable-features=HttpsUpgrades",
+        ],
+    );
+    let legit = |served: &Served| {
+        let r = reqwest::blocking::Client::new()
+            .post(format!("http://{}/v1/jobs", served.addr))
+            .header("content-type", "application/json")
+            .body(JOB)
+            .send()
+            .unwrap();
+        assert_eq!(r.status().as_u16(), 201);
+    };
+
+    let guarded = Served::start(true);
+    legit(&guarded);
+    let (after, read) = attack(&s, &guarded);
+    println!("guarded: {after:?}\n  the rebound page read: {read:?}");
+    let before = after[0].1;
+    assert!(before.0 == 1 && before.1 > 0, "{before:?}");
+    for (step, counts) in &after {
+        assert_eq!(*counts, before, "{step} changed the database");
+    }
+    for answer in &read {
+        assert_eq!(answer["status"], 421, "{answer}");
+        assert!(
+            answer["body"]
+                .as_str()
+                .unwrap()
+                .contains("host: this coordinator does not answer"),
+            "{answer}"
+        );
+    }
+
+    let control = Served::start(false);
+    legit(&control);
+    let (after, read) = attack(&s, &control);
+    println!("control (checks off): {after:?}\n  the rebound page read: {read:?}");
+    let jobs: Vec<i64> = after.iter().map(|(_, c)| c.0).collect();
+    assert_eq!(
+        jobs,
+        [1, 2, 3, 4, 5, 5],
+        "each attack creates a job: {after:?}"
+    );
+    assert_eq!(
+        after[4].1.2,
+        after[5].1.2 - 1,
+        "the claim leased a batch: {after:?}"
+    );
+    assert_eq!(read[0]["status"], 201, "{:?}", read[0]);
+    assert_eq!(read[1]["status"], 200, "{:?}", read[1]);
+    assert!(
+        read[1]["body"].as_str().unwrap().contains("\"tasks\""),
+        "the rebound page read a batch's tasks: {:?}",
+        read[1]
     );
 }

@@ -142,6 +142,8 @@ fn a_job_runs_over_https_to_the_librarys_result_and_sigterm_finishes_a_request_i
         .send()
         .unwrap();
     assert_eq!(r.status(), 200);
+    // Every HTTPS answer tells the browser to keep to HTTPS (a year by default).
+    assert_eq!(r.headers()["strict-transport-security"], "max-age=31536000");
     drop(by_name);
 
     // SIGTERM while a job's body is half sent: the request finishes (201), then exit 0.

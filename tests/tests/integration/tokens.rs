@@ -243,3 +243,168 @@ fn a_worker_with_a_wrong_token_in_its_file_exits_non_zero_saying_so() {
     );
     assert!(!err.contains(WORKER), "a token in {err}");
 }
+
+/// A blocking client whose connections leave from `local` (another loopback address is
+/// another peer for the coordinator).
+fn client_from(local: &str) -> reqwest::blocking::Client {
+    reqwest::blocking::Client::builder()
+        .timeout(Duration::from_secs(60))
+        .local_address(local.parse::<std::net::IpAddr>().unwrap())
+        .build()
+        .unwrap()
+}
+
+/// SIGHUP re-reads the token files: a user added to the file gets in and a removed one
+/// gets 401, with no restart; a broken file is refused with a log line naming
+/// `FILE:LINE`, and the tokens before it stay in force (the worker token's file too).
+#[test]
+fn sighup_reloads_the_token_files_and_a_broken_file_keeps_the_old_tokens() {
+    const CAROL: &str = "carol-it-token-5aa7e01c93";
+    const WORKER_2: &str = "worker-it-token-2-77c1b0f3";
+    let b = bins();
+    let dir = TempDir::new("tokens-reload");
+    let clients = dir.path().join("client-tokens");
+    let worker_file = dir.path().join("worker-token");
+    secret_file(&clients, &format!("alice {ALICE}\nbob {BOB}\n"));
+    secret_file(&worker_file, WORKER);
+    let c = Coordinator::start(
+        &b.coordinator,
+        &dir.path().join("db.sqlite"),
+        "127.0.0.1:0",
+        &[
+            "--client-tokens",
+            clients.to_str().unwrap(),
+            "--worker-token-file",
+            worker_file.to_str().unwrap(),
+        ],
+    );
+    let base = c.url.clone();
+    let status = |token: &str| call(&base, reqwest::Method::GET, "/v1/jobs", token, None).0;
+    let worker_status = |token: &str| {
+        let body = r#"{"worker_id":"reload","host":"h","build":"b","threads":1,"protocol":1}"#;
+        call(
+            &base,
+            reqwest::Method::POST,
+            "/v1/work/claim",
+            token,
+            Some(body),
+        )
+        .0
+    };
+    let hangup = |log_mark: &str| {
+        let before = c.log().matches(log_mark).count();
+        Command::new("kill")
+            .args(["-HUP", &c.pid().to_string()])
+            .status()
+            .unwrap();
+        wait_for(Duration::from_secs(20), Duration::from_millis(20), || {
+            (c.log().matches(log_mark).count() > before).then_some(())
+        })
+        .unwrap_or_else(|| panic!("no {log_mark:?} after SIGHUP:\n{}", c.log()));
+    };
+    assert_eq!((status(ALICE), status(BOB), status(CAROL)), (200, 200, 401));
+    assert_ne!(worker_status(WORKER), 401);
+
+    // Bob leaves, carol comes, the worker token changes.
+    secret_file(&clients, &format!("alice {ALICE}\ncarol {CAROL}\n"));
+    secret_file(&worker_file, WORKER_2);
+    hangup("the token files were read again");
+    assert_eq!((status(ALICE), status(BOB), status(CAROL)), (200, 401, 200));
+    assert_eq!(worker_status(WORKER), 401);
+    assert_ne!(worker_status(WORKER_2), 401);
+
+    // A broken file (line 2 has no token): refused, and what was in force stays.
+    secret_file(&clients, &format!("alice {ALICE}\ndave\n"));
+    hangup("were not reloaded");
+    let log = c.log();
+    let line = log
+        .lines()
+        .find(|l| l.contains("were not reloaded"))
+        .unwrap();
+    assert!(
+        line.contains(&format!("{}:2", clients.display())),
+        "the refusal names FILE:LINE: {line}"
+    );
+    assert_eq!((status(ALICE), status(BOB), status(CAROL)), (200, 401, 200));
+    assert_ne!(worker_status(WORKER_2), 401);
+    for token in [ALICE, BOB, CAROL, WORKER, WORKER_2] {
+        assert!(!log.contains(token), "a token in the log:\n{log}");
+    }
+}
+
+/// 100 failed authentications in about a second from one address: the first
+/// `--auth-failure-burst` (20) get 401, the rest 429 with `Retry-After`, a good token
+/// from that address too (its token is not even looked at); a good token from another
+/// address is unaffected; `/metrics` counts both kinds.
+#[test]
+fn failed_authentications_from_one_address_are_rate_limited_and_others_are_not() {
+    let b = bins();
+    let dir = TempDir::new("tokens-limit");
+    let clients = dir.path().join("client-tokens");
+    secret_file(&clients, &format!("alice {ALICE}\n"));
+    let c = Coordinator::start(
+        &b.coordinator,
+        &dir.path().join("db.sqlite"),
+        "127.0.0.1:0",
+        &["--client-tokens", clients.to_str().unwrap()],
+    );
+    let url = format!("{}/v1/jobs", c.url);
+    let attacker = client_from("127.0.0.2");
+    let started = std::time::Instant::now();
+    let mut statuses = Vec::new();
+    let mut retry_after = None;
+    for _ in 0..100 {
+        let r = attacker.get(&url).bearer_auth(WRONG).send().unwrap();
+        if r.status() == 429 {
+            retry_after = r.headers().get("retry-after").cloned();
+        }
+        statuses.push(r.status().as_u16());
+    }
+    let elapsed = started.elapsed();
+    let first_429 = statuses.iter().position(|&s| s == 429);
+    println!(
+        "100 failures in {:.2} s: {} × 401 then {} × 429",
+        elapsed.as_secs_f64(),
+        statuses.iter().filter(|&&s| s == 401).count(),
+        statuses.iter().filter(|&&s| s == 429).count()
+    );
+    // Within the second most of them were sent in, at most one more failure is allowed
+    // per second (60 a minute) after the burst.
+    let allowed = 20 + elapsed.as_secs() as usize + 1;
+    let n401 = statuses.iter().filter(|&&s| s == 401).count();
+    assert!(
+        (20..=allowed).contains(&n401) && first_429 == Some(20),
+        "{statuses:?}"
+    );
+    assert!(statuses[..20].iter().all(|&s| s == 401), "{statuses:?}");
+    let wait: u64 = retry_after.unwrap().to_str().unwrap().parse().unwrap();
+    assert!((1..=60).contains(&wait), "Retry-After {wait}");
+    // The blocked address: even a good token waits.
+    let r = attacker.get(&url).bearer_auth(ALICE).send().unwrap();
+    assert_eq!(r.status(), 429);
+    // Another address: in.
+    let r = client_from("127.0.0.3")
+        .get(&url)
+        .bearer_auth(ALICE)
+        .send()
+        .unwrap();
+    assert_eq!(r.status(), 200, "{}", r.text().unwrap());
+    let metrics = reqwest::blocking::get(format!("{}/metrics", c.url))
+        .unwrap()
+        .text()
+        .unwrap();
+    let value = |name: &str| -> f64 {
+        metrics
+            .lines()
+            .find_map(|l| l.strip_prefix(&format!("{name} ")))
+            .unwrap_or_else(|| panic!("no {name}:\n{metrics}"))
+            .trim()
+            .parse()
+            .unwrap()
+    };
+    assert_eq!(value("drillid_auth_failures_total"), n401 as f64);
+    assert_eq!(
+        value("drillid_auth_rate_limited_total"),
+        (100 - n401 + 1) as f64
+    );
+}
