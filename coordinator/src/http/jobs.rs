@@ -265,16 +265,23 @@ pub async fn cancel(
             "purge" => &mut purge,
             "keep_results" => &mut keep_results,
             _ => {
-                let message =
-                    format!("{key}: unknown parameter (DELETE takes purge and keep_results)");
-                return Err(refuse(&key, message));
+                // The name comes from the client: cut, and quoted in the message.
+                let name: String = key.chars().take(40).collect();
+                let message = format!(
+                    "{name}: unknown parameter {} (DELETE takes purge and keep_results)",
+                    super::shown(&key)
+                );
+                return Err(refuse(&name, message));
             }
         };
         *flag = match value.as_str() {
             "true" => true,
             "false" => false,
             _ => {
-                let message = format!("{key}: expected true or false, got '{value}'");
+                let message = format!(
+                    "{key}: expected true or false, got {}",
+                    super::shown(&value)
+                );
                 return Err(refuse(&key, message));
             }
         };

@@ -319,7 +319,7 @@ pub fn check_batch_id(id: &str) -> Result<i64, ApiError> {
 }
 
 /// A user-supplied value in a message: quoted, escaped, and cut to 40 characters.
-fn shown(value: &str) -> String {
+pub(crate) fn shown(value: &str) -> String {
     let mut s: String = value.chars().take(40).collect();
     if s.len() < value.len() {
         s.push('…');

@@ -2,7 +2,7 @@
 //! kept in memory beside the rows: counted in SQL once when the store opens, then moved
 //! by every write that commits (each transaction gathers its `Changes` and applies
 //! them after its commit). `/metrics` and the claims read these numbers without a
-//! query. The coordinator's tests (`tests/app.rs`, `tests/hostile.rs`) check them
+//! query. The coordinator's tests (`tests/service/app.rs`, `tests/service/hostile.rs`) check them
 //! against a fresh count ([`Store::count_rows`](super::Store::count_rows)) after claims,
 //! expiries, uploads, failures, cancels and analyses.
 

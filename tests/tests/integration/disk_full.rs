@@ -6,7 +6,7 @@
 //!
 //! Mounting needs root (`mount -t tmpfs`): without it the test says so and passes; with
 //! `CI=true` it fails. The same refusals without a mount are tested against
-//! `serve --max-database-size` in the coordinator's own tests (coordinator/tests/space.rs).
+//! `serve --max-database-size` in the coordinator's own tests (coordinator/tests/service/space.rs).
 
 use std::io::Write;
 use std::path::{Path, PathBuf};

@@ -1,6 +1,6 @@
 //! Fencing and duplicates against the real coordinator, with the
 //! test playing the workers. The router-level test `stale_attempts_are_fenced_and_expired_leases_come_back`
-//! (coordinator/tests/app.rs) shows the 409s and a retried upload; this one adds what
+//! (coordinator/tests/service/app.rs) shows the 409s and a retried upload; this one adds what
 //! only the stored bytes can show: a late upload of a reclaimed lease — identical or
 //! not — never replaces or doubles the stored copy, a repeat of an accepted upload is
 //! idempotent, and a differing duplicate is recorded as a mismatch (the coordinator's

@@ -29,17 +29,17 @@ use serde_json::Value;
 
 use crate::service::{assert_result_is_reference, bins};
 
-/// Ten δ of the axial–torsional preset at Δt = 1e-3, 80 to 160 realizations each (about
-/// 950 in all): 20–40 s for two one-thread workers, long enough to cancel the array
-/// halfway through the second job.
+/// Ten δ of the axial–torsional preset at Δt = 1e-3 over 120 s, 80 to 160 realizations
+/// each (about 950 in all): 10–20 s for two one-thread workers, long enough to cancel the
+/// array halfway through the second job.
 const SPEC: &str = r#"{
   "name": "slurm",
-  "model": {"preset": "axial-torsional", "params": {"dt": 0.001}},
+  "model": {"preset": "axial-torsional", "params": {"dt": 0.001, "t_end": 120}},
   "deltas": [0.01, 0.02, 0.03, 0.04, 0.05, 0.06, 0.07, 0.08, 0.09, 0.10],
   "experiment": {"synthetic": {"delta": 0.06, "seed": 2024}},
   "sampling": {"seed": 11, "batch_size": 10, "min_realizations": 80, "max_realizations": 160,
                "window": 2, "tol": 0.02},
-  "analysis": {"t_window": [150.0, 250.0], "n_t": 10000}
+  "analysis": {"t_window": [70.0, 120.0], "n_t": 5000}
 }"#;
 
 /// The longest wait for one job (the machine may be shared with other tests).

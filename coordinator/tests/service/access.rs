@@ -8,7 +8,7 @@
 //! purpose (a body that stops arriving, a declared length over the limit) are written
 //! by hand on a `TcpStream`.
 
-mod common;
+use crate::common;
 
 use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpStream};

@@ -3,7 +3,7 @@
 //! `keep_results` its status, result and figures stay; an active job is refused; the
 //! retention of `serve --retain-days` purges finished jobs in the upkeep loop.
 
-mod common;
+use crate::common;
 
 use std::time::Duration;
 

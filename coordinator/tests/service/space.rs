@@ -3,7 +3,7 @@
 //! cannot grow (SQLITE_FULL: a full disk, here `Store::limit_size`) answers uploads
 //! with 503, stores nothing of them, and carries on once space is freed.
 
-mod common;
+use crate::common;
 
 use std::time::Duration;
 

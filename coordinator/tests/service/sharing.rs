@@ -3,7 +3,7 @@
 //! standing of the job view and `GET /v1/queue`; and that the priority stays out of
 //! the stored spec.
 
-mod common;
+use crate::common;
 
 use std::collections::BTreeMap;
 

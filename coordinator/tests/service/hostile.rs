@@ -6,7 +6,7 @@
 //! The router is driven without a socket (`tower::ServiceExt::oneshot`) over a real
 //! SQLite file, with both tokens set so that every request also passes authentication.
 
-mod common;
+use crate::common;
 
 use axum::body::Body;
 use axum::http::{Request, StatusCode};
@@ -1229,4 +1229,100 @@ async fn a_panic_or_an_internal_error_is_a_500_that_tells_nothing_but_its_reques
         .find(|l| l.contains("internal error") && l.contains(&id) && l.contains("closed"))
         .unwrap_or_else(|| panic!("no line with the SQL error under {id}:\n{logged}"));
     println!("{line}");
+}
+
+/// Random query strings (any bytes, percent-encoded or raw, keys known and unknown,
+/// repeated) on the routes that read one: `GET /v1/jobs`, `DELETE /v1/jobs/{id}`,
+/// `GET /v1/queue`. Never a 5xx; a refusal is a 4xx naming a field, with a message of
+/// bounded length whatever the query's.
+#[test]
+fn random_query_strings_never_get_a_5xx() {
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    let f = rt.block_on(fixture(settings()));
+    let (status, created) = rt.block_on(call(
+        &f.state,
+        "POST",
+        "/v1/jobs",
+        Some(CLIENT),
+        Some(TINY.into()),
+    ));
+    assert_eq!(status, StatusCode::CREATED, "{created}");
+    let id = created["id"].as_str().unwrap().to_string();
+    let key = prop_oneof![
+        Just("limit".to_string()),
+        Just("after".to_string()),
+        Just("purge".to_string()),
+        Just("keep_results".to_string()),
+        "[a-z_]{0,8}",
+        ".{0,20}",
+    ];
+    let value = prop_oneof![
+        Just("true".to_string()),
+        Just("false".to_string()),
+        "[0-9]{1,25}",
+        "-?[0-9a-f-]{0,40}",
+        ".{0,30}",
+        Just("x".repeat(5000)),
+    ];
+    let encoded = |s: &str, raw: bool| -> String {
+        if raw {
+            // What a URI's query may hold as it is (RFC 3986), a stray `%` included.
+            s.chars()
+                .filter(|c| c.is_ascii_alphanumeric() || "-._~!$'()*+,;:@/?%".contains(*c))
+                .collect()
+        } else {
+            s.bytes().map(|b| format!("%{b:02X}")).collect()
+        }
+    };
+    let query = prop::collection::vec((key, value, any::<bool>()), 0..4).prop_map(move |pairs| {
+        pairs
+            .iter()
+            .map(|(k, v, raw)| format!("{}={}", encoded(k, *raw), encoded(v, *raw)))
+            .collect::<Vec<_>>()
+            .join("&")
+    });
+    let statuses = std::sync::Mutex::new(std::collections::BTreeMap::<u16, usize>::new());
+    let mut runner = TestRunner::new(Config {
+        cases: 1000,
+        failure_persistence: None,
+        ..Config::default()
+    });
+    runner
+        .run(&(0..3usize, query), |(route, query)| {
+            let (method, path) = match route {
+                0 => ("GET", format!("/v1/jobs?{query}")),
+                1 => ("DELETE", format!("/v1/jobs/{id}?{query}")),
+                _ => ("GET", format!("/v1/queue?{query}")),
+            };
+            let (status, answer) = rt.block_on(call(&f.state, method, &path, Some(CLIENT), None));
+            *statuses.lock().unwrap().entry(status.as_u16()).or_default() += 1;
+            prop_assert!(
+                !status.is_server_error(),
+                "{status} for {method} {path}: {answer}"
+            );
+            if !status.is_success() {
+                prop_assert!(status.is_client_error(), "{status} for {method} {path}");
+                let error = answer["error"].as_str().unwrap_or_default();
+                prop_assert!(
+                    !error.is_empty() && error.len() < 2_000,
+                    "{method} {path}: {answer}"
+                );
+                prop_assert!(
+                    answer["detail"]["field"].is_string() || status == StatusCode::CONFLICT,
+                    "{method} {path}: {answer}"
+                );
+            }
+            Ok(())
+        })
+        .unwrap();
+    let statuses = statuses.into_inner().unwrap();
+    println!("query strings: 1000 cases: {statuses:?}");
+    assert!(
+        statuses.contains_key(&200) && statuses.contains_key(&400),
+        "{statuses:?}"
+    );
 }

@@ -8,7 +8,7 @@
 //! point far below its maximum (it is clipped and marked with its value instead).
 //! `DRILLID_FIGURE_DIR=DIR` keeps the SVG files to look at.
 
-mod common;
+use crate::common;
 
 use std::collections::BTreeSet;
 

@@ -1,8 +1,6 @@
 //! What the router tests share: a service over a real temporary SQLite file, requests
 //! through `tower::ServiceExt::oneshot`, and a snapshot of every table's rows.
 
-#![allow(dead_code)]
-
 use std::path::PathBuf;
 
 use axum::body::Body;
@@ -185,7 +183,6 @@ pub fn upload_body(worker: &str, attempt: i64, tasks: &[Task]) -> String {
 }
 
 /// Submit `spec` (JSON); the job's id.
-#[allow(dead_code)] // not every test binary submits this way
 pub async fn submit(s: &AppState, spec: &str) -> String {
     let (status, created) = call(s, "POST", "/v1/jobs", None, Some(spec.into())).await;
     assert_eq!(status, StatusCode::CREATED, "{created}");
@@ -194,7 +191,6 @@ pub async fn submit(s: &AppState, spec: &str) -> String {
 
 /// Claim and upload every batch of the job `id` of `spec` as one worker would (the
 /// only job in the queue), then wait for `done`.
-#[allow(dead_code)] // not every test binary finishes jobs this way
 pub async fn finish(s: &AppState, id: &str, spec: &str) {
     while let Some((batch, attempt, tasks)) = claim(s, "w").await {
         let (status, body) = upload(s, batch, upload_body_of(spec, "w", attempt, &tasks)).await;
@@ -204,13 +200,11 @@ pub async fn finish(s: &AppState, id: &str, spec: &str) {
 }
 
 /// `DELETE /v1/jobs/{id}?{query}` (a purge: `purge=true`, `purge=true&keep_results=true`).
-#[allow(dead_code)] // not every test binary purges
 pub async fn delete_job(s: &AppState, id: &str, query: &str) -> (StatusCode, Value) {
     call(s, "DELETE", &format!("/v1/jobs/{id}?{query}"), None, None).await
 }
 
 /// Wait until the job `id` is in `state` (30 s at most).
-#[allow(dead_code)] // not every test binary waits this way
 pub async fn wait_for_state(s: &AppState, id: &str, state: &str) {
     let mut last = Value::Null;
     for _ in 0..600 {

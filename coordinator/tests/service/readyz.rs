@@ -3,7 +3,7 @@
 //! `/healthz`, the liveness answer, stays `200` — Kubernetes then stops routing to the
 //! pod instead of restarting it (docs/deploy.md).
 
-mod common;
+use crate::common;
 
 use axum::http::StatusCode;
 use common::{call, fixture};

@@ -3,8 +3,8 @@
 
 #[test]
 fn every_route_is_documented() {
-    let router = include_str!("../src/http/mod.rs");
-    let doc = include_str!("../../docs/api.md");
+    let router = include_str!("../../src/http/mod.rs");
+    let doc = include_str!("../../../docs/api.md");
     let mut routes = Vec::new();
     for line in router.lines() {
         let Some(rest) = line.trim().strip_prefix(".route(\"") else {

@@ -4,7 +4,7 @@
 //! nothing, an expired lease is offered again with a new attempt, a retried upload is
 //! idempotent).
 
-mod common;
+use crate::common;
 
 use std::time::Duration;
 

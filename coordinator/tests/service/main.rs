@@ -1,0 +1,21 @@
+//! The coordinator's own tests, in one test binary (one link of the service, one copy
+//! of `common`): the router driven without a socket over a real SQLite file
+//! (`tower::ServiceExt::oneshot`), and the few that need a real socket.
+//!
+//! - [`app`]: the client API and the worker protocol end to end, figures, owners;
+//! - [`hostile`]: malformed requests on every endpoint, cross-site and rebinding
+//!   requests, panics and internal errors, random bodies, ids and query strings;
+//! - [`access`]: tokens, limits and timeouts on a real socket;
+//! - [`sharing`], [`retention`], [`space`], [`readyz`], [`figures`], [`docs`].
+
+mod common;
+
+mod access;
+mod app;
+mod docs;
+mod figures;
+mod hostile;
+mod readyz;
+mod retention;
+mod sharing;
+mod space;
