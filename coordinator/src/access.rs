@@ -272,6 +272,11 @@ fn warn_if_shared(path: &Path, flag: &str) {
     let _ = (path, flag);
 }
 
+/// A token as a `Debug` form shows it: whether there is one, never what it is.
+pub fn hidden(token: &Option<String>) -> Option<&'static str> {
+    token.as_ref().map(|_| "<hidden>")
+}
+
 /// The tokens the service checks. `coordinator serve` replaces them whole when it
 /// re-reads its token files (SIGHUP), so a request is checked against either the old set
 /// or the new one. The `Debug` form hides every token.
@@ -307,7 +312,6 @@ impl Credentials {
 
 impl std::fmt::Debug for Credentials {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let hidden = |t: &Option<String>| t.as_ref().map(|_| "<hidden>");
         f.debug_struct("Credentials")
             .field("client_token", &hidden(&self.client_token))
             .field("client_tokens", &self.client_tokens)
@@ -333,7 +337,6 @@ pub struct TokenSources {
 
 impl std::fmt::Debug for TokenSources {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let hidden = |t: &Option<String>| t.as_ref().map(|_| "<hidden>");
         f.debug_struct("TokenSources")
             .field("client_token", &hidden(&self.client_token))
             .field("client_tokens", &self.client_tokens)

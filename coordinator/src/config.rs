@@ -308,7 +308,7 @@ pub struct Settings {
 
 impl std::fmt::Debug for Settings {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let hidden = |t: &Option<String>| t.as_ref().map(|_| "<hidden>");
+        use crate::access::hidden;
         f.debug_struct("Settings")
             .field("lease", &self.lease)
             .field("lookahead_batches", &self.lookahead_batches)
