@@ -20,6 +20,7 @@ impl User {
     /// before jobs had owners (migrations/0004_job_owner.sql).
     pub const DEFAULT: &'static str = "default";
 
+    /// The user's name.
     pub fn as_str(&self) -> &str {
         &self.0
     }
@@ -40,11 +41,13 @@ impl std::fmt::Display for User {
 /// A client user and its token. The `Debug` form shows the name only.
 #[derive(Clone, PartialEq, Eq)]
 pub struct ClientToken {
+    /// The user's name.
     pub user: String,
     token: String,
 }
 
 impl ClientToken {
+    /// The user `user`, whose token is `token`.
     pub fn new(user: impl Into<String>, token: impl Into<String>) -> ClientToken {
         ClientToken {
             user: user.into(),
@@ -52,6 +55,7 @@ impl ClientToken {
         }
     }
 
+    /// The token a request of this user carries.
     pub fn token(&self) -> &str {
         &self.token
     }
@@ -114,96 +118,91 @@ pub fn parse_client_tokens(
     }
     for (k, line) in text.lines().enumerate() {
         let number = k + 1;
-        let line = line.trim();
-        if line.is_empty() || line.starts_with('#') {
+        let Some((name, token)) = client_token_line(line).map_err(|m| at(number, m))? else {
             continue;
-        }
-        let fields: Vec<&str> = line.split_whitespace().collect();
-        let [name, token] = fields[..] else {
-            return Err(at(
-                number,
-                format!(
-                    "expected `NAME TOKEN` (two fields separated by blanks), got {} field{}",
-                    fields.len(),
-                    if fields.len() == 1 { "" } else { "s" }
-                ),
-            ));
         };
-        if !valid_name(name) {
-            // The name is not shown: a line with its fields swapped would print a token.
-            return Err(at(
-                number,
-                format!("the name must be 1 to {MAX_NAME} of A-Z a-z 0-9 . _ @ -"),
-            ));
-        }
-        if !valid_token_chars(token) {
-            return Err(at(
-                number,
-                format!("the token of {name} has a character that is not visible ASCII"),
-            ));
-        }
-        if token.len() < MIN_FILE_TOKEN {
-            return Err(at(
-                number,
-                format!(
-                    "the token of {name} is shorter than {MIN_FILE_TOKEN} characters (make one \
-                     with `openssl rand -base64 24`)"
-                ),
-            ));
-        }
-        match names.get(name) {
-            Some(0) => {
-                return Err(at(
-                    number,
-                    format!(
-                        "the name {name} is the user of --client-token (DRILLID_CLIENT_TOKEN); \
-                         give it another name, or drop --client-token"
-                    ),
-                ));
-            }
-            Some(first) => {
-                return Err(at(
-                    number,
-                    format!("duplicate name {name} (first on line {first})"),
-                ));
-            }
-            None => {}
-        }
-        if reserved.worker_token == Some(token) {
-            return Err(at(
-                number,
-                format!(
-                    "the token of {name} is the worker token: give workers and clients different \
-                     tokens"
-                ),
-            ));
-        }
-        match tokens.get(token) {
-            Some(0) => {
-                return Err(at(
-                    number,
-                    format!(
-                        "the token of {name} is the token of --client-token (DRILLID_CLIENT_TOKEN); \
-                         every user needs a token of its own"
-                    ),
-                ));
-            }
-            Some(first) => {
-                return Err(at(
-                    number,
-                    format!(
-                        "the token of {name} is the token of line {first}; every user needs a \
-                         token of its own"
-                    ),
-                ));
-            }
-            None => {}
-        }
+        check_repeats(name, token, &names, &tokens, reserved).map_err(|m| at(number, m))?;
         names.insert(name.to_string(), number);
         tokens.insert(token.to_string(), number);
         users.push(ClientToken::new(name, token));
     }
     Ok(users)
+}
+
+/// The name and token of one line of a `--client-tokens` file, None for a blank line
+/// or a comment; the error is the message without the line.
+fn client_token_line(line: &str) -> Result<Option<(&str, &str)>, String> {
+    let line = line.trim();
+    if line.is_empty() || line.starts_with('#') {
+        return Ok(None);
+    }
+    let fields: Vec<&str> = line.split_whitespace().collect();
+    let [name, token] = fields[..] else {
+        return Err(format!(
+            "expected `NAME TOKEN` (two fields separated by blanks), got {} field{}",
+            fields.len(),
+            if fields.len() == 1 { "" } else { "s" }
+        ));
+    };
+    if !valid_name(name) {
+        // The name is not shown: a line with its fields swapped would print a token.
+        return Err(format!(
+            "the name must be 1 to {MAX_NAME} of A-Z a-z 0-9 . _ @ -"
+        ));
+    }
+    if !valid_token_chars(token) {
+        return Err(format!(
+            "the token of {name} has a character that is not visible ASCII"
+        ));
+    }
+    if token.len() < MIN_FILE_TOKEN {
+        return Err(format!(
+            "the token of {name} is shorter than {MIN_FILE_TOKEN} characters (make one \
+             with `openssl rand -base64 24`)"
+        ));
+    }
+    Ok(Some((name, token)))
+}
+
+/// That a line's name and token repeat neither those of the lines before (`names` and
+/// `tokens`, by their line; 0 for `--client-token`) nor the worker token; the error is
+/// the message without the line.
+fn check_repeats(
+    name: &str,
+    token: &str,
+    names: &HashMap<String, usize>,
+    tokens: &HashMap<String, usize>,
+    reserved: Reserved<'_>,
+) -> Result<(), String> {
+    match names.get(name) {
+        Some(0) => {
+            return Err(format!(
+                "the name {name} is the user of --client-token (DRILLID_CLIENT_TOKEN); \
+                 give it another name, or drop --client-token"
+            ));
+        }
+        Some(first) => {
+            return Err(format!("duplicate name {name} (first on line {first})"));
+        }
+        None => {}
+    }
+    if reserved.worker_token == Some(token) {
+        return Err(format!(
+            "the token of {name} is the worker token: give workers and clients different \
+             tokens"
+        ));
+    }
+    match tokens.get(token) {
+        Some(0) => Err(format!(
+            "the token of {name} is the token of --client-token (DRILLID_CLIENT_TOKEN); \
+             every user needs a token of its own"
+        )),
+        Some(first) => Err(format!(
+            "the token of {name} is the token of line {first}; every user needs a \
+             token of its own"
+        )),
+        None => Ok(()),
+    }
 }
 
 /// Read and check a `--client-tokens` file (see [`parse_client_tokens`]); warns in the

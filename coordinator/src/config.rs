@@ -12,11 +12,14 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
     version,
     about = "drillid coordinator: the Monte Carlo identification service"
 )]
+/// The command line of `coordinator`.
 pub struct Cli {
+    /// The subcommand to run.
     #[command(subcommand)]
     pub command: Command,
 }
 
+/// What `coordinator` runs.
 #[derive(Subcommand, Debug)]
 pub enum Command {
     /// Run the HTTP service over an SQLite file.
@@ -33,18 +36,18 @@ pub enum Command {
     /// compacted) and check the copy with `PRAGMA integrity_check`. A coordinator started
     /// on the copy resumes its running jobs.
     Backup(BackupArgs),
-    /// Run the worker's pull loop (`worker --coordinator URL …`) from this binary: what
-    /// `coordinator local` starts when no `worker` binary sits next to it.
-    #[command(hide = true)]
-    Worker(worker::runner::RunArgs),
 }
 
+/// The form of the log lines (`serve --log-format`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum LogFormat {
+    /// Human-readable lines, coloured only on a terminal.
     Text,
+    /// One JSON object a line, for a log collector.
     Json,
 }
 
+/// The flags of `coordinator serve`, made into [`Settings`] by [`crate::serve::settings`].
 #[derive(Args, Debug, Clone)]
 pub struct ServeArgs {
     /// SQLite database file, created and migrated on start.
@@ -94,6 +97,7 @@ pub struct ServeArgs {
     /// Longest time to answer one request, the upload of its body included (408 after).
     #[arg(long, default_value_t = 120.0)]
     pub request_timeout_seconds: f64,
+    /// The form of the log lines on stderr: text, or one JSON object a line.
     #[arg(long, value_enum, default_value_t = LogFormat::Text)]
     pub log_format: LogFormat,
     /// Seconds after its last request during which a worker counts as active in
@@ -203,6 +207,7 @@ fn byte_size(text: &str) -> Result<u64, String> {
     Ok(bytes.min(u64::MAX as f64) as u64)
 }
 
+/// The arguments of `coordinator local`.
 #[derive(Args, Debug, Clone)]
 pub struct LocalArgs {
     /// The job spec (JSON, as for POST /v1/jobs).
@@ -227,6 +232,7 @@ pub struct LocalArgs {
     pub lease_seconds: f64,
 }
 
+/// The arguments of `coordinator figures`.
 #[derive(Args, Debug, Clone)]
 pub struct FiguresArgs {
     /// The result (JSON, docs/result.md), or a run of `worker simulate --out`.
@@ -236,6 +242,7 @@ pub struct FiguresArgs {
     pub out: Option<PathBuf>,
 }
 
+/// The flags of `coordinator backup`.
 #[derive(Args, Debug, Clone)]
 pub struct BackupArgs {
     /// The coordinator's database (its `--db`).
@@ -264,7 +271,7 @@ pub struct Settings {
     pub hsts_max_age: Option<Duration>,
     /// The failed authentications an address may make at once, and how often one more
     /// is allowed after them.
-    pub auth_failures: crate::http::auth::FailureBudget,
+    pub auth_failures: crate::http::failure_limit::FailureBudget,
     /// The checks that keep a page of another site out: JSON bodies only, writes from
     /// the coordinator's own origin only, the `Host` one of its names (docs/api.md,
     /// "Browsers"). Always on but in the hostile-browser test's control, which switches
@@ -389,8 +396,8 @@ fn share_fraction(text: &str) -> Result<f64, String> {
 }
 
 /// A token from the command line or the environment, hidden from `Debug` (one type for
-/// both binaries: the worker's `--token` is one too).
-pub use worker::runner::Secret;
+/// both binaries, in `shared`: the worker's `--token` is one too).
+pub use shared::secret::Secret;
 
 /// A token given as an empty string counts as none.
 pub fn token(t: &Option<Secret>) -> Option<String> {

@@ -3,25 +3,33 @@
 //! follows the prefix convergence rule per δ, and runs the analysis of `shared` once
 //! every δ has converged.
 //!
-//! The data of a job travels one way: spec ([`http::jobs`]) → batches
-//! ([`scheduler`], [`store::work`]) → realizations (uploads, [`http::work`]) → analysis
-//! ([`analysis`]) → result ([`store::jobs`]).
+//! The data of a job travels one way: spec ([`http::client_api`]) → batches
+//! ([`lifecycle::Planner`], [`store::jobs`]) → realizations (uploads, [`http::worker_protocol`],
+//! [`service::upload`], [`store::uploads`]) → analysis ([`analysis`]) → result
+//! ([`store::results`]).
 //!
 //! The modules are layered, each using only those below it: [`http`] (requests and
-//! answers) → [`state`] → [`service`] (every operation; [`analysis`] beside it) →
-//! [`scheduler`] (policy), [`metrics`] → [`store`] (SQL) → `shared`.
+//! answers; every refusal of the service mapped once, in `http/error.rs`) → [`state`] →
+//! [`service`] (every operation; [`analysis`] beside it) → [`scheduler`] (admission,
+//! output checks, the prepared-job cache), [`metrics`] → [`store`] (SQL: reads the
+//! inputs of a decision, applies it) → [`lifecycle`] (what happens to a job, its δ and
+//! batches: pure decisions) → `shared`.
 //!
 //! - [`app`] builds the router from an [`AppState`], with no socket (testable);
 //! - [`serve`] is `coordinator serve`, [`local`] is `coordinator local`;
 //! - [`protocol`] is the worker protocol's JSON, shared with the worker.
 
+#![warn(missing_docs)]
+
 pub mod access;
 pub mod analysis;
 pub mod backup;
+pub mod build_info;
 pub mod config;
 pub mod cpu;
 pub mod figures;
 pub mod http;
+pub mod lifecycle;
 pub mod local;
 pub mod metrics;
 pub use shared::protocol;
@@ -32,11 +40,8 @@ pub mod state;
 pub mod store;
 pub mod tls;
 
+pub use build_info::build;
 pub use config::Settings;
 
-/// This coordinator's build: version, commit and the numerical crates.
-pub fn build() -> String {
-    shared::identification::build_string("coordinator", env!("CARGO_PKG_VERSION"))
-}
 pub use http::app;
 pub use state::AppState;

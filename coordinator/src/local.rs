@@ -16,19 +16,13 @@ use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use serde_json::Value;
 
 use shared::identification::{DeltaResult, IdentificationResult};
-use shared::identify::calibration::ConfidenceSet;
 use shared::job::JobSpec;
+use shared::stats::calibration::ConfidenceSet;
 
 use crate::config::{LocalArgs, LogFormat, Settings, init_logging, seconds};
 use crate::http::app;
 use crate::state::AppState;
 use crate::store::Store;
-
-/// How a worker process is started: a program, and the arguments before the worker's own.
-struct WorkerCommand {
-    program: PathBuf,
-    prefix: Vec<&'static str>,
-}
 
 /// The worker processes of a local run; killed when dropped.
 struct Workers {
@@ -36,18 +30,11 @@ struct Workers {
 }
 
 impl Workers {
-    fn spawn(
-        cmd: &WorkerCommand,
-        url: &str,
-        n: usize,
-        threads: usize,
-        out: &Path,
-    ) -> Result<Workers> {
+    fn spawn(program: &Path, url: &str, n: usize, threads: usize, out: &Path) -> Result<Workers> {
         let mut children = Vec::with_capacity(n);
         for k in 0..n {
             let log = std::fs::File::create(out.join(format!("worker-{k}.log")))?;
-            let child = Command::new(&cmd.program)
-                .args(&cmd.prefix)
+            let child = Command::new(program)
                 .args([
                     "--coordinator",
                     url,
@@ -60,7 +47,7 @@ impl Workers {
                 .stdout(Stdio::null())
                 .stderr(log)
                 .spawn()
-                .with_context(|| format!("starting the worker {}", cmd.program.display()))?;
+                .with_context(|| format!("starting the worker {}", program.display()))?;
             children.push(child);
         }
         Ok(Workers { children })
@@ -88,37 +75,36 @@ impl Drop for Workers {
     }
 }
 
-/// The worker: `--worker-bin`, else the `worker` binary next to this executable, else
-/// this executable itself as `coordinator worker …` — the same pull loop
-/// (`worker::runner`), for a checkout where only the coordinator was built
-/// (`cargo run -p coordinator -- local …`).
-fn worker_command(explicit: Option<&Path>) -> Result<WorkerCommand> {
+/// The worker binary: `--worker-bin` (or `DRILLID_WORKER_BIN`), else the `worker` next to
+/// this executable, where `cargo build -p coordinator -p worker` and `cargo install` put
+/// it. Without one, an error that says how to get one, before anything is created.
+fn worker_binary(explicit: Option<&Path>) -> Result<PathBuf> {
     if let Some(p) = explicit {
         if !p.is_file() {
-            bail!("--worker-bin {}: no such file", p.display());
+            bail!(
+                "--worker-bin (or DRILLID_WORKER_BIN) {}: no such file",
+                p.display()
+            );
         }
-        return Ok(WorkerCommand {
-            program: p.to_path_buf(),
-            prefix: Vec::new(),
-        });
+        return Ok(p.to_path_buf());
     }
     let exe = std::env::current_exe()?;
     let sibling = exe
         .parent()
         .ok_or_else(|| anyhow!("the coordinator executable has no directory"))?
         .join(format!("worker{}", std::env::consts::EXE_SUFFIX));
-    if sibling.is_file() {
-        return Ok(WorkerCommand {
-            program: sibling,
-            prefix: Vec::new(),
-        });
+    if !sibling.is_file() {
+        bail!(
+            "no worker binary next to {}: build both with \
+             `cargo build --release --locked -p coordinator -p worker`, \
+             or name one with --worker-bin PATH (or DRILLID_WORKER_BIN)",
+            exe.display()
+        );
     }
-    Ok(WorkerCommand {
-        program: exe,
-        prefix: vec!["worker"],
-    })
+    Ok(sibling)
 }
 
+/// `coordinator local JOB.json`: the whole run, on a runtime of its own.
 pub fn run(args: LocalArgs) -> Result<()> {
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
@@ -127,6 +113,7 @@ pub fn run(args: LocalArgs) -> Result<()> {
 }
 
 async fn run_async(args: LocalArgs) -> Result<()> {
+    let worker = worker_binary(args.worker_bin.as_deref())?;
     let text = std::fs::read_to_string(&args.job)
         .with_context(|| format!("reading {}", args.job.display()))?;
     // Refuse an invalid job before starting anything (the service would refuse it too).
@@ -136,7 +123,6 @@ async fn run_async(args: LocalArgs) -> Result<()> {
     if args.workers == 0 {
         bail!("--workers must be at least 1");
     }
-    let worker = worker_command(args.worker_bin.as_deref())?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     init_logging(
@@ -314,7 +300,7 @@ fn print_curve(result: &IdentificationResult) {
 /// 5.89, learned_summary 5.34; calibrated on folds 5-9)".
 fn choice_line(result: &IdentificationResult) -> Option<String> {
     let c = result.likelihood_choice.as_ref()?;
-    let name = |l: &shared::identify::density::Likelihood| {
+    let name = |l: &shared::stats::density::Likelihood| {
         serde_json::to_value(l)
             .ok()
             .and_then(|v| v.as_str().map(str::to_string))
@@ -570,7 +556,7 @@ mod tests {
         assert_eq!(eta_text(720.0), "12 min");
         assert_eq!(eta_text(11_520.0), "3.2 h");
     }
-    use shared::identify::calibration::Method;
+    use shared::stats::calibration::Method;
 
     #[test]
     fn confidence_line_says_the_set_or_that_it_is_empty() {

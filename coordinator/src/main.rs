@@ -16,7 +16,6 @@ fn main() -> std::process::ExitCode {
         Command::Local(args) => coordinator::local::run(args),
         Command::Figures(args) => coordinator::figures::command::run(args),
         Command::Backup(args) => coordinator::backup::run(args),
-        Command::Worker(args) => worker::runner::run(args),
     };
     match outcome {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -57,6 +57,7 @@ pub struct RequestLabels {
     pub method: &'static str,
     /// The matched route template (`/v1/jobs/{id}`), `unmatched` for no route.
     pub route: String,
+    /// The status code of the answer.
     pub status: u16,
 }
 
@@ -69,15 +70,25 @@ struct WorkerLabel {
 #[derive(Debug)]
 pub struct Metrics {
     registry: Registry,
+    /// Latency of claims (seconds).
     pub claim_seconds: Histogram,
+    /// Latency of uploads (seconds).
     pub upload_seconds: Histogram,
+    /// Time of an upload's write transaction (seconds).
     pub upload_write_seconds: Histogram,
+    /// Duration of analyses (seconds).
     pub analysis_seconds: Histogram,
+    /// Claims answered with a batch.
     pub claims_with_batch: Counter,
+    /// Claims answered with no batch.
     pub claims_empty: Counter,
+    /// Leases that expired, their batch back in the queue.
     pub lease_expiries: Counter,
+    /// Realizations stored by this process.
     pub realizations_stored: Counter,
+    /// Uploaded realizations that were already stored (verified against the stored copy).
     pub duplicates: Counter,
+    /// Duplicate realizations whose bytes differed from the stored copy.
     pub duplicate_mismatches: Counter,
     /// Uploads refused (stale, gone, invalid, unreadable).
     pub uploads_rejected: Counter,
@@ -85,7 +96,9 @@ pub struct Metrics {
     pub uploads_invalid: Counter,
     /// Writes refused because the database is full (SQLITE_FULL).
     pub writes_refused_full: Counter,
+    /// Batches reported failed by workers.
     pub batch_failures: Counter,
+    /// Analyses finished.
     pub analyses: Counter,
     /// Requests answered 401: no token, or one that is not configured.
     pub auth_failures: Counter,
@@ -144,18 +157,24 @@ impl Metrics {
         self
     }
 
+    /// Register every metric, in the order of the exposition: the build, the counters of
+    /// the work and of the requests, the labelled families, the latencies, then the
+    /// gauges read at scrape time.
     fn register(mut self, tally: Arc<Tally>, workers: Arc<WorkersSeen>) -> Metrics {
+        register_build(&mut self.registry);
+        self.register_work_counters();
+        self.register_request_counters();
+        self.register_families();
+        self.register_latencies();
+        self.registry
+            .register_collector(Box::new(Gauges { tally, workers }));
+        self
+    }
+
+    /// The counters of the work: realizations stored and duplicated, leases and claims,
+    /// uploads refused, batches failed and analyses.
+    fn register_work_counters(&mut self) {
         let r = &mut self.registry;
-        r.register(
-            "drillid_build",
-            "The coordinator's version, commit, worker protocol and numerics fingerprint",
-            Info::new(vec![
-                ("version", env!("CARGO_PKG_VERSION").to_string()),
-                ("protocol", shared::protocol::PROTOCOL_VERSION.to_string()),
-                ("commit", shared::identification::build_commit().to_string()),
-                ("numerics", shared::numerics::fingerprint().to_string()),
-            ]),
-        );
         let counters = [
             (
                 "drillid_realizations_stored",
@@ -210,6 +229,14 @@ impl Metrics {
                 &self.batch_failures,
             ),
             ("drillid_analyses", "Analyses finished", &self.analyses),
+        ];
+        register_counters(r, &counters);
+    }
+
+    /// The counters of the requests: refused authentications and panicked handlers.
+    fn register_request_counters(&mut self) {
+        let r = &mut self.registry;
+        let counters = [
             (
                 "drillid_auth_failures",
                 "Requests answered 401: no bearer token, or one that is not configured",
@@ -228,9 +255,12 @@ impl Metrics {
                 &self.panics,
             ),
         ];
-        for (name, help, counter) in counters {
-            r.register(name, help, counter.clone());
-        }
+        register_counters(r, &counters);
+    }
+
+    /// The labelled families: duplicate mismatches by worker, requests by route.
+    fn register_families(&mut self) {
+        let r = &mut self.registry;
         r.register(
             "drillid_duplicate_mismatches_by_worker",
             "Duplicate mismatches by the worker that uploaded the differing copy",
@@ -241,6 +271,11 @@ impl Metrics {
             "HTTP requests answered, by method, matched route and status",
             self.requests.clone(),
         );
+    }
+
+    /// The latency histograms: claims, uploads and their writes, analyses.
+    fn register_latencies(&mut self) {
+        let r = &mut self.registry;
         let histograms = [
             (
                 "drillid_claim_seconds",
@@ -266,8 +301,6 @@ impl Metrics {
         for (name, help, h) in histograms {
             r.register(name, help, h.clone());
         }
-        r.register_collector(Box::new(Gauges { tally, workers }));
-        self
     }
 
     /// `n` uploaded realizations of `worker` differed from the stored copies.
@@ -311,6 +344,27 @@ impl Metrics {
         prometheus_client::encoding::prometheus_text::encode(&mut out, &self.registry)
             .expect("writing to a String does not fail");
         out
+    }
+}
+
+/// The build's `drillid_build` info.
+fn register_build(r: &mut Registry) {
+    r.register(
+        "drillid_build",
+        "The coordinator's version, commit, worker protocol and numerics fingerprint",
+        Info::new(vec![
+            ("version", env!("CARGO_PKG_VERSION").to_string()),
+            ("protocol", shared::protocol::PROTOCOL_VERSION.to_string()),
+            ("commit", shared::identification::build_commit().to_string()),
+            ("numerics", shared::numerics::fingerprint().to_string()),
+        ]),
+    );
+}
+
+/// Counters by name and help, in order.
+fn register_counters(r: &mut Registry, counters: &[(&str, &str, &Counter)]) {
+    for &(name, help, counter) in counters {
+        r.register(name, help, counter.clone());
     }
 }
 

@@ -1,23 +1,18 @@
-//! The scheduling policy: which batches a job starts with, how far each δ's Monte Carlo
-//! is enqueued under the prefix convergence rule (docs/method.md §2), whether uploaded
-//! outputs fit their batch, and the cache of prepared jobs. No SQL and no HTTP: the
-//! service ([`crate::service`]) applies this policy through the store.
-//!
-//! Which realizations a δ needs is decided by `shared::identification::plan` on the
-//! contiguous prefix of stored realizations only (failed and rejected ones included, in
-//! index order), so n_s — and with it the result — does not depend on how many workers
-//! ran, how fast, or in which order their batches arrived.
+//! What the coordinator accepts and keeps at hand: a submitted body parsed and
+//! validated into a prepared job, the memory bound of its analysis, whether uploaded
+//! outputs fit their batch, and the cache of prepared jobs (building the model takes a
+//! moment; every upload needs it). No SQL and no HTTP. What a job's δ need next is the
+//! lifecycle's ([`crate::lifecycle::Planner`], held here).
 
 use std::collections::{HashMap, HashSet};
 use std::sync::{Arc, Mutex};
 
-use shared::identification::{Drawn, FIGURE_DECIMATION, Plan, Task, max_drawn, plan};
+use shared::identification::{FIGURE_DECIMATION, Task};
 use shared::job::{JobError, JobSpec, PreparedJob, Reject};
 use shared::protocol::{TaskKind, TaskOutput, WireOutput};
 
-use crate::store::codec::{batch_tasks, task_key};
-use crate::store::work::sample_batches;
-use crate::store::{BatchRow, NewBatch, Store, StoreError};
+use crate::lifecycle::Planner;
+use crate::store::{BatchRow, Store, StoreError};
 
 /// Why a submitted body is not a job that can run.
 #[derive(Debug, thiserror::Error)]
@@ -36,26 +31,35 @@ pub enum PrepareError {
     /// The stored spec no longer prepares (it was stored by another build).
     #[error("{0}")]
     Job(String),
+    /// The store could not be read.
     #[error(transparent)]
     Store(#[from] StoreError),
 }
 
+/// The admission policy and the cache of prepared jobs.
 pub struct Scheduler {
     /// Prepared jobs by row id (building the model takes a moment; every upload needs it).
     prepared: Mutex<HashMap<i64, Arc<PreparedJob>>>,
-    /// Extra batches enqueued beyond what the rule needs now (0: none).
-    lookahead_batches: usize,
+    /// The planning policy (the prefix rule with `--lookahead-batches`).
+    planner: Planner,
     /// The most memory one job's analysis may take, bytes (None: no bound).
     max_analysis_memory: Option<u64>,
 }
 
 impl Scheduler {
+    /// A scheduler that enqueues `lookahead_batches` batches beyond what the rule needs,
+    /// and admits jobs whose analysis fits in `max_analysis_memory` bytes (None: any).
     pub fn new(lookahead_batches: usize, max_analysis_memory: Option<u64>) -> Scheduler {
         Scheduler {
             prepared: Mutex::new(HashMap::new()),
-            lookahead_batches,
+            planner: Planner::new(lookahead_batches),
             max_analysis_memory,
         }
+    }
+
+    /// The planning policy: what a δ needs next, at submit and after every upload.
+    pub fn planner(&self) -> &Planner {
+        &self.planner
     }
 
     /// Whether this coordinator can analyse `job` at its largest within its memory
@@ -92,46 +96,6 @@ impl Scheduler {
     pub fn prepare(body: &str) -> Result<PreparedJob, SpecError> {
         let spec = JobSpec::from_json(body).map_err(SpecError::Parse)?;
         spec.prepare().map_err(SpecError::Invalid)
-    }
-
-    /// The first batches of a job — the fixed tasks, then for every δ the realizations
-    /// the convergence rule needs before it can decide anything — and per δ how many
-    /// realizations that plans.
-    pub fn first_batches(&self, job: &PreparedJob) -> (Vec<NewBatch>, Vec<usize>) {
-        let mut batches: Vec<NewBatch> = job
-            .fixed_tasks()
-            .into_iter()
-            .map(|t| {
-                let (kind, delta_index, first) = task_key(t);
-                NewBatch {
-                    kind,
-                    delta_index,
-                    first,
-                    count: 1,
-                }
-            })
-            .collect();
-        let mut planned = Vec::with_capacity(job.deltas.len());
-        for d in 0..job.deltas.len() {
-            let up_to = match self.plan_ahead(job, &[]) {
-                Plan::NeedMore { up_to } => up_to,
-                Plan::Converged { .. } | Plan::Exhausted { .. } => 0,
-            };
-            batches.extend(sample_batches(d, 0, up_to, job.rule.batch_size));
-            planned.push(up_to);
-        }
-        (batches, planned)
-    }
-
-    /// The prefix rule with this scheduler's lookahead: `lookahead_batches` batches beyond
-    /// what the rule needs now, never past the index cap [`max_drawn`].
-    pub fn plan_ahead(&self, job: &PreparedJob, drawn: &[Drawn]) -> Plan {
-        match plan(job, drawn) {
-            Plan::NeedMore { up_to } => Plan::NeedMore {
-                up_to: (up_to + self.lookahead_batches * job.rule.batch_size).min(max_drawn(job)),
-            },
-            other => other,
-        }
     }
 
     /// Keep the prepared job of a stored job.
@@ -179,7 +143,11 @@ const MAX_FAILURE_BYTES: usize = 4096;
 
 /// Why uploaded outputs do not fit their batch: the field at fault (e.g.
 /// `outputs[2].output.spectrum`) and a message.
-pub type Misfit = (String, String);
+pub type Misfit = JobError;
+
+fn misfit(field: String, message: String) -> Misfit {
+    JobError { field, message }
+}
 
 /// The most realizations a job stores: every δ at `max_realizations` (twice that with
 /// `sampling.reject = "stick"`, whose rejected realizations are replaced by the next
@@ -214,10 +182,11 @@ pub fn validate_outputs(
     batch: &BatchRow,
     outputs: &[TaskOutput],
 ) -> Result<(), Misfit> {
-    let expected = batch_tasks(batch.kind, batch.delta_index, batch.first, batch.count)
-        .map_err(|e| ("outputs".to_string(), e.to_string()))?;
+    let expected = batch
+        .tasks()
+        .map_err(|e| misfit("outputs".into(), e.to_string()))?;
     if outputs.len() != expected.len() {
-        return Err((
+        return Err(misfit(
             "outputs".into(),
             format!(
                 "{} outputs for a batch of {} tasks",
@@ -236,19 +205,22 @@ pub fn validate_outputs(
     for (k, o) in outputs.iter().enumerate() {
         let at = |field: &str| format!("outputs[{k}]{field}");
         if !expected.contains(&o.task) {
-            return Err((
+            return Err(misfit(
                 at(".task"),
                 format!("task {:?} is not in this batch", o.task),
             ));
         }
         if !seen.insert(o.task) {
-            return Err((at(".task"), format!("task {:?} is listed twice", o.task)));
+            return Err(misfit(
+                at(".task"),
+                format!("task {:?} is listed twice", o.task),
+            ));
         }
         sizes
             .check(o)
             .and_then(|()| check_finite(o.task, &o.output))
             .and_then(|()| sizes.check_record(o))
-            .map_err(|(field, message)| (at(&field), message))?;
+            .map_err(|e| misfit(at(&e.field), e.message))?;
     }
     Ok(())
 }
@@ -269,7 +241,7 @@ impl Sizes {
             return check_failed(o.task, failure, out);
         }
         if out.spectrum.len() != self.n_freq {
-            return Err((
+            return Err(misfit(
                 ".output.spectrum".into(),
                 format!(
                     "{:?}: {} spectrum values, the job has n_freq = {}",
@@ -280,7 +252,7 @@ impl Sizes {
             ));
         }
         if out.omega_decimated.len() != self.n_omega {
-            return Err((
+            return Err(misfit(
                 ".output.omega_decimated".into(),
                 format!(
                     "{:?}: {} decimated ω_bit values, the job's window gives {}",
@@ -296,11 +268,11 @@ impl Sizes {
     /// The deterministic task comes with its whole record.
     fn check_record(&self, o: &TaskOutput) -> Result<(), Misfit> {
         match (o.task, &o.record) {
-            (Task::Deterministic, None) => Err((
+            (Task::Deterministic, None) => Err(misfit(
                 ".record".into(),
                 "the deterministic task needs its record".into(),
             )),
-            (Task::Deterministic, Some(r)) if r.omega_bit.len() != self.n_t => Err((
+            (Task::Deterministic, Some(r)) if r.omega_bit.len() != self.n_t => Err(misfit(
                 ".record.omega_bit".into(),
                 format!(
                     "the deterministic record has {} samples, the window has {}",
@@ -318,13 +290,13 @@ impl Sizes {
 /// `fail` of the batch.
 fn check_failed(task: Task, failure: &str, out: &WireOutput) -> Result<(), Misfit> {
     if TaskKind::of(task) != TaskKind::Sample {
-        return Err((
+        return Err(misfit(
             ".output.failure".into(),
             format!("{task:?}: only a sample can be uploaded as failed (report it with /fail)"),
         ));
     }
     if failure.len() > MAX_FAILURE_BYTES {
-        return Err((
+        return Err(misfit(
             ".output.failure".into(),
             format!(
                 "{task:?}: a failure text of {} bytes (at most {MAX_FAILURE_BYTES})",
@@ -337,7 +309,7 @@ fn check_failed(task: Task, failure: &str, out: &WireOutput) -> Result<(), Misfi
         ("omega_decimated", out.omega_decimated.len()),
     ] {
         if len != 0 {
-            return Err((
+            return Err(misfit(
                 format!(".output.{field}"),
                 format!("{task:?}: a failed realization has {len} {field} values, not 0"),
             ));
@@ -365,7 +337,7 @@ fn check_finite(task: Task, out: &WireOutput) -> Result<(), Misfit> {
     .find(|(_, finite)| !finite);
     match non_finite {
         None => Ok(()),
-        Some((field, _)) => Err((
+        Some((field, _)) => Err(misfit(
             format!(".output.{field}"),
             if field == "refined_dt" {
                 format!("{task:?}: refined_dt must be a finite step > 0")

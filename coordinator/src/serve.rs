@@ -99,7 +99,7 @@ pub fn settings(
         keep_results: args.keep_results,
         allowed_hosts,
         hsts_max_age: tls_names.map(|_| std::time::Duration::from_secs(args.hsts_max_age_seconds)),
-        auth_failures: crate::http::auth::FailureBudget::new(
+        auth_failures: crate::http::failure_limit::FailureBudget::new(
             args.auth_failure_burst,
             args.auth_failures_per_minute,
         ),
@@ -179,6 +179,11 @@ pub async fn shutdown_signal() {
     }
 }
 
+/// Run `coordinator serve`: load the tokens and the TLS files and check the address
+/// before anything is opened (a bad flag or file stops the start with nothing done),
+/// then open and migrate the database, serve until SIGTERM or ctrl-c ([`shutdown_signal`],
+/// the requests in flight finished), and close the database. SIGHUP reads the token files
+/// again meanwhile (docs/api.md, "Tokens").
 pub async fn run(args: ServeArgs) -> anyhow::Result<()> {
     init_logging(args.log_format, None);
     let credentials = token_sources(&args).load()?;

@@ -9,16 +9,19 @@ use std::time::Duration;
 use crate::access::Credentials;
 use crate::analysis;
 use crate::config::Settings;
-use crate::http::auth::FailureLimit;
+use crate::http::failure_limit::FailureLimit;
 use crate::service::Service;
 use crate::store::{Store, StoreError};
 
 /// What the handlers and background tasks share.
 #[derive(Clone)]
-pub struct AppState(Arc<Inner>);
+pub struct AppState(Arc<Running>);
 
-pub struct Inner {
+/// What an [`AppState`] holds (it derefs to this).
+pub struct Running {
+    /// The service: every operation of the API and the background work.
     pub service: Service,
+    /// The settings it started with (the tokens in force: [`AppState::credentials`]).
     pub settings: Settings,
     /// The tokens in force: the settings' at start, then each reload's.
     credentials: RwLock<Arc<Credentials>>,
@@ -27,8 +30,8 @@ pub struct Inner {
 }
 
 impl std::ops::Deref for AppState {
-    type Target = Inner;
-    fn deref(&self) -> &Inner {
+    type Target = Running;
+    fn deref(&self) -> &Running {
         &self.0
     }
 }
@@ -47,7 +50,7 @@ impl AppState {
         ));
         service.resume().await?;
         tokio::spawn(upkeep(service.clone()));
-        Ok(AppState(Arc::new(Inner {
+        Ok(AppState(Arc::new(Running {
             service,
             credentials: RwLock::new(Arc::new(settings.credentials())),
             auth_failures: FailureLimit::new(settings.auth_failures),

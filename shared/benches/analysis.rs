@@ -5,7 +5,7 @@
 //! - `analysis_10x200`: `analyze_delta` for 10 candidate δ, each with 200 spectra of 250 values, then
 //!   `optimum` — the whole post-processing of a seed-sized job, which must stay well under 1 s.
 //! - `calibration_10x300`: the leave-one-germ-out calibration of the default likelihood
-//!   (`shared::identify::calibration`, keep-basis) on 10 δ × 300 spectra — 3 000
+//!   (`shared::stats::calibration`, keep-basis) on 10 δ × 300 spectra — 3 000
 //!   pseudo-experiments, each scored against every δ — on one thread.
 //! - `cross_fit_seed_10x400_m10`, `cross_fit_learned_summary_10x400_m10`: the default
 //!   calibration (10-fold cross-fit, 400 random groups of 10 germs per δ) of a ten-record
@@ -21,12 +21,12 @@ use std::f64::consts::PI;
 use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use shared::identify::calibration::{DeltaSamples, LikelihoodSettings, Method, pseudo_optima};
-use shared::identify::density::densities;
-use shared::identify::kde::Bandwidth;
-use shared::identify::likelihood::{analyze_delta, optimum};
-use shared::identify::spectrum::SpectrumPlan;
 use shared::job::Likelihood;
+use shared::stats::calibration::{DeltaSamples, LikelihoodSettings, Method, pseudo_optima};
+use shared::stats::density::densities;
+use shared::stats::kde::Bandwidth;
+use shared::stats::likelihood::{analyze_delta, optimum};
+use shared::stats::spectrum::SpectrumPlan;
 
 /// splitmix64 + Box–Muller: deterministic inputs without extra dependencies.
 struct Rng(u64);
@@ -164,10 +164,10 @@ fn bench_calibration(c: &mut Criterion) {
 /// likelihood and of the learned summary on 10 δ × 400 spectra, 400 random groups of 10
 /// germs per δ (4 000 pseudo-experiments), on every core the machine has.
 fn bench_cross_fit(c: &mut Criterion) {
-    use shared::identify::calibration::{CrossFitSettings, FittedLikelihood, Groups, cross_fit};
-    use shared::identify::grid::GridModel;
-    use shared::identify::likelihood::LikelihoodSettings;
     use shared::random::GMatrix;
+    use shared::stats::calibration::{CrossFitSettings, FittedLikelihood, Groups, cross_fit};
+    use shared::stats::grid::GridModel;
+    use shared::stats::likelihood::LikelihoodSettings;
     let grid: Vec<f64> = (1..=10).map(|i| 0.01 * i as f64).collect();
     let sets: Vec<Vec<Vec<f64>>> = grid
         .iter()

@@ -7,7 +7,7 @@ use std::hint::black_box;
 
 use shared::model::Model;
 use shared::model::params::{ModelParams, ParamValue, Preset};
-use shared::model::realization::Window;
+use shared::model::window::Window;
 use shared::random::GMatrix;
 
 fn model(dt: f64) -> Model {

@@ -23,7 +23,7 @@ use std::time::Instant;
 use shared::model::Model;
 use shared::model::forces::dense;
 use shared::model::params::{ModelParams, ParamValue, Preset};
-use shared::model::realization::Window;
+use shared::model::window::Window;
 use shared::random::GMatrix;
 
 fn seed_steps(c: &mut Criterion) {

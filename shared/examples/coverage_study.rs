@@ -29,9 +29,9 @@ use clap::Parser;
 use serde::{Deserialize, Serialize};
 
 use shared::identification::{Task, run_tasks};
-use shared::identify::channels::{Channel, Channels};
 use shared::job::{Experiment, JobSpec, PreparedJob};
 use shared::random::GMatrix;
+use shared::stats::channels::{Channel, Channels};
 
 #[derive(Parser, Debug)]
 #[command(name = "coverage_study")]
@@ -278,10 +278,10 @@ fn rmse(v: &[f64], truth: f64) -> f64 {
 
 fn judge(args: &Args, lines: &[Line]) {
     use shared::identification::{calibrate, choose_likelihood, likelihood_settings};
-    use shared::identify::calibration::{DeltaSamples, Observed, belt_interval};
-    use shared::identify::floor::{floor_all_g, floor_g12, oracle_delta};
-    use shared::identify::grid::GridModel;
-    use shared::identify::likelihood::{optimum, refine};
+    use shared::stats::calibration::{DeltaSamples, Observed, belt_interval};
+    use shared::stats::floor::{floor_all_g, floor_g12, oracle_delta};
+    use shared::stats::grid::GridModel;
+    use shared::stats::likelihood::{optimum, refine};
 
     let base = job(args);
     let n_delta = base.deltas.len();

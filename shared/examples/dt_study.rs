@@ -31,15 +31,15 @@ use std::time::Instant;
 use clap::Parser;
 
 use shared::identification::{IdentificationResult, identify};
-use shared::identify::spectrum::SpectrumPlan;
 use shared::job::ExperimentSpec;
 use shared::job::JobSpec;
 use shared::model::Model;
 use shared::model::params::{ModelParams, ParamValue, Preset};
-use shared::model::realization::Window;
+use shared::model::window::Window;
 use shared::random::realization_matrix;
 use shared::random::sg_plus::Dispersion;
 use shared::random::streams::Domain;
+use shared::stats::spectrum::SpectrumPlan;
 
 /// One run: its spectrum, µs per step, halvings and fixed-point iterations.
 type Run = (Vec<f64>, f64, u64, u64);
@@ -329,7 +329,7 @@ fn relative_l2(a: &[f64], b: &[f64]) -> f64 {
 }
 
 /// The calibration row whose true δ is the first synthetic experiment's, if on the grid.
-fn truth_row(r: &IdentificationResult) -> Option<&shared::identify::calibration::CalibrationRow> {
+fn truth_row(r: &IdentificationResult) -> Option<&shared::stats::calibration::CalibrationRow> {
     let truth = r.spec.experiment.entries().iter().find_map(|e| match e {
         ExperimentSpec::Synthetic { delta, .. } => Some(*delta),
         _ => None,

@@ -8,6 +8,7 @@
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
 #[error("{len} bytes is not a whole number of f64")]
 pub struct NotWholeF64s {
+    /// The number of bytes given.
     pub len: usize,
 }
 

@@ -9,33 +9,35 @@
 //! service share every number-producing line, which is what makes their results
 //! bit-identical.
 //!
-//! It sits above both `crate::identify` (the method on plain spectra and settings) and
-//! `crate::job` (which builds on `identify`), so that neither of them needs it.
+//! It sits above both `crate::stats` (the statistical kit, on plain spectra and
+//! settings) and `crate::job` (which builds on `stats`), so that neither of them needs
+//! it.
 
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
-use crate::identify::calibration::{
-    CalibrationRow, Candidate, ConfidenceSet, CrossFitSettings, DeltaSamples, FittedLikelihood,
-    LikelihoodChoice, LikelihoodSettings, Method, Observed, Provenance, Pseudo, SetSettings,
-    cross_fit, kept_samples, mean_set_size, on_the_grid, pseudo_optima, summarize_pseudo,
-};
-use crate::identify::channels::Channels;
-use crate::identify::convergence::{Verdict, conv_history, verdict};
-use crate::identify::density::Likelihood;
-use crate::identify::error::AnalysisError;
-use crate::identify::floor::{Floor, floors, oracle_delta};
-use crate::identify::grid::GridModel;
-use crate::identify::likelihood::{DeltaAnalysis, optimum, refine};
-use crate::identify::summary::SummaryReport;
 /// The tasks and their outputs, defined with the job that runs them and named here too,
 /// where the analysis reads them.
 pub use crate::job::{FIGURE_DECIMATION, RealizationOutput, Task, TaskOutcome, run_tasks};
 use crate::job::{JobError, JobSpec, PreparedJob, Reject};
+use crate::model::SimulationError;
 use crate::model::lateral::LateralSummary;
 use crate::model::newmark::SolverStats;
-use crate::model::realization::{Record, SimulationError};
+use crate::model::realization::Record;
 use crate::random::GMatrix;
+use crate::stats::calibration::{
+    CalibrationRow, Candidate, ConfidenceSet, CrossFitSettings, DeltaSamples, FittedLikelihood,
+    LikelihoodChoice, LikelihoodSettings, Method, Observed, Provenance, Pseudo, SetSettings,
+    cross_fit, kept_samples, mean_set_size, on_the_grid, pseudo_optima, summarize_pseudo,
+};
+use crate::stats::channels::Channels;
+use crate::stats::convergence::{Verdict, conv_history, verdict};
+use crate::stats::density::Likelihood;
+use crate::stats::error::AnalysisError;
+use crate::stats::floor::{Floor, floors, oracle_delta};
+use crate::stats::grid::GridModel;
+use crate::stats::likelihood::{DeltaAnalysis, optimum, refine};
+use crate::stats::summary::SummaryReport;
 
 /// The version of the layout of [`IdentificationResult`] (docs/result.md), its first
 /// field `schema_version`. Raised when a field is removed or changes meaning; a result
@@ -45,12 +47,16 @@ pub const RESULT_SCHEMA_VERSION: u32 = 1;
 /// What the Monte Carlo rule needs to know of one drawn realization.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Drawn {
+    /// conv_i of the realization (docs/method.md §1, step 5).
     pub conv: f64,
+    /// Whether the solver could not finish it at any step.
     pub failed: bool,
+    /// Whether its bit sticks in the window (ω_bit ≤ 0 at some sample).
     pub stick: bool,
 }
 
 impl Drawn {
+    /// What the rule needs of a realization's output.
     pub fn of(o: &RealizationOutput) -> Drawn {
         Drawn {
             conv: o.conv,
@@ -71,12 +77,25 @@ impl Drawn {
 pub enum Plan {
     /// The analysis uses the first `n_s` usable realizations, all among indices
     /// 0 … consumed − 1.
-    Converged { n_s: usize, consumed: usize },
+    Converged {
+        /// n_s, the usable realizations analysed.
+        n_s: usize,
+        /// The realizations looked at to find them, usable or not.
+        consumed: usize,
+    },
     /// Nothing can be decided before realizations 0 … up_to − 1 are all available.
-    NeedMore { up_to: usize },
+    NeedMore {
+        /// The number of realizations needed, usable or not.
+        up_to: usize,
+    },
     /// Realizations 0 … drawn − 1 (the cap, [`max_drawn`]) hold fewer usable ones than
     /// `min_realizations`: the δ cannot be analysed.
-    Exhausted { usable: usize, drawn: usize },
+    Exhausted {
+        /// The usable realizations among them.
+        usable: usize,
+        /// The realizations drawn.
+        drawn: usize,
+    },
 }
 
 /// How many realizations of one δ may be drawn in all, usable or not: twice
@@ -132,29 +151,38 @@ pub fn plan(job: &PreparedJob, drawn: &[Drawn]) -> Plan {
 /// One point of L(δ).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct CurvePoint {
+    /// The grid δ.
     pub delta: f64,
+    /// L(δ), log10 (docs/method.md §3.6).
     pub log_likelihood: f64,
+    /// N_red(δ), the components of the density.
     pub n_red: usize,
+    /// n_s(δ), the realizations analysed.
     pub n_s: usize,
 }
 
 /// A realization re-run at a finer step.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Refined {
+    /// Its realization index (germ).
     pub index: u64,
+    /// The step it finished at, s.
     pub dt: f64,
 }
 
 /// A realization the solver could not finish at any step.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Failed {
+    /// Its realization index (germ).
     pub index: u64,
+    /// The solver's error at the finest step tried.
     pub reason: String,
 }
 
 /// The result for one candidate δ (docs/method.md §5).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct DeltaResult {
+    /// The likelihood analysis of this δ (its fields written flat, docs/result.md "Per δ").
     #[serde(flatten)]
     pub analysis: DeltaAnalysis,
     /// Realizations 0 … drawn − 1 were looked at to find the n_s usable ones.
@@ -185,12 +213,15 @@ pub struct Figures {
     pub deterministic_spectrum: Vec<f64>,
     /// At δ_opt: the first realizations of ω_bit(t) (figure 4a), on `time_decimated`.
     pub time_decimated: Vec<f64>,
+    /// Those realizations' ω_bit(t), rad/s, one series each.
     pub sample_omega: Vec<Vec<f64>>,
     /// At δ_opt: δ_W(t) = σ_W(t)/μ_W(t) over the n_s realizations (figure 4b).
     pub coefficient_of_variation: Vec<f64>,
-    /// At δ_opt: the 5 % and 95 % quantiles and the mean of the spectrum (figure 5).
+    /// At δ_opt: the 5 % quantile of the spectrum at each frequency (figure 5).
     pub spectrum_q05: Vec<f64>,
+    /// At δ_opt: the 95 % quantile of the spectrum.
     pub spectrum_q95: Vec<f64>,
+    /// At δ_opt: the mean spectrum.
     pub spectrum_mean: Vec<f64>,
     /// The lateral summary of the deterministic run, from its whole record (the
     /// `seed` preset; absent without lateral modes).
@@ -204,8 +235,11 @@ pub struct IdentificationResult {
     /// [`RESULT_SCHEMA_VERSION`] (0 when read from a result written before the field).
     #[serde(default)]
     pub schema_version: u32,
+    /// The job's name.
     pub name: String,
+    /// The δ of the largest L(δ) on the grid (ties go to the smaller δ).
     pub delta_opt: f64,
+    /// Whether δ_opt is the first or last grid value.
     pub on_grid_edge: bool,
     /// The continuous δ̂: the vertex of L through δ_opt and its grid neighbours
     /// (`likelihood::refine`; absent from results written before the field).
@@ -227,29 +261,38 @@ pub struct IdentificationResult {
     /// spec).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub likelihood_choice: Option<LikelihoodChoice>,
+    /// L(δ), N_red and n_s of every grid δ.
     pub curve: Vec<CurvePoint>,
+    /// The whole analysis of every grid δ.
     pub deltas: Vec<DeltaResult>,
+    /// The frequency grid f_k of the spectra, Hz.
     pub frequencies_hz: Vec<f64>,
     /// The spectrum of the first experiment.
     pub experiment_spectrum: Vec<f64>,
     /// G_b of the first experiment, if synthetic.
     pub experiment_g: Option<GMatrix>,
-    /// Every experiment's spectrum and G_b (synthetic ones), in the order of the spec.
+    /// Every experiment's spectrum, in the order of the spec.
     pub experiment_spectra: Vec<Vec<f64>>,
+    /// Every experiment's G_b (None unless synthetic), in the order of the spec.
     pub experiment_gs: Vec<Option<GMatrix>>,
     /// The Neyman confidence set of δ_opt and the calibration behind it (None when
     /// `analysis.calibration` is false).
     pub confidence_set: Option<ConfidenceSet>,
+    /// Per grid δ, where δ_opt falls when that δ is the truth (None when off).
     pub calibration: Option<Vec<CalibrationRow>>,
-    /// The spec as given, and the model parameters with every default resolved.
+    /// The spec as given, with every default written out.
     pub spec: JobSpec,
+    /// Every model parameter by name, defaults resolved.
     pub model_params: BTreeMap<String, f64>,
+    /// The modal coordinates of the reduced model.
     pub n_modes: usize,
+    /// The versions of the code that computed the result ([`versions`]).
     pub versions: BTreeMap<String, String>,
     /// The numerics fingerprints behind the numbers (empty when read from a result
     /// written before the field).
     #[serde(default)]
     pub numerics: NumericsRecord,
+    /// The data of the figures.
     pub figures: Figures,
 }
 
@@ -866,18 +909,32 @@ fn quantile(sorted: &[f64], p: f64) -> f64 {
 /// Errors of an in-process identification.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum IdentifyError {
+    /// The spec is refused, or the job cannot be prepared.
     #[error(transparent)]
     Job(#[from] JobError),
+    /// A task's simulation failed (a sample's unfinished solve is an output, not this
+    /// error: docs/method.md §6.5).
     #[error("simulating {task:?}: {error}")]
-    Simulation { task: Task, error: SimulationError },
+    Simulation {
+        /// The task.
+        task: Task,
+        /// Why its simulation failed.
+        error: SimulationError,
+    },
+    /// The analysis of the outputs failed.
     #[error(transparent)]
     Analysis(#[from] AnalysisError),
+    /// A δ has fewer usable realizations than `min_realizations` within the cap
+    /// ([`Plan::Exhausted`]).
     #[error(
         "delta {delta}: only {usable} of the first {drawn} realizations are usable (the others failed or were rejected)"
     )]
     Exhausted {
+        /// The grid δ.
         delta: f64,
+        /// Its usable realizations.
         usable: usize,
+        /// Its realizations drawn.
         drawn: usize,
     },
 }
@@ -885,6 +942,7 @@ pub enum IdentifyError {
 /// Progress of an in-process identification, reported after every round of tasks.
 #[derive(Clone, Debug)]
 pub struct Progress {
+    /// Realizations simulated so far, over every δ.
     pub realizations_done: usize,
     /// Per δ: realizations simulated so far and whether the δ has converged.
     pub per_delta: Vec<(f64, usize, bool)>,

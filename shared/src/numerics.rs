@@ -19,14 +19,14 @@ use std::sync::OnceLock;
 
 use sha2::{Digest, Sha256};
 
-use crate::identify::kde::{Bandwidth, Kde};
-use crate::identify::spectrum::SpectrumPlan;
 use crate::math::quantile::{gamma_quantile, normal_quantile};
 use crate::model::Model;
 use crate::model::params::{ModelParams, ParamValue, Preset};
-use crate::model::realization::Window;
+use crate::model::window::Window;
 use crate::random::streams::{Domain, open_uniform, stream};
 use crate::random::{GMatrix, realization_matrix, sg_plus::Dispersion};
+use crate::stats::kde::{Bandwidth, Kde};
+use crate::stats::spectrum::SpectrumPlan;
 
 /// Changes when the self-test's content changes, so that old and new fingerprints never
 /// collide by accident.

@@ -18,11 +18,11 @@ use serde::{Deserialize, Serialize};
 use serde_json::value::RawValue;
 
 use crate::codec;
-use crate::identify::channels::Channels;
 use crate::job::{RealizationOutput, Task};
 use crate::model::newmark::SolverStats;
 use crate::model::realization::Record;
 use crate::random::GMatrix;
+use crate::stats::channels::Channels;
 
 /// Bumped when a message changes incompatibly; sent with every claim.
 pub const PROTOCOL_VERSION: u32 = 3;
@@ -56,18 +56,23 @@ pub fn checked_seconds(seconds: f64) -> Result<std::time::Duration, String> {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum TaskKind {
+    /// [`Task::Deterministic`].
     Deterministic,
+    /// [`Task::Experiment`].
     Experiment,
+    /// [`Task::Sample`].
     Sample,
 }
 
 impl TaskKind {
+    /// Every kind, in the order of the variants.
     pub const ALL: [TaskKind; 3] = [
         TaskKind::Deterministic,
         TaskKind::Experiment,
         TaskKind::Sample,
     ];
 
+    /// The kind of `task`.
     pub fn of(task: Task) -> TaskKind {
         match task {
             Task::Deterministic => TaskKind::Deterministic,
@@ -111,7 +116,9 @@ impl std::str::FromStr for TaskKind {
 /// `POST /v1/work/claim`: "give me a batch".
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct ClaimRequest {
+    /// The worker's id (`--worker-id`, or host, process id and a random suffix).
     pub worker_id: String,
+    /// The worker's host name.
     pub host: String,
     /// The worker's build (commit and crate versions); recorded with the worker.
     pub build: String,
@@ -120,12 +127,14 @@ pub struct ClaimRequest {
     pub numerics: String,
     /// Realizations the worker runs at once.
     pub threads: usize,
+    /// The worker's [`PROTOCOL_VERSION`].
     pub protocol: u32,
     /// Jobs whose spec the worker already holds: the reply omits their spec.
     #[serde(default)]
     pub known_jobs: Vec<String>,
 }
 
+/// The answer to a claim: a batch, or when to ask again.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct ClaimResponse {
     /// None: nothing to do right now.
@@ -140,9 +149,11 @@ pub struct ClaimResponse {
 /// A leased batch of tasks of one job.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Batch {
+    /// The batch's id, in the paths of the writes that follow.
     pub batch_id: i64,
     /// The fencing token: send it back with every heartbeat, upload, release.
     pub attempt: i64,
+    /// The job the tasks belong to.
     pub job_id: String,
     /// The job spec (JSON of `shared::job::JobSpec`), unless the claim listed the job as known.
     pub spec: Option<Box<RawValue>>,
@@ -157,10 +168,13 @@ pub struct Batch {
 /// Heartbeat and release: who holds which attempt.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct LeaseRequest {
+    /// The worker's id, as in its claim.
     pub worker_id: String,
+    /// The attempt of the claim ([`Batch::attempt`]).
     pub attempt: i64,
 }
 
+/// What a heartbeat tells the worker to do with its batch.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Action {
@@ -170,29 +184,39 @@ pub enum Action {
     Stop,
 }
 
+/// The answer to a heartbeat.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct HeartbeatResponse {
+    /// Go on or stop.
     pub action: Action,
+    /// Unix ms at which the extended lease ends (0 with [`Action::Stop`]).
     pub lease_expires_at_ms: i64,
 }
 
 /// The outputs of every task of a batch.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct UploadRequest {
+    /// The worker's id, as in its claim.
     pub worker_id: String,
+    /// The attempt of the claim ([`Batch::attempt`]).
     pub attempt: i64,
+    /// One output per task of the batch.
     pub outputs: Vec<TaskOutput>,
 }
 
+/// One task's output in an upload.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct TaskOutput {
+    /// The task.
     pub task: Task,
+    /// What its simulation gave.
     pub output: WireOutput,
     /// The full record of the deterministic task (the figures need it); None otherwise.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub record: Option<Record>,
 }
 
+/// The answer to an upload.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct UploadResponse {
     /// Realizations newly stored.
@@ -209,10 +233,15 @@ pub struct UploadResponse {
 /// (exact with serde_json's `float_roundtrip`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct WireOutput {
+    /// [`RealizationOutput::conv`].
     pub conv: f64,
+    /// [`RealizationOutput::g`].
     pub g: GMatrix,
+    /// [`RealizationOutput::stats`].
     pub stats: SolverStats,
+    /// [`RealizationOutput::spectrum`], as bytes.
     pub spectrum: F64s,
+    /// [`RealizationOutput::omega_decimated`], as bytes.
     pub omega_decimated: F64s,
     /// The step of a re-run at a finer Δt (None: the model's Δt).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -230,6 +259,7 @@ pub struct WireOutput {
 }
 
 impl WireOutput {
+    /// The wire form of an output: every value kept bit for bit.
     pub fn from_output(o: &RealizationOutput) -> WireOutput {
         WireOutput {
             conv: o.conv,
@@ -266,30 +296,37 @@ impl WireOutput {
 pub struct F64s(Vec<u8>);
 
 impl F64s {
+    /// The bytes of `values`.
     pub fn from_values(values: &[f64]) -> F64s {
         F64s(codec::f64s_to_bytes(values))
     }
 
+    /// The number of values.
     pub fn len(&self) -> usize {
         self.0.len() / 8
     }
 
+    /// Whether there are no values.
     pub fn is_empty(&self) -> bool {
         self.0.is_empty()
     }
 
+    /// The little-endian bytes.
     pub fn bytes(&self) -> &[u8] {
         &self.0
     }
 
+    /// The little-endian bytes, owned.
     pub fn into_bytes(self) -> Vec<u8> {
         self.0
     }
 
+    /// The values.
     pub fn values(&self) -> Vec<f64> {
         codec::values(&self.0).collect()
     }
 
+    /// Whether every value is finite (no NaN, no infinity).
     pub fn all_finite(&self) -> bool {
         codec::all_finite(&self.0)
     }
@@ -316,6 +353,7 @@ pub fn base64_encode(bytes: &[u8]) -> String {
     base64::engine::general_purpose::STANDARD.encode(bytes)
 }
 
+/// The bytes of standard base64 with padding; the error says what is wrong.
 pub fn base64_decode(text: &str) -> Result<Vec<u8>, String> {
     use base64::Engine;
     base64::engine::general_purpose::STANDARD
@@ -327,12 +365,17 @@ pub fn base64_decode(text: &str) -> Result<Vec<u8>, String> {
 /// `MAX_FAILURES` failures the job fails with this error.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct FailRequest {
+    /// The worker's id, as in its claim.
     pub worker_id: String,
+    /// The attempt of the claim ([`Batch::attempt`]).
     pub attempt: i64,
+    /// The task that failed (None: the batch as a whole, e.g. its job does not prepare).
     pub task: Option<Task>,
+    /// What went wrong.
     pub error: String,
 }
 
+/// The answer to a release or a fail.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct ReleaseResponse {
     /// Whether the batch went back to the queue (false: it was no longer held by this attempt).
@@ -345,7 +388,7 @@ pub const MAX_FAILURES: i64 = 3;
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::identify::channels::Moments;
+    use crate::stats::channels::Moments;
 
     /// Huge, tiny, negative and non-finite values are errors, never a panic of
     /// `Duration::from_secs_f64`; the bounds themselves are accepted.

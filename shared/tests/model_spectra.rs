@@ -1,17 +1,18 @@
 //! The model's time step and modal reduction, judged by what the identification
 //! observes: the spectrum of ω_bit (docs/method.md §1.4). These tests need both the
 //! model and the spectrum, so they live here, against the public API, rather than
-//! inside `model` (which does not import `identify`).
+//! inside `model` (which does not import `stats`).
 
 use std::collections::BTreeMap;
 
-use shared::identify::spectrum::SpectrumPlan;
 use shared::model::Model;
 use shared::model::params::{ModelParams, ParamValue, Preset};
-use shared::model::realization::{Simulation, Window};
+use shared::model::realization::Simulation;
+use shared::model::window::Window;
 use shared::random::realization_matrix;
 use shared::random::sg_plus::Dispersion;
 use shared::random::streams::Domain;
+use shared::stats::spectrum::SpectrumPlan;
 
 fn model(overrides: &[(&str, ParamValue)]) -> Model {
     let o: BTreeMap<String, ParamValue> = overrides

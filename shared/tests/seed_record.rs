@@ -15,14 +15,14 @@ use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 
-use shared::identify::spectrum::SpectrumPlan;
 use shared::model::Model;
 use shared::model::newmark::SolverStats;
 use shared::model::params::{ModelParams, ParamValue, Preset};
-use shared::model::realization::Window;
+use shared::model::window::Window;
 use shared::random::realization_matrix;
 use shared::random::sg_plus::Dispersion;
 use shared::random::streams::Domain;
+use shared::stats::spectrum::SpectrumPlan;
 
 #[derive(Serialize, Deserialize)]
 struct Reference {

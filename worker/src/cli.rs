@@ -6,14 +6,15 @@ use clap::{Args, Parser, Subcommand};
 use std::collections::BTreeMap;
 use std::time::Instant;
 
-use shared::identify::spectrum::SpectrumPlan;
 use shared::model::Model;
 use shared::model::lateral::LateralSummary;
 use shared::model::params::{ModelParams, ParamValue, Preset};
-use shared::model::realization::{RunFile, Window};
+use shared::model::realization::RunFile;
+use shared::model::window::Window;
 use shared::random::realization_matrix;
 use shared::random::sg_plus::Dispersion;
 use shared::random::streams::Domain;
+use shared::stats::spectrum::SpectrumPlan;
 
 use crate::runner::RunArgs;
 
@@ -24,13 +25,17 @@ use crate::runner::RunArgs;
     about = "drillid worker: simulate drill-string realizations",
     args_conflicts_with_subcommands = true
 )]
+/// The command line of `worker`: a subcommand, or the options of the pull loop.
 pub struct Cli {
+    /// The tool to run on this machine; none runs the pull loop of `--coordinator`.
     #[command(subcommand)]
     pub command: Option<Command>,
+    /// Options of the pull loop (without a subcommand).
     #[command(flatten)]
     pub run: RunArgs,
 }
 
+/// The subcommands of `worker`: the model on this machine, no coordinator.
 #[derive(Subcommand, Debug)]
 pub enum Command {
     /// Simulate one realization and print a one-line JSON summary of the window.
@@ -41,6 +46,7 @@ pub enum Command {
     Params(ParamsArgs),
 }
 
+/// Options of `worker params`.
 #[derive(Args, Debug)]
 pub struct ParamsArgs {
     /// The defaults of this preset (axial-torsional or seed; both share one table).
@@ -51,6 +57,7 @@ pub struct ParamsArgs {
     pub json: bool,
 }
 
+/// The model of `worker simulate` and `worker modes`: a preset and its overrides.
 #[derive(Args, Debug)]
 pub struct ModelArgs {
     /// Model preset: axial-torsional or seed.
@@ -61,8 +68,10 @@ pub struct ModelArgs {
     pub params: Vec<Assignment>,
 }
 
+/// Options of `worker simulate`.
 #[derive(Args, Debug)]
 pub struct SimulateArgs {
+    /// The model to simulate.
     #[command(flatten)]
     pub model: ModelArgs,
     /// Dispersion δ of the random bit–rock law; 0 is the deterministic model.
@@ -82,8 +91,10 @@ pub struct SimulateArgs {
     pub out: Option<std::path::PathBuf>,
 }
 
+/// Options of `worker modes`.
 #[derive(Args, Debug)]
 pub struct ModesArgs {
+    /// The model whose modes are printed.
     #[command(flatten)]
     pub model: ModelArgs,
 }
@@ -100,7 +111,9 @@ fn preset(text: &str) -> Result<Preset, String> {
 /// built (the message then points to `worker params`).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Assignment {
+    /// The parameter's name (KEY).
     pub name: String,
+    /// The value given to it (VALUE), in the parameter's unit.
     pub value: ParamValue,
 }
 
@@ -124,7 +137,9 @@ fn delta(text: &str) -> Result<f64, String> {
 /// `--window T_I,T_F`: an observation window in seconds, T_I < T_F.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct WindowArg {
+    /// T_I: the start of the window (s).
     pub start: f64,
+    /// T_F: the end of the window (s).
     pub end: f64,
 }
 
@@ -156,6 +171,8 @@ fn build_model(args: &ModelArgs) -> Result<Model> {
     Ok(Model::new(args.preset, params)?)
 }
 
+/// `worker simulate`: one realization over the window, its summary as one JSON line on
+/// stdout, and with `--out` the time series and the spectrum in a file.
 pub fn simulate(args: &SimulateArgs) -> Result<()> {
     let WindowArg { start: ti, end: tf } = args.window;
     let model = build_model(&args.model)?;
@@ -299,6 +316,7 @@ pub fn params(args: &ParamsArgs) -> Result<()> {
     Ok(())
 }
 
+/// `worker modes`: the natural frequencies (Hz) of the reduced basis by family, as JSON.
 pub fn modes(args: &ModesArgs) -> Result<()> {
     let model = build_model(&args.model)?;
     println!("{}", serde_json::to_string_pretty(&model.mode_report())?);

@@ -36,11 +36,18 @@ pub enum CallError {
     Conflict(String),
     /// Another 4xx: retrying the same request cannot help (auth, a bad request).
     #[error("refused ({status}): {message}")]
-    Rejected { status: u16, message: String },
+    Rejected {
+        /// The HTTP status of the answer.
+        status: u16,
+        /// The body of the answer.
+        message: String,
+    },
     /// A 2xx whose body is not the message the protocol promises (a different build?).
     #[error("refused ({status}): unreadable answer: {error}")]
     Unreadable {
+        /// The HTTP status of the answer.
         status: u16,
+        /// Why the body could not be decoded.
         error: serde_json::Error,
     },
     /// The request could not be encoded as JSON (a bug of this worker).
@@ -55,7 +62,9 @@ pub enum CallError {
         .since.as_secs_f64()
     )]
     Unreachable {
+        /// The time since the last answer of the coordinator.
         since: Duration,
+        /// The failure of the last try.
         last_error: Transient,
     },
 }
@@ -65,7 +74,12 @@ pub enum CallError {
 pub enum Transient {
     /// 408, 429 or 5xx, with the body of the answer.
     #[error("{status}: {body}")]
-    Status { status: StatusCode, body: String },
+    Status {
+        /// The HTTP status of the answer.
+        status: StatusCode,
+        /// The body of the answer.
+        body: String,
+    },
     /// A status the protocol does not use (1xx, 3xx).
     #[error("unexpected status {0}")]
     Unexpected(StatusCode),
@@ -80,12 +94,20 @@ pub enum Transient {
 /// Why [`Client::new`] could not make a client.
 #[derive(Debug, thiserror::Error)]
 pub enum SetupError {
+    /// `--coordinator` is not an http(s) URL with a host (the text given).
     #[error("--coordinator must be an http:// URL, got '{0}'")]
     NotHttp(String),
+    /// reqwest could not build the client (its TLS setup).
     #[error("building the HTTP client")]
     Build(#[source] reqwest::Error),
+    /// The file of `--ca-cert` could not be read or holds no PEM certificate.
     #[error("--ca-cert {path}: {reason}")]
-    CaCert { path: String, reason: String },
+    CaCert {
+        /// The path given to `--ca-cert`.
+        path: String,
+        /// What is wrong with the file.
+        reason: String,
+    },
 }
 
 /// The certificates of `--ca-cert` (PEM, one or more `CERTIFICATE` blocks).
@@ -193,6 +215,8 @@ enum Try<R> {
     Retry(Transient),
 }
 
+/// The worker's HTTP client of one coordinator: its base URL, the worker token and the
+/// death timeout, measured from the last answer of any call.
 pub struct Client {
     http: reqwest::Client,
     base: String,
@@ -227,6 +251,7 @@ impl Client {
         })
     }
 
+    /// The coordinator's base URL, without its trailing `/`.
     pub fn base(&self) -> &str {
         &self.base
     }
@@ -300,10 +325,12 @@ impl Client {
         }
     }
 
+    /// `POST /v1/work/claim`: ask for a batch.
     pub async fn claim(&self, req: &ClaimRequest) -> Result<ClaimResponse, CallError> {
         self.post("/v1/work/claim", req).await
     }
 
+    /// `POST /v1/work/batches/{batch_id}/heartbeat`: extend the lease of a held batch.
     pub async fn heartbeat(
         &self,
         batch_id: i64,
@@ -313,6 +340,7 @@ impl Client {
             .await
     }
 
+    /// `POST /v1/work/batches/{batch_id}/result`: upload the outputs of every task.
     pub async fn upload(
         &self,
         batch_id: i64,
@@ -322,6 +350,7 @@ impl Client {
             .await
     }
 
+    /// `POST /v1/work/batches/{batch_id}/release`: hand a held batch back.
     pub async fn release(
         &self,
         batch_id: i64,
@@ -331,6 +360,7 @@ impl Client {
             .await
     }
 
+    /// `POST /v1/work/batches/{batch_id}/fail`: report a task that could not be simulated.
     pub async fn fail(
         &self,
         batch_id: i64,

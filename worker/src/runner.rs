@@ -27,8 +27,10 @@ use tokio::task::JoinSet;
 
 use shared::identification::{RealizationOutput, Task};
 use shared::job::{JobSpec, PreparedJob};
-use shared::model::realization::{Record, SimulationError};
+use shared::model::SimulationError;
+use shared::model::realization::Record;
 use shared::numerics::{SelfTest, self_test};
+use shared::secret::Secret;
 
 use crate::client::protocol::WireOutput;
 use crate::client::protocol::{
@@ -79,24 +81,6 @@ pub struct RunArgs {
     pub test_perturb_numerics: bool,
 }
 
-/// A token from the command line or the environment. Its `Debug` form hides it, so that
-/// no print of the arguments (`RunArgs`, the coordinator's `ServeArgs`) shows it.
-#[derive(Clone, PartialEq, Eq)]
-pub struct Secret(pub String);
-
-impl std::fmt::Debug for Secret {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str("Secret(<hidden>)")
-    }
-}
-
-impl std::str::FromStr for Secret {
-    type Err = std::convert::Infallible;
-    fn from_str(s: &str) -> Result<Secret, Self::Err> {
-        Ok(Secret(s.to_string()))
-    }
-}
-
 /// `--coordinator`: an http(s) URL, without its trailing `/`.
 fn coordinator_url(text: &str) -> Result<String, String> {
     crate::client::check_base(text)
@@ -120,6 +104,9 @@ const HAND_BACK_WAIT: Duration = Duration::from_secs(10);
 /// Prepared jobs kept (a worker rarely sees more than one or two at a time).
 const JOB_CACHE: usize = 16;
 
+/// `worker --coordinator URL`: the pull loop, until drained (SIGTERM, ctrl-c), idle with
+/// `--exit-when-idle` (both exit 0), or the coordinator unreachable past the death
+/// timeout (an error); `--print-numerics` prints the fingerprint instead.
 pub fn run(args: RunArgs) -> Result<()> {
     let mode = if args.test_perturb_numerics {
         SelfTest::OneUlpOff

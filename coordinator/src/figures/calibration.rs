@@ -4,10 +4,10 @@
 
 use std::fmt::Write;
 
-use shared::identify::calibration::{CalibrationRow, ConfidenceSet, Method};
+use shared::stats::calibration::{CalibrationRow, ConfidenceSet, Method};
 
 use super::chart::{escape, interpolate, label, ticks};
-use super::{confidence_phrase, grid_labels, grid_name, grouped, percent, same};
+use super::labels::{confidence_phrase, grid_labels, grid_name, grouped, percent, same};
 
 /// ColorBrewer's sequential "Blues" (9 classes), light to dark.
 const BLUES: [(u8, u8, u8); 9] = [
@@ -443,7 +443,7 @@ mod tests {
     /// δ_opt spread as a normal of sd 0.025 around the true δ, the tails piled on the
     /// grid's edges; the observed δ_opt 0.06 at level 0.9.
     fn sample_calibration() -> (Vec<CalibrationRow>, ConfidenceSet) {
-        use shared::identify::calibration::summarize;
+        use shared::stats::calibration::summarize;
         let grid: Vec<f64> = (1..=10).map(|k| f64::from(k) / 100.0).collect();
         let n = 300usize;
         let sd = 0.025;

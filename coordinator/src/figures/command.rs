@@ -34,7 +34,9 @@ pub fn read_result(path: &Path) -> Result<IdentificationResult> {
 /// What `coordinator figures FILE` reads: a job's result, or one run of `worker
 /// simulate --out`.
 pub enum Drawn {
+    /// A job's result (docs/result.md).
     Result(Box<IdentificationResult>),
+    /// One run of `worker simulate --out`.
     Run(Box<RunFile>),
 }
 

@@ -4,16 +4,25 @@ use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
 use serde_json::{Value, json};
 
+use crate::scheduler::SpecError;
+use crate::service::ServiceError;
+
+/// A refusal as the client gets it: a status and the body `{"error", "detail"}`
+/// (docs/api.md, "Endpoints"), with `Retry-After` when it is temporary.
 #[derive(Debug)]
 pub struct ApiError {
+    /// The HTTP status.
     pub status: StatusCode,
+    /// The body's `error`: the message, starting with the field at fault if there is one.
     pub error: String,
+    /// The body's `detail`: `field`, `reason` and what else the refusal names; null for none.
     pub detail: Value,
     /// Seconds for a `Retry-After` header: the refusal is temporary.
     pub retry_after: Option<u64>,
 }
 
 impl ApiError {
+    /// A refusal with `status` and the message `error`, no detail, no `Retry-After`.
     pub fn new(status: StatusCode, error: impl Into<String>) -> ApiError {
         ApiError {
             status,
@@ -23,15 +32,18 @@ impl ApiError {
         }
     }
 
+    /// The same refusal with `detail` as the body's `detail`.
     pub fn with_detail(mut self, detail: Value) -> ApiError {
         self.detail = detail;
         self
     }
 
+    /// 404 with the message `what`: something the request names does not exist.
     pub fn not_found(what: impl Into<String>) -> ApiError {
         ApiError::new(StatusCode::NOT_FOUND, what)
     }
 
+    /// 400 with `message`: a request that is not well formed (body, path or query).
     pub fn bad_request(message: impl Into<String>) -> ApiError {
         ApiError::new(StatusCode::BAD_REQUEST, message)
     }
@@ -102,4 +114,82 @@ pub fn parse_json<T: serde::de::DeserializeOwned>(body: &[u8]) -> Result<T, ApiE
         ApiError::bad_request(format!("invalid request body: {e}"))
             .with_detail(json!({"field": e.field}))
     })
+}
+
+/// The answer to every refusal of the service, in one place (docs/api.md lists them).
+impl From<ServiceError> for ApiError {
+    fn from(e: ServiceError) -> ApiError {
+        let message = e.to_string();
+        let conflict = |detail: Value| {
+            ApiError::new(StatusCode::CONFLICT, message.clone()).with_detail(detail)
+        };
+        match e {
+            ServiceError::NoJob { .. } => {
+                ApiError::not_found(message).with_detail(json!({"field": "id"}))
+            }
+            ServiceError::NoBatch { batch } => ApiError::not_found(message)
+                .with_detail(json!({"reason": "not_found", "batch": batch})),
+            ServiceError::NotOwner { owner, user, .. } => {
+                ApiError::new(StatusCode::FORBIDDEN, message)
+                    .with_detail(json!({"field": "authorization", "owner": owner, "user": user}))
+            }
+            ServiceError::JobState { state, .. } => conflict(json!({"state": state.as_str()})),
+            // The message starts with the field ("deltas[1]: …"), which `detail.field` repeats.
+            ServiceError::Spec(SpecError::Parse(e)) => {
+                ApiError::bad_request(message).with_detail(json!({"field": e.field}))
+            }
+            ServiceError::Spec(SpecError::Invalid(e)) => {
+                ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, message)
+                    .with_detail(json!({"field": e.field}))
+            }
+            ServiceError::Stale {
+                mismatches: None, ..
+            } => conflict(json!({"reason": "stale"})),
+            ServiceError::Stale {
+                batch,
+                attempt,
+                mismatches: Some(mismatches),
+            } => conflict(json!({
+                "reason": "stale", "batch": batch, "attempt": attempt, "mismatches": mismatches
+            })),
+            ServiceError::Gone { batch } => conflict(json!({"reason": "gone", "batch": batch})),
+            ServiceError::Mismatch { batch, mismatches } => {
+                conflict(json!({"reason": "mismatch", "batch": batch, "mismatches": mismatches}))
+            }
+            ServiceError::Invalid {
+                batch, field, then, ..
+            } => ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, message).with_detail(json!({
+                "reason": "invalid", "field": field, "batch": batch, "batch_is": then.as_str(),
+            })),
+            ServiceError::Unreadable { batch, then, .. } => {
+                let mut detail = json!({"reason": "unreadable", "field": "body", "batch": batch});
+                if let Some(then) = then {
+                    detail["batch_is"] = json!(then.as_str());
+                }
+                ApiError::bad_request(message).with_detail(detail)
+            }
+            ServiceError::Protocol(_) => conflict(json!({"reason": "protocol"})),
+            ServiceError::Numerics {
+                worker_numerics,
+                coordinator_numerics,
+                accepted,
+                build,
+                ..
+            } => conflict(json!({
+                "reason": "numerics",
+                "worker_numerics": worker_numerics,
+                "coordinator_numerics": coordinator_numerics,
+                "accepted_numerics": accepted,
+                "build": build,
+            })),
+            ServiceError::Store(e) => e.into(),
+            ServiceError::Internal(text) => ApiError::internal(text),
+        }
+    }
+}
+
+impl IntoResponse for ServiceError {
+    fn into_response(self) -> Response {
+        ApiError::from(self).into_response()
+    }
 }

@@ -7,12 +7,11 @@
 
 use axum::Json;
 use axum::extract::{Path, State};
-use axum::http::{StatusCode, header};
+use axum::http::header;
 use axum::response::{IntoResponse, Response};
 use serde_json::{Value, json};
 
 use super::error::ApiError;
-use crate::service::FigureLookup;
 use crate::state::AppState;
 
 /// The content type of a figure.
@@ -23,32 +22,12 @@ pub const SVG: &str = "image/svg+xml";
 /// only, in a sandbox with no script, no form, no same origin).
 pub const FIGURE_CSP: &str = "default-src 'none'; style-src 'unsafe-inline'; sandbox";
 
-fn no_job(id: &str) -> ApiError {
-    ApiError::not_found(format!("id: no job {id}")).with_detail(json!({"field": "id"}))
-}
-
-/// The answer to a lookup that found no figures: 404 or 409.
-fn not_ready<T>(id: &str, lookup: FigureLookup<T>) -> Result<T, ApiError> {
-    match lookup {
-        FigureLookup::Ready(t) => Ok(t),
-        FigureLookup::NotFound => Err(no_job(id)),
-        FigureLookup::NotReady(s) => Err(ApiError::new(
-            StatusCode::CONFLICT,
-            format!(
-                "job {id} is {}: its figures exist once it is done",
-                s.as_str()
-            ),
-        )
-        .with_detail(json!({"state": s.as_str()}))),
-    }
-}
-
 /// `GET /v1/jobs/{id}/figures`: `{"figures": [{"name", "title"}]}`, in name order.
 pub async fn list(
     State(state): State<AppState>,
     Path(id): Path<String>,
 ) -> Result<Json<Value>, ApiError> {
-    let figures = not_ready(&id, state.service.figures().list(&id).await?)?;
+    let figures = state.service.figures().list(&id).await?;
     let figures: Vec<Value> = figures
         .into_iter()
         .map(|f| json!({"name": f.name, "title": f.title}))
@@ -63,7 +42,7 @@ pub async fn svg(
     Path((id, file)): Path<(String, String)>,
 ) -> Result<Response, ApiError> {
     let name = file.strip_suffix(".svg").unwrap_or(&file);
-    let svg = not_ready(&id, state.service.figures().svg(&id, name).await?)?;
+    let svg = state.service.figures().svg(&id, name).await?;
     match svg {
         Some(svg) if file.ends_with(".svg") => {
             // The name is one of the job's figures (letters, digits, '_', '-'); kept to

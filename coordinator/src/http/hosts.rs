@@ -106,7 +106,7 @@ impl AllowedHosts {
                          rebinds its own name to this address is refused); start it with \
                          `--allowed-host NAME` for each name its clients and workers use, or \
                          use its IP address",
-                        super::shown(&shown)
+                        super::params::shown(&shown)
                     ),
                 )
                 .with_detail(json!({"field": "host"})))

@@ -1,5 +1,5 @@
-//! The HTTP surface: the client API of docs/api.md ([`jobs`]), the worker protocol
-//! ([`work`], messages in [`crate::protocol`]), `/healthz` and `/metrics`.
+//! The HTTP surface: the client API of docs/api.md ([`client_api`]), the worker protocol
+//! ([`worker_protocol`], messages in [`crate::protocol`]), `/healthz` and `/metrics`.
 //!
 //! Around every route: a request id and no internal text in any answer
 //! ([`request_id`]), the `Host` one of the coordinator's names (421, [`hosts`]), bearer
@@ -15,13 +15,16 @@
 //! and turn outcomes into answers.
 
 pub mod auth;
+pub mod client_api;
+pub mod detached;
 pub mod error;
+pub mod failure_limit;
 pub mod figures;
 pub mod hosts;
-pub mod jobs;
 pub mod pages;
+pub mod params;
 pub mod request_id;
-pub mod work;
+pub mod worker_protocol;
 
 use axum::Router;
 use axum::extract::rejection::RawPathParamsRejection;
@@ -40,10 +43,8 @@ use crate::metrics::{CONTENT_TYPE, RequestLabels};
 use crate::state::AppState;
 use auth::Kind;
 use error::ApiError;
-
-/// The longest job id accepted in a path (ours are UUIDs, 36 characters; those of
-/// earlier versions 19 hex digits).
-pub const MAX_JOB_ID: usize = 64;
+pub(crate) use params::shown;
+pub use params::{MAX_JOB_ID, check_batch_id, check_job_id};
 
 /// The whole service as a router (no socket: `tower::ServiceExt::oneshot` can drive it).
 pub fn app(state: AppState) -> Router {
@@ -55,16 +56,18 @@ pub fn routes(state: AppState) -> Router<AppState> {
     // route_layer: the last added runs first, so authentication comes before any look
     // at the path or the body.
     let client = Router::new()
-        .route("/v1/jobs", post(jobs::submit).get(jobs::list))
+        .route("/v1/jobs", post(client_api::submit).get(client_api::list))
         .route(
             "/v1/jobs/{id}",
-            get(jobs::status).delete(jobs::cancel).patch(jobs::patch),
+            get(client_api::status)
+                .delete(client_api::delete)
+                .patch(client_api::patch),
         )
-        .route("/v1/jobs/{id}/result", get(jobs::result))
+        .route("/v1/jobs/{id}/result", get(client_api::result))
         .route("/v1/jobs/{id}/figures", get(figures::list))
         .route("/v1/jobs/{id}/figures/{file}", get(figures::svg))
-        .route("/v1/workers", get(jobs::workers))
-        .route("/v1/queue", get(jobs::queue))
+        .route("/v1/workers", get(client_api::workers))
+        .route("/v1/queue", get(client_api::queue))
         .route_layer(middleware::from_fn_with_state(
             state.clone(),
             client_request,
@@ -74,11 +77,20 @@ pub fn routes(state: AppState) -> Router<AppState> {
             auth::client_auth,
         ));
     let work = Router::new()
-        .route("/v1/work/claim", post(work::claim))
-        .route("/v1/work/batches/{id}/heartbeat", post(work::heartbeat))
-        .route("/v1/work/batches/{id}/result", post(work::upload))
-        .route("/v1/work/batches/{id}/release", post(work::release))
-        .route("/v1/work/batches/{id}/fail", post(work::fail))
+        .route("/v1/work/claim", post(worker_protocol::claim))
+        .route(
+            "/v1/work/batches/{id}/heartbeat",
+            post(worker_protocol::heartbeat),
+        )
+        .route(
+            "/v1/work/batches/{id}/result",
+            post(worker_protocol::upload),
+        )
+        .route(
+            "/v1/work/batches/{id}/release",
+            post(worker_protocol::release),
+        )
+        .route("/v1/work/batches/{id}/fail", post(worker_protocol::fail))
         .route_layer(middleware::from_fn_with_state(state.clone(), work_request))
         .route_layer(middleware::from_fn_with_state(
             state.clone(),
@@ -147,25 +159,6 @@ async fn check_host(State(state): State<AppState>, req: Request, next: Next) -> 
         return e.into_response();
     }
     next.run(req).await
-}
-
-/// Runs a write of the service to its end on a task of its own. A client that hangs up,
-/// or the request timeout, drops the handler's future; dropped halfway, a write would
-/// have committed in SQLite while the steps after it were skipped: the store's row
-/// counts in memory (`/metrics`, [`crate::store::Tally`]), the batches enqueued after an
-/// upload, the job's next state. The answer of a detached write still goes to the
-/// client if it is there.
-pub(crate) async fn detached<T: Send + 'static>(
-    write: impl std::future::Future<Output = T> + Send + 'static,
-) -> T {
-    use tracing::Instrument;
-    // The request's span goes with it: what the write logs carries the request id.
-    match tokio::spawn(write.in_current_span()).await {
-        Ok(value) => value,
-        Err(e) if e.is_panic() => std::panic::resume_unwind(e.into_panic()),
-        // Only when the runtime shuts down under it.
-        Err(e) => panic!("a write of the service was cancelled: {e}"),
-    }
 }
 
 /// `GET /metrics`: from memory, no query.
@@ -286,45 +279,6 @@ async fn json_errors(
     );
     let body = json!({"error": error, "detail": detail}).to_string();
     Response::from_parts(parts, axum::body::Body::from(body))
-}
-
-/// A job id in a path: 1 to [`MAX_JOB_ID`] ASCII letters, digits, `-` or `_` (a
-/// well-formed id that names no job is a 404).
-pub fn check_job_id(id: &str) -> Result<(), ApiError> {
-    let ok = !id.is_empty()
-        && id.len() <= MAX_JOB_ID
-        && id
-            .bytes()
-            .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_');
-    if ok {
-        return Ok(());
-    }
-    Err(ApiError::bad_request(format!(
-        "id: a job id is 1 to {MAX_JOB_ID} letters, digits, '-' or '_' (got {})",
-        shown(id)
-    ))
-    .with_detail(json!({"field": "id"})))
-}
-
-/// A batch id in a path: a decimal integer >= 1.
-pub fn check_batch_id(id: &str) -> Result<i64, ApiError> {
-    match id.parse::<i64>() {
-        Ok(n) if n >= 1 && id.bytes().all(|b| b.is_ascii_digit()) => Ok(n),
-        _ => Err(ApiError::bad_request(format!(
-            "id: a batch id is a decimal integer >= 1 (got {})",
-            shown(id)
-        ))
-        .with_detail(json!({"field": "id"}))),
-    }
-}
-
-/// A user-supplied value in a message: quoted, escaped, and cut to 40 characters.
-pub(crate) fn shown(value: &str) -> String {
-    let mut s: String = value.chars().take(40).collect();
-    if s.len() < value.len() {
-        s.push('…');
-    }
-    format!("{s:?}")
 }
 
 /// What every request with a body must send: `Content-Type: application/json` (or a

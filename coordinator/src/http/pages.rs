@@ -43,6 +43,7 @@ pub const ASSETS: &[(&str, &str, &[u8])] = &[
 
 /// The two pages' HTML.
 pub const INDEX_HTML: &str = include_str!("../../assets/index.html");
+/// The page of one job, `GET /jobs/{id}` (`INDEX_HTML` is `GET /`).
 pub const JOB_HTML: &str = include_str!("../../assets/job.html");
 
 /// The bytes served by the pages in all: both HTML files and every asset.
@@ -58,7 +59,7 @@ pub async fn index() -> Response {
 /// `GET /jobs/{id}`: one job (the id is checked like the API's; the script reads it from
 /// the path).
 pub async fn job(Path(id): Path<String>) -> Result<Response, ApiError> {
-    super::check_job_id(&id)?;
+    super::params::check_job_id(&id)?;
     Ok(([(header::CONTENT_TYPE, HTML)], JOB_HTML).into_response())
 }
 

@@ -10,32 +10,31 @@
 
 use shared::identification::IdentificationResult;
 
-use super::Service;
-use crate::store::{JobState, ResultLookup, StoreError};
+use super::{Service, ServiceError};
+use crate::store::{ResultLookup, StoreError};
 
 /// A figure as the list names it.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct FigureEntry {
     /// The file is `NAME.svg`.
     pub name: &'static str,
+    /// Its title, for a list of figures (the job page shows it).
     pub title: String,
-}
-
-/// The figures of a job, or why there are none.
-#[derive(Debug)]
-pub enum FigureLookup<T> {
-    NotFound,
-    /// Figures exist once the job is done.
-    NotReady(JobState),
-    Ready(T),
 }
 
 /// The figures of the jobs of a [`Service`].
 pub struct Figures<'a>(pub(super) &'a Service);
 
+impl Service {
+    /// The figures of done jobs.
+    pub fn figures(&self) -> Figures<'_> {
+        Figures(self)
+    }
+}
+
 impl Figures<'_> {
     /// The names and titles of a done job's figures.
-    pub async fn list(&self, id: &str) -> Result<FigureLookup<Vec<FigureEntry>>, StoreError> {
+    pub async fn list(&self, id: &str) -> Result<Vec<FigureEntry>, ServiceError> {
         self.with_result(id, |result| {
             crate::figures::figures(&result)
                 .into_iter()
@@ -49,11 +48,7 @@ impl Figures<'_> {
     }
 
     /// One figure of a done job as SVG; None when the job has no figure of that name.
-    pub async fn svg(
-        &self,
-        id: &str,
-        name: &str,
-    ) -> Result<FigureLookup<Option<String>>, StoreError> {
+    pub async fn svg(&self, id: &str, name: &str) -> Result<Option<String>, ServiceError> {
         let name = name.to_string();
         self.with_result(id, move |result| {
             crate::figures::figures(&result)
@@ -69,10 +64,16 @@ impl Figures<'_> {
         &self,
         id: &str,
         draw: impl FnOnce(IdentificationResult) -> T + Send + 'static,
-    ) -> Result<FigureLookup<T>, StoreError> {
+    ) -> Result<T, ServiceError> {
         let text = match self.0.store().result(id).await? {
-            ResultLookup::NotFound => return Ok(FigureLookup::NotFound),
-            ResultLookup::NotReady(state) => return Ok(FigureLookup::NotReady(state)),
+            ResultLookup::NotFound => return Err(super::jobs::no_job(id)),
+            ResultLookup::NotReady(state) => {
+                let message = format!(
+                    "job {id} is {}: its figures exist once it is done",
+                    state.as_str()
+                );
+                return Err(ServiceError::job_state(state, message));
+            }
             ResultLookup::Ready(text) => text,
         };
         let drawn =
@@ -81,6 +82,6 @@ impl Figures<'_> {
                 .map_err(|e| {
                     StoreError::Corrupt(format!("the stored result does not parse: {e}"))
                 })?;
-        Ok(FigureLookup::Ready(drawn))
+        Ok(drawn)
     }
 }

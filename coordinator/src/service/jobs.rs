@@ -5,35 +5,14 @@ use std::sync::Arc;
 
 use shared::job::JobError;
 
-use super::Service;
+use super::{Service, ServiceError};
 use crate::access::User;
+use crate::lifecycle::{JobEvent, next_state, refusal};
 use crate::scheduler::{Scheduler, SpecError};
 use crate::store::{
-    CancelOutcome, JobPage, JobRow, JobView, NewJob, OwnerStanding, PriorityOutcome, PurgeOutcome,
-    QueueStanding, ResultLookup, StoreError, WorkerRow,
+    JobPage, JobRow, JobView, NewJob, OwnerStanding, PriorityOutcome, QueueStanding, ResultLookup,
+    StoreError, WorkerRow,
 };
-
-/// Why a submitted job was refused.
-#[derive(Debug, thiserror::Error)]
-pub enum SubmitError {
-    /// The body is not a job spec (syntax, unknown field, wrong type): 400.
-    #[error("{0}")]
-    Parse(JobError),
-    /// The spec is well-formed but not valid: 422.
-    #[error("{0}")]
-    Invalid(JobError),
-    #[error(transparent)]
-    Store(#[from] StoreError),
-}
-
-impl From<SpecError> for SubmitError {
-    fn from(e: SpecError) -> SubmitError {
-        match e {
-            SpecError::Parse(e) => SubmitError::Parse(e),
-            SpecError::Invalid(e) => SubmitError::Invalid(e),
-        }
-    }
-}
 
 /// A fresh public job id: a UUID v7 (RFC 9562: milliseconds since the epoch, then 74
 /// random bits), so ids sort by creation time. Ids are opaque to clients (docs/api.md);
@@ -45,24 +24,28 @@ pub fn new_job_id() -> String {
 /// The client API of a [`Service`].
 pub struct Jobs<'a>(pub(super) &'a Service);
 
+impl Service {
+    /// The client API.
+    pub fn jobs(&self) -> Jobs<'_> {
+        Jobs(self)
+    }
+}
+
 impl Jobs<'_> {
     /// Validate and store a job with its first batches, owned by `owner`. An invalid
     /// body stores nothing.
-    pub async fn submit(&self, body: &str, owner: &User) -> Result<JobRow, SubmitError> {
+    pub async fn submit(&self, body: &str, owner: &User) -> Result<JobRow, ServiceError> {
         let body = body.to_string();
         // Parsing a long series and building the model are CPU work: off the async threads.
         let job = crate::cpu::run(move || Scheduler::prepare(&body)).await?;
         let spec_json = serde_json::to_string(&job.spec).map_err(|e| {
-            SubmitError::Invalid(JobError {
+            SpecError::Invalid(JobError {
                 field: "body".into(),
                 message: e.to_string(),
             })
         })?;
-        self.0
-            .scheduler()
-            .admit(&job)
-            .map_err(SubmitError::Invalid)?;
-        let (batches, planned) = self.0.scheduler().first_batches(&job);
+        self.0.scheduler().admit(&job).map_err(SpecError::Invalid)?;
+        let (batches, planned) = self.0.scheduler().planner().first_batches(&job);
         let row = self
             .0
             .store()
@@ -93,58 +76,90 @@ impl Jobs<'_> {
         self.0.store().list_jobs_page(after, limit).await
     }
 
-    /// A job and where it stands; None for an unknown id.
-    pub async fn status(&self, id: &str) -> Result<Option<JobView>, StoreError> {
-        self.0.store().job_view(id).await
+    /// A job and where it stands.
+    pub async fn status(&self, id: &str) -> Result<JobView, ServiceError> {
+        self.0.store().job_view(id).await?.ok_or_else(|| no_job(id))
     }
 
-    /// The whole result of a job (JSON), or why there is none.
-    pub async fn result(&self, id: &str) -> Result<ResultLookup, StoreError> {
-        self.0.store().result(id).await
-    }
-
-    /// Cancel a job that is still active, if `by` owns it (docs/api.md: anyone may read
-    /// a job, only its owner may cancel it; another user's request changes nothing):
-    /// its open batches are cancelled (their holders are told to stop at their next
-    /// heartbeat) and its prepared form dropped.
-    pub async fn cancel(&self, id: &str, by: &User) -> Result<CancelOutcome, StoreError> {
-        // A job's owner is written once, with the job, and never changes: reading it
-        // before the cancelling transaction leaves no window for another outcome.
-        let Some(job) = self.0.store().job_by_uid(id).await? else {
-            return Ok(CancelOutcome::NotFound);
-        };
-        if job.owner != by.as_str() {
-            tracing::info!(job = job.id, id = %id, owner = %job.owner, by = %by, "cancel refused: not the owner");
-            return Ok(CancelOutcome::NotOwner { owner: job.owner });
+    /// The whole result of a job (JSON), once it is done (409 before).
+    pub async fn result(&self, id: &str) -> Result<String, ServiceError> {
+        match self.0.store().result(id).await? {
+            ResultLookup::Ready(text) => Ok(text),
+            ResultLookup::NotReady(state) => Err(ServiceError::job_state(
+                state,
+                format!(
+                    "job {id} is {}: its result exists once it is done",
+                    state.as_str()
+                ),
+            )),
+            ResultLookup::NotFound => Err(no_job(id)),
         }
-        let outcome = self.0.store().cancel_job(id).await?;
-        if let CancelOutcome::Cancelled { id: job_id } = outcome {
-            tracing::info!(job = job_id, id = %id, by = %by, "job cancelled");
-            self.0.job_ended(job_id);
-        }
-        Ok(outcome)
     }
 
-    /// Purge a finished job (`DELETE /v1/jobs/{id}?purge=true`), by its owner only; with
-    /// `keep_result` its result stays. The freed pages go back to the file system at once.
-    pub async fn purge(
+    /// Job `id`, if `by` owns it (docs/api.md: anyone may read a job, only its owner may
+    /// change it; `action` says what was refused). A job's owner is written once, with
+    /// the job, and never changes: reading it before the changing transaction leaves no
+    /// window for another outcome.
+    async fn owned(
         &self,
         id: &str,
         by: &User,
-        keep_result: bool,
-    ) -> Result<PurgeOutcome, StoreError> {
-        let Some(job) = self.0.store().job_by_uid(id).await? else {
-            return Ok(PurgeOutcome::NotFound);
-        };
+        action: &'static str,
+    ) -> Result<JobRow, ServiceError> {
+        let job = self
+            .0
+            .store()
+            .job_by_uid(id)
+            .await?
+            .ok_or_else(|| no_job(id))?;
         if job.owner != by.as_str() {
-            tracing::info!(job = job.id, id = %id, owner = %job.owner, by = %by, "purge refused: not the owner");
-            return Ok(PurgeOutcome::NotOwner { owner: job.owner });
+            let verb = action.split(' ').next().unwrap_or(action);
+            tracing::info!(job = job.id, id = %id, owner = %job.owner, by = %by, "{verb} refused: not the owner");
+            return Err(ServiceError::NotOwner {
+                id: id.to_string(),
+                owner: job.owner,
+                user: by.as_str().to_string(),
+                action,
+            });
         }
-        let outcome = self.0.store().purge_job(id, keep_result).await?;
-        if self.0.purged(id, &outcome, by.as_str()) {
-            self.0.reclaim("a purge").await;
+        Ok(job)
+    }
+
+    /// Cancel a job that is still active, if `by` owns it: its open batches are
+    /// cancelled (their holders are told to stop at their next heartbeat) and its
+    /// prepared form dropped.
+    pub async fn cancel(&self, id: &str, by: &User) -> Result<(), ServiceError> {
+        loop {
+            let job = self.owned(id, by, "cancel it").await?;
+            let to = next_state(job.state, JobEvent::Cancel).ok_or_else(|| {
+                ServiceError::job_state(job.state, refusal(id, job.state, JobEvent::Cancel))
+            })?;
+            if self.0.store().move_job(job.id, job.state, to, None).await? {
+                tracing::info!(job = job.id, id = %id, by = %by, "job cancelled");
+                self.0.job_ended(job.id);
+                return Ok(());
+            }
+            // It moved meanwhile (to analyzing, or it ended): decide again on its state.
         }
-        Ok(outcome)
+    }
+
+    /// Purge a finished job (`DELETE /v1/jobs/{id}?purge=true`), by its owner only; with
+    /// `keep_result` its result stays. Returns the realizations removed. The freed pages
+    /// go back to the file system at once.
+    pub async fn purge(&self, id: &str, by: &User, keep_result: bool) -> Result<u64, ServiceError> {
+        let job = self.owned(id, by, "purge it").await?;
+        if next_state(job.state, JobEvent::Purge).is_none() {
+            let message = refusal(id, job.state, JobEvent::Purge);
+            return Err(ServiceError::job_state(job.state, message));
+        }
+        // A finished job stays finished: only a concurrent purge can change it.
+        let realizations = self
+            .0
+            .purge(&job, keep_result, by.as_str())
+            .await?
+            .ok_or_else(|| no_job(id))?;
+        self.0.reclaim("a purge").await;
+        Ok(realizations)
     }
 
     /// Where jobs stand in the queue (position, share, rate, what is left, priority).
@@ -168,26 +183,41 @@ impl Jobs<'_> {
         id: &str,
         by: &User,
         priority: i64,
-    ) -> Result<PriorityOutcome, StoreError> {
+    ) -> Result<i64, ServiceError> {
         let outcome = self
             .0
             .store()
             .set_priority(id, by.as_str(), priority)
             .await?;
-        match &outcome {
+        match outcome {
             PriorityOutcome::Changed { previous } => {
-                tracing::info!(id = %id, by = %by, previous, priority, "priority changed")
+                tracing::info!(id = %id, by = %by, previous, priority, "priority changed");
+                Ok(previous)
             }
             PriorityOutcome::NotOwner { owner } => {
-                tracing::info!(id = %id, owner = %owner, by = %by, "priority change refused: not the owner")
+                tracing::info!(id = %id, owner = %owner, by = %by, "priority change refused: not the owner");
+                Err(ServiceError::NotOwner {
+                    id: id.to_string(),
+                    owner,
+                    user: by.as_str().to_string(),
+                    action: "change its priority",
+                })
             }
-            _ => {}
+            PriorityOutcome::NotActive(state) => Err(ServiceError::job_state(
+                state,
+                refusal(id, state, JobEvent::Reprioritize),
+            )),
+            PriorityOutcome::NotFound => Err(no_job(id)),
         }
-        Ok(outcome)
     }
 
     /// The workers seen, most recent first.
     pub async fn workers(&self) -> Result<Vec<WorkerRow>, StoreError> {
         self.0.store().workers().await
     }
+}
+
+/// The refusal of a request naming no job.
+pub(super) fn no_job(id: &str) -> ServiceError {
+    ServiceError::NoJob { id: id.to_string() }
 }

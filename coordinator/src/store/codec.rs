@@ -6,27 +6,35 @@
 
 use shared::codec::bytes_to_f64s;
 use shared::identification::{RealizationOutput, Task};
-use shared::identify::channels::Channels;
 use shared::model::newmark::SolverStats;
 use shared::model::realization::Record;
 use shared::protocol::{TaskKind, WireOutput};
 use shared::random::GMatrix;
+use shared::stats::channels::Channels;
 
 use super::{Result, StoreError};
 
 /// A task's output ready for an INSERT: the row key and the encoded columns.
 #[derive(Clone, Debug)]
 pub struct EncodedOutput {
+    /// The task's kind (the `kind` column).
     pub kind: TaskKind,
+    /// The δ's index; −1 for the fixed tasks.
     pub delta_index: i64,
+    /// The realization index i, the experiment's index, or 0 for the deterministic run.
     pub idx: i64,
+    /// conv_i = ∫‖U‖² dt over the window (docs/method.md §1.5; 0 for a failed realization).
     pub conv: f64,
     /// JSON of the GMatrix and of the SolverStats: they follow `shared`'s types as
     /// they grow, exactly (serde_json's float_roundtrip).
     pub g: String,
+    /// JSON of the solver's counts (`SolverStats`); see `g`.
     pub stats: String,
+    /// The spectrum of ω_bit, n_ω little-endian f64 (empty for a failed realization).
     pub spectrum: Vec<u8>,
+    /// ω_bit at every 10th window sample (`FIGURE_DECIMATION`), little-endian f64.
     pub omega_decimated: Vec<u8>,
+    /// JSON of the deterministic run's whole record (the figures'); None for other tasks.
     pub record: Option<String>,
     /// The step of a re-run at a finer Δt (None: the model's Δt).
     pub refined_dt: Option<f64>,
@@ -40,7 +48,7 @@ pub struct EncodedOutput {
 
 /// The row key of a task: (kind, delta_index, idx), delta_index −1 for the fixed tasks;
 /// idx is the experiment's index for an experiment (and a batch's first_index).
-pub fn task_key(task: Task) -> (TaskKind, i64, i64) {
+pub fn row_key(task: Task) -> (TaskKind, i64, i64) {
     let kind = TaskKind::of(task);
     match task {
         Task::Deterministic => (kind, -1, 0),
@@ -82,7 +90,7 @@ pub fn blob_to_f64s(blob: &[u8]) -> Result<Vec<f64>> {
 /// Encode one output (done outside the write transaction: it is CPU work). The wire
 /// form already carries the blobs' bytes.
 pub fn encode(task: Task, output: &WireOutput, record: Option<&Record>) -> Result<EncodedOutput> {
-    let (kind, delta_index, idx) = task_key(task);
+    let (kind, delta_index, idx) = row_key(task);
     let record = match record {
         Some(r) => Some(
             serde_json::to_string(r).map_err(|e| StoreError::Corrupt(format!("record: {e}")))?,
@@ -112,17 +120,28 @@ fn json<T: serde::Serialize>(value: &T, what: &str) -> Result<String> {
 
 /// The columns of a realization row.
 pub struct OutputColumns {
+    /// conv_i = ∫‖U‖² dt over the window (docs/method.md §1.5).
     pub conv: f64,
+    /// JSON of the realization's G_b (`GMatrix`).
     pub g: String,
+    /// JSON of the solver's counts (`SolverStats`).
     pub stats: String,
+    /// The spectrum of ω_bit, little-endian f64.
     pub spectrum: Vec<u8>,
+    /// The decimated ω_bit, little-endian f64; empty once trimmed after the analysis.
     pub omega_decimated: Vec<u8>,
+    /// The step of a re-run at a finer Δt, in s (None: the model's Δt).
     pub refined_dt: Option<f64>,
+    /// ω_bit ≤ 0 in the window.
     pub stick: bool,
+    /// Why the solver failed at every step tried; None when it finished.
     pub failure: Option<String>,
+    /// The channels' moments, `Channels::LEN` little-endian f64 (migrations/0010), or empty.
     pub channels: Vec<u8>,
 }
 
+/// The output of a realization row, every f64 back bit for bit; a column that does not
+/// read back is [`StoreError::Corrupt`].
 pub fn decode(c: OutputColumns) -> Result<RealizationOutput> {
     let g: GMatrix =
         serde_json::from_str(&c.g).map_err(|e| StoreError::Corrupt(format!("g: {e}")))?;
@@ -156,6 +175,7 @@ fn decode_channels(blob: &[u8]) -> Result<Option<Channels>> {
     })
 }
 
+/// The deterministic run's record, from its `record` column.
 pub fn decode_record(text: &str) -> Result<Record> {
     serde_json::from_str(text).map_err(|e| StoreError::Corrupt(format!("record: {e}")))
 }
@@ -212,7 +232,7 @@ mod tests {
             vec![Task::Experiment { index: 3 }]
         );
         assert_eq!(
-            task_key(Task::Experiment { index: 3 }),
+            row_key(Task::Experiment { index: 3 }),
             (TaskKind::Experiment, -1, 3)
         );
         assert!(batch_tasks(TaskKind::Sample, -1, 0, 1).is_err());

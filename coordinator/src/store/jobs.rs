@@ -1,21 +1,22 @@
-//! Jobs: submit, list, status, cancel, the analysis' inputs and the result.
+//! Jobs: submit, list, status, the moves of a job's state, purge.
 
 use std::collections::BTreeMap;
 
 use sqlx::Row;
 
-use shared::identification::RealizationOutput;
-use shared::model::realization::Record;
 use shared::protocol::TaskKind;
 
-use super::codec::{OutputColumns, decode, decode_record, task_kind};
+use super::codec::row_key;
 use super::tally::Changes;
-use super::{BatchState, JobState, Result, Store, StoreError, now_ms};
+use super::{BatchState, JobState, Result, Store, now_ms};
+use crate::lifecycle::NewBatch;
 
 /// A job to insert, with its first batches.
 #[derive(Clone, Debug)]
 pub struct NewJob {
+    /// Its public id, a UUID v7.
     pub uid: String,
+    /// The spec's `name`.
     pub name: String,
     /// The client user who submitted it (docs/api.md: only it may cancel the job).
     pub owner: String,
@@ -23,33 +24,35 @@ pub struct NewJob {
     pub priority: i64,
     /// The numerics fingerprint the job is pinned to: the coordinator's own.
     pub numerics: String,
+    /// The validated spec as JSON, every default written out (never the priority).
     pub spec_json: String,
+    /// The δ candidates in grid order (position = `delta_index`).
     pub deltas: Vec<f64>,
     /// Per δ: realizations 0 … planned−1 get batches now.
     pub planned: Vec<usize>,
+    /// The first batches ([`Planner::first_batches`](crate::lifecycle::Planner::first_batches)).
     pub batches: Vec<NewBatch>,
 }
 
-/// A batch to insert: `count` tasks from `first` (a sample batch), or one fixed task.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub struct NewBatch {
-    pub kind: TaskKind,
-    pub delta_index: i64,
-    pub first: i64,
-    pub count: i64,
-}
-
+/// A job as stored, without its spec (a `jobs` row).
 #[derive(Clone, Debug)]
 pub struct JobRow {
+    /// The row id: internal (the logs' `job`); clients see `uid`.
     pub id: i64,
+    /// The public id of the API: a UUID v7, or 19 hex digits for older jobs.
     pub uid: String,
+    /// The spec's `name`.
     pub name: String,
     /// Who submitted it; `default` for the jobs stored before jobs had owners
     /// (migrations/0004_job_owner.sql).
     pub owner: String,
+    /// Where it stands in the lifecycle.
     pub state: JobState,
+    /// Why it failed (the δ, the batch's attempts, or the analysis); None otherwise.
     pub error: Option<String>,
+    /// When it was submitted: RFC 3339 text, UTC, to the millisecond.
     pub created_at: String,
+    /// Its last move of state or purge, RFC 3339 UTC: what `--retain-days` ages it by.
     pub updated_at: String,
     /// Its realizations and batches were purged, its result kept
     /// (migrations/0007_retention.sql).
@@ -59,21 +62,32 @@ pub struct JobRow {
 /// One page of `GET /v1/jobs`.
 #[derive(Clone, Debug)]
 pub struct JobPage {
+    /// At most `limit` jobs, oldest first.
     pub jobs: Vec<JobRow>,
     /// More jobs follow the last of this page.
     pub more: bool,
 }
 
+/// A δ candidate of a job and where its Monte Carlo stands (a `job_deltas` row).
 #[derive(Clone, Debug)]
 pub struct DeltaRow {
+    /// Its position on the job's grid.
     pub delta_index: i64,
+    /// The candidate δ.
     pub delta: f64,
+    /// Realizations 0 … planned−1 have batches.
     pub planned: i64,
+    /// Realizations stored, at any index.
     pub stored: i64,
+    /// Realizations 0 … prefix−1 are all stored.
     pub prefix: i64,
+    /// conv(prefix) over the finished realizations (docs/method.md §2).
     pub conv: Option<f64>,
+    /// The realizations the prefix rule converged with; None until it has.
     pub n_s: Option<i64>,
+    /// N_red, from the result once the job is done.
     pub n_red: Option<i64>,
+    /// L(δ), from the result once the job is done.
     pub log_likelihood: Option<f64>,
     /// Set when a batch of this δ failed on its last allowed attempt, or when too few of
     /// its realizations were usable.
@@ -87,84 +101,16 @@ pub struct DeltaRow {
 /// What `GET /v1/jobs/{id}` shows.
 #[derive(Clone, Debug)]
 pub struct JobView {
+    /// The job's row.
     pub job: JobRow,
+    /// Its δ candidates in grid order.
     pub deltas: Vec<DeltaRow>,
+    /// Realizations stored, of every kind (the fixed tasks' included).
     pub realizations_done: i64,
+    /// Realizations of its batches not cancelled (never below `realizations_done`).
     pub realizations_planned: i64,
     /// The result summary (JSON) once done.
     pub summary: Option<String>,
-}
-
-/// What `DELETE /v1/jobs/{id}?purge=true` did.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub enum PurgeOutcome {
-    /// The job and everything of it removed, or (`kept_result`) its realizations and
-    /// batches only.
-    Purged {
-        id: i64,
-        kept_result: bool,
-        realizations: u64,
-    },
-    /// The caller is not the job's owner (the service layer's check, as for cancel).
-    NotOwner {
-        owner: String,
-    },
-    /// Still queued, running or analyzing: cancel it first.
-    Active(JobState),
-    NotFound,
-}
-
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub enum CancelOutcome {
-    Cancelled {
-        id: i64,
-    },
-    /// The caller is not the job's owner, who alone may cancel it (docs/api.md). Made by
-    /// the service layer's owner check, before the store is asked to change anything.
-    NotOwner {
-        owner: String,
-    },
-    NotActive(JobState),
-    NotFound,
-}
-
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub enum ResultLookup {
-    NotFound,
-    NotReady(JobState),
-    Ready(String),
-}
-
-/// What [`analyze`](shared::identification::analyze) needs, read back from the rows.
-pub struct AnalysisInputs {
-    /// Per δ: realizations 0 … prefix−1 (the contiguous prefix the prefix rule converged
-    /// on) in index order, failed and sticking ones included.
-    pub samples: Vec<Vec<RealizationOutput>>,
-    pub deterministic: (RealizationOutput, Record),
-    /// The synthetic experiments' outputs by experiment index.
-    pub experiments: BTreeMap<usize, RealizationOutput>,
-    /// The numerics fingerprints of the workers whose uploads completed the job's
-    /// batches, sorted.
-    pub contributors: Vec<String>,
-}
-
-/// The row id and state of job `uid`, read inside the write transaction `tx` that will
-/// change it (None: no such job).
-async fn job_state(
-    tx: &mut sqlx::Transaction<'_, sqlx::Sqlite>,
-    uid: &str,
-) -> Result<Option<(i64, JobState)>> {
-    let Some(row) = sqlx::query("SELECT id, state FROM jobs WHERE uid = ?")
-        .bind(uid)
-        .fetch_optional(&mut **tx)
-        .await?
-    else {
-        return Ok(None);
-    };
-    Ok(Some((
-        row.try_get("id")?,
-        row.try_get::<String, _>("state")?.parse()?,
-    )))
 }
 
 /// The columns [`job_row`] reads, for every statement that returns jobs.
@@ -185,20 +131,6 @@ fn job_row(row: &sqlx::sqlite::SqliteRow) -> Result<JobRow> {
         created_at: row.try_get("created_at")?,
         updated_at: row.try_get("updated_at")?,
         realizations_purged: row.try_get::<i64, _>("realizations_purged")? != 0,
-    })
-}
-
-fn output_columns(row: &sqlx::sqlite::SqliteRow) -> Result<OutputColumns> {
-    Ok(OutputColumns {
-        conv: row.try_get("conv")?,
-        g: row.try_get("g")?,
-        stats: row.try_get("stats")?,
-        spectrum: row.try_get("spectrum")?,
-        omega_decimated: row.try_get("omega_decimated")?,
-        refined_dt: row.try_get("refined_dt")?,
-        stick: row.try_get("stick")?,
-        failure: row.try_get("failure")?,
-        channels: row.try_get("channels")?,
     })
 }
 
@@ -293,6 +225,7 @@ impl Store {
         Ok(Some(JobPage { jobs, more }))
     }
 
+    /// The job of a public id; None when there is none.
     pub async fn job_by_uid(&self, uid: &str) -> Result<Option<JobRow>> {
         let row = sqlx::query(concat!(
             "SELECT ",
@@ -395,6 +328,7 @@ impl Store {
         )
     }
 
+    /// The row ids of the jobs in `state`, oldest first.
     pub async fn jobs_in_state(&self, state: JobState) -> Result<Vec<i64>> {
         Ok(
             sqlx::query_scalar("SELECT id FROM jobs WHERE state = ? ORDER BY id")
@@ -404,88 +338,48 @@ impl Store {
         )
     }
 
-    /// Cancel a job that is still active; its open batches are cancelled with it, so
-    /// their holders are told to stop at their next heartbeat.
-    pub async fn cancel_job(&self, uid: &str) -> Result<CancelOutcome> {
+    /// Move job `job_id` from `from` to `to` (a decision of the lifecycle,
+    /// [`crate::lifecycle::next_state`]), with `error` if it fails; a job that no longer
+    /// wants outputs has its open batches cancelled, so their holders are told to stop at
+    /// their next heartbeat. False: the job was no longer in `from` (nothing changed).
+    pub async fn move_job(
+        &self,
+        job_id: i64,
+        from: JobState,
+        to: JobState,
+        error: Option<&str>,
+    ) -> Result<bool> {
         let mut tx = self.write.begin_with("BEGIN IMMEDIATE").await?;
-        let Some((id, state)) = job_state(&mut tx, uid).await? else {
-            return Ok(CancelOutcome::NotFound);
-        };
-        if !state.is_active() {
-            return Ok(CancelOutcome::NotActive(state));
-        }
-        sqlx::query(
-            "UPDATE jobs SET state = 'cancelled', updated_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now') WHERE id = ?",
-        )
-        .bind(id)
-        .execute(&mut *tx)
-        .await?;
         let mut changes = Changes::default();
-        changes.jobs(Some(state), JobState::Cancelled, 1);
-        close_open_batches(&mut tx, id, &mut changes).await?;
+        let moved = move_job_in(&mut tx, job_id, from, to, error, &mut changes).await?;
         tx.commit().await?;
         self.tally.apply(&changes);
-        Ok(CancelOutcome::Cancelled { id })
+        Ok(moved)
     }
 
-    /// Drop the decimated ω_bit of a done job's sample realizations, except those of δ
-    /// #`keep` (δ_opt): after the analysis nothing reads the others. The figures are
-    /// drawn from the result, which holds fig. 4's series, and δ_opt's are kept so that
-    /// the stored rows still give the whole result again (docs/deploy.md, "The
-    /// database"). Written `idx` range by range, each its own short transaction, so that
-    /// claims and uploads pass between them. The freed pages go back to the file system
-    /// with [`Store::reclaim`]. Returns the rows trimmed.
-    pub async fn trim_series(&self, job_id: i64, keep: i64) -> Result<u64> {
-        const CHUNK: i64 = 1000;
-        let ranges: Vec<(i64, i64)> = sqlx::query_as(
-            "SELECT delta_index, max(idx) FROM realizations
-             WHERE job_id = ? AND kind = ? AND delta_index <> ? GROUP BY delta_index",
-        )
-        .bind(job_id)
-        .bind(TaskKind::Sample.as_str())
-        .bind(keep)
-        .fetch_all(&self.read)
-        .await?;
-        let mut trimmed = 0;
-        for (d, last) in ranges {
-            for from in (0..=last).step_by(CHUNK as usize) {
-                let _bulk = self
-                    .bulk
-                    .acquire()
-                    .await
-                    .expect("the bulk semaphore is never closed");
-                trimmed += sqlx::query(
-                    "UPDATE realizations SET omega_decimated = x''
-                     WHERE job_id = ? AND kind = ? AND delta_index = ? AND idx >= ? AND idx < ?
-                       AND length(omega_decimated) > 0",
-                )
-                .bind(job_id)
-                .bind(TaskKind::Sample.as_str())
-                .bind(d)
-                .bind(from)
-                .bind(from + CHUNK)
-                .execute(&self.write)
-                .await?
-                .rows_affected();
-            }
-        }
-        Ok(trimmed)
-    }
-
-    /// Remove a finished job (done, failed or cancelled) and its δ candidates, batches,
-    /// realizations, claims and result; with `keep_result`, only its realizations and
-    /// batches, the job then marked `realizations_purged` (its status, result and
-    /// figures still served). The counts in memory move by the rows deleted, as for
-    /// every other write. The freed pages go back to the file system with
-    /// [`Store::reclaim`].
-    pub async fn purge_job(&self, uid: &str, keep_result: bool) -> Result<PurgeOutcome> {
+    /// Remove a finished job (done, failed or cancelled: `from`, as its purge was decided
+    /// on) and its δ candidates, batches, realizations, claims and result; with
+    /// `keep_result`, only its realizations and batches, the job then marked
+    /// `realizations_purged` (its status, result and figures still served). Returns the
+    /// realizations removed; None when the job is no longer in `from`. The counts in
+    /// memory move by the rows deleted, as for every other write. The freed pages go back
+    /// to the file system with [`Store::reclaim`].
+    pub async fn purge_job(
+        &self,
+        id: i64,
+        from: JobState,
+        keep_result: bool,
+    ) -> Result<Option<u64>> {
         let mut tx = self.write.begin_with("BEGIN IMMEDIATE").await?;
-        let Some((id, state)) = job_state(&mut tx, uid).await? else {
-            return Ok(PurgeOutcome::NotFound);
-        };
-        if state.is_active() {
-            return Ok(PurgeOutcome::Active(state));
+        let state: Option<String> = sqlx::query_scalar("SELECT state FROM jobs WHERE id = ?")
+            .bind(id)
+            .fetch_optional(&mut *tx)
+            .await?;
+        let state = state.map(|s| s.parse::<JobState>()).transpose()?;
+        if state != Some(from) {
+            return Ok(None);
         }
+        let state = from;
         let mut changes = Changes::default();
         let batches: Vec<(String, i64)> =
             sqlx::query_as("SELECT state, COUNT(*) FROM batches WHERE job_id = ? GROUP BY state")
@@ -526,11 +420,7 @@ impl Store {
         }
         tx.commit().await?;
         self.tally.apply(&changes);
-        Ok(PurgeOutcome::Purged {
-            id,
-            kept_result: keep_result,
-            realizations,
-        })
+        Ok(Some(realizations))
     }
 
     /// The finished jobs last changed more than `age` ago, not yet purged (with
@@ -555,171 +445,6 @@ impl Store {
         .await?;
         Ok(rows)
     }
-
-    /// A job fails (a poison batch, an analysis error): its open batches are cancelled.
-    pub async fn fail_job(&self, job_id: i64, error: &str) -> Result<bool> {
-        let mut tx = self.write.begin_with("BEGIN IMMEDIATE").await?;
-        let mut changes = Changes::default();
-        let changed = fail_job_in(&mut tx, job_id, error, &mut changes).await?;
-        tx.commit().await?;
-        self.tally.apply(&changes);
-        Ok(changed)
-    }
-
-    /// Store the result of an analysed job and mark it done — unless it was cancelled
-    /// meanwhile (then nothing changes and this returns false).
-    pub async fn finish_job(
-        &self,
-        job_id: i64,
-        summary: &str,
-        result: &str,
-        per_delta: &[(i64, f64)],
-    ) -> Result<bool> {
-        let mut tx = self.write.begin_with("BEGIN IMMEDIATE").await?;
-        let changed = sqlx::query(
-            "UPDATE jobs SET state = 'done', error = NULL, updated_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now')
-             WHERE id = ? AND state = 'analyzing'",
-        )
-        .bind(job_id)
-        .execute(&mut *tx)
-        .await?
-        .rows_affected();
-        if changed == 0 {
-            return Ok(false);
-        }
-        sqlx::query("INSERT OR REPLACE INTO results (job_id, summary, result) VALUES (?, ?, ?)")
-            .bind(job_id)
-            .bind(summary)
-            .bind(result)
-            .execute(&mut *tx)
-            .await?;
-        for (d, (n_red, log_likelihood)) in per_delta.iter().enumerate() {
-            sqlx::query("UPDATE job_deltas SET n_red = ?, log_likelihood = ? WHERE job_id = ? AND delta_index = ?")
-                .bind(n_red)
-                .bind(log_likelihood)
-                .bind(job_id)
-                .bind(d as i64)
-                .execute(&mut *tx)
-                .await?;
-        }
-        tx.commit().await?;
-        let mut changes = Changes::default();
-        changes.jobs(Some(JobState::Analyzing), JobState::Done, 1);
-        self.tally.apply(&changes);
-        Ok(true)
-    }
-
-    /// The whole result of a job (JSON), or why there is none.
-    pub async fn result(&self, uid: &str) -> Result<ResultLookup> {
-        let row = sqlx::query("SELECT j.state, r.result FROM jobs j LEFT JOIN results r ON r.job_id = j.id WHERE j.uid = ?")
-            .bind(uid)
-            .fetch_optional(&self.read)
-            .await?;
-        let Some(row) = row else {
-            return Ok(ResultLookup::NotFound);
-        };
-        let state: JobState = row.try_get::<String, _>("state")?.parse()?;
-        match (state, row.try_get::<Option<String>, _>("result")?) {
-            (JobState::Done, Some(result)) => Ok(ResultLookup::Ready(result)),
-            (state, _) => Ok(ResultLookup::NotReady(state)),
-        }
-    }
-
-    /// Read back what the analysis of a job needs: realizations 0 … prefix−1 of every δ
-    /// (the contiguous prefix its prefix rule converged on, in index order, with the
-    /// failed and sticking ones: `analyze` applies the rule again and picks the usable
-    /// ones), the deterministic run with its record, and the experiments by index.
-    pub async fn analysis_inputs(&self, job_id: i64) -> Result<AnalysisInputs> {
-        let deltas: Vec<(i64, i64, Option<i64>)> = sqlx::query_as(
-            "SELECT delta_index, prefix, n_s FROM job_deltas WHERE job_id = ? ORDER BY delta_index",
-        )
-        .bind(job_id)
-        .fetch_all(&self.read)
-        .await?;
-        let mut samples = Vec::with_capacity(deltas.len());
-        for (d, prefix, n_s) in deltas {
-            if n_s.is_none() {
-                return Err(StoreError::Corrupt(format!(
-                    "job {job_id}: δ #{d} has not converged"
-                )));
-            }
-            let rows = sqlx::query(
-                "SELECT idx, conv, g, stats, spectrum, omega_decimated, refined_dt, stick, failure, channels
-                 FROM realizations WHERE job_id = ? AND kind = ? AND delta_index = ? AND idx < ?
-                 ORDER BY idx",
-            )
-            .bind(job_id)
-            .bind(TaskKind::Sample.as_str())
-            .bind(d)
-            .bind(prefix)
-            .fetch_all(&self.read)
-            .await?;
-            if rows.len() as i64 != prefix {
-                return Err(StoreError::Corrupt(format!(
-                    "job {job_id}: δ #{d} has {} of the {prefix} realizations of its prefix",
-                    rows.len()
-                )));
-            }
-            let mut outputs = Vec::with_capacity(rows.len());
-            for (i, r) in rows.iter().enumerate() {
-                if r.try_get::<i64, _>("idx")? != i as i64 {
-                    return Err(StoreError::Corrupt(format!(
-                        "job {job_id}: δ #{d} misses realization {i}"
-                    )));
-                }
-                outputs.push(decode(output_columns(r)?)?);
-            }
-            samples.push(outputs);
-        }
-        let fixed = sqlx::query(
-            "SELECT kind, idx, conv, g, stats, spectrum, omega_decimated, refined_dt, stick, failure, channels, record
-             FROM realizations WHERE job_id = ? AND kind IN (?, ?)",
-        )
-        .bind(job_id)
-        .bind(TaskKind::Deterministic.as_str())
-        .bind(TaskKind::Experiment.as_str())
-        .fetch_all(&self.read)
-        .await?;
-        let mut deterministic = None;
-        let mut experiments = BTreeMap::new();
-        for r in &fixed {
-            let output = decode(output_columns(r)?)?;
-            match task_kind(r.try_get("kind")?)? {
-                TaskKind::Deterministic => {
-                    let record: Option<String> = r.try_get("record")?;
-                    let record = record.ok_or_else(|| {
-                        StoreError::Corrupt(format!(
-                            "job {job_id}: deterministic run without record"
-                        ))
-                    })?;
-                    deterministic = Some((output, decode_record(&record)?));
-                }
-                TaskKind::Experiment | TaskKind::Sample => {
-                    let idx: i64 = r.try_get("idx")?;
-                    let index = usize::try_from(idx).map_err(|_| {
-                        StoreError::Corrupt(format!("job {job_id}: experiment index {idx}"))
-                    })?;
-                    experiments.insert(index, output);
-                }
-            }
-        }
-        let deterministic = deterministic.ok_or_else(|| {
-            StoreError::Corrupt(format!("job {job_id}: no deterministic run stored"))
-        })?;
-        let contributors: Vec<String> = sqlx::query_scalar(
-            "SELECT DISTINCT numerics FROM batches
-             WHERE job_id = ? AND state = 'done' AND numerics IS NOT NULL ORDER BY numerics",
-        )
-        .bind(job_id)
-        .fetch_all(&self.read)
-        .await?;
-        Ok(AnalysisInputs {
-            samples,
-            deterministic,
-            experiments,
-            contributors,
-        })
-    }
 }
 
 pub(super) async fn insert_batch(
@@ -728,15 +453,31 @@ pub(super) async fn insert_batch(
     b: &NewBatch,
     now: i64,
 ) -> Result<()> {
+    let (kind, delta_index, first, count) = match *b {
+        NewBatch::Fixed(task) => {
+            let (kind, delta_index, first) = row_key(task);
+            (kind, delta_index, first, 1)
+        }
+        NewBatch::Samples {
+            delta_index,
+            first,
+            count,
+        } => (
+            TaskKind::Sample,
+            delta_index as i64,
+            first as i64,
+            count as i64,
+        ),
+    };
     sqlx::query(
         "INSERT INTO batches (job_id, kind, delta_index, first_index, count, state, created_at, updated_at)
          VALUES (?, ?, ?, ?, ?, 'pending', ?, ?)",
     )
     .bind(job_id)
-    .bind(b.kind.as_str())
-    .bind(b.delta_index)
-    .bind(b.first)
-    .bind(b.count)
+    .bind(kind.as_str())
+    .bind(delta_index)
+    .bind(first)
+    .bind(count)
     .bind(now)
     .bind(now)
     .execute(&mut *tx)
@@ -766,33 +507,31 @@ pub(super) async fn close_open_batches(
     Ok(())
 }
 
-/// Fail a job that is still active (its open batches are cancelled); false when it had
-/// already ended.
-pub(super) async fn fail_job_in(
+/// Move a job from `from` to `to` inside `tx` (see [`Store::move_job`]); false when it
+/// was no longer in `from`.
+pub(super) async fn move_job_in(
     tx: &mut sqlx::SqliteConnection,
     job_id: i64,
-    error: &str,
+    from: JobState,
+    to: JobState,
+    error: Option<&str>,
     changes: &mut Changes,
 ) -> Result<bool> {
-    let state: Option<String> = sqlx::query_scalar("SELECT state FROM jobs WHERE id = ?")
-        .bind(job_id)
-        .fetch_optional(&mut *tx)
-        .await?;
-    let Some(state) = state.map(|s| s.parse::<JobState>()).transpose()? else {
-        return Ok(false);
-    };
-    if !state.is_active() {
-        return Ok(false);
-    }
-    sqlx::query(
-        "UPDATE jobs SET state = 'failed', error = ?, updated_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now')
-         WHERE id = ?",
+    let moved = sqlx::query(
+        "UPDATE jobs SET state = ?, error = COALESCE(?, error),
+             updated_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now')
+         WHERE id = ? AND state = ?",
     )
+    .bind(to.as_str())
     .bind(error)
     .bind(job_id)
+    .bind(from.as_str())
     .execute(&mut *tx)
-    .await?;
-    changes.jobs(Some(state), JobState::Failed, 1);
-    close_open_batches(tx, job_id, changes).await?;
-    Ok(true)
+    .await?
+    .rows_affected();
+    changes.jobs(Some(from), to, moved);
+    if moved > 0 && !to.wants_outputs() {
+        close_open_batches(tx, job_id, changes).await?;
+    }
+    Ok(moved > 0)
 }

@@ -13,10 +13,10 @@
 //! then hold the others back.
 //!
 //! `--max-share-per-owner` needs the shares of the last minute at every claim; they
-//! are kept here in memory ([`RecentClaims`]), by the second, so that the claim reads
-//! no rows for them.
+//! are kept in memory ([`RecentClaims`](super::recent::RecentClaims), by the second, so
+//! that the claim reads no rows for them.
 
-use std::collections::{BTreeMap, HashMap, VecDeque};
+use std::collections::BTreeMap;
 
 use sqlx::Row;
 
@@ -25,65 +25,10 @@ use super::{Result, Store, now_ms};
 /// Priorities a job may have (`priority` in the submission, `PATCH /v1/jobs/{id}`).
 pub use shared::job::limits::PRIORITIES;
 
-/// The window of the shares and rates shown: the last minute.
-pub const SHARE_WINDOW_MS: i64 = 60_000;
+pub use super::recent::SHARE_WINDOW_MS;
 
 /// Claims older than this are dropped by the upkeep.
 pub const CLAIMS_KEPT_MS: i64 = 600_000;
-
-/// Realizations claimed per owner over the last [`SHARE_WINDOW_MS`], by the second.
-#[derive(Debug, Default)]
-pub struct RecentClaims {
-    /// (second, owner, realizations), oldest first.
-    seconds: VecDeque<(i64, String, i64)>,
-    by_owner: HashMap<String, i64>,
-    total: i64,
-}
-
-impl RecentClaims {
-    fn forget_before(&mut self, now_ms: i64) {
-        let oldest = (now_ms - SHARE_WINDOW_MS) / 1000;
-        while let Some((s, _, _)) = self.seconds.front() {
-            if *s > oldest {
-                break;
-            }
-            let (_, owner, n) = self.seconds.pop_front().expect("front exists");
-            self.total -= n;
-            if let Some(v) = self.by_owner.get_mut(&owner) {
-                *v -= n;
-                if *v <= 0 {
-                    self.by_owner.remove(&owner);
-                }
-            }
-        }
-    }
-
-    /// Count a claim of `n` realizations by `owner` at `now_ms`.
-    pub fn add(&mut self, now_ms: i64, owner: &str, n: i64) {
-        self.forget_before(now_ms);
-        let second = now_ms / 1000;
-        match self.seconds.back_mut() {
-            Some((s, o, v)) if *s == second && o == owner => *v += n,
-            _ => self.seconds.push_back((second, owner.to_string(), n)),
-        }
-        *self.by_owner.entry(owner.to_string()).or_default() += n;
-        self.total += n;
-    }
-
-    /// The owners whose share of the last minute's claims exceeds `max_share`.
-    pub fn over(&mut self, now_ms: i64, max_share: f64) -> Vec<String> {
-        self.forget_before(now_ms);
-        if max_share >= 1.0 || self.total == 0 {
-            return Vec::new();
-        }
-        let total = self.total as f64;
-        self.by_owner
-            .iter()
-            .filter(|(_, n)| **n as f64 / total > max_share)
-            .map(|(o, _)| o.clone())
-            .collect()
-    }
-}
 
 /// Where one job stands in the queue.
 #[derive(Clone, Debug, PartialEq)]
@@ -93,6 +38,7 @@ pub struct QueueStanding {
     pub position: Option<i64>,
     /// Realizations claimed for it over the last minute, and by everyone.
     pub claimed_last_minute: i64,
+    /// Realizations claimed by every job over the last minute.
     pub claimed_all_last_minute: i64,
     /// Realizations claimed for it per second, over the part of the last minute since
     /// its first claim in it (None before a claim 5 s old).
@@ -103,6 +49,7 @@ pub struct QueueStanding {
     /// … up to every δ not converged yet sampled to `max_realizations`: the most that
     /// is left.
     pub remaining_at_most: i64,
+    /// Its priority (one of [`PRIORITIES`]): its claims are in the ratio of the priorities.
     pub priority: i64,
 }
 
@@ -126,6 +73,7 @@ impl QueueStanding {
 /// One owner in `GET /v1/queue`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct OwnerStanding {
+    /// The owner's user name.
     pub owner: String,
     /// Jobs queued or running.
     pub active_jobs: i64,
@@ -147,9 +95,19 @@ fn standing_of(owners: &mut BTreeMap<String, OwnerStanding>, owner: String) -> &
 /// Why a priority was not changed.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub enum PriorityOutcome {
-    Changed { previous: i64 },
-    NotOwner { owner: String },
+    /// The priority was changed.
+    Changed {
+        /// The priority before the change.
+        previous: i64,
+    },
+    /// The job belongs to another user.
+    NotOwner {
+        /// The job's owner.
+        owner: String,
+    },
+    /// The job is past running, in this state.
     NotActive(super::JobState),
+    /// No job has this id.
     NotFound,
 }
 
@@ -159,19 +117,7 @@ impl Store {
         let now = now_ms();
         let since = now - SHARE_WINDOW_MS;
         let ids = serde_json::to_string(job_ids).unwrap_or_else(|_| "[]".into());
-        // The claim order of every job that can still claim (few: the active ones).
-        let order: Vec<i64> = sqlx::query_scalar(
-            "SELECT j.id FROM jobs j LEFT JOIN owners o ON o.owner = j.owner
-             WHERE j.state IN ('queued', 'running')
-             ORDER BY COALESCE(o.pass, 0), j.owner, j.pass, j.id",
-        )
-        .fetch_all(&self.read)
-        .await?;
-        let position: BTreeMap<i64, i64> = order
-            .iter()
-            .enumerate()
-            .map(|(k, id)| (*id, k as i64 + 1))
-            .collect();
+        let position = self.claim_positions().await?;
         let claimed: BTreeMap<i64, (i64, i64)> = sqlx::query_as::<_, (i64, i64, i64)>(
             "SELECT job_id, SUM(realizations), MIN(at) FROM claims
              WHERE at > ? AND job_id IN (SELECT value FROM json_each(?)) GROUP BY job_id",
@@ -198,22 +144,7 @@ impl Store {
         .await?
         .into_iter()
         .collect();
-        // Per job: every δ not converged (nor failed) up to its cap, the others' open
-        // batches, and the open fixed tasks.
-        let at_most: BTreeMap<i64, i64> = sqlx::query_as::<_, (i64, i64)>(
-            "SELECT d.job_id, SUM(CASE WHEN d.n_s IS NULL AND d.error IS NULL
-                 THEN MAX(d.planned, CAST(json_extract(j.spec, '$.sampling.max_realizations') AS INTEGER)) - d.stored
-                 ELSE MAX(d.planned - d.stored, 0) END)
-                 + (SELECT COUNT(*) FROM batches b WHERE b.job_id = d.job_id AND b.delta_index < 0
-                        AND b.state IN ('pending', 'leased'))
-             FROM job_deltas d JOIN jobs j ON j.id = d.job_id
-             WHERE d.job_id IN (SELECT value FROM json_each(?)) GROUP BY d.job_id",
-        )
-        .bind(&ids)
-        .fetch_all(&self.read)
-        .await?
-        .into_iter()
-        .collect();
+        let at_most = self.remaining_at_most(&ids).await?;
         let priorities: Vec<(i64, i64)> = sqlx::query_as(
             "SELECT id, priority FROM jobs WHERE id IN (SELECT value FROM json_each(?))",
         )
@@ -237,6 +168,43 @@ impl Store {
                 (id, standing)
             })
             .collect())
+    }
+
+    /// The 1-based rank of every job that can still claim (few: the active ones), in the
+    /// order the claims favour them now.
+    async fn claim_positions(&self) -> Result<BTreeMap<i64, i64>> {
+        let order: Vec<i64> = sqlx::query_scalar(
+            "SELECT j.id FROM jobs j LEFT JOIN owners o ON o.owner = j.owner
+             WHERE j.state IN ('queued', 'running')
+             ORDER BY COALESCE(o.pass, 0), j.owner, j.pass, j.id",
+        )
+        .fetch_all(&self.read)
+        .await?;
+        Ok(order
+            .iter()
+            .enumerate()
+            .map(|(k, id)| (*id, k as i64 + 1))
+            .collect())
+    }
+
+    /// The most realizations left per job of `ids` (a JSON array): every δ not
+    /// converged (nor failed) up to its cap, the others' open batches, and the open
+    /// fixed tasks.
+    async fn remaining_at_most(&self, ids: &str) -> Result<BTreeMap<i64, i64>> {
+        Ok(sqlx::query_as::<_, (i64, i64)>(
+            "SELECT d.job_id, SUM(CASE WHEN d.n_s IS NULL AND d.error IS NULL
+                 THEN MAX(d.planned, CAST(json_extract(j.spec, '$.sampling.max_realizations') AS INTEGER)) - d.stored
+                 ELSE MAX(d.planned - d.stored, 0) END)
+                 + (SELECT COUNT(*) FROM batches b WHERE b.job_id = d.job_id AND b.delta_index < 0
+                        AND b.state IN ('pending', 'leased'))
+             FROM job_deltas d JOIN jobs j ON j.id = d.job_id
+             WHERE d.job_id IN (SELECT value FROM json_each(?)) GROUP BY d.job_id",
+        )
+        .bind(ids)
+        .fetch_all(&self.read)
+        .await?
+        .into_iter()
+        .collect())
     }
 
     /// Per owner with an active job or a claim in the last minute: its active jobs and

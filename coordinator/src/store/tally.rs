@@ -17,14 +17,17 @@ pub struct Counts {
     pub jobs: [i64; 6],
     /// Indexed like [`BatchState::ALL`].
     pub batches: [i64; 4],
+    /// Realizations stored, of every kind.
     pub realizations: i64,
 }
 
 impl Counts {
+    /// Jobs in `state`.
     pub fn jobs_in(&self, state: JobState) -> i64 {
         self.jobs[job_slot(state)]
     }
 
+    /// Batches in `state`.
     pub fn batches_in(&self, state: BatchState) -> i64 {
         self.batches[batch_slot(state)]
     }
@@ -62,6 +65,8 @@ pub struct Tally {
 }
 
 impl Tally {
+    /// The counts now, each read by itself: a write committing meanwhile may show in some
+    /// and not yet in others.
     pub fn snapshot(&self) -> Counts {
         let load = |a: &AtomicI64| a.load(Ordering::Relaxed);
         Counts {

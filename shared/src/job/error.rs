@@ -70,7 +70,9 @@ mod tests {
 #[derive(Debug, Clone, PartialEq, thiserror::Error, Serialize)]
 #[error("{field}: {message}")]
 pub struct JobError {
+    /// The field's path in the spec (e.g. `analysis.t_window`).
     pub field: String,
+    /// Why it is refused.
     pub message: String,
 }
 

@@ -21,7 +21,7 @@ mod prepare;
 mod run;
 mod spec;
 
-pub use crate::identify::density::Likelihood;
+pub use crate::stats::density::Likelihood;
 pub use error::{JobError, parse_json};
 pub use prepare::{Experiment, PreparedJob};
 pub use run::{FIGURE_DECIMATION, RealizationOutput, Task, TaskOutcome, run_tasks};

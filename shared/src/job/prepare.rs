@@ -9,33 +9,40 @@
 use super::error::{JobError, err};
 use super::limits;
 use super::spec::{ExperimentSpec, Experiments, JobSpec};
-use crate::identify::calibration::Method as CalibrationMethod;
-use crate::identify::channels::{Channel, Channels, Moments};
-use crate::identify::convergence::{ConvergenceRule, RuleViolation};
-use crate::identify::density::Likelihood;
-use crate::identify::spectrum::SpectrumPlan;
 use crate::model::Model;
 use crate::model::params::{ModelParams, ParamError, Preset};
-use crate::model::realization::Window;
+use crate::model::window::Window;
 use crate::random::sg_plus::Dispersion;
+use crate::stats::calibration::Method as CalibrationMethod;
+use crate::stats::channels::{Channel, Channels, Moments};
+use crate::stats::convergence::{ConvergenceRule, RuleViolation};
+use crate::stats::density::Likelihood;
+use crate::stats::spectrum::SpectrumPlan;
 
 /// One experiment once checked.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Experiment {
     /// Germ `germ` of the experiment stream of `seed`.
     Synthetic {
+        /// δ_exp (None: the deterministic model, δ = 0).
         delta: Option<Dispersion>,
+        /// The experiment stream's seed.
         seed: u64,
+        /// The germ drawn from it.
         germ: u64,
     },
     /// ω_bit already resampled onto the window grid, and the window moments of the
     /// channels logged with it (those it did not log are zero: `PreparedJob::channels`
     /// says which are read).
     Series {
+        /// ω_bit at the window's n_t instants, rad/s.
         omega_bit: Vec<f64>,
+        /// The window moments of ROP, TOB and WOB (zero where not logged).
         channels: Channels,
     },
+    /// A spectrum given on the job's frequency grid.
     Spectrum {
+        /// W_k at each f_k.
         values: Vec<f64>,
     },
 }
@@ -43,16 +50,23 @@ pub enum Experiment {
 /// A validated job: defaults resolved, model built, every size checked.
 #[derive(Clone, Debug)]
 pub struct PreparedJob {
+    /// The spec it was prepared from.
     pub spec: JobSpec,
+    /// The model, built once for every task.
     pub model: Model,
+    /// The candidate δ, in the spec's order.
     pub deltas: Vec<Dispersion>,
     /// Every experiment, a synthetic entry of `count` m expanded into its m germs.
     pub experiments: Vec<Experiment>,
     /// The channels every experiment carries besides ω_bit, in [`Channel::ALL`] order
     /// (empty: ω_bit only).
     pub channels: Vec<Channel>,
+    /// The observation window (`analysis.t_window`, `analysis.n_t`).
     pub window: Window,
+    /// The spectrum's frequency grid and its twiddles (`analysis.band_hz`,
+    /// `analysis.n_freq`).
     pub plan: SpectrumPlan,
+    /// The Monte Carlo convergence rule (`sampling`, docs/method.md §2).
     pub rule: ConvergenceRule,
 }
 
@@ -935,7 +949,7 @@ mod tests {
     /// every entry must carry the same ones, and only the learned summary reads them.
     #[test]
     fn channels_are_carried_checked_and_read_by_the_learned_summary_only() {
-        use crate::identify::channels::Channel;
+        use crate::stats::channels::Channel;
         let w = with("{}").unwrap().window;
         let (rate, t0) = (1000.0, w.t_start - 1.0);
         let n = ((w.t_start + w.n_t as f64 * w.sample_interval() - t0) * rate) as usize + 1000;

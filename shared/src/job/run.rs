@@ -14,12 +14,13 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use super::prepare::{Experiment, PreparedJob};
 use super::spec::Reject;
-use crate::identify::channels::Channels;
-use crate::identify::error::AnalysisError;
+use crate::model::SimulationError;
 use crate::model::newmark::SolverStats;
-use crate::model::realization::{Record, SimulationError};
+use crate::model::realization::Record;
 use crate::random::streams::Domain;
 use crate::random::{GMatrix, realization_matrix};
+use crate::stats::channels::Channels;
+use crate::stats::error::AnalysisError;
 
 /// Every how many window samples the time series kept for the figures are taken
 /// (10 Hz with the seed's 100 Hz window: ample for a 0.23 Hz torsional motion).
@@ -33,9 +34,17 @@ pub enum Task {
     Deterministic,
     /// Synthetic experiment `index` (of the job's list of experiments), from the
     /// experiment's own stream.
-    Experiment { index: usize },
+    Experiment {
+        /// Its place in the job's list of experiments.
+        index: usize,
+    },
     /// Realization `index` of candidate `delta_index`.
-    Sample { delta_index: usize, index: u64 },
+    Sample {
+        /// The candidate δ's place in the job's grid.
+        delta_index: usize,
+        /// The realization's index, its germ (docs/method.md §1, "Random numbers").
+        index: u64,
+    },
 }
 
 /// What a simulated task returns, and all that the analysis needs of it.
@@ -45,10 +54,13 @@ pub enum Task {
 /// conv = 0: it is reported and skipped, never a reason to fail the job.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RealizationOutput {
+    /// The spectrum W of ω_bit on the job's frequency grid (docs/method.md §1, step 4).
     pub spectrum: Vec<f64>,
+    /// conv_i = ∫ ‖U‖² dt over the window (docs/method.md §1, step 5).
     pub conv: f64,
     /// ω_bit on every FIGURE_DECIMATION-th window sample.
     pub omega_decimated: Vec<f64>,
+    /// The realization's G_b.
     pub g: GMatrix,
     /// Solver work of every attempt, summed.
     pub stats: SolverStats,

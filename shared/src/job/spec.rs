@@ -8,12 +8,12 @@ use std::collections::BTreeMap;
 
 use super::Likelihood;
 use super::error::{JobError, err, parse_json};
-use crate::identify::calibration::{Groups, Method as CalibrationMethod, Ordering};
-use crate::identify::channels::Channel;
-use crate::identify::convergence::ConvergenceRule;
-use crate::identify::kde::Bandwidth;
-use crate::identify::summary::SummarySettings;
 use crate::model::params::ParamValue;
+use crate::stats::calibration::{Groups, Method as CalibrationMethod, Ordering};
+use crate::stats::channels::Channel;
+use crate::stats::convergence::ConvergenceRule;
+use crate::stats::kde::Bandwidth;
+use crate::stats::summary::SummarySettings;
 
 /// The seed's trial grid δ ∈ {0.01, …, 0.10}.
 pub fn seed_grid() -> Vec<f64> {
@@ -24,14 +24,20 @@ pub fn seed_grid() -> Vec<f64> {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct JobSpec {
+    /// A label (`"unnamed"` when absent).
     #[serde(default = "default_name")]
     pub name: String,
+    /// The model: a preset and parameter overrides.
     pub model: ModelSpec,
+    /// The candidate δ grid, strictly increasing (the seed's 0.01 … 0.10 when absent).
     #[serde(default = "seed_grid")]
     pub deltas: Vec<f64>,
+    /// The observation(s) δ is identified from.
     pub experiment: Experiments,
+    /// The Monte Carlo: seed, sizes, stopping rule, rejection.
     #[serde(default)]
     pub sampling: SamplingSpec,
+    /// The window, the spectrum, the likelihood and the calibration.
     #[serde(default)]
     pub analysis: AnalysisSpec,
     /// The job's weight in the coordinator's fair share (docs/api.md, "Fair shares"),
@@ -54,6 +60,7 @@ pub struct ModelSpec {
     /// `JobSpec::prepare`: an unknown preset is an invalid field (422, "model.preset"),
     /// not a malformed body.
     pub preset: String,
+    /// Overrides of model parameters by name (`worker params` lists them).
     #[serde(default)]
     pub params: BTreeMap<String, ParamValue>,
 }
@@ -63,7 +70,9 @@ pub struct ModelSpec {
 /// it was given.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Experiments {
+    /// A single object.
     One(ExperimentSpec),
+    /// An array of them.
     Many(Vec<ExperimentSpec>),
 }
 
@@ -124,8 +133,11 @@ pub enum ExperimentSpec {
     /// `count` realizations of the same model at δ_exp, from germs 0 … count − 1 of the
     /// experiment's own stream (δ_exp = 0: the deterministic model).
     Synthetic {
+        /// δ_exp: 0 (the deterministic model) or in (0, √(3/7)).
         delta: f64,
+        /// The seed of the experiment stream (a stream no simulation uses).
         seed: u64,
+        /// How many records (1 when absent).
         #[serde(default = "one")]
         count: u64,
         /// The channels each record carries besides ω_bit, taken from its simulation
@@ -137,18 +149,27 @@ pub enum ExperimentSpec {
     /// channels logged with it on the same clock, each optional: ROP (m/s), TOB (N m),
     /// WOB (N).
     Series {
+        /// The sampling rate, Hz.
         sample_rate_hz: f64,
+        /// The time of the first sample, s.
         t0_s: f64,
+        /// ω_bit(t), rad/s.
         omega_bit: Vec<f64>,
+        /// ROP, m/s.
         #[serde(default, skip_serializing_if = "Option::is_none")]
         rop: Option<Vec<f64>>,
+        /// TOB, N m.
         #[serde(default, skip_serializing_if = "Option::is_none")]
         tob: Option<Vec<f64>>,
+        /// WOB, N.
         #[serde(default, skip_serializing_if = "Option::is_none")]
         wob: Option<Vec<f64>>,
     },
     /// A spectrum on the job's frequency grid.
-    Spectrum { values: Vec<f64> },
+    Spectrum {
+        /// W_k at each f_k (`n_freq` finite values ≥ 0).
+        values: Vec<f64>,
+    },
 }
 
 /// The `sampling` field: the Monte Carlo's seed, sizes and stopping rule, and which
@@ -156,12 +177,19 @@ pub enum ExperimentSpec {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SamplingSpec {
+    /// The seed of the realization streams (realization i uses the same germs at every δ).
     pub seed: u64,
+    /// Realizations per batch; the prefix rule checks multiples of it.
     pub batch_size: usize,
+    /// No δ converges with fewer.
     pub min_realizations: usize,
+    /// A δ converges here at the latest.
     pub max_realizations: usize,
+    /// How many previous batches the relative change of conv is checked against.
     pub window: usize,
+    /// The relative-change threshold of conv.
     pub tol: f64,
+    /// Which realizations are left out and replaced by the next germs.
     pub reject: Reject,
 }
 
@@ -227,12 +255,19 @@ impl Reject {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct AnalysisSpec {
+    /// The observation window [t_i, t_f], s.
     pub t_window: [f64; 2],
+    /// Samples in the window.
     pub n_t: usize,
+    /// The spectrum's band [f_lo, f_hi], Hz.
     pub band_hz: [f64; 2],
+    /// Frequencies of the spectrum, n_ω.
     pub n_freq: usize,
+    /// ε of the PCA truncation (paper eq. 14, docs/method.md §3.3).
     pub pca_eps: f64,
+    /// The KDE's bandwidth rule.
     pub bandwidth: Bandwidth,
+    /// Which likelihood (docs/method.md §6.4, §6.8).
     pub likelihood: Likelihood,
     /// A fixed number of components for the whole grid (`common_basis` only); None: from
     /// `pca_eps`.

@@ -177,7 +177,7 @@ pub fn erfc(x: f64) -> f64 {
 
 // ---------------------------------------------------------------------------------------
 // The digamma and trigamma functions (the Fisher information of the SG+ dispersion,
-// `identify::floor`, docs/method.md §7).
+// `stats::floor`, docs/method.md §7).
 //
 // Both by the recurrence ψ(x) = ψ(x + 1) − 1/x, ψ₁(x) = ψ₁(x + 1) + 1/x² up to
 // x ≥ POLYGAMMA_ASYMPTOTIC, then the asymptotic (Stirling) series in 1/x, whose first

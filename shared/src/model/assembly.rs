@@ -46,13 +46,19 @@ impl Family {
 /// The assembled matrices of one family on its free DOFs.
 #[derive(Clone, Debug)]
 pub struct FamilyMatrices {
+    /// The family assembled.
     pub family: Family,
     /// The node carried by each free DOF, in order.
     pub nodes: Vec<usize>,
     /// The component of each free DOF at its node: 0 for a bar's only DOF or a bending
     /// plane's displacement u, 1 for a bending plane's rotation θ.
     pub components: Vec<usize>,
+    /// The mass matrix on the free DOFs; a bending plane's includes M_f when
+    /// [`LateralTerms::fluid_mass`] is set.
     pub mass: DMatrix<f64>,
+    /// The stiffness matrix on the free DOFs; a bending plane's includes K_g, the
+    /// stabilizer spring and (with [`LateralTerms::fluid_stiffness`]) K_f, a
+    /// prestressed torsional family its geometric stiffness N J/A.
     pub stiffness: DMatrix<f64>,
     /// M r on the free DOFs for the unit rigid translation r of the complete
     /// (unconstrained) family (every component-0 DOF = 1): the inertia coupling of a unit

@@ -19,11 +19,17 @@ use crate::random::GMatrix;
 /// The constants a1…a5 and e of the law.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TuckerWang {
+    /// a1, m/s.
     pub a1: f64,
+    /// a2, m/(N s).
     pub a2: f64,
+    /// a3, m/rad.
     pub a3: f64,
+    /// a4, N rad.
     pub a4: f64,
+    /// a5, N m.
     pub a5: f64,
+    /// The regularization speed e of Z(ω) = ω/√(ω² + e²), rad/s (`e_reg`).
     pub e: f64,
     /// Axial speed over which the contact engages (D8 regularized, see [`Self::load`]).
     pub u_contact: f64,
@@ -52,6 +58,7 @@ impl BitLoad {
 }
 
 impl TuckerWang {
+    /// The law of the model's parameters `a1`…`a5`, `e_reg` and `u_contact`.
     pub fn from_params(p: &ModelParams) -> Self {
         TuckerWang {
             a1: p.a1,

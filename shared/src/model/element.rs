@@ -44,15 +44,19 @@ pub fn shear_parameter(ei: f64, ksga: f64, l: f64) -> f64 {
 /// v(s) = N_v·d, θ(s) = N_θ·d for d = [v₁, θ₁, v₂, θ₂].
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct BeamShapes {
+    /// N_v, the displacement's shape functions.
     pub nv: [f64; 4],
     /// ∂N_v/∂x.
     pub dnv: [f64; 4],
+    /// N_θ, the rotation's shape functions.
     pub nth: [f64; 4],
     /// ∂N_θ/∂x.
     pub dnth: [f64; 4],
 }
 
 impl BeamShapes {
+    /// The shape functions at ξ on an element of length `l` (m) with shear parameter
+    /// `phi` (Φ, [`shear_parameter`]).
     pub fn at(xi: f64, l: f64, phi: f64) -> Self {
         let r = 1.0 / (1.0 + phi);
         let (x2, x3) = (xi * xi, xi * xi * xi);

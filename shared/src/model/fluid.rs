@@ -31,20 +31,24 @@ pub struct FluidSection {
     pub d_o: f64,
     /// Hydraulic diameter of the annulus D_h = D_ch − D_o, m.
     pub d_h: f64,
-    /// Inner flow area A_i and outer area A_o of the tube, m².
+    /// Inner flow area A_i = πD_i²/4 of the tube, m².
     pub a_i: f64,
+    /// Outer area A_o = πD_o²/4 of the tube, m².
     pub a_o: f64,
     /// Confinement factor χ = (D_ch² + D_o²)/(D_ch² − D_o²).
     pub chi: f64,
-    /// Flow speed inside the tube (down) and in the annulus (up), m/s.
+    /// Flow speed inside the tube (down) U_i, m/s (D7).
     pub u_inner: f64,
+    /// Flow speed in the annulus (up) U_o, m/s.
     pub u_outer: f64,
-    /// Friction coefficient C_f and extra viscous damping k.
+    /// Friction coefficient C_f of the annular flow.
     pub c_f: f64,
+    /// Extra linear viscous damping k of c_v = ½ρ_fD_oU_oC_f + k, N s/m².
     pub k_fluid: f64,
 }
 
 impl FluidSection {
+    /// The fluid data of section `s`, the volume flow Q = u_i·A_i(pipe) conserved (D7).
     pub fn new(p: &ModelParams, s: &Section) -> Self {
         let a_i = PI * s.d_i * s.d_i / 4.0;
         let a_o = PI * s.d_o * s.d_o / 4.0;

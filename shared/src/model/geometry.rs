@@ -13,7 +13,9 @@ use std::f64::consts::PI;
 /// Section properties of one tube (docs/model.md §1).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Section {
+    /// Outside diameter D_o, m.
     pub d_o: f64,
+    /// Inside diameter D_i, m.
     pub d_i: f64,
     /// Cross-section area A.
     pub area: f64,
@@ -24,6 +26,7 @@ pub struct Section {
 }
 
 impl Section {
+    /// The section of a tube of outside and inside diameters `d_o`, `d_i` (m).
     pub fn tube(d_o: f64, d_i: f64) -> Self {
         let area = PI * (d_o * d_o - d_i * d_i) / 4.0;
         let inertia = PI * (d_o.powi(4) - d_i.powi(4)) / 64.0;
@@ -47,6 +50,8 @@ pub struct Mesh {
 }
 
 impl Mesh {
+    /// The mesh of `p`: `l_dp` of pipe over `l_dc` of collar in elements of
+    /// `element_length`.
     pub fn new(p: &ModelParams) -> Self {
         let pipe = Section::tube(p.d_o_dp, p.d_i_dp);
         let collar = Section::tube(p.d_o_dc, p.d_i_dc);
@@ -60,14 +65,17 @@ impl Mesh {
         Mesh { x, sections }
     }
 
+    /// The number of nodes (161 by default).
     pub fn n_nodes(&self) -> usize {
         self.x.len()
     }
 
+    /// The number of elements (160 by default).
     pub fn n_elements(&self) -> usize {
         self.sections.len()
     }
 
+    /// The length of element e, m.
     pub fn element_length(&self, e: usize) -> f64 {
         self.x[e + 1] - self.x[e]
     }

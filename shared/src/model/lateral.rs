@@ -17,21 +17,25 @@ use serde::{Deserialize, Serialize};
 
 use super::Model;
 use super::forces::SeedForceModel;
-use super::realization::Window;
+use super::newmark::WallContact;
+use super::window::Window;
 
 /// One point of the string whose lateral motion is recorded.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Station {
     /// `near_bit`, `stabilizer` or `observe`.
     pub name: String,
-    /// Its node and depth x (m).
+    /// Its node.
     pub node: usize,
+    /// Its depth x, m.
     pub x: f64,
     /// The radial gap r_g there, m.
     pub gap: f64,
-    /// u_y(t), u_z(t) in the fixed frame and r(t) = √(u_y² + u_z²), m.
+    /// u_y(t) in the fixed frame, m, at the window's samples.
     pub u_y: Vec<f64>,
+    /// u_z(t) in the fixed frame, m.
     pub u_z: Vec<f64>,
+    /// r(t) = √(u_y² + u_z²), m.
     pub r: Vec<f64>,
     /// The wall's normal force on this node, k_ip (r − r_g) where r > r_g, else 0, N.
     pub contact_force: Vec<f64>,
@@ -41,8 +45,9 @@ pub struct Station {
 /// an impact on the stiff wall lasts a few steps, less than a sample interval).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct WallSteps {
-    /// Time steps in the window, and those with some node in contact.
+    /// Time steps in the window.
     pub steps: u64,
+    /// Time steps in the window with some node in contact.
     pub steps_in_contact: u64,
     /// Contact onsets: steps with some node in contact after a step with none.
     pub impacts: u64,
@@ -53,6 +58,7 @@ pub struct WallSteps {
 /// The lateral record of a window (docs/result.md, "lateral").
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct LateralRecord {
+    /// The three stations: `near_bit`, `stabilizer`, `observe`, in this order.
     pub stations: Vec<Station>,
     /// The normal force k_ip (r − r_g) summed over the nodes in contact, N.
     pub contact_force: Vec<f64>,
@@ -60,11 +66,14 @@ pub struct LateralRecord {
     pub rubbing_torque: Vec<f64>,
     /// How many nodes touch the wall.
     pub nodes_in_contact: Vec<u32>,
-    /// Every node's depth x (m), its gap r_g (m), and max over the window's samples of
-    /// r(x, t)/r_g(x) (the envelope; > 1 where the node pushed into the wall).
+    /// Every node's depth x, m.
     pub node_x: Vec<f64>,
+    /// Every node's radial gap r_g, m (§5).
     pub gap: Vec<f64>,
+    /// Every node's max over the window's samples of r(x, t)/r_g(x) (the envelope; > 1
+    /// where the node pushed into the wall).
     pub envelope: Vec<f64>,
+    /// The wall's contacts counted at every time step of the window.
     pub wall: WallSteps,
 }
 
@@ -90,7 +99,9 @@ pub const WHIRL_MIN_CIRCULARITY: f64 = 0.1;
 /// The whirl of one station's orbit (u_y, u_z) over the window.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Whirl {
+    /// The station's name ([`Station::name`]).
     pub station: String,
+    /// Forward, backward or none.
     pub direction: WhirlDirection,
     /// The mean angular velocity of the orbit, rad/s, positive in the sense of Ω (from
     /// y toward z): atan2(Σ p_k × p_k+1, Σ p_k · p_k+1)/Δs over the samples p_k, exact
@@ -109,13 +120,15 @@ pub struct Whirl {
 /// What a user asks first of the lateral record (`worker simulate`, the result).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct LateralSummary {
-    /// The largest r/r_g over nodes and samples, and where: its node's depth x (m).
+    /// The largest r/r_g over nodes and samples.
     pub max_r_over_gap: f64,
+    /// Where it is: its node's depth x, m.
     pub max_r_over_gap_x: f64,
     /// The fraction of the window's samples with some node in contact.
     pub contact_fraction: f64,
-    /// Contact onsets and the largest summed normal force over the window's steps.
+    /// Contact onsets over the window's steps ([`WallSteps::impacts`]).
     pub impacts: u64,
+    /// The largest normal force summed over the string over the window's steps, N.
     pub max_contact_force: f64,
     /// The whirl of each station, `near_bit` first.
     pub whirl: Vec<Whirl>,
@@ -234,14 +247,6 @@ impl LateralRecord {
             wall: self.wall,
         }
     }
-}
-
-/// How the accepted state of a step touches the wall (from [`crate::model::newmark::ExplicitForce::wall_contact`]).
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct WallContact {
-    pub nodes: usize,
-    /// Σ k_ip (r − r_g) over them, N.
-    pub force: f64,
 }
 
 /// Builds a [`LateralRecord`] while a realization is integrated: [`Self::step`] after
@@ -372,6 +377,7 @@ impl<'a> LateralObserver<'a> {
         }
     }
 
+    /// The record, once the time loop is over.
     pub fn finish(self) -> LateralRecord {
         self.record
     }

@@ -16,6 +16,7 @@ use super::assembly::{Family, FamilyMatrices};
 /// The kept modes of one family.
 #[derive(Clone, Debug)]
 pub struct FamilyBasis {
+    /// The family whose modes these are.
     pub family: Family,
     /// The node of each row of `shapes`.
     pub nodes: Vec<usize>,
@@ -41,6 +42,7 @@ impl FamilyBasis {
             .collect()
     }
 
+    /// The number of kept modes, rigid ones included (the family's modal coordinates).
     pub fn n_modes(&self) -> usize {
         self.omega2.len()
     }
@@ -78,21 +80,35 @@ impl FamilyBasis {
     }
 }
 
+/// Why a family's modal basis cannot be built (docs/model.md §3.5).
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ModesError {
+    /// The family's mass matrix is not positive definite (its Cholesky factor fails
+    /// or is singular).
     #[error("the {0:?} mass matrix is not positive definite")]
     MassNotPositive(Family),
+    /// A flexible ω² ≤ 0: the prestressed string buckles (D1).
     #[error(
         "the {family:?} stiffness K + K_g of the prestressed string is not positive definite \
          (lowest omega^2 = {omega2:.4e} s^-2): the string buckles under this prestress; lower f_c"
     )]
-    NotPositiveDefinite { family: Family, omega2: f64 },
+    NotPositiveDefinite {
+        /// The family that buckles.
+        family: Family,
+        /// Its lowest flexible ω², s⁻².
+        omega2: f64,
+    },
+    /// The eigensolver returned a NaN or infinite eigenvalue.
     #[error("the {0:?} eigenproblem gave non-finite eigenvalues (non-finite matrices?)")]
     NonFinite(Family),
+    /// More flexible modes were asked for than the family has free DOFs.
     #[error("{family:?}: {wanted} flexible modes requested but only {available} exist")]
     TooManyModes {
+        /// The family.
         family: Family,
+        /// The flexible modes requested (`n_*_modes`).
         wanted: usize,
+        /// The flexible modes the family has.
         available: usize,
     },
 }

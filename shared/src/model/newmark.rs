@@ -50,6 +50,7 @@ pub struct ReducedSystem {
 }
 
 impl ReducedSystem {
+    /// The number of modal coordinates.
     pub fn n(&self) -> usize {
         self.stiffness.len()
     }
@@ -57,6 +58,8 @@ impl ReducedSystem {
 
 /// A nonlinear law acting at the two bit DOFs.
 pub trait PointLaw {
+    /// The force and torque on the bit, with their Jacobian, at the bit speeds
+    /// v = (u̇_bit, ω_bit) (m/s, rad/s).
     fn load(&self, v: [f64; 2]) -> BitLoad;
 }
 
@@ -81,26 +84,45 @@ pub trait ExplicitForce {
     fn accepted(&mut self, _state: &State) {}
     /// How the last accepted state touches the borehole wall (None: no wall in the
     /// model). Observation only; the integration never asks.
-    fn wall_contact(&self) -> Option<super::lateral::WallContact> {
+    fn wall_contact(&self) -> Option<WallContact> {
         None
     }
+}
+
+/// How the accepted state of a step touches the wall (from [`ExplicitForce::wall_contact`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct WallContact {
+    /// How many nodes touch the wall (r > r_g, docs/model.md §5).
+    pub nodes: usize,
+    /// Σ k_ip (r − r_g) over them, N.
+    pub force: f64,
 }
 
 /// A trial state of the fixed point in a (sub)step of size h from the accepted state
 /// `from`: q = q^p + βh² q̈, q̇ = q̇^p + γh q̈ with the predictor q^p = q + h q̇ + c₁ q̈,
 /// q̇^p = q̇ + c₂ q̈ of `from`; `first`: q̈ is the extrapolation 2q̈ − q̈_prev of `from`.
 pub struct Trial<'a> {
+    /// The time at the end of the (sub)step, s.
     pub t: f64,
+    /// The trial q = q^p + βh² q̈.
     pub q: &'a [f64],
+    /// The trial q̇ = q̇^p + γh q̈.
     pub qd: &'a [f64],
+    /// The trial q̈ of this iteration.
     pub qdd: &'a [f64],
+    /// The accepted state the (sub)step starts from.
     pub from: &'a State,
+    /// Whether this is the first iteration of the (sub)step (q̈ extrapolated).
     pub first: bool,
+    /// The (sub)step size h, s.
     pub h: f64,
-    /// h²(½ − β), h(1 − γ), βh², γh.
+    /// h²(½ − β), the predictor's coefficient of q̈ in q^p.
     pub c1: f64,
+    /// h(1 − γ), the predictor's coefficient of q̈ in q̇^p.
     pub c2: f64,
+    /// βh², the corrector's coefficient of q̈ in q.
     pub bh2: f64,
+    /// γh, the corrector's coefficient of q̈ in q̇.
     pub gh: f64,
 }
 
@@ -121,7 +143,9 @@ impl ExplicitForce for NoExplicitForce {
 /// before the step is halved.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FixedPoint {
+    /// Relative tolerance on ‖q̈^(k+1) − q̈^(k)‖ / ‖q̈^(k+1)‖ (`fixed_point_tol`).
     pub tol: f64,
+    /// Iterations allowed before the step is halved (`fixed_point_max_iter`).
     pub max_iter: u32,
 }
 
@@ -138,12 +162,17 @@ impl Default for FixedPoint {
 /// The state of the integrator at one instant.
 #[derive(Clone, Debug)]
 pub struct State {
+    /// Time, s.
     pub t: f64,
+    /// Modal displacements q.
     pub q: Vec<f64>,
+    /// Modal velocities q̇.
     pub qd: Vec<f64>,
+    /// Modal accelerations q̈.
     pub qdd: Vec<f64>,
     /// Bit speeds (u̇, ω) and the law's load there.
     pub v_bit: [f64; 2],
+    /// The bit law's force, torque and Jacobian at `v_bit`.
     pub bit: BitLoad,
     /// Bit speeds one step earlier, for the Newton predictor.
     pub v_bit_prev: [f64; 2],
@@ -185,14 +214,25 @@ impl SolverStats {
     }
 }
 
+/// Why the integration cannot go on.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum StepError {
+    /// A step still failed (fixed point or bit solve) at the finest sub-step allowed.
     #[error(
         "the implicit bit solve did not converge at t = {t:.6} s even after halving the step {halvings} times"
     )]
-    NoConvergence { t: f64, halvings: u32 },
+    NoConvergence {
+        /// The start of the sub-step that failed, s.
+        t: f64,
+        /// The halvings done before giving up (`max_halvings`).
+        halvings: u32,
+    },
+    /// The state became NaN or infinite (found in the window's record of ω_bit).
     #[error("the state became non-finite at t = {t:.6} s")]
-    NonFinite { t: f64 },
+    NonFinite {
+        /// The time reported, s: the window's end, where the record is checked.
+        t: f64,
+    },
 }
 
 /// Precomputed operators for one step size h = Δt/2^level.
@@ -230,6 +270,8 @@ const NEWTON_REL_TOL: f64 = 1e-12;
 const NEWTON_STEP_TOL: f64 = 1e-9;
 
 impl<'a> Newmark<'a> {
+    /// The integrator of `sys` with step `dt` (s) and Newmark's `beta`, `gamma`, with
+    /// the operators of every sub-step Δt/2^l, l ≤ `max_halvings`, computed once.
     pub fn new(sys: &'a ReducedSystem, dt: f64, beta: f64, gamma: f64, max_halvings: u32) -> Self {
         let levels = (0..=max_halvings)
             .map(|l| {
@@ -279,6 +321,7 @@ impl<'a> Newmark<'a> {
         self
     }
 
+    /// What the solver has done so far.
     pub fn stats(&self) -> SolverStats {
         self.stats
     }

@@ -15,17 +15,27 @@ use std::collections::BTreeMap;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(untagged)]
 pub enum ParamValue {
+    /// A value in the parameter's unit.
     Number(f64),
+    /// A word: only `all`, and only for a count of modes, is accepted.
     Word(String),
 }
 
 /// Errors of parameter handling; each names the parameter at fault.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ParamError {
+    /// No parameter has this name.
     #[error("unknown model parameter '{0}' (`worker params` lists them all)")]
     Unknown(String),
+    /// The value given is not admissible.
     #[error("model parameter '{name}': {reason}")]
-    Invalid { name: String, reason: String },
+    Invalid {
+        /// The parameter.
+        name: String,
+        /// Why its value is refused.
+        reason: String,
+    },
+    /// No preset has this name.
     #[error("unknown preset '{0}' (known: {known})", known = Preset::known_names())]
     UnknownPreset(String),
 }
@@ -41,9 +51,13 @@ fn invalid(name: &str, reason: &str) -> Result<(), ParamError> {
 /// One row of the parameter table.
 #[derive(Clone, Copy, Debug, Serialize)]
 pub struct ParamInfo {
+    /// The parameter's name, as a job or `--param` gives it.
     pub name: &'static str,
+    /// Its unit (`1` for a number without one, a switch or a count).
     pub unit: &'static str,
+    /// Its default value, in that unit.
     pub default: f64,
+    /// What it is, in one line.
     pub meaning: &'static str,
 }
 

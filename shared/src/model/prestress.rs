@@ -19,8 +19,11 @@ pub struct Prestress {
     pub hook_load: f64,
 }
 
+/// Why the static prestress cannot be solved.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum PrestressError {
+    /// The axial stiffness with the top DOF held is not positive definite (its
+    /// Cholesky factorization fails).
     #[error("the axial stiffness with the top held is singular")]
     Singular,
 }

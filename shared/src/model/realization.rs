@@ -9,98 +9,19 @@
 use serde::{Deserialize, Serialize};
 
 use super::Model;
+use super::SimulationError;
 use super::bit_rock::TuckerWang;
 use super::lateral::{LateralObserver, LateralRecord};
 use super::newmark::{
     ExplicitForce, FixedPoint, Newmark, NoExplicitForce, PointLaw, SolverStats, StepError,
 };
+use super::window::Window;
 use crate::random::GMatrix;
-
-/// The observation window [t_start, t_end) sampled at n_t instants t_k = t_start + kΔs.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Window {
-    pub t_start: f64,
-    pub t_end: f64,
-    pub n_t: usize,
-}
-
-impl Default for Window {
-    /// The seed's window (D14): [150, 250] s, 10 000 samples (100 Hz).
-    fn default() -> Self {
-        Window {
-            t_start: 150.0,
-            t_end: 250.0,
-            n_t: 10_000,
-        }
-    }
-}
-
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum SimulationError {
-    #[error("window: {0}")]
-    Window(String),
-    #[error(transparent)]
-    Step(#[from] StepError),
-    /// The solve failed at the model's step and at every finer step tried, the last `dt`.
-    #[error("{reason}")]
-    Unfinished { reason: String, dt: f64 },
-}
-
-impl Window {
-    pub fn sample_interval(&self) -> f64 {
-        (self.t_end - self.t_start) / self.n_t as f64
-    }
-
-    pub fn sample_rate(&self) -> f64 {
-        1.0 / self.sample_interval()
-    }
-
-    /// Check the window against the model's simulated time and step; returns the step
-    /// index of the first sample and the stride in steps.
-    pub fn steps(&self, t_sim: f64, dt: f64) -> Result<(u64, u64), SimulationError> {
-        let bad = |m: String| Err(SimulationError::Window(m));
-        if !(self.t_start.is_finite() && self.t_end.is_finite()) || self.t_start < 0.0 {
-            return bad(format!(
-                "t_window [{}, {}] must be finite and start at t >= 0",
-                self.t_start, self.t_end
-            ));
-        }
-        if self.t_end <= self.t_start {
-            return bad(format!(
-                "t_window [{}, {}] must end after it starts",
-                self.t_start, self.t_end
-            ));
-        }
-        if self.t_end > t_sim * (1.0 + 1e-12) {
-            return bad(format!(
-                "t_window ends at {} s, past the simulated time t_end = {} s",
-                self.t_end, t_sim
-            ));
-        }
-        if self.n_t < 16 {
-            return bad(format!(
-                "n_t = {} is too few samples (need >= 16)",
-                self.n_t
-            ));
-        }
-        let whole = |x: f64| (x - x.round()).abs() <= 1e-6 * x.abs().max(1.0);
-        let first = self.t_start / dt;
-        let stride = self.sample_interval() / dt;
-        if !whole(first) || !whole(stride) || stride.round() < 1.0 {
-            return bad(format!(
-                "the window start ({} s) and the sample interval ({} s) must be whole multiples of dt = {} s",
-                self.t_start,
-                self.sample_interval(),
-                dt
-            ));
-        }
-        Ok((first.round() as u64, stride.round() as u64))
-    }
-}
 
 /// The time series of the window (what the seed's figures 1, 2 and 4 need).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Record {
+    /// The sample times t_k = t_i + kΔs, s.
     pub time: Vec<f64>,
     /// ω_bit(t), rad/s — the observation of the identification.
     pub omega_bit: Vec<f64>,
@@ -154,21 +75,30 @@ impl Record {
 /// of ω_bit; `coordinator figures FILE` draws it.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RunFile {
+    /// The one-line summary `worker simulate` prints.
     pub summary: serde_json::Value,
+    /// Every model parameter by name, defaults resolved, in its unit.
     pub params: std::collections::BTreeMap<String, f64>,
+    /// The window's record at the full sample rate.
     pub record: Record,
+    /// The frequencies f_k of the spectrum, Hz.
     pub frequencies_hz: Vec<f64>,
+    /// W_k, the modulus of the spectrum of ω_bit at each f_k, rad (docs/method.md §1,
+    /// step 4).
     pub spectrum: Vec<f64>,
 }
 
 /// The outcome of one simulated history.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Simulation {
+    /// The realization's G_b, the bit law's random matrix (docs/model.md §8).
     pub g: GMatrix,
+    /// The window's time series.
     pub record: Record,
     /// conv_i = ∫ ‖U‖² dt over the window (rectangle rule on the samples), with U the
     /// response around the prestressed state: u_d and the twist θ − Ωt.
     pub conv: f64,
+    /// What the solver had to do.
     pub stats: SolverStats,
 }
 

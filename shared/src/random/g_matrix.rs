@@ -13,12 +13,16 @@ use serde::{Deserialize, Serialize};
 /// A symmetric 2×2 matrix G_b of the random law (G = I: deterministic).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct GMatrix {
+    /// G₁₁, on the axial term of the law.
     pub g11: f64,
+    /// G₁₂ = G₂₁, the axial–torsional coupling.
     pub g12: f64,
+    /// G₂₂, on the torsional term.
     pub g22: f64,
 }
 
 impl GMatrix {
+    /// G = I: the deterministic law.
     pub const IDENTITY: GMatrix = GMatrix {
         g11: 1.0,
         g12: 0.0,

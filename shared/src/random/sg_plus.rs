@@ -24,8 +24,10 @@ pub fn delta_max() -> f64 {
 #[derive(Clone, Copy, Debug, PartialEq, PartialOrd)]
 pub struct Dispersion(f64);
 
+/// Why a number is not an admissible dispersion.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum DispersionError {
+    /// δ is not finite or not in (0, √(3/7)) (docs/model.md §8, eq. 6).
     #[error(
         "delta = {0} is outside the admissible interval (0, sqrt(3/7) = 0.6547) of the SG+ ensemble"
     )]
@@ -33,6 +35,7 @@ pub enum DispersionError {
 }
 
 impl Dispersion {
+    /// The dispersion δ, refused outside (0, √(3/7)).
     pub fn new(delta: f64) -> Result<Self, DispersionError> {
         if delta.is_finite() && delta > 0.0 && delta < delta_max() {
             Ok(Dispersion(delta))
@@ -41,6 +44,7 @@ impl Dispersion {
         }
     }
 
+    /// δ as a number.
     pub fn value(self) -> f64 {
         self.0
     }

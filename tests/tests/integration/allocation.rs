@@ -11,7 +11,7 @@ use shared::model::Model;
 use shared::model::bit_rock::BitLoad;
 use shared::model::newmark::{Newmark, PointLaw};
 use shared::model::params::{ModelParams, ParamValue, Preset};
-use shared::model::realization::Window;
+use shared::model::window::Window;
 use shared::random::GMatrix;
 
 struct CountingAllocator;

@@ -1,5 +1,5 @@
 //! The calibration of δ_opt, tested as statistical claims (docs: README "What to
-//! expect from the method"; `shared::identify::calibration`).
+//! expect from the method"; `shared::stats::calibration`).
 //!
 //! Every test here works on one set of simulations, made once: the axial–torsional
 //! model at Δt = 1e-3 s, the seed's grid 0.01 … 0.10, 200 realizations per δ (sampling
@@ -12,17 +12,17 @@ use std::path::Path;
 use std::sync::OnceLock;
 
 use shared::identification::{NumericsRecord, RealizationOutput, Task, analyze, run_tasks};
-use shared::identify::calibration::{
-    DeltaSamples, LikelihoodSettings, Method, argmax, pseudo_optima, summarize,
-};
-use shared::identify::channels::Channel;
-use shared::identify::density::{DeltaDensity, densities};
-use shared::identify::kde::Bandwidth;
-use shared::identify::likelihood::optimum;
 use shared::job::{Experiment, JobSpec, Likelihood, PreparedJob};
 use shared::model::realization::Record;
 use shared::protocol::{TaskOutput, WireOutput};
 use shared::random::sg_plus::Dispersion;
+use shared::stats::calibration::{
+    DeltaSamples, LikelihoodSettings, Method, argmax, pseudo_optima, summarize,
+};
+use shared::stats::channels::Channel;
+use shared::stats::density::{DeltaDensity, densities};
+use shared::stats::kde::Bandwidth;
+use shared::stats::likelihood::optimum;
 
 /// Realizations per δ of the shared simulations.
 const N: usize = 200;
@@ -569,7 +569,7 @@ fn ten_experiments_give_a_confidence_set_twice_narrower() {
 type FreshRecord = (
     Vec<f64>,
     shared::random::GMatrix,
-    Option<shared::identify::channels::Channels>,
+    Option<shared::stats::channels::Channels>,
 );
 
 /// Fresh records for the coverage tests: 100 per grid δ from the experiment stream of
@@ -646,9 +646,9 @@ fn judge_fresh_with(
     channels: &[Channel],
 ) -> Fresh {
     use shared::identification::{calibrate, choose_likelihood, likelihood_settings};
-    use shared::identify::calibration::{Observed, central_acceptance};
-    use shared::identify::grid::GridModel;
-    use shared::identify::likelihood::refine;
+    use shared::stats::calibration::{Observed, central_acceptance};
+    use shared::stats::grid::GridModel;
+    use shared::stats::likelihood::refine;
     let s = sims();
     let pool = fresh_pool();
     let mut job = s.job.clone();
@@ -658,7 +658,7 @@ fn judge_fresh_with(
     }
     job.experiments = vec![Experiment::Spectrum { values: Vec::new() }; m];
     job.channels = channels.to_vec();
-    let record = |spectrum: &[f64], c: Option<shared::identify::channels::Channels>| {
+    let record = |spectrum: &[f64], c: Option<shared::stats::channels::Channels>| {
         let mut r = spectrum.to_vec();
         if !channels.is_empty() {
             c.expect("channels stored").features_into(channels, &mut r);

@@ -1,13 +1,15 @@
 //! `coordinator local JOB.json` (the README's first command) as a user runs it: the real
 //! binary, an embedded coordinator and two real worker processes, on a small job. Its
 //! exit status, its output, `OUT/result.json` (docs/result.md) — byte for byte the
-//! library's `identify` of the same spec — and the figures it writes; and a bad job file
-//! refused before anything starts, naming the field at fault.
+//! library's `identify` of the same spec — and the figures it writes; a bad job file
+//! refused before anything starts, naming the field at fault; and a coordinator with no
+//! worker binary to start refused at once, saying how to get one.
 
 use std::path::Path;
-use std::process::{Command, Output};
+use std::process::{Command, Output, Stdio};
+use std::time::Duration;
 
-use drillid_tests::TempDir;
+use drillid_tests::{TempDir, wait_exit};
 use shared::identification::IdentificationResult;
 
 use crate::service::{bins, reference};
@@ -187,5 +189,82 @@ fn coordinator_local_refuses_a_bad_job_naming_the_field() {
         );
         assert!(!stderr.contains("panicked"), "{stderr}");
         assert!(!out.exists(), "{spec}: {} was created", out.display());
+    }
+}
+
+/// The coordinator alone in a directory, no `--worker-bin` and no `DRILLID_WORKER_BIN`:
+/// exit 1 at once, the message names the coordinator's path, the build command of both
+/// binaries and `--worker-bin`, and nothing is created (not even the default `out/`).
+/// A `--worker-bin` that does not exist is refused the same way, naming it.
+#[test]
+fn coordinator_local_without_a_worker_binary_says_how_to_get_one() {
+    let dir = TempDir::new("local-no-worker");
+    let alone = dir
+        .path()
+        .join(format!("coordinator{}", std::env::consts::EXE_SUFFIX));
+    std::fs::copy(&bins().coordinator, &alone).expect("copy the coordinator");
+    let job = dir.path().join("job.json");
+    std::fs::write(&job, LOCAL).unwrap();
+    let missing = dir.path().join("no-such-worker");
+    let cases: [(&[&std::ffi::OsStr], Vec<String>); 2] = [
+        (
+            &[],
+            vec![
+                format!("no worker binary next to {}", alone.display()),
+                "cargo build --release --locked -p coordinator -p worker".into(),
+                "--worker-bin PATH".into(),
+            ],
+        ),
+        (
+            &["--worker-bin".as_ref(), missing.as_os_str()],
+            vec![format!(
+                "--worker-bin (or DRILLID_WORKER_BIN) {}: no such file",
+                missing.display()
+            )],
+        ),
+    ];
+    for (extra, expected) in cases {
+        let mut child = Command::new(&alone)
+            .arg("local")
+            .arg(&job)
+            .args(extra)
+            .current_dir(dir.path())
+            .env_remove("DRILLID_WORKER_BIN")
+            .env_remove("RUST_LOG")
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("start the lone coordinator");
+        let status = wait_exit(&mut child, Duration::from_secs(30));
+        if status.is_none() {
+            let _ = child.kill();
+        }
+        let run = child.wait_with_output().expect("its output");
+        let stderr = text(&run.stderr);
+        assert_eq!(
+            status.and_then(|s| s.code()),
+            Some(1),
+            "{extra:?}: {stderr}"
+        );
+        for e in &expected {
+            assert!(
+                stderr.contains(e.as_str()),
+                "{extra:?}: no '{e}' in: {stderr}"
+            );
+        }
+        assert!(!stderr.contains("panicked"), "{stderr}");
+        assert!(run.stdout.is_empty(), "{}", text(&run.stdout));
+        let mut left: Vec<String> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        left.sort();
+        let mut expected_files = vec![
+            "job.json".to_string(),
+            alone.file_name().unwrap().to_string_lossy().into_owned(),
+        ];
+        expected_files.sort();
+        assert_eq!(left, expected_files, "{extra:?}: it created files");
     }
 }

@@ -26,27 +26,38 @@ pub struct PointArrays {
     pub nth: [Vec<f64>; 4],
     /// ρJ·w·l (f_KE).
     pub w_gyro: Vec<f64>,
-    /// N_v′, N_θ′ and w·l (f_SE).
+    /// N_v′ (f_SE).
     pub dnv: [Vec<f64>; 4],
+    /// N_θ′ (f_SE).
     pub dnth: [Vec<f64>; 4],
+    /// w·l (f_SE).
     pub w_strain: Vec<f64>,
 }
 
 /// The element data of both forces, built once per model.
 #[derive(Clone, Debug, Default)]
 pub struct ElementBatch {
+    /// The number of elements, the length of every array.
     pub n_elements: usize,
+    /// The three Gauss points.
     pub points: [PointArrays; 3],
     /// The linear shape functions [1 − ξ, ξ] at each point (the same in every element).
     pub nlin: [[f64; 2]; 3],
+    /// 1/l of each element, 1/m.
     pub inv_l: Vec<f64>,
+    /// E A of each element, N.
     pub ea: Vec<f64>,
+    /// E I of each element, N m².
     pub ei: Vec<f64>,
+    /// E J of each element, N m².
     pub ej: Vec<f64>,
+    /// E J6 of each element, N m⁴.
     pub ej6: Vec<f64>,
 }
 
 impl ElementBatch {
+    /// The arrays of the element-by-element data `gyro` and `strain` (one entry per
+    /// element each).
     pub fn new(gyro: &[[GyroPoint; 3]], strain: &[StrainElement]) -> Self {
         let ne = gyro.len();
         assert_eq!(strain.len(), ne, "one strain element per element");
@@ -81,14 +92,18 @@ pub struct NodalFields {
     pub y: [[Vec<f64>; 2]; 3],
     /// [u, θ] of [d, v] of the z plane.
     pub z: [[Vec<f64>; 2]; 2],
-    /// θ̇_x = Ω + θ̃̇_x and θ̈_x.
+    /// θ̇_x = Ω + θ̃̇_x, rad/s.
     pub spin_v: Vec<f64>,
+    /// θ̈_x, rad/s².
     pub spin_a: Vec<f64>,
+    /// The dynamic axial displacement u_x, m.
     pub ux: Vec<f64>,
+    /// The twist θ̃_x, rad.
     pub tx: Vec<f64>,
 }
 
 impl NodalFields {
+    /// Zero fields on `n_nodes` nodes.
     pub fn new(n_nodes: usize) -> Self {
         let v = || vec![0.0; n_nodes];
         NodalFields {
@@ -106,13 +121,18 @@ impl NodalFields {
 /// [u₁, θ₁, u₂, θ₂], θ_x and u_x [node 1, node 2].
 #[derive(Clone, Debug, Default)]
 pub struct ElementForces {
+    /// On the y plane's [u₁, θ₁, u₂, θ₂].
     pub y: [Vec<f64>; 4],
+    /// On the z plane's [u₁, θ₁, u₂, θ₂].
     pub z: [Vec<f64>; 4],
+    /// On θ_x of the two nodes.
     pub tx: [Vec<f64>; 2],
+    /// On u_x of the two nodes.
     pub ux: [Vec<f64>; 2],
 }
 
 impl ElementForces {
+    /// Zero forces on `n_elements` elements.
     pub fn new(n_elements: usize) -> Self {
         let v = || vec![0.0; n_elements];
         ElementForces {

@@ -9,7 +9,9 @@
 /// The wall law (k_ip, μ_ip, ε).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Wall {
+    /// Wall stiffness in impacts k_ip, N/m.
     pub k_ip: f64,
+    /// Rubbing friction coefficient μ_ip.
     pub mu_ip: f64,
     /// Regularization speed of the sign of θ̇_x, rad/s.
     pub eps: f64,
@@ -20,7 +22,9 @@ pub struct Wall {
 pub struct NodeContact {
     /// Normal force magnitude k_ip (r − r_g) ≥ 0.
     pub f_n: f64,
+    /// Its y component, −F_n u_y/r, N.
     pub f_y: f64,
+    /// Its z component, −F_n u_z/r, N.
     pub f_z: f64,
     /// Rubbing torque on θ_x.
     pub t_x: f64,

@@ -32,8 +32,11 @@ use crate::model::element::BeamShapes;
 /// Which coupling groups of §3.3 are on.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct StrainGroups {
+    /// The axial–lateral group s₁ (`strain_axial_lateral`).
     pub axial_lateral: bool,
+    /// The axial–torsion group s₂ (`strain_axial_torsion`).
     pub axial_torsion: bool,
+    /// The torsion–bending group s₃ (`strain_torsion_bending`).
     pub torsion_bending: bool,
     /// The cos/sin form of the torsion–bending group and the shear (D2 alternative);
     /// false: the spin-invariant form (default).
@@ -41,6 +44,7 @@ pub struct StrainGroups {
 }
 
 impl StrainGroups {
+    /// Whether some group is on (`rotated` chooses a form, it is not a group).
     pub fn any(&self) -> bool {
         self.axial_lateral || self.axial_torsion || self.torsion_bending
     }
@@ -49,7 +53,9 @@ impl StrainGroups {
 /// Section rigidities of an element.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct StrainSection {
+    /// E A, N.
     pub ea: f64,
+    /// E I, N m².
     pub ei: f64,
     /// E J (J polar).
     pub ej: f64,
@@ -62,24 +68,32 @@ pub struct StrainSection {
 /// One Gauss point: the shape functions the strains need and the weight w·l.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct StrainPoint {
+    /// N_v′ = ∂N_v/∂x (u_y′ = N_v′·d_y).
     pub dnv: [f64; 4],
+    /// N_θ′ = ∂N_θ/∂x (θ_z′ = N_θ′·d_y).
     pub dnth: [f64; 4],
-    /// N_θ (θ_z = N_θ·d_y) and the linear shape of θ_x (rotated form only).
+    /// N_θ (θ_z = N_θ·d_y; rotated form only).
     pub nth: [f64; 4],
+    /// The linear shapes [1 − ξ, ξ] of θ_x (rotated form only).
     pub nlin: [f64; 2],
+    /// The Gauss weight times the element length, w·l, m.
     pub weight: f64,
 }
 
 /// An element's Gauss points and section.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct StrainElement {
+    /// The three Gauss points.
     pub points: [StrainPoint; 3],
+    /// The element's rigidities.
     pub section: StrainSection,
     /// 1/l, the derivative of the linear shape functions.
     pub inv_l: f64,
 }
 
 impl StrainElement {
+    /// The element of length `l` (m) and shear parameter `phi` (Φ) with the rigidities
+    /// `section`, at three Gauss points.
     pub fn new(section: StrainSection, l: f64, phi: f64) -> Self {
         StrainElement {
             points: GAUSS_3.map(|(xi, w)| {
@@ -99,12 +113,16 @@ impl StrainElement {
 }
 
 /// Element DOFs: dynamic axial u_x (2), (u_y, θ_z) plane (4), (u_z, θ_y) plane (4),
-/// twist θ_x (2).
+/// twist θ_x (2); also the layout of the element's force ([`element_force`]).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct StrainDofs {
+    /// The dynamic axial u_x of the two nodes.
     pub ux: [f64; 2],
+    /// The (u_y, θ_z) plane: [u_y₁, θ_z₁, u_y₂, θ_z₂].
     pub y: [f64; 4],
+    /// The (u_z, θ_y) plane: [u_z₁, θ_y₁, u_z₂, θ_y₂].
     pub z: [f64; 4],
+    /// The twist θ̃_x of the two nodes (the spin Ωt is passed apart).
     pub tx: [f64; 2],
 }
 

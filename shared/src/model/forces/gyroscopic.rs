@@ -29,6 +29,7 @@ pub struct GyroPoint {
     pub nth: [f64; 4],
     /// Linear shape functions of θ_x, [1 − ξ, ξ].
     pub nlin: [f64; 2],
+    /// ρJ · w · l, kg m².
     pub weight: f64,
 }
 
@@ -48,23 +49,31 @@ impl GyroPoint {
 /// [u₁, θ₁, u₂, θ₂] each, in that plane's own DOFs.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct PlaneState {
+    /// Displacements.
     pub d: [f64; 4],
+    /// Velocities.
     pub v: [f64; 4],
+    /// Accelerations.
     pub a: [f64; 4],
 }
 
 /// Spin speed and acceleration θ̇_x, θ̈_x at the two nodes of an element.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct SpinState {
+    /// θ̇_x = Ω + θ̃̇_x at the two nodes, rad/s.
     pub v: [f64; 2],
+    /// θ̈_x at the two nodes, rad/s².
     pub a: [f64; 2],
 }
 
 /// Generalized element forces of f_KE: on the y-plane DOFs, the z-plane DOFs and θ_x.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct ElementForce {
+    /// On [u_y₁, θ_z₁, u_y₂, θ_z₂].
     pub y: [f64; 4],
+    /// On [u_z₁, θ_y₁, u_z₂, θ_y₂].
     pub z: [f64; 4],
+    /// On θ_x of the two nodes.
     pub x: [f64; 2],
 }
 

@@ -41,8 +41,7 @@ use std::ops::Range;
 
 use nalgebra::{DMatrix, DVector};
 
-use super::lateral::WallContact;
-use super::newmark::{ExplicitForce, State, Trial};
+use super::newmark::{ExplicitForce, State, Trial, WallContact};
 use contact::Wall;
 use finite_strain::{StrainDofs, StrainElement, StrainGroups};
 use gyroscopic::GyroPoint;
@@ -51,12 +50,15 @@ use gyroscopic::GyroPoint;
 /// all nodes' (u, θ) (rows node·2 + component; zero rows for constrained DOFs).
 #[derive(Clone, Debug)]
 pub struct PlaneExpansion {
+    /// The plane's modal coordinates in the reduced system.
     pub modes: Range<usize>,
+    /// Φ of the plane on every node (rows node·2 + component, one column per mode).
     pub shapes: DMatrix<f64>,
     /// `shapes` stored row-major, for the projection Φᵀf ([`dense::project_add`]).
     pub shapes_t: Vec<f64>,
-    /// Φᵀ C_f Φ and Φᵀ K_f,fol Φ (None: fluid off).
+    /// Φᵀ C_f Φ, the Coriolis and viscous damping of the fluid (§4; None: fluid off).
     pub fluid_damping: Option<DMatrix<f64>>,
+    /// Φᵀ K_f,fol Φ, the friction follower stiffness of the fluid (§4; None: fluid off).
     pub fluid_follower: Option<DMatrix<f64>>,
     /// [−Φᵀ C_f Φ | −Φᵀ K_f,fol Φ] column-major, applied to [q̇; q] in one pass.
     pub fluid: Option<Vec<f64>>,
@@ -88,29 +90,40 @@ impl PlaneExpansion {
 /// Which explicit forces are on.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct ForceSwitches {
+    /// Impacts and rubbing on the borehole wall (§5, `impacts`).
     pub impacts: bool,
+    /// f_KE (§3.2, `gyroscopic`).
     pub gyroscopic: bool,
+    /// The non-diagonal fluid terms (§4, `fluid`).
     pub fluid: bool,
+    /// The groups of f_SE (§3.3, D2).
     pub strain: StrainGroups,
 }
 
 /// The model data of the explicit forces, built once.
 #[derive(Clone, Debug)]
 pub struct SeedForceModel {
+    /// The number of nodes of the mesh.
     pub n_nodes: usize,
+    /// The (u_y, θ_z) plane.
     pub y: PlaneExpansion,
+    /// The (u_z, θ_y) plane.
     pub z: PlaneExpansion,
-    /// Torsional modal coordinates and θ̃_x of every node (rows = nodes).
+    /// The torsional modal coordinates in the reduced system.
     pub torsion_modes: Range<usize>,
+    /// θ̃_x of every node per unit torsional modal coordinate (rows = nodes).
     pub torsion_shapes: DMatrix<f64>,
-    /// Axial modal coordinates and the dynamic u_x of every node (rows = nodes).
+    /// The axial modal coordinates in the reduced system.
     pub axial_modes: Range<usize>,
+    /// The dynamic u_x of every node per unit axial modal coordinate (rows = nodes).
     pub axial_shapes: DMatrix<f64>,
     /// The imposed spin Ω (θ̇_x = Ω + θ̃̇_x).
     pub omega: f64,
+    /// The wall's stiffness and friction (§5).
     pub wall: Wall,
-    /// Gap r_g and outer diameter per node.
+    /// Gap r_g per node, m (the element below the node's, §5).
     pub gap: Vec<f64>,
+    /// Outer diameter D_o per node, m (the element below the node's).
     pub d_o: Vec<f64>,
     /// Gauss points of f_KE per element.
     pub gyro: Vec<[GyroPoint; 3]>,
@@ -118,6 +131,7 @@ pub struct SeedForceModel {
     pub strain: Vec<StrainElement>,
     /// The same data, one array per value (see [`batch`]).
     pub batch: batch::ElementBatch,
+    /// Which explicit forces are on.
     pub switches: ForceSwitches,
 }
 
@@ -132,6 +146,7 @@ impl SeedForceModel {
             || s.strain.axial_torsion
     }
 
+    /// The forces of one integration: this model with fresh work buffers.
     pub fn work(&self) -> SeedForces<'_> {
         let nn = self.n_nodes;
         let plane = |p: &PlaneExpansion| PlaneWork {
@@ -649,8 +664,8 @@ mod tests {
     use crate::model::bit_rock::BitLoad;
     use crate::model::newmark::{FixedPoint, Newmark, PointLaw};
     use crate::model::params::{ModelParams, ParamValue, Preset};
-    use crate::model::realization::Window;
     use crate::model::testing::{Free, seed};
+    use crate::model::window::Window;
     use crate::random::GMatrix;
     use std::collections::BTreeMap;
 

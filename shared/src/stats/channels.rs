@@ -25,8 +25,10 @@ pub enum Channel {
 }
 
 impl Channel {
+    /// Every channel, in the order of [`Channels`].
     pub const ALL: [Channel; 3] = [Channel::Rop, Channel::Tob, Channel::Wob];
 
+    /// The channel's name, as a job spec and a result write it (its serde name).
     pub fn name(self) -> &'static str {
         match self {
             Channel::Rop => "rop",
@@ -39,7 +41,9 @@ impl Channel {
 /// Mean and standard deviation (1/n) of a channel over the window's samples.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Moments {
+    /// The mean, in the channel's unit.
     pub mean: f64,
+    /// The standard deviation (1/n), in the channel's unit.
     pub sd: f64,
 }
 
@@ -62,8 +66,11 @@ impl Moments {
 /// The moments of every channel of one realization's window.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Channels {
+    /// Rate of penetration, m/s.
     pub rop: Moments,
+    /// Torque on bit, N m.
     pub tob: Moments,
+    /// Weight on bit, N.
     pub wob: Moments,
 }
 
@@ -71,6 +78,7 @@ impl Channels {
     /// The number of stored values (and of blob f64s): mean and sd of each channel.
     pub const LEN: usize = 6;
 
+    /// The moments of the record's `rop`, `tob` and `wob` samples.
     pub fn of(record: &Record) -> Channels {
         Channels {
             rop: Moments::of(&record.rop),
@@ -79,6 +87,7 @@ impl Channels {
         }
     }
 
+    /// The moments of one channel.
     pub fn get(&self, channel: Channel) -> Moments {
         match channel {
             Channel::Rop => self.rop,

@@ -52,7 +52,9 @@ impl Default for ConvergenceRule {
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
 #[error("{field} {message}")]
 pub struct RuleViolation {
+    /// The rule's field at fault (`batch_size`, `window`, …).
     pub field: &'static str,
+    /// Why, as a phrase that follows the field's name.
     pub message: String,
 }
 
@@ -198,9 +200,15 @@ pub fn conv_history(conv_i: &[f64]) -> Vec<f64> {
 #[serde(rename_all = "snake_case")]
 pub enum Verdict {
     /// Analyse exactly realizations 0 … n_s − 1.
-    Converged { n_s: usize },
+    Converged {
+        /// n_s, the number of realizations to analyse.
+        n_s: usize,
+    },
     /// Nothing can be decided before realizations 0 … up_to − 1 are all available.
-    NeedMore { up_to: usize },
+    NeedMore {
+        /// The number of realizations needed before the next decision.
+        up_to: usize,
+    },
 }
 
 /// |a − b| / |a|, with 0/0 := 0 (identical values have not changed, e.g. an all-zero conv history).

@@ -1,4 +1,4 @@
-//! The error type of the whole `identify` module.
+//! The error type of the whole `stats` module.
 //!
 //! Why one type for spectrum, convergence, PCA, KDE, density, likelihood and
 //! calibration: their errors are all "this input cannot be analysed" (too few samples,
@@ -13,13 +13,24 @@
 pub enum AnalysisError {
     /// Fewer samples than the computation needs (a covariance or a standard deviation needs 2).
     #[error("too few samples: {n}")]
-    TooFewSamples { n: usize },
+    TooFewSamples {
+        /// The number of samples given.
+        n: usize,
+    },
     /// A vector does not have the length its context requires.
     #[error("length mismatch: expected {expected}, got {got}")]
-    LengthMismatch { expected: usize, got: usize },
+    LengthMismatch {
+        /// The length required.
+        expected: usize,
+        /// The length given.
+        got: usize,
+    },
     /// A NaN or infinity, located by `what` (e.g. `spectra[3][17]`).
     #[error("non-finite value in {what}")]
-    NonFinite { what: String },
+    NonFinite {
+        /// Where the value is.
+        what: String,
+    },
     /// A frequency or δ grid that cannot be used.
     #[error("bad grid: {0}")]
     BadGrid(String),
@@ -31,10 +42,16 @@ pub enum AnalysisError {
     InvalidRule(String),
     /// The data have no spread (e.g. all spectra equal: δ = 0 simulated as if random).
     #[error("zero variance: {what}")]
-    ZeroVariance { what: String },
+    ZeroVariance {
+        /// What has no spread.
+        what: String,
+    },
     /// nalgebra's symmetric eigen-solver did not converge within its iteration budget.
     #[error("symmetric eigen-decomposition of a {dim}x{dim} matrix did not converge")]
-    EigenFailed { dim: usize },
+    EigenFailed {
+        /// The matrix's dimension.
+        dim: usize,
+    },
 }
 
 #[cfg(test)]

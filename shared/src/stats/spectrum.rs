@@ -324,7 +324,7 @@ pub fn direct_modulus(samples: &[f64], sample_rate_hz: f64, freqs: &[f64]) -> Ve
 #[allow(clippy::disallowed_methods)]
 mod tests {
     use super::*;
-    use crate::identify::test_rng::TestRng;
+    use crate::stats::test_rng::TestRng;
     use rustfft::num_complex::Complex;
 
     const N_T: usize = 10_000;

@@ -81,6 +81,7 @@ pub struct DeltaAnalysis {
 /// The density model of one δ.
 #[derive(Clone, Debug)]
 pub struct DeltaDensity {
+    /// The grid δ whose spectra these are.
     pub delta: f64,
     basis: Arc<Pca>,
     /// Coordinates divided by √λ_k (the seed's scores) or not (common basis).
@@ -208,6 +209,7 @@ impl DeltaDensity {
         self.n_s
     }
 
+    /// The PCA basis of the coordinates: this δ's own (seed) or the pooled one.
     pub fn basis(&self) -> &Pca {
         &self.basis
     }

@@ -236,7 +236,7 @@ pub fn log_density(samples: &[f64], y: f64, rule: Bandwidth) -> f64 {
 #[allow(clippy::disallowed_methods)]
 mod tests {
     use super::*;
-    use crate::identify::test_rng::TestRng;
+    use crate::stats::test_rng::TestRng;
 
     const RULES: [Bandwidth; 2] = [Bandwidth::Silverman, Bandwidth::SoizeCorrected];
 

@@ -131,10 +131,15 @@ pub fn argmax(l: &[f64]) -> usize {
 /// The settings of a likelihood over the grid: which one, and its parameters.
 #[derive(Clone, Debug)]
 pub struct LikelihoodSettings {
+    /// Which likelihood (`analysis.likelihood`, docs/method.md §6.4).
     pub likelihood: Likelihood,
+    /// ε of the choice of N_red (`analysis.pca_eps`, method.md §3.3).
     pub eps: f64,
+    /// A fixed N instead of ε's (`analysis.n_red`; the common basis only).
     pub n_red: Option<usize>,
+    /// The KDE's bandwidth rule (`analysis.bandwidth`, method.md §3.5).
     pub bandwidth: Bandwidth,
+    /// The learned summary's P and ridge (`analysis.summary`).
     pub summary: SummarySettings,
     /// The channels whose features follow each record's spectrum (the learned summary
     /// only; empty: ω_bit alone).
@@ -175,9 +180,9 @@ pub fn refine(deltas: &[f64], l: &[f64]) -> f64 {
 #[allow(clippy::disallowed_methods)]
 mod tests {
     use super::*;
-    use crate::identify::kde;
-    use crate::identify::pca::Pca;
-    use crate::identify::test_rng::TestRng;
+    use crate::stats::kde;
+    use crate::stats::pca::Pca;
+    use crate::stats::test_rng::TestRng;
 
     const GRID: [f64; 10] = [0.01, 0.02, 0.03, 0.04, 0.05, 0.06, 0.07, 0.08, 0.09, 0.10];
     const DELTA_EXP: f64 = 0.06;

@@ -1,4 +1,4 @@
-//! Random test data for the unit tests of `identify`: a ChaCha8 generator
+//! Random test data for the unit tests of `stats`: a ChaCha8 generator
 //! (`rand_chacha`, the generator of the crate's own streams) seeded by a number, and
 //! standard normals by `statrs` (ziggurat).
 //!

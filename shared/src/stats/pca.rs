@@ -365,7 +365,7 @@ impl Pca {
 #[allow(clippy::disallowed_methods)]
 mod tests {
     use super::*;
-    use crate::identify::test_rng::TestRng;
+    use crate::stats::test_rng::TestRng;
 
     /// A fixed orthogonal n × n matrix: product of Householder reflections from fixed vectors.
     fn orthogonal(n: usize) -> DMatrix<f64> {

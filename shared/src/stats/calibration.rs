@@ -80,13 +80,15 @@ pub enum Groups {
 /// One row of the confusion matrix: where δ_opt falls when the truth is `delta`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct CalibrationRow {
+    /// δ_i, the grid δ taken as the truth.
     pub delta: f64,
     /// Pseudo-experiments (groups of germs) at this δ.
     pub n: usize,
     /// How many of them gave each grid δ as δ_opt (one count per grid δ).
     pub counts: Vec<usize>,
-    /// Mean and standard deviation (1/(n − 1)) of their δ_opt; NaN-free: 0 when n < 2.
+    /// Mean of their δ_opt.
     pub mean: f64,
+    /// Standard deviation (1/(n − 1)) of their δ_opt; NaN-free: 0 when n < 2.
     pub sd: f64,
     /// Fraction of them whose δ_opt is the first or last grid δ.
     pub edge_fraction: f64,
@@ -104,6 +106,7 @@ pub struct CalibrationRow {
 /// Where the continuous δ̂ falls when the truth is a row's δ.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ContinuousRow {
+    /// Mean of the δ̂.
     pub mean: f64,
     /// Standard deviation (1/(n − 1)); 0 when n < 2.
     pub sd: f64,
@@ -112,12 +115,14 @@ pub struct ContinuousRow {
     /// The central belt at the level: at most ⌊n α/2⌋ pseudo-experiments below `lo`,
     /// as many above `hi`.
     pub lo: f64,
+    /// The upper end of the belt (see `lo`).
     pub hi: f64,
 }
 
 /// The Neyman confidence set of the observed δ_opt.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ConfidenceSet {
+    /// The level 1 − α of the set.
     pub level: f64,
     /// {δ_i : observed δ_opt ∈ A_i}, increasing.
     pub deltas: Vec<f64>,
@@ -129,6 +134,7 @@ pub struct ConfidenceSet {
     pub pseudo_experiments: usize,
     /// Germs left out together per pseudo-experiment (the job's number of experiments).
     pub group_size: usize,
+    /// How the germs were left out.
     pub method: Method,
     /// How the acceptance regions were chosen (`highest_counts` when read from a result
     /// written before the field).
@@ -141,6 +147,7 @@ pub struct ConfidenceSet {
     /// missing and why the set has holes.
     #[serde(default = "yes")]
     pub contiguous: bool,
+    /// Which values inside the set's range are left out, and why (None when contiguous).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub note: Option<String>,
     /// The set of δ whose interpolated belt holds the observed continuous δ̂, as its
@@ -166,6 +173,8 @@ impl Ordering {
 /// What the calibration needs of one δ: its samples in index order, their germs and
 /// their G_b (which the learned-summary likelihood is trained on).
 pub struct DeltaSamples<'a> {
+    /// The δ's records (spectra, with channel features for the learned summary), in
+    /// index order.
     pub spectra: &'a [Vec<f64>],
     /// Realization indices of `spectra`, strictly increasing.
     pub germs: &'a [u64],
@@ -373,29 +382,38 @@ pub fn on_the_grid(deltas: &[f64], optima: &[Vec<usize>]) -> Vec<Vec<Pseudo>> {
 /// ([`super::likelihood::refine`]).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Pseudo {
+    /// The grid index of δ_opt.
     pub index: usize,
+    /// The continuous δ̂.
     pub delta_hat: f64,
 }
 
 /// The observed experiments' answer, as [`Pseudo`]; `delta_hat` None: no continuous set.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Observed {
+    /// The grid index of the observed δ_opt.
     pub index: usize,
+    /// The observed continuous δ̂.
     pub delta_hat: Option<f64>,
 }
 
 /// The level of the set and the order of its acceptance regions.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct SetSettings {
+    /// The level 1 − α.
     pub level: f64,
+    /// How the acceptance regions are chosen.
     pub ordering: Ordering,
 }
 
 /// What stands behind the rows, for the result to say.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Provenance {
+    /// m, the germs left out together per pseudo-experiment.
     pub group_size: usize,
+    /// How they were left out.
     pub method: Method,
+    /// Folds of the cross-fit (None for the other methods).
     pub folds: Option<usize>,
     /// Distinct germs behind each row.
     pub germs: Vec<usize>,
@@ -411,17 +429,20 @@ pub struct LikelihoodChoice {
     /// Folds K of the cross-fit: the choice saw the germs of folds 0 … selection_folds − 1,
     /// the calibration's pseudo-experiments come from the others.
     pub folds: usize,
+    /// ⌊K/2⌋, the folds whose germs the choice saw.
     pub selection_folds: usize,
 }
 
 /// One likelihood as `auto` judged it, on the selection half of the germs.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Candidate {
+    /// The likelihood judged.
     pub likelihood: Likelihood,
     /// The mean number of grid δ in a pseudo-experiment's confidence set.
     pub mean_set_size: f64,
     /// The coverage its calibration claimed on that half.
     pub coverage: f64,
+    /// The pseudo-experiments of that half it was judged on.
     pub pseudo_experiments: usize,
 }
 
@@ -665,6 +686,7 @@ pub fn summarize_pseudo(
 pub struct CrossFitSettings {
     /// Folds K: germ g belongs to fold g mod K.
     pub folds: usize,
+    /// How the m germs of a pseudo-experiment are chosen within a fold.
     pub groups: Groups,
     /// At most this many pseudo-experiments per δ (spread evenly over the folds); None:
     /// every germ when m = 1, every consecutive group, or n_s random subsets.

@@ -71,6 +71,7 @@ pub struct SummaryReport {
     /// channel of the experiments); none with ω_bit alone.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub channels: Vec<Channel>,
+    /// The ridge penalty λ used.
     pub ridge: f64,
     /// In-sample R² of Ĝ₁₁, Ĝ₁₂, Ĝ₂₂ over the realizations of every δ.
     pub r2: [f64; 3],
@@ -327,6 +328,7 @@ impl SummaryModel {
         })
     }
 
+    /// What the fitted regression says of itself.
     pub fn report(&self) -> &SummaryReport {
         &self.report
     }
@@ -637,8 +639,8 @@ mod tests {
     /// within 15 % of the oracle.
     #[test]
     fn exact_records_reach_the_oracle_and_g12_alone_does_not() {
-        use crate::identify::floor::{floor_all_g, oracle_delta};
-        use crate::identify::likelihood::refine;
+        use crate::stats::floor::{floor_all_g, oracle_delta};
+        use crate::stats::likelihood::refine;
         let n = 400;
         let gs: Vec<Vec<GMatrix>> = GRID
             .iter()

@@ -8,12 +8,11 @@ use axum::response::{IntoResponse, Response};
 use axum::{Extension, Json};
 use serde_json::{Value, json};
 
-use super::detached;
+use super::detached::detached;
 use super::error::ApiError;
 use crate::access::User;
-use crate::service::SubmitError;
 use crate::state::AppState;
-use crate::store::{CancelOutcome, PriorityOutcome, PurgeOutcome, QueueStanding, ResultLookup};
+use crate::store::QueueStanding;
 
 /// `POST /v1/jobs`: validate, store, expand into batches; the job is the caller's. An
 /// invalid body is refused with the field at fault, and nothing is stored.
@@ -28,30 +27,19 @@ pub async fn submit(
             .with_detail(json!({"field": "body"}))
     })?;
     let (service, owner) = (state.service.clone(), user.clone());
-    match detached(async move { service.jobs().submit(&text, &owner).await }).await {
-        Ok(job) => {
-            let url = format!("/v1/jobs/{}", job.uid);
-            Ok((
-                StatusCode::CREATED,
-                [(header::LOCATION, url.clone())],
-                Json(json!({"id": job.uid, "status_url": url})),
-            )
-                .into_response())
-        }
-        // The message starts with the field ("deltas[1]: …"), which `detail.field` repeats.
-        Err(SubmitError::Parse(e)) => Err(ApiError::new(StatusCode::BAD_REQUEST, e.to_string())
-            .with_detail(json!({"field": e.field}))),
-        Err(SubmitError::Invalid(e)) => Err(ApiError::new(
-            StatusCode::UNPROCESSABLE_ENTITY,
-            e.to_string(),
-        )
-        .with_detail(json!({"field": e.field}))),
-        Err(SubmitError::Store(e)) => Err(e.into()),
-    }
+    let job = detached(async move { service.jobs().submit(&text, &owner).await }).await?;
+    let url = format!("/v1/jobs/{}", job.uid);
+    Ok((
+        StatusCode::CREATED,
+        [(header::LOCATION, url.clone())],
+        Json(json!({"id": job.uid, "status_url": url})),
+    )
+        .into_response())
 }
 
 /// Jobs per page of `GET /v1/jobs` unless `limit` says otherwise, and the most.
 pub const DEFAULT_PAGE: usize = 100;
+/// The largest `limit` of `GET /v1/jobs` (a larger one is 400).
 pub const MAX_PAGE: usize = 1000;
 
 /// `GET /v1/jobs[?limit=N][&after=ID]`: the jobs oldest first, a page at a time.
@@ -122,7 +110,8 @@ fn page_params(pairs: Vec<(String, String)>) -> Result<(usize, Option<String>), 
                 limit = Some(n);
             }
             "after" if after.is_none() => {
-                super::check_job_id(&value).map_err(|_| bad("after", "must be a job id".into()))?;
+                super::params::check_job_id(&value)
+                    .map_err(|_| bad("after", "must be a job id".into()))?;
                 after = Some(value);
             }
             "limit" | "after" => return Err(bad(&key, "given twice".into())),
@@ -152,21 +141,12 @@ fn queue_json(q: &QueueStanding) -> Value {
     })
 }
 
-fn no_job(id: &str) -> ApiError {
-    ApiError::not_found(format!("id: no job {id}")).with_detail(json!({"field": "id"}))
-}
-
 /// `GET /v1/jobs/{id}`.
 pub async fn status(
     State(state): State<AppState>,
     Path(id): Path<String>,
 ) -> Result<Json<Value>, ApiError> {
-    let view = state
-        .service
-        .jobs()
-        .status(&id)
-        .await?
-        .ok_or_else(|| no_job(&id))?;
+    let view = state.service.jobs().status(&id).await?;
     let deltas: Vec<Value> = view
         .deltas
         .iter()
@@ -222,120 +202,108 @@ pub async fn result(
     State(state): State<AppState>,
     Path(id): Path<String>,
 ) -> Result<Response, ApiError> {
-    match state.service.jobs().result(&id).await? {
-        ResultLookup::Ready(text) => {
-            Ok(([(header::CONTENT_TYPE, "application/json")], text).into_response())
+    let text = state.service.jobs().result(&id).await?;
+    Ok(([(header::CONTENT_TYPE, "application/json")], text).into_response())
+}
+
+/// The query of `DELETE /v1/jobs/{id}`: `purge` and `keep_results`, each `true` or
+/// `false`, nothing else; `keep_results` only with `purge`. A refusal is a 400 naming the
+/// parameter (the names and values come from the client: cut, and quoted).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct DeleteQuery {
+    purge: bool,
+    keep_results: bool,
+}
+
+impl<S: Send + Sync> axum::extract::FromRequestParts<S> for DeleteQuery {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(
+        parts: &mut axum::http::request::Parts,
+        state: &S,
+    ) -> Result<Self, ApiError> {
+        let refuse = |field: &str, message: String| {
+            ApiError::bad_request(message).with_detail(json!({"field": field}))
+        };
+        let Query(pairs) = Query::<Vec<(String, String)>>::from_request_parts(parts, state)
+            .await
+            .map_err(|e: QueryRejection| {
+                let message = format!("query: not a query string: {}", e.body_text());
+                refuse("query", message)
+            })?;
+        let mut q = DeleteQuery::default();
+        for (key, value) in pairs {
+            let flag = match key.as_str() {
+                "purge" => &mut q.purge,
+                "keep_results" => &mut q.keep_results,
+                _ => {
+                    let name: String = key.chars().take(40).collect();
+                    let message = format!(
+                        "{name}: unknown parameter {} (DELETE takes purge and keep_results)",
+                        super::params::shown(&key)
+                    );
+                    return Err(refuse(&name, message));
+                }
+            };
+            *flag = match value.as_str() {
+                "true" => true,
+                "false" => false,
+                _ => {
+                    let message = format!(
+                        "{key}: expected true or false, got {}",
+                        super::params::shown(&value)
+                    );
+                    return Err(refuse(&key, message));
+                }
+            };
         }
-        ResultLookup::NotReady(s) => Err(ApiError::new(
-            StatusCode::CONFLICT,
-            format!(
-                "job {id} is {}: its result exists once it is done",
-                s.as_str()
-            ),
-        )
-        .with_detail(json!({"state": s.as_str()}))),
-        ResultLookup::NotFound => Err(no_job(&id)),
+        if q.keep_results && !q.purge {
+            let message = "keep_results: only with purge=true".to_string();
+            return Err(refuse("keep_results", message));
+        }
+        Ok(q)
     }
 }
 
-/// `DELETE /v1/jobs/{id}`: cancel, by the job's owner only (403 for another user,
-/// docs/api.md); the holders of its batches are told to stop. With `?purge=true`:
-/// remove a finished job and everything of it (`&keep_results=true`: all but its
-/// result), 409 while it is active.
-pub async fn cancel(
+/// `DELETE /v1/jobs/{id}`: cancel the job, or with `?purge=true` purge it.
+pub async fn delete(
     State(state): State<AppState>,
     Extension(user): Extension<User>,
     Path(id): Path<String>,
-    query: Result<Query<Vec<(String, String)>>, QueryRejection>,
+    query: DeleteQuery,
 ) -> Result<Json<Value>, ApiError> {
-    let refuse = |field: &str, message: String| {
-        ApiError::bad_request(message).with_detail(json!({"field": field}))
-    };
-    let pairs = query
-        .map_err(|e| {
-            refuse(
-                "query",
-                format!("query: not a query string: {}", e.body_text()),
-            )
-        })?
-        .0;
-    let (mut purge, mut keep_results) = (false, false);
-    for (key, value) in pairs {
-        let flag = match key.as_str() {
-            "purge" => &mut purge,
-            "keep_results" => &mut keep_results,
-            _ => {
-                // The name comes from the client: cut, and quoted in the message.
-                let name: String = key.chars().take(40).collect();
-                let message = format!(
-                    "{name}: unknown parameter {} (DELETE takes purge and keep_results)",
-                    super::shown(&key)
-                );
-                return Err(refuse(&name, message));
-            }
-        };
-        *flag = match value.as_str() {
-            "true" => true,
-            "false" => false,
-            _ => {
-                let message = format!(
-                    "{key}: expected true or false, got {}",
-                    super::shown(&value)
-                );
-                return Err(refuse(&key, message));
-            }
-        };
+    if query.purge {
+        purge(state, user, id, query.keep_results).await
+    } else {
+        cancel(state, user, id).await
     }
-    if keep_results && !purge {
-        return Err(refuse(
-            "keep_results",
-            "keep_results: only with purge=true".into(),
-        ));
-    }
-    let not_owner = |owner: String, what: &str| {
-        ApiError::new(
-            StatusCode::FORBIDDEN,
-            format!(
-                "authorization: job {id} belongs to {owner}; only its owner may {what} it (you \
-                 are {user})"
-            ),
-        )
-        .with_detail(json!({"field": "authorization", "owner": owner, "user": user.as_str()}))
-    };
-    let (service, job, by) = (state.service.clone(), id.clone(), user.clone());
-    if purge {
-        return match detached(async move { service.jobs().purge(&job, &by, keep_results).await })
-            .await?
-        {
-            PurgeOutcome::Purged {
-                kept_result,
-                realizations,
-                ..
-            } => Ok(Json(json!({
-                "id": id,
-                "purged": true,
-                "kept_result": kept_result,
-                "realizations_removed": realizations,
-            }))),
-            PurgeOutcome::NotOwner { owner } => Err(not_owner(owner, "purge")),
-            PurgeOutcome::Active(s) => Err(ApiError::new(
-                StatusCode::CONFLICT,
-                format!("job {id} is {}; cancel it first, then purge it", s.as_str()),
-            )
-            .with_detail(json!({"state": s.as_str()}))),
-            PurgeOutcome::NotFound => Err(no_job(&id)),
-        };
-    }
-    match detached(async move { service.jobs().cancel(&job, &by).await }).await? {
-        CancelOutcome::Cancelled { .. } => Ok(Json(json!({"id": id, "state": "cancelled"}))),
-        CancelOutcome::NotOwner { owner } => Err(not_owner(owner, "cancel")),
-        CancelOutcome::NotActive(s) => Err(ApiError::new(
-            StatusCode::CONFLICT,
-            format!("job {id} is already {}", s.as_str()),
-        )
-        .with_detail(json!({"state": s.as_str()}))),
-        CancelOutcome::NotFound => Err(no_job(&id)),
-    }
+}
+
+/// Cancel, by the job's owner only (403 for another user, docs/api.md); the holders of
+/// its batches are told to stop.
+async fn cancel(state: AppState, user: User, id: String) -> Result<Json<Value>, ApiError> {
+    let (service, job) = (state.service.clone(), id.clone());
+    detached(async move { service.jobs().cancel(&job, &user).await }).await?;
+    Ok(Json(json!({"id": id, "state": "cancelled"})))
+}
+
+/// Remove a finished job and everything of it (`keep_results`: all but its result), by
+/// its owner only; 409 while it is active.
+async fn purge(
+    state: AppState,
+    user: User,
+    id: String,
+    keep_results: bool,
+) -> Result<Json<Value>, ApiError> {
+    let (service, job) = (state.service.clone(), id.clone());
+    let realizations =
+        detached(async move { service.jobs().purge(&job, &user, keep_results).await }).await?;
+    Ok(Json(json!({
+        "id": id,
+        "purged": true,
+        "kept_result": keep_results,
+        "realizations_removed": realizations,
+    })))
 }
 
 /// `GET /v1/workers`: the workers seen, most recent first.
@@ -399,28 +367,11 @@ pub async fn patch(
     }
     let (service, job, by) = (state.service.clone(), id.clone(), user.clone());
     let priority = patch.priority;
-    match detached(async move { service.jobs().set_priority(&job, &by, priority).await }).await? {
-        PriorityOutcome::Changed { previous } => Ok(Json(
-            json!({"id": id, "priority": priority, "previous_priority": previous}),
-        )),
-        PriorityOutcome::NotOwner { owner } => Err(ApiError::new(
-            StatusCode::FORBIDDEN,
-            format!(
-                "authorization: job {id} belongs to {owner}; only its owner may change its \
-                 priority (you are {user})"
-            ),
-        )
-        .with_detail(json!({"field": "authorization", "owner": owner, "user": user.as_str()}))),
-        PriorityOutcome::NotActive(s) => Err(ApiError::new(
-            StatusCode::CONFLICT,
-            format!(
-                "job {id} is already {}: its priority no longer matters",
-                s.as_str()
-            ),
-        )
-        .with_detail(json!({"state": s.as_str()}))),
-        PriorityOutcome::NotFound => Err(no_job(&id)),
-    }
+    let previous =
+        detached(async move { service.jobs().set_priority(&job, &by, priority).await }).await?;
+    Ok(Json(
+        json!({"id": id, "priority": priority, "previous_priority": previous}),
+    ))
 }
 
 /// `GET /v1/queue`: per owner, its active jobs, the realizations claimed for it per

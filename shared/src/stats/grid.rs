@@ -70,6 +70,7 @@ impl GridModel {
         }
     }
 
+    /// The learned summary's report (None for the KDE likelihoods).
     pub fn summary_report(&self) -> Option<&SummaryReport> {
         match self {
             GridModel::Kde(_) => None,

@@ -1,0 +1,50 @@
+//! The parameters of a path (job and batch ids) and how a value the client sent is
+//! quoted back in a message: checked before anything reads the database, and never
+//! echoed unbounded.
+
+use serde_json::json;
+
+use super::error::ApiError;
+
+/// The longest job id accepted in a path (ours are UUIDs, 36 characters; those of
+/// earlier versions 19 hex digits).
+pub const MAX_JOB_ID: usize = 64;
+
+/// A job id in a path: 1 to [`MAX_JOB_ID`] ASCII letters, digits, `-` or `_` (a
+/// well-formed id that names no job is a 404).
+pub fn check_job_id(id: &str) -> Result<(), ApiError> {
+    let ok = !id.is_empty()
+        && id.len() <= MAX_JOB_ID
+        && id
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_');
+    if ok {
+        return Ok(());
+    }
+    Err(ApiError::bad_request(format!(
+        "id: a job id is 1 to {MAX_JOB_ID} letters, digits, '-' or '_' (got {})",
+        shown(id)
+    ))
+    .with_detail(json!({"field": "id"})))
+}
+
+/// A batch id in a path: a decimal integer >= 1.
+pub fn check_batch_id(id: &str) -> Result<i64, ApiError> {
+    match id.parse::<i64>() {
+        Ok(n) if n >= 1 && id.bytes().all(|b| b.is_ascii_digit()) => Ok(n),
+        _ => Err(ApiError::bad_request(format!(
+            "id: a batch id is a decimal integer >= 1 (got {})",
+            shown(id)
+        ))
+        .with_detail(json!({"field": "id"}))),
+    }
+}
+
+/// A user-supplied value in a message: quoted, escaped, and cut to 40 characters.
+pub(crate) fn shown(value: &str) -> String {
+    let mut s: String = value.chars().take(40).collect();
+    if s.len() < value.len() {
+        s.push('…');
+    }
+    format!("{s:?}")
+}

@@ -1,0 +1,277 @@
+//! Results: what the analysis of a job reads back (the converged prefix of every δ, the
+//! fixed tasks), the result it stores, and the series trimmed once a job is done.
+
+use std::collections::BTreeMap;
+
+use sqlx::Row;
+
+use shared::identification::RealizationOutput;
+use shared::model::realization::Record;
+use shared::protocol::TaskKind;
+
+use super::codec::{OutputColumns, decode, decode_record, task_kind};
+use super::tally::Changes;
+use super::{JobState, Result, Store, StoreError};
+
+/// The stored result of a job, or why there is none.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum ResultLookup {
+    /// No job has that id.
+    NotFound,
+    /// The job has no result (yet): its state.
+    NotReady(JobState),
+    /// The whole result (JSON), as stored.
+    Ready(String),
+}
+
+/// The deterministic run with its record, and the synthetic experiments by index.
+type FixedOutputs = (
+    (RealizationOutput, Record),
+    BTreeMap<usize, RealizationOutput>,
+);
+
+/// What [`analyze`](shared::identification::analyze) needs, read back from the rows.
+pub struct AnalysisInputs {
+    /// Per δ: realizations 0 … prefix−1 (the contiguous prefix the prefix rule converged
+    /// on) in index order, failed and sticking ones included.
+    pub samples: Vec<Vec<RealizationOutput>>,
+    /// The deterministic run's output and its whole record.
+    pub deterministic: (RealizationOutput, Record),
+    /// The synthetic experiments' outputs by experiment index.
+    pub experiments: BTreeMap<usize, RealizationOutput>,
+    /// The numerics fingerprints of the workers whose uploads completed the job's
+    /// batches, sorted.
+    pub contributors: Vec<String>,
+}
+
+fn output_columns(row: &sqlx::sqlite::SqliteRow) -> Result<OutputColumns> {
+    Ok(OutputColumns {
+        conv: row.try_get("conv")?,
+        g: row.try_get("g")?,
+        stats: row.try_get("stats")?,
+        spectrum: row.try_get("spectrum")?,
+        omega_decimated: row.try_get("omega_decimated")?,
+        refined_dt: row.try_get("refined_dt")?,
+        stick: row.try_get("stick")?,
+        failure: row.try_get("failure")?,
+        channels: row.try_get("channels")?,
+    })
+}
+
+impl Store {
+    /// Drop the decimated ω_bit of a done job's sample realizations, except those of δ
+    /// #`keep` (δ_opt): after the analysis nothing reads the others. The figures are
+    /// drawn from the result, which holds fig. 4's series, and δ_opt's are kept so that
+    /// the stored rows still give the whole result again (docs/deploy.md, "The
+    /// database"). Written `idx` range by range, each its own short transaction, so that
+    /// claims and uploads pass between them. The freed pages go back to the file system
+    /// with [`Store::reclaim`]. Returns the rows trimmed.
+    pub async fn trim_series(&self, job_id: i64, keep: i64) -> Result<u64> {
+        const CHUNK: i64 = 1000;
+        let ranges: Vec<(i64, i64)> = sqlx::query_as(
+            "SELECT delta_index, max(idx) FROM realizations
+             WHERE job_id = ? AND kind = ? AND delta_index <> ? GROUP BY delta_index",
+        )
+        .bind(job_id)
+        .bind(TaskKind::Sample.as_str())
+        .bind(keep)
+        .fetch_all(&self.read)
+        .await?;
+        let mut trimmed = 0;
+        for (d, last) in ranges {
+            for from in (0..=last).step_by(CHUNK as usize) {
+                let _bulk = self
+                    .bulk
+                    .acquire()
+                    .await
+                    .expect("the bulk semaphore is never closed");
+                trimmed += sqlx::query(
+                    "UPDATE realizations SET omega_decimated = x''
+                     WHERE job_id = ? AND kind = ? AND delta_index = ? AND idx >= ? AND idx < ?
+                       AND length(omega_decimated) > 0",
+                )
+                .bind(job_id)
+                .bind(TaskKind::Sample.as_str())
+                .bind(d)
+                .bind(from)
+                .bind(from + CHUNK)
+                .execute(&self.write)
+                .await?
+                .rows_affected();
+            }
+        }
+        Ok(trimmed)
+    }
+
+    /// Store the result of an analysed job and mark it done — unless it was cancelled
+    /// meanwhile (then nothing changes and this returns false).
+    pub async fn finish_job(
+        &self,
+        job_id: i64,
+        summary: &str,
+        result: &str,
+        per_delta: &[(i64, f64)],
+    ) -> Result<bool> {
+        let mut tx = self.write.begin_with("BEGIN IMMEDIATE").await?;
+        let changed = sqlx::query(
+            "UPDATE jobs SET state = 'done', error = NULL, updated_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now')
+             WHERE id = ? AND state = 'analyzing'",
+        )
+        .bind(job_id)
+        .execute(&mut *tx)
+        .await?
+        .rows_affected();
+        if changed == 0 {
+            return Ok(false);
+        }
+        sqlx::query("INSERT OR REPLACE INTO results (job_id, summary, result) VALUES (?, ?, ?)")
+            .bind(job_id)
+            .bind(summary)
+            .bind(result)
+            .execute(&mut *tx)
+            .await?;
+        for (d, (n_red, log_likelihood)) in per_delta.iter().enumerate() {
+            sqlx::query("UPDATE job_deltas SET n_red = ?, log_likelihood = ? WHERE job_id = ? AND delta_index = ?")
+                .bind(n_red)
+                .bind(log_likelihood)
+                .bind(job_id)
+                .bind(d as i64)
+                .execute(&mut *tx)
+                .await?;
+        }
+        tx.commit().await?;
+        let mut changes = Changes::default();
+        changes.jobs(Some(JobState::Analyzing), JobState::Done, 1);
+        self.tally.apply(&changes);
+        Ok(true)
+    }
+
+    /// The whole result of a job (JSON), or why there is none.
+    pub async fn result(&self, uid: &str) -> Result<ResultLookup> {
+        let row = sqlx::query("SELECT j.state, r.result FROM jobs j LEFT JOIN results r ON r.job_id = j.id WHERE j.uid = ?")
+            .bind(uid)
+            .fetch_optional(&self.read)
+            .await?;
+        let Some(row) = row else {
+            return Ok(ResultLookup::NotFound);
+        };
+        let state: JobState = row.try_get::<String, _>("state")?.parse()?;
+        match (state, row.try_get::<Option<String>, _>("result")?) {
+            (JobState::Done, Some(result)) => Ok(ResultLookup::Ready(result)),
+            (state, _) => Ok(ResultLookup::NotReady(state)),
+        }
+    }
+
+    /// Read back what the analysis of a job needs: realizations 0 … prefix−1 of every δ
+    /// (the contiguous prefix its prefix rule converged on, in index order, with the
+    /// failed and sticking ones: `analyze` applies the rule again and picks the usable
+    /// ones), the deterministic run with its record, and the experiments by index.
+    pub async fn analysis_inputs(&self, job_id: i64) -> Result<AnalysisInputs> {
+        let deltas: Vec<(i64, i64, Option<i64>)> = sqlx::query_as(
+            "SELECT delta_index, prefix, n_s FROM job_deltas WHERE job_id = ? ORDER BY delta_index",
+        )
+        .bind(job_id)
+        .fetch_all(&self.read)
+        .await?;
+        let mut samples = Vec::with_capacity(deltas.len());
+        for (d, prefix, n_s) in deltas {
+            if n_s.is_none() {
+                return Err(StoreError::Corrupt(format!(
+                    "job {job_id}: δ #{d} has not converged"
+                )));
+            }
+            let outputs = self.prefix_outputs(job_id, d, prefix).await?;
+            samples.push(outputs);
+        }
+        let (deterministic, experiments) = self.fixed_outputs(job_id).await?;
+        let contributors: Vec<String> = sqlx::query_scalar(
+            "SELECT DISTINCT numerics FROM batches
+             WHERE job_id = ? AND state = 'done' AND numerics IS NOT NULL ORDER BY numerics",
+        )
+        .bind(job_id)
+        .fetch_all(&self.read)
+        .await?;
+        Ok(AnalysisInputs {
+            samples,
+            deterministic,
+            experiments,
+            contributors,
+        })
+    }
+
+    /// Realizations 0 … prefix−1 of δ #`d`, in index order, every one present.
+    async fn prefix_outputs(
+        &self,
+        job_id: i64,
+        d: i64,
+        prefix: i64,
+    ) -> Result<Vec<RealizationOutput>> {
+        let rows = sqlx::query(
+            "SELECT idx, conv, g, stats, spectrum, omega_decimated, refined_dt, stick, failure, channels
+             FROM realizations WHERE job_id = ? AND kind = ? AND delta_index = ? AND idx < ?
+             ORDER BY idx",
+        )
+        .bind(job_id)
+        .bind(TaskKind::Sample.as_str())
+        .bind(d)
+        .bind(prefix)
+        .fetch_all(&self.read)
+        .await?;
+        if rows.len() as i64 != prefix {
+            return Err(StoreError::Corrupt(format!(
+                "job {job_id}: δ #{d} has {} of the {prefix} realizations of its prefix",
+                rows.len()
+            )));
+        }
+        let mut outputs = Vec::with_capacity(rows.len());
+        for (i, r) in rows.iter().enumerate() {
+            if r.try_get::<i64, _>("idx")? != i as i64 {
+                return Err(StoreError::Corrupt(format!(
+                    "job {job_id}: δ #{d} misses realization {i}"
+                )));
+            }
+            outputs.push(decode(output_columns(r)?)?);
+        }
+        Ok(outputs)
+    }
+
+    /// The deterministic run with its record, and the experiments by index.
+    async fn fixed_outputs(&self, job_id: i64) -> Result<FixedOutputs> {
+        let fixed = sqlx::query(
+            "SELECT kind, idx, conv, g, stats, spectrum, omega_decimated, refined_dt, stick, failure, channels, record
+             FROM realizations WHERE job_id = ? AND kind IN (?, ?)",
+        )
+        .bind(job_id)
+        .bind(TaskKind::Deterministic.as_str())
+        .bind(TaskKind::Experiment.as_str())
+        .fetch_all(&self.read)
+        .await?;
+        let mut deterministic = None;
+        let mut experiments = BTreeMap::new();
+        for r in &fixed {
+            let output = decode(output_columns(r)?)?;
+            match task_kind(r.try_get("kind")?)? {
+                TaskKind::Deterministic => {
+                    let record: Option<String> = r.try_get("record")?;
+                    let record = record.ok_or_else(|| {
+                        StoreError::Corrupt(format!(
+                            "job {job_id}: deterministic run without record"
+                        ))
+                    })?;
+                    deterministic = Some((output, decode_record(&record)?));
+                }
+                TaskKind::Experiment | TaskKind::Sample => {
+                    let idx: i64 = r.try_get("idx")?;
+                    let index = usize::try_from(idx).map_err(|_| {
+                        StoreError::Corrupt(format!("job {job_id}: experiment index {idx}"))
+                    })?;
+                    experiments.insert(index, output);
+                }
+            }
+        }
+        let deterministic = deterministic.ok_or_else(|| {
+            StoreError::Corrupt(format!("job {job_id}: no deterministic run stored"))
+        })?;
+        Ok((deterministic, experiments))
+    }
+}
