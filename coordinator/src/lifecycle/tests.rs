@@ -197,6 +197,23 @@ fn run(
     truth: &[Drawn],
     picks: &[usize],
 ) -> (DeltaDecision, Vec<NewBatch>) {
+    run_seeing(job, planner, truth, picks, &|truth, _, prefix, moved| {
+        (moved > 0).then(|| truth[..prefix].to_vec())
+    })
+}
+
+/// What a planner is shown after an arrival: `seen(truth, stored, prefix, moved)`, None
+/// for nothing to plan (the service plans when the prefix moved, on the prefix).
+type Seen<'a> = &'a dyn Fn(&[Drawn], &[bool], usize, usize) -> Option<Vec<Drawn>>;
+
+/// [`run`], the planner shown what `seen` shows it after each arrival.
+fn run_seeing(
+    job: &PreparedJob,
+    planner: Planner,
+    truth: &[Drawn],
+    picks: &[usize],
+    seen: Seen,
+) -> (DeltaDecision, Vec<NewBatch>) {
     let (first, mut planned) = planner.first_batches(job);
     let mut waiting: Vec<NewBatch> = first
         .into_iter()
@@ -215,11 +232,11 @@ fn run(
             .iter_mut()
             .for_each(|s| *s = true);
         let moved = stored[prefix..].iter().take_while(|&&s| s).count();
-        if moved == 0 {
-            continue;
-        }
         prefix += moved;
-        let decision = planner.plan_delta(job, 0, &progress(planned[0], &truth[..prefix]));
+        let Some(shown) = seen(truth, &stored, prefix, moved) else {
+            continue;
+        };
+        let decision = planner.plan_delta(job, 0, &progress(planned[0], &shown));
         match decision {
             DeltaDecision::Enqueue { up_to, ref batches } => {
                 planned[0] = planned[0].max(up_to);
@@ -254,6 +271,46 @@ proptest! {
         }
         prop_assert!(covered.iter().all(|&c| c <= 1), "a realization planned twice: {covered:?}");
     }
+}
+
+/// The control: a planner that plans at every arrival on every realization up to the
+/// highest stored one, those not stored yet taken as failed (what reading "all stored
+/// rows" instead of the contiguous prefix amounts to), converges on other realizations
+/// when realizations 2–5 arrive before 0–1; shown the contiguous prefix, as the service
+/// does, it gives the decision of the in-order arrival.
+#[test]
+fn the_order_test_rejects_a_planner_that_reads_past_the_prefix() {
+    let job = job();
+    let planner = Planner::new(0);
+    let truth = vec![drawn(1.0); 16];
+    // The second waiting batch each time: 2–3, then the 4–5 it made the planner enqueue.
+    let late_start = [1usize];
+    let past_the_prefix = |truth: &[Drawn], stored: &[bool], _: usize, _: usize| {
+        let last = stored.iter().rposition(|&s| s).map_or(0, |i| i + 1);
+        Some(
+            (0..last)
+                .map(|i| if stored[i] { truth[i] } else { failed() })
+                .collect(),
+        )
+    };
+    let (in_order, _) = run_seeing(&job, planner, &truth, &[0], &past_the_prefix);
+    let (late, _) = run_seeing(&job, planner, &truth, &late_start, &past_the_prefix);
+    assert_eq!(
+        in_order,
+        DeltaDecision::Converged {
+            n_s: 4,
+            consumed: 4
+        }
+    );
+    assert_eq!(
+        late,
+        DeltaDecision::Converged {
+            n_s: 4,
+            consumed: 6
+        }
+    );
+    let (late, _) = run(&job, planner, &truth, &late_start);
+    assert_eq!(late, in_order);
 }
 
 fn attempt<'a>(
