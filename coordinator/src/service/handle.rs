@@ -344,11 +344,16 @@ impl Service {
     /// `analyzing`: the write is tried again, more and more slowly, until space is
     /// freed. (A coordinator stopped meanwhile analyses the job again at its start.)
     async fn store_result(&self, job_id: i64, c: &Computed) -> Result<bool, StoreError> {
+        let from = JobState::Analyzing;
+        let done = (
+            from,
+            next_state(from, JobEvent::Analysed).expect("an analysis ends"),
+        );
         let mut pause = Duration::from_millis(500);
         loop {
             match self
                 .store()
-                .finish_job(job_id, &c.summary, &c.result, &c.per_delta)
+                .finish_job(job_id, done, &c.summary, &c.result, &c.per_delta)
                 .await
             {
                 Err(e) if e.is_full() => {

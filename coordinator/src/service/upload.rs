@@ -8,7 +8,6 @@
 //! - a repeat of an accepted upload is compared with what it stored: identical, it is
 //!   acknowledged again; different, it is a mismatch (the stored copy is kept).
 
-use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use shared::job::PreparedJob;
@@ -177,7 +176,7 @@ impl Work<'_> {
     async fn write_upload(
         &self,
         batch: &BatchRow,
-        job: &Arc<PreparedJob>,
+        job: &PreparedJob,
         req: &UploadRequest,
         encoded: &[EncodedOutput],
     ) -> Result<UploadReport, ServiceError> {

@@ -174,10 +174,7 @@ impl Work<'_> {
             Err(not) => return Ok(Err(not)),
         };
         let b = &tx.batch;
-        let decision = after_failure(
-            &b.attempt(batch_id, attempt, worker_id, error),
-            MAX_FAILURES,
-        );
+        let decision = after_failure(&b.attempt(attempt, worker_id, error), MAX_FAILURES);
         let job_to = decision
             .job_fails
             .as_ref()

@@ -26,6 +26,8 @@ pub enum NotFailed {
 /// The batch as stored, for the decision.
 #[derive(Clone, Debug)]
 pub struct FailingBatch {
+    /// Its id.
+    pub id: i64,
     /// Its job's row id.
     pub job_id: i64,
     /// What it computes.
@@ -48,17 +50,16 @@ pub struct FailingBatch {
 }
 
 impl FailingBatch {
-    /// The lifecycle's input for `attempt` of batch `batch_id`, failed on `worker_id`
+    /// The lifecycle's input for `attempt` of this batch, failed on `worker_id`
     /// with `error`.
     pub fn attempt<'a>(
         &'a self,
-        batch_id: i64,
         attempt: i64,
         worker_id: &'a str,
         error: &'a str,
     ) -> FailedAttempt<'a> {
         FailedAttempt {
-            batch_id,
+            batch_id: self.id,
             kind: self.kind,
             delta_index: self.delta_index,
             delta: self.delta,
@@ -77,7 +78,6 @@ impl FailingBatch {
 pub struct FailureTx<'s> {
     store: &'s Store,
     tx: sqlx::Transaction<'static, sqlx::Sqlite>,
-    batch_id: i64,
     /// The batch as stored.
     pub batch: FailingBatch,
 }
@@ -108,6 +108,7 @@ impl Store {
             return Ok(Err(NotFailed::Stale));
         }
         let batch = FailingBatch {
+            id: batch_id,
             job_id: row.try_get("job_id")?,
             kind: task_kind(row.try_get("kind")?)?,
             delta_index: row.try_get("delta_index")?,
@@ -122,7 +123,6 @@ impl Store {
         Ok(Ok(FailureTx {
             store: self,
             tx,
-            batch_id,
             batch,
         }))
     }
@@ -141,7 +141,7 @@ impl FailureTx<'_> {
         .bind(decision.failures)
         .bind(&decision.history)
         .bind(now_ms())
-        .bind(self.batch_id)
+        .bind(self.batch.id)
         .execute(&mut *self.tx)
         .await?;
         let mut changes = Changes::default();

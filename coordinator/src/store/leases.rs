@@ -13,6 +13,7 @@ use super::codec::task_kind;
 use super::tally::Changes;
 use super::workers::WorkerInfo;
 use super::{BatchState, JobState, Result, Store, now_ms};
+use crate::lifecycle::{JobEvent, next_state};
 
 /// A batch as stored (a `batches` row): its tasks, its state and its fencing token.
 #[derive(Clone, Debug)]
@@ -141,8 +142,14 @@ impl Store {
             return Ok((None, expired));
         };
         changes.batches(Some(BatchState::Pending), BatchState::Leased, 1);
-        let started = lease.start_job(&mut tx, batch.job_id).await?;
-        changes.jobs(Some(JobState::Queued), JobState::Running, started);
+        // The lifecycle's queued → running on a claim (a running job stays running).
+        let (from, to) = (
+            JobState::Queued,
+            next_state(JobState::Queued, JobEvent::Claimed),
+        );
+        let to = to.expect("a queued job can be claimed");
+        let started = lease.start_job(&mut tx, batch.job_id, from, to).await?;
+        changes.jobs(Some(from), to, started);
         let owner = lease.advance_passes(&mut tx, &batch).await?;
         let (job_uid, spec) = job_for_worker(&mut tx, batch.job_id, known_jobs).await?;
         tx.commit().await?;
@@ -343,14 +350,22 @@ impl Lease<'_> {
         row.as_ref().map(batch_row).transpose()
     }
 
-    /// A queued job whose first batch is claimed is running (docs/api.md's states);
-    /// returns 1 if it was queued.
-    async fn start_job(&self, tx: &mut sqlx::SqliteConnection, job_id: i64) -> Result<u64> {
+    /// A job in `from` (queued) whose first batch is claimed moves to `to` (running,
+    /// docs/api.md's states); returns 1 if it was in `from`.
+    async fn start_job(
+        &self,
+        tx: &mut sqlx::SqliteConnection,
+        job_id: i64,
+        from: JobState,
+        to: JobState,
+    ) -> Result<u64> {
         Ok(sqlx::query(
-            "UPDATE jobs SET state = 'running', updated_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now')
-             WHERE id = ? AND state = 'queued'",
+            "UPDATE jobs SET state = ?, updated_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now')
+             WHERE id = ? AND state = ?",
         )
+        .bind(to.as_str())
         .bind(job_id)
+        .bind(from.as_str())
         .execute(&mut *tx)
         .await?
         .rows_affected())

@@ -22,7 +22,8 @@
 //!
 //! The store decides nothing: what a job, δ or batch becomes is the lifecycle's
 //! ([`crate::lifecycle`]); the store reads its inputs and applies its decisions, each in
-//! one transaction.
+//! one transaction (where a decision is made inside one statement — a claim's queued →
+//! running, a priority change — the store reads the lifecycle's `next_state` there).
 //!
 //! Moving to Postgres (`FOR UPDATE SKIP LOCKED` claims) is a change inside this module.
 

@@ -103,21 +103,25 @@ impl Store {
         Ok(trimmed)
     }
 
-    /// Store the result of an analysed job and mark it done — unless it was cancelled
-    /// meanwhile (then nothing changes and this returns false).
+    /// Store the result of an analysed job and move it from `from` to `to` (the
+    /// lifecycle's analysing → done) — unless it left `from` meanwhile, cancelled (then
+    /// nothing changes and this returns false).
     pub async fn finish_job(
         &self,
         job_id: i64,
+        (from, to): (JobState, JobState),
         summary: &str,
         result: &str,
         per_delta: &[(i64, f64)],
     ) -> Result<bool> {
         let mut tx = self.write.begin_with("BEGIN IMMEDIATE").await?;
         let changed = sqlx::query(
-            "UPDATE jobs SET state = 'done', error = NULL, updated_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now')
-             WHERE id = ? AND state = 'analyzing'",
+            "UPDATE jobs SET state = ?, error = NULL, updated_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now')
+             WHERE id = ? AND state = ?",
         )
+        .bind(to.as_str())
         .bind(job_id)
+        .bind(from.as_str())
         .execute(&mut *tx)
         .await?
         .rows_affected();
@@ -141,7 +145,7 @@ impl Store {
         }
         tx.commit().await?;
         let mut changes = Changes::default();
-        changes.jobs(Some(JobState::Analyzing), JobState::Done, 1);
+        changes.jobs(Some(from), to, 1);
         self.tally.apply(&changes);
         Ok(true)
     }

@@ -21,6 +21,7 @@ use std::collections::BTreeMap;
 use sqlx::Row;
 
 use super::{Result, Store, now_ms};
+use crate::lifecycle::{JobEvent, next_state};
 
 /// Priorities a job may have (`priority` in the submission, `PATCH /v1/jobs/{id}`).
 pub use shared::job::limits::PRIORITIES;
@@ -254,7 +255,7 @@ impl Store {
             return Ok(PriorityOutcome::NotOwner { owner });
         }
         let state: super::JobState = row.try_get::<String, _>("state")?.parse()?;
-        if !state.is_active() {
+        if next_state(state, JobEvent::Reprioritize).is_none() {
             return Ok(PriorityOutcome::NotActive(state));
         }
         let previous: i64 = row.try_get("priority")?;
