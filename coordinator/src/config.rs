@@ -36,6 +36,11 @@ pub enum Command {
     /// compacted) and check the copy with `PRAGMA integrity_check`. A coordinator started
     /// on the copy resumes its running jobs.
     Backup(BackupArgs),
+    /// Analyse a done job's stored realizations again under another `analysis` block,
+    /// with no simulation (docs/api.md, "Reanalysis"), on the database of a coordinator
+    /// that is not running (e.g. `coordinator local --db PATH`'s); a running one takes
+    /// `POST /v1/jobs/{id}/analyses`.
+    Reanalyze(ReanalyzeArgs),
 }
 
 /// The form of the log lines (`serve --log-format`).
@@ -230,6 +235,24 @@ pub struct LocalArgs {
     /// Seconds a claimed batch stays leased without a heartbeat.
     #[arg(long, default_value_t = 30.0)]
     pub lease_seconds: f64,
+}
+
+/// The arguments of `coordinator reanalyze`.
+#[derive(Args, Debug, Clone)]
+pub struct ReanalyzeArgs {
+    /// The request (JSON, as for POST /v1/jobs/{id}/analyses): `{"analysis": {…}}`, a
+    /// merge patch of the job's analysis block, e.g. `{"analysis": {"likelihood":
+    /// "common_basis"}}`.
+    pub analysis: PathBuf,
+    /// The coordinator's database (`local --db`, `serve --db`).
+    #[arg(long)]
+    pub db: PathBuf,
+    /// The job (default: the last done job of the database).
+    #[arg(long)]
+    pub job: Option<String>,
+    /// Directory for result.json, the figures and the log.
+    #[arg(long, default_value = "out-reanalysis")]
+    pub out: PathBuf,
 }
 
 /// The arguments of `coordinator figures`.

@@ -33,6 +33,7 @@ pub mod lifecycle;
 pub mod local;
 pub mod metrics;
 pub use shared::protocol;
+pub mod reanalyze;
 pub mod scheduler;
 pub mod serve;
 pub mod service;

@@ -417,6 +417,12 @@ pub enum JobEvent {
     Purge,
     /// Its owner changes its priority.
     Reprioritize,
+    /// Its owner asks for another analysis of its stored realizations (docs/api.md,
+    /// "Reanalysis"): the job itself does not move.
+    Reanalyse,
+    /// Its owner raises its realizations per δ or adds δ candidates (docs/api.md, "Jobs
+    /// that grow"): it is queued again for the new work only.
+    Grow,
 }
 
 /// The state a job in `from` moves to on `event`; None when the event does not apply in
@@ -431,6 +437,8 @@ pub fn next_state(from: JobState, event: JobEvent) -> Option<JobState> {
         (JobEvent::Analysed, Analyzing) => Some(Done),
         (JobEvent::Purge, Done | Failed | Cancelled) => Some(from),
         (JobEvent::Reprioritize, Queued | Running | Analyzing) => Some(from),
+        (JobEvent::Reanalyse, Done) => Some(Done),
+        (JobEvent::Grow, Done) => Some(Queued),
         _ => None,
     }
 }
@@ -444,6 +452,10 @@ pub fn refusal(id: &str, from: JobState, event: JobEvent) -> String {
         JobEvent::Reprioritize => {
             format!("job {id} is already {state}: its priority no longer matters")
         }
+        JobEvent::Reanalyse => {
+            format!("job {id} is {state}: it can be reanalysed once it is done")
+        }
+        JobEvent::Grow => format!("job {id} is {state}: it can grow once it is done"),
         _ => format!("job {id} is {state}"),
     }
 }

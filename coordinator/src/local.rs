@@ -247,8 +247,8 @@ async fn drive(url: &str, text: &str, out: &Path, workers: &mut Workers) -> Resu
     Ok(())
 }
 
-/// The curve L(δ) as a table, and δ_opt.
-fn print_curve(result: &IdentificationResult) {
+/// The curve L(δ) as a table, and δ_opt (and the lines after it).
+pub(crate) fn print_curve(result: &IdentificationResult) {
     println!(
         "{:>2} {:>10} {:>6} {:>6} {:>16}",
         "", "delta", "n_s", "n_red", "log_likelihood"

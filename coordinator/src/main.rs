@@ -1,5 +1,6 @@
 //! `coordinator serve` (the HTTP service), `coordinator local JOB.json` (the embedded
-//! default), `coordinator figures RESULT.json` and `coordinator backup`: a thin shell over the `coordinator`
+//! default), `coordinator figures RESULT.json`, `coordinator backup` and `coordinator
+//! reanalyze`: a thin shell over the `coordinator`
 //! library.
 
 use clap::Parser;
@@ -16,6 +17,7 @@ fn main() -> std::process::ExitCode {
         Command::Local(args) => coordinator::local::run(args),
         Command::Figures(args) => coordinator::figures::command::run(args),
         Command::Backup(args) => coordinator::backup::run(args),
+        Command::Reanalyze(args) => coordinator::reanalyze::run(args),
     };
     match outcome {
         Ok(()) => std::process::ExitCode::SUCCESS,

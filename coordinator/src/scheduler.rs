@@ -98,6 +98,21 @@ impl Scheduler {
         spec.prepare().map_err(SpecError::Invalid)
     }
 
+    /// A reanalysis of a job that ran `base` (docs/api.md, "Reanalysis"): the body
+    /// `{"analysis": {…}}` read (400 when it does not parse), its block merged into the
+    /// job's and the spec validated (422, naming the field).
+    pub fn reanalysis(base: &JobSpec, body: &str) -> Result<PreparedJob, SpecError> {
+        #[derive(serde::Deserialize)]
+        #[serde(deny_unknown_fields)]
+        struct Body {
+            analysis: serde_json::Value,
+        }
+        let body: Body = shared::job::parse_json(body).map_err(SpecError::Parse)?;
+        base.reanalysed(&body.analysis)
+            .and_then(|spec| spec.prepare())
+            .map_err(SpecError::Invalid)
+    }
+
     /// Keep the prepared job of a stored job.
     pub fn remember(&self, job_id: i64, job: Arc<PreparedJob>) {
         self.cache().insert(job_id, job);

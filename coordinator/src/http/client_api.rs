@@ -11,6 +11,7 @@ use serde_json::{Value, json};
 use super::detached::detached;
 use super::error::ApiError;
 use crate::access::User;
+use crate::service::Growth;
 use crate::state::AppState;
 use crate::store::QueueStanding;
 
@@ -332,15 +333,31 @@ pub async fn workers(State(state): State<AppState>) -> Result<Json<Value>, ApiEr
     })))
 }
 
-/// The body of `PATCH /v1/jobs/{id}`: what may change of a job (its priority).
+/// The body of `PATCH /v1/jobs/{id}`: what may change of a job — its priority (while
+/// active), or what it grows by (once done).
 #[derive(Debug, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
 struct JobPatch {
-    priority: i64,
+    #[serde(default)]
+    priority: Option<i64>,
+    #[serde(default)]
+    sampling: Option<SamplingPatch>,
+    #[serde(default)]
+    deltas: Option<Vec<f64>>,
 }
 
-/// `PATCH /v1/jobs/{id}` with `{"priority": N}`: the job's weight in the fair share,
-/// by its owner only (403 for another user), while it is active (409 after).
+/// The `sampling` of a growth: its realizations per δ at most.
+#[derive(Debug, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SamplingPatch {
+    max_realizations: usize,
+}
+
+/// `PATCH /v1/jobs/{id}`, by the job's owner only (403 for another user):
+/// `{"priority": N}`, the job's weight in the fair share while it is active (409 after);
+/// `{"sampling": {"max_realizations": N}, "deltas": [...]}` (either or both), a done job
+/// grown, run again for the new work only and analysed again (docs/api.md, "Jobs that
+/// grow"; 409 before it is done).
 pub async fn patch(
     State(state): State<AppState>,
     Extension(user): Extension<User>,
@@ -352,26 +369,58 @@ pub async fn patch(
             .with_detail(json!({"field": "body"}))
     })?)
     .map_err(|e| ApiError::bad_request(e.to_string()).with_detail(json!({"field": e.field})))?;
-    let range = shared::job::limits::PRIORITIES;
-    if !range.contains(&patch.priority) {
-        return Err(ApiError::new(
-            StatusCode::UNPROCESSABLE_ENTITY,
-            format!(
-                "priority: must be a whole number from {} to {}, got {}",
-                range.start(),
-                range.end(),
-                patch.priority
-            ),
-        )
-        .with_detail(json!({"field": "priority"})));
+    let growth = Growth {
+        max_realizations: patch.sampling.map(|s| s.max_realizations),
+        deltas: patch.deltas,
+    };
+    let grows = growth.max_realizations.is_some() || growth.deltas.is_some();
+    let mut answer = json!({"id": id});
+    match (patch.priority, grows) {
+        (None, false) => {
+            return Err(ApiError::bad_request(
+                "body: nothing to change (priority, sampling.max_realizations or deltas)",
+            )
+            .with_detail(json!({"field": "body"})));
+        }
+        (Some(_), true) => {
+            return Err(ApiError::bad_request(
+                "body: a priority applies to an active job and a growth to a done one: send them                  apart",
+            )
+            .with_detail(json!({"field": "priority"})));
+        }
+        (Some(priority), false) => {
+            let range = shared::job::limits::PRIORITIES;
+            if !range.contains(&priority) {
+                return Err(ApiError::new(
+                    StatusCode::UNPROCESSABLE_ENTITY,
+                    format!(
+                        "priority: must be a whole number from {} to {}, got {priority}",
+                        range.start(),
+                        range.end(),
+                    ),
+                )
+                .with_detail(json!({"field": "priority"})));
+            }
+            let (service, job, by) = (state.service.clone(), id.clone(), user.clone());
+            let previous =
+                detached(async move { service.jobs().set_priority(&job, &by, priority).await })
+                    .await?;
+            answer["priority"] = json!(priority);
+            answer["previous_priority"] = json!(previous);
+        }
+        (None, true) => {
+            let (service, job, by) = (state.service.clone(), id.clone(), user.clone());
+            let grown =
+                detached(async move { service.jobs().grow(&job, &by, &growth).await }).await?;
+            answer["state"] = json!(grown.state.as_str());
+            answer["grown"] = json!({
+                "deltas": grown.deltas,
+                "max_realizations": grown.max_realizations,
+                "batches": grown.batches,
+            });
+        }
     }
-    let (service, job, by) = (state.service.clone(), id.clone(), user.clone());
-    let priority = patch.priority;
-    let previous =
-        detached(async move { service.jobs().set_priority(&job, &by, priority).await }).await?;
-    Ok(Json(
-        json!({"id": id, "priority": priority, "previous_priority": previous}),
-    ))
+    Ok(Json(answer))
 }
 
 /// `GET /v1/queue`: per owner, its active jobs, the realizations claimed for it per

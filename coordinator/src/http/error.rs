@@ -127,6 +127,13 @@ impl From<ServiceError> for ApiError {
             ServiceError::NoJob { .. } => {
                 ApiError::not_found(message).with_detail(json!({"field": "id"}))
             }
+            ServiceError::NoAnalysis { .. } => {
+                ApiError::not_found(message).with_detail(json!({"field": "number"}))
+            }
+            ServiceError::NotStored { .. } => conflict(json!({"reason": "not_stored"})),
+            ServiceError::AnalysisState { state, .. } => {
+                conflict(json!({"analysis_state": state.as_str()}))
+            }
             ServiceError::NoBatch { batch } => ApiError::not_found(message)
                 .with_detail(json!({"reason": "not_found", "batch": batch})),
             ServiceError::NotOwner { owner, user, .. } => {

@@ -1,5 +1,6 @@
 //! The figures of a done job (docs/api.md): `GET /v1/jobs/{id}/figures` lists them,
-//! `GET /v1/jobs/{id}/figures/{name}.svg` serves one as `image/svg+xml`. Both are 409
+//! `GET /v1/jobs/{id}/figures/{name}.svg` serves one as `image/svg+xml`; the same under
+//! `/v1/jobs/{id}/analyses/{number}/` for each of its analyses. Both are 409
 //! (with `detail.state`) until the job is done and 404 for an unknown job. A figure
 //! is inert when opened by itself ([`FIGURE_CSP`]), named for a download
 //! (`Content-Disposition`), and never sniffed as another type (`nosniff`, on every
@@ -12,6 +13,7 @@ use axum::response::{IntoResponse, Response};
 use serde_json::{Value, json};
 
 use super::error::ApiError;
+use super::params::check_analysis_number;
 use crate::state::AppState;
 
 /// The content type of a figure.
@@ -27,7 +29,31 @@ pub async fn list(
     State(state): State<AppState>,
     Path(id): Path<String>,
 ) -> Result<Json<Value>, ApiError> {
-    let figures = state.service.figures().list(&id).await?;
+    list_of(&state, &id, 0).await
+}
+
+/// `GET /v1/jobs/{id}/analyses/{number}/figures`: as `GET /v1/jobs/{id}/figures`, for
+/// analysis `number`.
+pub async fn analysis_list(
+    State(state): State<AppState>,
+    Path((id, number)): Path<(String, String)>,
+) -> Result<Json<Value>, ApiError> {
+    let number = check_analysis_number(&number)?;
+    list_of(&state, &id, number).await
+}
+
+/// `GET /v1/jobs/{id}/analyses/{number}/figures/{name}.svg`: one figure of analysis
+/// `number`.
+pub async fn analysis_svg(
+    State(state): State<AppState>,
+    Path((id, number, file)): Path<(String, String, String)>,
+) -> Result<Response, ApiError> {
+    let number = check_analysis_number(&number)?;
+    svg_of(&state, &id, number, &file).await
+}
+
+async fn list_of(state: &AppState, id: &str, number: i64) -> Result<Json<Value>, ApiError> {
+    let figures = state.service.figures().list(id, number).await?;
     let figures: Vec<Value> = figures
         .into_iter()
         .map(|f| json!({"name": f.name, "title": f.title}))
@@ -41,8 +67,12 @@ pub async fn svg(
     State(state): State<AppState>,
     Path((id, file)): Path<(String, String)>,
 ) -> Result<Response, ApiError> {
-    let name = file.strip_suffix(".svg").unwrap_or(&file);
-    let svg = state.service.figures().svg(&id, name).await?;
+    svg_of(&state, &id, 0, &file).await
+}
+
+async fn svg_of(state: &AppState, id: &str, number: i64, file: &str) -> Result<Response, ApiError> {
+    let name = file.strip_suffix(".svg").unwrap_or(file);
+    let svg = state.service.figures().svg(id, number, name).await?;
     match svg {
         Some(svg) if file.ends_with(".svg") => {
             // The name is one of the job's figures (letters, digits, '_', '-'); kept to

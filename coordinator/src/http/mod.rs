@@ -14,6 +14,7 @@
 //! The handlers call the service layer ([`crate::service`]) only: they parse requests
 //! and turn outcomes into answers.
 
+pub mod analyses;
 pub mod auth;
 pub mod client_api;
 pub mod detached;
@@ -66,6 +67,23 @@ pub fn routes(state: AppState) -> Router<AppState> {
         .route("/v1/jobs/{id}/result", get(client_api::result))
         .route("/v1/jobs/{id}/figures", get(figures::list))
         .route("/v1/jobs/{id}/figures/{file}", get(figures::svg))
+        .route(
+            "/v1/jobs/{id}/analyses",
+            post(analyses::request).get(analyses::list),
+        )
+        .route("/v1/jobs/{id}/analyses/{number}", get(analyses::get))
+        .route(
+            "/v1/jobs/{id}/analyses/{number}/result",
+            get(analyses::result),
+        )
+        .route(
+            "/v1/jobs/{id}/analyses/{number}/figures",
+            get(figures::analysis_list),
+        )
+        .route(
+            "/v1/jobs/{id}/analyses/{number}/figures/{file}",
+            get(figures::analysis_svg),
+        )
         .route("/v1/workers", get(client_api::workers))
         .route("/v1/queue", get(client_api::queue))
         .route_layer(middleware::from_fn_with_state(
@@ -365,13 +383,18 @@ async fn check_request(
     let checked = (|| {
         match &params {
             Ok(params) => {
-                // `{id}` is a job or batch id; a figure's `{file}` is looked up by name.
-                for (_, value) in params.iter().filter(|(name, _)| *name == "id") {
-                    match kind {
-                        Kind::Client => check_job_id(value)?,
-                        Kind::Worker => {
+                // `{id}` is a job or batch id, `{number}` an analysis'; a figure's `{file}`
+                // is looked up by name.
+                for (name, value) in params.iter() {
+                    match (name, kind) {
+                        ("id", Kind::Client) => check_job_id(value)?,
+                        ("id", Kind::Worker) => {
                             check_batch_id(value)?;
                         }
+                        ("number", _) => {
+                            params::check_analysis_number(value)?;
+                        }
+                        _ => {}
                     }
                 }
             }

@@ -1,4 +1,4 @@
-//! The parameters of a path (job and batch ids) and how a value the client sent is
+//! The parameters of a path (job and batch ids, analysis numbers) and how a value the client sent is
 //! quoted back in a message: checked before anything reads the database, and never
 //! echoed unbounded.
 
@@ -37,6 +37,19 @@ pub fn check_batch_id(id: &str) -> Result<i64, ApiError> {
             shown(id)
         ))
         .with_detail(json!({"field": "id"}))),
+    }
+}
+
+/// The number of an analysis of a job in a path: a decimal integer >= 0 (0 is the job's
+/// own analysis), at most 9 digits.
+pub fn check_analysis_number(number: &str) -> Result<i64, ApiError> {
+    match number.parse::<i64>() {
+        Ok(n) if number.len() <= 9 && number.bytes().all(|b| b.is_ascii_digit()) => Ok(n),
+        _ => Err(ApiError::bad_request(format!(
+            "number: an analysis number is a decimal integer >= 0 (got {})",
+            shown(number)
+        ))
+        .with_detail(json!({"field": "number"}))),
     }
 }
 

@@ -399,7 +399,7 @@ fn failure_history_fields_are_clipped_on_char_boundaries() {
 fn next_state_is_the_lifecycle_table() {
     use JobEvent::*;
     use JobState::*;
-    let table: [(JobEvent, [Option<JobState>; 6]); 7] = [
+    let table: [(JobEvent, [Option<JobState>; 6]); 9] = [
         // queued, running, analyzing, done, failed, cancelled
         (
             Claimed,
@@ -454,6 +454,8 @@ fn next_state_is_the_lifecycle_table() {
                 None,
             ],
         ),
+        (Reanalyse, [None, None, None, Some(Done), None, None]),
+        (Grow, [None, None, None, Some(Queued), None, None]),
     ];
     for (event, row) in table {
         for (from, expected) in JobState::ALL.into_iter().zip(row) {
@@ -475,6 +477,14 @@ fn refusals_name_the_job_and_its_state() {
     assert_eq!(
         refusal("j1", JobState::Failed, JobEvent::Reprioritize),
         "job j1 is already failed: its priority no longer matters"
+    );
+    assert_eq!(
+        refusal("j1", JobState::Running, JobEvent::Reanalyse),
+        "job j1 is running: it can be reanalysed once it is done"
+    );
+    assert_eq!(
+        refusal("j1", JobState::Cancelled, JobEvent::Grow),
+        "job j1 is cancelled: it can grow once it is done"
     );
 }
 

@@ -16,6 +16,29 @@ pub enum ServiceError {
         /// The id asked for.
         id: String,
     },
+    /// The job has no analysis of that number (404).
+    #[error("analysis: job {id} has no analysis {number}")]
+    NoAnalysis {
+        /// The job.
+        id: String,
+        /// The number asked for.
+        number: i64,
+    },
+    /// The job's stored realizations cannot give what was asked (409): they were purged,
+    /// or an earlier version trimmed their series.
+    #[error("{message}")]
+    NotStored {
+        /// Why (names the job).
+        message: String,
+    },
+    /// The analysis asked for is not done (409): it runs, or it failed.
+    #[error("{message}")]
+    AnalysisState {
+        /// Its state.
+        state: JobState,
+        /// Why (names the job and the analysis).
+        message: String,
+    },
     /// The request names no batch (404).
     #[error("no batch {batch}")]
     NoBatch {

@@ -1,4 +1,5 @@
-//! The figures of a done job (docs/api.md, `GET /v1/jobs/{id}/figures`): drawn from the
+//! The figures of a done job and of its reanalyses (docs/api.md, `GET
+//! /v1/jobs/{id}/figures`, `GET /v1/jobs/{id}/analyses/{n}/figures`): drawn from the
 //! stored result by [`crate::figures`], the renderer of `coordinator local` and
 //! `coordinator figures`, so that all three give the same bytes.
 //!
@@ -33,9 +34,9 @@ impl Service {
 }
 
 impl Figures<'_> {
-    /// The names and titles of a done job's figures.
-    pub async fn list(&self, id: &str) -> Result<Vec<FigureEntry>, ServiceError> {
-        self.with_result(id, |result| {
+    /// The names and titles of the figures of analysis `number` of a job (0: its own).
+    pub async fn list(&self, id: &str, number: i64) -> Result<Vec<FigureEntry>, ServiceError> {
+        self.with_result(id, number, |result| {
             crate::figures::figures(&result)
                 .into_iter()
                 .map(|f| FigureEntry {
@@ -47,10 +48,16 @@ impl Figures<'_> {
         .await
     }
 
-    /// One figure of a done job as SVG; None when the job has no figure of that name.
-    pub async fn svg(&self, id: &str, name: &str) -> Result<Option<String>, ServiceError> {
+    /// One figure of analysis `number` of a job (0: its own) as SVG; None when it has no
+    /// figure of that name.
+    pub async fn svg(
+        &self,
+        id: &str,
+        number: i64,
+        name: &str,
+    ) -> Result<Option<String>, ServiceError> {
         let name = name.to_string();
-        self.with_result(id, move |result| {
+        self.with_result(id, number, move |result| {
             crate::figures::figures(&result)
                 .into_iter()
                 .find(|f| f.name == name)
@@ -59,13 +66,15 @@ impl Figures<'_> {
         .await
     }
 
-    /// `draw` applied to the stored result of a done job, on a blocking thread.
+    /// `draw` applied to the stored result of analysis `number` of a job, on a blocking
+    /// thread.
     async fn with_result<T: Send + 'static>(
         &self,
         id: &str,
+        number: i64,
         draw: impl FnOnce(IdentificationResult) -> T + Send + 'static,
     ) -> Result<T, ServiceError> {
-        let text = match self.0.store().result(id).await? {
+        let text = match self.0.analyses().lookup(id, number).await? {
             ResultLookup::NotFound => return Err(super::jobs::no_job(id)),
             ResultLookup::NotReady(state) => {
                 let message = format!(

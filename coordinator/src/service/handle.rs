@@ -12,7 +12,7 @@ use crate::config::Settings;
 use crate::lifecycle::{JobEvent, next_state};
 use crate::metrics::Metrics;
 use crate::scheduler::{PrepareError, Scheduler};
-use crate::store::{AnalysisInputs, JobRow, JobState, Store, StoreError};
+use crate::store::{JobRow, JobState, Store, StoreError};
 
 /// The service; clones share it.
 #[derive(Clone)]
@@ -22,8 +22,8 @@ pub(super) struct Parts {
     pub(super) store: Store,
     pub(super) scheduler: Scheduler,
     pub(super) metrics: Metrics,
-    /// Job ids ready for analysis.
-    pub(super) analysis: tokio::sync::mpsc::UnboundedSender<i64>,
+    /// The analyses to run, one at a time.
+    pub(super) analysis: tokio::sync::mpsc::UnboundedSender<AnalysisRequest>,
     pub(super) lease: Duration,
     /// `--max-share-per-owner`.
     pub(super) max_share_per_owner: f64,
@@ -70,8 +70,24 @@ impl Admitted {
     }
 }
 
-/// A finished analysis, ready to store: the whole result and its summary (JSON),
-/// (N_red, L) per δ, and the index of δ_opt on the grid.
+/// What the analysis queue runs ([`crate::analysis::run_queue`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AnalysisRequest {
+    /// The job's own analysis, once every δ has converged: it ends the job (done or
+    /// failed). The job's row id.
+    Job(i64),
+    /// Another analysis of a done job's stored realizations (docs/api.md, "Reanalysis"):
+    /// the job's row id and the analysis' number.
+    Again {
+        /// The job's row id.
+        job_id: i64,
+        /// The analysis' number (1, 2, …).
+        number: i64,
+    },
+}
+
+/// A finished analysis, ready to store: the whole result and its summary (JSON), and
+/// (N_red, L) per δ.
 pub struct Computed {
     /// The whole result (JSON), served byte for byte by `GET /v1/jobs/{id}/result`.
     pub result: String,
@@ -79,8 +95,6 @@ pub struct Computed {
     pub summary: String,
     /// (N_red, L(δ)) of each δ in grid order, for its `job_deltas` row.
     pub per_delta: Vec<(i64, f64)>,
-    /// The index of δ_opt on the grid, whose decimated ω_bit is kept ([`Store::trim_series`]).
-    pub opt_index: usize,
 }
 
 impl Computed {
@@ -94,12 +108,6 @@ impl Computed {
                 .iter()
                 .map(|p| (p.n_red as i64, p.log_likelihood))
                 .collect(),
-            // δ_opt is one of the grid's values (the curve's argmax), bit for bit.
-            opt_index: result
-                .curve
-                .iter()
-                .position(|p| p.delta.to_bits() == result.delta_opt.to_bits())
-                .unwrap_or(0),
         })
     }
 }
@@ -115,11 +123,11 @@ pub fn summary(result: &IdentificationResult) -> serde_json::Value {
 }
 
 impl Service {
-    /// The service over an open store; jobs ready for analysis are sent on `analysis`.
+    /// The service over an open store; the analyses to run are sent on `analysis`.
     pub fn new(
         store: Store,
         settings: &Settings,
-        analysis: tokio::sync::mpsc::UnboundedSender<i64>,
+        analysis: tokio::sync::mpsc::UnboundedSender<AnalysisRequest>,
     ) -> Service {
         let metrics = Metrics::new(store.tally().clone(), settings.worker_death_timeout)
             .with_database(store.path().to_path_buf());
@@ -159,6 +167,10 @@ impl Service {
                 "resuming the analysis of a job left analyzing"
             );
             self.start_analysis(job_id);
+        }
+        for (job_id, number) in self.store().analyses_analyzing().await? {
+            tracing::info!(job = job_id, number, "resuming a reanalysis left analyzing");
+            self.queue_analysis(AnalysisRequest::Again { job_id, number });
         }
         Ok(())
     }
@@ -267,7 +279,7 @@ impl Service {
     }
 
     /// Give the freed pages back to the file system after `what` (a purge, the
-    /// retention, a trim); a failure costs only space.
+    /// retention); a failure costs only space.
     pub(super) async fn reclaim(&self, what: &str) {
         match self.store().reclaim().await {
             Ok(pages) => tracing::info!(pages, after = what, "freed pages returned"),
@@ -285,13 +297,9 @@ impl Service {
         &self.0.numerics
     }
 
-    /// What the analysis of a job needs: its prepared form and its stored outputs.
-    pub async fn analysis_inputs(
-        &self,
-        job_id: i64,
-    ) -> Result<(Arc<PreparedJob>, AnalysisInputs), PrepareError> {
-        let job = self.prepared(job_id).await?;
-        Ok((job, self.store().analysis_inputs(job_id).await?))
+    /// The prepared form of a job (cached), as its own analysis reads it.
+    pub async fn prepared_job(&self, job_id: i64) -> Result<Arc<PreparedJob>, PrepareError> {
+        self.prepared(job_id).await
     }
 
     /// An analysis ended (`outcome`, after `elapsed`): store the result and mark the job
@@ -306,20 +314,16 @@ impl Service {
             Ok(c) => self
                 .store_result(job_id, &c)
                 .await
-                .map(|done| done.then_some(c.opt_index))
                 .map_err(anyhow::Error::from),
             Err(e) => Err(e),
         };
         match stored {
-            Ok(Some(opt_index)) => {
-                tracing::info!(
-                    job = job_id,
-                    seconds = started.elapsed().as_secs_f64(),
-                    "job done"
-                );
-                self.trim_series(job_id, opt_index).await;
-            }
-            Ok(None) => tracing::info!(
+            Ok(true) => tracing::info!(
+                job = job_id,
+                seconds = started.elapsed().as_secs_f64(),
+                "job done"
+            ),
+            Ok(false) => tracing::info!(
                 job = job_id,
                 "analysis finished after the job was cancelled; dropped"
             ),
@@ -368,19 +372,6 @@ impl Service {
         }
     }
 
-    /// After a job is done, drop the decimated ω_bit of every δ but δ_opt
-    /// ([`Store::trim_series`]) and give the pages back. A failure costs only space.
-    async fn trim_series(&self, job_id: i64, opt_index: usize) {
-        match self.store().trim_series(job_id, opt_index as i64).await {
-            Ok(0) => {}
-            Ok(rows) => {
-                tracing::info!(job = job_id, rows, "kept the decimated ω_bit of δ_opt only");
-                self.reclaim("trimming the series").await;
-            }
-            Err(e) => tracing::warn!(job = job_id, error = %e, "trimming the stored ω_bit failed"),
-        }
-    }
-
     /// The prepared job of a row id.
     pub(super) async fn prepared(&self, job_id: i64) -> Result<Arc<PreparedJob>, PrepareError> {
         self.scheduler().prepared(self.store(), job_id).await
@@ -392,10 +383,15 @@ impl Service {
         self.scheduler().forget(job_id);
     }
 
-    /// Queue a job for analysis.
+    /// Queue a job for its own analysis.
     pub(super) fn start_analysis(&self, job_id: i64) {
+        self.queue_analysis(AnalysisRequest::Job(job_id));
+    }
+
+    /// Queue an analysis.
+    pub(super) fn queue_analysis(&self, request: AnalysisRequest) {
         // The receiver lives as long as the service; a send error means it is shutting down
-        // and the job, still `analyzing`, is analysed again at the next start.
-        let _ = self.0.analysis.send(job_id);
+        // and the analysis, still `analyzing`, runs again at the next start.
+        let _ = self.0.analysis.send(request);
     }
 }

@@ -100,7 +100,7 @@ impl Jobs<'_> {
     /// change it; `action` says what was refused). A job's owner is written once, with
     /// the job, and never changes: reading it before the changing transaction leaves no
     /// window for another outcome.
-    async fn owned(
+    pub(super) async fn owned(
         &self,
         id: &str,
         by: &User,

@@ -1,5 +1,5 @@
-//! The service layer: every operation of the client API ([`Jobs`], and the figures of
-//! done jobs: [`Figures`]) and of the worker protocol ([`Work`]), and the end of an
+//! The service layer: every operation of the client API ([`Jobs`], the reanalyses of
+//! done jobs: [`Analyses`], and their figures: [`Figures`]) and of the worker protocol ([`Work`]), and the end of an
 //! analysis. The HTTP handlers ([`crate::http`]) only translate requests and answers;
 //! they call this layer and nothing below it.
 //!
@@ -11,16 +11,20 @@
 //! operation ended it; every store outcome is counted in the metrics here, and turned
 //! into a value or a [`ServiceError`] before it leaves this layer.
 
+pub mod analyses;
 pub mod error;
 pub mod figures;
+pub mod growth;
 pub mod handle;
 pub mod jobs;
 pub mod upload;
 pub mod work;
 
+pub use analyses::{Analyses, AnalysisEntry};
 pub use error::{Refused, ServiceError};
 pub use figures::{FigureEntry, Figures};
-pub use handle::{Admitted, Computed, Service, summary};
+pub use growth::{Grown, Growth};
+pub use handle::{Admitted, AnalysisRequest, Computed, Service, summary};
 pub use jobs::Jobs;
 pub use upload::UploadReport;
 pub use work::Work;

@@ -6,12 +6,14 @@
 //! set in [`SqliteConnectOptions`](sqlx::sqlite::SqliteConnectOptions), so every connection has them.
 //!
 //! - [`jobs`]: submit, list, status, a job's state moves, purge;
-//! - [`results`]: the analysis' inputs, the result, the series trimmed after it;
+//! - [`results`]: the analysis' inputs, the result;
+//! - [`analyses`]: the reanalyses of a done job, each with its spec and result;
 //! - [`leases`]: the batch queue — claim (by fair share), heartbeat, release, lease
 //!   expiry;
 //! - [`uploads`]: the write of an upload with its δ's bookkeeping, and the check of
 //!   duplicates;
 //! - [`failures`]: a failed attempt of a batch;
+//! - [`growth`]: a done job grown (more realizations per δ, more δ), its grid renumbered;
 //! - [`workers`]: the workers seen;
 //! - [`share`]: fair shares between owners and jobs (the claim's order), priorities,
 //!   where a job stands in the queue;
@@ -27,10 +29,12 @@
 //!
 //! Moving to Postgres (`FOR UPDATE SKIP LOCKED` claims) is a change inside this module.
 
+pub mod analyses;
 pub mod codec;
 pub mod database;
 pub mod error;
 pub mod failures;
+pub mod growth;
 pub mod jobs;
 pub mod leases;
 pub mod recent;
@@ -40,10 +44,12 @@ pub mod tally;
 pub mod uploads;
 pub mod workers;
 
+pub use analyses::AnalysisRow;
 pub use codec::EncodedOutput;
 pub use database::{MIGRATOR, PAGE_SIZE, Store, file_sizes, now_ms};
 pub use error::{Result, StoreError};
 pub use failures::{FailureTx, NotFailed};
+pub use growth::GrowthTx;
 pub use jobs::{DeltaRow, JobPage, JobRow, JobView, NewJob};
 pub use leases::{BatchRow, Claimed, HeartbeatOutcome};
 pub use results::{AnalysisInputs, ResultLookup};

@@ -1,5 +1,5 @@
 //! Results: what the analysis of a job reads back (the converged prefix of every δ, the
-//! fixed tasks), the result it stores, and the series trimmed once a job is done.
+//! fixed tasks) and the result it stores.
 
 use std::collections::BTreeMap;
 
@@ -59,48 +59,18 @@ fn output_columns(row: &sqlx::sqlite::SqliteRow) -> Result<OutputColumns> {
 }
 
 impl Store {
-    /// Drop the decimated ω_bit of a done job's sample realizations, except those of δ
-    /// #`keep` (δ_opt): after the analysis nothing reads the others. The figures are
-    /// drawn from the result, which holds fig. 4's series, and δ_opt's are kept so that
-    /// the stored rows still give the whole result again (docs/deploy.md, "The
-    /// database"). Written `idx` range by range, each its own short transaction, so that
-    /// claims and uploads pass between them. The freed pages go back to the file system
-    /// with [`Store::reclaim`]. Returns the rows trimmed.
-    pub async fn trim_series(&self, job_id: i64, keep: i64) -> Result<u64> {
-        const CHUNK: i64 = 1000;
-        let ranges: Vec<(i64, i64)> = sqlx::query_as(
-            "SELECT delta_index, max(idx) FROM realizations
-             WHERE job_id = ? AND kind = ? AND delta_index <> ? GROUP BY delta_index",
+    /// Whether some finished sample of a job lost its decimated ω_bit: done jobs of
+    /// earlier versions kept it for δ_opt only. Such a job cannot be reanalysed or grown,
+    /// since a new δ_opt's figures would miss their series.
+    pub async fn series_trimmed(&self, job_id: i64) -> Result<bool> {
+        Ok(sqlx::query_scalar(
+            "SELECT EXISTS (SELECT 1 FROM realizations WHERE job_id = ? AND kind = ?
+                 AND failure IS NULL AND length(omega_decimated) = 0)",
         )
         .bind(job_id)
         .bind(TaskKind::Sample.as_str())
-        .bind(keep)
-        .fetch_all(&self.read)
-        .await?;
-        let mut trimmed = 0;
-        for (d, last) in ranges {
-            for from in (0..=last).step_by(CHUNK as usize) {
-                let _bulk = self
-                    .bulk
-                    .acquire()
-                    .await
-                    .expect("the bulk semaphore is never closed");
-                trimmed += sqlx::query(
-                    "UPDATE realizations SET omega_decimated = x''
-                     WHERE job_id = ? AND kind = ? AND delta_index = ? AND idx >= ? AND idx < ?
-                       AND length(omega_decimated) > 0",
-                )
-                .bind(job_id)
-                .bind(TaskKind::Sample.as_str())
-                .bind(d)
-                .bind(from)
-                .bind(from + CHUNK)
-                .execute(&self.write)
-                .await?
-                .rows_affected();
-            }
-        }
-        Ok(trimmed)
+        .fetch_one(&self.read)
+        .await?)
     }
 
     /// Store the result of an analysed job and move it from `from` to `to` (the

@@ -353,8 +353,8 @@ impl UploadTx<'_> {
 }
 
 /// Whether a stored decimated ω_bit and an uploaded one agree. An empty stored series
-/// next to a full one was trimmed after the job was done ([`Store::trim_series`]) and is
-/// not compared: the spectrum, made from the same ω_bit, still is, bit for bit. (A
+/// next to a full one was trimmed after the job was done (by earlier versions, which kept
+/// δ_opt's only; [`Store::series_trimmed`]) and is not compared: the spectrum, made from the same ω_bit, still is, bit for bit. (A
 /// realization that failed has no series, but then its failure text differs too.)
 fn series_same(stored: &[u8], uploaded: &[u8]) -> bool {
     stored == uploaded || stored.is_empty()

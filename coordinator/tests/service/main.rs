@@ -6,11 +6,13 @@
 //! - [`hostile`]: malformed requests on every endpoint, cross-site and rebinding
 //!   requests, panics and internal errors, random bodies, ids and query strings;
 //! - [`access`]: tokens, limits and timeouts on a real socket;
+//! - [`analyses`]: reanalysis and growth, each equal to a new job with the final spec;
 //! - [`sharing`], [`retention`], [`space`], [`readyz`], [`figures`], [`docs`].
 
 mod common;
 
 mod access;
+mod analyses;
 mod app;
 mod docs;
 mod figures;

@@ -1,5 +1,6 @@
-//! The database's space (docs/deploy.md, "The database"): after the analysis only δ_opt
-//! keeps its decimated ω_bit, and the rows still give the result again; a database that
+//! The database's space (docs/deploy.md, "The database"): after the analysis every
+//! realization keeps its decimated ω_bit (a reanalysis may need any δ's), and the rows
+//! still give the result again; a database that
 //! cannot grow (SQLITE_FULL: a full disk, here `Store::limit_size`) answers uploads
 //! with 503, stores nothing of them, and carries on once space is freed.
 
@@ -55,7 +56,7 @@ async fn series(db: &std::path::Path) -> Vec<(i64, i64)> {
 }
 
 #[tokio::test]
-async fn only_delta_opt_keeps_its_series_and_the_rows_still_give_the_result() {
+async fn every_series_stays_after_the_analysis_and_the_rows_still_give_the_result() {
     let spec = space_job();
     let f = fixture(Settings {
         analysis_delay: Duration::from_millis(1500),
@@ -101,43 +102,18 @@ async fn only_delta_opt_keeps_its_series_and_the_rows_still_give_the_result() {
     let before = realization_bytes(&f.db).await - base;
 
     wait_for_state(s, &id, "done").await;
-    let (_, job) = call(s, "GET", &format!("/v1/jobs/{id}"), None, None).await;
-    let opt = [0.05, 0.1]
-        .iter()
-        .position(|&d| job["result"]["delta_opt"] == d)
-        .unwrap_or_else(|| panic!("{job}")) as i64;
-    // The trim follows the commit of the result: wait for it.
-    let mut trimmed = Vec::new();
-    for _ in 0..100 {
-        trimmed = series(&f.db).await;
-        if trimmed.iter().all(|&(d, bytes)| (d == opt) == (bytes > 0)) {
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
-    for &(d, bytes) in &trimmed {
-        assert_eq!(
-            bytes,
-            if d == opt { 8_000 } else { 0 },
-            "δ #{d}: {trimmed:?}"
-        );
-    }
+    // After it: every series stays (a reanalysis or a growth may pick another δ_opt,
+    // whose figures read them), so the rows take what they took before.
     s.store().reclaim().await.unwrap();
+    assert_eq!(series(&f.db).await, stored);
     let after = realization_bytes(&f.db).await - base;
     let n = stored.len() as f64;
     eprintln!(
-        "the 20 sample realizations' pages: {before} B before the trim ({:.0} B per \
-         realization), {after} B after ({:.0} B per realization; δ_opt's 10 keep their \
-         8 000 B series); the deterministic run's {base} B not counted",
+        "the 20 sample realizations' pages: {before} B before the analysis ({:.0} B per          realization), {after} B after ({:.0} B per realization); the deterministic run's          {base} B not counted",
         before as f64 / n,
         after as f64 / n
     );
-    // 10 of the 20 series (80 000 B) are gone; the pages follow them.
-    assert!(
-        before - after >= 60_000,
-        "the trim gave back {} B",
-        before - after
-    );
+    assert!(after >= before, "{after} B after, {before} B before");
 
     // The rows as they are now still give the stored result, byte for byte.
     let (status, _, result) = get_bytes(s, &format!("/v1/jobs/{id}/result")).await;
@@ -151,12 +127,39 @@ async fn only_delta_opt_keeps_its_series_and_the_rows_still_give_the_result() {
         "the trimmed rows give another result"
     );
 
-    // A late duplicate of a trimmed δ is still checked (its spectrum, bit for bit) and
-    // agrees: no mismatch is counted against its worker.
+    // Done jobs of earlier versions kept δ_opt's series only: such rows are refused a
+    // reanalysis (its figures would miss them), and a late duplicate of a trimmed
+    // realization is still checked (its spectrum, bit for bit) and agrees.
+    let mut conn = sqlx::sqlite::SqliteConnectOptions::new()
+        .filename(&f.db)
+        .connect()
+        .await
+        .unwrap();
+    sqlx::query(
+        "UPDATE realizations SET omega_decimated = x'' WHERE kind = 'sample' AND delta_index = 0",
+    )
+    .execute(&mut conn)
+    .await
+    .unwrap();
+    drop(conn);
+    let (status, answer) = call(
+        s,
+        "POST",
+        &format!("/v1/jobs/{id}/analyses"),
+        None,
+        Some(r#"{"analysis": {"pca_eps": 0.001}}"#.into()),
+    )
+    .await;
+    assert_eq!(status, StatusCode::CONFLICT, "{answer}");
+    assert_eq!(answer["detail"]["reason"], "not_stored", "{answer}");
+    assert!(
+        answer["error"].as_str().unwrap().contains("δ_opt only"),
+        "{answer}"
+    );
     let (batch, _, body) = accepted
         .iter()
-        .find(|(_, tasks, _)| matches!(tasks[0], Task::Sample { delta_index, .. } if delta_index as i64 != opt))
-        .expect("a batch of the other δ");
+        .find(|(_, tasks, _)| matches!(tasks[0], Task::Sample { delta_index: 0, .. }))
+        .expect("a batch of δ #0");
     let (status, answer) = upload(s, *batch, body.clone()).await;
     assert_eq!(status, StatusCode::OK, "{answer}");
     assert_eq!(answer["already_accepted"], true, "{answer}");
@@ -362,14 +365,16 @@ async fn an_older_database_moves_to_8_kib_pages_and_keeps_its_rows() {
         assert_eq!(value, expected, "{pragma}");
     }
     // The same rows, each realization with the empty channels of migrations/0010 after
-    // its columns.
-    let rows: Vec<(String, Vec<String>)> = rows
+    // its columns, and the empty table of the reanalyses (migrations/0011).
+    let mut rows: Vec<(String, Vec<String>)> = rows
         .into_iter()
         .map(|(table, r)| match table.as_str() {
             "realizations" => (table, r.into_iter().map(|x| x + "|X''").collect()),
             _ => (table, r),
         })
         .collect();
+    rows.push(("analyses".into(), Vec::new()));
+    rows.sort();
     assert_eq!(snapshot(&db).await, rows, "the rows changed");
     store.close().await;
 

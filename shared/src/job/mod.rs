@@ -11,13 +11,15 @@
 //! bit-identical (docs/method.md §1).
 //!
 //! Files: `spec.rs` (the spec as written, its serde form and defaults), `prepare.rs`
-//! (validation, one named step per part of the spec), [`limits`], `error.rs` (the error
+//! (validation, one named step per part of the spec), `revise.rs` (a stored job's spec
+//! under a new analysis block, or grown), [`limits`], `error.rs` (the error
 //! that names a field, and the JSON parse that produces it), `run.rs` (tasks and their
 //! outputs). This file only names what they define.
 
 mod error;
 pub mod limits;
 mod prepare;
+mod revise;
 mod run;
 mod spec;
 
