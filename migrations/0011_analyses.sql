@@ -19,3 +19,7 @@ CREATE TABLE analyses (
     UNIQUE (job_id, number)
 );
 CREATE INDEX analyses_by_state ON analyses (state);
+-- A done job may grow (docs/api.md, "Jobs that grow"): its spec changes, and each change
+-- is a revision. Workers know a job by its id and revision (`ID~rN` once N > 0), so
+-- that none computes with a spec it held before the growth.
+ALTER TABLE jobs ADD COLUMN revision INTEGER NOT NULL DEFAULT 0;

@@ -153,7 +153,9 @@ pub struct Batch {
     pub batch_id: i64,
     /// The fencing token: send it back with every heartbeat, upload, release.
     pub attempt: i64,
-    /// The job the tasks belong to.
+    /// The job the tasks belong to, as a worker caches its spec: its public id, followed
+    /// by `~rN` once the job has grown N times (a new spec, docs/api.md "Jobs that
+    /// grow").
     pub job_id: String,
     /// The job spec (JSON of `shared::job::JobSpec`), unless the claim listed the job as known.
     pub spec: Option<Box<RawValue>>,

@@ -191,10 +191,11 @@ impl GrowthTx<'_> {
         Ok(reopened + batches.len() as u64)
     }
 
-    /// The job's grown spec (JSON) stored and its old result dropped (a new one comes
-    /// with the analysis).
+    /// The job's grown spec (JSON) stored under its next revision (workers holding the
+    /// old spec get the new one with their next claim) and its old result dropped (a new
+    /// one comes with the analysis).
     pub async fn store_spec(&mut self, spec: &str) -> Result<()> {
-        sqlx::query("UPDATE jobs SET spec = ? WHERE id = ?")
+        sqlx::query("UPDATE jobs SET spec = ?, revision = revision + 1 WHERE id = ?")
             .bind(spec)
             .bind(self.job_id)
             .execute(&mut *self.tx)

@@ -407,8 +407,9 @@ impl Lease<'_> {
     }
 }
 
-/// The public id of a claimed batch's job, and its spec unless the worker said it
-/// holds it already.
+/// The id a worker knows a claimed batch's job by — its public id, followed by `~rN`
+/// once it has grown N times (its spec changed: a worker that holds the old spec must
+/// not reuse it) — and its spec unless the worker said it holds that one already.
 async fn job_for_worker(
     tx: &mut sqlx::SqliteConnection,
     job_id: i64,
@@ -416,12 +417,13 @@ async fn job_for_worker(
 ) -> Result<(String, Option<String>)> {
     let known = serde_json::to_string(known_jobs).unwrap_or_else(|_| "[]".into());
     let row = sqlx::query(
-        "SELECT uid, CASE WHEN uid IN (SELECT value FROM json_each(?)) THEN NULL ELSE spec END AS spec
-         FROM jobs WHERE id = ?",
+        "SELECT key, CASE WHEN key IN (SELECT value FROM json_each(?)) THEN NULL ELSE spec END AS spec
+         FROM (SELECT uid || CASE WHEN revision > 0 THEN '~r' || revision ELSE '' END AS key, spec
+               FROM jobs WHERE id = ?)",
     )
     .bind(known)
     .bind(job_id)
     .fetch_one(&mut *tx)
     .await?;
-    Ok((row.try_get("uid")?, row.try_get("spec")?))
+    Ok((row.try_get("key")?, row.try_get("spec")?))
 }

@@ -777,3 +777,73 @@ fn a_crash_during_the_analysis_is_recovered_from_the_stored_realizations() {
     assert_eq!(query(&db, snapshot), trimmed, "the realizations changed");
     drillid_tests::assert_prefixes_stored_once(&db, &id);
 }
+
+/// SMALL before it grew: two of its δ, half its realizations.
+const SMALL_BEFORE_GROWTH: &str = r#"{
+  "name": "small",
+  "model": {"preset": "axial-torsional", "params": {"dt": 0.001, "t_end": 60}},
+  "deltas": [0.03, 0.09],
+  "experiment": {"synthetic": {"delta": 0.06, "seed": 2024}},
+  "sampling": {"seed": 7, "batch_size": 5, "min_realizations": 10, "max_realizations": 20, "window": 2, "tol": 0.02},
+  "analysis": {"t_window": [30.0, 60.0], "n_t": 3000}
+}"#;
+
+/// SMALL analysed with the common-basis likelihood.
+const SMALL_COMMON_BASIS: &str = r#"{
+  "name": "small",
+  "model": {"preset": "axial-torsional", "params": {"dt": 0.001, "t_end": 60}},
+  "deltas": [0.03, 0.06, 0.09],
+  "experiment": {"synthetic": {"delta": 0.06, "seed": 2024}},
+  "sampling": {"seed": 7, "batch_size": 5, "min_realizations": 10, "max_realizations": 40, "window": 2, "tol": 0.02},
+  "analysis": {"t_window": [30.0, 60.0], "n_t": 3000, "likelihood": "common_basis"}
+}"#;
+
+/// Real workers that keep running while their job grows (their cached spec is the old
+/// one: the grown job is known to them by a new revision) and a reanalysis through the
+/// API: each result is the library's of the final spec, byte for byte.
+#[test]
+fn a_job_grown_then_reanalysed_under_running_workers_gives_the_librarys_bytes() {
+    let b = bins();
+    let dir = TempDir::new("grow");
+    let c = Coordinator::start(
+        &b.coordinator,
+        &dir.path().join("db.sqlite"),
+        "127.0.0.1:0",
+        &[],
+    );
+    let http = c.client();
+    let id = http.submit(SMALL_BEFORE_GROWTH);
+    let _workers: Vec<Worker> = (0..2)
+        .map(|k| Worker::start(&b.worker, &c.url, 1, dir.path(), &format!("w{k}"), &[]))
+        .collect();
+    follow(&http, &id);
+    let grown = http
+        .request(
+            reqwest::Method::PATCH,
+            &format!("/v1/jobs/{id}"),
+            Some(br#"{"sampling": {"max_realizations": 40}, "deltas": [0.03, 0.06, 0.09]}"#),
+        )
+        .unwrap();
+    assert_eq!(grown.status, 200, "{}", grown.text());
+    assert_eq!(grown.json()["state"], "queued", "{}", grown.text());
+    follow(&http, &id);
+    assert_result_is_reference(&http, &id, SMALL);
+
+    let asked = http.post(
+        &format!("/v1/jobs/{id}/analyses"),
+        br#"{"analysis": {"likelihood": "common_basis"}}"#,
+    );
+    assert_eq!(asked.status, 202, "{}", asked.text());
+    let done = wait_for(LONG, POLL, || {
+        let a = http.get(&format!("/v1/jobs/{id}/analyses/1")).json();
+        (a["state"] != "analyzing").then_some(a)
+    })
+    .expect("the reanalysis ends");
+    assert_eq!(done["state"], "done", "{done}");
+    let again = http.get(&format!("/v1/jobs/{id}/analyses/1/result"));
+    assert_eq!(again.status, 200, "{}", again.text());
+    assert!(
+        again.body == reference(SMALL_COMMON_BASIS),
+        "the reanalysis differs from identify() of its spec"
+    );
+}
