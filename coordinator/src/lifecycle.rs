@@ -267,27 +267,96 @@ impl Planner {
     /// [`Planner::plan_delta`] plans on an empty prefix — and per δ how many
     /// realizations that plans.
     pub fn first_batches(&self, job: &PreparedJob) -> (Vec<NewBatch>, Vec<usize>) {
-        let mut batches: Vec<NewBatch> =
-            job.fixed_tasks().into_iter().map(NewBatch::Fixed).collect();
-        let mut planned = Vec::with_capacity(job.deltas.len());
-        for (d, delta) in job.deltas.iter().enumerate() {
-            let empty = DeltaProgress {
-                delta: delta.value(),
-                planned: 0,
-                drawn: &[],
-            };
-            match self.plan_delta(job, d, &empty) {
-                DeltaDecision::Enqueue { up_to, batches: b } => {
-                    batches.extend(b);
-                    planned.push(up_to);
-                }
-                DeltaDecision::Converged { .. } | DeltaDecision::Exhausted { .. } => {
-                    planned.push(0)
-                }
-            }
-        }
-        (batches, planned)
+        let empty = vec![Vec::new(); job.deltas.len()];
+        let start = self.plan_start(
+            job,
+            &StoredWork {
+                prefixes: &empty,
+                fixed: &[],
+            },
+        );
+        let planned = start.deltas.iter().map(|d| d.planned).collect();
+        (start.batches, planned)
     }
+
+    /// What a new job does first, given what its streams already hold (realizations
+    /// another job stored, docs/api.md "Reuse across jobs"): the fixed tasks not stored,
+    /// then each δ planned by [`Planner::plan_delta`] on its stored prefix, its batches
+    /// starting after it. With nothing stored, the job's first batches.
+    pub fn plan_start(&self, job: &PreparedJob, stored: &StoredWork) -> Start {
+        let mut batches: Vec<NewBatch> = job
+            .fixed_tasks()
+            .into_iter()
+            .filter(|t| !stored.fixed.contains(t))
+            .map(NewBatch::Fixed)
+            .collect();
+        let mut deltas = Vec::with_capacity(job.deltas.len());
+        for (d, delta) in job.deltas.iter().enumerate() {
+            let drawn = &stored.prefixes[d];
+            let progress = DeltaProgress {
+                delta: delta.value(),
+                planned: drawn.len(),
+                drawn,
+            };
+            let decision = self.plan_delta(job, d, &progress);
+            let planned = match &decision {
+                DeltaDecision::Enqueue { up_to, batches: b } => {
+                    batches.extend(b.iter().cloned());
+                    (*up_to).max(drawn.len())
+                }
+                DeltaDecision::Converged { .. } | DeltaDecision::Exhausted { .. } => drawn.len(),
+            };
+            deltas.push(StartDelta { planned, decision });
+        }
+        Start { batches, deltas }
+    }
+}
+
+/// What a new job's streams already hold.
+#[derive(Clone, Copy, Debug)]
+pub struct StoredWork<'a> {
+    /// Per δ: the contiguous prefix of its stored realizations.
+    pub prefixes: &'a [Vec<Drawn>],
+    /// The fixed tasks stored.
+    pub fixed: &'a [Task],
+}
+
+/// How a new job starts ([`Planner::plan_start`]).
+#[derive(Clone, Debug)]
+pub struct Start {
+    /// Its first batches.
+    pub batches: Vec<NewBatch>,
+    /// Per δ, in grid order.
+    pub deltas: Vec<StartDelta>,
+}
+
+impl Start {
+    /// The job's state at submit: queued; analyzing when its streams hold everything;
+    /// failed (with the message) when a δ's stored prefix already exhausts it.
+    pub fn state(&self) -> (JobState, Option<String>) {
+        let exhausted = self.deltas.iter().find_map(|d| match &d.decision {
+            DeltaDecision::Exhausted { message } => Some(message.clone()),
+            _ => None,
+        });
+        let event = match (&exhausted, self.batches.is_empty()) {
+            (Some(_), _) => Some(JobEvent::Failed),
+            (None, true) => Some(JobEvent::Converged),
+            (None, false) => None,
+        };
+        let state = event
+            .and_then(|e| next_state(JobState::Queued, e))
+            .unwrap_or(JobState::Queued);
+        (state, exhausted)
+    }
+}
+
+/// How one δ of a new job starts.
+#[derive(Clone, Debug)]
+pub struct StartDelta {
+    /// Realizations 0 … planned−1 are stored or have batches.
+    pub planned: usize,
+    /// What [`Planner::plan_delta`] decided on its stored prefix.
+    pub decision: DeltaDecision,
 }
 
 /// conv of a prefix for the status page: the mean over its finished realizations (None:

@@ -185,6 +185,7 @@ pub async fn status(
         "updated_at": j.updated_at,
         "progress": {
             "realizations_done": view.realizations_done,
+            "reused": j.reused,
             "realizations_planned": view.realizations_planned,
         },
         "deltas": deltas,

@@ -73,9 +73,10 @@ impl Jobs<'_> {
                     .ok_or_else(|| ServiceError::Internal(format!("δ {} left the grid", d.value())))
             })
             .collect::<Result<_, _>>()?;
-        let added: Vec<(usize, f64)> = (0..new.deltas.len())
+        let keys = new.stream_keys(&job.numerics);
+        let added: Vec<(usize, f64, String)> = (0..new.deltas.len())
             .filter(|i| !places.contains(i))
-            .map(|i| (i, new.deltas[i].value()))
+            .map(|i| (i, new.deltas[i].value(), keys.samples[i].clone()))
             .collect();
 
         let mut tx = s
@@ -92,9 +93,11 @@ impl Jobs<'_> {
         let (mut batches, mut open, mut failed) = (0, false, None);
         for d in 0..new.deltas.len() {
             let p = tx.stored_prefix(d).await?;
+            // A new δ's stream may hold realizations of other jobs: its batches start
+            // after them.
             let progress = DeltaProgress {
                 delta: p.delta,
-                planned: p.planned,
+                planned: p.planned.max(p.drawn.len()),
                 drawn: &p.drawn,
             };
             let decision = s.scheduler().planner().plan_delta(&new, d, &progress);

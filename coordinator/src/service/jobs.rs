@@ -3,15 +3,19 @@
 
 use std::sync::Arc;
 
+use shared::identification::{Drawn, Task};
 use shared::job::JobError;
+use shared::protocol::TaskKind;
 
 use super::{Service, ServiceError};
 use crate::access::User;
-use crate::lifecycle::{JobEvent, next_state, refusal};
+use crate::lifecycle::{
+    DeltaDecision, JobEvent, JobState, StoredWork, conv_mean, next_state, refusal,
+};
 use crate::scheduler::{Scheduler, SpecError};
 use crate::store::{
-    JobPage, JobRow, JobView, NewJob, OwnerStanding, PriorityOutcome, QueueStanding, ResultLookup,
-    StoreError, WorkerRow,
+    JobPage, JobRow, JobView, NewDelta, NewJob, NewStream, OwnerStanding, PriorityOutcome,
+    QueueStanding, ResultLookup, StoreError, StreamRow, WorkerRow,
 };
 
 /// A fresh public job id: a UUID v7 (RFC 9562: milliseconds since the epoch, then 74
@@ -45,24 +49,100 @@ impl Jobs<'_> {
             })
         })?;
         self.0.scheduler().admit(&job).map_err(SpecError::Invalid)?;
-        let (batches, planned) = self.0.scheduler().planner().first_batches(&job);
-        let row = self
-            .0
-            .store()
-            .create_job(&NewJob {
+        let numerics = self.0.numerics().own.clone();
+        let keys = job.stream_keys(&numerics);
+        let mut tx = self.0.store().begin_submit().await?;
+        // What the job's streams already hold (docs/api.md, "Reuse across jobs").
+        let mut rows = Vec::with_capacity(keys.samples.len());
+        for key in &keys.samples {
+            rows.push(tx.stream_rows(key).await?);
+        }
+        let deterministic = tx.stream_rows(&keys.deterministic).await?;
+        let experiments = tx.stream_rows(&keys.experiments).await?;
+        let fixed: Vec<Task> = job
+            .fixed_tasks()
+            .into_iter()
+            .filter(|t| match *t {
+                Task::Deterministic => !deterministic.is_empty(),
+                Task::Experiment { index } => experiments.iter().any(|(i, _)| *i == index as i64),
+                Task::Sample { .. } => false,
+            })
+            .collect();
+        let prefixes: Vec<Vec<Drawn>> = rows.iter().map(|r| contiguous(r)).collect();
+        let start = self.0.scheduler().planner().plan_start(
+            &job,
+            &StoredWork {
+                prefixes: &prefixes,
+                fixed: &fixed,
+            },
+        );
+        let (state, error) = start.state();
+        let reused = (rows.iter().map(Vec::len).sum::<usize>() + fixed.len()) as i64;
+        let deltas = job
+            .deltas
+            .iter()
+            .zip(&start.deltas)
+            .zip(rows.iter().zip(&prefixes))
+            .map(|((delta, s), (rows, prefix))| NewDelta {
+                delta: delta.value(),
+                planned: s.planned,
+                stored: rows.len(),
+                prefix: prefix.len(),
+                conv: conv_mean(prefix),
+                n_s: match s.decision {
+                    DeltaDecision::Converged { n_s, .. } => Some(n_s),
+                    _ => None,
+                },
+                error: match &s.decision {
+                    DeltaDecision::Exhausted { message } => Some(message.clone()),
+                    _ => None,
+                },
+            })
+            .collect();
+        let mut streams = vec![
+            NewStream {
+                kind: TaskKind::Deterministic,
+                delta_index: -1,
+                key: keys.deterministic.clone(),
+            },
+            NewStream {
+                kind: TaskKind::Experiment,
+                delta_index: -1,
+                key: keys.experiments.clone(),
+            },
+        ];
+        streams.extend(keys.samples.iter().enumerate().map(|(d, key)| NewStream {
+            kind: TaskKind::Sample,
+            delta_index: d as i64,
+            key: key.clone(),
+        }));
+        let row = tx
+            .insert(&NewJob {
                 uid: new_job_id(),
                 name: job.spec.name.clone(),
                 owner: owner.as_str().to_string(),
                 priority: job.spec.priority.unwrap_or(1),
-                numerics: self.0.numerics().own.clone(),
+                numerics,
                 spec_json,
-                deltas: job.deltas.iter().map(|d| d.value()).collect(),
-                planned,
-                batches,
+                state,
+                error,
+                reused,
+                deltas,
+                streams,
+                batches: start.batches,
             })
             .await?;
-        self.0.scheduler().remember(row.id, Arc::new(job));
-        tracing::info!(job = row.id, id = %row.uid, name = %row.name, owner = %row.owner, "job submitted");
+        tx.commit().await?;
+        tracing::info!(job = row.id, id = %row.uid, name = %row.name, owner = %row.owner,
+            reused, state = state.as_str(), "job submitted");
+        match state {
+            JobState::Queued => self.0.scheduler().remember(row.id, Arc::new(job)),
+            JobState::Analyzing => {
+                self.0.scheduler().remember(row.id, Arc::new(job));
+                self.0.start_analysis(row.id);
+            }
+            _ => {}
+        }
         Ok(row)
     }
 
@@ -215,6 +295,15 @@ impl Jobs<'_> {
     pub async fn workers(&self) -> Result<Vec<WorkerRow>, StoreError> {
         self.0.store().workers().await
     }
+}
+
+/// The contiguous prefix 0, 1, … of a stream's stored rows.
+fn contiguous(rows: &[StreamRow]) -> Vec<Drawn> {
+    rows.iter()
+        .zip(0..)
+        .take_while(|((idx, _), expected)| idx == expected)
+        .map(|((_, drawn), _)| *drawn)
+        .collect()
 }
 
 /// The refusal of a request naming no job.

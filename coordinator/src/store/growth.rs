@@ -11,7 +11,7 @@ use sqlx::Row;
 use shared::identification::Drawn;
 use shared::protocol::TaskKind;
 
-use super::jobs::{insert_batch, move_job_in};
+use super::jobs::{NewStream, insert_batch, insert_stream, move_job_in};
 use super::tally::Changes;
 use super::uploads::StoredPrefix;
 use super::{BatchState, JobState, Result, Store, now_ms};
@@ -60,11 +60,12 @@ impl Store {
 
 impl GrowthTx<'_> {
     /// Renumber the job's δ onto the grown grid: `places[d]` is the new index of δ #d,
-    /// and `added` the (index, value) of each new δ (no batch yet). Rows of every table
-    /// that names a δ by index move with it.
-    pub async fn regrid(&mut self, places: &[usize], added: &[(usize, f64)]) -> Result<()> {
+    /// and `added` the (index, value, stream key) of each new δ (no batch yet; its stream
+    /// may hold realizations of other jobs). Rows of every table that names a δ by index
+    /// move with it.
+    pub async fn regrid(&mut self, places: &[usize], added: &[(usize, f64, String)]) -> Result<()> {
         if places.iter().enumerate().any(|(d, &to)| d != to) {
-            for table in ["job_deltas", "batches", "realizations"] {
+            for table in ["job_deltas", "batches", "realizations", "job_streams"] {
                 // `table` is one of the three names above, never a client's text.
                 sqlx::query(sqlx::AssertSqlSafe(format!(
                     "UPDATE {table} SET delta_index = delta_index + ? WHERE job_id = ? AND delta_index >= 0"
@@ -85,15 +86,21 @@ impl GrowthTx<'_> {
                 }
             }
         }
-        for &(d, delta) in added {
+        for (d, delta, key) in added {
             sqlx::query(
                 "INSERT INTO job_deltas (job_id, delta_index, delta, planned) VALUES (?, ?, ?, 0)",
             )
             .bind(self.job_id)
-            .bind(d as i64)
+            .bind(*d as i64)
             .bind(delta)
             .execute(&mut *self.tx)
             .await?;
+            let stream = NewStream {
+                kind: TaskKind::Sample,
+                delta_index: *d as i64,
+                key: key.clone(),
+            };
+            insert_stream(&mut self.tx, self.job_id, &stream).await?;
         }
         Ok(())
     }
@@ -110,7 +117,7 @@ impl GrowthTx<'_> {
         .await?;
         let rows: Vec<(i64, f64, bool, bool)> = sqlx::query_as(
             "SELECT idx, conv, failure IS NOT NULL, stick FROM realizations
-             WHERE job_id = ? AND kind = ? AND delta_index = ? ORDER BY idx",
+             WHERE stream_id = (SELECT stream_id FROM job_streams WHERE job_id = ? AND kind = ? AND delta_index = ?) ORDER BY idx",
         )
         .bind(self.job_id)
         .bind(TaskKind::Sample.as_str())

@@ -6,12 +6,14 @@ use sqlx::Row;
 
 use shared::protocol::TaskKind;
 
+use shared::identification::Drawn;
+
 use super::codec::row_key;
 use super::tally::Changes;
 use super::{BatchState, JobState, Result, Store, now_ms};
 use crate::lifecycle::NewBatch;
 
-/// A job to insert, with its first batches.
+/// A job to insert, with its streams, its δ as they start and its first batches.
 #[derive(Clone, Debug)]
 pub struct NewJob {
     /// Its public id, a UUID v7.
@@ -26,12 +28,62 @@ pub struct NewJob {
     pub numerics: String,
     /// The validated spec as JSON, every default written out (never the priority).
     pub spec_json: String,
+    /// Queued; analyzing when its streams already hold everything; failed (with
+    /// `error`) when a δ's stored prefix exhausts it.
+    pub state: JobState,
+    /// Why it failed at once.
+    pub error: Option<String>,
+    /// Realizations its streams held before it (stored by other jobs).
+    pub reused: i64,
     /// The δ candidates in grid order (position = `delta_index`).
-    pub deltas: Vec<f64>,
-    /// Per δ: realizations 0 … planned−1 get batches now.
-    pub planned: Vec<usize>,
-    /// The first batches ([`Planner::first_batches`](crate::lifecycle::Planner::first_batches)).
+    pub deltas: Vec<NewDelta>,
+    /// The stream each (kind, δ) reads (`PreparedJob::stream_keys`).
+    pub streams: Vec<NewStream>,
+    /// The first batches ([`Planner::plan_start`](crate::lifecycle::Planner::plan_start)).
     pub batches: Vec<NewBatch>,
+}
+
+/// A δ of a new job as it starts.
+#[derive(Clone, Debug, Default)]
+pub struct NewDelta {
+    /// The candidate δ.
+    pub delta: f64,
+    /// Realizations 0 … planned−1 are stored or have batches.
+    pub planned: usize,
+    /// Realizations its stream holds already, at any index.
+    pub stored: usize,
+    /// Of them, the contiguous prefix 0 … prefix−1.
+    pub prefix: usize,
+    /// conv of that prefix.
+    pub conv: Option<f64>,
+    /// n_s, when that prefix already converged.
+    pub n_s: Option<usize>,
+    /// Why the δ cannot be analysed, when its stored prefix says so.
+    pub error: Option<String>,
+}
+
+/// The stream a (kind, δ) of a new job reads (migrations/0012_streams.sql).
+#[derive(Clone, Debug)]
+pub struct NewStream {
+    /// The kind of its realizations.
+    pub kind: TaskKind,
+    /// Its δ's index on the job's grid (−1 for the fixed tasks).
+    pub delta_index: i64,
+    /// The stream's key (`shared::job::StreamKeys`).
+    pub key: String,
+}
+
+/// A stored realization of a stream: its index and what the prefix rule reads of it.
+pub type StreamRow = (i64, Drawn);
+
+/// The transaction of a submit ([`Store::begin_submit`]): read what the new job's
+/// streams hold ([`SubmitTx::stream_rows`]), let the lifecycle plan on it, insert the
+/// job as planned ([`SubmitTx::insert`]) and commit. Dropped without
+/// [`SubmitTx::commit`], it writes nothing.
+pub struct SubmitTx<'s> {
+    store: &'s Store,
+    tx: sqlx::Transaction<'static, sqlx::Sqlite>,
+    changes: Changes,
 }
 
 /// A job as stored, without its spec (a `jobs` row).
@@ -57,6 +109,11 @@ pub struct JobRow {
     /// Its realizations and batches were purged, its result kept
     /// (migrations/0007_retention.sql).
     pub realizations_purged: bool,
+    /// Realizations its streams held when it was submitted: stored by other jobs, not
+    /// simulated for it (migrations/0012_streams.sql).
+    pub reused: i64,
+    /// The numerics fingerprint it is pinned to.
+    pub numerics: String,
 }
 
 /// One page of `GET /v1/jobs`.
@@ -116,7 +173,7 @@ pub struct JobView {
 /// The columns [`job_row`] reads, for every statement that returns jobs.
 macro_rules! job_columns {
     () => {
-        "id, uid, name, owner, state, error, created_at, updated_at, realizations_purged"
+        "id, uid, name, owner, state, error, created_at, updated_at, realizations_purged, reused, numerics"
     };
 }
 
@@ -131,61 +188,28 @@ fn job_row(row: &sqlx::sqlite::SqliteRow) -> Result<JobRow> {
         created_at: row.try_get("created_at")?,
         updated_at: row.try_get("updated_at")?,
         realizations_purged: row.try_get::<i64, _>("realizations_purged")? != 0,
+        reused: row.try_get("reused")?,
+        numerics: row.try_get("numerics")?,
     })
 }
 
 impl Store {
-    /// Insert a job, its candidates and its first batches, in one transaction.
+    /// Insert a job as planned on empty streams, in one transaction (a job whose
+    /// streams may hold realizations is planned inside a [`SubmitTx`]).
     pub async fn create_job(&self, job: &NewJob) -> Result<JobRow> {
-        let now = now_ms();
-        let mut tx = self.write.begin_with("BEGIN IMMEDIATE").await?;
-        // An owner coming back after a pause starts at the least pass of the owners still
-        // competing, and a job at the least pass of its owner's active jobs: neither
-        // banks the time it was away (store/share.rs).
-        sqlx::query(
-            "INSERT INTO owners (owner, pass) VALUES (?, COALESCE(
-                 (SELECT MIN(o.pass) FROM owners o WHERE EXISTS (SELECT 1 FROM jobs j
-                      WHERE j.owner = o.owner AND j.state IN ('queued', 'running'))), 0))
-             ON CONFLICT (owner) DO UPDATE SET pass = MAX(pass, excluded.pass)",
-        )
-        .bind(&job.owner)
-        .execute(&mut *tx)
-        .await?;
-        let row = sqlx::query(concat!(
-            "INSERT INTO jobs (uid, name, owner, spec, state, priority, numerics, pass) VALUES (?, ?, ?, ?, 'queued', ?, ?,
-                 COALESCE((SELECT MIN(pass) FROM jobs WHERE owner = ? AND state IN ('queued', 'running')), 0))
-             RETURNING ", job_columns!()
-        ))
-        .bind(&job.uid)
-        .bind(&job.name)
-        .bind(&job.owner)
-        .bind(&job.spec_json)
-        .bind(job.priority)
-        .bind(&job.numerics)
-        .bind(&job.owner)
-        .fetch_one(&mut *tx)
-        .await?;
-        let created = job_row(&row)?;
-        for (d, (&delta, &planned)) in job.deltas.iter().zip(&job.planned).enumerate() {
-            sqlx::query(
-                "INSERT INTO job_deltas (job_id, delta_index, delta, planned) VALUES (?, ?, ?, ?)",
-            )
-            .bind(created.id)
-            .bind(d as i64)
-            .bind(delta)
-            .bind(planned as i64)
-            .execute(&mut *tx)
-            .await?;
-        }
-        for b in &job.batches {
-            insert_batch(&mut tx, created.id, b, now).await?;
-        }
+        let mut tx = self.begin_submit().await?;
+        let row = tx.insert(job).await?;
         tx.commit().await?;
-        let mut changes = Changes::default();
-        changes.jobs(None, JobState::Queued, 1);
-        changes.batches(None, BatchState::Pending, job.batches.len() as u64);
-        self.tally.apply(&changes);
-        Ok(created)
+        Ok(row)
+    }
+
+    /// Open the transaction of a submit.
+    pub async fn begin_submit(&self) -> Result<SubmitTx<'_>> {
+        Ok(SubmitTx {
+            store: self,
+            tx: self.write.begin_with("BEGIN IMMEDIATE").await?,
+            changes: Changes::default(),
+        })
     }
 
     /// Every job, oldest first.
@@ -252,8 +276,9 @@ impl Store {
         .await?;
         // Per δ: (sticking, failed) realizations stored, from the covering index.
         let outcomes: BTreeMap<i64, (i64, i64)> = sqlx::query_as::<_, (i64, i64, i64)>(
-            "SELECT delta_index, COALESCE(SUM(stick), 0), COUNT(failure) FROM realizations
-             WHERE job_id = ? AND kind = ? GROUP BY delta_index",
+            "SELECT js.delta_index, COALESCE(SUM(r.stick), 0), COUNT(r.failure)
+             FROM job_streams js JOIN realizations r ON r.stream_id = js.stream_id
+             WHERE js.job_id = ? AND js.kind = ? GROUP BY js.delta_index",
         )
         .bind(job.id)
         .bind(TaskKind::Sample.as_str())
@@ -287,11 +312,13 @@ impl Store {
         .bind(job.id)
         .fetch_one(&self.read)
         .await?;
-        let realizations_done: i64 =
-            sqlx::query_scalar("SELECT COUNT(*) FROM realizations WHERE job_id = ?")
-                .bind(job.id)
-                .fetch_one(&self.read)
-                .await?;
+        let realizations_done: i64 = sqlx::query_scalar(
+            "SELECT COUNT(*) FROM job_streams js JOIN realizations r ON r.stream_id = js.stream_id
+             WHERE js.job_id = ?",
+        )
+        .bind(job.id)
+        .fetch_one(&self.read)
+        .await?;
         let summary: Option<String> =
             sqlx::query_scalar("SELECT summary FROM results WHERE job_id = ?")
                 .bind(job.id)
@@ -389,11 +416,7 @@ impl Store {
         for (batch_state, n) in batches {
             changes.batches_deleted(batch_state.parse()?, n as u64);
         }
-        let realizations = sqlx::query("DELETE FROM realizations WHERE job_id = ?")
-            .bind(id)
-            .execute(&mut *tx)
-            .await?
-            .rows_affected();
+        let realizations = drop_streams(&mut tx, id).await?;
         changes.realizations_deleted(realizations);
         if keep_result {
             sqlx::query("DELETE FROM batches WHERE job_id = ?")
@@ -445,6 +468,166 @@ impl Store {
         .await?;
         Ok(rows)
     }
+}
+
+impl SubmitTx<'_> {
+    /// The realizations stored for the stream `key`, by index: none for a stream no job
+    /// has read yet.
+    pub async fn stream_rows(&mut self, key: &str) -> Result<Vec<StreamRow>> {
+        let rows: Vec<(i64, f64, bool, bool)> = sqlx::query_as(
+            "SELECT r.idx, r.conv, r.failure IS NOT NULL, r.stick
+             FROM streams s JOIN realizations r ON r.stream_id = s.id
+             WHERE s.key = ? ORDER BY r.idx",
+        )
+        .bind(key)
+        .fetch_all(&mut *self.tx)
+        .await?;
+        Ok(rows
+            .into_iter()
+            .map(|(idx, conv, failed, stick)| {
+                (
+                    idx,
+                    Drawn {
+                        conv,
+                        failed,
+                        stick,
+                    },
+                )
+            })
+            .collect())
+    }
+
+    /// Insert the job, its δ as planned, its streams and its first batches.
+    pub async fn insert(&mut self, job: &NewJob) -> Result<JobRow> {
+        let now = now_ms();
+        let tx = &mut *self.tx;
+        // An owner coming back after a pause starts at the least pass of the owners still
+        // competing, and a job at the least pass of its owner's active jobs: neither
+        // banks the time it was away (store/share.rs).
+        sqlx::query(
+            "INSERT INTO owners (owner, pass) VALUES (?, COALESCE(
+                 (SELECT MIN(o.pass) FROM owners o WHERE EXISTS (SELECT 1 FROM jobs j
+                      WHERE j.owner = o.owner AND j.state IN ('queued', 'running'))), 0))
+             ON CONFLICT (owner) DO UPDATE SET pass = MAX(pass, excluded.pass)",
+        )
+        .bind(&job.owner)
+        .execute(&mut *tx)
+        .await?;
+        let row = sqlx::query(concat!(
+            "INSERT INTO jobs (uid, name, owner, spec, state, error, reused, priority, numerics, pass)
+             VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?,
+                 COALESCE((SELECT MIN(pass) FROM jobs WHERE owner = ? AND state IN ('queued', 'running')), 0))
+             RETURNING ", job_columns!()
+        ))
+        .bind(&job.uid)
+        .bind(&job.name)
+        .bind(&job.owner)
+        .bind(&job.spec_json)
+        .bind(job.state.as_str())
+        .bind(&job.error)
+        .bind(job.reused)
+        .bind(job.priority)
+        .bind(&job.numerics)
+        .bind(&job.owner)
+        .fetch_one(&mut *tx)
+        .await?;
+        let created = job_row(&row)?;
+        for (d, delta) in job.deltas.iter().enumerate() {
+            sqlx::query(
+                "INSERT INTO job_deltas (job_id, delta_index, delta, planned, stored, prefix, conv, n_s, error)
+                 VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            )
+            .bind(created.id)
+            .bind(d as i64)
+            .bind(delta.delta)
+            .bind(delta.planned as i64)
+            .bind(delta.stored as i64)
+            .bind(delta.prefix as i64)
+            .bind(delta.conv)
+            .bind(delta.n_s.map(|n| n as i64))
+            .bind(&delta.error)
+            .execute(&mut *tx)
+            .await?;
+        }
+        for stream in &job.streams {
+            insert_stream(&mut *tx, created.id, stream).await?;
+        }
+        for b in &job.batches {
+            insert_batch(&mut *tx, created.id, b, now).await?;
+        }
+        self.changes.jobs(None, job.state, 1);
+        self.changes
+            .batches(None, BatchState::Pending, job.batches.len() as u64);
+        Ok(created)
+    }
+
+    /// Commit, and move the counts in memory by what was written.
+    pub async fn commit(self) -> Result<()> {
+        self.tx.commit().await?;
+        self.store.tally.apply(&self.changes);
+        Ok(())
+    }
+}
+
+/// Job `job_id` reads the stream `s.key` for its (kind, δ), the stream made if no job
+/// had it.
+pub(super) async fn insert_stream(
+    tx: &mut sqlx::SqliteConnection,
+    job_id: i64,
+    s: &NewStream,
+) -> Result<()> {
+    sqlx::query("INSERT INTO streams (key) VALUES (?) ON CONFLICT (key) DO NOTHING")
+        .bind(&s.key)
+        .execute(&mut *tx)
+        .await?;
+    sqlx::query(
+        "INSERT INTO job_streams (job_id, kind, delta_index, stream_id)
+         VALUES (?, ?, ?, (SELECT id FROM streams WHERE key = ?))",
+    )
+    .bind(job_id)
+    .bind(s.kind.as_str())
+    .bind(s.delta_index)
+    .bind(&s.key)
+    .execute(&mut *tx)
+    .await?;
+    Ok(())
+}
+
+/// Job `id` stops reading its streams: the rows it stored that another job reads are
+/// credited to that job (the reader of the lowest id), the others deleted, and a stream
+/// no job reads any more goes too. Returns the rows deleted.
+async fn drop_streams(tx: &mut sqlx::SqliteConnection, id: i64) -> Result<u64> {
+    sqlx::query(
+        "UPDATE realizations SET (job_id, delta_index) = (
+             SELECT js.job_id, js.delta_index FROM job_streams js
+             WHERE js.stream_id = realizations.stream_id AND js.job_id <> ? ORDER BY js.job_id LIMIT 1)
+         WHERE job_id = ? AND stream_id IN (SELECT stream_id FROM job_streams WHERE job_id <> ?)",
+    )
+    .bind(id)
+    .bind(id)
+    .bind(id)
+    .execute(&mut *tx)
+    .await?;
+    let deleted = sqlx::query("DELETE FROM realizations WHERE job_id = ?")
+        .bind(id)
+        .execute(&mut *tx)
+        .await?
+        .rows_affected();
+    let streams: Vec<i64> =
+        sqlx::query_scalar("DELETE FROM job_streams WHERE job_id = ? RETURNING stream_id")
+            .bind(id)
+            .fetch_all(&mut *tx)
+            .await?;
+    for stream in streams {
+        sqlx::query(
+            "DELETE FROM streams WHERE id = ? AND NOT EXISTS (SELECT 1 FROM job_streams WHERE stream_id = ?)",
+        )
+        .bind(stream)
+        .bind(stream)
+        .execute(&mut *tx)
+        .await?;
+    }
+    Ok(deleted)
 }
 
 pub(super) async fn insert_batch(

@@ -50,7 +50,9 @@ pub use database::{MIGRATOR, PAGE_SIZE, Store, file_sizes, now_ms};
 pub use error::{Result, StoreError};
 pub use failures::{FailureTx, NotFailed};
 pub use growth::GrowthTx;
-pub use jobs::{DeltaRow, JobPage, JobRow, JobView, NewJob};
+pub use jobs::{
+    DeltaRow, JobPage, JobRow, JobView, NewDelta, NewJob, NewStream, StreamRow, SubmitTx,
+};
 pub use leases::{BatchRow, Claimed, HeartbeatOutcome};
 pub use results::{AnalysisInputs, ResultLookup};
 pub use share::{OwnerStanding, PriorityOutcome, QueueStanding};

@@ -39,8 +39,8 @@ pub struct AnalysisInputs {
     pub deterministic: (RealizationOutput, Record),
     /// The synthetic experiments' outputs by experiment index.
     pub experiments: BTreeMap<usize, RealizationOutput>,
-    /// The numerics fingerprints of the workers whose uploads completed the job's
-    /// batches, sorted.
+    /// The numerics fingerprints of the workers whose uploads stored the rows of the job's
+    /// streams (whichever job's batches they were), sorted.
     pub contributors: Vec<String>,
 }
 
@@ -64,8 +64,8 @@ impl Store {
     /// since a new δ_opt's figures would miss their series.
     pub async fn series_trimmed(&self, job_id: i64) -> Result<bool> {
         Ok(sqlx::query_scalar(
-            "SELECT EXISTS (SELECT 1 FROM realizations WHERE job_id = ? AND kind = ?
-                 AND failure IS NULL AND length(omega_decimated) = 0)",
+            "SELECT EXISTS (SELECT 1 FROM job_streams js JOIN realizations r ON r.stream_id = js.stream_id
+                 WHERE js.job_id = ? AND js.kind = ? AND r.failure IS NULL AND length(r.omega_decimated) = 0)",
         )
         .bind(job_id)
         .bind(TaskKind::Sample.as_str())
@@ -159,8 +159,8 @@ impl Store {
         }
         let (deterministic, experiments) = self.fixed_outputs(job_id).await?;
         let contributors: Vec<String> = sqlx::query_scalar(
-            "SELECT DISTINCT numerics FROM batches
-             WHERE job_id = ? AND state = 'done' AND numerics IS NOT NULL ORDER BY numerics",
+            "SELECT DISTINCT r.numerics FROM job_streams js JOIN realizations r ON r.stream_id = js.stream_id
+             WHERE js.job_id = ? AND r.numerics IS NOT NULL ORDER BY r.numerics",
         )
         .bind(job_id)
         .fetch_all(&self.read)
@@ -182,7 +182,7 @@ impl Store {
     ) -> Result<Vec<RealizationOutput>> {
         let rows = sqlx::query(
             "SELECT idx, conv, g, stats, spectrum, omega_decimated, refined_dt, stick, failure, channels
-             FROM realizations WHERE job_id = ? AND kind = ? AND delta_index = ? AND idx < ?
+             FROM realizations WHERE stream_id = (SELECT stream_id FROM job_streams WHERE job_id = ? AND kind = ? AND delta_index = ?) AND idx < ?
              ORDER BY idx",
         )
         .bind(job_id)
@@ -212,8 +212,10 @@ impl Store {
     /// The deterministic run with its record, and the experiments by index.
     async fn fixed_outputs(&self, job_id: i64) -> Result<FixedOutputs> {
         let fixed = sqlx::query(
-            "SELECT kind, idx, conv, g, stats, spectrum, omega_decimated, refined_dt, stick, failure, channels, record
-             FROM realizations WHERE job_id = ? AND kind IN (?, ?)",
+            "SELECT js.kind AS kind, r.idx, r.conv, r.g, r.stats, r.spectrum, r.omega_decimated, r.refined_dt,
+                    r.stick, r.failure, r.channels, r.record
+             FROM job_streams js JOIN realizations r ON r.stream_id = js.stream_id
+             WHERE js.job_id = ? AND js.kind IN (?, ?)",
         )
         .bind(job_id)
         .bind(TaskKind::Deterministic.as_str())

@@ -22,6 +22,14 @@ use crate::lifecycle::DeltaDecision;
 /// Rows per INSERT statement (SQLite allows 32 766 bound values).
 const INSERT_ROWS: usize = 500;
 
+/// One row of the INSERT: its 18 columns, then its stream — the one its job reads for
+/// its kind and δ (migrations/0012_streams.sql) — and the numerics of the batch's holder. A realization another job's batch
+/// stored in the same stream is a duplicate (`UNIQUE (stream_id, idx)`), compared bit
+/// for bit like any other.
+const STREAM_ROW: &str = "(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?,
+     (SELECT stream_id FROM job_streams WHERE job_id = ? AND kind = ? AND delta_index = ?),
+     (SELECT numerics FROM batches WHERE id = ?))";
+
 /// Why an upload opened no transaction.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum NotHeld {
@@ -184,7 +192,8 @@ impl UploadTx<'_> {
         }
         let sample = TaskKind::Sample.as_str();
         let beyond: Vec<i64> = sqlx::query_scalar(
-            "SELECT idx FROM realizations WHERE job_id = ? AND kind = ? AND delta_index = ? AND idx >= ?
+            "SELECT idx FROM realizations
+             WHERE stream_id = (SELECT stream_id FROM job_streams WHERE job_id = ? AND kind = ? AND delta_index = ?) AND idx >= ?
              ORDER BY idx",
         )
         .bind(job_id)
@@ -203,7 +212,7 @@ impl UploadTx<'_> {
         }
         let drawn: Vec<Drawn> = sqlx::query_as::<_, (f64, bool, bool)>(
             "SELECT conv, failure IS NOT NULL, stick FROM realizations
-             WHERE job_id = ? AND kind = ? AND delta_index = ? AND idx < ?
+             WHERE stream_id = (SELECT stream_id FROM job_streams WHERE job_id = ? AND kind = ? AND delta_index = ?) AND idx < ?
              ORDER BY idx",
         )
         .bind(job_id)
@@ -375,7 +384,7 @@ async fn differing(
         let existing = sqlx::query(
             "SELECT conv, g, stats, spectrum, omega_decimated, record, refined_dt, stick, failure,
                     channels, batch_id, attempt FROM realizations
-             WHERE job_id = ? AND kind = ? AND delta_index = ? AND idx = ?",
+             WHERE stream_id = (SELECT stream_id FROM job_streams WHERE job_id = ? AND kind = ? AND delta_index = ?) AND idx = ?",
         )
         .bind(job_id)
         .bind(o.kind.as_str())
@@ -471,14 +480,13 @@ impl Upload<'_> {
     ) -> Result<usize> {
         let mut stored = 0usize;
         for chunk in outputs.chunks(INSERT_ROWS) {
-            let values =
-                vec!["(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)"; chunk.len()]
-                    .join(", ");
+            let values = vec![STREAM_ROW; chunk.len()].join(", ");
             let sql = format!(
                 "INSERT INTO realizations (job_id, kind, delta_index, idx, conv, g, stats, batch_id, attempt,
-                     worker_id, stored_at, spectrum, omega_decimated, record, refined_dt, stick, failure, channels)
+                     worker_id, stored_at, spectrum, omega_decimated, record, refined_dt, stick, failure, channels,
+                     stream_id, numerics)
                  VALUES {values}
-                 ON CONFLICT (job_id, kind, delta_index, idx) DO NOTHING"
+                 ON CONFLICT DO NOTHING"
             );
             // Only placeholders are spliced in: every value is bound.
             let mut insert = sqlx::query(sqlx::AssertSqlSafe(sql));
@@ -501,7 +509,11 @@ impl Upload<'_> {
                     .bind(o.refined_dt)
                     .bind(o.stick)
                     .bind(o.failure.clone())
-                    .bind(o.channels.clone());
+                    .bind(o.channels.clone())
+                    .bind(self.batch.job_id)
+                    .bind(o.kind.as_str())
+                    .bind(o.delta_index)
+                    .bind(self.batch.id);
             }
             stored += insert.execute(&mut *tx).await?.rows_affected() as usize;
         }

@@ -126,13 +126,15 @@ async fn a_reanalysis_is_the_result_of_a_new_job_with_its_spec_and_simulates_not
 
     // Each equals, byte for byte, a job submitted with that spec and simulated anew, and
     // so do its figures.
+    // (A database of its own: here the new job would read this one's realizations.)
+    let g = fixture(Settings::default()).await;
     for (k, patch) in patches.iter().enumerate() {
         let number = k + 1;
         let fresh_spec = with_analysis(&spec, patch.clone());
-        let fresh = submit(s, &fresh_spec).await;
-        common::finish(s, &fresh, &fresh_spec).await;
+        let fresh = submit(&g.state, &fresh_spec).await;
+        common::finish(&g.state, &fresh, &fresh_spec).await;
         let again = result_bytes(s, &format!("/v1/jobs/{id}/analyses/{number}/result")).await;
-        let new = result_bytes(s, &format!("/v1/jobs/{fresh}/result")).await;
+        let new = result_bytes(&g.state, &format!("/v1/jobs/{fresh}/result")).await;
         assert!(
             again == new,
             "analysis {number} differs from a new job with its spec"
@@ -152,7 +154,7 @@ async fn a_reanalysis_is_the_result_of_a_new_job_with_its_spec_and_simulates_not
             &format!("/v1/jobs/{id}/analyses/{number}/figures/{first}.svg"),
         )
         .await;
-        let theirs = result_bytes(s, &format!("/v1/jobs/{fresh}/figures/{first}.svg")).await;
+        let theirs = result_bytes(&g.state, &format!("/v1/jobs/{fresh}/figures/{first}.svg")).await;
         assert!(ours == theirs, "figure {first} of analysis {number}");
     }
     common::assert_tally_matches_rows(s).await;
@@ -307,11 +309,13 @@ async fn a_grown_job_is_the_job_submitted_with_the_final_spec() {
     let grown_result = result_bytes(s, &format!("/v1/jobs/{id}/result")).await;
     assert!(grown_result != first);
 
-    let fresh = submit(s, &grown).await;
-    let claimed_before = claims(&f.db).await;
-    common::finish(s, &fresh, &grown).await;
-    let claimed_fresh = claims(&f.db).await - claimed_before;
-    let fresh_result = result_bytes(s, &format!("/v1/jobs/{fresh}/result")).await;
+    // The job submitted with the final spec, simulated from scratch (a database of its
+    // own: here it would read the grown job's realizations).
+    let g = fixture(Settings::default()).await;
+    let fresh = submit(&g.state, &grown).await;
+    common::finish(&g.state, &fresh, &grown).await;
+    let claimed_fresh = claims(&g.db).await;
+    let fresh_result = result_bytes(&g.state, &format!("/v1/jobs/{fresh}/result")).await;
     let (g, n): (Value, Value) = (
         serde_json::from_slice(&grown_result).unwrap(),
         serde_json::from_slice(&fresh_result).unwrap(),
@@ -335,5 +339,89 @@ async fn a_grown_job_is_the_job_submitted_with_the_final_spec() {
         .map(|d| d["n_s"].as_i64().unwrap())
         .collect();
     assert_eq!(n_s, [12, 12, 12], "{job}");
+    common::assert_tally_matches_rows(s).await;
+}
+
+/// Realizations shared between jobs (docs/api.md, "Reuse across jobs"): a job whose
+/// streams another job already filled simulates nothing, whoever owns either; a seed
+/// changed shares nothing; and purging the first job keeps what the second reads.
+#[tokio::test]
+async fn a_second_owner_of_the_same_spec_simulates_nothing_and_a_purge_keeps_its_rows() {
+    let f = fixture(Settings::default()).await;
+    let s = &f.state;
+    let spec = three_deltas(&[0.03, 0.06, 0.09], 8);
+    let first = submit(s, &spec).await;
+    common::finish(s, &first, &spec).await;
+    let claimed = claims(&f.db).await;
+    let rows = common::rows(&snapshot(&f.db).await, "realizations").len();
+    let (_, job) = call(s, "GET", &format!("/v1/jobs/{first}"), None, None).await;
+    assert_eq!(job["progress"]["reused"], 0, "{job}");
+
+    // The same spec again, by another owner (and with another name: not part of any
+    // stream): done with no claim.
+    let renamed = spec.replace(r#""name":"again""#, r#""name":"again, by another""#);
+    assert_ne!(renamed, spec);
+    let bob = coordinator::access::User("bob".into());
+    let second = s.service.jobs().submit(&renamed, &bob).await.unwrap().uid;
+    common::wait_for_state(s, &second, "done").await;
+    assert_eq!(
+        claims(&f.db).await,
+        claimed,
+        "the second job claimed a batch"
+    );
+    assert_eq!(
+        common::rows(&snapshot(&f.db).await, "realizations").len(),
+        rows
+    );
+    let (_, job) = call(s, "GET", &format!("/v1/jobs/{second}"), None, None).await;
+    assert_eq!(job["progress"]["reused"], rows as i64, "{job}");
+    assert_eq!(job["owner"], "bob", "{job}");
+    let a: Value =
+        serde_json::from_slice(&result_bytes(s, &format!("/v1/jobs/{first}/result")).await)
+            .unwrap();
+    let b: Value =
+        serde_json::from_slice(&result_bytes(s, &format!("/v1/jobs/{second}/result")).await)
+            .unwrap();
+    assert_eq!(a["curve"], b["curve"]);
+    assert_eq!(a["confidence_set"], b["confidence_set"]);
+    assert_eq!(b["spec"]["name"], "again, by another");
+
+    // Another sampling seed: the deterministic run and the experiments are the same
+    // streams, the samples are not.
+    let reseeded = spec.replace(r#""batch_size":4"#, r#""batch_size":4,"seed":2"#);
+    assert_ne!(reseeded, spec);
+    let third = submit(s, &reseeded).await;
+    let (_, job) = call(s, "GET", &format!("/v1/jobs/{third}"), None, None).await;
+    assert_eq!(job["progress"]["reused"], 3, "only the fixed tasks: {job}");
+    common::finish(s, &third, &reseeded).await;
+
+    // Purging the first job keeps every row the second reads, and its result is still
+    // what the rows give.
+    let (status, purged) = common::delete_job(s, &first, "purge=true").await;
+    assert_eq!(status, StatusCode::OK, "{purged}");
+    assert_eq!(purged["realizations_removed"], 0, "{purged}");
+    let row = s.store().job_by_uid(&second).await.unwrap().unwrap();
+    let again = coordinator::analysis::compute(&s.service, row.id)
+        .await
+        .unwrap();
+    assert!(
+        again.result.as_bytes()
+            == result_bytes(s, &format!("/v1/jobs/{second}/result"))
+                .await
+                .as_slice(),
+        "the second job's rows changed with the purge of the first"
+    );
+    // Purging the second and the third removes every row, stream and reference.
+    s.service.jobs().purge(&second, &bob, false).await.unwrap();
+    let (status, _) = common::delete_job(s, &third, "purge=true").await;
+    assert_eq!(status, StatusCode::OK);
+    let after = snapshot(&f.db).await;
+    for table in ["realizations", "streams", "job_streams", "jobs"] {
+        assert!(
+            common::rows(&after, table).is_empty(),
+            "{table} left: {:?}",
+            common::rows(&after, table)
+        );
+    }
     common::assert_tally_matches_rows(s).await;
 }

@@ -698,8 +698,18 @@ async fn ids_of_earlier_versions_still_work() {
             priority: 1,
             numerics: shared::numerics::fingerprint().into(),
             spec_json: serde_json::to_string(&job.spec).unwrap(),
-            deltas: job.deltas.iter().map(|d| d.value()).collect(),
-            planned: vec![0],
+            state: coordinator::store::JobState::Queued,
+            error: None,
+            reused: 0,
+            deltas: job
+                .deltas
+                .iter()
+                .map(|d| coordinator::store::NewDelta {
+                    delta: d.value(),
+                    ..Default::default()
+                })
+                .collect(),
+            streams: Vec::new(),
             batches: Vec::new(),
         })
         .await

@@ -214,10 +214,22 @@ async fn a_full_database_refuses_uploads_with_503_loses_nothing_and_recovers() {
     })
     .await;
     let s = &f.state;
-    // A finished job, the reference result; purging it later is the space that returns.
-    let first = common::submit(s, TINY).await;
-    common::finish(s, &first, TINY).await;
-    let (_, _, reference) = get_bytes(s, &format!("/v1/jobs/{first}/result")).await;
+    // The reference result, from a database of its own (here the job would read the
+    // realizations of an equal job).
+    let reference = {
+        let g = fixture(Settings::default()).await;
+        let id = common::submit(&g.state, TINY).await;
+        common::finish(&g.state, &id, TINY).await;
+        get_bytes(&g.state, &format!("/v1/jobs/{id}/result"))
+            .await
+            .2
+    };
+    // A finished job that shares no stream with TINY (another step); purging it later
+    // is the space that returns.
+    let other = TINY.replace(r#""dt": 0.001"#, r#""dt": 0.0005"#);
+    assert_ne!(other, TINY);
+    let first = common::submit(s, &other).await;
+    common::finish(s, &first, &other).await;
 
     let id = common::submit(s, TINY).await;
     let mut held = Vec::new();
@@ -364,16 +376,21 @@ async fn an_older_database_moves_to_8_kib_pages_and_keeps_its_rows() {
         .unwrap();
         assert_eq!(value, expected, "{pragma}");
     }
-    // The same rows, each realization with the empty channels of migrations/0010 after
-    // its columns, and the empty table of the reanalyses (migrations/0011).
+    // The same rows: each realization with the empty channels of migrations/0010 after
+    // its columns, then its stream and no numerics (its batch is not stored); the job
+    // with revision 0 (0011) and nothing reused (0012); the empty table of the
+    // reanalyses (0011); and the job's own stream (0012).
     let mut rows: Vec<(String, Vec<String>)> = rows
         .into_iter()
         .map(|(table, r)| match table.as_str() {
-            "realizations" => (table, r.into_iter().map(|x| x + "|X''").collect()),
+            "realizations" => (table, r.into_iter().map(|x| x + "|X''|1|NULL").collect()),
+            "jobs" => (table, r.into_iter().map(|x| x + "|0|0").collect()),
             _ => (table, r),
         })
         .collect();
     rows.push(("analyses".into(), Vec::new()));
+    rows.push(("streams".into(), vec!["1|'job 1 sample 0'".into()]));
+    rows.push(("job_streams".into(), vec!["1|'sample'|0|1".into()]));
     rows.sort();
     assert_eq!(snapshot(&db).await, rows, "the rows changed");
     store.close().await;

@@ -12,7 +12,8 @@
 //!
 //! Files: `spec.rs` (the spec as written, its serde form and defaults), `prepare.rs`
 //! (validation, one named step per part of the spec), `revise.rs` (a stored job's spec
-//! under a new analysis block, or grown), [`limits`], `error.rs` (the error
+//! under a new analysis block, or grown), `streams.rs` (the keys of the realizations a job
+//! could share with another), [`limits`], `error.rs` (the error
 //! that names a field, and the JSON parse that produces it), `run.rs` (tasks and their
 //! outputs). This file only names what they define.
 
@@ -22,6 +23,7 @@ mod prepare;
 mod revise;
 mod run;
 mod spec;
+mod streams;
 
 pub use crate::stats::density::Likelihood;
 pub use error::{JobError, parse_json};
@@ -31,3 +33,4 @@ pub use spec::{
     AnalysisSpec, CalibrationSpec, ExperimentSpec, Experiments, JobSpec, ModelSpec, Reject,
     SamplingSpec, seed_grid,
 };
+pub use streams::StreamKeys;
