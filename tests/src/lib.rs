@@ -632,8 +632,9 @@ pub fn assert_prefixes_stored_once(db: &Path, job_uid: &str) -> Vec<i64> {
         let idx: Vec<i64> = query(
             db,
             &format!(
-                "SELECT idx FROM realizations WHERE job_id = {job_id} AND kind = 'sample' \
-                 AND delta_index = {d} AND idx < {n} ORDER BY idx"
+                "SELECT r.idx FROM job_streams js JOIN realizations r ON r.stream_id = js.stream_id \
+                 WHERE js.job_id = {job_id} AND js.kind = 'sample' AND js.delta_index = {d} \
+                 AND r.idx < {n} ORDER BY r.idx"
             ),
         )
         .into_iter()
@@ -649,16 +650,18 @@ pub fn assert_prefixes_stored_once(db: &Path, job_uid: &str) -> Vec<i64> {
     let dup = query(
         db,
         &format!(
-            "SELECT kind, delta_index, idx, COUNT(*) FROM realizations WHERE job_id = {job_id} \
-             GROUP BY kind, delta_index, idx HAVING COUNT(*) > 1"
+            "SELECT js.kind, js.delta_index, r.idx, COUNT(*) FROM job_streams js \
+             JOIN realizations r ON r.stream_id = js.stream_id WHERE js.job_id = {job_id} \
+             GROUP BY js.kind, js.delta_index, r.idx HAVING COUNT(*) > 1"
         ),
     );
     assert!(dup.is_empty(), "duplicated realizations: {dup:?}");
     let fixed = query(
         db,
         &format!(
-            "SELECT kind, idx, COUNT(*) FROM realizations WHERE job_id = {job_id} AND delta_index = -1 \
-             GROUP BY kind, idx ORDER BY kind, idx"
+            "SELECT js.kind, r.idx, COUNT(*) FROM job_streams js \
+             JOIN realizations r ON r.stream_id = js.stream_id \
+             WHERE js.job_id = {job_id} AND js.delta_index = -1 GROUP BY js.kind, r.idx ORDER BY js.kind, r.idx"
         ),
     );
     for row in &fixed {

@@ -357,12 +357,9 @@ async fn a_second_owner_of_the_same_spec_simulates_nothing_and_a_purge_keeps_its
     let (_, job) = call(s, "GET", &format!("/v1/jobs/{first}"), None, None).await;
     assert_eq!(job["progress"]["reused"], 0, "{job}");
 
-    // The same spec again, by another owner (and with another name: not part of any
-    // stream): done with no claim.
-    let renamed = spec.replace(r#""name":"again""#, r#""name":"again, by another""#);
-    assert_ne!(renamed, spec);
+    // The same spec again, by another owner: done with no claim, the same bytes.
     let bob = coordinator::access::User("bob".into());
-    let second = s.service.jobs().submit(&renamed, &bob).await.unwrap().uid;
+    let second = s.service.jobs().submit(&spec, &bob).await.unwrap().uid;
     common::wait_for_state(s, &second, "done").await;
     assert_eq!(
         claims(&f.db).await,
@@ -376,15 +373,17 @@ async fn a_second_owner_of_the_same_spec_simulates_nothing_and_a_purge_keeps_its
     let (_, job) = call(s, "GET", &format!("/v1/jobs/{second}"), None, None).await;
     assert_eq!(job["progress"]["reused"], rows as i64, "{job}");
     assert_eq!(job["owner"], "bob", "{job}");
-    let a: Value =
-        serde_json::from_slice(&result_bytes(s, &format!("/v1/jobs/{first}/result")).await)
-            .unwrap();
-    let b: Value =
-        serde_json::from_slice(&result_bytes(s, &format!("/v1/jobs/{second}/result")).await)
-            .unwrap();
-    assert_eq!(a["curve"], b["curve"]);
-    assert_eq!(a["confidence_set"], b["confidence_set"]);
-    assert_eq!(b["spec"]["name"], "again, by another");
+    assert!(
+        result_bytes(s, &format!("/v1/jobs/{first}/result")).await
+            == result_bytes(s, &format!("/v1/jobs/{second}/result")).await,
+        "the second owner's result differs"
+    );
+    // With another name (not part of any stream) too: done with no claim.
+    let renamed = spec.replace(r#""name":"again""#, r#""name":"again, by another""#);
+    assert_ne!(renamed, spec);
+    let fourth = submit(s, &renamed).await;
+    common::wait_for_state(s, &fourth, "done").await;
+    assert_eq!(claims(&f.db).await, claimed);
 
     // Another sampling seed: the deterministic run and the experiments are the same
     // streams, the samples are not.
@@ -413,8 +412,10 @@ async fn a_second_owner_of_the_same_spec_simulates_nothing_and_a_purge_keeps_its
     );
     // Purging the second and the third removes every row, stream and reference.
     s.service.jobs().purge(&second, &bob, false).await.unwrap();
-    let (status, _) = common::delete_job(s, &third, "purge=true").await;
-    assert_eq!(status, StatusCode::OK);
+    for id in [&third, &fourth] {
+        let (status, _) = common::delete_job(s, id, "purge=true").await;
+        assert_eq!(status, StatusCode::OK);
+    }
     let after = snapshot(&f.db).await;
     for table in ["realizations", "streams", "job_streams", "jobs"] {
         assert!(

@@ -39,6 +39,14 @@ pub fn exp(x: f64) -> f64 {
         }
         return libm::exp(x);
     }
+    exp_in_range(x)
+}
+
+/// [`exp`] for x in (−708, 709), where it is one run of plain arithmetic without a
+/// branch: the body a vector unit evaluates lane by lane ([`sum_exp`]), bit for bit the
+/// same.
+#[inline(always)]
+fn exp_in_range(x: f64) -> f64 {
     // n = round(32x/ln 2), to nearest even, by the 1.5·2⁵² shift (exact for |z| < 2⁵¹).
     const SHIFT: f64 = 6_755_399_441_055_744.0;
     let z = x * INV_LN2_32;
@@ -55,9 +63,50 @@ pub fn exp(x: f64) -> f64 {
     let p = (1.0 + r)
         + r2 * ((0.5 + r * (1.0 / 6.0))
             + r2 * ((1.0 / 24.0 + r * (1.0 / 120.0)) + r2 * (1.0 / 720.0)));
-    // 2^k with k in [−1022, 1022] here: a normal number, built from its exponent bits.
-    let scale = f64::from_bits(((k + 1023) as u64) << 52);
+    // 2^k with k in [−1022, 1022] here: a normal number, built from its exponent bits
+    // (outside the range, where [`exp`] does not come here, any bits: never a panic).
+    let scale = f64::from_bits(((k + 1023) as u64).wrapping_shl(52));
     EXP2_J_32[j] * p * scale
+}
+
+/// Σᵢ e^{f(xᵢ)} over `xs` in index order, each term bit for bit [`exp`] of f(xᵢ) and
+/// the sum the same left-to-right fold as `xs.iter().map(|&x| exp(f(x))).sum()`: the
+/// same number, faster. The exponentials of a block are evaluated first, lane by lane in
+/// the widest vector unit the CPU has (chosen at run time, `multiversion`; Rust never
+/// contracts a product and a sum into an FMA, so every lane rounds as the scalar code
+/// does), then added one after the other; an argument outside (−708, 709) gets
+/// [`exp`]'s own answer. The kernel densities of the likelihood and its calibration are
+/// such sums (docs/performance.md).
+#[inline]
+pub fn sum_exp(xs: &[f64], f: impl Fn(f64) -> f64 + Copy) -> f64 {
+    const BLOCK: usize = 64;
+    let mut arg = [0.0; BLOCK];
+    let mut term = [0.0; BLOCK];
+    let mut sum = -0.0;
+    for block in xs.chunks(BLOCK) {
+        let (arg, term) = (&mut arg[..block.len()], &mut term[..block.len()]);
+        for (a, &x) in arg.iter_mut().zip(block) {
+            *a = f(x);
+        }
+        exp_lanes(arg, term);
+        for (t, &a) in term.iter_mut().zip(arg.iter()) {
+            if !(a > -708.0 && a < 709.0) {
+                *t = exp(a);
+            }
+        }
+        for &t in term.iter() {
+            sum += t;
+        }
+    }
+    sum
+}
+
+/// `out[i] = exp_in_range(x[i])` for every i, in vector lanes.
+#[multiversion::multiversion(targets("x86_64+avx512f+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
+fn exp_lanes(x: &[f64], out: &mut [f64]) {
+    for (o, &x) in out.iter_mut().zip(x) {
+        *o = exp_in_range(x);
+    }
 }
 
 /// 32/ln 2.
@@ -320,6 +369,73 @@ mod tests {
         assert_eq!(exp(-746.5), libm::exp(-746.5));
         assert_eq!(exp(-1e300), 0.0);
         assert!(exp(-708.0 + 1e-9) >= f64::MIN_POSITIVE);
+    }
+
+    /// The lanes' sum is the scalar fold, bit for bit: sums of every length around the
+    /// block (0 … 200), arguments across (−800, 720) with the ends (NaN, ±∞, the edges of
+    /// the fast range) among them, and a transform applied as the kernel densities do.
+    /// The control: the same terms added in another order (two halves) differ in the bits
+    /// for many of the sums, so an equality here is not the sum being insensitive to its
+    /// order.
+    #[test]
+    fn sum_exp_is_the_scalar_fold_bit_for_bit() {
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let ends = [
+            f64::NAN,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            -708.0,
+            709.0,
+            -707.999,
+            708.999,
+            0.0,
+            -0.0,
+        ];
+        let mut reordered = 0;
+        for n in 0..=200usize {
+            let xs: Vec<f64> = (0..n)
+                .map(|i| {
+                    if i % 37 == 5 {
+                        ends[i % ends.len()]
+                    } else {
+                        -800.0 + 1520.0 * next()
+                    }
+                })
+                .collect();
+            let top = 3.25;
+            let f = |c: f64| {
+                let z = (0.7 - c) * 0.125;
+                -0.5 * z * z - top
+            };
+            let scalar: f64 = xs.iter().map(|&x| exp(f(x))).sum();
+            let lanes = sum_exp(&xs, f);
+            assert_eq!(
+                lanes.to_bits(),
+                scalar.to_bits(),
+                "n = {n}: {lanes} vs {scalar}"
+            );
+            let plain: f64 = xs.iter().map(|&x| exp(x)).sum();
+            let lanes = sum_exp(&xs, |x| x);
+            assert!(
+                lanes.to_bits() == plain.to_bits() || (lanes.is_nan() && plain.is_nan()),
+                "n = {n}: {lanes} vs {plain}"
+            );
+            let small: Vec<f64> = xs.iter().map(|&x| f(x)).collect();
+            let half = small.len() / 2;
+            let pairwise = small[..half].iter().map(|&x| exp(x)).sum::<f64>()
+                + small[half..].iter().map(|&x| exp(x)).sum::<f64>();
+            reordered += usize::from(pairwise.to_bits() != scalar.to_bits());
+        }
+        assert!(
+            reordered > 50,
+            "only {reordered} of 201 sums change with their order"
+        );
     }
 
     /// erfc against mpmath at 20 digits (statrs' erfc is off by 1e-13 near −2).

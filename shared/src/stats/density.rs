@@ -314,9 +314,18 @@ impl GridLikelihood for Vec<DeltaDensity> {
             .unwrap_or(0);
         let mut coords = vec![0.0; n];
         let mut terms = vec![0.0; n];
+        // The common basis is one PCA for every δ: a record's coordinates in it are
+        // computed once, not once per δ (the same numbers either way).
+        let mut same_as: Option<&DeltaDensity> = None;
         for (o, d) in out.iter_mut().zip(self) {
             let k = d.n_components();
-            d.coords_into(spectrum, &mut coords[..k])?;
+            let known = same_as.is_some_and(|p| {
+                Arc::ptr_eq(&p.basis, &d.basis) && p.standardized == d.standardized
+            });
+            if !known {
+                d.coords_into(spectrum, &mut coords[..k])?;
+                same_as = Some(d);
+            }
             d.log10_terms(&coords[..k], &mut terms[..k]);
             *o = terms[..k].iter().sum();
         }

@@ -166,11 +166,7 @@ impl Kde {
             // |y − c| so large that z² overflowed for every centre: the density is 0.
             return f64::NEG_INFINITY;
         }
-        let sum: f64 = self
-            .centers
-            .iter()
-            .map(|&c| math::exp(exponent(c) - top))
-            .sum();
+        let sum = math::sum_exp(&self.centers, |c| exponent(c) - top);
         self.log_norm + top + math::ln(sum)
     }
 
@@ -212,7 +208,7 @@ impl Kde {
             return f64::NEG_INFINITY;
         }
         let sum: f64 = runs()
-            .map(|r| r.iter().map(|&c| math::exp(exponent(c) - top)).sum::<f64>())
+            .map(|r| math::sum_exp(r, |c| exponent(c) - top))
             .sum();
         self.log_norm + math::ln(n as f64 / kept as f64) + top + math::ln(sum)
     }

@@ -30,11 +30,15 @@ fn env_number(name: &str, default: u64) -> u64 {
 }
 
 /// 20 δ × 5 000 realizations in batches of 10 per job, the seed's analysis sizes (250
-/// frequencies, 10 000 window samples): more work than a minute can do.
-fn load_spec(name: &str) -> String {
+/// frequencies, 10 000 window samples): more work than a minute can do. Job k simulates
+/// a few seconds more than the others (`t_end`), so that no two share a stream (docs/api.md,
+/// "Reuse across jobs"): every upload here is a job's own, and a duplicate is an error.
+fn load_spec(k: u64) -> String {
+    let name = format!("load-{k}");
+    let t_end = 250 + k;
     let deltas: Vec<String> = (1..=20).map(|k| format!("{}", k as f64 * 0.005)).collect();
     format!(
-        r#"{{"name": "{name}", "model": {{"preset": "axial-torsional", "params": {{"dt": 0.001}}}},
+        r#"{{"name": "{name}", "model": {{"preset": "axial-torsional", "params": {{"dt": 0.001, "t_end": {t_end}}}}},
             "deltas": [{}], "experiment": {{"synthetic": {{"delta": 0.06, "seed": 2024}}}},
             "sampling": {{"batch_size": 10, "min_realizations": 5000, "max_realizations": 5000}}}}"#,
         deltas.join(", ")
@@ -149,12 +153,12 @@ fn sixty_four_workers_for_a_minute_lose_and_double_nothing() {
     let http = c.client();
 
     // One output of each kind, simulated once (they are valid for every task).
-    let spec = load_spec("load-1");
+    let spec = load_spec(1);
     let job = JobSpec::from_json(&spec).unwrap().prepare().unwrap();
     let outputs = Arc::new(CannedOutputs::of(&job).unwrap());
     http.submit(&spec);
     for k in 2..=n_jobs {
-        http.submit(&load_spec(&format!("load-{k}")));
+        http.submit(&load_spec(k));
     }
 
     let runtime = tokio::runtime::Builder::new_multi_thread()

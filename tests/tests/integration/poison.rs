@@ -35,18 +35,24 @@ fn with_spectrum(outputs: &[TaskOutput], f: impl Fn(&mut Vec<f64>)) -> Vec<TaskO
     out
 }
 
-/// Submit TINY, upload its deterministic run, and claim its sample batch as `w`.
+/// Submit TINY, upload its deterministic run (the first job's: the later ones read it,
+/// docs/api.md "Reuse across jobs"), and claim its sample batch as `w`.
 fn job_at_its_sample_batch(
     http: &Http,
     job: &PreparedJob,
     w: &FakeWorker,
 ) -> (String, i64, i64, Vec<TaskOutput>) {
     let id = http.submit(TINY);
-    let det = w.claim_batch().expect("the deterministic batch");
-    let (det_id, det_attempt, det_tasks) = batch_parts(&det);
-    assert_eq!(det_tasks.len(), 1);
-    let r = w.upload(det_id, det_attempt, &simulate(job, &det_tasks));
-    assert_eq!(r.status, 200, "{}", r.text());
+    let reused = http.job(&id)["progress"]["reused"].as_i64().unwrap();
+    if reused == 0 {
+        let det = w.claim_batch().expect("the deterministic batch");
+        let (det_id, det_attempt, det_tasks) = batch_parts(&det);
+        assert_eq!(det_tasks.len(), 1);
+        let r = w.upload(det_id, det_attempt, &simulate(job, &det_tasks));
+        assert_eq!(r.status, 200, "{}", r.text());
+    } else {
+        assert_eq!(reused, 1, "only the deterministic run is stored");
+    }
     let s = w.claim_batch().expect("the sample batch");
     let (batch, attempt, tasks) = batch_parts(&s);
     assert_eq!(tasks.len(), 2);

@@ -760,21 +760,9 @@ fn a_crash_during_the_analysis_is_recovered_from_the_stored_realizations() {
         "{}",
         second.log()
     );
-    // Every row as it was, but that once done only δ_opt keeps its decimated ω_bit
-    // (docs/deploy.md, "The database").
-    let opt = http.job(&id)["result"]["delta_opt"].as_f64().unwrap();
-    let opt = [0.03, 0.06, 0.09].iter().position(|&d| d == opt).unwrap() as i64;
-    let trimmed: Vec<Vec<Cell>> = stored
-        .into_iter()
-        .map(|mut row| {
-            if matches!((&row[0], &row[1]), (Cell::Text(k), Cell::Int(d)) if k == "sample" && *d != opt)
-            {
-                row[5] = Cell::Blob(Vec::new());
-            }
-            row
-        })
-        .collect();
-    assert_eq!(query(&db, snapshot), trimmed, "the realizations changed");
+    // Every row as it was: a done job keeps every series (docs/deploy.md, "The
+    // database").
+    assert_eq!(query(&db, snapshot), stored, "the realizations changed");
     drillid_tests::assert_prefixes_stored_once(&db, &id);
 }
 

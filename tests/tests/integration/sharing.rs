@@ -31,6 +31,18 @@ const LITTLE: &str = r#"{
   "analysis": {"t_window": [30.0, 60.0], "n_t": 3000}
 }"#;
 
+/// LITTLE with its own germs: submitted behind the big job, it simulates its own
+/// realizations (LITTLE's are stored, and a job of the same spec would read them:
+/// docs/api.md, "Reuse across jobs").
+const LITTLE_AGAIN: &str = r#"{
+  "name": "little",
+  "model": {"preset": "axial-torsional", "params": {"dt": 0.001, "t_end": 60}},
+  "deltas": [0.04, 0.08],
+  "experiment": {"synthetic": {"delta": 0.06, "seed": 2024}},
+  "sampling": {"seed": 13, "batch_size": 10, "min_realizations": 50, "max_realizations": 50},
+  "analysis": {"t_window": [30.0, 60.0], "n_t": 3000}
+}"#;
+
 fn now_ms() -> i64 {
     std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
@@ -80,7 +92,7 @@ fn a_small_job_behind_a_big_one_finishes_first_and_no_result_changes() {
     .expect("the big job is claimed");
     let submitted_at = now_ms();
     let started = Instant::now();
-    let little = http.submit(LITTLE);
+    let little = http.submit(LITTLE_AGAIN);
     let little_id = job_row_id(&db, &little);
     follow(&http, &little);
     let wall_shared = started.elapsed();
@@ -111,13 +123,8 @@ fn a_small_job_behind_a_big_one_finishes_first_and_no_result_changes() {
         big_meanwhile <= 2 * little_total,
         "the big job took {big_meanwhile} realizations while the small one took {little_total}"
     );
-    // Same spec, same bytes: alone and behind another job.
-    let a = http.get(&format!("/v1/jobs/{alone}/result")).body;
-    let l = http.get(&format!("/v1/jobs/{little}/result")).body;
-    assert!(
-        a == l,
-        "the small job's result changed with a job beside it"
-    );
+    // Its result is the library's, as the job alone's is: no job beside it changes it.
+    assert_result_is_reference(&http, &little, LITTLE_AGAIN);
     follow(&http, &big);
     assert_result_is_reference(&http, &big, BIG);
 }
