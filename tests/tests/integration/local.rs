@@ -268,3 +268,84 @@ fn coordinator_local_without_a_worker_binary_says_how_to_get_one() {
         assert_eq!(left, expected_files, "{extra:?}: it created files");
     }
 }
+
+/// LOCAL analysed with the common-basis likelihood and a 0.8 confidence set.
+const LOCAL_REANALYSED: &str = r#"{
+  "name": "local",
+  "model": {"preset": "axial-torsional", "params": {"dt": 0.001, "t_end": 60}},
+  "deltas": [0.04, 0.08],
+  "experiment": {"synthetic": {"delta": 0.06, "seed": 2024}},
+  "sampling": {"seed": 5, "batch_size": 5, "min_realizations": 10, "max_realizations": 20, "window": 2, "tol": 0.02},
+  "analysis": {"t_window": [30.0, 60.0], "n_t": 3000, "likelihood": "common_basis",
+               "calibration": {"level": 0.8}}
+}"#;
+
+/// `coordinator reanalyze --db` on the database `coordinator local --db` leaves, as the
+/// README runs it: exit 0, `result.json` the library's bytes of the revised spec, every
+/// figure, the time and "nothing simulated" printed; a request that changes the window
+/// is refused (exit 1, naming the field and the file) and stores no analysis.
+#[test]
+fn coordinator_reanalyze_gives_the_librarys_bytes_of_the_revised_spec() {
+    let b = bins();
+    let dir = TempDir::new("reanalyze");
+    let job = dir.path().join("job.json");
+    std::fs::write(&job, LOCAL).unwrap();
+    let db = dir.path().join("drillid.sqlite");
+    let run = Command::new(&b.coordinator)
+        .arg("local")
+        .arg(&job)
+        .arg("--db")
+        .arg(&db)
+        .arg("--out")
+        .arg(dir.path().join("out"))
+        .arg("--worker-bin")
+        .arg(&b.worker)
+        .env_remove("RUST_LOG")
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", text(&run.stderr));
+    let reanalyze = |request: &str, out: &str| {
+        let file = dir.path().join(format!("{out}.json"));
+        std::fs::write(&file, request).unwrap();
+        let output = Command::new(&b.coordinator)
+            .arg("reanalyze")
+            .arg("--db")
+            .arg(&db)
+            .arg(&file)
+            .arg("--out")
+            .arg(dir.path().join(out))
+            .env_remove("RUST_LOG")
+            .output()
+            .unwrap();
+        (output, file)
+    };
+    let (run, _) = reanalyze(
+        r#"{"analysis": {"likelihood": "common_basis", "calibration": {"level": 0.8}}}"#,
+        "again",
+    );
+    let stdout = text(&run.stdout);
+    assert!(run.status.success(), "{}{}", stdout, text(&run.stderr));
+    assert!(
+        stdout.contains("analysis 1 of job") && stdout.contains("nothing simulated"),
+        "{stdout}"
+    );
+    let result = std::fs::read(dir.path().join("again/result.json")).unwrap();
+    assert!(
+        result == reference(LOCAL_REANALYSED),
+        "coordinator reanalyze differs from identify() of the revised spec"
+    );
+    for f in FIGURES {
+        assert!(dir.path().join("again").join(f).exists(), "{f}");
+    }
+
+    let (run, file) = reanalyze(r#"{"analysis": {"t_window": [20.0, 60.0]}}"#, "bad");
+    let stderr = text(&run.stderr);
+    assert_eq!(run.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("analysis.t_window") && stderr.contains(&*file.to_string_lossy()),
+        "{stderr}"
+    );
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    let analyses = drillid_tests::query(&db, "SELECT number FROM analyses");
+    assert_eq!(analyses.len(), 1, "the refused request stored an analysis");
+}
