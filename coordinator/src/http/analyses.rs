@@ -44,10 +44,7 @@ pub async fn request(
     Path(id): Path<String>,
     body: Bytes,
 ) -> Result<Response, ApiError> {
-    let text = String::from_utf8(Vec::from(body)).map_err(|e| {
-        ApiError::bad_request(format!("body: the body is not UTF-8: {}", e.utf8_error()))
-            .with_detail(json!({"field": "body"}))
-    })?;
+    let text = super::params::utf8_body(body)?;
     let (service, job, by) = (state.service.clone(), id.clone(), user.clone());
     let entry = detached(async move { service.analyses().request(&job, &text, &by).await }).await?;
     let body = entry_json(&id, &entry);

@@ -23,10 +23,7 @@ pub async fn submit(
     body: Bytes,
 ) -> Result<Response, ApiError> {
     // One check of the body, and no copy: the text moves into the write's task.
-    let text = String::from_utf8(Vec::from(body)).map_err(|e| {
-        ApiError::bad_request(format!("body: the body is not UTF-8: {}", e.utf8_error()))
-            .with_detail(json!({"field": "body"}))
-    })?;
+    let text = super::params::utf8_body(body)?;
     let (service, owner) = (state.service.clone(), user.clone());
     let job = detached(async move { service.jobs().submit(&text, &owner).await }).await?;
     let url = format!("/v1/jobs/{}", job.uid);

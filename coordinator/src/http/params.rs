@@ -1,6 +1,6 @@
-//! The parameters of a path (job and batch ids, analysis numbers) and how a value the client sent is
-//! quoted back in a message: checked before anything reads the database, and never
-//! echoed unbounded.
+//! The parameters of a path (job and batch ids, analysis numbers), a body as text, and
+//! how a value the client sent is quoted back in a message: checked before anything
+//! reads the database, and never echoed unbounded.
 
 use serde_json::json;
 
@@ -51,6 +51,15 @@ pub fn check_analysis_number(number: &str) -> Result<i64, ApiError> {
         ))
         .with_detail(json!({"field": "number"}))),
     }
+}
+
+/// A request body as text, without a copy (it moves into the write's task); 400 naming
+/// `body` when it is not UTF-8.
+pub fn utf8_body(body: axum::body::Bytes) -> Result<String, ApiError> {
+    String::from_utf8(Vec::from(body)).map_err(|e| {
+        ApiError::bad_request(format!("body: the body is not UTF-8: {}", e.utf8_error()))
+            .with_detail(json!({"field": "body"}))
+    })
 }
 
 /// A user-supplied value in a message: quoted, escaped, and cut to 40 characters.
