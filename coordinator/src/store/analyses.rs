@@ -126,16 +126,6 @@ impl Store {
         .await?)
     }
 
-    /// Whether a job has an analysis still analyzing (the job cannot grow meanwhile).
-    pub async fn analysis_running(&self, job_id: i64) -> Result<bool> {
-        Ok(sqlx::query_scalar(
-            "SELECT EXISTS (SELECT 1 FROM analyses WHERE job_id = ? AND state = 'analyzing')",
-        )
-        .bind(job_id)
-        .fetch_one(&self.read)
-        .await?)
-    }
-
     /// Store the end of an analysis: its summary and result, or why it failed.
     pub async fn finish_analysis(
         &self,
