@@ -5,16 +5,20 @@
 //! `shared::identification::analyze` (the very function the in-process `identify` ends
 //! with) on a blocking thread, and hands the result to the service, which stores it.
 //!
+//! An adaptive grid's or a racing job's analysis may instead ask for a next stage
+//! (docs/api.md, "Adaptive grids", "Racing"): the service then grows the job by the
+//! added δ, or lets the kept δ sample on, and queues it again.
+//!
 //! Analyses run one at a time, in the order they were asked. One still `analyzing` when
 //! the coordinator stops runs again at the next start.
 
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use shared::identification::{NumericsRecord, analyze};
+use shared::identification::{Conclusion, NumericsRecord, analyze, conclude};
 use shared::job::PreparedJob;
 
-use crate::service::{AnalysisRequest, Computed, Service};
+use crate::service::{Analysed, AnalysisRequest, Computed, Service};
 
 /// Run the analyses sent on `rx`, one after the other, each after `delay` (a test hook;
 /// zero in production).
@@ -29,10 +33,13 @@ pub async fn run_queue(
         }
         let started = Instant::now();
         match request {
-            AnalysisRequest::Job(job_id) => {
-                let outcome = compute(&service, job_id).await;
-                service.analysis_finished(job_id, outcome, started).await;
-            }
+            AnalysisRequest::Job(job_id) => match compute(&service, job_id).await {
+                Ok(Analysed::Stage(spec)) => {
+                    service.jobs().next_stage(job_id, *spec, started).await;
+                }
+                Ok(Analysed::Result(c)) => service.analysis_finished(job_id, Ok(c), started).await,
+                Err(e) => service.analysis_finished(job_id, Err(e), started).await,
+            },
             AnalysisRequest::Again { job_id, number } => {
                 let outcome = compute_again(&service, job_id, number).await;
                 service
@@ -44,8 +51,9 @@ pub async fn run_queue(
 }
 
 /// The result of a job's own analysis, computed from its stored outputs (also how a
-/// test checks that the stored rows still give a done job's result).
-pub async fn compute(service: &Service, job_id: i64) -> anyhow::Result<Computed> {
+/// test checks that the stored rows still give a done job's result), or the next stage
+/// of its adaptive grid.
+pub async fn compute(service: &Service, job_id: i64) -> anyhow::Result<Analysed> {
     let job = service.prepared_job(job_id).await?;
     compute_with(service, job_id, job).await
 }
@@ -58,22 +66,26 @@ pub async fn compute_again(
     number: i64,
 ) -> anyhow::Result<Computed> {
     let job = service.reanalysis_job(job_id, number).await?;
-    compute_with(service, job_id, job).await
+    match compute_with(service, job_id, job).await? {
+        Analysed::Result(c) => Ok(c),
+        // `JobSpec::reanalysed` refuses an adaptive grid.
+        Analysed::Stage(_) => anyhow::bail!("a reanalysis asked for a stage of an adaptive grid"),
+    }
 }
 
 /// `job` (the job's spec, or one of its reanalyses') analysed over the stored outputs of
-/// job `job_id`.
+/// job `job_id`, and concluded as the in-process `identify` concludes it.
 async fn compute_with(
     service: &Service,
     job_id: i64,
     job: Arc<PreparedJob>,
-) -> anyhow::Result<Computed> {
+) -> anyhow::Result<Analysed> {
     let inputs = service.store().analysis_inputs(job_id).await?;
     let numerics = NumericsRecord {
         fingerprint: service.numerics().own.clone(),
         contributors: inputs.contributors.clone(),
     };
-    tokio::task::spawn_blocking(move || -> anyhow::Result<Computed> {
+    tokio::task::spawn_blocking(move || -> anyhow::Result<Analysed> {
         let (det_out, det_rec) = &inputs.deterministic;
         let result = analyze(
             &job,
@@ -82,7 +94,10 @@ async fn compute_with(
             &inputs.experiments,
             numerics,
         )?;
-        Ok(Computed::new(&result)?)
+        Ok(match conclude(&job, result) {
+            Conclusion::Final(result) => Analysed::Result(Computed::new(&result)?),
+            Conclusion::Stage(spec) => Analysed::Stage(spec),
+        })
     })
     .await?
 }

@@ -240,11 +240,12 @@ impl Planner {
         delta_index: usize,
         progress: &DeltaProgress,
     ) -> DeltaDecision {
-        match plan(job, progress.drawn) {
+        match plan(job, delta_index, progress.drawn) {
             Plan::Converged { n_s, consumed } => DeltaDecision::Converged { n_s, consumed },
             Plan::NeedMore { up_to } => {
                 let batch_size = job.rule.batch_size;
-                let up_to = (up_to + self.lookahead_batches * batch_size).min(max_drawn(job));
+                let up_to =
+                    (up_to + self.lookahead_batches * batch_size).min(max_drawn(job, delta_index));
                 let batches = if up_to > progress.planned {
                     sample_batches(delta_index, progress.planned, up_to, batch_size)
                 } else {
@@ -492,6 +493,9 @@ pub enum JobEvent {
     /// Its owner raises its realizations per δ or adds δ candidates (docs/api.md, "Jobs
     /// that grow"): it is queued again for the new work only.
     Grow,
+    /// Its analysis asked for its next stage (docs/api.md, "Adaptive grids", "Racing"):
+    /// it is queued again for the δ an adaptive grid added, or the δ racing kept.
+    Adapt,
 }
 
 /// The state a job in `from` moves to on `event`; None when the event does not apply in
@@ -508,6 +512,7 @@ pub fn next_state(from: JobState, event: JobEvent) -> Option<JobState> {
         (JobEvent::Reprioritize, Queued | Running | Analyzing) => Some(from),
         (JobEvent::Reanalyse, Done) => Some(Done),
         (JobEvent::Grow, Done) => Some(Queued),
+        (JobEvent::Adapt, Analyzing) => Some(Queued),
         _ => None,
     }
 }
@@ -525,6 +530,7 @@ pub fn refusal(id: &str, from: JobState, event: JobEvent) -> String {
             format!("job {id} is {state}: it can be reanalysed once it is done")
         }
         JobEvent::Grow => format!("job {id} is {state}: it can grow once it is done"),
+        JobEvent::Adapt => format!("job {id} is {state}: a next stage follows only its analysis"),
         _ => format!("job {id} is {state}"),
     }
 }

@@ -393,6 +393,7 @@ fn print_table(spec: &JobSpec, runs: &[Identified], noise: Option<&Identified>) 
     let finest = &runs[0];
     let grid = spec
         .deltas
+        .grid()
         .iter()
         .map(|d| format!("{d}"))
         .collect::<Vec<_>>()
@@ -401,7 +402,7 @@ fn print_table(spec: &JobSpec, runs: &[Identified], noise: Option<&Identified>) 
     println!(
         "{} ({} δ × {}–{} realizations, window {:?} s); Δt compared with the finest, {:e} s, on the same germs\n",
         spec.name,
-        spec.deltas.len(),
+        spec.deltas.grid().len(),
         spec.sampling.min_realizations,
         spec.sampling.max_realizations,
         spec.analysis.t_window,

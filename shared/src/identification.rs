@@ -16,10 +16,12 @@
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
+use crate::job::{
+    Deltas, JobError, JobSpec, Next, PreparedJob, RacingSpec, Reject, StageOutcome, StopReason,
+};
 /// The tasks and their outputs, defined with the job that runs them and named here too,
 /// where the analysis reads them.
 pub use crate::job::{FIGURE_DECIMATION, RealizationOutput, Task, TaskOutcome, run_tasks};
-use crate::job::{JobError, JobSpec, PreparedJob, Reject};
 use crate::model::SimulationError;
 use crate::model::lateral::LateralSummary;
 use crate::model::newmark::SolverStats;
@@ -98,20 +100,21 @@ pub enum Plan {
     },
 }
 
-/// How many realizations of one δ may be drawn in all, usable or not: twice
-/// `max_realizations` (a δ whose realizations fail or are rejected more often than
-/// that is reported, not sampled forever).
-pub fn max_drawn(job: &PreparedJob) -> usize {
-    job.rule.max_realizations.saturating_mul(2)
+/// How many realizations of δ #`d` may be drawn in all, usable or not: twice its
+/// `max_realizations` ([`PreparedJob::rule_of`]; a δ whose realizations fail or are
+/// rejected more often than that is reported, not sampled forever).
+pub fn max_drawn(job: &PreparedJob, d: usize) -> usize {
+    job.rule_of(d).max_realizations.saturating_mul(2)
 }
 
 /// The prefix rule of docs/method.md §2 over the usable realizations: failed ones, and
 /// with `sampling.reject = "stick"` sticking ones, are skipped and replaced by the next
-/// germs. `drawn` are realizations 0 … k − 1 in index order. A pure function of them,
-/// whatever order they were simulated in.
-pub fn plan(job: &PreparedJob, drawn: &[Drawn]) -> Plan {
+/// germs. `drawn` are realizations 0 … k − 1 of δ #`delta_index` in index order. A pure
+/// function of them, whatever order they were simulated in.
+pub fn plan(job: &PreparedJob, delta_index: usize, drawn: &[Drawn]) -> Plan {
     let reject = job.spec.sampling.reject;
-    let cap = max_drawn(job);
+    let rule = job.rule_of(delta_index);
+    let cap = max_drawn(job, delta_index);
     let drawn = &drawn[..drawn.len().min(cap)];
     let usable: Vec<(usize, f64)> = drawn
         .iter()
@@ -120,14 +123,14 @@ pub fn plan(job: &PreparedJob, drawn: &[Drawn]) -> Plan {
         .map(|(i, d)| (i, d.conv))
         .collect();
     let conv: Vec<f64> = usable.iter().map(|&(_, c)| c).collect();
-    match verdict(&conv, &job.rule) {
+    match verdict(&conv, &rule) {
         Verdict::Converged { n_s } => Plan::Converged {
             n_s,
             consumed: usable[n_s - 1].0 + 1,
         },
         Verdict::NeedMore { up_to } => {
             if drawn.len() >= cap {
-                if usable.len() >= job.rule.min_realizations {
+                if usable.len() >= rule.min_realizations {
                     // The cap stops the sampling: analyse what is there.
                     Plan::Converged {
                         n_s: usable.len(),
@@ -280,6 +283,9 @@ pub struct IdentificationResult {
     pub confidence_set: Option<ConfidenceSet>,
     /// Per grid δ, where δ_opt falls when that δ is the truth (None when off).
     pub calibration: Option<Vec<CalibrationRow>>,
+    /// How an adaptive grid ended (absent for a fixed grid).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub adaptation: Option<Adaptation>,
     /// The spec as given, with every default written out.
     pub spec: JobSpec,
     /// Every model parameter by name, defaults resolved.
@@ -481,6 +487,7 @@ pub fn analyze(
         experiment_gs,
         confidence_set,
         calibration,
+        adaptation: None,
         spec: job.spec.clone(),
         model_params: job.model.params.to_map(),
         n_modes: job.model.n_modes(),
@@ -524,7 +531,7 @@ fn usable_realizations<'a>(
     let reject = job.spec.sampling.reject;
     let delta = job.deltas[d].value();
     let drawn: Vec<Drawn> = outputs.iter().map(Drawn::of).collect();
-    let consumed = match plan(job, &drawn) {
+    let consumed = match plan(job, d, &drawn) {
         Plan::Converged { consumed, .. } => consumed,
         other => {
             return Err(AnalysisError::InvalidParameter(format!(
@@ -950,13 +957,15 @@ pub struct Progress {
 
 /// A whole identification in this process: the deterministic run, the experiment,
 /// then rounds of Monte Carlo realizations until every δ has converged by the prefix
-/// rule, then the analysis. `threads` realizations run at once.
+/// rule, then the analysis; for an adaptive grid, the next stage's δ simulated and the
+/// whole grid analysed again, until [`conclude`] says the grid is final. `threads`
+/// realizations run at once.
 pub fn identify(
     spec: &JobSpec,
     threads: usize,
     progress: &mut dyn FnMut(&Progress),
 ) -> Result<IdentificationResult, IdentifyError> {
-    let job = spec.prepare()?;
+    let mut job = spec.prepare()?;
     let fixed = job.fixed_tasks();
     let mut deterministic = None;
     let mut experiments = BTreeMap::new();
@@ -971,8 +980,48 @@ pub fn identify(
     }
     let deterministic = deterministic.expect("the fixed tasks hold the deterministic run");
 
+    let mut samples: Vec<Vec<RealizationOutput>> = vec![Vec::new(); job.deltas.len()];
+    loop {
+        sample(&job, &mut samples, threads, progress)?;
+        let result = analyze(
+            &job,
+            &samples,
+            (&deterministic.0, &deterministic.1),
+            &experiments,
+            NumericsRecord::this_process(),
+        )?;
+        match conclude(&job, result) {
+            Conclusion::Final(result) => return Ok(*result),
+            Conclusion::Stage(spec) => {
+                let next = spec.prepare()?;
+                // Each δ keeps its realizations on the grown grid; the added ones start
+                // empty.
+                let mut old: BTreeMap<u64, Vec<RealizationOutput>> = job
+                    .deltas
+                    .iter()
+                    .map(|d| d.value().to_bits())
+                    .zip(samples)
+                    .collect();
+                samples = next
+                    .deltas
+                    .iter()
+                    .map(|d| old.remove(&d.value().to_bits()).unwrap_or_default())
+                    .collect();
+                job = next;
+            }
+        }
+    }
+}
+
+/// Rounds of realizations of every δ of `job` until each has converged by the prefix
+/// rule (`samples[d]`: δ d's realizations 0 … k − 1, extended in place).
+fn sample(
+    job: &PreparedJob,
+    samples: &mut [Vec<RealizationOutput>],
+    threads: usize,
+    progress: &mut dyn FnMut(&Progress),
+) -> Result<(), IdentifyError> {
     let n_delta = job.deltas.len();
-    let mut samples: Vec<Vec<RealizationOutput>> = vec![Vec::new(); n_delta];
     let mut done = vec![false; n_delta];
     loop {
         let mut tasks = Vec::new();
@@ -981,7 +1030,7 @@ pub fn identify(
                 continue;
             }
             let drawn: Vec<Drawn> = samples[d].iter().map(Drawn::of).collect();
-            match plan(&job, &drawn) {
+            match plan(job, d, &drawn) {
                 Plan::Converged { .. } => done[d] = true,
                 Plan::NeedMore { up_to } => {
                     for i in samples[d].len()..up_to {
@@ -1001,9 +1050,9 @@ pub fn identify(
             }
         }
         if tasks.is_empty() {
-            break;
+            return Ok(());
         }
-        for (task, out) in tasks.iter().zip(run_tasks(&job, &tasks, threads)) {
+        for (task, out) in tasks.iter().zip(run_tasks(job, &tasks, threads)) {
             let (o, _) = out.map_err(|error| IdentifyError::Simulation { task: *task, error })?;
             if let Task::Sample { delta_index, .. } = task {
                 samples[*delta_index].push(o);
@@ -1016,13 +1065,109 @@ pub fn identify(
                 .collect(),
         });
     }
-    Ok(analyze(
-        &job,
-        &samples,
-        (&deterministic.0, &deterministic.1),
-        &experiments,
-        NumericsRecord::this_process(),
-    )?)
+}
+
+/// How an adaptive grid ended (docs/result.md, "adaptation"); its stages are in the
+/// result's `spec.deltas.stages`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Adaptation {
+    /// The stages that added δ.
+    pub stages: usize,
+    /// Why no further stage.
+    pub stopped: StopReason,
+    /// The realizations drawn over every δ of the final grid.
+    pub realizations: usize,
+}
+
+/// What follows the analysis of a job's grid.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Conclusion {
+    /// The job's result.
+    Final(Box<IdentificationResult>),
+    /// An adaptive grid's next stage: this spec's added δ are to be simulated and the
+    /// whole grid analysed again.
+    Stage(Box<JobSpec>),
+}
+
+/// The analysis `result` of `job` concluded: a racing job's first analysis gives the spec
+/// with its raced δ (`RacingSpec::decide`); a fixed grid's result is as it is; for an
+/// adaptive grid, the spec of its next stage ([`Deltas::next_stage`], from δ_opt, the
+/// confidence set and the realizations drawn), or the result with its
+/// [`Adaptation`]. The in-process run and the coordinator both end an analysis here.
+pub fn conclude(job: &PreparedJob, mut result: IdentificationResult) -> Conclusion {
+    if let Some(racing) = &job.spec.sampling.racing
+        && racing.raced.is_none()
+    {
+        // Every δ has its first min_realizations: decide which stop there.
+        let grid: Vec<f64> = job.deltas.iter().map(|d| d.value()).collect();
+        let set = result
+            .confidence_set
+            .as_ref()
+            .map(|c| c.deltas.clone())
+            .unwrap_or_default();
+        let counts: Vec<Vec<usize>> = result
+            .calibration
+            .iter()
+            .flatten()
+            .map(|row| row.counts.clone())
+            .collect();
+        let observed = grid
+            .iter()
+            .position(|d| d.to_bits() == result.delta_opt.to_bits())
+            .unwrap_or(0);
+        let mut spec = job.spec.clone();
+        spec.sampling.racing = Some(RacingSpec {
+            raced: Some(racing.decide(&grid, &set, &counts, observed)),
+            ..racing.clone()
+        });
+        return Conclusion::Stage(Box::new(spec));
+    }
+    let realizations = result.deltas.iter().map(|d| d.drawn).sum();
+    let set = result
+        .confidence_set
+        .as_ref()
+        .map(|c| c.deltas.clone())
+        .unwrap_or_default();
+    let outcome = StageOutcome {
+        delta_opt: result.delta_opt,
+        set: &set,
+        realizations,
+    };
+    let next = job
+        .spec
+        .deltas
+        .next_stage(job.spec.sampling.max_realizations, &outcome)
+        .map(|next| match next {
+            Next::Stage(deltas) => {
+                let spec = JobSpec {
+                    deltas,
+                    ..job.spec.clone()
+                };
+                // A grid beyond the job's limits (200 δ, the realizations per job) ends
+                // the adaptation.
+                match spec.prepare() {
+                    Ok(_) => Ok(spec),
+                    Err(_) => Err(StopReason::Limit),
+                }
+            }
+            Next::Stop(stopped) => Err(stopped),
+        });
+    match next {
+        None => Conclusion::Final(Box::new(result)),
+        Some(Ok(spec)) => Conclusion::Stage(Box::new(spec)),
+        Some(Err(stopped)) => {
+            let stages = match &job.spec.deltas {
+                Deltas::Range(r) => r.stages.len(),
+                Deltas::List(_) => 0,
+            };
+            result.adaptation = Some(Adaptation {
+                stages,
+                stopped,
+                realizations,
+            });
+            Conclusion::Final(Box::new(result))
+        }
+    }
 }
 
 #[cfg(test)]
@@ -1060,7 +1205,7 @@ mod tests {
         let keep = job("none", 10, 40);
         // Constant conv: converged at the first candidate, 10 usable.
         assert_eq!(
-            plan(&keep, &drawn(10, &[], &[3])),
+            plan(&keep, 0, &drawn(10, &[], &[3])),
             Plan::Converged {
                 n_s: 10,
                 consumed: 10
@@ -1068,11 +1213,11 @@ mod tests {
         );
         // One failure among the first 10: the 11th realization is needed.
         assert_eq!(
-            plan(&keep, &drawn(10, &[4], &[3])),
+            plan(&keep, 0, &drawn(10, &[4], &[3])),
             Plan::NeedMore { up_to: 11 }
         );
         assert_eq!(
-            plan(&keep, &drawn(11, &[4], &[3])),
+            plan(&keep, 0, &drawn(11, &[4], &[3])),
             Plan::Converged {
                 n_s: 10,
                 consumed: 11
@@ -1080,12 +1225,12 @@ mod tests {
         );
         let reject = job("stick", 10, 40);
         assert_eq!(
-            plan(&reject, &drawn(11, &[4], &[3])),
+            plan(&reject, 0, &drawn(11, &[4], &[3])),
             Plan::NeedMore { up_to: 12 }
         );
         // Realizations beyond the decision do not change it.
         assert_eq!(
-            plan(&reject, &drawn(30, &[4], &[3])),
+            plan(&reject, 0, &drawn(30, &[4], &[3])),
             Plan::Converged {
                 n_s: 10,
                 consumed: 12
@@ -1098,11 +1243,11 @@ mod tests {
     #[test]
     fn the_draws_are_capped() {
         let j = job("stick", 10, 20);
-        assert_eq!(max_drawn(&j), 40);
+        assert_eq!(max_drawn(&j, 0), 40);
         // 8 usable (every 5th) of 40: fewer than min_realizations.
         let stick: Vec<usize> = (0..40).filter(|i| i % 5 != 0).collect();
         assert_eq!(
-            plan(&j, &drawn(40, &[], &stick)),
+            plan(&j, 0, &drawn(40, &[], &stick)),
             Plan::Exhausted {
                 usable: 8,
                 drawn: 40
@@ -1110,7 +1255,7 @@ mod tests {
         );
         // Never asks beyond the cap.
         assert_eq!(
-            plan(&j, &drawn(38, &[], &stick)),
+            plan(&j, 0, &drawn(38, &[], &stick)),
             Plan::NeedMore { up_to: 40 }
         );
         // 13 usable (every 3rd) whose conv never settles: the cap stops the sampling
@@ -1120,7 +1265,7 @@ mod tests {
             x.conv = if i % 2 == 0 { 1.0 } else { 100.0 };
         }
         assert_eq!(
-            plan(&j, &d),
+            plan(&j, 0, &d),
             Plan::Converged {
                 n_s: 14,
                 consumed: 40
@@ -1152,6 +1297,7 @@ mod tests {
             experiment_gs: Vec::new(),
             confidence_set: None,
             calibration: None,
+            adaptation: None,
             spec: job.spec.clone(),
             model_params: BTreeMap::new(),
             n_modes: 8,

@@ -99,7 +99,7 @@ fn plan_delta_turns_each_verdict_of_the_rule_into_its_decision() {
     let job = job();
     let planner = Planner::new(0);
     let steady: Vec<Drawn> = (0..4).map(|_| drawn(1.0)).collect();
-    let reference = shared::identification::plan(&job, &steady);
+    let reference = shared::identification::plan(&job, 1, &steady);
     let decision = planner.plan_delta(&job, 1, &progress(4, &steady));
     match (reference, &decision) {
         (
@@ -113,7 +113,7 @@ fn plan_delta_turns_each_verdict_of_the_rule_into_its_decision() {
     }
     // Two failed of four: the rule needs two more usable ones; batches from `planned` on.
     let holes = [drawn(1.0), failed(), drawn(1.0), failed()];
-    let Plan::NeedMore { up_to } = shared::identification::plan(&job, &holes) else {
+    let Plan::NeedMore { up_to } = shared::identification::plan(&job, 1, &holes) else {
         panic!("two usable of four cannot decide")
     };
     assert_eq!(
@@ -155,7 +155,7 @@ fn the_lookahead_never_plans_past_the_index_cap() {
         .map(|i| if i % 5 == 0 { drawn(1.0) } else { failed() })
         .collect();
     assert!(matches!(
-        shared::identification::plan(&job, &holes),
+        shared::identification::plan(&job, 0, &holes),
         Plan::NeedMore { .. }
     ));
     let decision = Planner::new(100).plan_delta(&job, 0, &progress(14, &holes));
@@ -399,7 +399,7 @@ fn failure_history_fields_are_clipped_on_char_boundaries() {
 fn next_state_is_the_lifecycle_table() {
     use JobEvent::*;
     use JobState::*;
-    let table: [(JobEvent, [Option<JobState>; 6]); 9] = [
+    let table: [(JobEvent, [Option<JobState>; 6]); 10] = [
         // queued, running, analyzing, done, failed, cancelled
         (
             Claimed,
@@ -456,6 +456,7 @@ fn next_state_is_the_lifecycle_table() {
         ),
         (Reanalyse, [None, None, None, Some(Done), None, None]),
         (Grow, [None, None, None, Some(Queued), None, None]),
+        (Adapt, [None, None, Some(Queued), None, None, None]),
     ];
     for (event, row) in table {
         for (from, expected) in JobState::ALL.into_iter().zip(row) {

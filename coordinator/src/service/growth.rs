@@ -6,6 +6,7 @@
 //! result is that job's, byte for byte.
 
 use std::sync::Arc;
+use std::time::Instant;
 
 use super::jobs::Jobs;
 use super::{ServiceError, analyses::Analyses};
@@ -14,6 +15,8 @@ use crate::lifecycle::{
     DeltaDecision, DeltaProgress, JobEvent, JobState, conv_mean, next_state, refusal,
 };
 use crate::scheduler::SpecError;
+use crate::store::JobRow;
+use shared::job::{JobSpec, PreparedJob};
 
 /// What a job grows by (`PATCH /v1/jobs/{id}`).
 #[derive(Clone, Debug, Default)]
@@ -60,6 +63,89 @@ impl Jobs<'_> {
             .await
             .map_err(SpecError::Invalid)?;
         s.scheduler().admit(&new).map_err(SpecError::Invalid)?;
+        let grown = self.regrow(&job, &old, new, queued).await?;
+        tracing::info!(job = job.id, id = %id, by = %by, deltas = grown.deltas,
+            max_realizations = grown.max_realizations, batches = grown.batches,
+            state = grown.state.as_str(), "job grown");
+        Ok(grown)
+    }
+
+    /// The next stage of job `job_id` (docs/api.md, "Adaptive grids", "Racing"): its
+    /// analysis asked for `spec`, with the δ an adaptive grid added or the δ racing
+    /// stopped. The job moves from analyzing to queued for the work it needs, as a growth
+    /// would; it fails when the grown grid is beyond this coordinator's analysis memory.
+    pub async fn adapt(&self, job_id: i64, spec: JobSpec) -> Result<Grown, ServiceError> {
+        let s = self.0;
+        let job = s
+            .store()
+            .job_by_id(job_id)
+            .await?
+            .ok_or_else(|| ServiceError::Internal(format!("job {job_id} is gone")))?;
+        let Some(queued) = next_state(job.state, JobEvent::Adapt) else {
+            return Err(ServiceError::job_state(
+                job.state,
+                refusal(&job.uid, job.state, JobEvent::Adapt),
+            ));
+        };
+        let old = s.prepared(job.id).await?;
+        let new = crate::cpu::run(move || spec.prepare())
+            .await
+            .map_err(SpecError::Invalid)?;
+        s.scheduler().admit(&new).map_err(SpecError::Invalid)?;
+        let grown = self.regrow(&job, &old, new, queued).await?;
+        tracing::info!(job = job.id, id = %job.uid, deltas = grown.deltas, batches = grown.batches,
+            state = grown.state.as_str(), "the next stage (adaptive grid or racing)");
+        Ok(grown)
+    }
+
+    /// The analysis of job `job_id` (started at `started`) asked for its next stage,
+    /// `spec`: [`Jobs::adapt`], and the job failed with a message for its owner when that
+    /// cannot start (dropped when the job was cancelled meanwhile).
+    pub async fn next_stage(&self, job_id: i64, spec: JobSpec, started: Instant) {
+        let s = self.0;
+        s.metrics()
+            .analysis_seconds
+            .observe(started.elapsed().as_secs_f64());
+        s.metrics().analyses.inc();
+        match self.adapt(job_id, spec).await {
+            Ok(grown) if grown.state == JobState::Failed => s.job_ended(job_id),
+            Ok(_) => {}
+            Err(ServiceError::NotStored { message }) => {
+                tracing::info!(job = job_id, %message, "next stage dropped");
+                s.job_ended(job_id);
+            }
+            Err(e) => {
+                tracing::error!(job = job_id, error = %e, "the next stage failed");
+                // A spec refusal (the analysis memory bound) is the owner's to read;
+                // anything else stays in the log.
+                let why = match &e {
+                    ServiceError::Spec(spec) => spec.to_string(),
+                    _ => "an internal error (the coordinator's log has it)".to_string(),
+                };
+                let error = format!("the next stage could not start: {why}");
+                let from = JobState::Analyzing;
+                let to = next_state(from, JobEvent::Failed).expect("an analysis can fail");
+                if let Err(e2) = s.store().move_job(job_id, from, to, Some(&error)).await {
+                    tracing::error!(job = job_id, error = %e2, "could not mark the job failed");
+                }
+                s.job_ended(job_id);
+            }
+        }
+    }
+
+    /// Job `job` (prepared as `old`) onto the grid and sizes of `new`, in one
+    /// transaction: its δ placed on the new grid, each δ planned again on its stored
+    /// prefix, the batches of the new work offered, the spec stored, and the job moved to
+    /// `queued` (then on to analyzing when nothing is missing, or failed).
+    async fn regrow(
+        &self,
+        job: &JobRow,
+        old: &PreparedJob,
+        new: PreparedJob,
+        queued: JobState,
+    ) -> Result<Grown, ServiceError> {
+        let s = self.0;
+        let id = &job.uid;
         let spec_json =
             serde_json::to_string(&new.spec).map_err(|e| ServiceError::Internal(e.to_string()))?;
         let bits = |v: f64| v.to_bits();
@@ -146,8 +232,6 @@ impl Jobs<'_> {
             JobState::Failed => s.job_ended(job.id),
             _ => s.scheduler().remember(job.id, Arc::new(new)),
         }
-        tracing::info!(job = job.id, id = %id, by = %by, deltas, max_realizations, batches,
-            state = state.as_str(), "job grown");
         Ok(Grown {
             state,
             deltas,

@@ -6,7 +6,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use shared::identification::IdentificationResult;
-use shared::job::PreparedJob;
+use shared::job::{JobSpec, PreparedJob};
 
 use crate::config::Settings;
 use crate::lifecycle::{JobEvent, next_state};
@@ -84,6 +84,14 @@ pub enum AnalysisRequest {
         /// The analysis' number (1, 2, …).
         number: i64,
     },
+}
+
+/// What a job's own analysis ended with.
+pub enum Analysed {
+    /// Its result, ready to store.
+    Result(Computed),
+    /// The spec of its next stage (an adaptive grid's, or racing's).
+    Stage(Box<JobSpec>),
 }
 
 /// A finished analysis, ready to store: the whole result and its summary (JSON), and

@@ -262,6 +262,19 @@ impl Store {
         row.as_ref().map(job_row).transpose()
     }
 
+    /// The job of a row id; None when there is none.
+    pub async fn job_by_id(&self, id: i64) -> Result<Option<JobRow>> {
+        let row = sqlx::query(concat!(
+            "SELECT ",
+            job_columns!(),
+            " FROM jobs WHERE id = ?"
+        ))
+        .bind(id)
+        .fetch_optional(&self.read)
+        .await?;
+        row.as_ref().map(job_row).transpose()
+    }
+
     /// The status of a job, with its candidates and progress.
     pub async fn job_view(&self, uid: &str) -> Result<Option<JobView>> {
         let Some(job) = self.job_by_uid(uid).await? else {

@@ -400,9 +400,13 @@ async fn a_second_owner_of_the_same_spec_simulates_nothing_and_a_purge_keeps_its
     assert_eq!(status, StatusCode::OK, "{purged}");
     assert_eq!(purged["realizations_removed"], 0, "{purged}");
     let row = s.store().job_by_uid(&second).await.unwrap().unwrap();
-    let again = coordinator::analysis::compute(&s.service, row.id)
-        .await
-        .unwrap();
+    let coordinator::service::Analysed::Result(again) =
+        coordinator::analysis::compute(&s.service, row.id)
+            .await
+            .unwrap()
+    else {
+        panic!("a fixed grid's analysis asked for a stage");
+    };
     assert!(
         again.result.as_bytes()
             == result_bytes(s, &format!("/v1/jobs/{second}/result"))

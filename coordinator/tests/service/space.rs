@@ -119,9 +119,13 @@ async fn every_series_stays_after_the_analysis_and_the_rows_still_give_the_resul
     let (status, _, result) = get_bytes(s, &format!("/v1/jobs/{id}/result")).await;
     assert_eq!(status, StatusCode::OK);
     let row = s.store().job_by_uid(&id).await.unwrap().unwrap();
-    let again = coordinator::analysis::compute(&s.service, row.id)
-        .await
-        .unwrap();
+    let coordinator::service::Analysed::Result(again) =
+        coordinator::analysis::compute(&s.service, row.id)
+            .await
+            .unwrap()
+    else {
+        panic!("a fixed grid's analysis asked for a stage");
+    };
     assert!(
         again.result.as_bytes() == result.as_slice(),
         "the trimmed rows give another result"

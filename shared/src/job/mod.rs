@@ -10,7 +10,9 @@
 //! the in-process `identify()` and by every worker, which is why their results are
 //! bit-identical (docs/method.md §1).
 //!
-//! Files: `spec.rs` (the spec as written, its serde form and defaults), `prepare.rs`
+//! Files: `spec.rs` (the spec as written, its serde form and defaults), `grid.rs` (the δ
+//! grid: a list, or a range that follows the data stage by stage), `racing.rs` (δ that
+//! stop at min_realizations once the data exclude them), `prepare.rs`
 //! (validation, one named step per part of the spec), `revise.rs` (a stored job's spec
 //! under a new analysis block, or grown), `streams.rs` (the keys of the realizations a job
 //! could share with another), [`limits`], `error.rs` (the error
@@ -18,8 +20,10 @@
 //! outputs). This file only names what they define.
 
 mod error;
+mod grid;
 pub mod limits;
 mod prepare;
+mod racing;
 mod revise;
 mod run;
 mod spec;
@@ -27,10 +31,15 @@ mod streams;
 
 pub use crate::stats::density::Likelihood;
 pub use error::{JobError, parse_json};
+pub use grid::{
+    AdaptSpec, DeltaRange, Deltas, GridStage, Next, StageOutcome, StageReason, StopReason,
+    delta_bound, seed_grid,
+};
 pub use prepare::{Experiment, PreparedJob};
+pub use racing::RacingSpec;
 pub use run::{FIGURE_DECIMATION, RealizationOutput, Task, TaskOutcome, run_tasks};
 pub use spec::{
     AnalysisSpec, CalibrationSpec, ExperimentSpec, Experiments, JobSpec, ModelSpec, Reject,
-    SamplingSpec, seed_grid,
+    SamplingSpec,
 };
 pub use streams::StreamKeys;

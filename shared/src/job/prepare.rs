@@ -70,7 +70,40 @@ pub struct PreparedJob {
     pub rule: ConvergenceRule,
 }
 
+impl PreparedJob {
+    /// The prefix rule of δ #`d`: the job's, or capped at `min_realizations` by racing
+    /// (docs/api.md, "Racing").
+    pub fn rule_of(&self, d: usize) -> ConvergenceRule {
+        match &self.spec.sampling.racing {
+            Some(racing) => racing.rule_of(self.deltas[d].value(), &self.rule),
+            None => self.rule,
+        }
+    }
+}
+
 impl JobSpec {
+    /// `sampling.racing`: decided by a calibration, so it needs one; not yet with an
+    /// adaptive grid; the raced δ on the grid.
+    fn check_racing(&self, deltas: &[Dispersion]) -> Result<(), JobError> {
+        let Some(racing) = &self.sampling.racing else {
+            return Ok(());
+        };
+        if self.analysis.calibration.is_none() {
+            return err(
+                "sampling.racing",
+                "racing is decided by the calibration: it needs analysis.calibration",
+            );
+        }
+        if self.deltas.adapt().is_some() {
+            return err(
+                "sampling.racing",
+                "racing and an adaptive grid (deltas.adapt) do not run together",
+            );
+        }
+        let grid: Vec<f64> = deltas.iter().map(|d| d.value()).collect();
+        racing.check(&grid)
+    }
+
     /// Validate every field and build the model.
     pub fn prepare(&self) -> Result<PreparedJob, JobError> {
         self.check_name()?;
@@ -85,6 +118,7 @@ impl JobSpec {
         self.check_n_red()?;
         self.check_summary()?;
         self.check_calibration(experiments.len())?;
+        self.check_racing(&deltas)?;
         let model = Model::new(preset, params).map_err(|e| JobError {
             field: "model".into(),
             message: e.to_string(),
@@ -148,28 +182,40 @@ impl JobSpec {
         Ok((preset, params))
     }
 
-    /// `deltas`: non-empty, at most `limits::MAX_DELTAS`, strictly increasing, each in
+    /// `deltas`: a range of the right form ([`Deltas`](super::Deltas)'s check), then the
+    /// grid non-empty, at most `limits::MAX_DELTAS`, strictly increasing, each in
     /// (0, √(3/7)).
     fn delta_grid(&self) -> Result<Vec<Dispersion>, JobError> {
-        if self.deltas.is_empty() {
+        self.deltas.check()?;
+        let grid = self.deltas.grid();
+        // A list's δ are named by their index; a range's by the range (its stages are
+        // the adaptation's).
+        let list = matches!(self.deltas, super::Deltas::List(_));
+        let name = |k: usize| {
+            if list {
+                format!("deltas[{k}]")
+            } else {
+                "deltas".to_string()
+            }
+        };
+        if grid.is_empty() {
             return err("deltas", "the grid of candidate deltas is empty");
         }
-        if self.deltas.len() > limits::MAX_DELTAS {
+        if grid.len() > limits::MAX_DELTAS {
             return err(
                 "deltas",
                 format!("more than {} candidates", limits::MAX_DELTAS),
             );
         }
-        let mut deltas = Vec::with_capacity(self.deltas.len());
-        for (k, &d) in self.deltas.iter().enumerate() {
-            let field = format!("deltas[{k}]");
+        let mut deltas = Vec::with_capacity(grid.len());
+        for (k, &d) in grid.iter().enumerate() {
             deltas.push(Dispersion::new(d).map_err(|e| JobError {
-                field: field.clone(),
+                field: name(k),
                 message: e.to_string(),
             })?);
-            if k > 0 && d <= self.deltas[k - 1] {
+            if k > 0 && d <= grid[k - 1] {
                 return err(
-                    field,
+                    name(k),
                     "the grid must be strictly increasing (sorted, no duplicates)",
                 );
             }
@@ -195,13 +241,14 @@ impl JobSpec {
                 format!("must be <= {}", limits::MAX_REALIZATIONS),
             );
         }
-        let job_realizations = self.deltas.len().saturating_mul(max);
+        let n_deltas = self.deltas.grid().len();
+        let job_realizations = n_deltas.saturating_mul(max);
         if job_realizations > limits::MAX_JOB_REALIZATIONS {
             return err(
                 "sampling.max_realizations",
                 format!(
                     "{} deltas × max_realizations {} = {job_realizations} realizations, more than {} per job",
-                    self.deltas.len(),
+                    n_deltas,
                     max,
                     limits::MAX_JOB_REALIZATIONS
                 ),
@@ -667,7 +714,7 @@ mod tests {
     #[test]
     fn minimal_job_gets_the_documented_defaults() {
         let job = JobSpec::from_json(MINIMAL).unwrap().prepare().unwrap();
-        assert_eq!(job.spec.deltas, seed_grid());
+        assert_eq!(job.spec.deltas.grid(), seed_grid());
         assert_eq!(job.spec.sampling, SamplingSpec::default());
         assert_eq!(job.spec.analysis, AnalysisSpec::default());
         assert_eq!(job.window, Window::default());

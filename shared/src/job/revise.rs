@@ -53,6 +53,16 @@ impl JobSpec {
     /// simulated for (`t_window`, `n_t`, `band_hz`, `n_freq`). The result is not yet
     /// validated: [`JobSpec::prepare`] does that.
     pub fn reanalysed(&self, patch: &serde_json::Value) -> Result<JobSpec, JobError> {
+        if let Some(field) = self.led_by_its_analysis() {
+            return err(
+                field,
+                format!(
+                    "{field} followed the job's own analysis, and another analysis could have \
+                     led it elsewhere: submit the spec with the new analysis block as a new \
+                     job instead (it reuses every stored realization)"
+                ),
+            );
+        }
         if !patch.is_object() {
             return err(
                 "analysis",
@@ -97,6 +107,18 @@ impl JobSpec {
         })
     }
 
+    /// The field through which the job's sampling followed its own analyses (an
+    /// adaptive grid, racing), if any: such a job is neither reanalysed nor grown.
+    fn led_by_its_analysis(&self) -> Option<&'static str> {
+        if self.deltas.adapt().is_some() {
+            Some("deltas")
+        } else if self.sampling.racing.is_some() {
+            Some("sampling.racing")
+        } else {
+            None
+        }
+    }
+
     /// This spec grown: `max_realizations` per δ (at least the job's), and the δ grid
     /// `deltas` (every δ of the job in it, bit for bit; new ones anywhere). What a
     /// realization is does not change, so the job's stored realizations stay valid. The
@@ -120,9 +142,19 @@ impl JobSpec {
             }
             spec.sampling.max_realizations = max;
         }
+        if let Some(field) = self.led_by_its_analysis() {
+            return err(
+                field,
+                format!(
+                    "{field} follows the job's analyses, stage by stage: submit a new job to \
+                     change it (it reuses every stored realization)"
+                ),
+            );
+        }
         if let Some(grid) = deltas {
             if let Some(missing) = self
                 .deltas
+                .grid()
                 .iter()
                 .find(|d| !grid.iter().any(|g| g.to_bits() == d.to_bits()))
             {
@@ -134,7 +166,7 @@ impl JobSpec {
                     ),
                 );
             }
-            spec.deltas = grid.to_vec();
+            spec.deltas = grid.to_vec().into();
         }
         Ok(spec)
     }
@@ -215,7 +247,7 @@ mod tests {
         ];
         let grown = base.grown(Some(more), Some(&grid)).unwrap();
         assert_eq!(grown.sampling.max_realizations, more);
-        assert_eq!(grown.deltas.len(), 13);
+        assert_eq!(grown.deltas.grid().len(), 13);
         assert!(grown.prepare().is_ok());
         let e = base.grown(Some(10), None).unwrap_err();
         assert_eq!(e.field, "sampling.max_realizations");
@@ -223,5 +255,24 @@ mod tests {
         assert_eq!(e.field, "deltas");
         assert!(e.message.contains("0.03"), "{e}");
         assert_eq!(base.grown(None, None).unwrap(), base);
+    }
+
+    /// An adaptive grid's job neither grows by hand nor takes another analysis: either
+    /// could have led its grid elsewhere.
+    #[test]
+    fn an_adaptive_grid_is_neither_grown_nor_reanalysed() {
+        let mut base = spec();
+        base.deltas =
+            serde_json::from_value(json!({"from": 0.01, "to": 0.05, "step": 0.01, "adapt": {}}))
+                .unwrap();
+        let e = base
+            .grown(Some(base.sampling.max_realizations + 1), None)
+            .unwrap_err();
+        assert_eq!(e.field, "deltas", "{e}");
+        let e = base
+            .reanalysed(&json!({"likelihood": "common_basis"}))
+            .unwrap_err();
+        assert_eq!(e.field, "deltas", "{e}");
+        assert!(e.message.contains("new job"), "{e}");
     }
 }

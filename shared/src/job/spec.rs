@@ -8,17 +8,14 @@ use std::collections::BTreeMap;
 
 use super::Likelihood;
 use super::error::{JobError, err, parse_json};
+use super::grid::Deltas;
+use super::racing::RacingSpec;
 use crate::model::params::ParamValue;
 use crate::stats::calibration::{Groups, Method as CalibrationMethod, Ordering};
 use crate::stats::channels::Channel;
 use crate::stats::convergence::ConvergenceRule;
 use crate::stats::kde::Bandwidth;
 use crate::stats::summary::SummarySettings;
-
-/// The seed's trial grid δ ∈ {0.01, …, 0.10}.
-pub fn seed_grid() -> Vec<f64> {
-    (1..=10).map(|k| k as f64 / 100.0).collect()
-}
 
 /// A job as the user wrote it (docs/api.md, "Top level").
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -29,9 +26,10 @@ pub struct JobSpec {
     pub name: String,
     /// The model: a preset and parameter overrides.
     pub model: ModelSpec,
-    /// The candidate δ grid, strictly increasing (the seed's 0.01 … 0.10 when absent).
-    #[serde(default = "seed_grid")]
-    pub deltas: Vec<f64>,
+    /// The candidate δ grid: a strictly increasing list, or a range that may follow the
+    /// data (the seed's 0.01 … 0.10 when absent).
+    #[serde(default)]
+    pub deltas: Deltas,
     /// The observation(s) δ is identified from.
     pub experiment: Experiments,
     /// The Monte Carlo: seed, sizes, stopping rule, rejection.
@@ -191,6 +189,9 @@ pub struct SamplingSpec {
     pub tol: f64,
     /// Which realizations are left out and replaced by the next germs.
     pub reject: Reject,
+    /// Racing: δ excluded with margin after `min_realizations` stop there (absent: off).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub racing: Option<RacingSpec>,
 }
 
 /// Which realizations the Monte Carlo leaves out (replaced by the next germs).
@@ -224,6 +225,7 @@ impl Default for SamplingSpec {
             window,
             tol,
             reject: Reject::None,
+            racing: None,
         }
     }
 }

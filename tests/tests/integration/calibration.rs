@@ -852,3 +852,153 @@ fn keeping_the_basis_under_covers_ten_records() {
     );
     assert!(p <= 0.01, "keep-basis covered {}/{}", f.covered, f.total);
 }
+
+/// The densities of the shared simulations, δ_i on its first `n[i]` realizations.
+fn seed_densities_on(s: &Sims, n: &[usize]) -> Vec<DeltaDensity> {
+    let spectra = s.spectra();
+    let refs: Vec<&[Vec<f64>]> = spectra.iter().zip(n).map(|(sp, &k)| &sp[..k]).collect();
+    densities(
+        &s.grid,
+        &refs,
+        Likelihood::Seed,
+        1e-4,
+        None,
+        Bandwidth::Silverman,
+    )
+    .expect("densities")
+}
+
+/// The δ_opt of every pseudo-experiment of one germ, δ_i on its first `n[i]`
+/// realizations (keep-basis).
+fn calibrate_on(s: &Sims, dens: &[DeltaDensity], n: &[usize]) -> Vec<Vec<usize>> {
+    let spectra = s.spectra();
+    let germs: Vec<Vec<u64>> = n.iter().map(|&k| (0..k as u64).collect()).collect();
+    let samples: Vec<DeltaSamples> = spectra
+        .iter()
+        .zip(&germs)
+        .zip(n)
+        .map(|((sp, g), &k)| DeltaSamples {
+            spectra: &sp[..k],
+            germs: g,
+            gs: &[],
+        })
+        .collect();
+    pseudo_optima(
+        &s.grid,
+        &samples,
+        dens,
+        1,
+        usize::MAX,
+        Method::KeepBasis,
+        settings(),
+    )
+    .expect("calibrates")
+}
+
+/// (e) Racing (docs/api.md, "Racing") keeps the coverage. 200 fresh experiments (20 at
+/// each grid δ, seeds 8100 + d, germs no simulation used), each identified twice on the
+/// shared simulations: without racing (every δ on its 200 realizations), and with it —
+/// every δ first on its 50, that analysis' set at level 0.9 and its calibration rows
+/// decide the raced δ (`RacingSpec::decide`, guard 1), which keep their 50 while the
+/// others have their 200, calibrated again. The coverage with racing is tested against
+/// the level by a one-sided exact binomial test, and against the coverage without it
+/// by an exact McNemar test on the experiments where the two disagree (each at a false
+/// alarm of 1 %). Control: racing's sets at level 0.5 are rejected by both. The
+/// realizations saved are reported.
+#[test]
+fn racing_keeps_the_coverage_of_fresh_experiments() {
+    let s = sims();
+    let n_delta = s.grid.len();
+    let first = 50;
+    let racing = shared::job::RacingSpec {
+        guard: 1,
+        raced: None,
+    };
+    let full = vec![N; n_delta];
+    let dens_full = seed_densities_on(s, &full);
+    let optima_full = calibrate_on(s, &dens_full, &full);
+    let phase = vec![first; n_delta];
+    let dens_phase = seed_densities_on(s, &phase);
+    let optima_phase = calibrate_on(s, &dens_phase, &phase);
+    // The densities and pseudo-optima after each racing decision seen (by realizations
+    // per δ).
+    type Calibrated = (Vec<DeltaDensity>, Vec<Vec<usize>>);
+    let mut after: BTreeMap<Vec<usize>, Calibrated> = BTreeMap::new();
+    let observe = |dens: &[DeltaDensity], w: &Vec<f64>| {
+        let analyses: Vec<_> = dens
+            .iter()
+            .map(|x| x.analysis(std::slice::from_ref(w)).unwrap())
+            .collect();
+        optimum(&analyses).unwrap().index
+    };
+    let (mut plain, mut raced, mut raced_half) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut saved, mut total) = (0usize, 0usize);
+    for (d, &delta) in s.grid.iter().enumerate() {
+        for w in fresh_experiments(&s.job, delta, 8100 + d as u64, 0..20) {
+            let o = observe(&dens_full, &w);
+            let (_, set) = summarize(&s.grid, &optima_full, o, 0.9, 1, Method::KeepBasis);
+            plain.push(set.deltas.contains(&delta));
+            // The racing decision, after every δ's first 50.
+            let o1 = observe(&dens_phase, &w);
+            let (rows, set1) = summarize(&s.grid, &optima_phase, o1, 0.9, 1, Method::KeepBasis);
+            let counts: Vec<Vec<usize>> = rows.iter().map(|r| r.counts.clone()).collect();
+            let out = racing.decide(&s.grid, &set1.deltas, &counts, o1);
+            let n: Vec<usize> = s
+                .grid
+                .iter()
+                .map(|g| if out.contains(g) { first } else { N })
+                .collect();
+            saved += (N - first) * out.len();
+            total += N * n_delta;
+            let (dens, optima) = after.entry(n.clone()).or_insert_with(|| {
+                let dens = seed_densities_on(s, &n);
+                let optima = calibrate_on(s, &dens, &n);
+                (dens, optima)
+            });
+            let o = observe(dens, &w);
+            let (_, set) = summarize(&s.grid, optima, o, 0.9, 1, Method::KeepBasis);
+            let (_, half) = summarize(&s.grid, optima, o, 0.5, 1, Method::KeepBasis);
+            raced.push(set.deltas.contains(&delta));
+            raced_half.push(half.deltas.contains(&delta));
+        }
+    }
+    let count = |v: &[bool]| v.iter().filter(|&&c| c).count();
+    let n = plain.len();
+    // McNemar, exact: of the experiments where the two disagree, as many either way.
+    let mcnemar = |a: &[bool], b: &[bool]| {
+        let only_a = a.iter().zip(b).filter(|(x, y)| **x && !**y).count();
+        let only_b = a.iter().zip(b).filter(|(x, y)| !**x && **y).count();
+        binomial_p_value(only_a, only_a + only_b, 0.5)
+    };
+    let p_level = binomial_lower_tail(count(&raced), n, 0.9);
+    let p_pair = mcnemar(&raced, &plain);
+    let p_level_control = binomial_lower_tail(count(&raced_half), n, 0.9);
+    let p_pair_control = mcnemar(&raced_half, &plain);
+    eprintln!(
+        "racing: covered {}/{n} with racing (not below 0.9: p = {p_level:.4}), {}/{n} without \
+         (McNemar p = {p_pair:.4}); level-0.5 racing sets {}/{n} (p = {p_level_control:.2e}, \
+         McNemar {p_pair_control:.2e}); realizations saved {saved} of {total} ({:.1} %), \
+         {} distinct raced sets",
+        count(&raced),
+        count(&plain),
+        count(&raced_half),
+        100.0 * saved as f64 / total as f64,
+        after.len()
+    );
+    assert!(saved > 0, "racing raced nothing");
+    assert!(
+        p_level > 0.01,
+        "coverage with racing {}/{n} below the level 0.9: p = {p_level}",
+        count(&raced)
+    );
+    assert!(
+        p_pair > 0.01,
+        "racing changes the coverage: {} against {} of {n}, p = {p_pair}",
+        count(&raced),
+        count(&plain)
+    );
+    assert!(
+        p_level_control <= 0.01 && p_pair_control <= 0.01,
+        "the control was not rejected: p = {p_level_control}, {p_pair_control}"
+    );
+}

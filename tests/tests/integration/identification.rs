@@ -26,7 +26,7 @@ fn seed_2024_spec(realizations: usize) -> JobSpec {
 #[test]
 fn identification_is_bit_identical_across_runs_and_threads() {
     let mut spec = seed_2024_spec(20);
-    spec.deltas = vec![0.03, 0.06, 0.09];
+    spec.deltas = vec![0.03, 0.06, 0.09].into();
     spec.sampling.batch_size = 5;
     let a = identify(&spec, 1, &mut |_| {}).expect("runs");
     let b = identify(&spec, 2, &mut |_| {}).expect("runs");

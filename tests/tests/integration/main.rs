@@ -2,6 +2,7 @@
 //! `identify`; service tests start the real `coordinator` and `worker` binaries as
 //! processes on loopback.
 
+mod adaptive;
 mod allocation;
 mod backup;
 mod browser;
