@@ -3,10 +3,46 @@
 //! stops the δ the data exclude; each in the library and through the service with real
 //! workers, ending on the same bytes.
 
-use drillid_tests::{Coordinator, TempDir, Worker};
+use drillid_tests::{Coordinator, Http, TempDir, Worker};
 use serde_json::Value;
 
 use crate::service::{assert_result_is_reference, bins, follow, reference};
+
+/// A job run to done by a coordinator with two real workers of one thread each; the
+/// processes live as long as this does.
+struct Done {
+    http: Http,
+    id: String,
+    _workers: Vec<Worker>,
+    _coordinator: Coordinator,
+    _dir: TempDir,
+}
+
+impl Done {
+    fn run(name: &str, spec: &str) -> Done {
+        let b = bins();
+        let dir = TempDir::new(name);
+        let c = Coordinator::start(
+            &b.coordinator,
+            &dir.path().join("db.sqlite"),
+            "127.0.0.1:0",
+            &[],
+        );
+        let http = c.client();
+        let id = http.submit(spec);
+        let workers: Vec<Worker> = (0..2)
+            .map(|k| Worker::start(&b.worker, &c.url, 1, dir.path(), &format!("w{k}"), &[]))
+            .collect();
+        follow(&http, &id);
+        Done {
+            http,
+            id,
+            _workers: workers,
+            _coordinator: c,
+            _dir: dir,
+        }
+    }
+}
 
 /// The service tests' small job on a range 0.01 … 0.05 whose synthetic record is at
 /// δ = 0.08, beyond it: δ_opt sits on the upper edge and the grid must grow.
@@ -82,22 +118,10 @@ fn a_grid_started_below_the_truth_grows_to_it_and_the_service_gives_the_librarys
 
     // The service: the job is queued again for each stage, and ends on the same bytes
     // and the same grid.
-    let b = bins();
-    let dir = TempDir::new("adaptive");
-    let c = Coordinator::start(
-        &b.coordinator,
-        &dir.path().join("db.sqlite"),
-        "127.0.0.1:0",
-        &[],
-    );
-    let http = c.client();
-    let id = http.submit(ADAPTIVE);
-    let _workers: Vec<Worker> = (0..2)
-        .map(|k| Worker::start(&b.worker, &c.url, 1, dir.path(), &format!("w{k}"), &[]))
-        .collect();
-    follow(&http, &id);
-    assert_result_is_reference(&http, &id, ADAPTIVE);
-    let job = http.job(&id);
+    let run = Done::run("adaptive", ADAPTIVE);
+    let (http, id) = (&run.http, &run.id);
+    assert_result_is_reference(http, id, ADAPTIVE);
+    let job = http.job(id);
     assert_eq!(
         job["deltas"].as_array().map(Vec::len),
         Some(grid.len()),
@@ -118,18 +142,8 @@ fn a_grid_started_below_the_truth_grows_to_it_and_the_service_gives_the_librarys
         "{}",
         grown.text()
     );
-    let again = http.post(
-        &format!("/v1/jobs/{id}/analyses"),
-        br#"{"analysis": {"likelihood": "common_basis"}}"#,
-    );
-    assert_eq!(again.status, 422, "{}", again.text());
-    assert_eq!(
-        again.json()["detail"]["field"],
-        "deltas",
-        "{}",
-        again.text()
-    );
-    assert_result_is_reference(&http, &id, ADAPTIVE);
+    assert_no_reanalysis(http, id, "deltas");
+    assert_result_is_reference(http, id, ADAPTIVE);
 }
 
 /// Six δ around a synthetic record at 0.10, with racing: every δ first gets its 20
@@ -185,30 +199,18 @@ fn racing_stops_the_excluded_deltas_at_min_realizations_and_the_service_gives_th
         "no δ went on past min_realizations"
     );
 
-    let b = bins();
-    let dir = TempDir::new("racing");
-    let c = Coordinator::start(
-        &b.coordinator,
-        &dir.path().join("db.sqlite"),
-        "127.0.0.1:0",
-        &[],
-    );
-    let http = c.client();
-    let id = http.submit(RACING);
-    let _workers: Vec<Worker> = (0..2)
-        .map(|k| Worker::start(&b.worker, &c.url, 1, dir.path(), &format!("w{k}"), &[]))
-        .collect();
-    follow(&http, &id);
-    assert_result_is_reference(&http, &id, RACING);
+    let run = Done::run("racing", RACING);
+    let (http, id) = (&run.http, &run.id);
+    assert_result_is_reference(http, id, RACING);
+    assert_no_reanalysis(http, id, "sampling.racing");
+}
+
+/// A reanalysis of job `id` is 422 naming `field`: its sampling followed its own analysis.
+fn assert_no_reanalysis(http: &Http, id: &str, field: &str) {
     let again = http.post(
         &format!("/v1/jobs/{id}/analyses"),
         br#"{"analysis": {"likelihood": "common_basis"}}"#,
     );
     assert_eq!(again.status, 422, "{}", again.text());
-    assert_eq!(
-        again.json()["detail"]["field"],
-        "sampling.racing",
-        "{}",
-        again.text()
-    );
+    assert_eq!(again.json()["detail"]["field"], field, "{}", again.text());
 }

@@ -150,13 +150,25 @@ fn calibrate(
     cap: usize,
     method: Method,
 ) -> Vec<Vec<usize>> {
+    calibrate_on(s, dens, &vec![N; s.grid.len()], m, cap, method)
+}
+
+/// [`calibrate`] with δ_i on its first `n[i]` realizations.
+fn calibrate_on(
+    s: &Sims,
+    dens: &[DeltaDensity],
+    n: &[usize],
+    m: usize,
+    cap: usize,
+    method: Method,
+) -> Vec<Vec<usize>> {
     let spectra = s.spectra();
-    let germs: Vec<Vec<u64>> = (0..s.grid.len()).map(|_| (0..N as u64).collect()).collect();
+    let germs: Vec<Vec<u64>> = n.iter().map(|&k| (0..k as u64).collect()).collect();
     let samples: Vec<DeltaSamples> = spectra
         .iter()
         .zip(&germs)
         .map(|(sp, g)| DeltaSamples {
-            spectra: sp,
+            spectra: &sp[..g.len()],
             germs: g,
             gs: &[],
         })
@@ -165,8 +177,13 @@ fn calibrate(
 }
 
 fn seed_densities(s: &Sims) -> Vec<DeltaDensity> {
+    seed_densities_on(s, &vec![N; s.grid.len()])
+}
+
+/// The densities of the shared simulations, δ_i on its first `n[i]` realizations.
+fn seed_densities_on(s: &Sims, n: &[usize]) -> Vec<DeltaDensity> {
     let spectra = s.spectra();
-    let refs: Vec<&[Vec<f64>]> = spectra.iter().map(Vec::as_slice).collect();
+    let refs: Vec<&[Vec<f64>]> = spectra.iter().zip(n).map(|(sp, &k)| &sp[..k]).collect();
     densities(
         &s.grid,
         &refs,
@@ -853,48 +870,6 @@ fn keeping_the_basis_under_covers_ten_records() {
     assert!(p <= 0.01, "keep-basis covered {}/{}", f.covered, f.total);
 }
 
-/// The densities of the shared simulations, δ_i on its first `n[i]` realizations.
-fn seed_densities_on(s: &Sims, n: &[usize]) -> Vec<DeltaDensity> {
-    let spectra = s.spectra();
-    let refs: Vec<&[Vec<f64>]> = spectra.iter().zip(n).map(|(sp, &k)| &sp[..k]).collect();
-    densities(
-        &s.grid,
-        &refs,
-        Likelihood::Seed,
-        1e-4,
-        None,
-        Bandwidth::Silverman,
-    )
-    .expect("densities")
-}
-
-/// The δ_opt of every pseudo-experiment of one germ, δ_i on its first `n[i]`
-/// realizations (keep-basis).
-fn calibrate_on(s: &Sims, dens: &[DeltaDensity], n: &[usize]) -> Vec<Vec<usize>> {
-    let spectra = s.spectra();
-    let germs: Vec<Vec<u64>> = n.iter().map(|&k| (0..k as u64).collect()).collect();
-    let samples: Vec<DeltaSamples> = spectra
-        .iter()
-        .zip(&germs)
-        .zip(n)
-        .map(|((sp, g), &k)| DeltaSamples {
-            spectra: &sp[..k],
-            germs: g,
-            gs: &[],
-        })
-        .collect();
-    pseudo_optima(
-        &s.grid,
-        &samples,
-        dens,
-        1,
-        usize::MAX,
-        Method::KeepBasis,
-        settings(),
-    )
-    .expect("calibrates")
-}
-
 /// (e) Racing (docs/api.md, "Racing") keeps the coverage. 200 fresh experiments (20 at
 /// each grid δ, seeds 8100 + d, germs no simulation used), each identified twice on the
 /// shared simulations: without racing (every δ on its 200 realizations), and with it —
@@ -914,12 +889,11 @@ fn racing_keeps_the_coverage_of_fresh_experiments() {
         guard: 1,
         raced: None,
     };
-    let full = vec![N; n_delta];
-    let dens_full = seed_densities_on(s, &full);
-    let optima_full = calibrate_on(s, &dens_full, &full);
+    let dens_full = seed_densities(s);
+    let optima_full = calibrate(s, &dens_full, 1, usize::MAX, Method::KeepBasis);
     let phase = vec![first; n_delta];
     let dens_phase = seed_densities_on(s, &phase);
-    let optima_phase = calibrate_on(s, &dens_phase, &phase);
+    let optima_phase = calibrate_on(s, &dens_phase, &phase, 1, usize::MAX, Method::KeepBasis);
     // The densities and pseudo-optima after each racing decision seen (by realizations
     // per δ).
     type Calibrated = (Vec<DeltaDensity>, Vec<Vec<usize>>);
@@ -952,7 +926,7 @@ fn racing_keeps_the_coverage_of_fresh_experiments() {
             total += N * n_delta;
             let (dens, optima) = after.entry(n.clone()).or_insert_with(|| {
                 let dens = seed_densities_on(s, &n);
-                let optima = calibrate_on(s, &dens, &n);
+                let optima = calibrate_on(s, &dens, &n, 1, usize::MAX, Method::KeepBasis);
                 (dens, optima)
             });
             let o = observe(dens, &w);

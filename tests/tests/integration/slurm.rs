@@ -45,15 +45,11 @@ const SPEC: &str = r#"{
 /// The second job: [`SPEC`] with other germs, so that it reuses only the deterministic
 /// run and the experiment of the first (docs/api.md, "Reuse across jobs") and its
 /// workers have realizations to simulate when the array is cancelled.
-const SPEC2: &str = r#"{
-  "name": "slurm",
-  "model": {"preset": "axial-torsional", "params": {"dt": 0.001, "t_end": 120}},
-  "deltas": [0.01, 0.02, 0.03, 0.04, 0.05, 0.06, 0.07, 0.08, 0.09, 0.10],
-  "experiment": {"synthetic": {"delta": 0.06, "seed": 2024}},
-  "sampling": {"seed": 12, "batch_size": 10, "min_realizations": 80, "max_realizations": 160,
-               "window": 2, "tol": 0.02},
-  "analysis": {"t_window": [70.0, 120.0], "n_t": 5000}
-}"#;
+static SPEC2: std::sync::LazyLock<String> = std::sync::LazyLock::new(|| {
+    let other = SPEC.replacen(r#""seed": 11"#, r#""seed": 12"#, 1);
+    assert_ne!(other, SPEC, "SPEC names its sampling seed");
+    other
+});
 
 /// The longest wait for one job (the machine may be shared with other tests).
 const JOB_TIMEOUT: Duration = Duration::from_secs(240);
@@ -901,7 +897,7 @@ fn a_slurm_job_array_finishes_jobs_drains_on_scancel_and_never_sees_the_token() 
     );
 
     // 2. A job whose array is cancelled halfway, then finished by another array.
-    let id2 = http.submit(SPEC2);
+    let id2 = http.submit(&SPEC2);
     let t_job2 = Instant::now();
     let cancelled = slurm.sbatch(&script, &args, &vars);
     check_running_workers(&b.worker, &cancelled, &token, &token_file, &slurm);
@@ -985,7 +981,7 @@ fn a_slurm_job_array_finishes_jobs_drains_on_scancel_and_never_sees_the_token() 
     slurm.wait_gone(&resumed, Duration::from_secs(60));
     assert_tasks_exited_0(&slurm, &resumed, "COMPLETED", dir.path());
     assert_token_not_in_outputs(dir.path(), &resumed, &token);
-    assert_result_is_reference(&http, &id2, SPEC2);
+    assert_result_is_reference(&http, &id2, SPEC2.as_str());
     assert_prefixes_stored_once(&db, &id2);
     // The batches handed back on the cancel were run again, by a later claim.
     for batch in &handed_back {
