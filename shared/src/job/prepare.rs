@@ -94,6 +94,19 @@ impl JobSpec {
                 "racing is decided by the calibration: it needs analysis.calibration",
             );
         }
+        if self
+            .analysis
+            .calibration
+            .as_ref()
+            .is_some_and(|c| c.method == CalibrationMethod::KeepBasis)
+        {
+            // Keep-basis rows are over-confident (docs/method.md §6.1): measured on fresh
+            // experiments, racing on them lost coverage (docs/performance.md, "Racing").
+            return err(
+                "analysis.calibration.method",
+                "racing trusts the calibration's rows: it needs cross_fit or refit, not keep_basis",
+            );
+        }
         if self.deltas.adapt().is_some() {
             return err(
                 "sampling.racing",

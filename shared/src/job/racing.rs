@@ -151,8 +151,8 @@ mod tests {
         assert_eq!(guard1.decide(&grid, &grid, &counts, 3), Vec::<f64>::new());
     }
 
-    /// Racing needs a calibration, does not run with an adaptive grid, and races only δ
-    /// of the grid: each refusal names `sampling.racing`.
+    /// Racing needs a calibration other than keep-basis, does not run with an adaptive
+    /// grid, and races only δ of the grid: each refusal names its field.
     #[test]
     fn a_racing_spec_that_cannot_run_is_named() {
         let spec = |sampling: &str, rest: &str| {
@@ -175,6 +175,11 @@ mod tests {
                 on,
                 r#", "deltas": {"from": 0.01, "to": 0.05, "step": 0.01, "adapt": {}}"#,
                 "sampling.racing",
+            ),
+            (
+                on,
+                r#", "analysis": {"calibration": {"method": "keep_basis"}}"#,
+                "analysis.calibration.method",
             ),
             (
                 r#"{"racing": {"raced": [0.015]}}"#,

@@ -150,40 +150,33 @@ fn calibrate(
     cap: usize,
     method: Method,
 ) -> Vec<Vec<usize>> {
-    calibrate_on(s, dens, &vec![N; s.grid.len()], m, cap, method)
+    let spectra = s.spectra();
+    let germs = first_germs(&vec![N; s.grid.len()]);
+    let samples = first_samples(&spectra, &germs);
+    pseudo_optima(&s.grid, &samples, dens, m, cap, method, settings()).expect("calibrates")
 }
 
-/// [`calibrate`] with δ_i on its first `n[i]` realizations.
-fn calibrate_on(
-    s: &Sims,
-    dens: &[DeltaDensity],
-    n: &[usize],
-    m: usize,
-    cap: usize,
-    method: Method,
-) -> Vec<Vec<usize>> {
-    let spectra = s.spectra();
-    let germs: Vec<Vec<u64>> = n.iter().map(|&k| (0..k as u64).collect()).collect();
-    let samples: Vec<DeltaSamples> = spectra
+/// Germs 0 … n[i] − 1 of each grid δ_i.
+fn first_germs(n: &[usize]) -> Vec<Vec<u64>> {
+    n.iter().map(|&k| (0..k as u64).collect()).collect()
+}
+
+/// Each δ's first realizations, those of `germs` (from [`first_germs`]).
+fn first_samples<'a>(spectra: &'a [Vec<Vec<f64>>], germs: &'a [Vec<u64>]) -> Vec<DeltaSamples<'a>> {
+    spectra
         .iter()
-        .zip(&germs)
+        .zip(germs)
         .map(|(sp, g)| DeltaSamples {
             spectra: &sp[..g.len()],
             germs: g,
             gs: &[],
         })
-        .collect();
-    pseudo_optima(&s.grid, &samples, dens, m, cap, method, settings()).expect("calibrates")
+        .collect()
 }
 
 fn seed_densities(s: &Sims) -> Vec<DeltaDensity> {
-    seed_densities_on(s, &vec![N; s.grid.len()])
-}
-
-/// The densities of the shared simulations, δ_i on its first `n[i]` realizations.
-fn seed_densities_on(s: &Sims, n: &[usize]) -> Vec<DeltaDensity> {
     let spectra = s.spectra();
-    let refs: Vec<&[Vec<f64>]> = spectra.iter().zip(n).map(|(sp, &k)| &sp[..k]).collect();
+    let refs: Vec<&[Vec<f64>]> = spectra.iter().map(|sp| sp.as_slice()).collect();
     densities(
         &s.grid,
         &refs,
@@ -870,109 +863,148 @@ fn keeping_the_basis_under_covers_ten_records() {
     assert!(p <= 0.01, "keep-basis covered {}/{}", f.covered, f.total);
 }
 
-/// (e) Racing (docs/api.md, "Racing") keeps the coverage. 200 fresh experiments (20 at
-/// each grid δ, seeds 8100 + d, germs no simulation used), each identified twice on the
-/// shared simulations: without racing (every δ on its 200 realizations), and with it —
-/// every δ first on its 50, that analysis' set at level 0.9 and its calibration rows
-/// decide the raced δ (`RacingSpec::decide`, guard 1), which keep their 50 while the
-/// others have their 200, calibrated again. The coverage with racing is tested against
-/// the level by a one-sided exact binomial test, and against the coverage without it
-/// by an exact McNemar test on the experiments where the two disagree (each at a false
-/// alarm of 1 %). Control: racing's sets at level 0.5 are rejected by both. The
-/// realizations saved are reported.
+/// The shared simulations fitted and calibrated as a job of `m` records with the default
+/// calibration (cross-fit, random groups, central regions, level 0.9), grid δ_i on its
+/// first `n[i]` realizations: the model, and each row's counts and acceptance region.
+fn calibrated_on(
+    n: &[usize],
+    m: usize,
+) -> (
+    shared::stats::grid::GridModel,
+    Vec<shared::stats::calibration::CalibrationRow>,
+) {
+    use shared::identification::{calibrate, likelihood_settings};
+    use shared::stats::calibration::Observed;
+    let s = sims();
+    let mut job = s.job.clone();
+    job.spec.analysis.likelihood = Likelihood::Seed;
+    job.experiments = vec![Experiment::Spectrum { values: Vec::new() }; m];
+    let spectra = s.spectra();
+    let germs = first_germs(n);
+    let samples = first_samples(&spectra, &germs);
+    let model = shared::stats::grid::GridModel::fit(&s.grid, &samples, &likelihood_settings(&job))
+        .expect("fits");
+    let observed = Observed {
+        index: 0,
+        delta_hat: None,
+    };
+    let (rows, _) =
+        calibrate(&job, &s.grid, &samples, &model, m, observed, None).expect("calibrates");
+    (model, rows.expect("rows"))
+}
+
+/// (e) Racing (docs/api.md, "Racing") keeps the coverage, for one record and for three.
+/// The fresh pool's records (seeds 8100 + d, germs no simulation used), 60 experiments of
+/// one record and 20 of three at each grid δ, are each identified twice on the shared
+/// simulations with the default calibration (cross-fit, random groups), as a job does:
+/// without racing (every δ on its 200 realizations), and with it — every δ first on its
+/// 50, that analysis' set at level 0.9 and its calibration rows decide the raced δ
+/// (`RacingSpec::decide`, guard 1), which keep their 50 while the others have their 200,
+/// fitted and calibrated again. For each m the coverage with racing is tested against the
+/// coverage without it by an exact McNemar test on the experiments where the two
+/// disagree, and against the level by a one-sided exact binomial test; each at a false
+/// alarm of 1 % (the four: ≤ 4 %). Control: racing's sets at level 0.5 are rejected by
+/// the same tests. The realizations saved are reported.
 #[test]
 fn racing_keeps_the_coverage_of_fresh_experiments() {
+    use shared::stats::calibration::central_acceptance;
     let s = sims();
+    let pool = fresh_pool();
     let n_delta = s.grid.len();
     let first = 50;
     let racing = shared::job::RacingSpec {
         guard: 1,
         raced: None,
     };
-    let dens_full = seed_densities(s);
-    let optima_full = calibrate(s, &dens_full, 1, usize::MAX, Method::KeepBasis);
-    let phase = vec![first; n_delta];
-    let dens_phase = seed_densities_on(s, &phase);
-    let optima_phase = calibrate_on(s, &dens_phase, &phase, 1, usize::MAX, Method::KeepBasis);
-    // The densities and pseudo-optima after each racing decision seen (by realizations
-    // per δ).
-    type Calibrated = (Vec<DeltaDensity>, Vec<Vec<usize>>);
-    let mut after: BTreeMap<Vec<usize>, Calibrated> = BTreeMap::new();
-    let observe = |dens: &[DeltaDensity], w: &Vec<f64>| {
-        let analyses: Vec<_> = dens
-            .iter()
-            .map(|x| x.analysis(std::slice::from_ref(w)).unwrap())
-            .collect();
-        optimum(&analyses).unwrap().index
-    };
-    let (mut plain, mut raced, mut raced_half) = (Vec::new(), Vec::new(), Vec::new());
-    let (mut saved, mut total) = (0usize, 0usize);
-    for (d, &delta) in s.grid.iter().enumerate() {
-        for w in fresh_experiments(&s.job, delta, 8100 + d as u64, 0..20) {
-            let o = observe(&dens_full, &w);
-            let (_, set) = summarize(&s.grid, &optima_full, o, 0.9, 1, Method::KeepBasis);
-            plain.push(set.deltas.contains(&delta));
-            // The racing decision, after every δ's first 50.
-            let o1 = observe(&dens_phase, &w);
-            let (rows, set1) = summarize(&s.grid, &optima_phase, o1, 0.9, 1, Method::KeepBasis);
-            let counts: Vec<Vec<usize>> = rows.iter().map(|r| r.counts.clone()).collect();
-            let out = racing.decide(&s.grid, &set1.deltas, &counts, o1);
-            let n: Vec<usize> = s
-                .grid
-                .iter()
-                .map(|g| if out.contains(g) { first } else { N })
-                .collect();
-            saved += (N - first) * out.len();
-            total += N * n_delta;
-            let (dens, optima) = after.entry(n.clone()).or_insert_with(|| {
-                let dens = seed_densities_on(s, &n);
-                let optima = calibrate_on(s, &dens, &n, 1, usize::MAX, Method::KeepBasis);
-                (dens, optima)
-            });
-            let o = observe(dens, &w);
-            let (_, set) = summarize(&s.grid, optima, o, 0.9, 1, Method::KeepBasis);
-            let (_, half) = summarize(&s.grid, optima, o, 0.5, 1, Method::KeepBasis);
-            raced.push(set.deltas.contains(&delta));
-            raced_half.push(half.deltas.contains(&delta));
-        }
-    }
     let count = |v: &[bool]| v.iter().filter(|&&c| c).count();
-    let n = plain.len();
     // McNemar, exact: of the experiments where the two disagree, as many either way.
     let mcnemar = |a: &[bool], b: &[bool]| {
         let only_a = a.iter().zip(b).filter(|(x, y)| **x && !**y).count();
         let only_b = a.iter().zip(b).filter(|(x, y)| !**x && **y).count();
         binomial_p_value(only_a, only_a + only_b, 0.5)
     };
-    let p_level = binomial_lower_tail(count(&raced), n, 0.9);
-    let p_pair = mcnemar(&raced, &plain);
-    let p_level_control = binomial_lower_tail(count(&raced_half), n, 0.9);
-    let p_pair_control = mcnemar(&raced_half, &plain);
-    eprintln!(
-        "racing: covered {}/{n} with racing (not below 0.9: p = {p_level:.4}), {}/{n} without \
-         (McNemar p = {p_pair:.4}); level-0.5 racing sets {}/{n} (p = {p_level_control:.2e}, \
-         McNemar {p_pair_control:.2e}); realizations saved {saved} of {total} ({:.1} %), \
-         {} distinct raced sets",
-        count(&raced),
-        count(&plain),
-        count(&raced_half),
-        100.0 * saved as f64 / total as f64,
-        after.len()
-    );
-    assert!(saved > 0, "racing raced nothing");
-    assert!(
-        p_level > 0.01,
-        "coverage with racing {}/{n} below the level 0.9: p = {p_level}",
-        count(&raced)
-    );
-    assert!(
-        p_pair > 0.01,
-        "racing changes the coverage: {} against {} of {n}, p = {p_pair}",
-        count(&raced),
-        count(&plain)
-    );
-    assert!(
-        p_level_control <= 0.01 && p_pair_control <= 0.01,
-        "the control was not rejected: p = {p_level_control}, {p_pair_control}"
-    );
+    let mut failures = Vec::new();
+    for (m, per_delta) in [(1usize, 60usize), (3, 20)] {
+        let (model_full, rows_full) = calibrated_on(&vec![N; n_delta], m);
+        let (model_phase, rows_phase) = calibrated_on(&vec![first; n_delta], m);
+        let counts: Vec<Vec<usize>> = rows_phase.iter().map(|r| r.counts.clone()).collect();
+        let observe = |model: &shared::stats::grid::GridModel, e: &[Vec<f64>]| {
+            optimum(&model.analyses(e).expect("analyses"))
+                .expect("optimum")
+                .index
+        };
+        let set_of = |rows: &[shared::stats::calibration::CalibrationRow], o: usize| -> Vec<f64> {
+            rows.iter()
+                .zip(&s.grid)
+                .filter(|(r, _)| r.acceptance.contains(&s.grid[o]))
+                .map(|(_, &d)| d)
+                .collect()
+        };
+        // The model and rows after each racing decision seen, by the δ raced.
+        let mut after: BTreeMap<Vec<usize>, _> = BTreeMap::new();
+        let (mut plain, mut raced, mut raced_half) = (Vec::new(), Vec::new(), Vec::new());
+        let (mut saved, mut total) = (0usize, 0usize);
+        for (d, records) in pool.iter().enumerate() {
+            for group in records.chunks_exact(m).take(per_delta) {
+                let e: Vec<Vec<f64>> = group.iter().map(|r| r.0.clone()).collect();
+                let o = observe(&model_full, &e);
+                plain.push(rows_full[d].acceptance.contains(&s.grid[o]));
+                // The racing decision, after every δ's first 50.
+                let o1 = observe(&model_phase, &e);
+                let out = racing.decide(&s.grid, &set_of(&rows_phase, o1), &counts, o1);
+                let n: Vec<usize> = s
+                    .grid
+                    .iter()
+                    .map(|g| if out.contains(g) { first } else { N })
+                    .collect();
+                saved += (N - first) * out.len();
+                total += N * n_delta;
+                let (model, rows) = after
+                    .entry(n.clone())
+                    .or_insert_with(|| calibrated_on(&n, m));
+                let o = observe(model, &e);
+                raced.push(rows[d].acceptance.contains(&s.grid[o]));
+                raced_half.push(central_acceptance(&rows[d].counts, 0.5).contains(&o));
+            }
+        }
+        let k = plain.len();
+        let p_level = binomial_lower_tail(count(&raced), k, 0.9);
+        let p_pair = mcnemar(&raced, &plain);
+        let p_level_control = binomial_lower_tail(count(&raced_half), k, 0.9);
+        let p_pair_control = mcnemar(&raced_half, &plain);
+        eprintln!(
+            "racing, {m} record(s): covered {}/{k} with racing (not below 0.9: p = {p_level:.4}), \
+             {}/{k} without (McNemar p = {p_pair:.4}); level-0.5 racing sets {}/{k} (p = \
+             {p_level_control:.2e}, McNemar {p_pair_control:.2e}); realizations saved {saved} of \
+             {total} ({:.1} %), {} distinct raced sets",
+            count(&raced),
+            count(&plain),
+            count(&raced_half),
+            100.0 * saved as f64 / total as f64,
+            after.len()
+        );
+        if saved == 0 {
+            failures.push(format!("{m} record(s): racing raced nothing"));
+        }
+        if p_pair <= 0.01 {
+            failures.push(format!(
+                "{m} record(s): racing changes the coverage: {} against {} of {k}, p = {p_pair}",
+                count(&raced),
+                count(&plain)
+            ));
+        }
+        if p_level <= 0.01 {
+            failures.push(format!(
+                "{m} record(s): coverage with racing {}/{k} below the level 0.9: p = {p_level}",
+                count(&raced)
+            ));
+        }
+        if p_pair_control > 0.01 || p_level_control > 0.01 {
+            failures.push(format!(
+                "{m} record(s): a control was not rejected: McNemar p = {p_pair_control}, \
+                 level p = {p_level_control}"
+            ));
+        }
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
 }
