@@ -241,9 +241,19 @@ async fn drive(url: &str, text: &str, out: &Path, workers: &mut Workers) -> Resu
     let result: IdentificationResult = serde_json::from_slice(&bytes)?;
     print_curve(&result);
     println!("result: {}", path.display());
+    write_table(&result, out)?;
     let figures = crate::figures::write_all(&result, out)
         .with_context(|| format!("writing the figures under {}", out.display()))?;
     println!("figures: {} SVG files in {}", figures.len(), out.display());
+    Ok(())
+}
+
+/// `result.csv` beside `result.json`: the result as one table (`shared::table`).
+pub(crate) fn write_table(result: &IdentificationResult, out: &Path) -> Result<()> {
+    let path = out.join("result.csv");
+    std::fs::write(&path, shared::table::per_delta_csv(result))
+        .with_context(|| format!("writing {}", path.display()))?;
+    println!("table: {}", path.display());
     Ok(())
 }
 

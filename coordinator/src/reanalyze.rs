@@ -93,6 +93,7 @@ async fn reanalyze(
     std::fs::write(&path, &text).with_context(|| format!("writing {}", path.display()))?;
     let result: IdentificationResult = serde_json::from_str(&text)?;
     crate::local::print_curve(&result);
+    crate::local::write_table(&result, &args.out)?;
     let figures = crate::figures::write_all(&result, &args.out)
         .with_context(|| format!("writing the figures under {}", args.out.display()))?;
     println!(

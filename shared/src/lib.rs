@@ -20,7 +20,8 @@
 //! - [`identification`]: the identification procedure, end to end, built from the kit of
 //!   [`stats`]: which realizations each δ needs
 //!   (`plan`), the analysis of a job's outputs (`analyze`), the in-process run
-//!   (`identify`) and its result.
+//!   (`identify`) and its result;
+//! - [`table`]: a result as one table, a row per grid δ, as CSV.
 //!
 //! Each module uses only those above it in this list, so each can be read and tested
 //! without the ones below; `codec` (the f64 byte codec) is used by `protocol` and the
@@ -38,3 +39,4 @@ pub mod protocol;
 pub mod random;
 pub mod secret;
 pub mod stats;
+pub mod table;

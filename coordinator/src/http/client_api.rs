@@ -13,7 +13,7 @@ use super::error::ApiError;
 use crate::access::User;
 use crate::service::Growth;
 use crate::state::AppState;
-use crate::store::QueueStanding;
+use crate::store::{JobFilter, JobState, QueueStanding};
 
 /// `POST /v1/jobs`: validate, store, expand into batches; the job is the caller's. An
 /// invalid body is refused with the field at fault, and nothing is stored.
@@ -52,11 +52,11 @@ pub async fn list(
                 .with_detail(json!({"field": "query"}))
         })?
         .0;
-    let (limit, after) = page_params(pairs)?;
+    let (limit, after, filter) = page_params(pairs)?;
     let page = state
         .service
         .jobs()
-        .list(after.as_deref(), limit)
+        .list(after.as_deref(), limit, &filter)
         .await?
         .ok_or_else(|| {
             ApiError::bad_request(format!(
@@ -89,15 +89,33 @@ pub async fn list(
     ))
 }
 
-/// The query of `GET /v1/jobs`: `limit` in 1..=MAX_PAGE, `after` a job id; nothing else.
-fn page_params(pairs: Vec<(String, String)>) -> Result<(usize, Option<String>), ApiError> {
+/// The query of `GET /v1/jobs`: `limit` in 1..=MAX_PAGE, `after` a job id, `order`
+/// (`oldest`, `newest`), `owner`, `state`, `name`; each at most once, nothing else.
+fn page_params(
+    pairs: Vec<(String, String)>,
+) -> Result<(usize, Option<String>, JobFilter), ApiError> {
     let bad = |field: &str, message: String| {
         ApiError::bad_request(format!("{field}: {message}")).with_detail(json!({"field": field}))
     };
     let (mut limit, mut after) = (None, None);
+    let (mut order, mut owner, mut state, mut name) = (None, None, None, None);
+    // What the client gave, cut and quoted, for a message.
+    let shown = |v: &str| format!("{:?}", v.chars().take(40).collect::<String>());
     for (key, value) in pairs {
+        let twice = match key.as_str() {
+            "limit" => limit.is_some(),
+            "after" => after.is_some(),
+            "order" => order.is_some(),
+            "owner" => owner.is_some(),
+            "state" => state.is_some(),
+            "name" => name.is_some(),
+            _ => false,
+        };
+        if twice {
+            return Err(bad(&key, "given twice".into()));
+        }
         match key.as_str() {
-            "limit" if limit.is_none() => {
+            "limit" => {
                 let n = value
                     .parse::<usize>()
                     .ok()
@@ -107,24 +125,60 @@ fn page_params(pairs: Vec<(String, String)>) -> Result<(usize, Option<String>), 
                     })?;
                 limit = Some(n);
             }
-            "after" if after.is_none() => {
+            "after" => {
                 super::params::check_job_id(&value)
                     .map_err(|_| bad("after", "must be a job id".into()))?;
                 after = Some(value);
             }
-            "limit" | "after" => return Err(bad(&key, "given twice".into())),
+            "order" => {
+                order = Some(match value.as_str() {
+                    "oldest" => false,
+                    "newest" => true,
+                    _ => {
+                        let message = format!("must be oldest or newest, not {}", shown(&value));
+                        return Err(bad("order", message));
+                    }
+                });
+            }
+            "owner" => {
+                if value.is_empty() || value.len() > 200 {
+                    return Err(bad("owner", "must be a user name of 1 to 200 bytes".into()));
+                }
+                owner = Some(value);
+            }
+            "state" => {
+                let parsed = value.parse::<JobState>().map_err(|_| {
+                    let known: Vec<&str> = JobState::ALL.iter().map(|s| s.as_str()).collect();
+                    let message =
+                        format!("must be one of {}, not {}", known.join(", "), shown(&value));
+                    bad("state", message)
+                })?;
+                state = Some(parsed);
+            }
+            "name" => {
+                if value.is_empty() || value.len() > 200 {
+                    return Err(bad("name", "must be a text of 1 to 200 bytes".into()));
+                }
+                name = Some(value);
+            }
             _ => {
                 return Err(bad(
                     "query",
                     format!(
-                        "unknown parameter {:?} (known: limit, after)",
-                        key.chars().take(40).collect::<String>()
+                        "unknown parameter {} (known: limit, after, order, owner, state, name)",
+                        shown(&key)
                     ),
                 ));
             }
         }
     }
-    Ok((limit.unwrap_or(DEFAULT_PAGE), after))
+    let filter = JobFilter {
+        newest_first: order.unwrap_or(false),
+        owner,
+        state,
+        name,
+    };
+    Ok((limit.unwrap_or(DEFAULT_PAGE), after, filter))
 }
 
 /// The `queue` of a job in the view and the list (docs/api.md, "Fair shares").
@@ -203,6 +257,31 @@ pub async fn result(
 ) -> Result<Response, ApiError> {
     let text = state.service.jobs().result(&id).await?;
     Ok(([(header::CONTENT_TYPE, "application/json")], text).into_response())
+}
+
+/// `GET /v1/whoami`: the user the request's token belongs to, as `owner` names it in
+/// the job views (so that a script can list its own jobs: `GET /v1/jobs?owner=…`).
+pub async fn whoami(Extension(user): Extension<User>) -> Json<Value> {
+    Json(json!({"user": user.as_str()}))
+}
+
+/// `GET /v1/jobs/{id}/result.csv`: the result as one table, a row per grid δ
+/// (`shared::table`; docs/result.md, "As a table"), from the stored result.
+pub async fn result_csv(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Response, ApiError> {
+    let text = state.service.jobs().result(&id).await?;
+    let result: shared::identification::IdentificationResult =
+        serde_json::from_str(&text).map_err(ApiError::internal)?;
+    Ok((
+        [(
+            header::CONTENT_TYPE,
+            "text/csv; charset=utf-8; header=present",
+        )],
+        shared::table::per_delta_csv(&result),
+    )
+        .into_response())
 }
 
 /// The query of `DELETE /v1/jobs/{id}`: `purge` and `keep_results`, each `true` or

@@ -103,8 +103,9 @@ impl From<crate::store::StoreError> for ApiError {
     }
 }
 
-/// Parse a JSON body (any JSON-like content type: `curl -d` sends form-urlencoded by
-/// default). A refusal names the field it stopped at (`detail.field`).
+/// Parse a JSON body, whose content type the router has already checked (`415`
+/// otherwise: a form type, the default of `curl -d`, is refused before any handler
+/// reads the body). A refusal names the field it stopped at (`detail.field`).
 pub fn parse_json<T: serde::de::DeserializeOwned>(body: &[u8]) -> Result<T, ApiError> {
     let text = std::str::from_utf8(body).map_err(|e| {
         ApiError::bad_request(format!("body: the body is not UTF-8: {e}"))

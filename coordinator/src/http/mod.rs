@@ -65,6 +65,7 @@ pub fn routes(state: AppState) -> Router<AppState> {
                 .patch(client_api::patch),
         )
         .route("/v1/jobs/{id}/result", get(client_api::result))
+        .route("/v1/jobs/{id}/result.csv", get(client_api::result_csv))
         .route("/v1/jobs/{id}/figures", get(figures::list))
         .route("/v1/jobs/{id}/figures/{file}", get(figures::svg))
         .route(
@@ -85,6 +86,7 @@ pub fn routes(state: AppState) -> Router<AppState> {
             get(figures::analysis_svg),
         )
         .route("/v1/workers", get(client_api::workers))
+        .route("/v1/whoami", get(client_api::whoami))
         .route("/v1/queue", get(client_api::queue))
         .route_layer(middleware::from_fn_with_state(
             state.clone(),

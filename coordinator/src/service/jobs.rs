@@ -14,8 +14,8 @@ use crate::lifecycle::{
 };
 use crate::scheduler::{Scheduler, SpecError};
 use crate::store::{
-    JobPage, JobRow, JobView, NewDelta, NewJob, NewStream, OwnerStanding, PriorityOutcome,
-    QueueStanding, ResultLookup, StoreError, StreamRow, WorkerRow,
+    JobFilter, JobPage, JobRow, JobView, NewDelta, NewJob, NewStream, OwnerStanding,
+    PriorityOutcome, QueueStanding, ResultLookup, StoreError, StreamRow, WorkerRow,
 };
 
 /// A fresh public job id: a UUID v7 (RFC 9562: milliseconds since the epoch, then 74
@@ -146,14 +146,15 @@ impl Jobs<'_> {
         Ok(row)
     }
 
-    /// A page of jobs, oldest first: at most `limit` after the job `after`. None when
-    /// `after` names no job.
+    /// A page of the jobs that pass `filter`, in its order: at most `limit` after the
+    /// job `after`. None when `after` names no job.
     pub async fn list(
         &self,
         after: Option<&str>,
         limit: usize,
+        filter: &JobFilter,
     ) -> Result<Option<JobPage>, StoreError> {
-        self.0.store().list_jobs_page(after, limit).await
+        self.0.store().list_jobs_page(after, limit, filter).await
     }
 
     /// A job and where it stands.

@@ -116,10 +116,23 @@ pub struct JobRow {
     pub numerics: String,
 }
 
+/// Which jobs a list shows, and in which order (docs/api.md, `GET /v1/jobs`).
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct JobFilter {
+    /// Newest first (else oldest first, the default).
+    pub newest_first: bool,
+    /// Only this owner's jobs.
+    pub owner: Option<String>,
+    /// Only the jobs in this state.
+    pub state: Option<JobState>,
+    /// Only the jobs whose name contains this text (case-sensitive).
+    pub name: Option<String>,
+}
+
 /// One page of `GET /v1/jobs`.
 #[derive(Clone, Debug)]
 pub struct JobPage {
-    /// At most `limit` jobs, oldest first.
+    /// At most `limit` jobs, in the filter's order.
     pub jobs: Vec<JobRow>,
     /// More jobs follow the last of this page.
     pub more: bool,
@@ -220,29 +233,49 @@ impl Store {
         rows.iter().map(job_row).collect()
     }
 
-    /// A page of jobs, oldest first: at most `limit` after the job `after` (from the
-    /// first without it). None when `after` names no job.
+    /// A page of the jobs that pass `filter`, in its order: at most `limit` after the
+    /// job `after` (from the first without it). None when `after` names no job.
     pub async fn list_jobs_page(
         &self,
         after: Option<&str>,
         limit: usize,
+        filter: &JobFilter,
     ) -> Result<Option<JobPage>> {
         let after_id = match after {
+            None if filter.newest_first => i64::MAX,
             None => 0,
             Some(uid) => match self.job_by_uid(uid).await? {
                 Some(job) => job.id,
                 None => return Ok(None),
             },
         };
-        let rows = sqlx::query(concat!(
-            "SELECT ",
-            job_columns!(),
-            " FROM jobs WHERE id > ? ORDER BY id LIMIT ?"
-        ))
-        .bind(after_id)
-        .bind(limit.saturating_add(1).min(i64::MAX as usize) as i64)
-        .fetch_all(&self.read)
-        .await?;
+        // Ids grow with creation: the order of ids is the order of creation, and the
+        // cursor is the last id of the page before.
+        let query = if filter.newest_first {
+            concat!(
+                "SELECT ",
+                job_columns!(),
+                " FROM jobs WHERE id < ?1 AND (?2 IS NULL OR owner = ?2)",
+                " AND (?3 IS NULL OR state = ?3) AND (?4 IS NULL OR instr(name, ?4) > 0)",
+                " ORDER BY id DESC LIMIT ?5"
+            )
+        } else {
+            concat!(
+                "SELECT ",
+                job_columns!(),
+                " FROM jobs WHERE id > ?1 AND (?2 IS NULL OR owner = ?2)",
+                " AND (?3 IS NULL OR state = ?3) AND (?4 IS NULL OR instr(name, ?4) > 0)",
+                " ORDER BY id LIMIT ?5"
+            )
+        };
+        let rows = sqlx::query(query)
+            .bind(after_id)
+            .bind(filter.owner.as_deref())
+            .bind(filter.state.map(|s| s.as_str()))
+            .bind(filter.name.as_deref())
+            .bind(limit.saturating_add(1).min(i64::MAX as usize) as i64)
+            .fetch_all(&self.read)
+            .await?;
         let mut jobs = rows.iter().map(job_row).collect::<Result<Vec<_>>>()?;
         let more = jobs.len() > limit;
         jobs.truncate(limit);

@@ -51,7 +51,7 @@ pub use error::{Result, StoreError};
 pub use failures::{FailureTx, NotFailed};
 pub use growth::GrowthTx;
 pub use jobs::{
-    DeltaRow, JobPage, JobRow, JobView, NewDelta, NewJob, NewStream, StreamRow, SubmitTx,
+    DeltaRow, JobFilter, JobPage, JobRow, JobView, NewDelta, NewJob, NewStream, StreamRow, SubmitTx,
 };
 pub use leases::{BatchRow, Claimed, HeartbeatOutcome};
 pub use results::{AnalysisInputs, ResultLookup};

@@ -399,16 +399,9 @@ async fn a_second_owner_of_the_same_spec_simulates_nothing_and_a_purge_keeps_its
     let (status, purged) = common::delete_job(s, &first, "purge=true").await;
     assert_eq!(status, StatusCode::OK, "{purged}");
     assert_eq!(purged["realizations_removed"], 0, "{purged}");
-    let row = s.store().job_by_uid(&second).await.unwrap().unwrap();
-    let coordinator::service::Analysed::Result(again) =
-        coordinator::analysis::compute(&s.service, row.id)
-            .await
-            .unwrap()
-    else {
-        panic!("a fixed grid's analysis asked for a stage");
-    };
+    let again = common::recomputed(s, &second).await;
     assert!(
-        again.result.as_bytes()
+        again.as_bytes()
             == result_bytes(s, &format!("/v1/jobs/{second}/result"))
                 .await
                 .as_slice(),

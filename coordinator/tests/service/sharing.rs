@@ -341,3 +341,76 @@ async fn priorities_out_of_range_or_of_another_user_change_nothing() {
     assert!(view["queue"]["position"].is_null(), "{view}");
     assert!(view["queue"]["eta_seconds"].is_null(), "{view}");
 }
+
+/// `GET /v1/whoami` names the token's user, and `GET /v1/jobs` finds that user's jobs: newest first with `order=newest` (paged by
+/// `after` the same way), and `owner`, `state` and `name` (a part of it) filters that
+/// combine; a bad value is a 400 naming its parameter.
+#[tokio::test]
+async fn lists_filter_by_owner_state_and_name_newest_first() {
+    let f = users().await;
+    let s = &f.state;
+    for (token, user) in [(ALICE, "alice"), (BOB, "bob")] {
+        let (status, me) = call(s, "GET", "/v1/whoami", Some(token), None).await;
+        assert_eq!((status, me), (StatusCode::OK, json!({"user": user})));
+    }
+    let first = submit(s, ALICE, &plenty("alpha-1", None)).await;
+    let other = submit(s, BOB, &plenty("beta", None)).await;
+    let second = submit(s, ALICE, &plenty("alpha-2", None)).await;
+    let (status, _) = call(s, "DELETE", &format!("/v1/jobs/{first}"), Some(ALICE), None).await;
+    assert_eq!(status, StatusCode::OK);
+    let ids = |query: &str| {
+        let path = format!("/v1/jobs?{query}");
+        async move {
+            let (status, page) = call(s, "GET", &path, Some(BOB), None).await;
+            assert_eq!(status, StatusCode::OK, "{path}: {page}");
+            let ids: Vec<String> = page["jobs"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|j| j["id"].as_str().unwrap().to_string())
+                .collect();
+            (ids, page["next_after"].as_str().map(String::from))
+        }
+    };
+    assert_eq!(
+        ids("order=oldest").await.0,
+        [first.as_str(), other.as_str(), second.as_str()]
+    );
+    assert_eq!(
+        ids("order=newest").await.0,
+        [second.as_str(), other.as_str(), first.as_str()]
+    );
+    assert_eq!(
+        ids("owner=alice").await.0,
+        [first.as_str(), second.as_str()]
+    );
+    assert_eq!(ids("owner=bob&order=newest").await.0, [other.as_str()]);
+    assert_eq!(ids("state=cancelled").await.0, [first.as_str()]);
+    assert_eq!(ids("state=queued&owner=alice").await.0, [second.as_str()]);
+    assert_eq!(ids("name=alpha").await.0, [first.as_str(), second.as_str()]);
+    assert_eq!(ids("name=pha-2").await.0, [second.as_str()]);
+    assert!(
+        ids("name=ALPHA").await.0.is_empty(),
+        "names match case-sensitively"
+    );
+    assert!(ids("owner=carol").await.0.is_empty());
+    // Newest first in pages of one: the cursor walks down.
+    let (page, next) = ids("order=newest&owner=alice&limit=1").await;
+    assert_eq!(page, [second.as_str()]);
+    let next = next.expect("a second page");
+    let (page, next) = ids(&format!("order=newest&owner=alice&limit=1&after={next}")).await;
+    assert_eq!((page, next), (vec![first.clone()], None));
+
+    for (query, field) in [
+        ("order=sideways", "order"),
+        ("order=newest&order=oldest", "order"),
+        ("state=finished", "state"),
+        ("owner=", "owner"),
+        ("name=", "name"),
+        ("sort=name", "query"),
+    ] {
+        let (status, body) = call(s, "GET", &format!("/v1/jobs?{query}"), Some(BOB), None).await;
+        assert_eq!(status, StatusCode::BAD_REQUEST, "{query}: {body}");
+        assert_eq!(body["detail"]["field"], field, "{query}: {body}");
+    }
+}

@@ -118,16 +118,9 @@ async fn every_series_stays_after_the_analysis_and_the_rows_still_give_the_resul
     // The rows as they are now still give the stored result, byte for byte.
     let (status, _, result) = get_bytes(s, &format!("/v1/jobs/{id}/result")).await;
     assert_eq!(status, StatusCode::OK);
-    let row = s.store().job_by_uid(&id).await.unwrap().unwrap();
-    let coordinator::service::Analysed::Result(again) =
-        coordinator::analysis::compute(&s.service, row.id)
-            .await
-            .unwrap()
-    else {
-        panic!("a fixed grid's analysis asked for a stage");
-    };
+    let again = common::recomputed(s, &id).await;
     assert!(
-        again.result.as_bytes() == result.as_slice(),
+        again.as_bytes() == result.as_slice(),
         "the trimmed rows give another result"
     );
 

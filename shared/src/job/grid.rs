@@ -344,8 +344,9 @@ impl Deltas {
     /// steps beyond each edge that δ_opt or the set touches, below √(3/7) and
     /// max_delta, above 0. Else, when the set holds fewer than `min_points` grid δ, the
     /// midpoints of the grid intervals from the set's lower neighbour to its upper one,
-    /// down to a spacing of step / 2^max_halvings. Then the budget, the stage count and
-    /// against the budget, with `max_realizations` per added δ. `None` for a fixed grid.
+    /// down to a spacing of step / 2^max_halvings. A stage is then checked against the
+    /// budget (the realizations drawn plus `max_realizations` per added δ), the stage
+    /// count and the job's limits. `None` for a fixed grid.
     pub fn next_stage(&self, max_realizations: usize, outcome: &StageOutcome) -> Option<Next> {
         let Deltas::Range(range) = self else {
             return None;

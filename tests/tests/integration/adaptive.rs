@@ -3,46 +3,10 @@
 //! stops the δ the data exclude; each in the library and through the service with real
 //! workers, ending on the same bytes.
 
-use drillid_tests::{Coordinator, Http, TempDir, Worker};
+use drillid_tests::Http;
 use serde_json::Value;
 
-use crate::service::{assert_result_is_reference, bins, follow, reference};
-
-/// A job run to done by a coordinator with two real workers of one thread each; the
-/// processes live as long as this does.
-struct Done {
-    http: Http,
-    id: String,
-    _workers: Vec<Worker>,
-    _coordinator: Coordinator,
-    _dir: TempDir,
-}
-
-impl Done {
-    fn run(name: &str, spec: &str) -> Done {
-        let b = bins();
-        let dir = TempDir::new(name);
-        let c = Coordinator::start(
-            &b.coordinator,
-            &dir.path().join("db.sqlite"),
-            "127.0.0.1:0",
-            &[],
-        );
-        let http = c.client();
-        let id = http.submit(spec);
-        let workers: Vec<Worker> = (0..2)
-            .map(|k| Worker::start(&b.worker, &c.url, 1, dir.path(), &format!("w{k}"), &[]))
-            .collect();
-        follow(&http, &id);
-        Done {
-            http,
-            id,
-            _workers: workers,
-            _coordinator: c,
-            _dir: dir,
-        }
-    }
-}
+use crate::service::{Done, assert_result_is_reference, reference};
 
 /// The service tests' small job on a range 0.01 … 0.05 whose synthetic record is at
 /// δ = 0.08, beyond it: δ_opt sits on the upper edge and the grid must grow.

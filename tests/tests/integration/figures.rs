@@ -107,6 +107,15 @@ fn the_service_the_offline_command_and_local_write_the_same_figures() {
         String::from_utf8_lossy(&run.stderr)
     );
 
+    // The table: the service's and `coordinator local`'s, the same bytes.
+    let table = http.get(&format!("/v1/jobs/{id}/result.csv"));
+    assert_eq!(table.status, 200, "{}", table.text());
+    let written = std::fs::read(local.join("result.csv")).expect("local writes result.csv");
+    assert!(
+        written == table.body,
+        "coordinator local's result.csv differs from GET /v1/jobs/{{id}}/result.csv"
+    );
+
     let expected: BTreeSet<String> = served.iter().map(|(n, _)| n.clone()).collect();
     for (what, out) in [
         ("coordinator figures", &offline),

@@ -116,7 +116,16 @@ fn coordinator_local_writes_the_librarys_result_and_every_figure() {
 
     // The output ends with δ_opt and its confidence set, then where the files are.
     let lines: Vec<&str> = stdout.lines().collect();
-    let [.., verdict, hat_line, floor_line, result_line, figures_line] = lines[..] else {
+    let [
+        ..,
+        verdict,
+        hat_line,
+        floor_line,
+        result_line,
+        table_line,
+        figures_line,
+    ] = lines[..]
+    else {
         panic!("too short an output:\n{stdout}");
     };
     // Then δ̂ with its interval, and the information floor near it.
@@ -147,11 +156,98 @@ fn coordinator_local_writes_the_librarys_result_and_every_figure() {
         format!("result: {}", out.join("result.json").display())
     );
     assert_eq!(
+        table_line,
+        format!("table: {}", out.join("result.csv").display())
+    );
+    assert_eq!(
         figures_line,
         format!("figures: {} SVG files in {}", FIGURES.len(), out.display())
     );
     assert!(stderr.contains("done in "), "{stderr}");
+    table_reads_as_documented(&out);
 }
+
+/// `result.csv` read by Python's `csv` module, as a user's script would: its columns
+/// are those docs/result.md lists under "As a table", in that order, and every field is
+/// the result's own value (floats compared exactly: both sides parse the shortest
+/// round-trip digits of the same f64).
+fn table_reads_as_documented(out: &Path) {
+    let Some(python) = drillid_tests::required_tool("python3", "apt-get install python3") else {
+        return;
+    };
+    let docs = Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/result.md");
+    let run = Command::new(python)
+        .arg("-c")
+        .arg(TABLE_CHECK)
+        .arg(out.join("result.csv"))
+        .arg(out.join("result.json"))
+        .arg(docs)
+        .output()
+        .expect("python3 runs");
+    assert!(
+        run.status.success(),
+        "result.csv does not read as documented:\n{}{}",
+        text(&run.stdout),
+        text(&run.stderr)
+    );
+}
+
+/// The check of [`table_reads_as_documented`]: argv = result.csv, result.json,
+/// docs/result.md.
+const TABLE_CHECK: &str = r###"
+import csv, json, math, re, sys
+table, result, docs = sys.argv[1:4]
+r = json.load(open(result))
+doc = open(docs, encoding="utf-8").read()
+section = doc.split("## As a table")[1].split("\n## ")[0]
+documented = re.findall(r"^\| `([a-z0-9_]+)` \|", section, re.M)
+with open(table, newline="") as f:
+    rows = list(csv.DictReader(f))
+    f.seek(0)
+    header = next(csv.reader(f))
+assert header == documented, f"columns {header}\n documented {documented}"
+assert len(rows) == len(r["deltas"]), (len(rows), len(r["deltas"]))
+cal = {c["delta"]: c for c in (r["calibration"] or [])}
+floors = {x["delta"]: x for x in r.get("floors", [])}
+inset = set(r["confidence_set"]["deltas"]) if r["confidence_set"] else None
+def same(field, value):
+    if value is None:
+        assert field == "", field
+    elif isinstance(value, bool):
+        assert field == ("true" if value else "false"), (field, value)
+    elif isinstance(value, int):
+        assert int(field) == value, (field, value)
+    else:
+        assert float(field) == value, (field, value)
+for row, d in zip(rows, r["deltas"]):
+    x = d["delta"]
+    c = cal.get(x)
+    belt = c.get("delta_hat") if c else None
+    fl = floors.get(x)
+    expected = {
+        "delta": x, "log_likelihood": d["log_likelihood"],
+        "is_delta_opt": x == r["delta_opt"],
+        "in_confidence_set": None if inset is None else x in inset,
+        "n_s": d["n_s"], "drawn": d["drawn"], "n_red": d["n_red"], "residual": d["residual"],
+        "converged_by_tol": d["converged_by_tol"], "stick": d["stick"], "rejected": d["rejected"],
+        "refined": len(d["refined_dt"]), "failed": len(d["failed"]),
+        "floor_all_g": fl and fl["all_g"], "floor_g12": fl and fl["g12"],
+        "calibration_n": c and c["n"], "calibration_mean": c and c["mean"],
+        "calibration_sd": c and c["sd"], "calibration_edge_fraction": c and c["edge_fraction"],
+        "acceptance_min": min(c["acceptance"]) if c and c["acceptance"] else None,
+        "acceptance_max": max(c["acceptance"]) if c and c["acceptance"] else None,
+        "delta_hat_mean": belt and belt["mean"], "delta_hat_sd": belt and belt["sd"],
+        "delta_hat_rmse": belt and belt["rmse"],
+    }
+    assert set(expected) == set(header), set(expected) ^ set(header)
+    for k, v in expected.items():
+        try:
+            same(row[k], v)
+        except AssertionError as e:
+            raise AssertionError(f"delta {x}, column {k}: {e}")
+assert any(row["is_delta_opt"] == "true" for row in rows)
+print("ok", len(rows), "rows")
+"###;
 
 /// A bad job file: exit 1 before anything is started or written, and the message names
 /// the file and the field at fault.

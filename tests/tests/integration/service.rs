@@ -786,25 +786,49 @@ const SMALL_COMMON_BASIS: &str = r#"{
   "analysis": {"t_window": [30.0, 60.0], "n_t": 3000, "likelihood": "common_basis"}
 }"#;
 
+/// A job run to done by a coordinator with two real workers of one thread each; the
+/// processes live as long as this does.
+pub(crate) struct Done {
+    pub(crate) http: Http,
+    pub(crate) id: String,
+    _workers: Vec<Worker>,
+    _coordinator: Coordinator,
+    _dir: TempDir,
+}
+
+impl Done {
+    pub(crate) fn run(name: &str, spec: &str) -> Done {
+        let b = bins();
+        let dir = TempDir::new(name);
+        let c = Coordinator::start(
+            &b.coordinator,
+            &dir.path().join("db.sqlite"),
+            "127.0.0.1:0",
+            &[],
+        );
+        let http = c.client();
+        let id = http.submit(spec);
+        let workers: Vec<Worker> = (0..2)
+            .map(|k| Worker::start(&b.worker, &c.url, 1, dir.path(), &format!("w{k}"), &[]))
+            .collect();
+        follow(&http, &id);
+        Done {
+            http,
+            id,
+            _workers: workers,
+            _coordinator: c,
+            _dir: dir,
+        }
+    }
+}
+
 /// Real workers that keep running while their job grows (their cached spec is the old
 /// one: the grown job is known to them by a new revision) and a reanalysis through the
 /// API: each result is the library's of the final spec, byte for byte.
 #[test]
 fn a_job_grown_then_reanalysed_under_running_workers_gives_the_librarys_bytes() {
-    let b = bins();
-    let dir = TempDir::new("grow");
-    let c = Coordinator::start(
-        &b.coordinator,
-        &dir.path().join("db.sqlite"),
-        "127.0.0.1:0",
-        &[],
-    );
-    let http = c.client();
-    let id = http.submit(SMALL_BEFORE_GROWTH);
-    let _workers: Vec<Worker> = (0..2)
-        .map(|k| Worker::start(&b.worker, &c.url, 1, dir.path(), &format!("w{k}"), &[]))
-        .collect();
-    follow(&http, &id);
+    let done = Done::run("grow", SMALL_BEFORE_GROWTH);
+    let (http, id) = (&done.http, &done.id);
     let grown = http
         .request(
             reqwest::Method::PATCH,
@@ -814,8 +838,8 @@ fn a_job_grown_then_reanalysed_under_running_workers_gives_the_librarys_bytes() 
         .unwrap();
     assert_eq!(grown.status, 200, "{}", grown.text());
     assert_eq!(grown.json()["state"], "queued", "{}", grown.text());
-    follow(&http, &id);
-    assert_result_is_reference(&http, &id, SMALL);
+    follow(http, id);
+    assert_result_is_reference(http, id, SMALL);
 
     let asked = http.post(
         &format!("/v1/jobs/{id}/analyses"),

@@ -282,3 +282,17 @@ pub async fn get_bytes(s: &coordinator::AppState, path: &str) -> (StatusCode, St
         .unwrap();
     (status, content_type, body.to_vec())
 }
+
+/// The result bytes the analysis gives now, from the job's stored rows (a fixed grid's
+/// job: its analysis ends in a result, never in an adaptive stage).
+pub async fn recomputed(s: &AppState, id: &str) -> String {
+    let row = s.store().job_by_uid(id).await.unwrap().unwrap();
+    let coordinator::service::Analysed::Result(again) =
+        coordinator::analysis::compute(&s.service, row.id)
+            .await
+            .unwrap()
+    else {
+        panic!("a fixed grid's analysis asked for a stage");
+    };
+    again.result
+}
