@@ -637,7 +637,7 @@ fn cases(batch: i64) -> Vec<Case> {
         get(
             "list unknown parameter",
             "GET",
-            "/v1/jobs?state=done".into(),
+            "/v1/jobs?status=done".into(),
             400,
             "query",
         ),
