@@ -101,17 +101,10 @@ fn page_params(
     let (mut order, mut owner, mut state, mut name) = (None, None, None, None);
     // What the client gave, cut and quoted, for a message.
     let shown = |v: &str| format!("{:?}", v.chars().take(40).collect::<String>());
+    const KNOWN: [&str; 6] = ["limit", "after", "order", "owner", "state", "name"];
+    let mut seen = std::collections::BTreeSet::new();
     for (key, value) in pairs {
-        let twice = match key.as_str() {
-            "limit" => limit.is_some(),
-            "after" => after.is_some(),
-            "order" => order.is_some(),
-            "owner" => owner.is_some(),
-            "state" => state.is_some(),
-            "name" => name.is_some(),
-            _ => false,
-        };
-        if twice {
+        if KNOWN.contains(&key.as_str()) && !seen.insert(key.clone()) {
             return Err(bad(&key, "given twice".into()));
         }
         match key.as_str() {
@@ -165,8 +158,9 @@ fn page_params(
                 return Err(bad(
                     "query",
                     format!(
-                        "unknown parameter {} (known: limit, after, order, owner, state, name)",
-                        shown(&key)
+                        "unknown parameter {} (known: {})",
+                        shown(&key),
+                        KNOWN.join(", ")
                     ),
                 ));
             }

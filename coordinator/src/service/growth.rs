@@ -59,11 +59,7 @@ impl Jobs<'_> {
             .spec
             .grown(growth.max_realizations, growth.deltas.as_deref())
             .map_err(SpecError::Invalid)?;
-        let new = crate::cpu::run(move || spec.prepare())
-            .await
-            .map_err(SpecError::Invalid)?;
-        s.scheduler().admit(&new).map_err(SpecError::Invalid)?;
-        let grown = self.regrow(&job, &old, new, queued).await?;
+        let grown = self.regrow(&job, &old, spec, queued).await?;
         tracing::info!(job = job.id, id = %id, by = %by, deltas = grown.deltas,
             max_realizations = grown.max_realizations, batches = grown.batches,
             state = grown.state.as_str(), "job grown");
@@ -88,11 +84,7 @@ impl Jobs<'_> {
             ));
         };
         let old = s.prepared(job.id).await?;
-        let new = crate::cpu::run(move || spec.prepare())
-            .await
-            .map_err(SpecError::Invalid)?;
-        s.scheduler().admit(&new).map_err(SpecError::Invalid)?;
-        let grown = self.regrow(&job, &old, new, queued).await?;
+        let grown = self.regrow(&job, &old, spec, queued).await?;
         tracing::info!(job = job.id, id = %job.uid, deltas = grown.deltas, batches = grown.batches,
             state = grown.state.as_str(), "the next stage (adaptive grid or racing)");
         Ok(grown)
@@ -103,10 +95,7 @@ impl Jobs<'_> {
     /// cannot start (dropped when the job was cancelled meanwhile).
     pub async fn next_stage(&self, job_id: i64, spec: JobSpec, started: Instant) {
         let s = self.0;
-        s.metrics()
-            .analysis_seconds
-            .observe(started.elapsed().as_secs_f64());
-        s.metrics().analyses.inc();
+        s.count_analysis(started);
         match self.adapt(job_id, spec).await {
             Ok(grown) if grown.state == JobState::Failed => s.job_ended(job_id),
             Ok(_) => {}
@@ -122,29 +111,30 @@ impl Jobs<'_> {
                     ServiceError::Spec(spec) => spec.to_string(),
                     _ => "an internal error (the coordinator's log has it)".to_string(),
                 };
-                let error = format!("the next stage could not start: {why}");
-                let from = JobState::Analyzing;
-                let to = next_state(from, JobEvent::Failed).expect("an analysis can fail");
-                if let Err(e2) = s.store().move_job(job_id, from, to, Some(&error)).await {
-                    tracing::error!(job = job_id, error = %e2, "could not mark the job failed");
-                }
+                s.analysis_failed(job_id, &format!("the next stage could not start: {why}"))
+                    .await;
                 s.job_ended(job_id);
             }
         }
     }
 
-    /// Job `job` (prepared as `old`) onto the grid and sizes of `new`, in one
-    /// transaction: its δ placed on the new grid, each δ planned again on its stored
-    /// prefix, the batches of the new work offered, the spec stored, and the job moved to
-    /// `queued` (then on to analyzing when nothing is missing, or failed).
+    /// Job `job` (prepared as `old`) onto the grid and sizes of `spec`: the spec
+    /// validated (422, naming the field) and admitted, then in one transaction its δ
+    /// placed on the new grid, each δ planned again on its stored prefix, the batches of
+    /// the new work offered, the spec stored, and the job moved to `queued` (then on to
+    /// analyzing when nothing is missing, or failed).
     async fn regrow(
         &self,
         job: &JobRow,
         old: &PreparedJob,
-        new: PreparedJob,
+        spec: JobSpec,
         queued: JobState,
     ) -> Result<Grown, ServiceError> {
         let s = self.0;
+        let new = crate::cpu::run(move || spec.prepare())
+            .await
+            .map_err(SpecError::Invalid)?;
+        s.scheduler().admit(&new).map_err(SpecError::Invalid)?;
         let id = &job.uid;
         let spec_json =
             serde_json::to_string(&new.spec).map_err(|e| ServiceError::Internal(e.to_string()))?;

@@ -337,18 +337,29 @@ impl Service {
             ),
             Err(e) => {
                 tracing::error!(job = job_id, error = %e, "analysis failed");
-                let (from, error) = (JobState::Analyzing, format!("analysis: {e}"));
-                let to = next_state(from, JobEvent::Failed).expect("an analysis can fail");
-                if let Err(e2) = self.store().move_job(job_id, from, to, Some(&error)).await {
-                    tracing::error!(job = job_id, error = %e2, "could not mark the job failed");
-                }
+                self.analysis_failed(job_id, &format!("analysis: {e}"))
+                    .await;
             }
         }
+        self.count_analysis(started);
+        self.job_ended(job_id);
+    }
+
+    /// An analysis (started at `started`) ended, whatever its outcome: the metrics.
+    pub(super) fn count_analysis(&self, started: Instant) {
         self.metrics()
             .analysis_seconds
             .observe(started.elapsed().as_secs_f64());
         self.metrics().analyses.inc();
-        self.job_ended(job_id);
+    }
+
+    /// Job `job_id` failed in its analysis, with `error` for its owner.
+    pub(super) async fn analysis_failed(&self, job_id: i64, error: &str) {
+        let from = JobState::Analyzing;
+        let to = next_state(from, JobEvent::Failed).expect("an analysis can fail");
+        if let Err(e) = self.store().move_job(job_id, from, to, Some(error)).await {
+            tracing::error!(job = job_id, error = %e, "could not mark the job failed");
+        }
     }
 
     /// Store a job's result and mark it done (false: it was cancelled meanwhile). While
