@@ -7,7 +7,7 @@ Usage, from the repository root:
 
 What it counts
 --------------
-For each crate's ``src/`` (shared, coordinator, worker, tests) it builds the graph of
+For each crate's ``src/`` (shared, client, coordinator, worker, tests) it builds the graph of
 which module imports from which:
 
 * A module is a file. ``src/lib.rs`` is the crate root (``src/main.rs`` is the root of
@@ -58,7 +58,7 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-CRATES = ["shared", "coordinator", "worker", "tests"]
+CRATES = ["shared", "client", "coordinator", "worker", "tests"]
 # Where upward arrows are listed: (crate, module path).
 UPWARD_SCOPE = ("shared", ("model",))
 

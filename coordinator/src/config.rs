@@ -41,6 +41,167 @@ pub enum Command {
     /// that is not running (e.g. `coordinator local --db PATH`'s); a running one takes
     /// `POST /v1/jobs/{id}/analyses`.
     Reanalyze(ReanalyzeArgs),
+    /// Submit a job file to a running coordinator; prints the job's id.
+    Submit(SubmitArgs),
+    /// Where a job stands: state, progress, queue, per-δ counts, δ_opt once done.
+    Status(JobArgs),
+    /// Follow a job to its end with a progress display; the exit status says how it
+    /// ended: 0 done, 3 failed, 4 cancelled, 5 --timeout reached (1: an error, 2: usage).
+    Wait(WaitArgs),
+    /// A done job's result: the whole JSON (docs/result.md) or the per-δ table (CSV).
+    Result(ResultArgs),
+    /// Cancel a job (its owner only).
+    Cancel(JobArgs),
+    /// Remove a finished job with its realizations (its owner only).
+    Purge(PurgeArgs),
+    /// The jobs, newest first, with filters.
+    List(ListArgs),
+    /// The user your token belongs to.
+    Whoami(ConnectionArgs),
+}
+
+/// Where the coordinator is and who asks: the flags of every client command.
+#[derive(Args, Debug, Clone)]
+pub struct Connection {
+    /// The coordinator's URL.
+    #[arg(long, env = "DRILLID_URL", default_value = "http://127.0.0.1:8080")]
+    pub url: String,
+    /// A file holding your client token (one line; docs/api.md, "Tokens"): the token is
+    /// in no command line or environment.
+    #[arg(long, env = "DRILLID_TOKEN_FILE", value_name = "FILE")]
+    pub token_file: Option<PathBuf>,
+    /// Your client token itself, from the environment only (a command line is visible
+    /// to every user of the machine); not with --token-file.
+    #[arg(skip = std::env::var("DRILLID_CLIENT_TOKEN").ok().map(Secret))]
+    pub token: Option<Secret>,
+    /// CA certificates (PEM) trusted besides the system's roots, for a coordinator
+    /// serving HTTPS with a certificate of your own CA.
+    #[arg(long, env = "DRILLID_CA_CERT", value_name = "PEM")]
+    pub ca_cert: Option<PathBuf>,
+}
+
+/// The flags of a client command with no other argument (`whoami`).
+#[derive(Args, Debug, Clone)]
+pub struct ConnectionArgs {
+    /// The coordinator and your token.
+    #[command(flatten)]
+    pub connection: Connection,
+}
+
+/// The flags of `coordinator submit`.
+#[derive(Args, Debug, Clone)]
+pub struct SubmitArgs {
+    /// The job spec (JSON, docs/api.md, "The job spec"); `-` reads it from stdin. A
+    /// record's `path` is read relative to the file's directory and sent as its content.
+    pub job: PathBuf,
+    /// The coordinator and your token.
+    #[command(flatten)]
+    pub connection: Connection,
+}
+
+/// The flags of a client command on one job (`status`, `cancel`).
+#[derive(Args, Debug, Clone)]
+pub struct JobArgs {
+    /// The job's id (as `submit` printed it).
+    pub id: String,
+    /// Print the coordinator's JSON as it is, instead of a summary.
+    #[arg(long)]
+    pub json: bool,
+    /// The coordinator and your token.
+    #[command(flatten)]
+    pub connection: Connection,
+}
+
+/// The flags of `coordinator wait`.
+#[derive(Args, Debug, Clone)]
+pub struct WaitArgs {
+    /// The job's id.
+    pub id: String,
+    /// Seconds between two looks at the job.
+    #[arg(long, default_value_t = 2.0)]
+    pub interval: f64,
+    /// Give up after this many seconds (exit 5); none by default.
+    #[arg(long)]
+    pub timeout: Option<f64>,
+    /// The coordinator and your token.
+    #[command(flatten)]
+    pub connection: Connection,
+}
+
+/// The forms of `coordinator result`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum ResultFormat {
+    /// The whole result (`GET /v1/jobs/{id}/result`, docs/result.md).
+    Json,
+    /// One line per grid δ (`GET /v1/jobs/{id}/result.csv`, docs/result.md, "As a table").
+    Csv,
+}
+
+/// The flags of `coordinator result`.
+#[derive(Args, Debug, Clone)]
+pub struct ResultArgs {
+    /// The job's id.
+    pub id: String,
+    /// The whole JSON, or the per-δ table.
+    #[arg(long, value_enum, default_value_t = ResultFormat::Json)]
+    pub format: ResultFormat,
+    /// Write it to this file instead of stdout.
+    #[arg(long, short)]
+    pub out: Option<PathBuf>,
+    /// The coordinator and your token.
+    #[command(flatten)]
+    pub connection: Connection,
+}
+
+/// The flags of `coordinator purge`.
+#[derive(Args, Debug, Clone)]
+pub struct PurgeArgs {
+    /// The job's id (done, failed or cancelled).
+    pub id: String,
+    /// Keep its result and figures; remove only the realizations and batches.
+    #[arg(long)]
+    pub keep_results: bool,
+    /// The coordinator and your token.
+    #[command(flatten)]
+    pub connection: Connection,
+}
+
+/// The order of `coordinator list`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum ListOrder {
+    /// The newest job first.
+    Newest,
+    /// The oldest job first.
+    Oldest,
+}
+
+/// The flags of `coordinator list`.
+#[derive(Args, Debug, Clone)]
+pub struct ListArgs {
+    /// Only this user's jobs (`--mine`: yours).
+    #[arg(long, conflicts_with = "mine")]
+    pub owner: Option<String>,
+    /// Only your own jobs.
+    #[arg(long)]
+    pub mine: bool,
+    /// Only the jobs in this state (queued, running, analyzing, done, failed, cancelled).
+    #[arg(long)]
+    pub state: Option<String>,
+    /// Only the jobs whose name contains this text.
+    #[arg(long)]
+    pub name: Option<String>,
+    /// Which end of the list comes first.
+    #[arg(long, value_enum, default_value_t = ListOrder::Newest)]
+    pub order: ListOrder,
+    /// At most this many jobs (1 to 1000).
+    #[arg(long, default_value_t = 20)]
+    pub limit: u32,
+    /// Print the coordinator's JSON as it is, instead of a table.
+    #[arg(long)]
+    pub json: bool,
+    /// The coordinator and your token.
+    #[command(flatten)]
+    pub connection: Connection,
 }
 
 /// The form of the log lines (`serve --log-format`).
@@ -258,11 +419,17 @@ pub struct ReanalyzeArgs {
 /// The arguments of `coordinator figures`.
 #[derive(Args, Debug, Clone)]
 pub struct FiguresArgs {
-    /// The result (JSON, docs/result.md), or a run of `worker simulate --out`.
+    /// The result (JSON, docs/result.md), or a run of `worker simulate --out`; or, when
+    /// no such file exists, the id of a done job, whose figures are fetched from the
+    /// coordinator of --url.
     pub result: PathBuf,
-    /// Directory for the SVG files, created if needed (default: the result's directory).
+    /// Directory for the SVG files, created if needed (default: the result's directory;
+    /// for a job, `figures-ID`).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// With a job's id: the coordinator and your token.
+    #[command(flatten)]
+    pub connection: Connection,
 }
 
 /// The flags of `coordinator backup`.

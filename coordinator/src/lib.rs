@@ -16,7 +16,8 @@
 //! batches: pure decisions) → `shared`.
 //!
 //! - [`app`] builds the router from an [`AppState`], with no socket (testable);
-//! - [`serve`] is `coordinator serve`, [`local`] is `coordinator local`;
+//! - [`serve`] is `coordinator serve`, [`local`] is `coordinator local`, [`client`] the
+//!   client commands (`submit`, `wait`, …) against a running coordinator;
 //! - [`protocol`] is the worker protocol's JSON, shared with the worker.
 
 #![warn(missing_docs)]
@@ -25,6 +26,7 @@ pub mod access;
 pub mod analysis;
 pub mod backup;
 pub mod build_info;
+pub mod client;
 pub mod config;
 pub mod cpu;
 pub mod figures;

@@ -18,7 +18,14 @@ use reqwest::StatusCode;
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 
+pub use drillid_client::SetupError;
+use drillid_client::{rustls_error, tls_message};
 pub use shared::protocol;
+
+/// Whether `base` is an http(s) URL the worker can use: the check of `--coordinator`.
+pub fn check_base(base: &str) -> Result<String, SetupError> {
+    drillid_client::check_base("--coordinator", base)
+}
 
 use protocol::{
     ClaimRequest, ClaimResponse, FailRequest, HeartbeatResponse, LeaseRequest, ReleaseResponse,
@@ -91,93 +98,6 @@ pub enum Transient {
     Send(reqwest::Error),
 }
 
-/// Why [`Client::new`] could not make a client.
-#[derive(Debug, thiserror::Error)]
-pub enum SetupError {
-    /// `--coordinator` is not an http(s) URL with a host (the text given).
-    #[error("--coordinator must be an http:// URL, got '{0}'")]
-    NotHttp(String),
-    /// reqwest could not build the client (its TLS setup).
-    #[error("building the HTTP client")]
-    Build(#[source] reqwest::Error),
-    /// The file of `--ca-cert` could not be read or holds no PEM certificate.
-    #[error("--ca-cert {path}: {reason}")]
-    CaCert {
-        /// The path given to `--ca-cert`.
-        path: String,
-        /// What is wrong with the file.
-        reason: String,
-    },
-}
-
-/// The certificates of `--ca-cert` (PEM, one or more `CERTIFICATE` blocks).
-fn ca_certificates(path: &Path) -> Result<Vec<reqwest::Certificate>, SetupError> {
-    let error = |reason: String| SetupError::CaCert {
-        path: path.display().to_string(),
-        reason,
-    };
-    let pem = std::fs::read(path).map_err(|e| error(format!("cannot read it: {e}")))?;
-    let certs = reqwest::Certificate::from_pem_bundle(&pem)
-        .map_err(|e| error(format!("not a PEM certificate file: {e}")))?;
-    if certs.is_empty() {
-        return Err(error(
-            "no PEM certificate in it (expected a \"-----BEGIN CERTIFICATE-----\" block)".into(),
-        ));
-    }
-    Ok(certs)
-}
-
-/// The rustls error somewhere in the causes of `e`, if the call failed in TLS. An
-/// `io::Error` hides the error it wraps from `source()`, so it is opened by hand.
-fn rustls_error<'a>(e: &'a (dyn std::error::Error + 'static)) -> Option<&'a rustls::Error> {
-    let mut next = Some(e);
-    while let Some(err) = next {
-        if let Some(tls) = err.downcast_ref::<rustls::Error>() {
-            return Some(tls);
-        }
-        if let Some(inner) = err
-            .downcast_ref::<std::io::Error>()
-            .and_then(|io| io.get_ref())
-            .and_then(|inner| rustls_error(inner))
-        {
-            return Some(inner);
-        }
-        next = err.source();
-    }
-    None
-}
-
-/// What to tell the user about a failed TLS handshake with `url`.
-fn tls_message(url: &str, e: &rustls::Error) -> String {
-    use rustls::CertificateError as C;
-    match e {
-        rustls::Error::InvalidCertificate(
-            C::UnknownIssuer | C::BadSignature | C::UnhandledCriticalExtension,
-        ) => format!(
-            "TLS: the coordinator's certificate at {url} is not trusted ({e}): pass --ca-cert PEM \
-             with the CA that signed it"
-        ),
-        rustls::Error::InvalidCertificate(
-            C::NotValidForName | C::NotValidForNameContext { .. },
-        ) => {
-            format!(
-                "TLS: the coordinator's certificate at {url} is not valid for that host name ({e}): \
-                 use in --coordinator a name or address the certificate was made for"
-            )
-        }
-        rustls::Error::InvalidCertificate(_) => format!(
-            "TLS: the coordinator's certificate at {url} is refused ({e}): it must be a server \
-             certificate (not a CA's own), valid now, signed by a CA this worker trusts \
-             (docs/api.md, \"Transport\")"
-        ),
-        rustls::Error::InvalidMessage(_) | rustls::Error::InappropriateMessage { .. } => format!(
-            "TLS: {url} did not answer in TLS ({e}): if the coordinator serves plain HTTP, use an \
-             http:// URL"
-        ),
-        e => format!("TLS: the handshake with {url} failed ({e})"),
-    }
-}
-
 /// The first pause between retries, before jitter.
 pub const BACKOFF_FIRST: Duration = Duration::from_millis(250);
 /// The largest pause between retries, before jitter.
@@ -196,17 +116,6 @@ pub fn backoff(retries: u32) -> Duration {
 /// depends on it).
 pub fn jitter(d: Duration) -> Duration {
     d.mul_f64(rand::rng().random_range(0.5..1.5))
-}
-
-/// Whether `base` is an http(s) URL the client can use: the check of `--coordinator`.
-pub fn check_base(base: &str) -> Result<String, SetupError> {
-    let base = base.trim().trim_end_matches('/');
-    match reqwest::Url::parse(base) {
-        Ok(url) if matches!(url.scheme(), "http" | "https") && url.has_host() => {
-            Ok(base.to_string())
-        }
-        _ => Err(SetupError::NotHttp(base.to_string())),
-    }
 }
 
 /// What one try of a call ended with.
@@ -235,13 +144,8 @@ impl Client {
         ca_cert: Option<&Path>,
     ) -> Result<Client, SetupError> {
         let base = check_base(base)?;
-        let mut builder = reqwest::Client::builder()
-            .connect_timeout(Duration::from_secs(5))
-            .timeout(Duration::from_secs(120));
-        if let Some(path) = ca_cert {
-            builder = builder.tls_certs_merge(ca_certificates(path)?);
-        }
-        let http = builder.build().map_err(SetupError::Build)?;
+        let http =
+            drillid_client::http_client(Duration::from_secs(5), Duration::from_secs(120), ca_cert)?;
         Ok(Client {
             http,
             base,
@@ -311,7 +215,11 @@ impl Client {
             Ok(response) => response,
             Err(e) => {
                 return match rustls_error(&e) {
-                    Some(tls) => Try::Done(Err(CallError::Tls(tls_message(&self.base, tls)))),
+                    Some(tls) => Try::Done(Err(CallError::Tls(tls_message(
+                        &self.base,
+                        "--coordinator",
+                        tls,
+                    )))),
                     None => Try::Retry(Transient::Send(e)),
                 };
             }
@@ -417,23 +325,6 @@ mod tests {
     }
 
     #[test]
-    fn the_base_must_be_an_http_url() {
-        assert_eq!(
-            check_base("http://10.0.0.5:8080/").unwrap(),
-            "http://10.0.0.5:8080"
-        );
-        assert_eq!(check_base("https://coord").unwrap(), "https://coord");
-        for bad in ["coord:8080", "ftp://coord", "http://", ""] {
-            let e = check_base(bad).unwrap_err();
-            assert!(
-                e.to_string()
-                    .starts_with("--coordinator must be an http:// URL"),
-                "{bad}: {e}"
-            );
-        }
-    }
-
-    #[test]
     fn answers_are_classified_by_status() {
         let ok: Try<serde_json::Value> = classify(StatusCode::OK, br#"{"a":1}"#);
         assert!(matches!(ok, Try::Done(Ok(v)) if v["a"] == 1));
@@ -469,29 +360,6 @@ mod tests {
         }
         let moved: Try<()> = classify(StatusCode::MOVED_PERMANENTLY, b"");
         assert!(matches!(moved, Try::Retry(Transient::Unexpected(_))));
-    }
-
-    /// A certificate error is found behind the `io::Error` that carries it, and each
-    /// kind says what to change.
-    #[test]
-    fn tls_errors_are_found_and_say_what_to_change() {
-        let untrusted = std::io::Error::new(
-            std::io::ErrorKind::InvalidData,
-            rustls::Error::InvalidCertificate(rustls::CertificateError::UnknownIssuer),
-        );
-        let wrapped = anyhow::Error::new(untrusted).context("connecting");
-        let found = rustls_error(wrapped.as_ref()).expect("the rustls error");
-        assert_eq!(
-            tls_message("https://c:8443", found),
-            "TLS: the coordinator's certificate at https://c:8443 is not trusted (invalid peer \
-             certificate: UnknownIssuer): pass --ca-cert PEM with the CA that signed it"
-        );
-        let name = rustls::Error::InvalidCertificate(rustls::CertificateError::NotValidForName);
-        assert!(tls_message("https://c", &name).contains("not valid for that host name"));
-        let plain = rustls::Error::InvalidMessage(rustls::InvalidMessage::InvalidContentType);
-        assert!(tls_message("https://c", &plain).contains("use an http:// URL"));
-        let refused = std::io::Error::new(std::io::ErrorKind::ConnectionRefused, "refused");
-        assert!(rustls_error(&refused).is_none());
     }
 
     /// Against a port nobody listens on, a call retries until the death timeout and then

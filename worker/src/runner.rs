@@ -179,31 +179,11 @@ fn worker_token(args: &RunArgs) -> Result<Option<String>> {
             path.display()
         );
     }
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("--token-file {}", path.display()))?;
-    #[cfg(unix)]
-    {
-        use std::os::unix::fs::PermissionsExt;
-        if let Ok(meta) = std::fs::metadata(path)
-            && meta.permissions().mode() & 0o077 != 0
-        {
-            tracing::warn!(file = %path.display(), "--token-file: the token file is accessible to group or others; `chmod 600` it");
-        }
+    let file = drillid_client::read_token_file("--token-file", path).map_err(anyhow::Error::msg)?;
+    if file.shared {
+        tracing::warn!(file = %path.display(), "--token-file: the token file is accessible to group or others; `chmod 600` it");
     }
-    let token = text.trim();
-    if token.is_empty() {
-        anyhow::bail!(
-            "--token-file {}: the file is empty (expected one token)",
-            path.display()
-        );
-    }
-    if token.split_whitespace().nth(1).is_some() || !token.bytes().all(|b| b.is_ascii_graphic()) {
-        anyhow::bail!(
-            "--token-file {}: expected one token of visible ASCII, without blanks inside",
-            path.display()
-        );
-    }
-    Ok(Some(token.to_string()))
+    Ok(Some(file.token))
 }
 
 fn init_logging(json: bool) {

@@ -3,6 +3,7 @@
 //! `GET /v1/jobs/{id}/figures/{name}.svg` serves (docs/api.md).
 
 use std::path::{Path, PathBuf};
+use std::process::ExitCode;
 
 use anyhow::{Context, Result, bail};
 use shared::identification::{IdentificationResult, RESULT_SCHEMA_VERSION};
@@ -62,7 +63,21 @@ pub fn read_drawn(path: &Path) -> Result<Drawn> {
 
 /// Write every figure of the result (or of the run) under `--out` (default: the file's
 /// directory), creating it if needed; prints where they went.
-pub fn run(args: FiguresArgs) -> Result<()> {
+///
+/// An argument that names no file but is a job id (letters, digits, `-`, `_`: a file
+/// name has a `.`) is a job of the coordinator of `--url`, whose figures are fetched
+/// (`coordinator::client::commands::figures`).
+pub fn run(args: FiguresArgs) -> Result<ExitCode> {
+    if let Some(id) = args.result.to_str()
+        && !args.result.exists()
+        && !id.is_empty()
+        && id.len() <= 64
+        && id
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_')
+    {
+        return crate::client::commands::figures(&args, id);
+    }
     let drawn = read_drawn(&args.result)?;
     let out: PathBuf = match args.out {
         Some(dir) => dir,
@@ -79,5 +94,5 @@ pub fn run(args: FiguresArgs) -> Result<()> {
     let written = super::write_figures(&figures, &out)
         .with_context(|| format!("writing the figures under {}", out.display()))?;
     println!("figures: {} SVG files in {}", written.len(), out.display());
-    Ok(())
+    Ok(ExitCode::SUCCESS)
 }

@@ -19,6 +19,7 @@ mod load;
 mod local;
 mod numerics;
 mod poison;
+mod recipes;
 mod service;
 mod sharing;
 mod slurm;

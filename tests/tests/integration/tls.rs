@@ -26,16 +26,16 @@ use rcgen::{
 use crate::service::{SMALL, assert_result_is_reference, bins, follow};
 
 /// The files of a private CA and of a server certificate it signed.
-struct Pki {
-    dir: TempDir,
-    ca: PathBuf,
-    ca_pem: Vec<u8>,
+pub(crate) struct Pki {
+    pub(crate) dir: TempDir,
+    pub(crate) ca: PathBuf,
+    pub(crate) ca_pem: Vec<u8>,
     cert: PathBuf,
     key: PathBuf,
 }
 
 impl Pki {
-    fn new(tag: &str) -> Pki {
+    pub(crate) fn new(tag: &str) -> Pki {
         let dir = TempDir::new(tag);
         let mut ca_params = CertificateParams::new(Vec::<String>::new()).unwrap();
         ca_params.is_ca = IsCa::Ca(BasicConstraints::Unconstrained);
@@ -74,7 +74,7 @@ impl Pki {
     }
 
     /// `coordinator serve --tls-cert --tls-key` on a free loopback port.
-    fn serve(&self, extra: &[&str]) -> Coordinator {
+    pub(crate) fn serve(&self, extra: &[&str]) -> Coordinator {
         let mut args = vec![
             "--tls-cert",
             self.cert.to_str().unwrap(),
