@@ -152,11 +152,12 @@ fn summary(job: &Value) -> String {
             let conv = d["conv"]
                 .as_f64()
                 .map_or(String::new(), |c| format!("{c:.3e}"));
+            // A JSON value's Display ignores the width: the counts as text first.
             out += &format!(
                 "{:>10.4} {:>8} {:>8} {:>10} {:>12}\n",
                 d["delta"].as_f64().unwrap_or(f64::NAN),
-                d["realizations"],
-                d["planned"],
+                d["realizations"].to_string(),
+                d["planned"].to_string(),
                 converged,
                 conv
             );
@@ -451,7 +452,10 @@ mod tests {
             text.contains("queue position 1, 12.5 realizations/s, at most 30 s left"),
             "{text}"
         );
-        assert!(text.contains("n_s 50"), "{text}");
+        assert!(
+            text.contains("    0.0200        0       50     n_s 50             \n"),
+            "{text}"
+        );
         assert!(!text.contains("delta_opt"), "{text}");
     }
 }

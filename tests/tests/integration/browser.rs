@@ -1,5 +1,5 @@
 //! The pages (docs/api.md, "Pages") in a real browser: the system's headless Chromium,
-//! driven over the DevTools protocol by `headless_chrome`, against a real `coordinator
+//! driven over the DevTools protocol (`devtools.rs`), against a real `coordinator
 //! serve` and real `worker` processes on loopback.
 //!
 //! What they check: the list shows a submitted job; the job page shows the progress of a
@@ -15,18 +15,15 @@
 //! Without chromium the tests say so and pass; with `CI=true` a missing chromium fails
 //! them.
 
-use std::ffi::OsStr;
+use std::cell::RefCell;
 use std::path::PathBuf;
-use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use drillid_tests::{Coordinator, FakeWorker, TempDir, Worker, batch_parts, simulate};
-use headless_chrome::protocol::cdp::types::Event;
-use headless_chrome::protocol::cdp::{Emulation, Network, Page, Runtime};
-use headless_chrome::{Browser, LaunchOptions, Tab};
-use serde_json::Value;
+use serde_json::{Value, json};
 use shared::job::JobSpec;
 
+use crate::devtools::Chromium;
 use crate::service::bins;
 
 /// A small job: three δ, 10 realizations each at dt = 1e-3 over 40 s, a calibration on
@@ -104,12 +101,54 @@ struct Seen {
     errors: Vec<String>,
 }
 
-/// A headless chromium with one tab whose events are recorded in `seen`.
+/// A headless chromium with one page whose events are recorded in `seen`.
 struct Session {
-    _browser: Browser,
-    tab: Arc<Tab>,
-    seen: Arc<Mutex<Seen>>,
-    _profile: TempDir,
+    chromium: RefCell<Chromium>,
+    seen: RefCell<Seen>,
+}
+
+/// Record one DevTools event of the page in `seen`.
+fn record(seen: &mut Seen, method: &str, params: &Value) {
+    let text = |v: &Value| v.as_str().unwrap_or_default().to_string();
+    match method {
+        "Network.requestWillBeSent" => seen.requests.push(text(&params["request"]["url"])),
+        "Network.responseReceived" if params["type"] == "Document" => seen.documents.push((
+            text(&params["response"]["url"]),
+            params["response"]["headers"].clone(),
+        )),
+        "Runtime.consoleAPICalled" if params["type"] == "error" || params["type"] == "assert" => {
+            let args: Vec<String> = params["args"]
+                .as_array()
+                .into_iter()
+                .flatten()
+                .map(|a| {
+                    a["description"]
+                        .as_str()
+                        .map(str::to_string)
+                        .or_else(|| a.get("value").map(Value::to_string))
+                        .unwrap_or_default()
+                })
+                .collect();
+            seen.errors.push(format!("console: {}", args.join(" ")));
+        }
+        "Runtime.exceptionThrown" => {
+            let d = &params["exceptionDetails"];
+            let what = d["exception"]["description"]
+                .as_str()
+                .map_or_else(|| text(&d["text"]), str::to_string);
+            seen.errors.push(format!("exception: {what}"));
+        }
+        "Log.entryAdded" if params["entry"]["level"] == "error" => {
+            let e = &params["entry"];
+            seen.errors.push(format!(
+                "log ({}): {} {}",
+                text(&e["source"]),
+                text(&e["text"]),
+                text(&e["url"])
+            ));
+        }
+        _ => {}
+    }
 }
 
 impl Session {
@@ -119,150 +158,62 @@ impl Session {
 
     /// [`Session::start`] with more command-line flags.
     fn start_with(chromium: PathBuf, extra: &[&str]) -> Session {
-        let profile = TempDir::new("chromium-profile");
-        let args: Vec<&OsStr> = [
-            "--no-sandbox",
-            "--disable-gpu",
-            "--disable-quic",
-            "--no-first-run",
-            "--disable-background-networking",
-            "--disable-component-update",
-            "--disable-sync",
-            "--disable-dev-shm-usage",
-            "--hide-scrollbars",
-        ]
-        .iter()
-        .chain(extra)
-        .map(OsStr::new)
-        .collect();
-        let options = LaunchOptions::default_builder()
-            .path(Some(chromium))
-            .headless(true)
-            .sandbox(false)
-            .user_data_dir(Some(profile.path().to_path_buf()))
-            .window_size(Some((DESKTOP.0, DESKTOP.1)))
-            .idle_browser_timeout(Duration::from_secs(120))
-            .args(args)
-            .build()
-            .expect("chromium launch options");
-        let browser = Browser::new(options).expect("start chromium");
-        let tab = browser.new_tab().expect("a tab");
-        tab.set_default_timeout(Duration::from_secs(30));
-        let seen = Arc::new(Mutex::new(Seen::default()));
-        let sink = seen.clone();
-        tab.add_event_listener(Arc::new(move |event: &Event| {
-            let mut seen = sink.lock().unwrap_or_else(|p| p.into_inner());
-            match event {
-                Event::NetworkRequestWillBeSent(e) => {
-                    seen.requests.push(e.params.request.url.clone());
-                }
-                Event::NetworkResponseReceived(e)
-                    if e.params.Type == Network::ResourceType::Document =>
-                {
-                    let headers = e.params.response.headers.0.clone().unwrap_or(Value::Null);
-                    seen.documents
-                        .push((e.params.response.url.clone(), headers));
-                }
-                Event::RuntimeConsoleAPICalled(e)
-                    if matches!(
-                        e.params.Type,
-                        Runtime::ConsoleAPICalledEventTypeOption::Error
-                            | Runtime::ConsoleAPICalledEventTypeOption::Assert
-                    ) =>
-                {
-                    let text: Vec<String> = e
-                        .params
-                        .args
-                        .iter()
-                        .map(|a| {
-                            a.description
-                                .clone()
-                                .or_else(|| a.value.as_ref().map(Value::to_string))
-                                .unwrap_or_default()
-                        })
-                        .collect();
-                    seen.errors.push(format!("console: {}", text.join(" ")));
-                }
-                Event::RuntimeExceptionThrown(e) => {
-                    let d = &e.params.exception_details;
-                    let what = d
-                        .exception
-                        .as_ref()
-                        .and_then(|x| x.description.clone())
-                        .unwrap_or_else(|| d.text.clone());
-                    seen.errors.push(format!("exception: {what}"));
-                }
-                Event::LogEntryAdded(e)
-                    if e.params.entry.level
-                        == headless_chrome::protocol::cdp::Log::LogEntryLevel::Error =>
-                {
-                    seen.errors.push(format!(
-                        "log ({:?}): {} {}",
-                        e.params.entry.source,
-                        e.params.entry.text,
-                        e.params.entry.url.clone().unwrap_or_default()
-                    ));
-                }
-                _ => {}
-            }
-        }))
-        .expect("an event listener");
-        tab.call_method(Network::Enable {
-            max_total_buffer_size: None,
-            max_resource_buffer_size: None,
-            max_post_data_size: None,
-            report_direct_socket_traffic: None,
-            enable_durable_messages: None,
-        })
-        .expect("Network.enable");
-        tab.enable_log().expect("Log.enable");
-        tab.enable_runtime().expect("Runtime.enable");
-        Session {
-            _browser: browser,
-            tab,
-            seen,
-            _profile: profile,
+        let session = Session {
+            chromium: RefCell::new(Chromium::start(&chromium, (DESKTOP.0, DESKTOP.1), extra)),
+            seen: RefCell::new(Seen::default()),
+        };
+        for domain in [
+            "Network.enable",
+            "Log.enable",
+            "Runtime.enable",
+            "Page.enable",
+        ] {
+            session.call(domain, json!({}));
         }
+        session
+    }
+
+    /// One DevTools command of the page; its events recorded.
+    fn call(&self, method: &str, params: Value) -> Value {
+        let mut seen = self.seen.borrow_mut();
+        self.chromium
+            .borrow_mut()
+            .call(method, params, &mut |m, p| record(&mut seen, m, p))
     }
 
     fn seen<T>(&self, f: impl FnOnce(&Seen) -> T) -> T {
-        f(&self.seen.lock().unwrap_or_else(|p| p.into_inner()))
+        // The events sent before now: any command's answer comes after them.
+        self.eval("0");
+        f(&self.seen.borrow())
     }
 
+    /// Go to `url` and wait until its document has loaded.
     fn open(&self, url: &str) {
-        self.tab
-            .navigate_to(url)
-            .and_then(|t| t.wait_until_navigated())
-            .unwrap_or_else(|e| panic!("open {url}: {e}"));
+        let nav = self.call("Page.navigate", json!({"url": url}));
+        if let Some(e) = nav["errorText"].as_str() {
+            panic!("open {url}: {e}");
+        }
+        self.wait(
+            &format!("{url} to load"),
+            &format!(
+                "document.readyState === 'complete' && location.href === {}",
+                Value::String(url.to_string())
+            ),
+            Duration::from_secs(30),
+        );
     }
 
     /// The value of a JavaScript expression (promises awaited).
     fn eval(&self, expression: &str) -> Value {
-        let r = self
-            .tab
-            .call_method(Runtime::Evaluate {
-                expression: expression.to_string(),
-                object_group: None,
-                include_command_line_api: None,
-                silent: Some(true),
-                context_id: None,
-                return_by_value: Some(true),
-                generate_preview: None,
-                user_gesture: Some(true),
-                await_promise: Some(true),
-                throw_on_side_effect: None,
-                timeout: None,
-                disable_breaks: None,
-                repl_mode: None,
-                allow_unsafe_eval_blocked_by_csp: None,
-                unique_context_id: None,
-                serialization_options: None,
-            })
-            .unwrap_or_else(|e| panic!("evaluate {expression}: {e}"));
-        if let Some(d) = r.exception_details {
-            panic!("evaluate {expression}: {}", d.text);
+        let r = self.call(
+            "Runtime.evaluate",
+            json!({"expression": expression, "silent": true, "returnByValue": true,
+                   "userGesture": true, "awaitPromise": true}),
+        );
+        if let Some(d) = r.get("exceptionDetails") {
+            panic!("evaluate {expression}: {}", d["text"]);
         }
-        r.result.value.unwrap_or(Value::Null)
+        r["result"]["value"].clone()
     }
 
     /// Poll a JavaScript expression every 100 ms until it is truthy; its value.
@@ -288,27 +239,58 @@ impl Session {
         }
     }
 
+    /// A click of the mouse in the middle of the element `selector`, once it is shown.
+    fn click(&self, selector: &str) {
+        let quoted = Value::String(selector.to_string());
+        let at = self.wait(
+            &format!("{selector} to be shown"),
+            &format!(
+                "(() => {{ const e = document.querySelector({quoted}); if (!e) return null; \
+                 e.scrollIntoView({{block: 'center'}}); const r = e.getBoundingClientRect(); \
+                 return r.width > 0 && r.height > 0 ? [r.x + r.width / 2, r.y + r.height / 2] : null; }})()"
+            ),
+            Duration::from_secs(30),
+        );
+        let (x, y) = (at[0].as_f64().unwrap(), at[1].as_f64().unwrap());
+        for kind in ["mousePressed", "mouseReleased"] {
+            self.call(
+                "Input.dispatchMouseEvent",
+                json!({"type": kind, "x": x, "y": y, "button": "left", "clickCount": 1}),
+            );
+        }
+    }
+
+    /// Type `text` where the focus is, as a keyboard would.
+    fn type_text(&self, text: &str) {
+        self.call("Input.insertText", json!({"text": text}));
+    }
+
+    /// Press and release Enter.
+    fn press_enter(&self) {
+        for kind in ["keyDown", "keyUp"] {
+            self.call(
+                "Input.dispatchKeyEvent",
+                json!({"type": kind, "key": "Enter", "code": "Enter",
+                       "windowsVirtualKeyCode": 13, "nativeVirtualKeyCode": 13,
+                       "text": if kind == "keyDown" { "\r" } else { "" }}),
+            );
+        }
+    }
+
     fn viewport(&self, (width, height, mobile): (u32, u32, bool)) {
-        self.tab
-            .call_method(Emulation::SetDeviceMetricsOverride {
-                width,
-                height,
-                device_scale_factor: 1.0,
-                mobile,
-                scale: None,
-                screen_width: None,
-                screen_height: None,
-                position_x: None,
-                position_y: None,
-                dont_set_visible_size: None,
-                screen_orientation: None,
-                viewport: None,
-                display_feature: None,
-                device_posture: None,
-            })
-            .expect("Emulation.setDeviceMetricsOverride");
+        self.call(
+            "Emulation.setDeviceMetricsOverride",
+            json!({"width": width, "height": height, "deviceScaleFactor": 1.0, "mobile": mobile}),
+        );
         // Let the layout settle.
         std::thread::sleep(Duration::from_millis(300));
+    }
+
+    fn screenshot(&self) -> Vec<u8> {
+        let mut seen = self.seen.borrow_mut();
+        self.chromium
+            .borrow_mut()
+            .screenshot(&mut |m, p| record(&mut seen, m, p))
     }
 
     /// A PNG of the whole page at each size, as NAME-desktop.png and NAME-phone.png: the
@@ -319,10 +301,7 @@ impl Session {
             self.viewport(size);
             if suffix == "phone" {
                 // What a phone shows first, at its own scale.
-                let png = self
-                    .tab
-                    .capture_screenshot(Page::CaptureScreenshotFormatOption::Png, None, None, true)
-                    .expect("Page.captureScreenshot");
+                let png = self.screenshot();
                 let path = screenshot_dir().join(format!("{name}-phone-first-screen.png"));
                 std::fs::write(&path, png).expect("write a screenshot");
             }
@@ -331,10 +310,7 @@ impl Session {
                 .as_u64()
                 .map_or(size.1, |h| (h as u32).clamp(size.1, 8000));
             self.viewport((size.0, height, size.2));
-            let png = self
-                .tab
-                .capture_screenshot(Page::CaptureScreenshotFormatOption::Png, None, None, true)
-                .expect("Page.captureScreenshot");
+            let png = self.screenshot();
             let path = screenshot_dir().join(format!("{name}-{suffix}.png"));
             std::fs::write(&path, png).expect("write a screenshot");
             eprintln!("screenshot: {}", path.display());
@@ -661,14 +637,9 @@ fn the_pages_ask_for_the_token_once_and_show_no_data_for_a_wrong_one() {
 
     // A wrong token: an error, and nothing of the job.
     let type_token = |token: &str| {
-        s.tab
-            .wait_for_element("#token")
-            .and_then(|e| e.click().map(|_| ()))
-            .expect("the token field");
-        s.tab
-            .type_str(token)
-            .and_then(|t| t.press_key("Enter"))
-            .expect("type");
+        s.click("#token");
+        s.type_text(token);
+        s.press_enter();
     };
     type_token("not-the-token");
     let error = s.wait(
@@ -723,10 +694,7 @@ fn the_pages_ask_for_the_token_once_and_show_no_data_for_a_wrong_one() {
             Duration::from_secs(20),
         );
         for _ in 0..2 {
-            s.tab
-                .wait_for_element("#cancel")
-                .and_then(|e| e.click().map(|_| ()))
-                .expect("the cancel button");
+            s.click("#cancel");
         }
     };
     cancel_on_page(&bobs);

@@ -9,6 +9,7 @@ mod browser;
 mod calibration;
 mod chaos;
 mod deploy;
+mod devtools;
 mod disk_full;
 mod fencing;
 mod figures;
