@@ -94,6 +94,11 @@ pub struct SubmitArgs {
     /// The job spec (JSON, docs/api.md, "The job spec"); `-` reads it from stdin. A
     /// record's `path` is read relative to the file's directory and sent as its content.
     pub job: PathBuf,
+    /// Store nothing: print what the job would do (the resolved spec, realizations
+    /// planned per δ, the CPU time estimated from a step timed on the coordinator, the
+    /// memory bound of its analysis) as JSON (`POST /v1/jobs?dry_run=true`).
+    #[arg(long)]
+    pub dry_run: bool,
     /// The coordinator and your token.
     #[command(flatten)]
     pub connection: Connection,

@@ -173,6 +173,67 @@ pub fn job_realizations(job: &PreparedJob) -> u64 {
     job.deltas.len() as u64 * per_delta + job.experiments.len() as u64 + 1
 }
 
+/// Time steps of the deterministic run over which [`dry_run`] measures a step's cost.
+pub const DRY_RUN_STEPS: u64 = 20_000;
+
+/// What `POST /v1/jobs?dry_run=true` answers (docs/api.md): the job as it would run,
+/// nothing stored.
+pub fn dry_run(planner: &Planner, job: &PreparedJob) -> serde_json::Value {
+    use serde_json::json;
+    let (_, planned) = planner.first_batches(job);
+    let s = &job.spec.sampling;
+    let at_most_per_delta = 2 * s.max_realizations as u64;
+    let p = &job.model.params;
+    let steps = (p.t_end / p.dt).round() as u64;
+    let (measured_steps, seconds_per_step) = step_cost(job);
+    let fixed = job.fixed_tasks().len() as u64;
+    let first: u64 = planned.iter().map(|&n| n as u64).sum::<u64>() + fixed;
+    let at_most = job.deltas.len() as u64 * at_most_per_delta + fixed;
+    let per_realization = seconds_per_step.map(|t| t * steps as f64);
+    json!({
+        "dry_run": true,
+        "spec": job.spec,
+        "deltas": job.deltas.iter().zip(&planned).enumerate().map(|(i, (d, n))| json!({
+            "delta": d.value(),
+            "planned_first": n,
+            "min_realizations": job.rule_of(i).min_realizations,
+            "max_realizations": s.max_realizations,
+            "at_most": at_most_per_delta,
+        })).collect::<Vec<_>>(),
+        "realizations": {"fixed": fixed, "first": first, "at_most": at_most},
+        "time_steps_per_realization": steps,
+        "cpu_seconds": {
+            "per_realization": per_realization,
+            "first": per_realization.map(|t| t * first as f64),
+            "at_most": per_realization.map(|t| t * at_most as f64),
+            "measured_steps": measured_steps,
+        },
+        "analysis_memory_bytes": analysis_peak_bytes(job),
+    })
+}
+
+/// The seconds of one time step of `job`'s model on this machine: the first
+/// [`DRY_RUN_STEPS`] steps (or all, if fewer) of the deterministic run, timed; with how
+/// many steps were timed. None if that run fails.
+fn step_cost(job: &PreparedJob) -> (u64, Option<f64>) {
+    let p = &job.model.params;
+    let all = (p.t_end / p.dt).floor() as u64;
+    let steps = all.clamp(16, DRY_RUN_STEPS);
+    // A window of the last 16 steps of the timed span, one sample a step (its interval
+    // is (t_end − t_start) / n_t).
+    let window = shared::model::window::Window {
+        t_start: (steps - 16) as f64 * p.dt,
+        t_end: steps as f64 * p.dt,
+        n_t: 16,
+    };
+    let started = std::time::Instant::now();
+    let run = job
+        .model
+        .simulate(shared::random::g_matrix::GMatrix::IDENTITY, &window);
+    let seconds = started.elapsed().as_secs_f64();
+    (steps, run.ok().map(|_| seconds / steps as f64))
+}
+
 /// The coordinator's peak memory while it analyses `job` at its largest, bytes: the
 /// model measured in docs/deploy.md ("Memory of the coordinator"),
 /// 35 MB + R × 8 B × (7.5 n_freq + 2 n_t/10), rounded up so as to lie at or above each

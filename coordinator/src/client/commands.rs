@@ -65,14 +65,24 @@ pub fn submit(args: SubmitArgs) -> Result<ExitCode> {
     };
     let client = Client::new(&args.connection)?;
     block_on(async {
+        let path = if args.dry_run {
+            "/v1/jobs?dry_run=true"
+        } else {
+            "/v1/jobs"
+        };
         let answer = client
-            .call(Method::POST, "/v1/jobs", Some(text.into_bytes()))
+            .call(Method::POST, path, Some(text.into_bytes()))
             .await?;
         if !answer.status.is_success() {
             bail!(
                 "the job {shown} was {}",
                 refusal(answer.status, &answer.body)
             );
+        }
+        if args.dry_run {
+            std::io::stdout().write_all(&answer.body)?;
+            println!();
+            return Ok(ExitCode::SUCCESS);
         }
         let body = answer.json()?;
         let id = body["id"]

@@ -2,7 +2,7 @@
 
 use axum::body::Bytes;
 use axum::extract::rejection::QueryRejection;
-use axum::extract::{Path, Query, State};
+use axum::extract::{FromRequestParts, Path, Query, State};
 use axum::http::{StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use axum::{Extension, Json};
@@ -16,14 +16,20 @@ use crate::state::AppState;
 use crate::store::{JobFilter, JobState, QueueStanding};
 
 /// `POST /v1/jobs`: validate, store, expand into batches; the job is the caller's. An
-/// invalid body is refused with the field at fault, and nothing is stored.
+/// invalid body is refused with the field at fault, and nothing is stored. With
+/// `dry_run=true`: validated, planned and its step timed, nothing stored.
 pub async fn submit(
     State(state): State<AppState>,
     Extension(user): Extension<User>,
+    query: SubmitQuery,
     body: Bytes,
 ) -> Result<Response, ApiError> {
     // One check of the body, and no copy: the text moves into the write's task.
     let text = super::params::utf8_body(body)?;
+    if query.dry_run {
+        let answer = state.service.jobs().dry_run(&text).await?;
+        return Ok(Json(answer).into_response());
+    }
     let (service, owner) = (state.service.clone(), user.clone());
     let job = detached(async move { service.jobs().submit(&text, &owner).await }).await?;
     let url = format!("/v1/jobs/{}", job.uid);
@@ -33,6 +39,25 @@ pub async fn submit(
         Json(json!({"id": job.uid, "status_url": url})),
     )
         .into_response())
+}
+
+/// The query of `POST /v1/jobs`: `dry_run=true` answers what the job would do and
+/// stores nothing (docs/api.md).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct SubmitQuery {
+    dry_run: bool,
+}
+
+impl<S: Send + Sync> axum::extract::FromRequestParts<S> for SubmitQuery {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(
+        parts: &mut axum::http::request::Parts,
+        state: &S,
+    ) -> Result<Self, ApiError> {
+        let [dry_run] = flags(parts, state, ["dry_run"], "POST /v1/jobs").await?;
+        Ok(SubmitQuery { dry_run })
+    }
 }
 
 /// Jobs per page of `GET /v1/jobs` unless `limit` says otherwise, and the most.
@@ -287,6 +312,50 @@ pub struct DeleteQuery {
     keep_results: bool,
 }
 
+/// The flags of a query string, each `true` or `false`, of the names in `known` only
+/// (`what` says in a refusal which request takes them): their values in the order of
+/// `known`, `false` when absent. A refusal is a 400 naming the parameter.
+async fn flags<S: Send + Sync, const N: usize>(
+    parts: &mut axum::http::request::Parts,
+    state: &S,
+    known: [&str; N],
+    what: &str,
+) -> Result<[bool; N], ApiError> {
+    let refuse = |field: &str, message: String| {
+        ApiError::bad_request(message).with_detail(json!({"field": field}))
+    };
+    let Query(pairs) = Query::<Vec<(String, String)>>::from_request_parts(parts, state)
+        .await
+        .map_err(|e: QueryRejection| {
+            let message = format!("query: not a query string: {}", e.body_text());
+            refuse("query", message)
+        })?;
+    let mut values = [false; N];
+    for (key, value) in pairs {
+        let Some(at) = known.iter().position(|k| *k == key) else {
+            let name: String = key.chars().take(40).collect();
+            let message = format!(
+                "{name}: unknown parameter {} ({what} takes {})",
+                super::params::shown(&key),
+                known.join(" and ")
+            );
+            return Err(refuse(&name, message));
+        };
+        values[at] = match value.as_str() {
+            "true" => true,
+            "false" => false,
+            _ => {
+                let message = format!(
+                    "{key}: expected true or false, got {}",
+                    super::params::shown(&value)
+                );
+                return Err(refuse(&key, message));
+            }
+        };
+    }
+    Ok(values)
+}
+
 impl<S: Send + Sync> axum::extract::FromRequestParts<S> for DeleteQuery {
     type Rejection = ApiError;
 
@@ -297,38 +366,12 @@ impl<S: Send + Sync> axum::extract::FromRequestParts<S> for DeleteQuery {
         let refuse = |field: &str, message: String| {
             ApiError::bad_request(message).with_detail(json!({"field": field}))
         };
-        let Query(pairs) = Query::<Vec<(String, String)>>::from_request_parts(parts, state)
-            .await
-            .map_err(|e: QueryRejection| {
-                let message = format!("query: not a query string: {}", e.body_text());
-                refuse("query", message)
-            })?;
-        let mut q = DeleteQuery::default();
-        for (key, value) in pairs {
-            let flag = match key.as_str() {
-                "purge" => &mut q.purge,
-                "keep_results" => &mut q.keep_results,
-                _ => {
-                    let name: String = key.chars().take(40).collect();
-                    let message = format!(
-                        "{name}: unknown parameter {} (DELETE takes purge and keep_results)",
-                        super::params::shown(&key)
-                    );
-                    return Err(refuse(&name, message));
-                }
-            };
-            *flag = match value.as_str() {
-                "true" => true,
-                "false" => false,
-                _ => {
-                    let message = format!(
-                        "{key}: expected true or false, got {}",
-                        super::params::shown(&value)
-                    );
-                    return Err(refuse(&key, message));
-                }
-            };
-        }
+        let [purge, keep_results] =
+            flags(parts, state, ["purge", "keep_results"], "DELETE").await?;
+        let q = DeleteQuery {
+            purge,
+            keep_results,
+        };
         if q.keep_results && !q.purge {
             let message = "keep_results: only with purge=true".to_string();
             return Err(refuse("keep_results", message));

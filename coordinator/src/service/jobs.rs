@@ -36,6 +36,17 @@ impl Service {
 }
 
 impl Jobs<'_> {
+    /// What the job of `body` would do (docs/api.md, `dry_run=true`): validated and
+    /// admitted as a submit would, its first batches planned, a time step of its model
+    /// timed on this machine; nothing stored.
+    pub async fn dry_run(&self, body: &str) -> Result<serde_json::Value, ServiceError> {
+        let body = body.to_string();
+        let job = crate::cpu::run(move || Scheduler::prepare(&body)).await?;
+        self.0.scheduler().admit(&job).map_err(SpecError::Invalid)?;
+        let planner = *self.0.scheduler().planner();
+        Ok(crate::cpu::run(move || crate::scheduler::dry_run(&planner, &job)).await)
+    }
+
     /// Validate and store a job with its first batches, owned by `owner`. An invalid
     /// body stores nothing.
     pub async fn submit(&self, body: &str, owner: &User) -> Result<JobRow, ServiceError> {

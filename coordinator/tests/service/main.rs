@@ -7,7 +7,7 @@
 //!   requests, panics and internal errors, random bodies, ids and query strings;
 //! - [`access`]: tokens, limits and timeouts on a real socket;
 //! - [`analyses`]: reanalysis and growth, each equal to a new job with the final spec;
-//! - [`sharing`], [`retention`], [`space`], [`readyz`], [`figures`], [`docs`].
+//! - [`sharing`], [`retention`], [`space`], [`readyz`], [`figures`], [`docs`], [`dry_run`].
 
 mod common;
 
@@ -15,6 +15,7 @@ mod access;
 mod analyses;
 mod app;
 mod docs;
+mod dry_run;
 mod figures;
 mod hostile;
 mod readyz;
