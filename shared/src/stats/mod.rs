@@ -22,6 +22,7 @@ pub mod grid;
 pub mod kde;
 pub mod likelihood;
 pub mod pca;
+pub mod resample;
 pub mod spectrum;
 pub mod summary;
 #[cfg(test)]
