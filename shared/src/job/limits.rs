@@ -17,6 +17,9 @@ pub const MAX_N_T: usize = 1_000_000;
 pub const MAX_N_FREQ: usize = 4_096;
 /// Samples of a measured series (`experiment.series.omega_bit`).
 pub const MAX_SERIES: usize = 10_000_000;
+/// Products of a record's resampler: its taps (about 2 × the kernel's half-width × the
+/// record's rate) × the window's samples, about 80 ns each (3·10⁸: half a minute).
+pub const MAX_RESAMPLE_TAPS: f64 = 3e8;
 /// Bytes of `name`.
 pub const MAX_NAME: usize = 200;
 /// Experiments of one job (the entries of `experiment`, each synthetic one counted

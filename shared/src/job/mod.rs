@@ -12,7 +12,8 @@
 //!
 //! Files: `spec.rs` (the spec as written, its serde form and defaults), `grid.rs` (the δ
 //! grid: a list, or a range that follows the data stage by stage), `racing.rs` (δ that
-//! stop at min_realizations once the data exclude them), `prepare.rs`
+//! stop at min_realizations once the data exclude them), [`record`] (a measured record from
+//! a CSV or TSV file, and `inline_paths`), `prepare.rs`
 //! (validation, one named step per part of the spec), `revise.rs` (a stored job's spec
 //! under a new analysis block, or grown), `streams.rs` (the keys of the realizations a job
 //! could share with another), [`limits`], `error.rs` (the error
@@ -24,6 +25,7 @@ mod grid;
 pub mod limits;
 mod prepare;
 mod racing;
+pub mod record;
 mod revise;
 mod run;
 mod spec;
@@ -39,7 +41,7 @@ pub use prepare::{Experiment, PreparedJob};
 pub use racing::RacingSpec;
 pub use run::{FIGURE_DECIMATION, RealizationOutput, Task, TaskOutcome, run_tasks};
 pub use spec::{
-    AnalysisSpec, CalibrationSpec, ExperimentSpec, Experiments, JobSpec, ModelSpec, Reject,
-    SamplingSpec,
+    AnalysisSpec, CalibrationSpec, Columns, ExperimentSpec, Experiments, JobSpec, ModelSpec,
+    RecordSpec, Reject, SamplingSpec,
 };
 pub use streams::StreamKeys;

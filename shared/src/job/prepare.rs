@@ -31,8 +31,8 @@ pub enum Experiment {
         /// The germ drawn from it.
         germ: u64,
     },
-    /// ω_bit already resampled onto the window grid, and the window moments of the
-    /// channels logged with it (those it did not log are zero: `PreparedJob::channels`
+    /// ω_bit already resampled onto the window grid (from a `series`, or one bit-speed
+    /// column of a `record`), and the window moments of the channels logged with it (those it did not log are zero: `PreparedJob::channels`
     /// says which are read).
     Series {
         /// ω_bit at the window's n_t instants, rad/s.
@@ -463,6 +463,20 @@ impl JobSpec {
                     channels,
                 });
             }
+            ExperimentSpec::Record(record) => {
+                let read = super::record::prepare_record(
+                    &format!("{field}.record"),
+                    record,
+                    window,
+                    self.analysis.band_hz[1],
+                )?;
+                for omega_bit in read.omega_bit {
+                    out.push(Experiment::Series {
+                        omega_bit,
+                        channels: read.channels,
+                    });
+                }
+            }
             ExperimentSpec::Spectrum { values } => {
                 let n_freq = self.analysis.n_freq;
                 if values.len() != n_freq {
@@ -636,6 +650,12 @@ fn entry_channels(entry: &ExperimentSpec) -> Vec<Channel> {
         ExperimentSpec::Series { rop, tob, wob, .. } => Channel::ALL
             .into_iter()
             .zip([rop, tob, wob])
+            .filter(|(_, v)| v.is_some())
+            .map(|(c, _)| c)
+            .collect(),
+        ExperimentSpec::Record(r) => Channel::ALL
+            .into_iter()
+            .zip([&r.rop, &r.tob, &r.wob])
             .filter(|(_, v)| v.is_some())
             .map(|(c, _)| c)
             .collect(),

@@ -99,7 +99,7 @@ impl<'de> Deserialize<'de> for Experiments {
         impl<'de> serde::de::Visitor<'de> for V {
             type Value = Experiments;
             fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
-                f.write_str("an experiment object ({\"synthetic\": …}, {\"series\": …}, {\"spectrum\": …}) or an array of them")
+                f.write_str("an experiment object ({\"synthetic\": …}, {\"series\": …}, {\"record\": …}, {\"spectrum\": …}) or an array of them")
             }
             fn visit_map<A: serde::de::MapAccess<'de>>(
                 self,
@@ -163,11 +163,107 @@ pub enum ExperimentSpec {
         #[serde(default, skip_serializing_if = "Option::is_none")]
         wob: Option<Vec<f64>>,
     },
+    /// A measured record: a CSV or TSV file's text, its columns chosen by header name
+    /// (docs/api.md, "A record from a file"); one experiment per bit-speed column.
+    Record(RecordSpec),
     /// A spectrum on the job's frequency grid.
     Spectrum {
         /// W_k at each f_k (`n_freq` finite values ≥ 0).
         values: Vec<f64>,
     },
+}
+
+/// `experiment.record`: a measured record as a CSV or TSV file (docs/api.md, "A record from a
+/// file"). The strings that choose (the unit, the delimiter, the alignment) are read by
+/// `JobSpec::prepare`, so a wrong one is an invalid field (422) naming its choices.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RecordSpec {
+    /// The file's text.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub content: Option<String>,
+    /// The file, relative to the job file's directory: read by `coordinator local` and
+    /// the command-line client ([`inline_paths`](super::record::inline_paths)), which put
+    /// its text in `content`; the service refuses it (it never reads a client's files).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub path: Option<String>,
+    /// Where `content` came from (written by `inline_paths`: the path as given); a label,
+    /// named in the errors, never read.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub source: Option<String>,
+    /// `"comma"` or `"tab"`; absent: a tab in the header line means tab, else comma.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub delimiter: Option<String>,
+    /// The header of the time column (s, on the record's own clock).
+    pub time: String,
+    /// The header of the bit-speed column, or a list of them (one experiment each).
+    pub omega_bit: Columns,
+    /// The bit speed's unit: `"rad/s"`, `"rpm"` or `"Hz"` (revolutions per second).
+    pub unit: String,
+    /// The header of the ROP column (m/s).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rop: Option<String>,
+    /// The header of the TOB column (N m).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tob: Option<String>,
+    /// The header of the WOB column (N).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub wob: Option<String>,
+    /// The simulation's time of the record's t = 0, s (t_simulation = t_record + offset_s).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub offset_s: Option<f64>,
+    /// Instead of `offset_s`: `"window"`, the record's first sample placed one resampler
+    /// margin before the window's first instant.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub align: Option<String>,
+}
+
+/// One column name, or a list of them; written back in the form given.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Columns {
+    /// A single name.
+    One(String),
+    /// A list of names.
+    Many(Vec<String>),
+}
+
+impl Columns {
+    /// The names as given (one or several).
+    pub fn names(&self) -> &[String] {
+        match self {
+            Columns::One(c) => std::slice::from_ref(c),
+            Columns::Many(v) => v,
+        }
+    }
+}
+
+impl Serialize for Columns {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self {
+            Columns::One(c) => c.serialize(s),
+            Columns::Many(v) => v.serialize(s),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for Columns {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl<'de> serde::de::Visitor<'de> for V {
+            type Value = Columns;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("a column name or an array of column names")
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<Columns, E> {
+                Ok(Columns::One(v.to_string()))
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(self, q: A) -> Result<Columns, A::Error> {
+                Vec::<String>::deserialize(serde::de::value::SeqAccessDeserializer::new(q))
+                    .map(Columns::Many)
+            }
+        }
+        d.deserialize_any(V)
+    }
 }
 
 /// The `sampling` field: the Monte Carlo's seed, sizes and stopping rule, and which

@@ -225,7 +225,10 @@ mod tests {
 
     /// The values of `v` in scientific notation.
     fn sci(v: &[f64]) -> String {
-        v.iter().map(|x| format!("{x:.2e}")).collect::<Vec<_>>().join(" ")
+        v.iter()
+            .map(|x| format!("{x:.2e}"))
+            .collect::<Vec<_>>()
+            .join(" ")
     }
 
     /// I₀ against values to 16 digits (mpmath at 30 digits).
@@ -238,7 +241,10 @@ mod tests {
             (21.0, 115_513_961.922_158_06),
         ] {
             let got = bessel_i0(x);
-            assert!(((got - want) / want).abs() < 1e-14, "I0({x}) = {got}, want {want}");
+            assert!(
+                ((got - want) / want).abs() < 1e-14,
+                "I0({x}) = {got}, want {want}"
+            );
         }
     }
 
@@ -250,10 +256,12 @@ mod tests {
         let (rate, target) = (137.0, 100.0);
         let r = Resampler::new(rate, target);
         assert_eq!((r.passband_hz(), r.stopband_hz()), (40.0, 50.0));
-        let pass: Vec<f64> = [0.0, 0.05, 0.23, 1.0, 1.5, 5.0, 10.0, 20.0, 30.0, 35.0, 38.0, 40.0]
-            .iter()
-            .map(|&f| error(f, rate, target, false))
-            .collect();
+        let pass: Vec<f64> = [
+            0.0, 0.05, 0.23, 1.0, 1.5, 5.0, 10.0, 20.0, 30.0, 35.0, 38.0, 40.0,
+        ]
+        .iter()
+        .map(|&f| error(f, rate, target, false))
+        .collect();
         let ripple = pass.iter().copied().fold(0.0, f64::max);
         let stop: Vec<f64> = [50.0, 51.0, 53.0, 55.0, 60.0, 65.0, 68.0]
             .iter()
@@ -269,7 +277,11 @@ mod tests {
             sci(&stop)
         );
         assert!(ripple < 1e-9, "ripple {ripple:e}: {}", sci(&pass));
-        assert!(attenuation_db >= 190.0, "{attenuation_db} dB: {}", sci(&stop));
+        assert!(
+            attenuation_db >= 190.0,
+            "{attenuation_db} dB: {}",
+            sci(&stop)
+        );
         // Within the analysis band and below 5 Hz, the error is the ripple's, 10^(−A/20).
         assert!(pass[..6].iter().all(|&e| e < 1e-10), "{}", sci(&pass));
 
