@@ -116,6 +116,7 @@ async fn run_async(args: LocalArgs) -> Result<()> {
     let worker = worker_binary(args.worker_bin.as_deref())?;
     let text = std::fs::read_to_string(&args.job)
         .with_context(|| format!("reading {}", args.job.display()))?;
+    let text = inline_record_files(&text, &args.job)?;
     // Refuse an invalid job before starting anything (the service would refuse it too).
     let spec = JobSpec::from_json(&text).map_err(|e| anyhow!("{}: {e}", args.job.display()))?;
     spec.prepare()
@@ -185,6 +186,29 @@ async fn run_async(args: LocalArgs) -> Result<()> {
         }
     }
     outcome
+}
+
+/// The job file's text with each record entry's `"path"` replaced by the file's text
+/// (`shared::job::record::inline_paths`, relative to the job file's directory): the service
+/// reads no client's files. Text that is not JSON is returned as it is, for the parse to
+/// name the fault.
+fn inline_record_files(text: &str, job: &Path) -> Result<String> {
+    let Ok(mut value) = serde_json::from_str::<Value>(text) else {
+        return Ok(text.to_string());
+    };
+    let has_path = |e: &Value| e.get("record").and_then(|r| r.get("path")).is_some();
+    let any = match value.get("experiment") {
+        Some(Value::Array(list)) => list.iter().any(has_path),
+        Some(one) => has_path(one),
+        None => false,
+    };
+    if !any {
+        return Ok(text.to_string());
+    }
+    let base = job.parent().unwrap_or(Path::new("."));
+    shared::job::record::inline_paths(&mut value, base)
+        .map_err(|e| anyhow!("{}: {e}", job.display()))?;
+    Ok(value.to_string())
 }
 
 /// Submit the job, follow it to the end, write and print the result.

@@ -27,7 +27,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args = Args::parse();
     let text = std::fs::read_to_string(&args.job)
         .map_err(|e| format!("reading {}: {e}", args.job.display()))?;
-    let spec = shared::job::JobSpec::from_json(&text)
+    // A record's "path" is read here, relative to the job file, as coordinator local does.
+    let mut value: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| format!("{}: {e}", args.job.display()))?;
+    let base = args.job.parent().unwrap_or(std::path::Path::new("."));
+    shared::job::record::inline_paths(&mut value, base)
+        .map_err(|e| format!("{}: {e}", args.job.display()))?;
+    let spec = shared::job::JobSpec::from_json(&value.to_string())
         .map_err(|e| format!("{}: {e}", args.job.display()))?;
     let threads = args.threads;
     let started = Instant::now();

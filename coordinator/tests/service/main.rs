@@ -7,6 +7,7 @@
 //!   requests, panics and internal errors, random bodies, ids and query strings;
 //! - [`access`]: tokens, limits and timeouts on a real socket;
 //! - [`analyses`]: reanalysis and growth, each equal to a new job with the final spec;
+//! - [`records`]: every fault of an `experiment.record` refused with its field, row or column;
 //! - [`sharing`], [`retention`], [`space`], [`readyz`], [`figures`], [`docs`].
 
 mod common;
@@ -18,6 +19,7 @@ mod docs;
 mod figures;
 mod hostile;
 mod readyz;
+mod records;
 mod retention;
 mod sharing;
 mod space;

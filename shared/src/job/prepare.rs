@@ -804,6 +804,35 @@ mod tests {
         }
     }
 
+    /// The example job of a record file (examples/axial-torsional-record.json) reads its
+    /// `path` relative to its own directory and prepares: the record at 40 Hz in rpm, on the
+    /// window's 10 000 instants, a bit speed of about 10 rad/s.
+    #[test]
+    fn the_example_record_job_reads_its_path_and_prepares() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples");
+        let text = std::fs::read_to_string(dir.join("axial-torsional-record.json")).unwrap();
+        let mut value: serde_json::Value = serde_json::from_str(&text).unwrap();
+        crate::job::record::inline_paths(&mut value, &dir).unwrap();
+        assert_eq!(
+            value["experiment"]["record"]["source"],
+            "axial-torsional-record.csv"
+        );
+        let job = JobSpec::from_json(&value.to_string())
+            .unwrap()
+            .prepare()
+            .unwrap();
+        assert_eq!(job.spec.name, "axial-torsional-record");
+        let [Experiment::Series { omega_bit, .. }] = &job.experiments[..] else {
+            panic!("one measured series: {:?}", job.experiments.len());
+        };
+        assert_eq!(omega_bit.len(), 10_000);
+        let mean = omega_bit.iter().sum::<f64>() / omega_bit.len() as f64;
+        assert!((5.0..20.0).contains(&mean), "{mean}");
+        // The service's prepare refuses the path as written.
+        let e = JobSpec::from_json(&text).unwrap().prepare().unwrap_err();
+        assert_eq!(e.field, "experiment.record.path", "{e}");
+    }
+
     /// Each invalid field is refused with its name.
     #[test]
     fn invalid_fields_are_named() {
