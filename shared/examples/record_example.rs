@@ -95,7 +95,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let noise_terms = (10.0 * period) as usize;
     let amplitude = (2.0 * 0.2f64.powi(2) / noise_terms as f64).sqrt();
     for k in 1..=noise_terms {
-        let phase = 2.0 * PI * rng.random::<f64>();
+        let phase = 2.0 * PI * (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
         let (s, c) = math::sin_cos(phase);
         terms.push((k as f64 / period, amplitude * c, amplitude * s));
     }

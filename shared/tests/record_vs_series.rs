@@ -17,15 +17,15 @@ use shared::identification::{
 use shared::job::JobSpec;
 use shared::math;
 
-/// A 20 s window of 2 000 samples (100 Hz) from 20 s of a 40 s history at Δt = 1 ms, four
-/// δ of 20 realizations each, the calibration on (10 folds).
+/// A 20 s window of 2 000 samples (100 Hz) from 20 s of a 40 s history at Δt = 1 ms, six
+/// δ of 40 realizations each, the calibration on (10 folds).
 fn spec(experiment: Value) -> JobSpec {
     let spec = json!({
         "name": "record-vs-series",
         "model": {"preset": "axial-torsional", "params": {"dt": 0.001, "t_end": 40}},
-        "deltas": [0.03, 0.06, 0.09, 0.12],
+        "deltas": [0.02, 0.04, 0.06, 0.08, 0.10, 0.12],
         "experiment": experiment,
-        "sampling": {"batch_size": 10, "min_realizations": 20, "max_realizations": 20,
+        "sampling": {"batch_size": 10, "min_realizations": 40, "max_realizations": 40,
                      "window": 1, "tol": 1.0},
         "analysis": {"t_window": [20.0, 40.0], "n_t": 2000, "n_freq": 16},
     });
@@ -92,7 +92,7 @@ fn a_137_hz_rpm_record_with_an_offset_identifies_as_its_100_hz_series() {
     let base = placeholder.prepare().unwrap();
     let (_, record) = base
         .run(Task::Sample {
-            delta_index: 1,
+            delta_index: 2,
             index: 10_000,
         })
         .unwrap();
