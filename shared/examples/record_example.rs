@@ -9,7 +9,7 @@
 //! examples/axial-torsional.json), simulated over [140, 260) s at the model's 100 Hz, kept as
 //! its harmonics below 5 Hz (a trigonometric polynomial of period 120 s, known at any time),
 //! plus measurement noise: 1 200 harmonics from 1/120 Hz to 10 Hz of equal amplitude and
-//! random phase (ChaCha8, seed 7), 0.2 rad/s rms. A logger at 40 Hz writes it in rpm from its
+//! random phase (ChaCha8, seed 7), 0.05 rad/s rms. A logger at 40 Hz writes it in rpm from its
 //! own t = 0, which is 147.5 s on the simulation's clock, with 17 significant digits. Both
 //! forms sample the same closed-form signal, so the two jobs' results agree (the record is
 //! read by the band-limited resampler, the series at the window's instants).
@@ -93,7 +93,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .collect();
     let mut rng = ChaCha8Rng::seed_from_u64(7);
     let noise_terms = (10.0 * period) as usize;
-    let amplitude = (2.0 * 0.2f64.powi(2) / noise_terms as f64).sqrt();
+    let amplitude = (2.0 * 0.05f64.powi(2) / noise_terms as f64).sqrt();
     for k in 1..=noise_terms {
         let phase = 2.0 * PI * (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
         let (s, c) = math::sin_cos(phase);
@@ -104,7 +104,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut csv = String::from(
         "# drillid example record: made by `cargo run --release -p shared --example record_example`\n\
          # (shared/examples/record_example.rs): a realization of the axial-torsional model at\n\
-         # delta = 0.06, its harmonics below 5 Hz, plus 0.2 rad/s rms of noise to 10 Hz;\n\
+         # delta = 0.06, its harmonics below 5 Hz, plus 0.05 rad/s rms of noise to 10 Hz;\n\
          # 40 Hz, bit speed in rpm, t = 0 at 147.5 s of the simulation's clock.\n\
          time_s,bit_speed_rpm\n",
     );

@@ -164,8 +164,9 @@ pub enum ExperimentSpec {
         wob: Option<Vec<f64>>,
     },
     /// A measured record: a CSV or TSV file's text, its columns chosen by header name
-    /// (docs/api.md, "A record from a file"); one experiment per bit-speed column.
-    Record(RecordSpec),
+    /// (docs/api.md, "A record from a file"); one experiment per bit-speed column (boxed:
+    /// the largest form by far).
+    Record(Box<RecordSpec>),
     /// A spectrum on the job's frequency grid.
     Spectrum {
         /// W_k at each f_k (`n_freq` finite values ≥ 0).
