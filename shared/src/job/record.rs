@@ -402,7 +402,7 @@ pub(super) fn prepare_record(
             )
         };
     }
-    let taps = resampler.taps() as f64 * window.n_t as f64;
+    let taps = resampler.taps() * window.n_t as f64;
     if taps > limits::MAX_RESAMPLE_TAPS {
         return err(
             format!("{field}.content"),
@@ -468,6 +468,20 @@ pub(super) fn prepare_record(
         .collect();
     let mut resampled = resampler.resample(&columns, first, &instants).into_iter();
     let omega_bit: Vec<Vec<f64>> = resampled.by_ref().take(omega.len()).collect();
+    let channels_resampled: Vec<Vec<f64>> = resampled.collect();
+    let names = wanted.iter().skip(1).map(|(_, n)| *n);
+    for (values, name) in omega_bit.iter().chain(&channels_resampled).zip(names) {
+        if values.iter().any(|v| !v.is_finite()) {
+            return err(
+                format!("{field}.content"),
+                format!(
+                    "column {name:?}: its values are too large to resample (the weighted sums \
+                     overflow)"
+                ),
+            );
+        }
+    }
+    let mut resampled = channels_resampled.into_iter();
     let mut moments = |logged: &Option<String>| match logged {
         Some(_) => Moments::of(&resampled.next().expect("one series per channel")),
         None => Moments::default(),
@@ -885,5 +899,93 @@ mod tests {
         let mut odd = json!([1]);
         inline_paths(&mut odd, &dir).unwrap();
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// Untrusted text: the record's parser and checks on random content.
+    mod fuzz {
+        use super::super::*;
+        use proptest::prelude::*;
+
+        proptest! {
+            #![proptest_config(ProptestConfig::with_cases(256))]
+            /// Any text as a record's content is read or refused, never a panic: rows of
+            /// random cells (numbers of any size, garbage, quotes, tabs), times in any order;
+            /// what is read has the window's length and finite values, what is refused names a
+            /// field of the entry; and a good record with a few cells changed.
+            #[test]
+            fn any_content_is_read_or_refused(
+                rows in prop::collection::vec(
+                    prop::collection::vec(
+                        prop_oneof![
+                            prop::num::f64::ANY.prop_map(|v| v.to_string()),
+                            (0u32..4000).prop_map(|k| format!("{}", 19.0 + k as f64 / 137.0)),
+                            "[ -~\t\"]{0,8}",
+                        ],
+                        0..4,
+                    ),
+                    0..60,
+                ),
+                header in "[a-z_,\t#]{0,12}",
+                edits in prop::collection::vec(
+                    (0usize..400, 0usize..2, prop_oneof![
+                        prop::num::f64::ANY.prop_map(|v| v.to_string()),
+                        "[ -~\t\"]{0,8}",
+                    ]),
+                    0..3,
+                ),
+            ) {
+                let mut content = format!("{header}\ntime_s,bit_rpm\n");
+                for r in &rows {
+                    content += &r.join(",");
+                    content.push('\n');
+                }
+                let spec = RecordSpec {
+                    content: Some(content),
+                    path: None,
+                    source: None,
+                    delimiter: None,
+                    time: "time_s".into(),
+                    omega_bit: crate::job::Columns::One("bit_rpm".into()),
+                    unit: "rpm".into(),
+                    rop: None,
+                    tob: None,
+                    wob: None,
+                    offset_s: Some(0.0),
+                    align: None,
+                };
+                let window = Window { t_start: 20.0, t_end: 20.5, n_t: 50 };
+                let check = |spec: &RecordSpec| -> Result<(), TestCaseError> {
+                    match prepare_record("experiment.record", spec, &window, 1.5) {
+                        Ok(r) => {
+                            prop_assert!(r.omega_bit.len() == 1 && r.omega_bit[0].len() == 50);
+                            prop_assert!(r.omega_bit[0].iter().all(|v| v.is_finite()));
+                        }
+                        Err(e) => prop_assert!(e.field.starts_with("experiment.record."), "{e}"),
+                    }
+                    Ok(())
+                };
+                check(&spec)?;
+                // A good record (400 rows at 137 Hz from 19 s) with a few cells changed.
+                let mut cells: Vec<[String; 2]> = (0..400)
+                    .map(|k| {
+                        let t = 19.0 + k as f64 / 137.0;
+                        [t.to_string(), (95.0 + crate::math::sin(t)).to_string()]
+                    })
+                    .collect();
+                for (row, column, value) in &edits {
+                    cells[*row][*column] = value.clone();
+                }
+                let mut content = String::from("time_s,bit_rpm\n");
+                for [t, w] in &cells {
+                    content += &format!("{t},{w}\n");
+                }
+                let edited = RecordSpec { content: Some(content), ..spec.clone() };
+                if edits.is_empty() {
+                    let outcome = prepare_record("experiment.record", &edited, &window, 1.5);
+                    prop_assert!(outcome.is_ok(), "{outcome:?}");
+                }
+                check(&edited)?;
+            }
+        }
     }
 }

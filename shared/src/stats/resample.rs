@@ -121,9 +121,10 @@ impl Resampler {
         self.half_width + 1.0 / self.rate
     }
 
-    /// The samples each instant reads: about 2 T × rate.
-    pub fn taps(&self) -> usize {
-        (2.0 * self.half_width * self.rate) as usize + 1
+    /// The samples each instant reads: about 2 T × rate (a number: a record's rate is the
+    /// user's, and so may be absurd; the job refuses too many, `limits::MAX_RESAMPLE_TAPS`).
+    pub fn taps(&self) -> f64 {
+        2.0 * self.half_width * self.rate + 1.0
     }
 
     /// The weights of the instant `x` (in samples of the record from its first one, fractional) into
@@ -167,7 +168,7 @@ impl Resampler {
         if n == 0 {
             return out;
         }
-        let mut weights = Vec::with_capacity(self.taps() + 2);
+        let mut weights = Vec::with_capacity((self.taps() as usize).min(n) + 2);
         for &t in instants {
             let first = self.weights((t - t_first) * self.rate, n, &mut weights);
             for (column, values) in out.iter_mut().zip(columns) {
