@@ -584,6 +584,33 @@ fn eta_text(seconds: f64) -> String {
 mod tests {
     use super::*;
 
+    /// A job file's record `path` is read relative to the job file and sent as `content`; a
+    /// job without one is sent as written; a file that cannot be read is named with the
+    /// job file and the entry.
+    #[test]
+    fn a_record_path_is_read_beside_the_job_file() {
+        let dir = std::env::temp_dir().join(format!("drillid-local-record-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(dir.join("r.csv"), "t,w\n0,1\n").unwrap();
+        let job = dir.join("job.json");
+        let text = r#"{"experiment": [{"synthetic": {"delta": 0.05, "seed": 1}},
+                                      {"record": {"path": "r.csv", "time": "t"}}]}"#;
+        let sent: Value = serde_json::from_str(&inline_record_files(text, &job).unwrap()).unwrap();
+        assert_eq!(sent["experiment"][1]["record"]["content"], "t,w\n0,1\n");
+        assert!(sent["experiment"][1]["record"].get("path").is_none());
+        let plain = r#"{"experiment": {"synthetic": {"delta": 0.05, "seed": 1}}}"#;
+        assert_eq!(inline_record_files(plain, &job).unwrap(), plain);
+        let missing = r#"{"experiment": {"record": {"path": "gone.csv"}}}"#;
+        let e = inline_record_files(missing, &job).unwrap_err().to_string();
+        assert!(
+            e.contains("job.json")
+                && e.contains("experiment.record.path")
+                && e.contains("gone.csv"),
+            "{e}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
     #[test]
     fn eta_reads_in_the_unit_a_person_would_use() {
         assert_eq!(eta_text(44.6), "45 s");
