@@ -115,6 +115,7 @@ async fn run_async(args: LocalArgs) -> Result<()> {
     let worker = worker_binary(args.worker_bin.as_deref())?;
     let text = std::fs::read_to_string(&args.job)
         .with_context(|| format!("reading {}", args.job.display()))?;
+    let text = crate::client::inline_record_files(&text, &args.job)?;
     // Refuse an invalid job before starting anything (the service would refuse it too).
     let spec = JobSpec::from_json(&text).map_err(|e| anyhow!("{}: {e}", args.job.display()))?;
     spec.prepare()

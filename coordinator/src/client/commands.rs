@@ -57,10 +57,14 @@ pub fn submit(args: SubmitArgs) -> Result<ExitCode> {
         let mut text = String::new();
         std::io::Read::read_to_string(&mut std::io::stdin(), &mut text)
             .context("reading the job from stdin")?;
+        // A record's path is read relative to the working directory.
+        let text = super::inline_record_files(&text, Path::new("stdin"))?;
         (text, "stdin".to_string())
     } else {
         let text = std::fs::read_to_string(&args.job)
             .with_context(|| format!("reading the job {}", args.job.display()))?;
+        // A record's path is read here: the coordinator reads no client's files.
+        let text = super::inline_record_files(&text, &args.job)?;
         (text, args.job.display().to_string())
     };
     let client = Client::new(&args.connection)?;

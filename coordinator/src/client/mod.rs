@@ -14,6 +14,8 @@ pub mod progress;
 
 use std::time::Duration;
 
+use std::path::Path;
+
 use anyhow::{Result, anyhow, bail};
 use reqwest::{Method, StatusCode};
 use serde_json::Value;
@@ -152,6 +154,29 @@ impl Client {
     }
 }
 
+/// The job file's text with each record entry's `"path"` replaced by the file's text
+/// (`shared::job::record::inline_paths`, relative to the job file's directory): the service
+/// reads no client's files. Text that is not JSON is returned as it is, for the parse to
+/// name the fault.
+pub fn inline_record_files(text: &str, job: &Path) -> Result<String> {
+    let Ok(mut value) = serde_json::from_str::<Value>(text) else {
+        return Ok(text.to_string());
+    };
+    let has_path = |e: &Value| e.get("record").and_then(|r| r.get("path")).is_some();
+    let any = match value.get("experiment") {
+        Some(Value::Array(list)) => list.iter().any(has_path),
+        Some(one) => has_path(one),
+        None => false,
+    };
+    if !any {
+        return Ok(text.to_string());
+    }
+    let base = job.parent().unwrap_or(Path::new("."));
+    shared::job::record::inline_paths(&mut value, base)
+        .map_err(|e| anyhow!("{}: {e}", job.display()))?;
+    Ok(value.to_string())
+}
+
 /// An error and its causes on one line: reqwest's own message is only "error sending
 /// request".
 fn chain(e: &(dyn std::error::Error + 'static)) -> String {
@@ -165,4 +190,36 @@ fn chain(e: &(dyn std::error::Error + 'static)) -> String {
         next = cause.source();
     }
     parts.join(": ")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A job file's record `path` is read relative to the job file and sent as `content`; a
+    /// job without one is sent as written; a file that cannot be read is named with the
+    /// job file and the entry.
+    #[test]
+    fn a_record_path_is_read_beside_the_job_file() {
+        let dir = std::env::temp_dir().join(format!("drillid-local-record-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(dir.join("r.csv"), "t,w\n0,1\n").unwrap();
+        let job = dir.join("job.json");
+        let text = r#"{"experiment": [{"synthetic": {"delta": 0.05, "seed": 1}},
+                                      {"record": {"path": "r.csv", "time": "t"}}]}"#;
+        let sent: Value = serde_json::from_str(&inline_record_files(text, &job).unwrap()).unwrap();
+        assert_eq!(sent["experiment"][1]["record"]["content"], "t,w\n0,1\n");
+        assert!(sent["experiment"][1]["record"].get("path").is_none());
+        let plain = r#"{"experiment": {"synthetic": {"delta": 0.05, "seed": 1}}}"#;
+        assert_eq!(inline_record_files(plain, &job).unwrap(), plain);
+        let missing = r#"{"experiment": {"record": {"path": "gone.csv"}}}"#;
+        let e = inline_record_files(missing, &job).unwrap_err().to_string();
+        assert!(
+            e.contains("job.json")
+                && e.contains("experiment.record.path")
+                && e.contains("gone.csv"),
+            "{e}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

@@ -31,8 +31,8 @@ pub enum Experiment {
         /// The germ drawn from it.
         germ: u64,
     },
-    /// ω_bit already resampled onto the window grid, and the window moments of the
-    /// channels logged with it (those it did not log are zero: `PreparedJob::channels`
+    /// ω_bit already resampled onto the window grid (from a `series`, or one bit-speed
+    /// column of a `record`), and the window moments of the channels logged with it (those it did not log are zero: `PreparedJob::channels`
     /// says which are read).
     Series {
         /// ω_bit at the window's n_t instants, rad/s.
@@ -463,6 +463,20 @@ impl JobSpec {
                     channels,
                 });
             }
+            ExperimentSpec::Record(record) => {
+                let read = super::record::prepare_record(
+                    &format!("{field}.record"),
+                    record,
+                    window,
+                    self.analysis.band_hz[1],
+                )?;
+                for omega_bit in read.omega_bit {
+                    out.push(Experiment::Series {
+                        omega_bit,
+                        channels: read.channels,
+                    });
+                }
+            }
             ExperimentSpec::Spectrum { values } => {
                 let n_freq = self.analysis.n_freq;
                 if values.len() != n_freq {
@@ -639,6 +653,12 @@ fn entry_channels(entry: &ExperimentSpec) -> Vec<Channel> {
             .filter(|(_, v)| v.is_some())
             .map(|(c, _)| c)
             .collect(),
+        ExperimentSpec::Record(r) => Channel::ALL
+            .into_iter()
+            .zip([&r.rop, &r.tob, &r.wob])
+            .filter(|(_, v)| v.is_some())
+            .map(|(c, _)| c)
+            .collect(),
         ExperimentSpec::Spectrum { .. } => Vec::new(),
     }
 }
@@ -782,6 +802,35 @@ mod tests {
                 .unwrap_or_else(|e| panic!("{name}: {e}"));
             assert_eq!(job.spec.name, name);
         }
+    }
+
+    /// The example job of a record file (examples/axial-torsional-record.json) reads its
+    /// `path` relative to its own directory and prepares: the record at 40 Hz in rpm, on the
+    /// window's 10 000 instants, a bit speed of about 10 rad/s.
+    #[test]
+    fn the_example_record_job_reads_its_path_and_prepares() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples");
+        let text = std::fs::read_to_string(dir.join("axial-torsional-record.json")).unwrap();
+        let mut value: serde_json::Value = serde_json::from_str(&text).unwrap();
+        crate::job::record::inline_paths(&mut value, &dir).unwrap();
+        assert_eq!(
+            value["experiment"]["record"]["source"],
+            "axial-torsional-record.csv"
+        );
+        let job = JobSpec::from_json(&value.to_string())
+            .unwrap()
+            .prepare()
+            .unwrap();
+        assert_eq!(job.spec.name, "axial-torsional-record");
+        let [Experiment::Series { omega_bit, .. }] = &job.experiments[..] else {
+            panic!("one measured series: {:?}", job.experiments.len());
+        };
+        assert_eq!(omega_bit.len(), 10_000);
+        let mean = omega_bit.iter().sum::<f64>() / omega_bit.len() as f64;
+        assert!((5.0..20.0).contains(&mean), "{mean}");
+        // The service's prepare refuses the path as written.
+        let e = JobSpec::from_json(&text).unwrap().prepare().unwrap_err();
+        assert_eq!(e.field, "experiment.record.path", "{e}");
     }
 
     /// Each invalid field is refused with its name.
