@@ -207,6 +207,27 @@ fn the_readmes_client_and_curl_recipes_run_as_written_over_https() {
         shown(&out)
     );
 
+    // A record's path is read by the client beside its job file and sent as content: the
+    // dry run answers the spec the coordinator would store.
+    let examples = concat!(env!("CARGO_MANIFEST_DIR"), "/../examples");
+    for f in ["axial-torsional-record.json", "axial-torsional-record.csv"] {
+        std::fs::copy(format!("{examples}/{f}"), dir.join("examples").join(f)).unwrap();
+    }
+    let out = run(
+        dir,
+        &path,
+        &env,
+        "coordinator submit --dry-run examples/axial-torsional-record.json",
+    );
+    assert!(out.status.success(), "{}", shown(&out));
+    let plan: Value = serde_json::from_slice(&out.stdout).expect("the plan as JSON");
+    let record = &plan["spec"]["experiment"]["record"];
+    let csv_text =
+        std::fs::read_to_string(format!("{examples}/axial-torsional-record.csv")).unwrap();
+    assert_eq!(record["content"], csv_text, "the file's text, sent");
+    assert!(record.get("path").is_none(), "{record:.200}");
+    assert!(plan["cpu_seconds"]["per_realization"].as_f64().unwrap() > 0.0);
+
     // A refusal: exit 1 and the coordinator's words, for an unknown job and a bad token.
     let out = run(dir, &path, &env, "coordinator status no-such-job");
     assert_eq!(out.status.code(), Some(1), "{}", shown(&out));
