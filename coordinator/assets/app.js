@@ -232,7 +232,8 @@
     const params = new URLSearchParams(location.search);
     const limit = params.get('limit') || String(LIST_LIMIT);
     const after = params.get('after');
-    const query = new URLSearchParams({ limit });
+    // Newest first (docs/api.md, "Pages"); `after` pages on to the older ones.
+    const query = new URLSearchParams({ limit, order: 'newest' });
     if (after) query.set('after', after);
     const page = await apiJson(`/v1/jobs?${query}`);
     const statuses = await Promise.all(
@@ -282,9 +283,14 @@
   const jobId = () => decodeURIComponent(location.pathname.replace(/^\/jobs\//, '').replace(/\/$/, ''));
   let figuresShown = false;
 
+  // The user of the token (GET /v1/whoami), asked once: the owner may change the
+  // priority.
+  let me = null;
+
   async function loadJob() {
     const id = jobId();
     const job = await apiJson(`/v1/jobs/${encodeURIComponent(id)}`);
+    if (me === null) me = (await apiJson('/v1/whoami')).user;
     renderJob(job);
     $('content').hidden = false;
     clearMessage();
@@ -323,6 +329,9 @@
     } else {
       err.hidden = true;
     }
+
+    renderQueue(job);
+    renderDownloads(job);
 
     const result = job.result;
     const opt = result ? result.delta_opt : null;
@@ -374,6 +383,128 @@
             : 'L(δ), log10 of the likelihood, over the grid; green: δ_opt.',
         }),
       );
+    }
+  }
+
+  const REASONS = {
+    no_admitted_worker: 'No admitted worker',
+    no_active_worker: 'No active worker',
+    owner_share_cap: 'Owner over its share',
+    jobs_ahead: 'Jobs ahead',
+  };
+
+  function fmtDuration(s) {
+    if (!(typeof s === 'number' && Number.isFinite(s))) return null;
+    if (s < 90) return `${Math.round(s)} s`;
+    if (s < 5400) return `${Math.round(s / 60)} min`;
+    if (s < 172800) return `${(s / 3600).toFixed(1)} h`;
+    return `${(s / 86400).toFixed(1)} days`;
+  }
+
+  // Where a queued or running job stands (docs/api.md, "Fair shares") and why it
+  // waits ("Why a job waits"); its owner may change its priority here.
+  function renderQueue(job) {
+    const active = job.state === 'queued' || job.state === 'running';
+    $('queue').hidden = !active;
+    if (!active) return;
+    const q = job.queue || {};
+    $('queue-position').textContent = q.position ? `${q.position}` : '—';
+    const eta = fmtDuration(q.eta_seconds);
+    $('queue-eta').textContent = eta ? `at most ${eta}` : 'not known yet (no claim in the last minute)';
+    $('queue-priority').textContent = job.priority === null || job.priority === undefined ? '—' : String(job.priority);
+    $('queue-share').textContent = typeof q.share === 'number' ? `${Math.round(q.share * 100)} %` : 'no claim';
+    $('queue-remaining').textContent = typeof q.remaining === 'number'
+      ? `${q.remaining} realizations (at most ${Math.max(q.remaining, q.remaining_at_most || 0)})`
+      : '—';
+    const form = $('priority-form');
+    form.hidden = me === null || me !== job.owner;
+    const input = $('priority-input');
+    if (document.activeElement !== input && typeof job.priority === 'number') input.value = String(job.priority);
+    let items;
+    if (job.waiting === undefined) {
+      items = [el('li', { class: 'clear', text: 'Every open batch is held by a worker.' })];
+    } else if (job.waiting.length === 0) {
+      items = [el('li', { class: 'clear', text: 'Nothing holds it back: the next claim may take it.' })];
+    } else {
+      items = job.waiting.map((w) => el(
+        'li',
+        { 'data-reason': w.reason },
+        el('span', { class: 'reason', text: REASONS[w.reason] || w.reason }),
+        ': ',
+        w.detail || '',
+      ));
+    }
+    $('waiting').replaceChildren(...items);
+  }
+
+  function setupPriority() {
+    $('priority-form').addEventListener('submit', async (event) => {
+      event.preventDefault();
+      const input = $('priority-input');
+      const priority = Number(input.value);
+      const button = $('priority-form').querySelector('button');
+      button.disabled = true;
+      try {
+        const answer = await apiJson(`/v1/jobs/${encodeURIComponent(jobId())}`, {
+          method: 'PATCH',
+          headers: { 'Content-Type': 'application/json' },
+          body: JSON.stringify({ priority }),
+        });
+        input.blur();
+        showMessage(`Priority set to ${answer.priority} (it was ${answer.previous_priority}).`, false, true);
+        await loadJob();
+      } catch (e) {
+        if (e instanceof ApiError) showMessage(e.message, true, true);
+        else handle(e);
+      } finally {
+        button.disabled = false;
+      }
+    });
+  }
+
+  // The result as JSON and as a table, and the realizations as NumPy arrays, once done.
+  function renderDownloads(job) {
+    const done = job.state === 'done';
+    $('downloads').hidden = !done;
+    if (!done) return;
+    const base = `/v1/jobs/${encodeURIComponent(job.id)}`;
+    const links = [
+      ['dl-json', `${base}/result`, 'result.json'],
+      ['dl-csv', `${base}/result.csv`, 'result.csv'],
+      ['dl-npz', `${base}/spectra.npz`, `${job.id}-spectra.npz`],
+    ];
+    for (const [id, href, name] of links) {
+      $(id).href = href;
+      $(id).setAttribute('download', name);
+    }
+    $('dl-npz-item').hidden = job.realizations === 'purged';
+  }
+
+  // A link of the API cannot carry the bearer token: with one, the file is fetched
+  // with it and saved from a blob: URL.
+  function setupDownloads() {
+    for (const id of ['dl-json', 'dl-csv', 'dl-npz']) {
+      $(id).addEventListener('click', async (event) => {
+        if (!token()) return;
+        event.preventDefault();
+        const link = event.currentTarget;
+        try {
+          const r = await api(link.getAttribute('href'));
+          if (!r.ok) {
+            const body = await r.json().catch(() => null);
+            throw new ApiError(r.status, (body && body.error) || `${r.status} ${r.statusText}`);
+          }
+          const url = URL.createObjectURL(await r.blob());
+          const a = el('a', { href: url, download: link.getAttribute('download') });
+          document.body.append(a);
+          a.click();
+          a.remove();
+          setTimeout(() => URL.revokeObjectURL(url), 60000);
+        } catch (e) {
+          if (e instanceof ApiError) showMessage(e.message, true, true);
+          else handle(e);
+        }
+      });
     }
   }
 
@@ -583,6 +714,8 @@
     if (page === 'list') guarded(loadList);
     else if (page === 'job') {
       setupCancel();
+      setupPriority();
+      setupDownloads();
       guarded(loadJob);
     }
   });

@@ -32,6 +32,7 @@ pub mod http;
 pub mod lifecycle;
 pub mod local;
 pub mod metrics;
+pub mod npz;
 pub use shared::protocol;
 pub mod reanalyze;
 pub mod scheduler;

@@ -11,7 +11,7 @@ use serde_json::{Value, json};
 use super::detached::detached;
 use super::error::ApiError;
 use crate::access::User;
-use crate::service::Growth;
+use crate::service::{Growth, RefusalReason, WaitReason};
 use crate::state::AppState;
 use crate::store::{JobFilter, JobState, QueueStanding};
 
@@ -187,6 +187,38 @@ fn queue_json(q: &QueueStanding) -> Value {
     })
 }
 
+/// One entry of the job view's `waiting` (docs/api.md, "Why a job waits"): its reason,
+/// a sentence, and the numbers behind it.
+fn waiting_json(w: &WaitReason) -> Value {
+    let mut entry = json!({"reason": w.name(), "detail": w.detail()});
+    match w {
+        WaitReason::NoAdmittedWorker {
+            numerics,
+            admitted,
+            active,
+            ..
+        } => {
+            entry["numerics"] = json!(numerics);
+            entry["admitted"] = json!(admitted);
+            entry["active_numerics"] = json!(active);
+        }
+        WaitReason::NoActiveWorker { timeout_seconds } => {
+            entry["timeout_seconds"] = json!(timeout_seconds);
+        }
+        WaitReason::OwnerShareCap {
+            owner,
+            share,
+            max_share,
+        } => {
+            entry["owner"] = json!(owner);
+            entry["share"] = json!(share);
+            entry["max_share_per_owner"] = json!(max_share);
+        }
+        WaitReason::JobsAhead { count } => entry["jobs_ahead"] = json!(count),
+    }
+    entry
+}
+
 /// `GET /v1/jobs/{id}`.
 pub async fn status(
     State(state): State<AppState>,
@@ -240,6 +272,9 @@ pub async fn status(
     if j.realizations_purged {
         body["realizations"] = json!("purged");
     }
+    if let Some(reasons) = state.service.waiting(j).await? {
+        body["waiting"] = reasons.iter().map(waiting_json).collect();
+    }
     Ok(Json(body))
 }
 
@@ -274,6 +309,30 @@ pub async fn result_csv(
             "text/csv; charset=utf-8; header=present",
         )],
         shared::table::per_delta_csv(&result),
+    )
+        .into_response())
+}
+
+/// `GET /v1/jobs/{id}/spectra.npz`: a done job's stored realizations as NumPy arrays
+/// (docs/api.md), streamed as they are read; 409 before it is done.
+pub async fn spectra_npz(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Response, ApiError> {
+    let chunks = state.service.spectra_npz(&id).await?;
+    let stream = futures_util::stream::unfold(chunks, |mut rx| async move {
+        rx.recv().await.map(|chunk| (chunk, rx))
+    });
+    Ok((
+        [
+            (header::CONTENT_TYPE, "application/zip".to_string()),
+            (
+                header::CONTENT_DISPOSITION,
+                // The id is letters, digits, `-` and `_` (checked by the route).
+                format!("attachment; filename=\"{id}-spectra.npz\""),
+            ),
+        ],
+        axum::body::Body::from_stream(stream),
     )
         .into_response())
 }
@@ -396,9 +455,28 @@ pub async fn workers(State(state): State<AppState>) -> Result<Json<Value>, ApiEr
             })
         })
         .collect();
+    let refused: Vec<Value> = state
+        .service
+        .jobs()
+        .refused_workers()
+        .into_iter()
+        .map(|w| {
+            let mut entry = json!({
+                "id": w.id, "host": w.host, "build": w.build, "numerics": w.numerics,
+                "reason": w.reason.name(), "refusals": w.refusals,
+                "first_refused_ms": w.first_refused, "last_refused_ms": w.last_refused,
+                "seconds_since_refused": (now - w.last_refused) as f64 / 1000.0,
+            });
+            if let RefusalReason::Protocol(p) = w.reason {
+                entry["protocol"] = json!(p);
+            }
+            entry
+        })
+        .collect();
     let admitted = state.service.numerics();
     Ok(Json(json!({
         "workers": workers,
+        "refused": refused,
         "numerics": {"coordinator": admitted.own, "accepted": admitted.accepted},
         "build": crate::build(),
     })))

@@ -66,6 +66,7 @@ pub fn routes(state: AppState) -> Router<AppState> {
         )
         .route("/v1/jobs/{id}/result", get(client_api::result))
         .route("/v1/jobs/{id}/result.csv", get(client_api::result_csv))
+        .route("/v1/jobs/{id}/spectra.npz", get(client_api::spectra_npz))
         .route("/v1/jobs/{id}/figures", get(figures::list))
         .route("/v1/jobs/{id}/figures/{file}", get(figures::svg))
         .route(

@@ -32,6 +32,10 @@ pub(super) struct Parts {
     pub(super) numerics: Admitted,
     /// When the upkeep last dropped old claims (unix ms).
     pub(super) last_prune_ms: std::sync::atomic::AtomicI64,
+    /// `--worker-death-timeout-seconds`: a worker seen within it is active.
+    pub(super) worker_death_timeout: Duration,
+    /// The workers whose claims were refused, since the start.
+    pub(super) refusals: super::refused::Refusals,
 }
 
 /// The numerics fingerprints a coordinator admits (docs/api.md, "Numerics"): its own,
@@ -151,6 +155,8 @@ impl Service {
                 settings.accept_numerics.clone(),
             ),
             last_prune_ms: Default::default(),
+            worker_death_timeout: settings.worker_death_timeout,
+            refusals: Default::default(),
             store,
         }))
     }

@@ -296,6 +296,11 @@ impl Jobs<'_> {
     pub async fn workers(&self) -> Result<Vec<WorkerRow>, StoreError> {
         self.0.store().workers().await
     }
+
+    /// The workers whose claims were refused since the start, the most recent first.
+    pub fn refused_workers(&self) -> Vec<super::RefusedWorker> {
+        self.0.0.refusals.list()
+    }
 }
 
 /// The contiguous prefix 0, 1, … of a stream's stored rows.

@@ -17,7 +17,10 @@ pub mod figures;
 pub mod growth;
 pub mod handle;
 pub mod jobs;
+pub mod refused;
+pub mod spectra;
 pub mod upload;
+pub mod waiting;
 pub mod work;
 
 pub use analyses::{Analyses, AnalysisEntry};
@@ -26,5 +29,7 @@ pub use figures::{FigureEntry, Figures};
 pub use growth::{Grown, Growth};
 pub use handle::{Admitted, Analysed, AnalysisRequest, Computed, Service, summary};
 pub use jobs::Jobs;
+pub use refused::{RefusalReason, RefusedWorker};
 pub use upload::UploadReport;
+pub use waiting::WaitReason;
 pub use work::Work;

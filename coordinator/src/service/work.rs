@@ -8,9 +8,10 @@ use shared::protocol::{
     MAX_FAILURES, PROTOCOL_VERSION,
 };
 
+use super::refused::RefusalReason;
 use super::{Refused, Service, ServiceError};
 use crate::lifecycle::{JobEvent, after_failure, next_state};
-use crate::store::{HeartbeatOutcome, NotFailed, WorkerInfo};
+use crate::store::{HeartbeatOutcome, NotFailed, WorkerInfo, now_ms};
 
 /// How long a worker with nothing to do waits before asking again.
 const IDLE_RETRY_MS: u64 = 1000;
@@ -29,12 +30,21 @@ impl Work<'_> {
     /// Lease the next batch to a worker (none: when to ask again, and whether any job is
     /// left at all).
     pub async fn claim(&self, req: &ClaimRequest) -> Result<ClaimResponse, ServiceError> {
+        let s = self.0;
+        let who = (
+            req.worker_id.as_str(),
+            req.host.as_str(),
+            req.build.as_str(),
+            req.numerics.as_str(),
+        );
         if req.protocol != PROTOCOL_VERSION {
+            let reason = RefusalReason::Protocol(req.protocol);
+            s.0.refusals.record(who, reason, now_ms());
             return Err(ServiceError::Protocol(req.protocol));
         }
-        let s = self.0;
         let admitted = s.numerics();
         if !admitted.admits(&req.numerics) {
+            s.0.refusals.record(who, RefusalReason::Numerics, now_ms());
             tracing::warn!(
                 worker = %req.worker_id, build = %req.build, numerics = %req.numerics,
                 own = %admitted.own, "claim refused: numerics fingerprint not admitted"

@@ -17,6 +17,7 @@
 //! - [`workers`]: the workers seen;
 //! - [`share`]: fair shares between owners and jobs (the claim's order), priorities,
 //!   where a job stands in the queue;
+//! - [`spectra`]: a done job's realizations read for the export of its spectra;
 //! - [`codec`]: outputs to and from rows (spectra as little-endian f64 blobs);
 //! - [`tally`]: jobs and batches by state and the realizations stored, kept in memory
 //!   beside the rows (counted once at open, then updated by every committed write), so
@@ -40,6 +41,7 @@ pub mod leases;
 pub mod recent;
 pub mod results;
 pub mod share;
+pub mod spectra;
 pub mod tally;
 pub mod uploads;
 pub mod workers;
@@ -55,7 +57,8 @@ pub use jobs::{
 };
 pub use leases::{BatchRow, Claimed, HeartbeatOutcome};
 pub use results::{AnalysisInputs, ResultLookup};
-pub use share::{OwnerStanding, PriorityOutcome, QueueStanding};
+pub use share::{OwnerStanding, PriorityOutcome, QueueStanding, WaitInputs};
+pub use spectra::{RealizationState, SpectraLookup, SpectraReader, SpectraRow, SpectraShape};
 pub use tally::{Counts, Tally};
 pub use uploads::{NotHeld, Stored, StoredPrefix, UploadTx};
 pub use workers::{WorkerInfo, WorkerRow};

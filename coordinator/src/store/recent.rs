@@ -46,6 +46,14 @@ impl RecentClaims {
         self.total += n;
     }
 
+    /// The fraction of the last minute's claims that went to `owner` (None when nobody
+    /// claimed). Only kept while a cap is set (`max_share < 1`).
+    pub fn share_of(&mut self, now_ms: i64, owner: &str) -> Option<f64> {
+        self.forget_before(now_ms);
+        (self.total > 0)
+            .then(|| self.by_owner.get(owner).copied().unwrap_or(0) as f64 / self.total as f64)
+    }
+
     /// The owners whose share of the last minute's claims exceeds `max_share`.
     pub fn over(&mut self, now_ms: i64, max_share: f64) -> Vec<String> {
         self.forget_before(now_ms);

@@ -93,6 +93,28 @@ fn standing_of(owners: &mut BTreeMap<String, OwnerStanding>, owner: String) -> &
         })
 }
 
+/// What decides why a queued or running job waits (docs/api.md, "Why a job waits"),
+/// read in one go; the service says which reasons hold.
+#[derive(Clone, Debug, PartialEq)]
+pub struct WaitInputs {
+    /// Its pending batches (not leased, not done): the work nobody holds.
+    pub pending: i64,
+    /// Realizations in them.
+    pub pending_realizations: i64,
+    /// Whether its pin is among the fingerprints admitted (the claim's `numerics IN
+    /// admitted`).
+    pub admitted: bool,
+    /// The distinct fingerprints of the workers seen since the `active_since` given.
+    pub active_numerics: Vec<String>,
+    /// Its owner is over `--max-share-per-owner`: (its share of the last minute).
+    pub owner_share: Option<f64>,
+    /// Whether the cap holds it back: its owner is over the cap and another owner, not
+    /// over it, has a job the claims can take.
+    pub capped: bool,
+    /// Jobs the claim order puts before it (only when it can be claimed at all).
+    pub ahead: i64,
+}
+
 /// Why a priority was not changed.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub enum PriorityOutcome {
@@ -169,6 +191,78 @@ impl Store {
                 (id, standing)
             })
             .collect())
+    }
+
+    /// What a job's wait depends on: its pending batches, whether a worker may claim
+    /// them (its pin among `admitted_json`, the fingerprints of the workers seen since
+    /// `active_since`, unix ms), the owner cap (`max_share`) and the runnable jobs the
+    /// claim statement ([`Store::claim`](super::Store::claim)) would take first, in its
+    /// own order. None: no such job.
+    pub async fn wait_inputs(
+        &self,
+        job_id: i64,
+        admitted_json: &str,
+        active_since: i64,
+        max_share: f64,
+    ) -> Result<Option<WaitInputs>> {
+        let now = now_ms();
+        let Some((owner, admitted)): Option<(String, bool)> = sqlx::query_as(
+            "SELECT owner, numerics IN (SELECT value FROM json_each(?)) FROM jobs WHERE id = ?",
+        )
+        .bind(admitted_json)
+        .bind(job_id)
+        .fetch_optional(&self.read)
+        .await?
+        else {
+            return Ok(None);
+        };
+        let (pending, pending_realizations): (i64, i64) = sqlx::query_as(
+            "SELECT COUNT(*), COALESCE(SUM(count), 0) FROM batches WHERE job_id = ? AND state = 'pending'",
+        )
+        .bind(job_id)
+        .fetch_one(&self.read)
+        .await?;
+        let active_numerics: Vec<String> = sqlx::query_scalar(
+            "SELECT DISTINCT numerics FROM workers WHERE last_seen >= ? ORDER BY numerics",
+        )
+        .bind(active_since)
+        .fetch_all(&self.read)
+        .await?;
+        let (over, owner_share) = {
+            let mut recent = self.recent.lock().unwrap_or_else(|p| p.into_inner());
+            let over = recent.over(now, max_share);
+            let share = over
+                .contains(&owner)
+                .then(|| recent.share_of(now, &owner))
+                .flatten();
+            (over, share)
+        };
+        let capped_json = serde_json::to_string(&over).unwrap_or_else(|_| "[]".into());
+        // The runnable jobs in the claim's order (its `runnable` and `chosen`): few, the
+        // active ones.
+        let order: Vec<(i64, String)> = sqlx::query_as(
+            "SELECT j.id, j.owner FROM jobs j LEFT JOIN owners o ON o.owner = j.owner
+             WHERE j.state IN ('queued', 'running')
+               AND j.numerics IN (SELECT value FROM json_each(?))
+               AND EXISTS (SELECT 1 FROM batches b WHERE b.state = 'pending' AND b.job_id = j.id)
+             ORDER BY j.owner IN (SELECT value FROM json_each(?)), COALESCE(o.pass, 0), j.owner,
+                      j.pass, j.id",
+        )
+        .bind(admitted_json)
+        .bind(&capped_json)
+        .fetch_all(&self.read)
+        .await?;
+        let ahead = order.iter().position(|(id, _)| *id == job_id).unwrap_or(0) as i64;
+        let capped = owner_share.is_some() && order.iter().any(|(_, o)| !over.contains(o));
+        Ok(Some(WaitInputs {
+            pending,
+            pending_realizations,
+            admitted,
+            active_numerics,
+            owner_share,
+            capped,
+            ahead,
+        }))
     }
 
     /// The 1-based rank of every job that can still claim (few: the active ones), in the

@@ -7,7 +7,9 @@
 //!   requests, panics and internal errors, random bodies, ids and query strings;
 //! - [`access`]: tokens, limits and timeouts on a real socket;
 //! - [`analyses`]: reanalysis and growth, each equal to a new job with the final spec;
-//! - [`sharing`], [`retention`], [`space`], [`readyz`], [`figures`], [`docs`].
+//! - [`spectra`]: the spectra of a done job as NumPy reads them;
+//! - [`sharing`] (with why a job waits, and the refused workers), [`retention`], [`space`],
+//!   [`readyz`], [`figures`], [`docs`].
 
 mod common;
 
@@ -21,3 +23,4 @@ mod readyz;
 mod retention;
 mod sharing;
 mod space;
+mod spectra;

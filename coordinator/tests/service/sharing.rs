@@ -414,3 +414,154 @@ async fn lists_filter_by_owner_state_and_name_newest_first() {
         assert_eq!(body["detail"]["field"], field, "{query}: {body}");
     }
 }
+
+/// The reasons of a job view's `waiting`, in order; None when the field is absent.
+fn reasons(view: &serde_json::Value) -> Option<Vec<String>> {
+    view.get("waiting").map(|w| {
+        w.as_array()
+            .expect("waiting is a list")
+            .iter()
+            .map(|r| {
+                assert!(r["detail"].as_str().is_some_and(|d| !d.is_empty()), "{r}");
+                r["reason"].as_str().unwrap().to_string()
+            })
+            .collect()
+    })
+}
+
+/// `GET /v1/jobs/{id}` as carol (who owns nothing).
+async fn view(s: &coordinator::AppState, id: &str) -> serde_json::Value {
+    let (status, view) = call(s, "GET", &format!("/v1/jobs/{id}"), Some(CAROL), None).await;
+    assert_eq!(status, StatusCode::OK, "{view}");
+    view
+}
+
+/// A queued job says why it waits (docs/api.md, "Why a job waits"): no worker at all;
+/// a pin no worker can have (a job of another build's coordinator, in the same
+/// database); the owner cap while another owner has work; the jobs ahead. A job with
+/// nothing unclaimed has no `waiting`. A worker refused for its numerics is listed by
+/// `GET /v1/workers` with its fingerprint and count, and stored nowhere.
+#[tokio::test]
+async fn a_queued_job_says_why_it_waits_and_a_refused_worker_is_listed() {
+    let f = users_with(Settings {
+        max_share_per_owner: 0.6,
+        ..Settings::default()
+    })
+    .await;
+    let s = &f.state;
+    let a = submit(s, ALICE, &plenty("a", None)).await;
+    assert_eq!(
+        reasons(&view(s, &a).await).unwrap(),
+        ["no_active_worker"],
+        "no worker has ever claimed"
+    );
+    let w = &view(s, &a).await["waiting"][0];
+    assert_eq!(w["timeout_seconds"], 60.0, "{w}");
+
+    // A job pinned to a fingerprint this coordinator does not admit, as if a coordinator
+    // of another build had stored it: no claim takes it, and it says so.
+    let pinned = submit(s, BOB, &plenty("pinned", None)).await;
+    let odd = "00000000deadbeef";
+    {
+        use sqlx::ConnectOptions;
+        let mut conn = sqlx::sqlite::SqliteConnectOptions::new()
+            .filename(&f.db)
+            .connect()
+            .await
+            .unwrap();
+        sqlx::query("UPDATE jobs SET numerics = ? WHERE uid = ?")
+            .bind(odd)
+            .bind(&pinned)
+            .execute(&mut conn)
+            .await
+            .unwrap();
+    }
+    assert!(
+        claims(s, 30).await.iter().all(|j| *j == a),
+        "never the pinned job"
+    );
+    let v = view(s, &pinned).await;
+    assert_eq!(reasons(&v).unwrap(), ["no_admitted_worker"], "{v}");
+    let w = &v["waiting"][0];
+    assert_eq!(w["numerics"], odd);
+    assert_eq!(w["admitted"], json!([shared::numerics::fingerprint()]));
+    assert!(
+        w["detail"].as_str().unwrap().contains("--accept-numerics"),
+        "{w}"
+    );
+    // Alice took every claim (over the cap of 0.6), but nobody else has work a worker
+    // can take: nothing holds her job back.
+    assert_eq!(reasons(&view(s, &a).await).unwrap(), Vec::<String>::new());
+
+    // Carol's job: claimable, carol under the cap, so it comes first and alice's waits.
+    let c = submit(s, CAROL, &plenty("c", None)).await;
+    let v = view(s, &a).await;
+    assert_eq!(
+        reasons(&v).unwrap(),
+        ["owner_share_cap", "jobs_ahead"],
+        "{v}"
+    );
+    assert_eq!(v["waiting"][0]["share"], 1.0, "{v}");
+    assert_eq!(v["waiting"][0]["max_share_per_owner"], 0.6, "{v}");
+    assert_eq!(v["waiting"][1]["jobs_ahead"], 1, "{v}");
+    assert_eq!(reasons(&view(s, &c).await).unwrap(), Vec::<String>::new());
+    // The claims agree: carol's job is next.
+    assert_eq!(claims(s, 1).await, [c.clone()]);
+
+    // An ended job has no `waiting`.
+    let (status, _) = call(s, "DELETE", &format!("/v1/jobs/{pinned}"), Some(BOB), None).await;
+    assert_eq!(status, StatusCode::OK);
+    assert_eq!(reasons(&view(s, &pinned).await), None);
+
+    // A worker of another build: refused twice, listed with its reason, stored nowhere.
+    let before = snapshot(&f.db).await;
+    let refused = json!({"worker_id": "stale-1", "host": "old-node", "build": "old-build",
+                         "threads": 1, "protocol": coordinator::protocol::PROTOCOL_VERSION,
+                         "numerics": odd})
+    .to_string();
+    for _ in 0..2 {
+        let (status, body) = call(
+            s,
+            "POST",
+            "/v1/work/claim",
+            Some("worker-secret"),
+            Some(refused.clone()),
+        )
+        .await;
+        assert_eq!(status, StatusCode::CONFLICT, "{body}");
+        assert_eq!(body["detail"]["reason"], "numerics");
+    }
+    assert_eq!(snapshot(&f.db).await, before, "a refusal stores nothing");
+    let (status, workers) = call(s, "GET", "/v1/workers", Some(CAROL), None).await;
+    assert_eq!(status, StatusCode::OK, "{workers}");
+    let listed: Vec<&str> = workers["workers"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|w| w["id"].as_str().unwrap())
+        .collect();
+    assert_eq!(listed, ["w"], "{workers}");
+    let r = &workers["refused"];
+    assert_eq!(r.as_array().unwrap().len(), 1, "{workers}");
+    let r = &r[0];
+    assert_eq!(
+        (
+            &r["id"],
+            &r["host"],
+            &r["build"],
+            &r["numerics"],
+            &r["reason"],
+            &r["refusals"]
+        ),
+        (
+            &json!("stale-1"),
+            &json!("old-node"),
+            &json!("old-build"),
+            &json!(odd),
+            &json!("numerics"),
+            &json!(2)
+        ),
+        "{r}"
+    );
+    assert!(r["first_refused_ms"].as_i64().unwrap() <= r["last_refused_ms"].as_i64().unwrap());
+}

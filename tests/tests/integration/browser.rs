@@ -3,7 +3,9 @@
 //! serve` and real `worker` processes on loopback.
 //!
 //! What they check: the list shows a submitted job; the job page shows the progress of a
-//! running job, goes to done without a reload and then shows δ_opt and every figure; with
+//! running job, goes to done without a reload and then shows δ_opt, every figure and the
+//! links to its result and spectra; a queued job's page shows its standing in the queue
+//! (position, ETA, priority, why it waits) and its owner changes its priority there; with
 //! tokens, the page asks for the client token, a wrong one shows an error and no data, and
 //! no token reaches a URL, the page or the coordinator's log; the console has no errors;
 //! nothing is fetched from outside the coordinator; and the Content-Security-Policy blocks
@@ -588,6 +590,19 @@ fn the_pages_follow_a_job_to_done_with_its_figures() {
         assert_eq!(loaded[k], serde_json::json!([name, true, true]), "{loaded}");
     }
     assert_eq!(s.eval("document.getElementById('cancel').hidden"), true);
+    assert_eq!(s.eval("document.getElementById('queue').hidden"), true);
+    let links = s.eval(
+        "document.getElementById('downloads').hidden ? null : [...document.querySelectorAll('#downloads a')].map(a => a.getAttribute('href'))",
+    );
+    assert_eq!(
+        links,
+        serde_json::json!([
+            format!("/v1/jobs/{id}/result"),
+            format!("/v1/jobs/{id}/result.csv"),
+            format!("/v1/jobs/{id}/spectra.npz")
+        ]),
+        "the downloads of a done job"
+    );
     s.screenshots("job-done");
 
     let errors = s.errors();
@@ -701,6 +716,11 @@ fn the_pages_ask_for_the_token_once_and_show_no_data_for_a_wrong_one() {
         &format!("document.querySelector('tr[data-job=\"{id}\"]')"),
         Duration::from_secs(20),
     );
+    assert_eq!(
+        s.eval("[...document.querySelectorAll('#jobs tbody tr')].map(r => r.dataset.job)"),
+        serde_json::json!([bobs, id]),
+        "the list shows the newest first"
+    );
     assert_eq!(s.eval("document.getElementById('auth').hidden"), true);
 
     // The job page in the same tab: no second question.
@@ -711,6 +731,41 @@ fn the_pages_ask_for_the_token_once_and_show_no_data_for_a_wrong_one() {
         Duration::from_secs(20),
     );
     assert_eq!(s.eval("document.getElementById('auth').hidden"), true);
+
+    // Its standing in the queue: no worker runs, so it waits for one; its owner may
+    // change its priority from the page.
+    let (_, view) = get_with_token(&format!("{}/v1/jobs/{id}", c.url), Some(client));
+    let reasons = s.wait(
+        "the queue standing",
+        "!document.getElementById('queue').hidden && [...document.querySelectorAll('#waiting li[data-reason]')].map(l => l.dataset.reason).join(',')",
+        Duration::from_secs(20),
+    );
+    assert_eq!(reasons, "no_active_worker", "{view}");
+    let shown = s.eval(
+        "[document.getElementById('queue-position').textContent, document.getElementById('queue-priority').textContent, document.getElementById('queue-eta').textContent, document.getElementById('priority-form').hidden]",
+    );
+    assert_eq!(
+        shown[0].as_str(),
+        Some(view["queue"]["position"].to_string().as_str()),
+        "{shown} {view}"
+    );
+    assert_eq!(shown[1], "1", "{shown}");
+    assert!(
+        shown[2].as_str().unwrap_or_default().contains("not known"),
+        "{shown}"
+    );
+    assert_eq!(shown[3], false, "the owner sees the priority form");
+    s.eval(
+        "document.getElementById('priority-input').value = '5'; document.querySelector('#priority-form button').click()",
+    );
+    s.wait(
+        "the new priority",
+        "document.getElementById('queue-priority').textContent === '5' && document.getElementById('message').textContent.includes('Priority set to 5')",
+        Duration::from_secs(20),
+    );
+    let (_, view) = get_with_token(&format!("{}/v1/jobs/{id}", c.url), Some(client));
+    assert_eq!(view["priority"], 5, "{view}");
+    s.screenshots("job-queued");
 
     // Another user's job: cancel (two clicks) is refused with the owner named; the token
     // stays (no token form) and the job stays queued.
@@ -730,6 +785,11 @@ fn the_pages_ask_for_the_token_once_and_show_no_data_for_a_wrong_one() {
         }
     };
     cancel_on_page(&bobs);
+    assert_eq!(
+        s.eval("document.getElementById('priority-form').hidden"),
+        true,
+        "another user's job offers no priority form"
+    );
     let refusal = s.wait(
         "the owner rule's message",
         "document.body.innerText.includes('belongs to bob') && document.body.innerText",
