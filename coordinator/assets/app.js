@@ -413,9 +413,11 @@
     $('queue-eta').textContent = eta ? `at most ${eta}` : 'not known yet (no claim in the last minute)';
     $('queue-priority').textContent = job.priority === null || job.priority === undefined ? '—' : String(job.priority);
     $('queue-share').textContent = typeof q.share === 'number' ? `${Math.round(q.share * 100)} %` : 'no claim';
-    $('queue-remaining').textContent = typeof q.remaining === 'number'
-      ? `${q.remaining} realizations (at most ${Math.max(q.remaining, q.remaining_at_most || 0)})`
-      : '—';
+    // What is planned, and the most that may be left when the prefix rule plans more.
+    const most = Math.max(q.remaining || 0, q.remaining_at_most || 0);
+    $('queue-remaining').textContent = typeof q.remaining !== 'number'
+      ? '—'
+      : `${q.remaining} realizations${most > q.remaining ? ` (at most ${most})` : ''}`;
     const form = $('priority-form');
     form.hidden = me === null || me !== job.owner;
     const input = $('priority-input');

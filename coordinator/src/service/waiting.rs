@@ -106,7 +106,7 @@ pub fn reasons(
     max_share: f64,
 ) -> Vec<WaitReason> {
     let mut out = Vec::new();
-    let has_pin = w.active_numerics.iter().any(|n| *n == job.numerics);
+    let has_pin = w.active_numerics.contains(&job.numerics);
     if !w.admitted || (!w.active_numerics.is_empty() && !has_pin) {
         out.push(WaitReason::NoAdmittedWorker {
             numerics: job.numerics.clone(),

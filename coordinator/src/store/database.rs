@@ -36,7 +36,14 @@ pub struct Store {
     pub(super) tally: std::sync::Arc<Tally>,
     /// The last minute's claims by owner, for `--max-share-per-owner`.
     pub(super) recent: std::sync::Arc<std::sync::Mutex<RecentClaims>>,
+    /// Exports of spectra read at once ([`EXPORTS_AT_ONCE`]), each on a connection of its own.
+    pub(super) exports: std::sync::Arc<tokio::sync::Semaphore>,
 }
+
+/// Exports of spectra read at once (docs/api.md, `GET /v1/jobs/{id}/spectra.npz`): each
+/// holds a read transaction for as long as its client takes, which keeps the WAL from
+/// being checkpointed past it; a third waits for one of them to end.
+pub const EXPORTS_AT_ONCE: usize = 2;
 
 /// When claims last swept expired leases, and when each worker was last recorded.
 #[derive(Debug, Default)]
@@ -98,6 +105,7 @@ impl Store {
             housekeeping: Default::default(),
             tally,
             recent: Default::default(),
+            exports: std::sync::Arc::new(tokio::sync::Semaphore::new(EXPORTS_AT_ONCE)),
         })
     }
 

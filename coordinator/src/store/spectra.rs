@@ -5,6 +5,7 @@
 
 use futures_util::StreamExt;
 use futures_util::stream::BoxStream;
+use sqlx::ConnectOptions;
 use sqlx::Row;
 
 use shared::job::Reject;
@@ -74,10 +75,13 @@ pub enum SpectraLookup {
     Ready(Box<SpectraReader>),
 }
 
-/// A read transaction over one done job's realizations.
+/// A read transaction over one done job's realizations, on a connection of its own (not
+/// one of the read pool's, which a slow client would hold for as long as it takes).
 pub struct SpectraReader {
-    tx: sqlx::Transaction<'static, sqlx::Sqlite>,
+    tx: sqlx::SqliteConnection,
     job_id: i64,
+    /// One of the [`EXPORTS_AT_ONCE`](super::database::EXPORTS_AT_ONCE).
+    _permit: tokio::sync::OwnedSemaphorePermit,
     /// The shapes and grids.
     pub shape: SpectraShape,
 }
@@ -91,14 +95,28 @@ struct Frequencies {
 impl Store {
     /// Open a read transaction over the realizations of the done job `uid`.
     pub async fn spectra(&self, uid: &str) -> Result<SpectraLookup> {
-        let mut tx = self.read.begin().await?;
+        let permit = self
+            .exports
+            .clone()
+            .acquire_owned()
+            .await
+            .map_err(|e| StoreError::Corrupt(format!("the exports' semaphore: {e}")))?;
+        let mut tx = sqlx::sqlite::SqliteConnectOptions::new()
+            .filename(&self.path)
+            .read_only(true)
+            .busy_timeout(std::time::Duration::from_secs(10))
+            .connect()
+            .await?;
+        // Every read below, and every pass of `rows`, sees one snapshot; the connection
+        // ends with the reader, and the transaction with it.
+        sqlx::query("BEGIN").execute(&mut tx).await?;
         let row = sqlx::query(
             "SELECT j.id, j.state, j.realizations_purged, r.result,
                     json_extract(j.spec, '$.sampling.reject') AS reject
              FROM jobs j LEFT JOIN results r ON r.job_id = j.id WHERE j.uid = ?",
         )
         .bind(uid)
-        .fetch_optional(&mut *tx)
+        .fetch_optional(&mut tx)
         .await?;
         let Some(row) = row else {
             return Ok(SpectraLookup::NotFound);
@@ -129,7 +147,7 @@ impl Store {
         )
         .bind(TaskKind::Sample.as_str())
         .bind(job_id)
-        .fetch_all(&mut *tx)
+        .fetch_all(&mut tx)
         .await?;
         let shape = SpectraShape {
             deltas: deltas.iter().map(|d| d.0).collect(),
@@ -141,6 +159,7 @@ impl Store {
         Ok(SpectraLookup::Ready(Box::new(SpectraReader {
             tx,
             job_id,
+            _permit: permit,
             shape,
         })))
     }
@@ -170,7 +189,7 @@ impl SpectraReader {
         sqlx::query(sql)
             .bind(job_id)
             .bind(TaskKind::Sample.as_str())
-            .fetch(&mut *self.tx)
+            .fetch(&mut self.tx)
             .map(move |r| {
                 let r = r?;
                 let g: String = r.try_get("g")?;

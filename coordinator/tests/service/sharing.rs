@@ -506,7 +506,7 @@ async fn a_queued_job_says_why_it_waits_and_a_refused_worker_is_listed() {
     assert_eq!(v["waiting"][1]["jobs_ahead"], 1, "{v}");
     assert_eq!(reasons(&view(s, &c).await).unwrap(), Vec::<String>::new());
     // The claims agree: carol's job is next.
-    assert_eq!(claims(s, 1).await, [c.clone()]);
+    assert_eq!(claims(s, 1).await, std::slice::from_ref(&c));
 
     // An ended job has no `waiting`.
     let (status, _) = call(s, "DELETE", &format!("/v1/jobs/{pinned}"), Some(BOB), None).await;

@@ -1,6 +1,6 @@
 //! The numerics fingerprint over real processes (docs/api.md, "Numerics"): a worker
 //! whose self-test does not give this build's bits is refused at its claim, stores
-//! nothing, and exits non-zero, while the job finishes on the good workers with the
+//! nothing (`GET /v1/workers` lists it as refused), and exits non-zero, while the job finishes on the good workers with the
 //! library's bytes; `--accept-numerics` admits it knowingly, and the result names it.
 //!
 //! The odd worker is the real worker binary with the hidden `--test-perturb-numerics`:
@@ -132,6 +132,30 @@ fn a_worker_with_other_numerics_is_refused_and_the_job_finishes_with_the_referen
             .iter()
             .all(|w| w["build"].as_str().unwrap().contains("commit=")),
         "{workers}"
+    );
+    // The refused ones are listed apart, with their fingerprint and reason.
+    let refused: Vec<(&str, &str, &str)> = workers["refused"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|w| {
+            assert!(w["refusals"].as_u64().unwrap() >= 1, "{w}");
+            (
+                w["id"].as_str().unwrap(),
+                w["numerics"].as_str().unwrap(),
+                w["reason"].as_str().unwrap(),
+            )
+        })
+        .collect();
+    assert!(
+        refused.contains(&("by-hand", "00000000deadbeef", "numerics")),
+        "{workers}"
+    );
+    assert!(
+        refused
+            .iter()
+            .any(|(id, n, r)| *n == odd && *r == "numerics" && *id != "by-hand"),
+        "the odd worker: {workers}"
     );
 }
 
