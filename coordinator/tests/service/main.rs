@@ -8,7 +8,9 @@
 //! - [`access`]: tokens, limits and timeouts on a real socket;
 //! - [`analyses`]: reanalysis and growth, each equal to a new job with the final spec;
 //! - [`records`]: every fault of an `experiment.record` refused with its field, row or column;
-//! - [`sharing`], [`retention`], [`space`], [`readyz`], [`figures`], [`docs`], [`dry_run`].
+//! - [`spectra`]: the spectra of a done job as NumPy reads them;
+//! - [`sharing`] (with why a job waits, and the refused workers), [`retention`], [`space`],
+//!   [`readyz`], [`figures`], [`docs`], [`dry_run`].
 
 mod common;
 
@@ -24,3 +26,4 @@ mod records;
 mod retention;
 mod sharing;
 mod space;
+mod spectra;
