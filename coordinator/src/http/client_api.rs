@@ -576,7 +576,7 @@ pub async fn patch(
         }
         (Some(_), true) => {
             return Err(ApiError::bad_request(
-                "body: a priority applies to an active job and a growth to a done one: send them                  apart",
+                "body: a priority applies to an active job and a growth to a done one: send them apart",
             )
             .with_detail(json!({"field": "priority"})));
         }

@@ -197,13 +197,17 @@ async fn the_spectra_of_a_done_job_load_in_numpy_bit_for_bit() {
     let file = dir.0.join("spectra.npz");
     std::fs::write(&file, &npz).unwrap();
     let want = dir.0.join("expected.json");
-    std::fs::write(&want, expected.to_string()).unwrap();
-    let out = std::process::Command::new("python3")
-        .args(["-c", CHECK])
-        .arg(&file)
-        .arg(&want)
-        .output()
-        .expect("run python3");
+    // NumPy's check of the file against the expected values.
+    let check = |expected: &Value| {
+        std::fs::write(&want, expected.to_string()).unwrap();
+        std::process::Command::new("python3")
+            .args(["-c", CHECK])
+            .arg(&file)
+            .arg(&want)
+            .output()
+            .expect("run python3")
+    };
+    let out = check(&expected);
     assert!(
         out.status.success(),
         "numpy's check failed: {}{}",
@@ -219,13 +223,7 @@ async fn the_spectra_of_a_done_job_load_in_numpy_bit_for_bit() {
         .to_string();
     let flipped = u64::from_str_radix(&v, 16).unwrap() ^ 1;
     off["spectrum"]["values"][last] = json!(format!("{flipped:016x}"));
-    std::fs::write(&want, off.to_string()).unwrap();
-    let out = std::process::Command::new("python3")
-        .args(["-c", CHECK])
-        .arg(&file)
-        .arg(&want)
-        .output()
-        .expect("run python3");
+    let out = check(&off);
     assert!(!out.status.success(), "the check cannot tell one bit");
 
     // An unknown job, and a purge that keeps the result.
