@@ -39,12 +39,7 @@ fn block_on<T>(body: impl std::future::Future<Output = Result<T>>) -> Result<T> 
 /// A job id as the path takes it: checked here so that a typo gets a clear message
 /// instead of the path's `404`.
 fn job_path(id: &str) -> Result<String> {
-    let ok = !id.is_empty()
-        && id.len() <= 64
-        && id
-            .bytes()
-            .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_');
-    if !ok {
+    if !crate::http::params::is_job_id(id) {
         bail!("'{id}' is not a job id (1 to 64 letters, digits, '-' or '_')");
     }
     Ok(format!("/v1/jobs/{id}"))

@@ -70,11 +70,7 @@ pub fn read_drawn(path: &Path) -> Result<Drawn> {
 pub fn run(args: FiguresArgs) -> Result<ExitCode> {
     if let Some(id) = args.result.to_str()
         && !args.result.exists()
-        && !id.is_empty()
-        && id.len() <= 64
-        && id
-            .bytes()
-            .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_')
+        && crate::http::params::is_job_id(id)
     {
         return crate::client::commands::figures(&args, id);
     }

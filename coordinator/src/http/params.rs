@@ -10,15 +10,20 @@ use super::error::ApiError;
 /// earlier versions 19 hex digits).
 pub const MAX_JOB_ID: usize = 64;
 
-/// A job id in a path: 1 to [`MAX_JOB_ID`] ASCII letters, digits, `-` or `_` (a
-/// well-formed id that names no job is a 404).
-pub fn check_job_id(id: &str) -> Result<(), ApiError> {
-    let ok = !id.is_empty()
+/// Whether `id` has the form of a job id: 1 to [`MAX_JOB_ID`] ASCII letters, digits,
+/// `-` or `_` (also the client commands' check, before any call).
+pub fn is_job_id(id: &str) -> bool {
+    !id.is_empty()
         && id.len() <= MAX_JOB_ID
         && id
             .bytes()
-            .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_');
-    if ok {
+            .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_')
+}
+
+/// A job id in a path: 1 to [`MAX_JOB_ID`] ASCII letters, digits, `-` or `_` (a
+/// well-formed id that names no job is a 404).
+pub fn check_job_id(id: &str) -> Result<(), ApiError> {
+    if is_job_id(id) {
         return Ok(());
     }
     Err(ApiError::bad_request(format!(
