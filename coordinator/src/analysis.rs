@@ -31,6 +31,7 @@ pub async fn run_queue(
         if !delay.is_zero() {
             tokio::time::sleep(delay).await;
         }
+        let _open = service.hold_analyses().await;
         let started = Instant::now();
         match request {
             AnalysisRequest::Job(job_id) => match compute(&service, job_id).await {

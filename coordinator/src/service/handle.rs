@@ -36,6 +36,8 @@ pub(super) struct Parts {
     pub(super) worker_death_timeout: Duration,
     /// The workers whose claims were refused, since the start.
     pub(super) refusals: super::refused::Refusals,
+    /// Taken by the analysis queue around each analysis; [`Service::hold_analyses`].
+    pub(super) analysis_gate: Arc<tokio::sync::Mutex<()>>,
 }
 
 /// The numerics fingerprints a coordinator admits (docs/api.md, "Numerics"): its own,
@@ -157,6 +159,7 @@ impl Service {
             last_prune_ms: Default::default(),
             worker_death_timeout: settings.worker_death_timeout,
             refusals: Default::default(),
+            analysis_gate: Default::default(),
             store,
         }))
     }
@@ -187,6 +190,13 @@ impl Service {
             self.queue_analysis(AnalysisRequest::Again { job_id, number });
         }
         Ok(())
+    }
+
+    /// Keep the analysis queue from starting an analysis until the guard drops (one
+    /// already running finishes first). A test's hook: it sets the store's state
+    /// between a job's last upload and its analysis without racing the queue.
+    pub async fn hold_analyses(&self) -> tokio::sync::OwnedMutexGuard<()> {
+        self.0.analysis_gate.clone().lock_owned().await
     }
 
     /// The store under the service.

@@ -58,12 +58,10 @@ async fn series(db: &std::path::Path) -> Vec<(i64, i64)> {
 #[tokio::test]
 async fn every_series_stays_after_the_analysis_and_the_rows_still_give_the_result() {
     let spec = space_job();
-    let f = fixture(Settings {
-        analysis_delay: Duration::from_millis(1500),
-        ..Settings::default()
-    })
-    .await;
+    let f = fixture(Settings::default()).await;
     let s = &f.state;
+    // The analysis waits until the series are read "before" it.
+    let held_analysis = s.service.hold_analyses().await;
     let id = common::submit(s, &spec).await;
     // The deterministic run first (its row holds the whole record, ~MB): the pages it
     // takes are the base the samples' pages are counted from.
@@ -100,6 +98,7 @@ async fn every_series_stays_after_the_analysis_and_the_rows_still_give_the_resul
         "{stored:?}"
     );
     let before = realization_bytes(&f.db).await - base;
+    drop(held_analysis);
 
     wait_for_state(s, &id, "done").await;
     // After it: every series stays (a reanalysis or a growth may pick another δ_opt,
@@ -205,11 +204,7 @@ fn refusals(metrics: &str) -> u64 {
 
 #[tokio::test]
 async fn a_full_database_refuses_uploads_with_503_loses_nothing_and_recovers() {
-    let f = fixture(Settings {
-        analysis_delay: Duration::from_millis(500),
-        ..Settings::default()
-    })
-    .await;
+    let f = fixture(Settings::default()).await;
     let s = &f.state;
     // The reference result, from a database of its own (here the job would read the
     // realizations of an equal job).
@@ -228,6 +223,9 @@ async fn a_full_database_refuses_uploads_with_503_loses_nothing_and_recovers() {
     let first = common::submit(s, &other).await;
     common::finish(s, &first, &other).await;
 
+    // TINY's analysis is held until the limit at its result is in force (else it may
+    // store its result first on a loaded machine).
+    let held_analysis = s.service.hold_analyses().await;
     let id = common::submit(s, TINY).await;
     let mut held = Vec::new();
     while let Some(claimed) = claim(s, "w").await {
@@ -277,6 +275,7 @@ async fn a_full_database_refuses_uploads_with_503_loses_nothing_and_recovers() {
     s.store().limit_size(Some(1)).await.unwrap();
     let (_, job) = call(s, "GET", &format!("/v1/jobs/{id}"), None, None).await;
     assert_eq!(job["state"], "analyzing", "{job}");
+    drop(held_analysis);
     let waited = std::time::Instant::now();
     let mut refused = 0;
     while waited.elapsed() < Duration::from_secs(3) {
