@@ -253,6 +253,8 @@ pub struct Newmark<'a> {
     qp: Vec<f64>,
     qdp: Vec<f64>,
     a_free: Vec<f64>,
+    /// The free velocities q̇^p + γh a of [`Newmark::try_step`], summed into B·q̇.
+    vel: Vec<f64>,
     /// Fixed-point work buffers: linear right-hand side, trial state, explicit force,
     /// next iterate.
     r_lin: Vec<f64>,
@@ -304,6 +306,7 @@ impl<'a> Newmark<'a> {
             qp: vec![0.0; n],
             qdp: vec![0.0; n],
             a_free: vec![0.0; n],
+            vel: vec![0.0; n],
             r_lin: vec![0.0; n],
             q_k: vec![0.0; n],
             qd_k: vec![0.0; n],
@@ -438,24 +441,44 @@ impl<'a> Newmark<'a> {
 
     /// One Newmark step of size h = levels[level].h; false (state untouched) when the
     /// bit solve does not converge.
+    ///
+    /// This is the whole step of the axial–torsional preset besides the bit law, so its
+    /// loops are written for the compiler: every slice is cut to n once (no bounds check
+    /// inside a loop), and the free velocities are computed element by element into
+    /// `vel` before B·vel is summed in a loop of its own, so that the element-wise loop
+    /// carries no chain of additions from one mode to the next. Each value is the same
+    /// expression of the same operands as before and B·vel is still summed over
+    /// j = 0, 1, … in order: the same bits (docs/performance.md, "The axial–torsional
+    /// step").
     fn try_step(&mut self, state: &mut State, law: &impl PointLaw, level: usize) -> bool {
         let sys = self.sys;
         let lv = &self.levels[level];
         let (h, beta, gamma) = (lv.h, self.beta, self.gamma);
         let c1 = h * h * (0.5 - beta);
         let c2 = h * (1.0 - gamma);
+        let gh = gamma * h;
+        let n = sys.n();
+        let (load, damping, stiffness) = (&sys.load[..n], &sys.damping[..n], &sys.stiffness[..n]);
+        let (b0, b1, s_inv) = (&sys.bit[0][..n], &sys.bit[1][..n], &lv.s_inv[..n]);
+        {
+            let (q, qd, qdd) = (&state.q[..n], &state.qd[..n], &state.qdd[..n]);
+            let (qp, qdp) = (&mut self.qp[..n], &mut self.qdp[..n]);
+            let (a_free, vel) = (&mut self.a_free[..n], &mut self.vel[..n]);
+            for j in 0..n {
+                let p = q[j] + h * qd[j] + c1 * qdd[j];
+                let pd = qd[j] + c2 * qdd[j];
+                let r = load[j] - damping[j] * pd - stiffness[j] * p;
+                let a = r * s_inv[j];
+                qp[j] = p;
+                qdp[j] = pd;
+                a_free[j] = a;
+                vel[j] = pd + gh * a;
+            }
+        }
         let mut v_free = sys.bit_offset;
-        for j in 0..sys.n() {
-            let qp = state.q[j] + h * state.qd[j] + c1 * state.qdd[j];
-            let qdp = state.qd[j] + c2 * state.qdd[j];
-            let r = sys.load[j] - sys.damping[j] * qdp - sys.stiffness[j] * qp;
-            let a = r * lv.s_inv[j];
-            let vel = qdp + gamma * h * a;
-            v_free[0] += sys.bit[0][j] * vel;
-            v_free[1] += sys.bit[1][j] * vel;
-            self.qp[j] = qp;
-            self.qdp[j] = qdp;
-            self.a_free[j] = a;
+        for ((b0, b1), vel) in b0.iter().zip(b1).zip(&self.vel[..n]) {
+            v_free[0] += b0 * vel;
+            v_free[1] += b1 * vel;
         }
         // Newton starts from the linear extrapolation of the last two steps (exact to
         // O(h²); at a halved level the extrapolation uses the last sub-step's slope
@@ -472,11 +495,15 @@ impl<'a> Newmark<'a> {
         }
         self.stats.newton_iterations += u64::from(iters);
         let bh2 = beta * h * h;
-        let gh = gamma * h;
-        for j in 0..sys.n() {
-            let a =
-                self.a_free[j] + lv.s_inv[j] * (sys.bit[0][j] * bit.f_x + sys.bit[1][j] * bit.t_x);
-            correct(state, &self.qp, &self.qdp, j, a, bh2, gh);
+        let (f_x, t_x) = (bit.f_x, bit.t_x);
+        let (qp, qdp, a_free) = (&self.qp[..n], &self.qdp[..n], &self.a_free[..n]);
+        let (q, qd, qdd) = (&mut state.q[..n], &mut state.qd[..n], &mut state.qdd[..n]);
+        for j in 0..n {
+            // The corrector of `correct`, on slices of length n.
+            let a = a_free[j] + s_inv[j] * (b0[j] * f_x + b1[j] * t_x);
+            qdd[j] = a;
+            q[j] = qp[j] + bh2 * a;
+            qd[j] = qdp[j] + gh * a;
         }
         accept_bit(state, v, bit);
         state.serial += 1;
