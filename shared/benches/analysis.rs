@@ -10,6 +10,11 @@
 //! - `cross_fit_seed_10x400_m10`, `cross_fit_learned_summary_10x400_m10`: the default
 //!   calibration (10-fold cross-fit, 400 random groups of 10 germs per δ) of a ten-record
 //!   job on 10 δ × 400 spectra, on every core.
+//! - `cross_fit_threads/seed_10x400_m10/{1,2}`: the same default calibration (the seed's
+//!   likelihood) on 1 and on 2 threads. After criterion's estimates it prints, per thread
+//!   count, the minimum over the samples of the wall time and of the process's CPU time of
+//!   one calibration, their ratio, and whether every thread count gave the same bytes
+//!   (docs/performance.md, "The calibration on several cores").
 //!
 //! The synthetic spectra have a full-rank covariance with eigenvalues decaying like e^{−j/5}, so that
 //! ε = 1e-4 keeps about as many components (≈ 45) as the seed's N_red = 40.
@@ -22,7 +27,9 @@ use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use shared::job::Likelihood;
-use shared::stats::calibration::{DeltaSamples, LikelihoodSettings, Method, pseudo_optima};
+use shared::stats::calibration::{
+    DeltaSamples, LikelihoodSettings, Method, pseudo_optima_in_threads,
+};
 use shared::stats::density::densities;
 use shared::stats::kde::Bandwidth;
 use shared::stats::likelihood::{analyze_delta, optimum};
@@ -146,7 +153,7 @@ fn bench_calibration(c: &mut Criterion) {
                     gs: &[],
                 })
                 .collect();
-            pseudo_optima(
+            pseudo_optima_in_threads(
                 &grid,
                 &samples,
                 &dens,
@@ -154,6 +161,7 @@ fn bench_calibration(c: &mut Criterion) {
                 usize::MAX,
                 Method::KeepBasis,
                 settings.clone(),
+                1,
             )
             .expect("calibrates")
         })
@@ -235,6 +243,145 @@ fn bench_cross_fit(c: &mut Criterion) {
     }
 }
 
+/// Wall and CPU seconds of the calibrations one thread count ran, and the bytes of its
+/// answers.
+#[derive(Default)]
+struct Timings {
+    wall: Vec<f64>,
+    cpu: Vec<f64>,
+    bytes: Option<Vec<u8>>,
+}
+
+/// The CPU time (user + system) of this process and all its threads so far, from
+/// /proc/self/stat (in USER_HZ = 100 ticks a second); None off Linux.
+fn process_cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // The fields after the command name, which is in parentheses and may hold spaces.
+    let after = stat.rsplit_once(')')?.1;
+    let fields: Vec<&str> = after.split_whitespace().collect();
+    // utime and stime are fields 14 and 15 of proc(5); `after` starts at field 3.
+    let ticks: f64 = fields.get(11)?.parse::<f64>().ok()? + fields.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0)
+}
+
+/// The bytes of a cross-fit's answers: every pseudo-experiment's grid index and the bits
+/// of its δ̂, row by row in order, then the germs of each row.
+fn answer_bytes(pseudo: &[Vec<shared::stats::calibration::Pseudo>], germs: &[usize]) -> Vec<u8> {
+    let mut out = Vec::new();
+    for row in pseudo {
+        out.extend((row.len() as u64).to_le_bytes());
+        for p in row {
+            out.extend((p.index as u64).to_le_bytes());
+            out.extend(p.delta_hat.to_bits().to_le_bytes());
+        }
+    }
+    for g in germs {
+        out.extend((*g as u64).to_le_bytes());
+    }
+    out
+}
+
+/// The default calibration of a 10-record job (the seed's likelihood, 10-fold cross-fit,
+/// random groups of 10 germs, 10 δ × 400 spectra) on 1 and 2 threads: criterion's
+/// estimates, then the minimum wall and CPU time of each and whether their bytes agree.
+fn bench_cross_fit_threads(c: &mut Criterion) {
+    use shared::stats::calibration::{CrossFitSettings, FittedLikelihood, Groups, cross_fit};
+    use shared::stats::grid::GridModel;
+    use std::cell::RefCell;
+    use std::time::Instant;
+    let grid: Vec<f64> = (1..=10).map(|i| 0.01 * i as f64).collect();
+    let sets: Vec<Vec<Vec<f64>>> = grid
+        .iter()
+        .map(|&d| (0..400).map(|i| spectrum(d, &mut Rng(1000 + i))).collect())
+        .collect();
+    let germs: Vec<u64> = (0..400).collect();
+    let settings = LikelihoodSettings {
+        likelihood: Likelihood::Seed,
+        eps: 1e-4,
+        n_red: None,
+        bandwidth: Bandwidth::Silverman,
+        summary: Default::default(),
+        channels: Vec::new(),
+    };
+    let samples: Vec<DeltaSamples> = sets
+        .iter()
+        .map(|s| DeltaSamples {
+            spectra: s,
+            germs: &germs,
+            gs: &[],
+        })
+        .collect();
+    let fit = |kept: &[DeltaSamples]| -> Result<FittedLikelihood, _> {
+        Ok(Box::new(GridModel::fit(&grid, kept, &settings)?) as FittedLikelihood)
+    };
+    let thread_counts = [1usize, 2];
+    let timings: Vec<RefCell<Timings>> = thread_counts.iter().map(|_| Default::default()).collect();
+    let mut group = c.benchmark_group("cross_fit_threads");
+    for (&threads, timing) in thread_counts.iter().zip(&timings) {
+        group.bench_function(format!("seed_10x400_m10/{threads}"), |b| {
+            b.iter_custom(|iters| {
+                let mut total = std::time::Duration::ZERO;
+                for _ in 0..iters {
+                    let cpu = process_cpu_seconds();
+                    let t = Instant::now();
+                    let (pseudo, used) = cross_fit(
+                        &grid,
+                        black_box(&samples),
+                        10,
+                        &CrossFitSettings {
+                            from_fold: 0,
+                            folds: 10,
+                            groups: Groups::Random,
+                            per_delta: None,
+                            seed: 1,
+                            threads,
+                        },
+                        &fit,
+                    )
+                    .expect("calibrates");
+                    let wall = t.elapsed();
+                    total += wall;
+                    let mut timing = timing.borrow_mut();
+                    timing.wall.push(wall.as_secs_f64());
+                    if let (Some(a), Some(b)) = (cpu, process_cpu_seconds()) {
+                        timing.cpu.push(b - a);
+                    }
+                    let bytes = answer_bytes(&pseudo, &used);
+                    match &timing.bytes {
+                        None => timing.bytes = Some(bytes),
+                        Some(first) => assert_eq!(first, &bytes, "{threads} threads: other bytes"),
+                    }
+                }
+                total
+            })
+        });
+    }
+    group.finish();
+    let min = |v: &[f64]| v.iter().copied().fold(f64::INFINITY, f64::min);
+    let ran: Vec<(usize, Timings)> = thread_counts
+        .iter()
+        .zip(timings)
+        .map(|(&t, r)| (t, r.into_inner()))
+        .filter(|(_, r)| !r.wall.is_empty())
+        .collect();
+    for (threads, r) in &ran {
+        println!(
+            "cross_fit_threads seed_10x400_m10, {threads} thread(s): wall {:.3} s, CPU {:.2} s \
+             (min of {} runs)",
+            min(&r.wall),
+            min(&r.cpu),
+            r.wall.len()
+        );
+    }
+    if let [(_, one), (_, two)] = ran.as_slice() {
+        println!(
+            "cross_fit_threads seed_10x400_m10: 2 threads / 1 thread = {:.3} (wall), same bytes: {}",
+            min(&two.wall) / min(&one.wall),
+            if one.bytes == two.bytes { "yes" } else { "NO" }
+        );
+    }
+}
+
 criterion_group!(spectrum_benches, bench_spectrum);
 criterion_group! {
     name = calibration_benches;
@@ -242,7 +389,7 @@ criterion_group! {
     config = Criterion::default()
         .sample_size(10)
         .measurement_time(std::time::Duration::from_secs(60));
-    targets = bench_calibration, bench_cross_fit
+    targets = bench_calibration, bench_cross_fit, bench_cross_fit_threads
 }
 criterion_group! {
     name = analysis_benches;

@@ -30,7 +30,8 @@ use crate::random::GMatrix;
 use crate::stats::calibration::{
     CalibrationRow, Candidate, ConfidenceSet, CrossFitSettings, DeltaSamples, FittedLikelihood,
     LikelihoodChoice, LikelihoodSettings, Method, Observed, Provenance, Pseudo, SetSettings,
-    cross_fit, kept_samples, mean_set_size, on_the_grid, pseudo_optima, summarize_pseudo,
+    available_threads, cross_fit, kept_samples, mean_set_size, on_the_grid, pseudo_optima,
+    summarize_pseudo,
 };
 use crate::stats::channels::Channels;
 use crate::stats::convergence::{Verdict, conv_history, verdict};
@@ -701,7 +702,7 @@ fn job_cross_fit(
     from_fold: usize,
 ) -> Result<(Vec<Vec<Pseudo>>, Vec<usize>), AnalysisError> {
     let c = job.spec.analysis.calibration.clone().unwrap_or_default();
-    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let threads = available_threads();
     let fit = |kept: &[DeltaSamples]| -> Result<FittedLikelihood, AnalysisError> {
         Ok(Box::new(GridModel::fit(grid, kept, settings)?))
     };

@@ -204,7 +204,8 @@ fn positions(germs: &[u64], left_out: &[u64]) -> Vec<usize> {
 /// δ_opt (grid index) of every pseudo-experiment of every δ_i: `result[i]` lists them.
 ///
 /// `dens` are the densities of the whole samples (used by KeepBasis; Refit rebuilds its
-/// own with `settings`). `cap_per_delta` bounds the groups of each δ.
+/// own with `settings`). `cap_per_delta` bounds the groups of each δ. On every core the
+/// machine has ([`available_threads`]); see [`pseudo_optima_in_threads`].
 pub fn pseudo_optima(
     deltas: &[f64],
     samples: &[DeltaSamples],
@@ -214,89 +215,121 @@ pub fn pseudo_optima(
     method: Method,
     settings: LikelihoodSettings,
 ) -> Result<Vec<Vec<usize>>, AnalysisError> {
+    pseudo_optima_in_threads(
+        deltas,
+        samples,
+        dens,
+        m,
+        cap_per_delta,
+        method,
+        settings,
+        available_threads(),
+    )
+}
+
+/// [`pseudo_optima`] on up to `threads` threads. Each pseudo-experiment (δ_i, group) is
+/// one piece of work whose sums are made in the same order whoever runs it, and the
+/// answers are gathered in (δ_i, group) order: the same bytes for any `threads`.
+#[allow(clippy::too_many_arguments)]
+pub fn pseudo_optima_in_threads(
+    deltas: &[f64],
+    samples: &[DeltaSamples],
+    dens: &[DeltaDensity],
+    m: usize,
+    cap_per_delta: usize,
+    method: Method,
+    settings: LikelihoodSettings,
+    threads: usize,
+) -> Result<Vec<Vec<usize>>, AnalysisError> {
     let n_delta = deltas.len();
     if m == 0 {
         return Err(AnalysisError::InvalidParameter(
             "the calibration needs groups of at least one germ".into(),
         ));
     }
-    match method {
-        Method::CrossFit => Err(AnalysisError::InvalidParameter(
-            "the cross-fit calibration is `cross_fit`, not `pseudo_optima`".into(),
-        )),
+    // (i, group) of every pseudo-experiment, δ_i by δ_i: the order of the answers.
+    let units: Vec<(usize, std::ops::Range<usize>)> = samples
+        .iter()
+        .enumerate()
+        .flat_map(|(i, s)| {
+            groups(s.germs, m, cap_per_delta)
+                .into_iter()
+                .map(move |g| (i, g))
+        })
+        .collect();
+    let answers = match method {
+        Method::CrossFit => {
+            return Err(AnalysisError::InvalidParameter(
+                "the cross-fit calibration is `cross_fit`, not `pseudo_optima`".into(),
+            ));
+        }
         Method::KeepBasis => {
-            // coords[k][i]: the coordinates of δ_i's spectra in δ_k's density, row-major.
-            let mut coords: Vec<Vec<Vec<f64>>> = Vec::with_capacity(n_delta);
-            for d in dens {
+            // coords[k * n_delta + i]: the coordinates of δ_i's spectra in δ_k's
+            // density, row-major.
+            let coords: Vec<Vec<f64>> = in_threads(n_delta * n_delta, threads, &|u| {
+                let (d, s) = (&dens[u / n_delta], &samples[u % n_delta]);
                 let n = d.n_components();
-                let mut per_i = Vec::with_capacity(n_delta);
-                for s in samples {
-                    let mut c = vec![0.0; n * s.spectra.len()];
-                    for (j, w) in s.spectra.iter().enumerate() {
-                        d.coords_into(w, &mut c[j * n..(j + 1) * n])?;
-                    }
-                    per_i.push(c);
+                let mut c = vec![0.0; n * s.spectra.len()];
+                for (j, w) in s.spectra.iter().enumerate() {
+                    d.coords_into(w, &mut c[j * n..(j + 1) * n])?;
                 }
-                coords.push(per_i);
-            }
-            let mut out = Vec::with_capacity(n_delta);
-            let mut l = vec![0.0; n_delta];
-            for (i, s) in samples.iter().enumerate() {
-                let mut opts = Vec::new();
-                for g in groups(s.germs, m, cap_per_delta) {
-                    let left_out = &s.germs[g.clone()];
-                    for (k, d) in dens.iter().enumerate() {
+                Ok(c)
+            })?;
+            in_threads(units.len(), threads, &|u| {
+                let (i, g) = &units[u];
+                let left_out = &samples[*i].germs[g.clone()];
+                let l: Vec<f64> = dens
+                    .iter()
+                    .enumerate()
+                    .map(|(k, d)| {
                         let n = d.n_components();
                         let excluded = positions(samples[k].germs, left_out);
-                        l[k] = g
-                            .clone()
-                            .map(|j| d.log10_without(&coords[k][i][j * n..(j + 1) * n], &excluded))
-                            .sum();
-                    }
-                    opts.push(argmax(&l));
-                }
-                out.push(opts);
-            }
-            Ok(out)
+                        let c = &coords[k * n_delta + i];
+                        g.clone()
+                            .map(|j| d.log10_without(&c[j * n..(j + 1) * n], &excluded))
+                            .sum()
+                    })
+                    .collect();
+                Ok(argmax(&l))
+            })?
         }
-        Method::Refit => {
-            let mut out = Vec::with_capacity(n_delta);
-            let mut l = vec![0.0; n_delta];
-            for s in samples {
-                let mut opts = Vec::new();
-                for g in groups(s.germs, m, cap_per_delta) {
-                    let left_out = &s.germs[g.clone()];
-                    let kept: Vec<Vec<Vec<f64>>> = samples
+        Method::Refit => in_threads(units.len(), threads, &|u| {
+            let (i, g) = &units[u];
+            let s = &samples[*i];
+            let left_out = &s.germs[g.clone()];
+            let kept: Vec<Vec<Vec<f64>>> = samples
+                .iter()
+                .map(|sk| {
+                    sk.spectra
                         .iter()
-                        .map(|sk| {
-                            sk.spectra
-                                .iter()
-                                .zip(sk.germs)
-                                .filter(|(_, germ)| !left_out.contains(germ))
-                                .map(|(w, _)| w.clone())
-                                .collect()
-                        })
-                        .collect();
-                    let refs: Vec<&[Vec<f64>]> = kept.iter().map(Vec::as_slice).collect();
-                    let refit = densities(
-                        deltas,
-                        &refs,
-                        settings.likelihood,
-                        settings.eps,
-                        settings.n_red,
-                        settings.bandwidth,
-                    )?;
-                    let experiments = &s.spectra[g.clone()];
-                    for (k, d) in refit.iter().enumerate() {
-                        l[k] = d.analysis(experiments)?.log_likelihood;
-                    }
-                    opts.push(argmax(&l));
-                }
-                out.push(opts);
-            }
-            Ok(out)
-        }
+                        .zip(sk.germs)
+                        .filter(|(_, germ)| !left_out.contains(germ))
+                        .map(|(w, _)| w.clone())
+                        .collect()
+                })
+                .collect();
+            let refs: Vec<&[Vec<f64>]> = kept.iter().map(Vec::as_slice).collect();
+            let refit = densities(
+                deltas,
+                &refs,
+                settings.likelihood,
+                settings.eps,
+                settings.n_red,
+                settings.bandwidth,
+            )?;
+            let experiments = &s.spectra[g.clone()];
+            let l: Vec<f64> = refit
+                .iter()
+                .map(|d| Ok(d.analysis(experiments)?.log_likelihood))
+                .collect::<Result<_, AnalysisError>>()?;
+            Ok(argmax(&l))
+        })?,
+    };
+    let mut out = vec![Vec::new(); n_delta];
+    for ((i, _), a) in units.iter().zip(answers) {
+        out[*i].push(a);
     }
+    Ok(out)
 }
 
 /// The acceptance region of row `i` (grid indices, increasing) at `level`.
@@ -693,7 +726,8 @@ pub struct CrossFitSettings {
     pub per_delta: Option<usize>,
     /// The seed of the random subsets' streams (the job's sampling seed).
     pub seed: u64,
-    /// Threads over the folds; the answer does not depend on it.
+    /// Threads of the fits and of the scoring ([`cross_fit`]); the answer does not
+    /// depend on it.
     pub threads: usize,
     /// Pseudo-experiments come from folds `from_fold … folds − 1` only (0: every fold).
     /// The likelihood chosen by `auto` on the first half of the folds is calibrated on
@@ -740,6 +774,14 @@ pub type FittedLikelihood = Box<dyn GridLikelihood + Send + Sync>;
 /// pseudo-experiments made of m germs of that fold, judged by it. `result[i]` lists the
 /// answers of δ_i's pseudo-experiments, fold by fold; the distinct germs of each row
 /// come back beside them.
+///
+/// On `settings.threads` threads, in two kinds of work: the fits of up to `threads`
+/// folds at once (one fold's fit each), then the scoring of those folds' records, one
+/// (fold, δ_i) at a time, so that the cores stay busy when the folds do not divide among
+/// them (the folds `auto` leaves to the calibration, 3 threads over 10 folds). No more
+/// than `threads` fits are held at once, as when each thread ran whole folds. Every sum
+/// is made inside one piece of work in a fixed order and the answers are gathered in
+/// (fold, δ_i) order: the bytes do not depend on the threads.
 pub fn cross_fit(
     deltas: &[f64],
     samples: &[DeltaSamples],
@@ -755,52 +797,84 @@ pub fn cross_fit(
         )));
     }
     let n_delta = deltas.len();
-    let one_fold = |f: usize| -> Result<Vec<(Vec<Pseudo>, usize)>, AnalysisError> {
-        if f < settings.from_fold {
-            return Ok(vec![(Vec::new(), 0); n_delta]);
-        }
-        let kept = kept_samples(samples, |g| g % k as u64 != f as u64);
-        let model = fit(&DeltaSamples::of_kept(&kept))?;
-        let mut out = Vec::with_capacity(n_delta);
-        let mut l = vec![0.0; n_delta];
-        for (i, s) in samples.iter().enumerate() {
-            let members: Vec<usize> = (0..s.germs.len())
-                .filter(|&p| s.germs[p] % k as u64 == f as u64)
-                .collect();
-            let mut rows = vec![0.0; members.len() * n_delta];
-            for (r, &p) in members.iter().enumerate() {
-                model.log10_record(&s.spectra[p], &mut rows[r * n_delta..(r + 1) * n_delta])?;
-            }
-            let groups = fold_groups(members.len(), m, settings, samples[i].germs.len(), i, f);
-            let mut used = vec![false; members.len()];
-            let mut answers = Vec::with_capacity(groups.len());
-            for g in &groups {
-                l.iter_mut().for_each(|x| *x = 0.0);
-                for &r in g {
-                    used[r] = true;
-                    for (x, y) in l.iter_mut().zip(&rows[r * n_delta..(r + 1) * n_delta]) {
-                        *x += y;
-                    }
-                }
-                answers.push(Pseudo {
-                    index: argmax(&l),
-                    delta_hat: super::likelihood::refine(deltas, &l),
-                });
-            }
-            out.push((answers, used.iter().filter(|&&u| u).count()));
-        }
-        Ok(out)
-    };
-    let per_fold = in_threads(k, settings.threads, &one_fold)?;
+    let threads = settings.threads.max(1);
     let mut pseudo = vec![Vec::new(); n_delta];
     let mut germs = vec![0usize; n_delta];
-    for fold in per_fold {
-        for (i, (answers, used)) in fold.into_iter().enumerate() {
-            pseudo[i].extend(answers);
-            germs[i] += used;
+    let folds: Vec<usize> = (settings.from_fold.min(k)..k).collect();
+    for batch in folds.chunks(threads) {
+        // Each piece of work keeps its own error, so that the one returned is the first
+        // a serial run would meet (fold by fold, its fit before its scoring), whatever
+        // the batches the threads make.
+        let models = in_threads(batch.len(), threads, &|b| {
+            let f = batch[b] as u64;
+            let kept = kept_samples(samples, |g| g % k as u64 != f);
+            Ok(fit(&DeltaSamples::of_kept(&kept)))
+        })?;
+        let scored = in_threads(batch.len() * n_delta, threads, &|u| {
+            let (b, i) = (u / n_delta, u % n_delta);
+            Ok(match &models[b] {
+                Ok(model) => Some(fold_answers(
+                    deltas,
+                    &samples[i],
+                    &**model,
+                    m,
+                    settings,
+                    i,
+                    batch[b],
+                )),
+                Err(_) => None,
+            })
+        })?;
+        let mut scored = scored.into_iter();
+        for model in models {
+            model?;
+            for (i, answer) in scored.by_ref().take(n_delta).enumerate() {
+                let (answers, used) = answer.expect("the fold's fit succeeded")?;
+                pseudo[i].extend(answers);
+                germs[i] += used;
+            }
         }
     }
     Ok((pseudo, germs))
+}
+
+/// The answers of δ_i's pseudo-experiments of fold f, judged by `model` (fitted
+/// without the fold), and how many distinct germs of the fold they used.
+fn fold_answers(
+    deltas: &[f64],
+    s: &DeltaSamples,
+    model: &(dyn GridLikelihood + Send + Sync),
+    m: usize,
+    settings: &CrossFitSettings,
+    i: usize,
+    f: usize,
+) -> Result<(Vec<Pseudo>, usize), AnalysisError> {
+    let (k, n_delta) = (settings.folds as u64, deltas.len());
+    let members: Vec<usize> = (0..s.germs.len())
+        .filter(|&p| s.germs[p] % k == f as u64)
+        .collect();
+    let mut rows = vec![0.0; members.len() * n_delta];
+    for (r, &p) in members.iter().enumerate() {
+        model.log10_record(&s.spectra[p], &mut rows[r * n_delta..(r + 1) * n_delta])?;
+    }
+    let groups = fold_groups(members.len(), m, settings, s.germs.len(), i, f);
+    let mut used = vec![false; members.len()];
+    let mut answers = Vec::with_capacity(groups.len());
+    let mut l = vec![0.0; n_delta];
+    for g in &groups {
+        l.iter_mut().for_each(|x| *x = 0.0);
+        for &r in g {
+            used[r] = true;
+            for (x, y) in l.iter_mut().zip(&rows[r * n_delta..(r + 1) * n_delta]) {
+                *x += y;
+            }
+        }
+        answers.push(Pseudo {
+            index: argmax(&l),
+            delta_hat: super::likelihood::refine(deltas, &l),
+        });
+    }
+    Ok((answers, used.iter().filter(|&&u| u).count()))
 }
 
 /// The groups of fold f of δ_i (positions among the fold's `members` of them): one germ
@@ -848,7 +922,15 @@ fn fold_groups(
         .collect()
 }
 
-/// `work(0)`, …, `work(n − 1)` on up to `threads` threads, answers in index order.
+/// The threads the analysis' calibration runs on: every core the machine has (the
+/// answer does not depend on it).
+pub fn available_threads() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+/// `work(0)`, …, `work(n − 1)` on up to `threads` threads, answers in index order (the
+/// first error in index order when any fails): which thread ran a piece of work changes
+/// nothing in what it returns.
 fn in_threads<T: Send>(
     n: usize,
     threads: usize,
@@ -1081,6 +1163,7 @@ mod tests {
             cross_fit(&GRID, &samples, 3, &settings, &fit).unwrap()
         };
         let (pseudo, used) = run(1);
+        assert_eq!((pseudo.clone(), used.clone()), run(2));
         assert_eq!((pseudo.clone(), used.clone()), run(3));
         // Random subsets of each fold need not use every germ of it.
         assert!(used.iter().all(|&u| (50..=60).contains(&u)), "{used:?}");
@@ -1088,6 +1171,253 @@ mod tests {
             assert_eq!(row.len(), 60);
             // Each record's answer is its own δ: the argmax is the row's.
             assert!(row.iter().all(|p| p.index == i), "row {i}: {row:?}");
+        }
+    }
+
+    /// Spectra of a small family like the job's (docs/method.md §3): a peak whose height
+    /// moves with δ plus δ-scaled fluctuations on 6 decaying patterns; realization j of
+    /// every δ is drawn from germ j (common random numbers), its normals from seed
+    /// `base + j`.
+    // Test data may use the platform's functions: never stored.
+    #[allow(clippy::disallowed_methods)]
+    fn family(grid: &[f64], n_s: usize, n_w: usize, base: u64) -> Vec<Vec<Vec<f64>>> {
+        use crate::stats::test_rng::TestRng;
+        grid.iter()
+            .map(|&d| {
+                (0..n_s)
+                    .map(|j| {
+                        let mut rng = TestRng::new(base + j as u64);
+                        let z: Vec<f64> = (0..6).map(|_| rng.normal()).collect();
+                        (0..n_w)
+                            .map(|k| {
+                                let x = k as f64 / n_w as f64;
+                                let peak = (1.0 + 8.0 * d) * (-((x - 0.4) / 0.1).powi(2)).exp();
+                                let fluct: f64 = z
+                                    .iter()
+                                    .enumerate()
+                                    .map(|(p, zp)| {
+                                        0.7f64.powi(p as i32)
+                                            * zp
+                                            * (std::f64::consts::PI * (p + 1) as f64 * x).sin()
+                                    })
+                                    .sum();
+                                2.0 + peak + 3.0 * d * fluct
+                            })
+                            .collect()
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+
+    /// The bytes of a calibration: its rows and confidence set as the result stores them
+    /// (JSON), after every pseudo-experiment's answer, bit for bit, in order.
+    fn calibration_bytes(grid: &[f64], pseudo: &[Vec<Pseudo>], germs: Vec<usize>) -> Vec<u8> {
+        let mut out = Vec::new();
+        for p in pseudo.iter().flatten() {
+            out.extend((p.index as u64).to_le_bytes());
+            out.extend(p.delta_hat.to_bits().to_le_bytes());
+        }
+        let (rows, set) = summarize_pseudo(
+            grid,
+            pseudo,
+            &Observed {
+                index: 2,
+                delta_hat: Some(0.051),
+            },
+            SetSettings {
+                level: 0.8,
+                ordering: Ordering::Central,
+            },
+            Provenance {
+                group_size: 3,
+                method: Method::CrossFit,
+                folds: Some(5),
+                germs,
+            },
+        );
+        out.extend(serde_json::to_vec(&(rows, set)).expect("serializes"));
+        out
+    }
+
+    /// The job's cross-fit (the seed's likelihood refitted per fold, random groups of 3)
+    /// gives the same bytes on 1, 2 and 3 threads, from every fold and from the folds
+    /// `auto` leaves it; the bytes do tell runs apart: another seed of the groups, or the
+    /// same answers in another order, give other bytes.
+    #[test]
+    fn the_cross_fit_has_the_same_bytes_on_any_threads() {
+        use crate::stats::grid::GridModel;
+        use crate::stats::kde::Bandwidth;
+        let grid = [0.02, 0.04, 0.06, 0.08, 0.10];
+        let spectra = family(&grid, 60, 24, 100);
+        let germs: Vec<u64> = (0..60).collect();
+        let samples: Vec<DeltaSamples> = spectra
+            .iter()
+            .map(|s| DeltaSamples {
+                spectra: s,
+                germs: &germs,
+                gs: &[],
+            })
+            .collect();
+        let likelihood = LikelihoodSettings {
+            likelihood: Likelihood::Seed,
+            eps: 1e-4,
+            n_red: None,
+            bandwidth: Bandwidth::Silverman,
+            summary: Default::default(),
+            channels: Vec::new(),
+        };
+        let fit = |kept: &[DeltaSamples]| -> Result<FittedLikelihood, AnalysisError> {
+            Ok(Box::new(GridModel::fit(&grid, kept, &likelihood)?))
+        };
+        let run = |threads, seed, from_fold| {
+            let settings = CrossFitSettings {
+                from_fold,
+                folds: 5,
+                groups: Groups::Random,
+                per_delta: None,
+                seed,
+                threads,
+            };
+            let (pseudo, germs) = cross_fit(&grid, &samples, 3, &settings, &fit).unwrap();
+            (pseudo, germs)
+        };
+        for from_fold in [0, 2] {
+            let (pseudo, germs) = run(1, 7, from_fold);
+            assert_eq!(pseudo[0].len(), 60 - 12 * from_fold);
+            let one = calibration_bytes(&grid, &pseudo, germs.clone());
+            for threads in [2, 3] {
+                let (p, g) = run(threads, 7, from_fold);
+                assert!(
+                    calibration_bytes(&grid, &p, g) == one,
+                    "{threads} threads, from fold {from_fold}"
+                );
+            }
+            // Controls: the groups of another seed, and the same answers reversed.
+            let (p, g) = run(2, 8, from_fold);
+            assert!(calibration_bytes(&grid, &p, g) != one);
+            let reversed: Vec<Vec<Pseudo>> = pseudo
+                .iter()
+                .map(|r| r.iter().rev().copied().collect())
+                .collect();
+            assert!(calibration_bytes(&grid, &reversed, germs) != one);
+        }
+    }
+
+    /// Keep-basis and refit give the same δ_opt, in the same order, on 1, 2 and 3
+    /// threads; other realizations of the same family give others (the comparison can
+    /// fail).
+    #[test]
+    fn keep_basis_and_refit_do_not_depend_on_the_threads() {
+        use crate::stats::kde::Bandwidth;
+        let grid = [0.02, 0.04, 0.06, 0.08, 0.10];
+        let germs: Vec<u64> = (0..40).collect();
+        let settings = LikelihoodSettings {
+            likelihood: Likelihood::Seed,
+            eps: 1e-4,
+            n_red: None,
+            bandwidth: Bandwidth::Silverman,
+            summary: Default::default(),
+            channels: Vec::new(),
+        };
+        for (method, cap) in [(Method::KeepBasis, usize::MAX), (Method::Refit, 6)] {
+            let run = |base, threads| {
+                let spectra = family(&grid, 40, 24, base);
+                let samples: Vec<DeltaSamples> = spectra
+                    .iter()
+                    .map(|s| DeltaSamples {
+                        spectra: s,
+                        germs: &germs,
+                        gs: &[],
+                    })
+                    .collect();
+                let refs: Vec<&[Vec<f64>]> = spectra.iter().map(Vec::as_slice).collect();
+                let dens = densities(
+                    &grid,
+                    &refs,
+                    Likelihood::Seed,
+                    1e-4,
+                    None,
+                    Bandwidth::Silverman,
+                )
+                .unwrap();
+                pseudo_optima_in_threads(
+                    &grid,
+                    &samples,
+                    &dens,
+                    1,
+                    cap,
+                    method,
+                    settings.clone(),
+                    threads,
+                )
+                .unwrap()
+            };
+            let one = run(100, 1);
+            assert_eq!(one.iter().map(Vec::len).sum::<usize>(), 5 * cap.min(40));
+            assert_eq!(one, run(100, 2), "{method:?}");
+            assert_eq!(one, run(100, 3), "{method:?}");
+            assert_ne!(one, run(500, 2), "{method:?}");
+        }
+    }
+
+    /// A failing fit or record gives the error a serial run meets first (fold by fold,
+    /// the fit before the scoring), on any threads.
+    #[test]
+    fn the_cross_fit_reports_the_first_error_of_a_serial_run() {
+        struct Fails(u64);
+        impl GridLikelihood for Fails {
+            fn n_delta(&self) -> usize {
+                GRID.len()
+            }
+            fn log10_record(&self, spectrum: &[f64], out: &mut [f64]) -> Result<(), AnalysisError> {
+                if spectrum[0] as u64 == self.0 {
+                    return Err(AnalysisError::InvalidParameter(format!(
+                        "record {}",
+                        self.0
+                    )));
+                }
+                out.iter_mut().for_each(|o| *o = -spectrum[1]);
+                Ok(())
+            }
+        }
+        let germs: Vec<u64> = (0..40).collect();
+        let spectra: Vec<Vec<Vec<f64>>> = GRID
+            .iter()
+            .map(|&d| germs.iter().map(|&g| vec![g as f64, d]).collect())
+            .collect();
+        let samples: Vec<DeltaSamples> = spectra
+            .iter()
+            .map(|s| DeltaSamples {
+                spectra: s,
+                germs: &germs,
+                gs: &[],
+            })
+            .collect();
+        // Fold 1 (of 4) cannot be scored at germ 9, fold 2 cannot be fitted.
+        let fit = |kept: &[DeltaSamples]| -> Result<FittedLikelihood, AnalysisError> {
+            if !kept[0].germs.contains(&2) {
+                return Err(AnalysisError::InvalidParameter("fit without fold 2".into()));
+            }
+            Ok(Box::new(Fails(9)))
+        };
+        for (from_fold, expected) in [(0, "record 9"), (2, "fit without fold 2")] {
+            for threads in [1, 2, 3] {
+                let settings = CrossFitSettings {
+                    from_fold,
+                    folds: 4,
+                    groups: Groups::Consecutive,
+                    per_delta: None,
+                    seed: 1,
+                    threads,
+                };
+                let e = cross_fit(&GRID, &samples, 2, &settings, &fit).unwrap_err();
+                assert_eq!(
+                    e,
+                    AnalysisError::InvalidParameter(expected.into()),
+                    "{threads} threads, from fold {from_fold}"
+                );
+            }
         }
     }
 }
