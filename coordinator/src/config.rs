@@ -28,9 +28,9 @@ pub enum Command {
     /// processes, progress on stderr, the curve and δ_opt at the end.
     Local(LocalArgs),
     /// Write the figures of a saved result (`result.json`, as `GET /v1/jobs/{id}/result`
-    /// gives it) as SVG files: the same files as `local` writes. Also draws one run of
-    /// `worker simulate --out` (its record's figures and, with lateral modes, the whirl,
-    /// envelope and contact figures).
+    /// gives it) as SVG files: the same files as `local` writes; with --png, PNG files
+    /// of them beside. Also draws one run of `worker simulate --out` (its record's
+    /// figures and, with lateral modes, the whirl, envelope and contact figures).
     Figures(FiguresArgs),
     /// Copy the database while the service runs (`VACUUM INTO`: one consistent instant,
     /// compacted) and check the copy with `PRAGMA integrity_check`. A coordinator started
@@ -428,10 +428,22 @@ pub struct FiguresArgs {
     /// no such file exists, the id of a done job, whose figures are fetched from the
     /// coordinator of --url.
     pub result: PathBuf,
-    /// Directory for the SVG files, created if needed (default: the result's directory;
-    /// for a job, `figures-ID`).
+    /// Directory for the SVG files (and the PNG files of --png), created if needed
+    /// (default: the result's directory; for a job, `figures-ID`).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Also write each figure as NAME.png beside its NAME.svg (the SVGs are written as
+    /// without it), for a report: rasterized from that SVG with the font embedded in
+    /// this binary (DejaVu Sans 2.37), never the system's, so the same SVG gives the same
+    /// PNG bytes wherever this build runs (docs/api.md, "Figures as PNG").
+    #[arg(long)]
+    pub png: bool,
+    /// With --png: pixels per SVG unit, more than 0 and at most 8. A chart (760 × 440
+    /// units) is 1520 × 880 px at the default 2, the calibration (760 × 600) 1520 × 1200
+    /// px; each side is round(units × S).
+    #[arg(long, value_name = "S", default_value_t = crate::figures::png::DEFAULT_SCALE,
+          requires = "png", value_parser = crate::figures::png::parse_scale)]
+    pub png_scale: f32,
     /// With a job's id: the coordinator and your token.
     #[command(flatten)]
     pub connection: Connection,

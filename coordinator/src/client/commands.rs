@@ -412,9 +412,19 @@ pub fn figures(args: &FiguresArgs, id: &str) -> Result<ExitCode> {
                 .await?
                 .body;
             let file = out.join(format!("{name}.svg"));
-            std::fs::write(&file, svg).with_context(|| format!("writing {}", file.display()))?;
+            std::fs::write(&file, &svg).with_context(|| format!("writing {}", file.display()))?;
+            if args.png {
+                // Drawn from the bytes the coordinator served, as the offline command
+                // draws the SVG it wrote: the same SVG, the same PNG.
+                let text = std::str::from_utf8(&svg)
+                    .with_context(|| format!("{name}.svg from the coordinator is not UTF-8"))?;
+                crate::figures::png::write(text, args.png_scale, &out.join(format!("{name}.png")))?;
+            }
         }
         println!("figures: {} SVG files in {}", names.len(), out.display());
+        if args.png {
+            crate::figures::png::say_written(names.len(), args.png_scale, &out);
+        }
         Ok(ExitCode::SUCCESS)
     })
 }

@@ -1,6 +1,7 @@
-//! `coordinator figures RESULT.json [--out DIR]`: the figures of a saved result, offline
-//! — the same files as `coordinator local` writes and the same bytes as
-//! `GET /v1/jobs/{id}/figures/{name}.svg` serves (docs/api.md).
+//! `coordinator figures RESULT.json [--out DIR] [--png]`: the figures of a saved result,
+//! offline — the same files as `coordinator local` writes and the same bytes as
+//! `GET /v1/jobs/{id}/figures/{name}.svg` serves (docs/api.md); with `--png`, a PNG of
+//! each SVG beside it ([`super::png`]).
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -90,5 +91,15 @@ pub fn run(args: FiguresArgs) -> Result<ExitCode> {
     let written = super::write_figures(&figures, &out)
         .with_context(|| format!("writing the figures under {}", out.display()))?;
     println!("figures: {} SVG files in {}", written.len(), out.display());
+    if args.png {
+        for figure in &figures {
+            super::png::write(
+                &figure.svg(),
+                args.png_scale,
+                &out.join(format!("{}.png", figure.name)),
+            )?;
+        }
+        super::png::say_written(figures.len(), args.png_scale, &out);
+    }
     Ok(ExitCode::SUCCESS)
 }

@@ -7,6 +7,8 @@
 //! RESULT.json` and `GET /v1/jobs/{id}/figures/{name}.svg` (docs/api.md) — and it is a
 //! pure function of the result, so the three give the same bytes.
 //!
+//! `coordinator figures --png` also rasterizes them ([`png`]), with one embedded font.
+//!
 //! The SVG is written by hand ([`chart`], [`calibration`]) rather than by a plotting
 //! crate: the defects a result's figures must avoid (a NaN bridged by a line, a legend
 //! of 200 δ, a point at −46 000 flattening the curve) are decided by code of our own
@@ -17,6 +19,7 @@ pub mod chart;
 pub mod command;
 mod labels;
 pub mod lateral;
+pub mod png;
 mod sampling;
 
 use std::path::{Path, PathBuf};

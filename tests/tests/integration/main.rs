@@ -13,6 +13,7 @@ mod devtools;
 mod disk_full;
 mod fencing;
 mod figures;
+mod figures_png;
 mod hangup;
 mod identification;
 mod lateral;
