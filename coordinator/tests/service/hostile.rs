@@ -839,7 +839,15 @@ async fn malformed_requests_get_a_4xx_naming_the_field_and_change_nothing() {
     }
     assert_eq!(before.len(), after.len());
     let (_, job_after) = call(s, "GET", &format!("/v1/jobs/{id}"), Some(CLIENT), None).await;
-    assert_eq!(job_before, job_after);
+    // The view but its live estimates (the queue's rate and ETA, why it waits), which
+    // follow the clock and the workers' last contact, not the stored rows.
+    let stored_part = |mut view: Value| {
+        for live in ["queue", "waiting"] {
+            view.as_object_mut().unwrap().remove(live);
+        }
+        view
+    };
+    assert_eq!(stored_part(job_before), stored_part(job_after));
 
     // The comparison does see a change: a well-formed cancel changes the job's row.
     let (status, _) = call(s, "DELETE", &format!("/v1/jobs/{id}"), Some(CLIENT), None).await;
