@@ -177,9 +177,69 @@ pub fn job_realizations(job: &PreparedJob) -> u64 {
 pub const DRY_RUN_STEPS: u64 = 20_000;
 
 /// What `POST /v1/jobs?dry_run=true` answers (docs/api.md): the job as it would run,
-/// nothing stored.
-pub fn dry_run(planner: &Planner, job: &PreparedJob) -> serde_json::Value {
-    use serde_json::json;
+/// nothing stored. Its fields are in alphabetical order, the order of the `json!` object
+/// it replaced (serde_json sorts an object's keys), so the answer keeps its bytes.
+#[derive(serde::Serialize, schemars::JsonSchema)]
+pub struct DryRun {
+    /// The memory bound of its analysis at its largest, bytes.
+    pub analysis_memory_bytes: u64,
+    /// A time step's cost timed here, times the steps.
+    pub cpu_seconds: DryRunCpu,
+    /// Per δ.
+    pub deltas: Vec<DryRunDelta>,
+    /// Always `true`: nothing was stored.
+    pub dry_run: bool,
+    /// The realizations of the fixed tasks, of the first batches, at most.
+    pub realizations: DryRunRealizations,
+    /// The job as it would be stored, every default resolved (a JSON value: its keys
+    /// sorted, as the answer always wrote them).
+    #[schemars(with = "JobSpec")]
+    pub spec: serde_json::Value,
+    /// t_end / dt.
+    pub time_steps_per_realization: u64,
+}
+
+/// The dry run's `cpu_seconds` (null where the deterministic run fails).
+#[derive(serde::Serialize, schemars::JsonSchema)]
+pub struct DryRunCpu {
+    /// For the realizations at most.
+    pub at_most: Option<f64>,
+    /// For the first realizations.
+    pub first: Option<f64>,
+    /// The steps timed.
+    pub measured_steps: u64,
+    /// For one realization.
+    pub per_realization: Option<f64>,
+}
+
+/// One δ of the dry run.
+#[derive(serde::Serialize, schemars::JsonSchema)]
+pub struct DryRunDelta {
+    /// 2 × `max_realizations`.
+    pub at_most: u64,
+    /// The candidate δ.
+    pub delta: f64,
+    /// `sampling.max_realizations`.
+    pub max_realizations: usize,
+    /// Racing's cap included.
+    pub min_realizations: usize,
+    /// The realizations of its first batches.
+    pub planned_first: usize,
+}
+
+/// The dry run's `realizations`.
+#[derive(serde::Serialize, schemars::JsonSchema)]
+pub struct DryRunRealizations {
+    /// Every realization it may draw.
+    pub at_most: u64,
+    /// The fixed tasks and every δ's first batches.
+    pub first: u64,
+    /// The deterministic run and the synthetic records.
+    pub fixed: u64,
+}
+
+/// [`DryRun`] of `job`.
+pub fn dry_run(planner: &Planner, job: &PreparedJob) -> DryRun {
     let (_, planned) = planner.first_batches(job);
     let s = &job.spec.sampling;
     let at_most_per_delta = 2 * s.max_realizations as u64;
@@ -190,26 +250,36 @@ pub fn dry_run(planner: &Planner, job: &PreparedJob) -> serde_json::Value {
     let first: u64 = planned.iter().map(|&n| n as u64).sum::<u64>() + fixed;
     let at_most = job.deltas.len() as u64 * at_most_per_delta + fixed;
     let per_realization = seconds_per_step.map(|t| t * steps as f64);
-    json!({
-        "dry_run": true,
-        "spec": job.spec,
-        "deltas": job.deltas.iter().zip(&planned).enumerate().map(|(i, (d, n))| json!({
-            "delta": d.value(),
-            "planned_first": n,
-            "min_realizations": job.rule_of(i).min_realizations,
-            "max_realizations": s.max_realizations,
-            "at_most": at_most_per_delta,
-        })).collect::<Vec<_>>(),
-        "realizations": {"fixed": fixed, "first": first, "at_most": at_most},
-        "time_steps_per_realization": steps,
-        "cpu_seconds": {
-            "per_realization": per_realization,
-            "first": per_realization.map(|t| t * first as f64),
-            "at_most": per_realization.map(|t| t * at_most as f64),
-            "measured_steps": measured_steps,
+    DryRun {
+        analysis_memory_bytes: analysis_peak_bytes(job),
+        cpu_seconds: DryRunCpu {
+            at_most: per_realization.map(|t| t * at_most as f64),
+            first: per_realization.map(|t| t * first as f64),
+            measured_steps,
+            per_realization,
         },
-        "analysis_memory_bytes": analysis_peak_bytes(job),
-    })
+        deltas: job
+            .deltas
+            .iter()
+            .zip(&planned)
+            .enumerate()
+            .map(|(i, (d, n))| DryRunDelta {
+                at_most: at_most_per_delta,
+                delta: d.value(),
+                max_realizations: s.max_realizations,
+                min_realizations: job.rule_of(i).min_realizations,
+                planned_first: *n,
+            })
+            .collect(),
+        dry_run: true,
+        realizations: DryRunRealizations {
+            at_most,
+            first,
+            fixed,
+        },
+        spec: serde_json::to_value(&job.spec).unwrap_or(serde_json::Value::Null),
+        time_steps_per_realization: steps,
+    }
 }
 
 /// The seconds of one time step of `job`'s model on this machine: the first

@@ -16,6 +16,7 @@
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
+use crate::job::schema;
 use crate::job::{
     Deltas, JobError, JobSpec, Next, PreparedJob, RacingSpec, Reject, StageOutcome, StopReason,
 };
@@ -152,7 +153,7 @@ pub fn plan(job: &PreparedJob, delta_index: usize, drawn: &[Drawn]) -> Plan {
 }
 
 /// One point of L(δ).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct CurvePoint {
     /// The grid δ.
     pub delta: f64,
@@ -165,7 +166,7 @@ pub struct CurvePoint {
 }
 
 /// A realization re-run at a finer step.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Refined {
     /// Its realization index (germ).
     pub index: u64,
@@ -174,7 +175,7 @@ pub struct Refined {
 }
 
 /// A realization the solver could not finish at any step.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Failed {
     /// Its realization index (germ).
     pub index: u64,
@@ -183,10 +184,11 @@ pub struct Failed {
 }
 
 /// The result for one candidate δ (docs/method.md §5).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct DeltaResult {
     /// The likelihood analysis of this δ (its fields written flat, docs/result.md "Per δ").
     #[serde(flatten)]
+    #[schemars(with = "schema::ResultPart<schema::DeltaAnalysisPart>")]
     pub analysis: DeltaAnalysis,
     /// Realizations 0 … drawn − 1 were looked at to find the n_s usable ones.
     pub drawn: usize,
@@ -203,14 +205,16 @@ pub struct DeltaResult {
     /// Whether the tolerance was met before max_realizations.
     pub converged_by_tol: bool,
     /// Solver work summed over the n_s realizations.
+    #[schemars(with = "schema::SolverStatsSchema")]
     pub solver: SolverStats,
 }
 
 /// What the seed's figures 1–5 need.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Figures {
     /// The deterministic run on the window, every FIGURE_DECIMATION-th sample
     /// (figures 1 and 2a).
+    #[schemars(with = "schema::ResultPart<schema::RecordPart>")]
     pub deterministic: Record,
     /// Spectrum of the deterministic bit speed (figures 2b and 5).
     pub deterministic_spectrum: Vec<f64>,
@@ -229,11 +233,12 @@ pub struct Figures {
     /// The lateral summary of the deterministic run, from its whole record (the
     /// `seed` preset; absent without lateral modes).
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schemars(with = "Option<schema::ResultPart<schema::LateralSummaryPart>>")]
     pub lateral_summary: Option<LateralSummary>,
 }
 
 /// The whole result of a job (docs/method.md §5). A pure function of the spec.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct IdentificationResult {
     /// [`RESULT_SCHEMA_VERSION`] (0 when read from a result written before the field).
     #[serde(default)]
@@ -251,6 +256,7 @@ pub struct IdentificationResult {
     /// For each grid δ and the job's number of records m, the least sd an unbiased
     /// estimator can reach: seeing all of G_b, and seeing G₁₂ alone (docs/method.md §7).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    #[schemars(with = "Vec<schema::ResultPart<schema::FloorPart>>")]
     pub floors: Vec<Floor>,
     /// The maximum-likelihood δ of the synthetic experiments' own G_b: what an oracle
     /// that saw the random matrices would answer (absent unless every experiment is
@@ -259,10 +265,12 @@ pub struct IdentificationResult {
     pub oracle_delta: Option<f64>,
     /// The regression of the learned-summary likelihood (absent for the others).
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schemars(with = "Option<schema::ResultPart<schema::SummaryReportPart>>")]
     pub summary: Option<SummaryReport>,
     /// What `"likelihood": "auto"` chose and why (absent for a likelihood named in the
     /// spec).
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schemars(with = "Option<schema::ResultPart<schema::LikelihoodChoicePart>>")]
     pub likelihood_choice: Option<LikelihoodChoice>,
     /// L(δ), N_red and n_s of every grid δ.
     pub curve: Vec<CurvePoint>,
@@ -273,15 +281,19 @@ pub struct IdentificationResult {
     /// The spectrum of the first experiment.
     pub experiment_spectrum: Vec<f64>,
     /// G_b of the first experiment, if synthetic.
+    #[schemars(with = "Option<schema::GMatrixSchema>")]
     pub experiment_g: Option<GMatrix>,
     /// Every experiment's spectrum, in the order of the spec.
     pub experiment_spectra: Vec<Vec<f64>>,
     /// Every experiment's G_b (None unless synthetic), in the order of the spec.
+    #[schemars(with = "Vec<Option<schema::GMatrixSchema>>")]
     pub experiment_gs: Vec<Option<GMatrix>>,
     /// The Neyman confidence set of δ_opt and the calibration behind it (None when
     /// `analysis.calibration` is false).
+    #[schemars(with = "Option<schema::ResultPart<schema::ConfidenceSetPart>>")]
     pub confidence_set: Option<ConfidenceSet>,
     /// Per grid δ, where δ_opt falls when that δ is the truth (None when off).
+    #[schemars(with = "Option<Vec<schema::ResultPart<schema::CalibrationRowPart>>>")]
     pub calibration: Option<Vec<CalibrationRow>>,
     /// How an adaptive grid ended (absent for a fixed grid).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -304,7 +316,7 @@ pub struct IdentificationResult {
 
 /// Which arithmetic computed a result (docs/method.md §1, "The same bits on every node"): the fingerprint of the
 /// process that ran the analysis, and of every process whose realizations it used.
-#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct NumericsRecord {
     /// [`crate::numerics::fingerprint`] of the analysing process.
     pub fingerprint: String,
@@ -1069,7 +1081,7 @@ fn sample(
 
 /// How an adaptive grid ended (docs/result.md, "adaptation"); its stages are in the
 /// result's `spec.deltas.stages`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Adaptation {
     /// The stages that added δ.
     pub stages: usize,

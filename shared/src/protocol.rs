@@ -14,6 +14,7 @@
 //! token. A batch whose lease expired and was claimed again has a higher attempt, and
 //! the old holder's writes are answered 409 and change nothing.
 
+use crate::job::schema;
 use serde::{Deserialize, Serialize};
 use serde_json::value::RawValue;
 
@@ -114,7 +115,7 @@ impl std::str::FromStr for TaskKind {
 }
 
 /// `POST /v1/work/claim`: "give me a batch".
-#[derive(Clone, Debug, Serialize, Deserialize)]
+#[derive(Clone, Debug, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct ClaimRequest {
     /// The worker's id (`--worker-id`, or host, process id and a random suffix).
     pub worker_id: String,
@@ -135,7 +136,7 @@ pub struct ClaimRequest {
 }
 
 /// The answer to a claim: a batch, or when to ask again.
-#[derive(Clone, Debug, Serialize, Deserialize)]
+#[derive(Clone, Debug, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct ClaimResponse {
     /// None: nothing to do right now.
     pub batch: Option<Batch>,
@@ -147,7 +148,7 @@ pub struct ClaimResponse {
 }
 
 /// A leased batch of tasks of one job.
-#[derive(Clone, Debug, Serialize, Deserialize)]
+#[derive(Clone, Debug, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Batch {
     /// The batch's id, in the paths of the writes that follow.
     pub batch_id: i64,
@@ -158,6 +159,7 @@ pub struct Batch {
     /// grow").
     pub job_id: String,
     /// The job spec (JSON of `shared::job::JobSpec`), unless the claim listed the job as known.
+    #[schemars(with = "Option<crate::job::JobSpec>")]
     pub spec: Option<Box<RawValue>>,
     /// The tasks, in the order the upload should list them (any order is accepted).
     pub tasks: Vec<Task>,
@@ -168,7 +170,7 @@ pub struct Batch {
 }
 
 /// Heartbeat and release: who holds which attempt.
-#[derive(Clone, Debug, Serialize, Deserialize)]
+#[derive(Clone, Debug, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct LeaseRequest {
     /// The worker's id, as in its claim.
     pub worker_id: String,
@@ -177,7 +179,7 @@ pub struct LeaseRequest {
 }
 
 /// What a heartbeat tells the worker to do with its batch.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Action {
     /// Keep going; the lease now ends at `lease_expires_at_ms`.
@@ -187,7 +189,7 @@ pub enum Action {
 }
 
 /// The answer to a heartbeat.
-#[derive(Clone, Debug, Serialize, Deserialize)]
+#[derive(Clone, Debug, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct HeartbeatResponse {
     /// Go on or stop.
     pub action: Action,
@@ -196,7 +198,7 @@ pub struct HeartbeatResponse {
 }
 
 /// The outputs of every task of a batch.
-#[derive(Clone, Debug, Serialize, Deserialize)]
+#[derive(Clone, Debug, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct UploadRequest {
     /// The worker's id, as in its claim.
     pub worker_id: String,
@@ -207,7 +209,7 @@ pub struct UploadRequest {
 }
 
 /// One task's output in an upload.
-#[derive(Clone, Debug, Serialize, Deserialize)]
+#[derive(Clone, Debug, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct TaskOutput {
     /// The task.
     pub task: Task,
@@ -215,11 +217,12 @@ pub struct TaskOutput {
     pub output: WireOutput,
     /// The full record of the deterministic task (the figures need it); None otherwise.
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schemars(with = "Option<schema::ResultPart<schema::RecordPart>>")]
     pub record: Option<Record>,
 }
 
 /// The answer to an upload.
-#[derive(Clone, Debug, Serialize, Deserialize)]
+#[derive(Clone, Debug, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct UploadResponse {
     /// Realizations newly stored.
     pub stored: usize,
@@ -233,17 +236,21 @@ pub struct UploadResponse {
 /// little-endian f64 bytes — the very bytes the coordinator stores — which is exact by
 /// construction and costs the coordinator no float parsing; the scalars are JSON numbers
 /// (exact with serde_json's `float_roundtrip`).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct WireOutput {
     /// [`RealizationOutput::conv`].
     pub conv: f64,
     /// [`RealizationOutput::g`].
+    #[schemars(with = "schema::GMatrixSchema")]
     pub g: GMatrix,
     /// [`RealizationOutput::stats`].
+    #[schemars(with = "schema::SolverStatsSchema")]
     pub stats: SolverStats,
     /// [`RealizationOutput::spectrum`], as bytes.
+    #[schemars(with = "schema::Base64F64s")]
     pub spectrum: F64s,
     /// [`RealizationOutput::omega_decimated`], as bytes.
+    #[schemars(with = "schema::Base64F64s")]
     pub omega_decimated: F64s,
     /// The step of a re-run at a finer Δt (None: the model's Δt).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -257,6 +264,7 @@ pub struct WireOutput {
     /// The window moments of ROP, TOB and WOB ([`Channels::to_values`]); empty for a
     /// failed realization (and from a worker that predates them).
     #[serde(default)]
+    #[schemars(with = "schema::Base64F64s")]
     pub channels: F64s,
 }
 
@@ -365,7 +373,7 @@ pub fn base64_decode(text: &str) -> Result<Vec<u8>, String> {
 
 /// A task that could not be simulated: the batch is offered again, and after
 /// `MAX_FAILURES` failures the job fails with this error.
-#[derive(Clone, Debug, Serialize, Deserialize)]
+#[derive(Clone, Debug, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct FailRequest {
     /// The worker's id, as in its claim.
     pub worker_id: String,
@@ -378,7 +386,7 @@ pub struct FailRequest {
 }
 
 /// The answer to a release or a fail.
-#[derive(Clone, Debug, Serialize, Deserialize)]
+#[derive(Clone, Debug, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct ReleaseResponse {
     /// Whether the batch went back to the queue (false: it was no longer held by this attempt).
     pub released: bool,

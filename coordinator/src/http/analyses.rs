@@ -4,36 +4,35 @@
 //! one and `…/{number}/result` serves its result byte for byte (its figures are in
 //! `figures.rs`).
 
-use axum::body::Bytes;
-use axum::extract::{Path, State};
-use axum::http::{StatusCode, header};
-use axum::response::{IntoResponse, Response};
-use axum::{Extension, Json};
-use serde_json::{Value, json};
-
+use super::answers::{AnalysisList, AnalysisView};
 use super::detached::detached;
 use super::error::ApiError;
 use super::params::check_analysis_number;
 use crate::access::User;
 use crate::service::AnalysisEntry;
 use crate::state::AppState;
+use axum::body::Bytes;
+use axum::extract::{Path, State};
+use axum::http::{StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use axum::{Extension, Json};
 
 /// An analysis as the API shows it, with the links to its result and figures.
-pub fn entry_json(id: &str, e: &AnalysisEntry) -> Value {
+pub fn entry_view(id: &str, e: &AnalysisEntry) -> AnalysisView {
     let base = format!("/v1/jobs/{id}/analyses/{}", e.number);
-    json!({
-        "number": e.number,
-        "state": e.state.as_str(),
-        "analysis": e.analysis,
-        "requested_by": e.requested_by,
-        "result": e.summary,
-        "error": e.error,
-        "created_at": e.created_at,
-        "updated_at": e.updated_at,
-        "status_url": base,
-        "result_url": format!("{base}/result"),
-        "figures_url": format!("{base}/figures"),
-    })
+    AnalysisView {
+        analysis: e.analysis.clone(),
+        created_at: e.created_at.clone(),
+        error: e.error.clone(),
+        figures_url: format!("{base}/figures"),
+        number: e.number,
+        requested_by: e.requested_by.clone(),
+        result: e.summary.clone(),
+        result_url: format!("{base}/result"),
+        state: e.state.as_str(),
+        status_url: base,
+        updated_at: e.updated_at.clone(),
+    }
 }
 
 /// `POST /v1/jobs/{id}/analyses` with `{"analysis": {…}}`, by the job's owner: 202 with
@@ -47,8 +46,8 @@ pub async fn request(
     let text = super::params::utf8_body(body)?;
     let (service, job, by) = (state.service.clone(), id.clone(), user.clone());
     let entry = detached(async move { service.analyses().request(&job, &text, &by).await }).await?;
-    let body = entry_json(&id, &entry);
-    let url = body["status_url"].as_str().unwrap_or_default().to_string();
+    let body = entry_view(&id, &entry);
+    let url = body.status_url.clone();
     Ok((StatusCode::ACCEPTED, [(header::LOCATION, url)], Json(body)).into_response())
 }
 
@@ -56,20 +55,20 @@ pub async fn request(
 pub async fn list(
     State(state): State<AppState>,
     Path(id): Path<String>,
-) -> Result<Json<Value>, ApiError> {
+) -> Result<Json<AnalysisList>, ApiError> {
     let entries = state.service.analyses().list(&id).await?;
-    let entries: Vec<Value> = entries.iter().map(|e| entry_json(&id, e)).collect();
-    Ok(Json(json!({"id": id, "analyses": entries})))
+    let analyses = entries.iter().map(|e| entry_view(&id, e)).collect();
+    Ok(Json(AnalysisList { analyses, id }))
 }
 
 /// `GET /v1/jobs/{id}/analyses/{number}`.
 pub async fn get(
     State(state): State<AppState>,
     Path((id, number)): Path<(String, String)>,
-) -> Result<Json<Value>, ApiError> {
+) -> Result<Json<AnalysisView>, ApiError> {
     let number = check_analysis_number(&number)?;
     let entry = state.service.analyses().get(&id, number).await?;
-    Ok(Json(entry_json(&id, &entry)))
+    Ok(Json(entry_view(&id, &entry)))
 }
 
 /// `GET /v1/jobs/{id}/analyses/{number}/result`: the whole result, as stored; 409 until

@@ -8,6 +8,11 @@ use axum::response::{IntoResponse, Response};
 use axum::{Extension, Json};
 use serde_json::{Value, json};
 
+use super::answers::{
+    Cancelled, DeltaView, GrownView, JobList, JobListEntry, JobView, NumericsView, OwnerView,
+    Patched, ProgressView, Purged, QueueAnswer, QueueView, RefusedWorkerView, Submitted,
+    WaitingEntry, WhoAmI, WorkerView, Workers,
+};
 use super::detached::detached;
 use super::error::ApiError;
 use crate::access::User;
@@ -36,7 +41,10 @@ pub async fn submit(
     Ok((
         StatusCode::CREATED,
         [(header::LOCATION, url.clone())],
-        Json(json!({"id": job.uid, "status_url": url})),
+        Json(Submitted {
+            id: job.uid,
+            status_url: url,
+        }),
     )
         .into_response())
 }
@@ -70,7 +78,7 @@ pub const MAX_PAGE: usize = 1000;
 pub async fn list(
     State(state): State<AppState>,
     query: Result<Query<Vec<(String, String)>>, QueryRejection>,
-) -> Result<Json<Value>, ApiError> {
+) -> Result<Json<JobList>, ApiError> {
     let pairs = query
         .map_err(|e| {
             ApiError::bad_request(format!("query: not a query string: {}", e.body_text()))
@@ -92,26 +100,31 @@ pub async fn list(
         })?;
     let ids: Vec<i64> = page.jobs.iter().map(|j| j.id).collect();
     let standings = state.service.jobs().standings(&ids).await?;
-    let jobs: Vec<Value> = page
+    let jobs: Vec<JobListEntry> = page
         .jobs
         .iter()
         .map(|j| {
             let standing = standings.get(&j.id);
-            json!({
-                "id": j.uid, "name": j.name, "owner": j.owner, "state": j.state.as_str(),
-                "created_at": j.created_at,
-                "priority": standing.map(|q| q.priority),
-                "queue": standing.map(queue_json),
-            })
+            JobListEntry {
+                created_at: j.created_at.clone(),
+                id: j.uid.clone(),
+                name: j.name.clone(),
+                owner: j.owner.clone(),
+                priority: standing.map(|q| q.priority),
+                queue: standing.map(queue_view),
+                state: j.state.as_str(),
+            }
         })
         .collect();
     let next_after = page
         .more
         .then(|| page.jobs.last().map(|j| j.uid.clone()))
         .flatten();
-    Ok(Json(
-        json!({"jobs": jobs, "next_after": next_after, "limit": limit}),
-    ))
+    Ok(Json(JobList {
+        jobs,
+        limit,
+        next_after,
+    }))
 }
 
 /// The query of `GET /v1/jobs`: `limit` in 1..=MAX_PAGE, `after` a job id, `order`
@@ -201,21 +214,32 @@ fn page_params(
 }
 
 /// The `queue` of a job in the view and the list (docs/api.md, "Fair shares").
-fn queue_json(q: &QueueStanding) -> Value {
-    json!({
-        "position": q.position,
-        "share": q.share(),
-        "realizations_per_second": q.rate,
-        "remaining": q.remaining,
-        "remaining_at_most": q.remaining_at_most,
-        "eta_seconds": q.eta_seconds(),
-    })
+fn queue_view(q: &QueueStanding) -> QueueView {
+    QueueView {
+        eta_seconds: q.eta_seconds(),
+        position: q.position,
+        realizations_per_second: q.rate,
+        remaining: q.remaining,
+        remaining_at_most: q.remaining_at_most,
+        share: q.share(),
+    }
 }
 
 /// One entry of the job view's `waiting` (docs/api.md, "Why a job waits"): its reason,
 /// a sentence, and the numbers behind it.
-fn waiting_json(w: &WaitReason) -> Value {
-    let mut entry = json!({"reason": w.name(), "detail": w.detail()});
+fn waiting_entry(w: &WaitReason) -> WaitingEntry {
+    let mut entry = WaitingEntry {
+        active_numerics: None,
+        admitted: None,
+        detail: w.detail(),
+        jobs_ahead: None,
+        max_share_per_owner: None,
+        numerics: None,
+        owner: None,
+        reason: w.name(),
+        share: None,
+        timeout_seconds: None,
+    };
     match w {
         WaitReason::NoAdmittedWorker {
             numerics,
@@ -223,23 +247,23 @@ fn waiting_json(w: &WaitReason) -> Value {
             active,
             ..
         } => {
-            entry["numerics"] = json!(numerics);
-            entry["admitted"] = json!(admitted);
-            entry["active_numerics"] = json!(active);
+            entry.numerics = Some(numerics.clone());
+            entry.admitted = Some(admitted.clone());
+            entry.active_numerics = Some(active.clone());
         }
         WaitReason::NoActiveWorker { timeout_seconds } => {
-            entry["timeout_seconds"] = json!(timeout_seconds);
+            entry.timeout_seconds = Some(*timeout_seconds);
         }
         WaitReason::OwnerShareCap {
             owner,
             share,
             max_share,
         } => {
-            entry["owner"] = json!(owner);
-            entry["share"] = json!(share);
-            entry["max_share_per_owner"] = json!(max_share);
+            entry.owner = Some(owner.clone());
+            entry.share = Some(*share);
+            entry.max_share_per_owner = Some(*max_share);
         }
-        WaitReason::JobsAhead { count } => entry["jobs_ahead"] = json!(count),
+        WaitReason::JobsAhead { count } => entry.jobs_ahead = Some(*count),
     }
     entry
 }
@@ -248,26 +272,24 @@ fn waiting_json(w: &WaitReason) -> Value {
 pub async fn status(
     State(state): State<AppState>,
     Path(id): Path<String>,
-) -> Result<Json<Value>, ApiError> {
+) -> Result<Json<JobView>, ApiError> {
     let view = state.service.jobs().status(&id).await?;
-    let deltas: Vec<Value> = view
+    let deltas: Vec<DeltaView> = view
         .deltas
         .iter()
-        .map(|d| {
-            json!({
-                "delta": d.delta,
-                "realizations": d.stored,
-                "converged": d.n_s.is_some(),
-                "n_s": d.n_s,
-                "planned": d.planned,
-                "conv": d.conv,
-                "n_red": d.n_red,
-                "log_likelihood": d.log_likelihood,
-                "failed": d.error.is_some(),
-                "error": d.error,
-                "stick": d.stick,
-                "failed_realizations": d.failed,
-            })
+        .map(|d| DeltaView {
+            conv: d.conv,
+            converged: d.n_s.is_some(),
+            delta: d.delta,
+            error: d.error.clone(),
+            failed: d.error.is_some(),
+            failed_realizations: d.failed,
+            log_likelihood: d.log_likelihood,
+            n_red: d.n_red,
+            n_s: d.n_s,
+            planned: d.planned,
+            realizations: d.stored,
+            stick: d.stick,
         })
         .collect();
     let result = match &view.summary {
@@ -276,31 +298,31 @@ pub async fn status(
     };
     let j = &view.job;
     let standing = state.service.jobs().standings(&[j.id]).await?.remove(&j.id);
-    let mut body = json!({
-        "id": j.uid,
-        "name": j.name,
-        "owner": j.owner,
-        "priority": standing.as_ref().map(|q| q.priority),
-        "queue": standing.as_ref().map(queue_json),
-        "state": j.state.as_str(),
-        "created_at": j.created_at,
-        "updated_at": j.updated_at,
-        "progress": {
-            "realizations_done": view.realizations_done,
-            "reused": j.reused,
-            "realizations_planned": view.realizations_planned,
+    let waiting = state
+        .service
+        .waiting(j)
+        .await?
+        .map(|reasons| reasons.iter().map(waiting_entry).collect());
+    Ok(Json(JobView {
+        created_at: j.created_at.clone(),
+        deltas,
+        error: j.error.clone(),
+        id: j.uid.clone(),
+        name: j.name.clone(),
+        owner: j.owner.clone(),
+        priority: standing.as_ref().map(|q| q.priority),
+        progress: ProgressView {
+            realizations_done: view.realizations_done,
+            realizations_planned: view.realizations_planned,
+            reused: j.reused,
         },
-        "deltas": deltas,
-        "result": result,
-        "error": j.error,
-    });
-    if j.realizations_purged {
-        body["realizations"] = json!("purged");
-    }
-    if let Some(reasons) = state.service.waiting(j).await? {
-        body["waiting"] = reasons.iter().map(waiting_json).collect();
-    }
-    Ok(Json(body))
+        queue: standing.as_ref().map(queue_view),
+        realizations: j.realizations_purged.then_some("purged"),
+        result,
+        state: j.state.as_str(),
+        updated_at: j.updated_at.clone(),
+        waiting,
+    }))
 }
 
 /// `GET /v1/jobs/{id}/result`: the whole result (docs/method.md §5), 409 until done.
@@ -315,8 +337,10 @@ pub async fn result(
 
 /// `GET /v1/whoami`: the user the request's token belongs to, as `owner` names it in
 /// the job views (so that a script can list its own jobs: `GET /v1/jobs?owner=…`).
-pub async fn whoami(Extension(user): Extension<User>) -> Json<Value> {
-    Json(json!({"user": user.as_str()}))
+pub async fn whoami(Extension(user): Extension<User>) -> Json<WhoAmI> {
+    Json(WhoAmI {
+        user: user.as_str().to_string(),
+    })
 }
 
 /// `GET /v1/jobs/{id}/result.csv`: the result as one table, a row per grid δ
@@ -445,20 +469,25 @@ pub async fn delete(
     Extension(user): Extension<User>,
     Path(id): Path<String>,
     query: DeleteQuery,
-) -> Result<Json<Value>, ApiError> {
-    if query.purge {
-        purge(state, user, id, query.keep_results).await
+) -> Result<Response, ApiError> {
+    Ok(if query.purge {
+        purge(state, user, id, query.keep_results)
+            .await?
+            .into_response()
     } else {
-        cancel(state, user, id).await
-    }
+        cancel(state, user, id).await?.into_response()
+    })
 }
 
 /// Cancel, by the job's owner only (403 for another user, docs/api.md); the holders of
 /// its batches are told to stop.
-async fn cancel(state: AppState, user: User, id: String) -> Result<Json<Value>, ApiError> {
+async fn cancel(state: AppState, user: User, id: String) -> Result<Json<Cancelled>, ApiError> {
     let (service, job) = (state.service.clone(), id.clone());
     detached(async move { service.jobs().cancel(&job, &user).await }).await?;
-    Ok(Json(json!({"id": id, "state": "cancelled"})))
+    Ok(Json(Cancelled {
+        id,
+        state: "cancelled",
+    }))
 }
 
 /// Remove a finished job and everything of it (`keep_results`: all but its result), by
@@ -468,61 +497,69 @@ async fn purge(
     user: User,
     id: String,
     keep_results: bool,
-) -> Result<Json<Value>, ApiError> {
+) -> Result<Json<Purged>, ApiError> {
     let (service, job) = (state.service.clone(), id.clone());
     let realizations =
         detached(async move { service.jobs().purge(&job, &user, keep_results).await }).await?;
-    Ok(Json(json!({
-        "id": id,
-        "purged": true,
-        "kept_result": keep_results,
-        "realizations_removed": realizations,
-    })))
+    Ok(Json(Purged {
+        id,
+        kept_result: keep_results,
+        purged: true,
+        realizations_removed: realizations,
+    }))
 }
 
 /// `GET /v1/workers`: the workers seen, most recent first.
-pub async fn workers(State(state): State<AppState>) -> Result<Json<Value>, ApiError> {
+pub async fn workers(State(state): State<AppState>) -> Result<Json<Workers>, ApiError> {
     let now = crate::store::now_ms();
-    let workers: Vec<Value> = state
+    let workers: Vec<WorkerView> = state
         .service
         .jobs()
         .workers()
         .await?
         .into_iter()
-        .map(|w| {
-            json!({
-                "id": w.id, "host": w.host, "build": w.build, "numerics": w.numerics,
-                "threads": w.threads,
-                "first_seen_ms": w.first_seen, "last_seen_ms": w.last_seen,
-                "seconds_since_seen": (now - w.last_seen) as f64 / 1000.0,
-            })
+        .map(|w| WorkerView {
+            build: w.build,
+            first_seen_ms: w.first_seen,
+            host: w.host,
+            id: w.id,
+            last_seen_ms: w.last_seen,
+            numerics: w.numerics,
+            seconds_since_seen: (now - w.last_seen) as f64 / 1000.0,
+            threads: w.threads,
         })
         .collect();
-    let refused: Vec<Value> = state
+    let refused: Vec<RefusedWorkerView> = state
         .service
         .jobs()
         .refused_workers()
         .into_iter()
-        .map(|w| {
-            let mut entry = json!({
-                "id": w.id, "host": w.host, "build": w.build, "numerics": w.numerics,
-                "reason": w.reason.name(), "refusals": w.refusals,
-                "first_refused_ms": w.first_refused, "last_refused_ms": w.last_refused,
-                "seconds_since_refused": (now - w.last_refused) as f64 / 1000.0,
-            });
-            if let RefusalReason::Protocol(p) = w.reason {
-                entry["protocol"] = json!(p);
-            }
-            entry
+        .map(|w| RefusedWorkerView {
+            protocol: match w.reason {
+                RefusalReason::Protocol(p) => Some(p),
+                _ => None,
+            },
+            reason: w.reason.name(),
+            build: w.build,
+            first_refused_ms: w.first_refused,
+            host: w.host,
+            id: w.id,
+            last_refused_ms: w.last_refused,
+            numerics: w.numerics,
+            refusals: w.refusals,
+            seconds_since_refused: (now - w.last_refused) as f64 / 1000.0,
         })
         .collect();
     let admitted = state.service.numerics();
-    Ok(Json(json!({
-        "workers": workers,
-        "refused": refused,
-        "numerics": {"coordinator": admitted.own, "accepted": admitted.accepted},
-        "build": crate::build(),
-    })))
+    Ok(Json(Workers {
+        build: crate::build(),
+        numerics: NumericsView {
+            accepted: admitted.accepted.clone(),
+            coordinator: admitted.own.clone(),
+        },
+        refused,
+        workers,
+    }))
 }
 
 /// The body of `PATCH /v1/jobs/{id}`: what may change of a job — its priority (while
@@ -555,7 +592,7 @@ pub async fn patch(
     Extension(user): Extension<User>,
     Path(id): Path<String>,
     body: Bytes,
-) -> Result<Json<Value>, ApiError> {
+) -> Result<Json<Patched>, ApiError> {
     let patch: JobPatch = shared::job::parse_json(std::str::from_utf8(&body).map_err(|e| {
         ApiError::bad_request(format!("body: the body is not UTF-8: {e}"))
             .with_detail(json!({"field": "body"}))
@@ -566,7 +603,13 @@ pub async fn patch(
         deltas: patch.deltas,
     };
     let grows = growth.max_realizations.is_some() || growth.deltas.is_some();
-    let mut answer = json!({"id": id});
+    let mut answer = Patched {
+        grown: None,
+        id: id.clone(),
+        previous_priority: None,
+        priority: None,
+        state: None,
+    };
     match (patch.priority, grows) {
         (None, false) => {
             return Err(ApiError::bad_request(
@@ -597,18 +640,18 @@ pub async fn patch(
             let previous =
                 detached(async move { service.jobs().set_priority(&job, &by, priority).await })
                     .await?;
-            answer["priority"] = json!(priority);
-            answer["previous_priority"] = json!(previous);
+            answer.priority = Some(priority);
+            answer.previous_priority = Some(previous);
         }
         (None, true) => {
             let (service, job, by) = (state.service.clone(), id.clone(), user.clone());
             let grown =
                 detached(async move { service.jobs().grow(&job, &by, &growth).await }).await?;
-            answer["state"] = json!(grown.state.as_str());
-            answer["grown"] = json!({
-                "deltas": grown.deltas,
-                "max_realizations": grown.max_realizations,
-                "batches": grown.batches,
+            answer.state = Some(grown.state.as_str());
+            answer.grown = Some(GrownView {
+                batches: grown.batches,
+                deltas: grown.deltas,
+                max_realizations: grown.max_realizations,
             });
         }
     }
@@ -617,24 +660,22 @@ pub async fn patch(
 
 /// `GET /v1/queue`: per owner, its active jobs, the realizations claimed for it per
 /// second over the last minute and its share of them.
-pub async fn queue(State(state): State<AppState>) -> Result<Json<Value>, ApiError> {
+pub async fn queue(State(state): State<AppState>) -> Result<Json<QueueAnswer>, ApiError> {
     let (owners, total) = state.service.jobs().queue().await?;
     let window = crate::store::share::SHARE_WINDOW_MS as f64 / 1000.0;
-    let owners: Vec<Value> = owners
+    let owners: Vec<OwnerView> = owners
         .iter()
-        .map(|o| {
-            json!({
-                "owner": o.owner,
-                "active_jobs": o.active_jobs,
-                "realizations_per_second": o.claimed_last_minute as f64 / window,
-                "share": (total > 0).then(|| o.claimed_last_minute as f64 / total as f64),
-            })
+        .map(|o| OwnerView {
+            active_jobs: o.active_jobs,
+            owner: o.owner.clone(),
+            realizations_per_second: o.claimed_last_minute as f64 / window,
+            share: (total > 0).then(|| o.claimed_last_minute as f64 / total as f64),
         })
         .collect();
-    Ok(Json(json!({
-        "window_seconds": window,
-        "realizations_per_second": total as f64 / window,
-        "max_share_per_owner": state.service.max_share_per_owner(),
-        "owners": owners,
-    })))
+    Ok(Json(QueueAnswer {
+        max_share_per_owner: state.service.max_share_per_owner(),
+        owners,
+        realizations_per_second: total as f64 / window,
+        window_seconds: window,
+    }))
 }

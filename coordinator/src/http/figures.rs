@@ -10,7 +10,9 @@ use axum::Json;
 use axum::extract::{Path, State};
 use axum::http::header;
 use axum::response::{IntoResponse, Response};
-use serde_json::{Value, json};
+use serde_json::json;
+
+use super::answers::{FigureEntry, FigureList};
 
 use super::error::ApiError;
 use super::params::check_analysis_number;
@@ -28,7 +30,7 @@ pub const FIGURE_CSP: &str = "default-src 'none'; style-src 'unsafe-inline'; san
 pub async fn list(
     State(state): State<AppState>,
     Path(id): Path<String>,
-) -> Result<Json<Value>, ApiError> {
+) -> Result<Json<FigureList>, ApiError> {
     list_of(&state, &id, 0).await
 }
 
@@ -37,7 +39,7 @@ pub async fn list(
 pub async fn analysis_list(
     State(state): State<AppState>,
     Path((id, number)): Path<(String, String)>,
-) -> Result<Json<Value>, ApiError> {
+) -> Result<Json<FigureList>, ApiError> {
     let number = check_analysis_number(&number)?;
     list_of(&state, &id, number).await
 }
@@ -52,13 +54,16 @@ pub async fn analysis_svg(
     svg_of(&state, &id, number, &file).await
 }
 
-async fn list_of(state: &AppState, id: &str, number: i64) -> Result<Json<Value>, ApiError> {
+async fn list_of(state: &AppState, id: &str, number: i64) -> Result<Json<FigureList>, ApiError> {
     let figures = state.service.figures().list(id, number).await?;
-    let figures: Vec<Value> = figures
+    let figures = figures
         .into_iter()
-        .map(|f| json!({"name": f.name, "title": f.title}))
+        .map(|f| FigureEntry {
+            name: f.name.to_string(),
+            title: f.title,
+        })
         .collect();
-    Ok(Json(json!({ "figures": figures })))
+    Ok(Json(FigureList { figures }))
 }
 
 /// `GET /v1/jobs/{id}/figures/{name}.svg`: one figure; 404 for a name the job's list

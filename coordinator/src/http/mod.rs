@@ -1,5 +1,6 @@
 //! The HTTP surface: the client API of docs/api.md ([`client_api`]), the worker protocol
-//! ([`worker_protocol`], messages in [`crate::protocol`]), `/healthz` and `/metrics`.
+//! ([`worker_protocol`], messages in [`crate::protocol`]), `/healthz`, `/metrics`, and
+//! the OpenAPI document of all of them ([`openapi`], its answers' types in [`answers`]).
 //!
 //! Around every route: a request id and no internal text in any answer
 //! ([`request_id`]), the `Host` one of the coordinator's names (421, [`hosts`]), bearer
@@ -15,6 +16,7 @@
 //! and turn outcomes into answers.
 
 pub mod analyses;
+pub mod answers;
 pub mod auth;
 pub mod client_api;
 pub mod detached;
@@ -22,6 +24,7 @@ pub mod error;
 pub mod failure_limit;
 pub mod figures;
 pub mod hosts;
+pub mod openapi;
 pub mod pages;
 pub mod params;
 pub mod request_id;
@@ -131,6 +134,7 @@ pub fn routes(state: AppState) -> Router<AppState> {
         .route("/healthz", get(|| async { "ok" }))
         .route("/readyz", get(readyz))
         .route("/metrics", get(metrics))
+        .route("/v1/openapi.json", get(openapi::serve))
         .fallback(|| async {
             ApiError::not_found("path: no such endpoint").with_detail(json!({"field": "path"}))
         })

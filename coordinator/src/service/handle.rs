@@ -126,15 +126,34 @@ impl Computed {
     }
 }
 
-/// The summary of a result shown in `GET /v1/jobs/{id}` (docs/api.md).
+/// The summary of a result shown in `GET /v1/jobs/{id}` (docs/api.md), as a JSON value:
+/// its keys sorted at every depth, as stored by every version (the confidence set's too).
 pub fn summary(result: &IdentificationResult) -> serde_json::Value {
-    serde_json::json!({
-        "delta_opt": result.delta_opt,
-        "curve": result.curve,
-        "on_grid_edge": result.on_grid_edge,
-        "confidence_set": result.confidence_set,
+    serde_json::to_value(ResultSummary {
+        confidence_set: result.confidence_set.as_ref(),
+        curve: &result.curve,
+        delta_opt: result.delta_opt,
+        on_grid_edge: result.on_grid_edge,
     })
+    .unwrap_or(serde_json::Value::Null)
 }
+
+/// The job view's `result` (docs/api.md, `GET /v1/jobs/{id}`): δ_opt, L(δ) and the
+/// confidence set of a done job; its schema is the document's (`GET /v1/openapi.json`).
+#[derive(serde::Serialize, schemars::JsonSchema)]
+pub struct ResultSummary<'a> {
+    /// The Neyman confidence set (null without a calibration).
+    #[schemars(with = "Option<ConfidenceSetPart>")]
+    pub confidence_set: Option<&'a shared::stats::calibration::ConfidenceSet>,
+    /// L(δ) of every grid δ.
+    pub curve: &'a [shared::identification::CurvePoint],
+    /// The δ of the largest L(δ).
+    pub delta_opt: f64,
+    /// Whether δ_opt is the first or last grid δ.
+    pub on_grid_edge: bool,
+}
+
+type ConfidenceSetPart = shared::job::schema::ResultPart<shared::job::schema::ConfidenceSetPart>;
 
 impl Service {
     /// The service over an open store; the analyses to run are sent on `analysis`.

@@ -39,7 +39,7 @@ impl Jobs<'_> {
     /// What the job of `body` would do (docs/api.md, `dry_run=true`): validated and
     /// admitted as a submit would, its first batches planned, a time step of its model
     /// timed on this machine; nothing stored.
-    pub async fn dry_run(&self, body: &str) -> Result<serde_json::Value, ServiceError> {
+    pub async fn dry_run(&self, body: &str) -> Result<crate::scheduler::DryRun, ServiceError> {
         let body = body.to_string();
         let job = crate::cpu::run(move || Scheduler::prepare(&body)).await?;
         self.0.scheduler().admit(&job).map_err(SpecError::Invalid)?;

@@ -27,7 +27,7 @@ pub use analyses::{Analyses, AnalysisEntry};
 pub use error::{Refused, ServiceError};
 pub use figures::{FigureEntry, Figures};
 pub use growth::{Grown, Growth};
-pub use handle::{Admitted, Analysed, AnalysisRequest, Computed, Service, summary};
+pub use handle::{Admitted, Analysed, AnalysisRequest, Computed, ResultSummary, Service, summary};
 pub use jobs::Jobs;
 pub use refused::{RefusalReason, RefusedWorker};
 pub use upload::UploadReport;

@@ -10,7 +10,9 @@
 //! - [`records`]: every fault of an `experiment.record` refused with its field, row or column;
 //! - [`spectra`]: the spectra of a done job as NumPy reads them;
 //! - [`sharing`] (with why a job waits, and the refused workers), [`retention`], [`space`],
-//!   [`readyz`], [`figures`], [`docs`], [`dry_run`].
+//!   [`readyz`], [`figures`], [`docs`], [`dry_run`];
+//! - [`openapi`]: `GET /v1/openapi.json` checked by openapi-spec-validator, every route in it,
+//!   the examples valid against its job spec schema, and the server refusing what it refuses.
 
 mod common;
 
@@ -21,6 +23,7 @@ mod docs;
 mod dry_run;
 mod figures;
 mod hostile;
+mod openapi;
 mod readyz;
 mod records;
 mod retention;

@@ -30,11 +30,37 @@ pub fn snap(x: f64) -> f64 {
     (x * 1e12).round() / 1e12
 }
 
+/// A candidate δ of a grid in the JSON Schema of the spec: in (0, √(3/7)).
+pub struct DeltaValue;
+
+impl schemars::JsonSchema for DeltaValue {
+    fn schema_name() -> std::borrow::Cow<'static, str> {
+        "DeltaValue".into()
+    }
+    fn inline_schema() -> bool {
+        true
+    }
+    fn json_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        schemars::json_schema!({
+            "type": "number",
+            "exclusiveMinimum": 0.0,
+            "exclusiveMaximum": delta_bound(),
+        })
+    }
+}
+
 /// The `deltas` field.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, schemars::JsonSchema)]
+#[schemars(untagged)]
 pub enum Deltas {
     /// The candidates, strictly increasing.
-    List(Vec<f64>),
+    List(
+        #[schemars(
+            with = "Vec<DeltaValue>",
+            length(min = 1, max = super::limits::MAX_DELTAS)
+        )]
+        Vec<f64>,
+    ),
     /// from, from + step, …, to, and what the adaptation added.
     Range(DeltaRange),
 }
@@ -89,14 +115,17 @@ impl<'de> Deserialize<'de> for Deltas {
 }
 
 /// A range of candidates, with the adaptation's settings and stages.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct DeltaRange {
     /// The first δ.
+    #[schemars(with = "DeltaValue")]
     pub from: f64,
     /// The last δ: from + a whole number of steps.
+    #[schemars(with = "DeltaValue")]
     pub to: f64,
     /// The spacing.
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
     pub step: f64,
     /// How the grid follows the data (absent: a fixed range).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -108,11 +137,12 @@ pub struct DeltaRange {
 }
 
 /// `deltas.adapt`: when and how far the grid grows.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct AdaptSpec {
     /// Steps added beyond an edge that δ_opt or the confidence set touches, per stage.
     #[serde(default = "two")]
+    #[schemars(range(min = 1))]
     pub extend_steps: usize,
     /// A set of fewer grid points than this is refined: the midpoints of the grid
     /// inside it and next to it are added.
@@ -120,17 +150,21 @@ pub struct AdaptSpec {
     pub min_points: usize,
     /// The finest spacing is step / 2^max_halvings.
     #[serde(default = "two_u32")]
+    #[schemars(range(max = 10))]
     pub max_halvings: u32,
     /// No δ above this is added (√(3/7), the admissible bound, when absent; a grid δ
     /// stays strictly below the bound).
     #[serde(default = "delta_bound")]
+    #[schemars(extend("exclusiveMinimum" = 0.0), range(max = delta_bound()))]
     pub max_delta: f64,
     /// The realizations the whole job may draw: a stage is added only when the draws so
     /// far and max_realizations for each added δ fit in it.
     #[serde(default = "default_budget")]
+    #[schemars(range(min = 1))]
     pub budget: usize,
     /// Stages at most.
     #[serde(default = "ten")]
+    #[schemars(range(max = 50))]
     pub max_stages: usize,
 }
 
@@ -164,7 +198,7 @@ impl Default for AdaptSpec {
 }
 
 /// Why a stage added its δ.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum StageReason {
     /// δ_opt or the set touched the grid's edge: whole steps beyond it.
@@ -174,7 +208,7 @@ pub enum StageReason {
 }
 
 /// One stage of an adaptive grid: what the analysis before it found, and the δ it added.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct GridStage {
     /// Why.
@@ -190,7 +224,7 @@ pub struct GridStage {
 }
 
 /// Why an adaptive grid stopped growing, in the result (`adaptation.stopped`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum StopReason {
     /// Neither δ_opt nor the set touches an edge, and the set is wide enough.

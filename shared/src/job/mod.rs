@@ -18,7 +18,7 @@
 //! under a new analysis block, or grown), `streams.rs` (the keys of the realizations a job
 //! could share with another), [`limits`], `error.rs` (the error
 //! that names a field, and the JSON parse that produces it), `run.rs` (tasks and their
-//! outputs). This file only names what they define.
+//! outputs), [`schema`] (what the spec's JSON Schema needs besides its types' derives). This file only names what they define.
 
 mod error;
 mod grid;
@@ -28,20 +28,21 @@ mod racing;
 pub mod record;
 mod revise;
 mod run;
+pub mod schema;
 mod spec;
 mod streams;
 
 pub use crate::stats::density::Likelihood;
 pub use error::{JobError, parse_json};
 pub use grid::{
-    AdaptSpec, DeltaRange, Deltas, GridStage, Next, StageOutcome, StageReason, StopReason,
-    delta_bound, seed_grid,
+    AdaptSpec, DeltaRange, DeltaValue, Deltas, GridStage, Next, StageOutcome, StageReason,
+    StopReason, delta_bound, seed_grid,
 };
 pub use prepare::{Experiment, PreparedJob};
 pub use racing::RacingSpec;
 pub use run::{FIGURE_DECIMATION, RealizationOutput, Task, TaskOutcome, run_tasks};
 pub use spec::{
-    AnalysisSpec, CalibrationSpec, Columns, ExperimentSpec, Experiments, JobSpec, ModelSpec,
-    RecordSpec, Reject, SamplingSpec,
+    AnalysisSpec, CalibrationFieldSchema, CalibrationSpec, Columns, ExperimentSpec, Experiments,
+    JobSpec, ModelSpec, RecordSpec, Reject, SamplingSpec,
 };
 pub use streams::StreamKeys;

@@ -18,7 +18,7 @@ use super::error::{JobError, err};
 use crate::stats::convergence::ConvergenceRule;
 
 /// `sampling.racing`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RacingSpec {
     /// A δ is raced only when none of its pseudo-experiments gave a δ_opt within this

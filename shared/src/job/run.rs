@@ -27,7 +27,7 @@ use crate::stats::error::AnalysisError;
 pub const FIGURE_DECIMATION: usize = 10;
 
 /// Something to simulate for a job.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Task {
     /// The deterministic model (G = I), for the figures.

@@ -3,13 +3,19 @@
 //! parses is well-formed, not yet valid, and the service answers the two differently
 //! (400 and 422).
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
 use super::Likelihood;
 use super::error::{JobError, err, parse_json};
 use super::grid::Deltas;
+use super::limits;
 use super::racing::RacingSpec;
+use super::schema::{
+    BandwidthSchema, CalibrationMethodSchema, ChannelSchema, GroupsSchema, LikelihoodSchema,
+    OrderingSchema, ParamValueSchema, SummarySettingsSchema,
+};
 use crate::model::params::ParamValue;
 use crate::stats::calibration::{Groups, Method as CalibrationMethod, Ordering};
 use crate::stats::channels::Channel;
@@ -18,11 +24,12 @@ use crate::stats::kde::Bandwidth;
 use crate::stats::summary::SummarySettings;
 
 /// A job as the user wrote it (docs/api.md, "Top level").
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct JobSpec {
     /// A label (`"unnamed"` when absent).
     #[serde(default = "default_name")]
+    #[schemars(length(max = limits::MAX_NAME))]
     pub name: String,
     /// The model: a preset and parameter overrides.
     pub model: ModelSpec,
@@ -43,6 +50,7 @@ pub struct JobSpec {
     /// written back (not in the stored spec, not in the result), so the result of a
     /// spec is the same at any priority.
     #[serde(default, skip_serializing)]
+    #[schemars(range(min = *limits::PRIORITIES.start(), max = *limits::PRIORITIES.end()))]
     pub priority: Option<i64>,
 }
 
@@ -51,27 +59,30 @@ fn default_name() -> String {
 }
 
 /// The `model` field: a preset and parameter overrides.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ModelSpec {
     /// A [`Preset`](crate::model::params::Preset) name, read by `Preset::parse` in
     /// `JobSpec::prepare`: an unknown preset is an invalid field (422, "model.preset"),
     /// not a malformed body.
+    #[schemars(extend("enum" = ["axial-torsional", "seed"]))]
     pub preset: String,
     /// Overrides of model parameters by name (`worker params` lists them).
     #[serde(default)]
+    #[schemars(with = "BTreeMap<String, ParamValueSchema>")]
     pub params: BTreeMap<String, ParamValue>,
 }
 
 /// The `experiment` field: one experimental observation, or several records of the same
 /// drill string whose log-likelihoods add (L(δ) = Σ_e L_e(δ)). Written back in the form
 /// it was given.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, JsonSchema)]
+#[schemars(untagged)]
 pub enum Experiments {
     /// A single object.
     One(ExperimentSpec),
     /// An array of them.
-    Many(Vec<ExperimentSpec>),
+    Many(#[schemars(length(min = 1, max = limits::MAX_EXPERIMENTS))] Vec<ExperimentSpec>),
 }
 
 impl Experiments {
@@ -125,22 +136,25 @@ fn one() -> u64 {
 }
 
 /// One experimental observation (docs/method.md §4).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case", deny_unknown_fields)]
 pub enum ExperimentSpec {
     /// `count` realizations of the same model at δ_exp, from germs 0 … count − 1 of the
     /// experiment's own stream (δ_exp = 0: the deterministic model).
     Synthetic {
         /// δ_exp: 0 (the deterministic model) or in (0, √(3/7)).
+        #[schemars(range(min = 0.0), extend("exclusiveMaximum" = super::delta_bound()))]
         delta: f64,
         /// The seed of the experiment stream (a stream no simulation uses).
         seed: u64,
         /// How many records (1 when absent).
         #[serde(default = "one")]
+        #[schemars(range(min = 1, max = limits::MAX_EXPERIMENTS))]
         count: u64,
         /// The channels each record carries besides ω_bit, taken from its simulation
         /// (docs/method.md §6.7); none by default.
         #[serde(default, skip_serializing_if = "Vec::is_empty")]
+        #[schemars(with = "Vec<ChannelSchema>")]
         channels: Vec<Channel>,
     },
     /// A measured ω_bit(t) (rad/s), samples at `sample_rate_hz` from `t0_s`, and the
@@ -148,10 +162,12 @@ pub enum ExperimentSpec {
     /// WOB (N).
     Series {
         /// The sampling rate, Hz.
+        #[schemars(extend("exclusiveMinimum" = 0.0))]
         sample_rate_hz: f64,
         /// The time of the first sample, s.
         t0_s: f64,
         /// ω_bit(t), rad/s.
+        #[schemars(length(max = limits::MAX_SERIES))]
         omega_bit: Vec<f64>,
         /// ROP, m/s.
         #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -170,6 +186,7 @@ pub enum ExperimentSpec {
     /// A spectrum on the job's frequency grid.
     Spectrum {
         /// W_k at each f_k (`n_freq` finite values ≥ 0).
+        #[schemars(inner(range(min = 0.0)))]
         values: Vec<f64>,
     },
 }
@@ -177,7 +194,7 @@ pub enum ExperimentSpec {
 /// `experiment.record`: a measured record as a CSV or TSV file (docs/api.md, "A record from a
 /// file"). The strings that choose (the unit, the delimiter, the alignment) are read by
 /// `JobSpec::prepare`, so a wrong one is an invalid field (422) naming its choices.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RecordSpec {
     /// The file's text.
@@ -194,12 +211,14 @@ pub struct RecordSpec {
     pub source: Option<String>,
     /// `"comma"` or `"tab"`; absent: a tab in the header line means tab, else comma.
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schemars(extend("enum" = ["comma", "tab", null]))]
     pub delimiter: Option<String>,
     /// The header of the time column (s, on the record's own clock).
     pub time: String,
     /// The header of the bit-speed column, or a list of them (one experiment each).
     pub omega_bit: Columns,
     /// The bit speed's unit: `"rad/s"`, `"rpm"` or `"Hz"` (revolutions per second).
+    #[schemars(extend("enum" = ["rad/s", "rpm", "Hz"]))]
     pub unit: String,
     /// The header of the ROP column (m/s).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -216,11 +235,13 @@ pub struct RecordSpec {
     /// Instead of `offset_s`: `"window"`, the record's first sample placed one resampler
     /// margin before the window's first instant.
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schemars(extend("enum" = ["window", null]))]
     pub align: Option<String>,
 }
 
 /// One column name, or a list of them; written back in the form given.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, JsonSchema)]
+#[schemars(untagged)]
 pub enum Columns {
     /// A single name.
     One(String),
@@ -269,20 +290,27 @@ impl<'de> Deserialize<'de> for Columns {
 
 /// The `sampling` field: the Monte Carlo's seed, sizes and stopping rule, and which
 /// realizations it leaves out.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct SamplingSpec {
     /// The seed of the realization streams (realization i uses the same germs at every δ).
     pub seed: u64,
-    /// Realizations per batch; the prefix rule checks multiples of it.
+    /// Realizations per batch; the prefix rule checks multiples of it (at most
+    /// `max_realizations`).
+    #[schemars(range(min = 1, max = limits::MAX_REALIZATIONS))]
     pub batch_size: usize,
-    /// No δ converges with fewer.
+    /// No δ converges with fewer (at least 2 × the experiments with a calibration).
+    #[schemars(range(min = 2, max = limits::MAX_REALIZATIONS))]
     pub min_realizations: usize,
-    /// A δ converges here at the latest.
+    /// A δ converges here at the latest (at least `min_realizations`; the δ count times
+    /// it at most 10⁶).
+    #[schemars(range(min = 2, max = limits::MAX_REALIZATIONS))]
     pub max_realizations: usize,
     /// How many previous batches the relative change of conv is checked against.
+    #[schemars(range(min = 1, max = limits::MAX_REALIZATIONS))]
     pub window: usize,
     /// The relative-change threshold of conv.
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
     pub tol: f64,
     /// Which realizations are left out and replaced by the next germs.
     pub reject: Reject,
@@ -292,7 +320,7 @@ pub struct SamplingSpec {
 }
 
 /// Which realizations the Monte Carlo leaves out (replaced by the next germs).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Reject {
     /// Keep every realization the solver finished.
@@ -351,54 +379,70 @@ impl Reject {
 }
 
 /// The `analysis` field: the window, the spectrum's grid and the likelihood's settings.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct AnalysisSpec {
-    /// The observation window [t_i, t_f], s.
+    /// The observation window [t_i, t_f], s (0 ≤ t_i < t_f ≤ t_end).
+    #[schemars(inner(range(min = 0.0)))]
     pub t_window: [f64; 2],
     /// Samples in the window.
+    #[schemars(range(min = 16, max = limits::MAX_N_T))]
     pub n_t: usize,
-    /// The spectrum's band [f_lo, f_hi], Hz.
+    /// The spectrum's band [f_lo, f_hi], Hz (0 ≤ f_lo < f_hi ≤ Nyquist).
+    #[schemars(inner(range(min = 0.0)))]
     pub band_hz: [f64; 2],
     /// Frequencies of the spectrum, n_ω.
+    #[schemars(range(min = 2, max = limits::MAX_N_FREQ))]
     pub n_freq: usize,
     /// ε of the PCA truncation (paper eq. 14, docs/method.md §3.3).
+    #[schemars(extend("exclusiveMinimum" = 0.0, "exclusiveMaximum" = 1.0))]
     pub pca_eps: f64,
     /// The KDE's bandwidth rule.
+    #[schemars(with = "BandwidthSchema")]
     pub bandwidth: Bandwidth,
     /// Which likelihood (docs/method.md §6.4, §6.8).
+    #[schemars(with = "LikelihoodSchema")]
     pub likelihood: Likelihood,
-    /// A fixed number of components for the whole grid (`common_basis` only); None: from
-    /// `pca_eps`.
+    /// A fixed number of components for the whole grid (`common_basis` only, at most
+    /// `n_freq`); None: from `pca_eps`.
+    #[schemars(range(min = 1, max = limits::MAX_N_FREQ))]
     pub n_red: Option<usize>,
     /// The calibration of δ_opt by leaving germs out; None (`false` in JSON): off.
     #[serde(with = "calibration_field")]
+    #[schemars(with = "CalibrationFieldSchema")]
     pub calibration: Option<CalibrationSpec>,
     /// The regression of the `learned_summary` likelihood (ignored by the others).
+    #[schemars(with = "SummarySettingsSchema")]
     pub summary: SummarySettings,
 }
 
 /// Settings of the calibration (leave-germs-out pseudo-experiments, Neyman confidence set).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct CalibrationSpec {
     /// Level 1 − α of the confidence set.
+    #[schemars(extend("exclusiveMinimum" = 0.0, "exclusiveMaximum" = 1.0))]
     pub level: f64,
     /// At most this many pseudo-experiments in all, spread evenly over the grid; None:
     /// every usable group of germs of every δ.
+    #[schemars(range(min = 1))]
     pub pseudo_experiments: Option<usize>,
     /// How a group of germs is left out: `cross_fit` (every density fitted without a
     /// fold of the germs, pseudo-experiments from that fold), `keep_basis` (each δ's basis
     /// kept, the group's kernels dropped; over-confident, kept for comparison) or `refit`
     /// (every density rebuilt without the group; a PCA per group and δ).
+    #[schemars(with = "CalibrationMethodSchema")]
     pub method: CalibrationMethod,
     /// Folds of `cross_fit` (at most; fewer when a δ has fewer than folds × m germs).
+    #[schemars(range(min = 2, max = 1000))]
     pub folds: usize,
     /// How the m germs of a pseudo-experiment are chosen in `cross_fit`: `random`
     /// subsets or `consecutive` runs.
+    #[schemars(with = "GroupsSchema")]
     pub groups: Groups,
     /// How acceptance regions are chosen: `central` (intervals of δ_opt) or
     /// `highest_counts`.
+    #[schemars(with = "OrderingSchema")]
     pub ordering: Ordering,
 }
 
@@ -413,6 +457,18 @@ impl Default for CalibrationSpec {
             ordering: Ordering::Central,
         }
     }
+}
+
+/// The JSON Schema of `analysis.calibration`: `false` (off), `true` (the defaults) or the
+/// settings (the form `calibration_field` reads).
+#[derive(Serialize, JsonSchema)]
+#[serde(untagged)]
+#[schemars(rename = "CalibrationField")]
+pub enum CalibrationFieldSchema {
+    /// `true` or `false`.
+    Switch(bool),
+    /// The settings.
+    Settings(CalibrationSpec),
 }
 
 /// `analysis.calibration`: an object of settings, `true` (the defaults) or `false` (off).

@@ -19,6 +19,7 @@ mod lateral;
 mod load;
 mod local;
 mod numerics;
+mod openapi;
 mod poison;
 mod recipes;
 mod service;
