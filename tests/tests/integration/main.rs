@@ -20,6 +20,7 @@ mod lateral;
 mod load;
 mod local;
 mod numerics;
+mod openapi;
 mod poison;
 mod recipes;
 mod service;
