@@ -206,7 +206,6 @@ pub struct DeltaResult {
     /// Whether the tolerance was met before max_realizations.
     pub converged_by_tol: bool,
     /// Solver work summed over the n_s realizations.
-    #[schemars(with = "schema::SolverStatsSchema")]
     pub solver: SolverStats,
 }
 
@@ -282,12 +281,10 @@ pub struct IdentificationResult {
     /// The spectrum of the first experiment.
     pub experiment_spectrum: Vec<f64>,
     /// G_b of the first experiment, if synthetic.
-    #[schemars(with = "Option<schema::GMatrixSchema>")]
     pub experiment_g: Option<GMatrix>,
     /// Every experiment's spectrum, in the order of the spec.
     pub experiment_spectra: Vec<Vec<f64>>,
     /// Every experiment's G_b (None unless synthetic), in the order of the spec.
-    #[schemars(with = "Vec<Option<schema::GMatrixSchema>>")]
     pub experiment_gs: Vec<Option<GMatrix>>,
     /// The Neyman confidence set of δ_opt and the calibration behind it (None when
     /// `analysis.calibration` is false).

@@ -241,10 +241,8 @@ pub struct WireOutput {
     /// [`RealizationOutput::conv`].
     pub conv: f64,
     /// [`RealizationOutput::g`].
-    #[schemars(with = "schema::GMatrixSchema")]
     pub g: GMatrix,
     /// [`RealizationOutput::stats`].
-    #[schemars(with = "schema::SolverStatsSchema")]
     pub stats: SolverStats,
     /// [`RealizationOutput::spectrum`], as bytes.
     #[schemars(with = "schema::Base64F64s")]

@@ -12,10 +12,7 @@ use super::error::{JobError, err, parse_json};
 use super::grid::Deltas;
 use super::limits;
 use super::racing::RacingSpec;
-use super::schema::{
-    BandwidthSchema, CalibrationMethodSchema, ChannelSchema, GroupsSchema, LikelihoodSchema,
-    OrderingSchema, ParamValueSchema, SummarySettingsSchema,
-};
+use super::schema::ParamValueSchema;
 use crate::model::params::ParamValue;
 use crate::stats::calibration::{Groups, Method as CalibrationMethod, Ordering};
 use crate::stats::channels::Channel;
@@ -154,7 +151,6 @@ pub enum ExperimentSpec {
         /// The channels each record carries besides ω_bit, taken from its simulation
         /// (docs/method.md §6.7); none by default.
         #[serde(default, skip_serializing_if = "Vec::is_empty")]
-        #[schemars(with = "Vec<ChannelSchema>")]
         channels: Vec<Channel>,
     },
     /// A measured ω_bit(t) (rad/s), samples at `sample_rate_hz` from `t0_s`, and the
@@ -398,10 +394,8 @@ pub struct AnalysisSpec {
     #[schemars(extend("exclusiveMinimum" = 0.0, "exclusiveMaximum" = 1.0))]
     pub pca_eps: f64,
     /// The KDE's bandwidth rule.
-    #[schemars(with = "BandwidthSchema")]
     pub bandwidth: Bandwidth,
     /// Which likelihood (docs/method.md §6.4, §6.8).
-    #[schemars(with = "LikelihoodSchema")]
     pub likelihood: Likelihood,
     /// A fixed number of components for the whole grid (`common_basis` only, at most
     /// `n_freq`); None: from `pca_eps`.
@@ -412,7 +406,6 @@ pub struct AnalysisSpec {
     #[schemars(with = "CalibrationFieldSchema")]
     pub calibration: Option<CalibrationSpec>,
     /// The regression of the `learned_summary` likelihood (ignored by the others).
-    #[schemars(with = "SummarySettingsSchema")]
     pub summary: SummarySettings,
 }
 
@@ -431,18 +424,15 @@ pub struct CalibrationSpec {
     /// fold of the germs, pseudo-experiments from that fold), `keep_basis` (each δ's basis
     /// kept, the group's kernels dropped; over-confident, kept for comparison) or `refit`
     /// (every density rebuilt without the group; a PCA per group and δ).
-    #[schemars(with = "CalibrationMethodSchema")]
     pub method: CalibrationMethod,
     /// Folds of `cross_fit` (at most; fewer when a δ has fewer than folds × m germs).
     #[schemars(range(min = 2, max = 1000))]
     pub folds: usize,
     /// How the m germs of a pseudo-experiment are chosen in `cross_fit`: `random`
     /// subsets or `consecutive` runs.
-    #[schemars(with = "GroupsSchema")]
     pub groups: Groups,
     /// How acceptance regions are chosen: `central` (intervals of δ_opt) or
     /// `highest_counts`.
-    #[schemars(with = "OrderingSchema")]
     pub ordering: Ordering,
 }
 

@@ -185,7 +185,16 @@ pub struct State {
 }
 
 /// Counts of what the solver had to do, recorded with each realization.
-#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
 pub struct SolverStats {
     /// Full steps of size Δt.
     pub n_steps: u64,

@@ -11,7 +11,7 @@
 use serde::{Deserialize, Serialize};
 
 /// A symmetric 2×2 matrix G_b of the random law (G = I: deterministic).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct GMatrix {
     /// G₁₁, on the axial term of the law.
     pub g11: f64,

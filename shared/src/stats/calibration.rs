@@ -36,8 +36,11 @@ pub use super::likelihood::{LikelihoodSettings, argmax};
 use crate::random::GMatrix;
 
 /// How a group of germs is left out of the densities.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema,
+)]
 #[serde(rename_all = "snake_case")]
+#[schemars(rename = "CalibrationMethod")]
 pub enum Method {
     /// Keep each δ's basis, drop the group's kernels. The basis was fitted *with* the
     /// left-out germs, so a pseudo-experiment looks in-sample at its own δ: its
@@ -53,8 +56,11 @@ pub enum Method {
 }
 
 /// How the acceptance region of a grid δ is chosen from its row of the confusion matrix.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema,
+)]
 #[serde(rename_all = "snake_case")]
+#[schemars(rename = "CalibrationOrdering")]
 pub enum Ordering {
     /// The central interval of the row: the α/2 tails of δ_opt cut off on each side. A
     /// belt whose quantiles increase with δ gives confidence sets that are intervals.
@@ -66,8 +72,11 @@ pub enum Ordering {
 }
 
 /// How the m germs of a pseudo-experiment are chosen among the germs left out.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema,
+)]
 #[serde(rename_all = "snake_case")]
+#[schemars(rename = "CalibrationGroups")]
 pub enum Groups {
     /// Random m-subsets (a ChaCha8 stream of the job's sampling seed): many more
     /// pseudo-experiments than n_s/m when m > 1.

@@ -13,7 +13,19 @@ use serde::{Deserialize, Serialize};
 use crate::model::realization::Record;
 
 /// A channel of the record besides ω_bit.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    PartialEq,
+    Eq,
+    PartialOrd,
+    Ord,
+    Hash,
+    Serialize,
+    Deserialize,
+    schemars::JsonSchema,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum Channel {
     /// Rate of penetration, m/s (the bit's axial speed while on bottom, else 0).

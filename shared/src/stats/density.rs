@@ -29,7 +29,9 @@ use super::pca::Pca;
 
 /// The likelihood L(δ) of the analysis (a job's `analysis.likelihood`, docs/api.md;
 /// docs/method.md §6.4).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum Likelihood {
     /// The seed's eqs. 13–17: a PCA basis and N_red per δ, standardized scores.

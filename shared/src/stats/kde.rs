@@ -32,7 +32,7 @@ use super::error::AnalysisError;
 use crate::math;
 
 /// Bandwidth rule of the kernel density estimate (docs/method.md §3.5).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Bandwidth {
     /// h = σ̂·(4/(3n))^{1/5}, centres at the samples.

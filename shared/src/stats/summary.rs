@@ -43,13 +43,15 @@ use crate::math;
 use crate::random::GMatrix;
 
 /// The settings of the learned-summary likelihood (a job's `analysis.summary`).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct SummarySettings {
     /// P, the standardized scores of the log spectrum the regression sees (at most the
     /// number of positive eigenvalues of the pooled covariance).
+    #[schemars(range(min = 1))]
     pub components: usize,
     /// The ridge penalty λ on the coefficients of the (unit-variance) scores.
+    #[schemars(range(min = 0.0))]
     pub ridge: f64,
 }
 
